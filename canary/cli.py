@@ -1,0 +1,110 @@
+"""`canary …`: one parser here; each command's work lives in canary/commands/<name>.py (imported lazily)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+DEFAULT_SERVER = "http://127.0.0.1:8000"
+
+
+def _server_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--server", default=os.environ.get("CANARY_SERVER", DEFAULT_SERVER), help="Canary server URL")
+    p.add_argument("--token", default=os.environ.get("CANARY_TOKEN"), help="API token (default: CANARY_TOKEN)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="canary", description="RL experiment runner with collapse detection")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("up", help="server + local workers on the embedded default (SQLite)")
+    p.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--workers", type=int, default=1, help="local workers to start")
+    p.add_argument("--data", default=None, help="data directory (default ./canary-data)")
+
+    p = sub.add_parser("server", help="the server alone")
+    p.add_argument("--host", default=None)
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data", default=None)
+
+    p = sub.add_parser("worker", help="one worker that claims and trains jobs")
+    _server_args(p)
+    p.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
+    p.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+    p.add_argument("--name", default=None, help="worker name shown in the Queue page")
+    p.add_argument("--executor", choices=["local", "ray"], default="local")
+    p.add_argument("--ray-address", default=None)
+    p.add_argument("--poll", type=float, default=1.0, help="seconds between claims when the queue is empty")
+
+    p = sub.add_parser("submit", help="queue runs from a config file")
+    p.add_argument("config", help="run config (YAML or JSON)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds, e.g. 1,2,3")
+    p.add_argument("--group", default=None)
+    p.add_argument("--priority", type=int, default=0)
+    p.add_argument("--wait", action="store_true", help="follow the runs with a progress bar until they end")
+    p.add_argument("--json", action="store_true", help="print the API's answer as JSON")
+    _server_args(p)
+
+    p = sub.add_parser("train", help="one training in the foreground, no server needed")
+    p.add_argument("config")
+    p.add_argument("--log-jsonl", default=None, help="write every point as a JSON line")
+    p.add_argument("--checkpoint-dir", default=None, help="where checkpoints go (default: none written)")
+    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("doctor", help="replay a finished log through the collapse detectors")
+    p.add_argument("log", help="JSON Lines, CSV, or a TensorBoard event file or directory")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("runs", help="list runs")
+    p.add_argument("--status", default=None)
+    p.add_argument("--group", default=None)
+    p.add_argument("--limit", type=int, default=50)
+    p.add_argument("--json", action="store_true")
+    _server_args(p)
+
+    p = sub.add_parser("status", help="queue and workers at a glance")
+    p.add_argument("--json", action="store_true")
+    _server_args(p)
+
+    p = sub.add_parser("cancel", help="cancel jobs (cooperative: what was logged is kept)")
+    p.add_argument("job_ids", nargs="+", type=int)
+    _server_args(p)
+
+    p = sub.add_parser("token", help="print the API token of a data directory")
+    p.add_argument("--data", default=None)
+
+    p = sub.add_parser("sync", help="upload offline runs written with mode='offline'")
+    p.add_argument("paths", nargs="*", help="offline run files (default: all under the spool directory)")
+    _server_args(p)
+
+    p = sub.add_parser("import", help="import TensorBoard, CSV or JSON Lines logs as runs")
+    p.add_argument("path")
+    p.add_argument("--group", default=None)
+    _server_args(p)
+
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    module_name = "import_logs" if args.command == "import" else args.command
+    module = importlib.import_module(f"canary.commands.{module_name}")
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # every command reports its own failure as one readable line
+        from canary.errors import CanaryError
+
+        if isinstance(exc, CanaryError):
+            print(f"canary {args.command}: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())
