@@ -1,0 +1,5 @@
+"""Seed-aggregated comparisons of runs: `GET /api/compare`."""
+
+from fastapi import APIRouter
+
+router = APIRouter()
