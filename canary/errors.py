@@ -11,3 +11,16 @@ class ServerError(CanaryError):
     def __init__(self, message: str, *, status: int | None = None) -> None:
         super().__init__(message)
         self.status = status
+
+
+class LeaseLost(ServerError):
+    """The server says this worker no longer holds the job's lease (409): stop the job without reporting."""
+
+
+class ServerUnavailable(CanaryError):
+    """The server could not be reached, timed out or answered 5xx/429: worth retrying later."""
+
+    def __init__(self, message: str, *, status: int | None = None, retry_after: float | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.retry_after = retry_after
