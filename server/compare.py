@@ -1,0 +1,327 @@
+"""Statistics for comparing groups of seeds: alignment on a grid, t-intervals, IQM bootstrap, time-to-threshold.
+
+Pure numpy/scipy, no database and no web, so every number the Compare page draws is tested here.
+
+Conventions:
+- A run's curve is aligned on a grid by linear interpolation *inside* its own first..last x only. Outside it
+  the run is absent (NaN), so `n` falls where runs end and the band at each point uses only the runs present.
+  Nothing is ever extrapolated.
+- The mean's interval is Student-t: mean ± t(0.975, n-1)·s/√n with s the sample standard deviation (ddof=1).
+  With 3-5 seeds this is the interval that keeps its 95% coverage; z-intervals and percentile bootstraps of the
+  mean do not (about 81% and 75% at n = 3).
+- The interquartile mean is scipy's `trim_mean(x, 0.25)`, and its band is a percentile bootstrap over seeds
+  (whole curves are resampled, as rliable does), seeded so that the same runs always give the same band.
+- Every statistic of a group is a function of that group's runs alone.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import stats
+
+FloatArray = NDArray[np.float64]
+Center = Literal["mean", "iqm"]
+Band = Literal["t95", "bootstrap95", "none"]
+
+CONFIDENCE = 0.95
+DEFAULT_RESAMPLES = 2_000
+SMALL_N = 5
+IQM_TRIM = 0.25
+# Elements of one bootstrap block (resamples × runs × grid columns); bounds memory to ~64 MB of float64.
+_BOOTSTRAP_BLOCK = 8_000_000
+
+
+class CompareInputError(ValueError):
+    """Input to the statistics that cannot be computed on (wrong shapes, non-monotone x, bad options)."""
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One run's series: strictly increasing x and the finite values at those x."""
+
+    x: FloatArray
+    y: FloatArray
+
+    @classmethod
+    def from_points(cls, x: Sequence[float] | FloatArray, y: Sequence[float] | FloatArray) -> Curve:
+        """A curve from raw points: drops non-finite pairs, sorts by x, keeps the last value at a repeated x."""
+        xs = np.asarray(x, dtype=np.float64)
+        ys = np.asarray(y, dtype=np.float64)
+        if xs.shape != ys.shape or xs.ndim != 1:
+            raise CompareInputError(f"x and y must be 1-D and the same length, got {xs.shape} and {ys.shape}")
+        keep = np.isfinite(xs) & np.isfinite(ys)
+        xs, ys = xs[keep], ys[keep]
+        if xs.size and np.any(np.diff(xs) <= 0):
+            order = np.argsort(xs, kind="stable")
+            xs, ys = xs[order], ys[order]
+            # The last of equal x wins, matching "a repeat overwrites" in ingest.
+            last = np.append(xs[1:] != xs[:-1], True)
+            xs, ys = xs[last], ys[last]
+        return cls(xs, ys)
+
+    @property
+    def empty(self) -> bool:
+        """Whether the curve has no points."""
+        return self.x.size == 0
+
+
+@dataclass
+class Summary:
+    """A group's curve on its grid points: centre, interval bounds (NaN where there is no interval) and n per point."""
+
+    center: FloatArray
+    low: FloatArray
+    high: FloatArray
+    n: NDArray[np.int64]
+
+
+@dataclass
+class ThresholdResult:
+    """Time-to-threshold of one group: per-run first crossing, and the mean with its t-interval."""
+
+    per_run: list[float | None]
+    reached: int
+    n_runs: int
+    mean: float | None
+    low: float | None
+    high: float | None
+    notes: list[str] = field(default_factory=list)
+
+
+def make_grid(curves: Sequence[Curve], points: int) -> FloatArray:
+    """An evenly spaced grid from the earliest first x to the latest last x of the given curves."""
+    if points < 2:
+        raise CompareInputError(f"points must be at least 2, got {points}")
+    present = [c for c in curves if not c.empty]
+    if not present:
+        raise CompareInputError("no curve has any finite point")
+    lo = min(float(c.x[0]) for c in present)
+    hi = max(float(c.x[-1]) for c in present)
+    if hi == lo:
+        return np.array([lo], dtype=np.float64)
+    return np.linspace(lo, hi, points)
+
+
+def align(curves: Sequence[Curve], grid: FloatArray) -> FloatArray:
+    """Interpolate every curve onto the grid: a [runs, grid] array, NaN outside each run's own x range."""
+    out = np.full((len(curves), grid.size), np.nan)
+    for i, curve in enumerate(curves):
+        if curve.empty:
+            continue
+        inside = (grid >= curve.x[0]) & (grid <= curve.x[-1])
+        if np.any(inside):
+            out[i, inside] = np.interp(grid[inside], curve.x, curve.y)
+    return out
+
+
+def count_present(values: FloatArray) -> NDArray[np.int64]:
+    """How many runs have a value at each grid point of a [runs, grid] array."""
+    return np.sum(np.isfinite(values), axis=0).astype(np.int64)
+
+
+def t_interval(values: FloatArray, confidence: float = CONFIDENCE) -> Summary:
+    """Mean and Student-t interval per column of a [runs, grid] array, using only the runs present there.
+
+    The interval is NaN where fewer than 2 runs are present (n = 1 has a centre and no band).
+    """
+    _check_confidence(confidence)
+    values = np.atleast_2d(values)
+    n = count_present(values)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = np.nansum(values, axis=0)
+        mean = np.where(n > 0, total / np.maximum(n, 1), np.nan)
+        dev = np.where(np.isfinite(values), values - mean, 0.0)
+        var = np.where(n > 1, np.sum(dev * dev, axis=0) / np.maximum(n - 1, 1), np.nan)
+        sem = np.sqrt(var / n)
+        tq = np.where(n > 1, stats.t.ppf(0.5 + confidence / 2, np.maximum(n - 1, 1)), np.nan)
+    half = tq * sem
+    return Summary(center=mean, low=mean - half, high=mean + half, n=n)
+
+
+def trimmed_mean_sorted(sorted_values: FloatArray, axis: int, proportion: float = IQM_TRIM) -> FloatArray:
+    """Trimmed mean of values already sorted along `axis`, cutting as scipy.stats.trim_mean does."""
+    m = sorted_values.shape[axis]
+    cut = int(proportion * m)
+    kept = np.take(sorted_values, np.arange(cut, m - cut), axis=axis)
+    return np.asarray(np.mean(kept, axis=axis), dtype=np.float64)
+
+
+def iqm(values: FloatArray) -> FloatArray:
+    """Interquartile mean (25% trimmed each side) per column of a [runs, grid] array, over the runs present."""
+    values = np.atleast_2d(values)
+    out = np.full(values.shape[1], np.nan)
+    for rows, cols in _presence_patterns(values):
+        block = np.sort(values[np.ix_(rows, cols)], axis=0)
+        out[cols] = trimmed_mean_sorted(block, axis=0)
+    return out
+
+
+def bootstrap_band(
+    values: FloatArray,
+    *,
+    center: Center,
+    resamples: int = DEFAULT_RESAMPLES,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> Summary:
+    """Percentile-bootstrap interval of the mean or IQM per column, resampling whole runs with replacement.
+
+    Columns that share the same set of present runs are resampled together with the same draws (a run is
+    resampled as a whole curve). The draws for a set of m runs are `rng.integers(0, m, (resamples, m))` from a
+    generator seeded by `seed` and the set's row indices, so the band is reproducible.
+    """
+    _check_confidence(confidence)
+    if resamples < 1:
+        raise CompareInputError(f"resamples must be positive, got {resamples}")
+    values = np.atleast_2d(values)
+    n = count_present(values)
+    cols_total = values.shape[1]
+    mid = np.full(cols_total, np.nan)
+    low = np.full(cols_total, np.nan)
+    high = np.full(cols_total, np.nan)
+    alpha = (1 - confidence) / 2
+    for rows, cols in _presence_patterns(values):
+        data = values[np.ix_(rows, cols)]
+        m = rows.size
+        mid[cols] = (
+            trimmed_mean_sorted(np.sort(data, axis=0), axis=0) if center == "iqm" else data.mean(axis=0)
+        )
+        if m < 2:
+            continue
+        rng = np.random.default_rng(_pattern_seed(seed, rows))
+        idx = rng.integers(0, m, size=(resamples, m))
+        stats_b = np.empty((resamples, cols.size))
+        step = max(1, _BOOTSTRAP_BLOCK // (resamples * m))
+        for start in range(0, cols.size, step):
+            chunk = data[:, start : start + step]
+            resampled = chunk[idx]  # [resamples, m, chunk]
+            if center == "iqm":
+                resampled.sort(axis=1)
+                stats_b[:, start : start + step] = trimmed_mean_sorted(resampled, axis=1)
+            else:
+                stats_b[:, start : start + step] = resampled.mean(axis=1)
+        low[cols] = np.quantile(stats_b, alpha, axis=0)
+        high[cols] = np.quantile(stats_b, 1 - alpha, axis=0)
+    return Summary(center=mid, low=low, high=high, n=n)
+
+
+def summarize(
+    values: FloatArray,
+    *,
+    center: Center,
+    band: Band,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = 0,
+) -> Summary:
+    """The centre and band a group draws, by the chosen method, for a [runs, grid] array."""
+    if band == "t95":
+        if center != "mean":
+            raise CompareInputError(
+                "band=t95 is an interval for the mean; use band=bootstrap95 with center=iqm"
+            )
+        return t_interval(values)
+    if band == "bootstrap95":
+        return bootstrap_band(values, center=center, resamples=resamples, seed=seed)
+    if band == "none":
+        n = count_present(values)
+        mid = iqm(values) if center == "iqm" else t_interval(values).center
+        nan = np.full(mid.shape, np.nan)
+        return Summary(center=mid, low=nan, high=nan.copy(), n=n)
+    raise CompareInputError(f"unknown band {band!r}: use t95, bootstrap95 or none")
+
+
+def first_crossing(
+    curve: Curve, threshold: float, *, direction: Literal["above", "below"] = "above"
+) -> float | None:
+    """The first logged x at which the value reaches the threshold (>= for above, <= for below), or None."""
+    hit = curve.y >= threshold if direction == "above" else curve.y <= threshold
+    where = np.flatnonzero(hit)
+    return float(curve.x[where[0]]) if where.size else None
+
+
+def time_to_threshold(
+    curves: Sequence[Curve],
+    threshold: float,
+    *,
+    direction: Literal["above", "below"] = "above",
+    confidence: float = CONFIDENCE,
+) -> ThresholdResult:
+    """Per run the first x reaching the threshold; over the runs that reached it, the mean and its t-interval."""
+    _check_confidence(confidence)
+    if not np.isfinite(threshold):
+        raise CompareInputError(f"threshold must be a finite number, got {threshold}")
+    per_run = [first_crossing(c, threshold, direction=direction) for c in curves]
+    reached = np.array([v for v in per_run if v is not None], dtype=np.float64)
+    notes: list[str] = []
+    mean = low = high = None
+    if reached.size:
+        band = t_interval(reached.reshape(-1, 1), confidence)
+        mean = float(band.center[0])
+        if reached.size > 1:
+            low, high = float(band.low[0]), float(band.high[0])
+        else:
+            notes.append("only one run reached the threshold: no interval")
+    else:
+        notes.append("no run reached the threshold")
+    if 0 < reached.size < len(curves):
+        notes.append(
+            f"{len(curves) - reached.size} of {len(curves)} runs never reached it; the mean is over those that did "
+            "and so is optimistic"
+        )
+    return ThresholdResult(
+        per_run=per_run,
+        reached=int(reached.size),
+        n_runs=len(curves),
+        mean=mean,
+        low=low,
+        high=high,
+        notes=notes,
+    )
+
+
+def small_n_warning(n_runs: int, n: NDArray[np.int64]) -> str | None:
+    """The warning a group carries when its seed count is too small for the band to be trusted, else None."""
+    present = n[n > 0]
+    if n_runs <= 1:
+        return "a single run: the curve is that run, with no interval"
+    if present.size and present.min() < SMALL_N:
+        low = int(present.min())
+        if low == 1:
+            return f"only 1 run at some x (of {n_runs}): no interval there; intervals from fewer than {SMALL_N} seeds are wide and fragile"
+        return f"n = {low} at some x (< {SMALL_N} seeds): the interval is wide and fragile; add seeds before concluding"
+    return None
+
+
+def group_seed(run_ids: Sequence[int]) -> int:
+    """A bootstrap seed that depends only on a group's own runs, so other groups never change its band."""
+    return zlib.crc32(",".join(str(r) for r in sorted(run_ids)).encode())
+
+
+def _pattern_seed(seed: int, rows: NDArray[np.int64]) -> int:
+    return zlib.crc32(rows.astype(np.int64).tobytes(), seed & 0xFFFFFFFF)
+
+
+def _presence_patterns(values: FloatArray) -> list[tuple[NDArray[np.int64], NDArray[np.int64]]]:
+    """Group columns by which runs are present: [(row indices, column indices)], skipping empty columns."""
+    present = np.isfinite(values)
+    if present.size == 0:
+        return []
+    keys, inverse = np.unique(present.T, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    out = []
+    for k, key in enumerate(keys):
+        rows = np.flatnonzero(key)
+        if rows.size:
+            out.append((rows, np.flatnonzero(inverse == k)))
+    return out
+
+
+def _check_confidence(confidence: float) -> None:
+    if not 0 < confidence < 1:
+        raise CompareInputError(f"confidence must be in (0, 1), got {confidence}")
