@@ -1,0 +1,243 @@
+"""The FastAPI application: `create_app(settings)` wires database, auth, routers and the lease reaper."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import math
+import threading
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from server.auth import resolve_token
+from server.db import Database, run_migrations
+from server.services.errors import InvalidInputError, ServiceError
+from server.settings import Settings
+
+log = logging.getLogger("canary.server")
+
+ROUTER_MODULES = (
+    "health",
+    "jobs",
+    "runs",
+    "workers",
+    "checkpoints",
+    "schema",
+    "alerts",
+    "metrics",
+    "compare",
+    "pages",
+)
+STATIC_DIR = Path(__file__).resolve().parent.parent / "web" / "static"
+
+
+def encode_non_finite(value: Any) -> Any:
+    """Replace NaN and ±Infinity floats (anywhere in a JSON-able value) by the strings the API uses."""
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "NaN"
+        if math.isinf(value):
+            return "Infinity" if value > 0 else "-Infinity"
+        return value
+    if isinstance(value, dict):
+        return {k: encode_non_finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [encode_non_finite(v) for v in value]
+    return value
+
+
+class CanaryJSONResponse(JSONResponse):
+    """JSON whose non-finite numbers are the strings "NaN", "Infinity", "-Infinity" (plain JSON has none)."""
+
+    def render(self, content: Any) -> bytes:
+        try:
+            text = json.dumps(content, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+        except ValueError:
+            # Only payloads that really carry a non-finite value pay for the walk.
+            text = json.dumps(
+                encode_non_finite(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")
+            )
+        return text.encode("utf-8")
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+class BodyLimitMiddleware:
+    """Answer 413 to any request body over the limit, whether or not it declares its length."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = 0
+                if declared > self.max_bytes:
+                    await self._reject(send)
+                    return
+        seen = 0
+        started = False
+
+        async def counting_receive() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _BodyTooLarge
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, tracking_send)
+        except _BodyTooLarge:
+            if not started:
+                await self._reject(send)
+
+    async def _reject(self, send: Send) -> None:
+        body = json.dumps({"detail": f"request body exceeds the limit of {self.max_bytes} bytes"}).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})
+
+
+class Reaper:
+    """A background thread that returns expired leases to the queue every few seconds."""
+
+    def __init__(self, db: Database, settings: Settings) -> None:
+        self.db = db
+        self.interval = settings.reaper_interval_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="canary-reaper", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def run_once(self) -> int:
+        """Reap once; returns how many jobs were requeued or failed."""
+        from server import queue
+        from server.models import utcnow
+
+        with self.db.write() as session:
+            return len(queue.reap_expired(session, now=utcnow()))
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval):
+            try:
+                self.run_once()
+            except Exception:  # a failed sweep is retried next interval; the server stays up
+                log.exception("lease reaper sweep failed")
+
+
+def _include_routers(app: FastAPI) -> None:
+    for name in ROUTER_MODULES:
+        module_name = f"server.routers.{name}"
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            log.warning("router module %s is missing; its endpoints are not served", module_name)
+            continue
+        app.include_router(module.router)
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ServiceError)
+    async def _service_error(_request: Request, exc: ServiceError) -> JSONResponse:
+        if isinstance(exc, InvalidInputError):
+            detail: Any = [{"loc": list(exc.loc), "msg": str(exc), "type": "value_error"}]
+        else:
+            detail = str(exc)
+        return CanaryJSONResponse(status_code=exc.status_code, content={"detail": detail})
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = []
+        for err in exc.errors():
+            # ctx may hold the exception object itself, which is not JSON.
+            clean = {k: v for k, v in err.items() if k in ("loc", "msg", "type", "input")}
+            errors.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
+        return CanaryJSONResponse(status_code=422, content={"detail": errors})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The Canary app for these settings: migrates the database, loads the token, serves the API."""
+    settings = settings or Settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    settings.artifacts.mkdir(parents=True, exist_ok=True)
+    run_migrations(settings.db_url)
+    db = Database.from_settings(settings)
+    token = resolve_token(settings.data_dir, settings.token)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        reaper = Reaper(db, settings)
+        app.state.reaper = reaper
+        reaper.start()
+        try:
+            yield
+        finally:
+            reaper.stop()
+            db.dispose()
+
+    app = FastAPI(
+        title="Canary",
+        description="Experiment runner and tracking dashboard for reinforcement learning",
+        version="0.1.0",
+        default_response_class=CanaryJSONResponse,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.db = db
+    app.state.token = token
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_request_bytes)
+    _install_error_handlers(app)
+    _include_routers(app)
+    if STATIC_DIR.is_dir():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def serve(settings: Settings | None = None) -> None:
+    """Run the server in the foreground (blocking) on the settings' host and port."""
+    import uvicorn
+
+    settings = settings or Settings()
+    app = create_app(settings)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", access_log=False)

@@ -1,0 +1,154 @@
+"""The database: engine, sessions, the single writer path, and migrations to head.
+
+SQLite is the embedded default. It allows one writer at a time, so every write in this process goes through
+`Database.write_lock` and opens its transaction with `BEGIN IMMEDIATE`: the write lock is taken up front, and
+other processes (or a second server) wait on the busy timeout instead of failing with "database is locked"
+halfway through a transaction. Reads use plain deferred transactions and never block behind writers (WAL).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+from alembic import command
+from alembic.config import Config
+from fastapi import Depends, Request
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.settings import Settings
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+WRITE_OPTION = "canary_write"
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+
+
+def is_sqlite(url: str) -> bool:
+    """Whether a database URL points at SQLite."""
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def _install_sqlite_hooks(engine: Engine) -> None:
+    """Turn on WAL, the busy timeout and foreign keys, and let us choose how each transaction begins."""
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        # pysqlite's own implicit BEGIN is switched off so the "begin" hook below decides the mode.
+        dbapi_conn.isolation_level = None
+        cursor = dbapi_conn.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA journal_mode = WAL")
+        cursor.execute("PRAGMA synchronous = NORMAL")
+        cursor.execute("PRAGMA foreign_keys = ON")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        write = conn.get_execution_options().get(WRITE_OPTION, False)
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+
+def make_engine(database_url: str) -> Engine:
+    """An engine for a database URL, with the SQLite settings Canary depends on."""
+    if is_sqlite(database_url):
+        path = make_url(database_url).database
+        if path and path != ":memory:":
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            database_url,
+            connect_args={"check_same_thread": False, "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000},
+            pool_size=16,
+            max_overflow=16,
+        )
+        _install_sqlite_hooks(engine)
+        return engine
+    return create_engine(database_url, pool_pre_ping=True, pool_size=16, max_overflow=16)
+
+
+class Database:
+    """One database: an engine, read and write session factories, and the lock that makes writes single-file."""
+
+    def __init__(self, database_url: str) -> None:
+        self.url = database_url
+        self.engine = make_engine(database_url)
+        self.sqlite = is_sqlite(database_url)
+        self.sessionmaker = sessionmaker(bind=self.engine, expire_on_commit=False)
+        self.write_sessionmaker = sessionmaker(
+            bind=self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False
+        )
+        self.write_lock = threading.Lock()
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> Database:
+        """The database the settings name."""
+        return cls(settings.db_url)
+
+    @contextmanager
+    def read(self) -> Iterator[Session]:
+        """A read session (deferred transaction), closed at the end."""
+        with self.sessionmaker() as session:
+            yield session
+
+    @contextmanager
+    def write(self) -> Iterator[Session]:
+        """The single writer path: hold the write lock, BEGIN IMMEDIATE, commit on success, roll back on error."""
+        with self.write_lock, self.write_sessionmaker() as session:
+            try:
+                yield session
+                session.commit()
+            except BaseException:
+                session.rollback()
+                raise
+
+    def dispose(self) -> None:
+        """Close every pooled connection."""
+        self.engine.dispose()
+
+
+def alembic_config(database_url: str) -> Config:
+    """A programmatic Alembic config pointing at the migrations package."""
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    # '%' is ConfigParser's interpolation character; URLs with escaped passwords contain it.
+    cfg.set_main_option("sqlalchemy.url", database_url.replace("%", "%%"))
+    return cfg
+
+
+def run_migrations(database_url: str) -> None:
+    """Upgrade the database to the newest schema revision."""
+    if is_sqlite(database_url):
+        path = make_url(database_url).database
+        if path and path != ":memory:":
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+    command.upgrade(alembic_config(database_url), "head")
+
+
+def get_db(request: Request) -> Database:
+    """FastAPI dependency: the app's Database."""
+    db: Database = request.app.state.db
+    return db
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """FastAPI dependency for reads: a session on a deferred transaction."""
+    with get_db(request).read() as session:
+        yield session
+
+
+def write_session(request: Request) -> Iterator[Session]:
+    """FastAPI dependency for writes: the single writer path; commits on success, rolls back on error.
+
+    Declare it through `WriteSession` (scope="function") so the commit happens before the response is sent:
+    with FastAPI's default request scope a client could read before the write it was answered about commits.
+    """
+    with get_db(request).write() as session:
+        yield session
+
+
+ReadSession = Annotated[Session, Depends(get_session, scope="function")]
+WriteSession = Annotated[Session, Depends(write_session, scope="function")]

@@ -1,0 +1,1 @@
+"""Service functions: the server's logic, called by thin routers, testable without HTTP."""

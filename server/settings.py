@@ -1,0 +1,53 @@
+"""Server settings: one pydantic-settings class, read from flags or CANARY_* environment variables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the server can be told: where data lives, how it binds, and its limits."""
+
+    model_config = SettingsConfigDict(env_prefix="CANARY_", extra="ignore")
+
+    data_dir: Path = Field(
+        default=Path("canary-data"), description="SQLite file, token and artifacts live here"
+    )
+    database_url: str | None = Field(default=None, description="default: sqlite:///<data_dir>/canary.db")
+    host: str = Field(default="127.0.0.1", description="bind address; loopback unless told otherwise")
+    port: int = Field(default=8000, ge=0, le=65535)
+    token: str | None = Field(
+        default=None, description="API token; generated into <data_dir>/token when unset"
+    )
+    max_request_bytes: int = Field(default=32 * 1024 * 1024, ge=1, description="bodies over this get 413")
+    lease_seconds: float = Field(default=30.0, gt=0, description="how long a claim holds without a heartbeat")
+    heartbeat_seconds: float = Field(default=5.0, gt=0, description="how often workers are told to heartbeat")
+    max_attempts: int = Field(default=3, ge=1, description="lost leases before a job fails")
+    artifact_dir: Path | None = Field(default=None, description="default: <data_dir>/artifacts")
+    reaper_interval_s: float = Field(default=2.0, gt=0, description="how often expired leases are reaped")
+    webhooks: list[str] = Field(default_factory=list, description="URLs notified of every alert")
+
+    @model_validator(mode="after")
+    def _fill_defaults(self) -> Settings:
+        self.data_dir = self.data_dir.expanduser()
+        if self.database_url is None:
+            self.database_url = f"sqlite:///{self.data_dir.resolve() / 'canary.db'}"
+        if self.artifact_dir is None:
+            self.artifact_dir = self.data_dir / "artifacts"
+        self.artifact_dir = self.artifact_dir.expanduser()
+        return self
+
+    @property
+    def db_url(self) -> str:
+        """The database URL, always filled in after validation."""
+        assert self.database_url is not None
+        return self.database_url
+
+    @property
+    def artifacts(self) -> Path:
+        """The artifact directory, always filled in after validation."""
+        assert self.artifact_dir is not None
+        return self.artifact_dir
