@@ -1,5 +1,71 @@
-"""Seed-aggregated comparisons of runs: `GET /api/compare`."""
+"""Seed-aggregated comparisons of runs: `GET /api/compare` (JSON, or CSV with `format=csv`)."""
 
-from fastapi import APIRouter
+from __future__ import annotations
 
-router = APIRouter()
+from typing import Any
+
+from fastapi import APIRouter, Query
+from fastapi.responses import Response
+
+from server.compare import CompareInputError
+from server.db import ReadSession
+from server.services import compare_service
+from server.services.errors import InvalidInputError
+
+router = APIRouter(tags=["compare"])
+
+
+@router.get("/api/compare", response_model=None)
+def get_compare(
+    session: ReadSession,
+    metric: str | None = Query(None, description="the metric to compare, e.g. eval/success_once"),
+    run_ids: str | None = Query(None, description="comma-separated run ids; or use the filters below"),
+    group: str | None = Query(None, description="filter: runs of this group"),
+    tag: str | None = Query(None, description="filter: runs with this tag"),
+    status: str | None = Query(None, description="filter: comma-separated run statuses"),
+    group_by: str | None = Query(
+        None,
+        description="comma-separated config paths (algo, env.id, sac.batch_size); default: the run's group",
+    ),
+    x: str = Query("step", description="step | train_time (rollout + update seconds) | wall_time"),
+    center: str = Query("mean", description="mean | iqm"),
+    band: str | None = Query(
+        None, description="t95 | bootstrap95 | none; default t95 for mean, bootstrap95 for iqm"
+    ),
+    points: int = Query(200, description="grid points per group"),
+    threshold: float | None = Query(None, description="time-to-threshold: the value the metric must reach"),
+    direction: str = Query("above", description="above (>= threshold) | below (<= threshold)"),
+    traces: bool = Query(False, description="also return each run's curve on its group's grid"),
+    resamples: int = Query(2000, description="bootstrap resamples"),
+    format: str = Query("json", description="json | csv"),
+) -> dict[str, Any] | Response:
+    """Groups of runs → per group the x grid, centre, 95% band, n per point and the method used."""
+    if format not in ("json", "csv"):
+        raise InvalidInputError(f"format={format!r} is unknown; use json or csv", loc=("query", "format"))
+    query = compare_service.parse_query(
+        metric=metric,
+        run_ids=run_ids,
+        group=group,
+        tag=tag,
+        status=status,
+        group_by=group_by,
+        x=x,
+        center=center,
+        band=band,
+        points=points,
+        threshold=threshold,
+        direction=direction,
+        traces=traces,
+        resamples=resamples,
+    )
+    try:
+        answer = compare_service.compare_runs(session, query=query)
+    except CompareInputError as exc:
+        raise InvalidInputError(str(exc), loc=("query",)) from exc
+    if format == "csv":
+        return Response(
+            compare_service.to_csv(answer),
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": 'attachment; filename="compare.csv"'},
+        )
+    return answer
