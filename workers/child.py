@@ -1,0 +1,224 @@
+"""`python -m workers.child`: train one job (read as JSON on stdin) and exit; started by the worker.
+
+Exit codes the worker reads:
+  0  training returned; `result.json` in the attempt directory says whether it finished or obeyed a stop
+  1  training raised: the traceback is the end of stderr, and the worker stores that tail as the job's error
+  2  the job cannot start (bad config, unknown or uninstalled env, missing checkpoint): one line on stderr
+
+The child dies with its worker: PR_SET_PDEATHSIG asks Linux for SIGTERM when the parent goes, and a
+watchdog thread that polls the parent pid covers other systems and the race before prctl ran. Either way
+the trainer is told to stop ("release"), writes a final checkpoint, and the child exits; if it cannot do that
+within the grace period, the watchdog ends the process.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import torch
+from pydantic import ValidationError
+
+import canary
+from canary.client import CanaryClient
+from rl.checkpoint import CheckpointError, load_checkpoint
+from rl.config import RunConfig
+from rl.train import train
+from rl.sink import StopReason
+from workers.control import ControlFiles
+from workers.sink import StopFlag, WorkerSink
+
+EXIT_OK = 0
+EXIT_TRAINING_ERROR = 1
+EXIT_CANNOT_START = 2
+ORPHAN_GRACE_SECONDS = 60.0
+_PR_SET_PDEATHSIG = 1
+
+log = logging.getLogger("canary.worker.child")
+
+
+class CannotStart(Exception):
+    """The job cannot start at all; the message is the one line the user sees."""
+
+
+def die_with_parent(parent_pid: int, on_orphan: Callable[[], None], *, poll_seconds: float = 1.0) -> None:
+    """Arrange for `on_orphan` (then a hard exit) when the worker process that started us goes away."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # the watchdog below still covers it
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_seconds)
+        on_orphan()
+        time.sleep(ORPHAN_GRACE_SECONDS)
+        os._exit(EXIT_TRAINING_ERROR)
+
+    threading.Thread(target=watch, name="canary-parent-watch", daemon=True).start()
+
+
+def _validation_line(exc: ValidationError) -> str:
+    parts = []
+    for error in exc.errors():
+        loc = ".".join(str(p) for p in error.get("loc", ()))
+        parts.append(f"{loc}: {error.get('msg')}" if loc else str(error.get("msg")))
+    return "invalid run config: " + "; ".join(parts)
+
+
+def parse_config(raw: Any) -> RunConfig:
+    """The job's RunConfig, or CannotStart naming the bad field."""
+    if not isinstance(raw, Mapping):
+        raise CannotStart(f"the job has no run config (got {type(raw).__name__})")
+    try:
+        return RunConfig.model_validate(dict(raw))
+    except ValidationError as exc:
+        raise CannotStart(_validation_line(exc)) from exc
+
+
+def _start_errors() -> tuple[type[BaseException], ...]:
+    """Exception types that mean "this job cannot run here" rather than "training broke"."""
+    kinds: list[type[BaseException]] = [CheckpointError, CannotStart]
+    try:
+        from rl import envs
+
+        kinds.extend(
+            kind
+            for kind in (getattr(envs, "EnvError", None), getattr(envs, "EnvUnavailable", None))
+            if isinstance(kind, type) and issubclass(kind, BaseException)
+        )
+    except ImportError:
+        pass
+    return tuple(kinds)
+
+
+def _summary(result: Any, sink: WorkerSink) -> dict[str, Any]:
+    """A JSON-able summary of the training result for the run's summary column."""
+    summary: dict[str, Any] = {}
+    if is_dataclass(result) and not isinstance(result, type):
+        raw = asdict(result)
+    elif isinstance(result, Mapping):
+        raw = dict(result)
+    else:
+        raw = {}
+    for key, value in raw.items():
+        if isinstance(value, bool | int | float | str) or value is None:
+            summary[key] = value
+        elif isinstance(value, Mapping) and all(isinstance(v, int | float) for v in value.values()):
+            summary[key] = dict(value)
+    for key, value in sink.last_eval.items():
+        summary.setdefault(key, value)
+    if sink.last_step is not None:
+        summary.setdefault("last_step", sink.last_step)
+    summary["checkpoints"] = len(sink.checkpoints)
+    return summary
+
+
+def apply_rollback_mitigation(config: RunConfig) -> RunConfig:
+    """The config a rolled-back run restarts with: the collapse policy's mitigation folded in."""
+    mitigation = config.collapse.mitigation
+    updated = config.model_copy(deep=True)
+    if mitigation.alpha_floor is not None and updated.sac is not None:
+        updated.sac.alpha_floor = max(updated.sac.alpha_floor or 0.0, mitigation.alpha_floor)
+    if mitigation.lr_scale is not None:
+        if updated.sac is not None:
+            updated.sac.policy_lr *= mitigation.lr_scale
+            updated.sac.q_lr *= mitigation.lr_scale
+            if updated.sac.alpha_lr is not None:
+                updated.sac.alpha_lr *= mitigation.lr_scale
+        elif updated.ppo is not None:
+            updated.ppo.learning_rate *= mitigation.lr_scale
+    return updated
+
+
+def train_job(payload: Mapping[str, Any]) -> int:
+    """Train the job described by `payload` (what the local executor writes on stdin); returns the exit code."""
+    files = ControlFiles(payload["control_dir"])
+    stop = StopFlag(files)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        if signum == signal.SIGUSR1:
+            stop.poke()
+        else:
+            stop.force("release")
+
+    signal.signal(signal.SIGUSR1, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    die_with_parent(int(payload["parent_pid"]), lambda: stop.force("release"))
+
+    job = payload["job"]
+    config = parse_config(job.get("config"))
+    if job.get("rollback"):
+        config = apply_rollback_mitigation(config)
+
+    torch.set_num_threads(config.torch_threads)
+    resume: dict[str, Any] | None = None
+    if job.get("resume"):
+        resume = load_checkpoint(job["resume"]["path"])
+
+    server, token = payload["server"], payload.get("token")
+    run_id = int(job["run_id"])
+    run = canary.init(project=str(job.get("project") or "default"), run_id=run_id, server=server, token=token)
+    client = CanaryClient(server, token)
+    sink = WorkerSink(
+        run=run,
+        registry=client,
+        run_id=run_id,
+        checkpoint_dir=job["artifact_dir"],
+        files=files,
+        stop=stop,
+    )
+    try:
+        result = train(config, sink, resume=resume)
+    finally:
+        # Whatever happened, the points logged so far reach the server (or the spool) before we exit.
+        run.flush()
+        client.close()
+    outcome: StopReason | str = sink.obeyed or "finished"
+    files.write_result(outcome, step=sink.last_step, summary=_summary(result, sink))
+    return EXIT_OK
+
+
+def main() -> int:
+    """Entry point: read the job, train it, and map failures to the exit codes in the module docstring."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        payload = json.loads(sys.stdin.read())
+        if (
+            not isinstance(payload, dict)
+            or not {"job", "server", "parent_pid", "control_dir"} <= payload.keys()
+        ):
+            raise CannotStart(
+                "expected the job as a JSON object on stdin (this module is started by the worker)"
+            )
+        Path(payload["control_dir"]).mkdir(parents=True, exist_ok=True)
+    except (ValueError, CannotStart) as exc:
+        print(f"cannot start: {exc}", file=sys.stderr)
+        return EXIT_CANNOT_START
+    try:
+        return train_job(payload)
+    except _start_errors() as exc:
+        print(f"cannot start: {exc}", file=sys.stderr)
+        return EXIT_CANNOT_START
+    except Exception:
+        traceback.print_exc(file=sys.stderr)
+        return EXIT_TRAINING_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

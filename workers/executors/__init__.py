@@ -1,0 +1,1 @@
+"""Executors start a job's training child; `local` runs it as a subprocess on this machine."""

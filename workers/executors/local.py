@@ -1,0 +1,121 @@
+"""The local executor: each job trains in its own `python -m workers.child` subprocess on this machine."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import IO, Any
+
+from canary.errors import CanaryError
+from rl.sink import StopReason
+from workers.control import ControlFiles
+from workers.loop import ChildExit
+
+
+class LocalExecution:
+    """A training child running as a subprocess in its own session (so it can be killed with its helpers)."""
+
+    def __init__(self, process: subprocess.Popen[bytes], files: ControlFiles, logs: list[IO[bytes]]) -> None:
+        self.process = process
+        self.files = files
+        self._logs = logs
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def poll(self) -> int | None:
+        return self.process.poll()
+
+    def request_stop(self, reason: StopReason) -> None:
+        # The file says what; the signal makes the child look now instead of at its next poll.
+        self.files.request_stop(reason)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.process.pid, signal.SIGUSR1)
+
+    def kill(self) -> None:
+        # The child leads its own process group: this also ends env subprocesses it started.
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, signal.SIGKILL)
+
+    def last_step(self) -> int | None:
+        return self.files.read_progress()
+
+    def collect(self) -> ChildExit:
+        returncode = self.process.wait()
+        for handle in self._logs:
+            handle.close()
+        return ChildExit(
+            returncode=returncode, result=self.files.read_result(), stderr_tail=self.files.stderr_tail()
+        )
+
+
+class LocalExecutor:
+    """Starts each job's training child as a subprocess, handing it the job and the server on stdin."""
+
+    def __init__(
+        self,
+        *,
+        server: str,
+        token: str | None,
+        python: str = sys.executable,
+        env: Mapping[str, str] | None = None,
+    ) -> None:
+        self.server = server
+        self.token = token
+        self.python = python
+        self.env = dict(env) if env is not None else None
+
+    def start(self, job: Mapping[str, Any]) -> LocalExecution:
+        """Start the child for `job` with a fresh attempt directory under the job's artifact_dir."""
+        artifact_dir = job.get("artifact_dir")
+        if not artifact_dir:
+            raise CanaryError(
+                f"job {job.get('id')} came without an artifact_dir; is the server a Canary server?"
+            )
+        attempts = Path(artifact_dir) / "attempts"
+        try:
+            attempts.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise CanaryError(f"cannot create the job's artifact directory {attempts}: {exc}") from exc
+        directory = tempfile.mkdtemp(prefix=f"job{job['id']}-attempt{job.get('attempt', 0)}-", dir=attempts)
+        files = ControlFiles(directory)
+
+        env = dict(os.environ if self.env is None else self.env)
+        env["PYTHONUNBUFFERED"] = "1"
+        threads = str((job.get("config") or {}).get("torch_threads", 1))
+        # numpy/BLAS read these at import, before the child can set torch's thread count.
+        env.setdefault("OMP_NUM_THREADS", threads)
+        env.setdefault("MKL_NUM_THREADS", threads)
+        payload = {
+            "job": dict(job),
+            "server": self.server,
+            "token": self.token,
+            "parent_pid": os.getpid(),
+            "control_dir": directory,
+        }
+        stdout = files.stdout.open("wb")
+        stderr = files.stderr.open("wb")
+        process = subprocess.Popen(
+            [self.python, "-m", "workers.child"],
+            stdin=subprocess.PIPE,
+            stdout=stdout,
+            stderr=stderr,
+            env=env,
+            start_new_session=True,
+        )
+        assert process.stdin is not None
+        try:
+            # The token goes on stdin, not argv, so `ps` never shows it.
+            process.stdin.write(json.dumps(payload).encode())
+            process.stdin.close()
+        except BrokenPipeError:
+            pass  # the child died at once; poll() and its stderr say why
+        return LocalExecution(process, files, [stdout, stderr])
