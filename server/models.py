@@ -203,3 +203,64 @@ class WebhookDelivery(Base):
 
 
 # --- metric storage ---
+# Owned by the metric store (server/ingest.py, server/series.py). Imported here, not at the top, so this
+# section can change without touching the rest of the file.
+from sqlalchemy import Double, PrimaryKeyConstraint, SmallInteger  # noqa: E402
+
+
+class MetricKey(Base):
+    """One metric series of a run, with a summary kept current by every ingest (count, extremes, last point)."""
+
+    __tablename__ = "metric_keys"
+    __table_args__ = (UniqueConstraint("run_id", "key"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    # No separate run_id index: UNIQUE(run_id, key) already serves lookups by run.
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    key: Mapped[str] = mapped_column(String(256))
+    count: Mapped[int] = mapped_column(BigInteger, default=0)
+    nan_count: Mapped[int] = mapped_column(BigInteger, default=0)
+    first_step: Mapped[int | None] = mapped_column(BigInteger)
+    last_step: Mapped[int | None] = mapped_column(BigInteger)
+    # NULL stands for NaN in every value column: SQLite cannot store a NaN (it turns it into NULL itself).
+    last_value: Mapped[float | None] = mapped_column(Double)
+    last_wall_time: Mapped[float | None] = mapped_column(Double)
+    min_value: Mapped[float | None] = mapped_column(Double)
+    max_value: Mapped[float | None] = mapped_column(Double)
+    # log2 of the step width of this series' finest rollup chunk; NULL until the series is long enough to need one.
+    chunk_shift: Mapped[int | None] = mapped_column(SmallInteger)
+
+
+class MetricPoint(Base):
+    """One (series, step) point; clustered by series so a series reads as one contiguous range."""
+
+    __tablename__ = "metric_points"
+    __table_args__ = (PrimaryKeyConstraint("key_id", "step"), {"sqlite_with_rowid": False})
+
+    key_id: Mapped[int] = mapped_column(ForeignKey("metric_keys.id", ondelete="CASCADE"))
+    step: Mapped[int] = mapped_column(BigInteger)
+    wall_time: Mapped[float] = mapped_column(Double)
+    value: Mapped[float | None] = mapped_column(Double)
+
+
+class MetricRollup(Base):
+    """Min/max/last summaries of a series over aligned step chunks, several resolutions, for fast downsampling.
+
+    Level L of a series with `chunk_shift` S groups its points by `step >> (S + 2 L)`.
+    """
+
+    __tablename__ = "metric_rollups"
+    __table_args__ = (PrimaryKeyConstraint("key_id", "level", "chunk"), {"sqlite_with_rowid": False})
+
+    key_id: Mapped[int] = mapped_column(ForeignKey("metric_keys.id", ondelete="CASCADE"))
+    level: Mapped[int] = mapped_column(SmallInteger)
+    chunk: Mapped[int] = mapped_column(BigInteger)
+    n: Mapped[int] = mapped_column(BigInteger)
+    nan_n: Mapped[int] = mapped_column(BigInteger)
+    step_hi: Mapped[int] = mapped_column(BigInteger)
+    vmin: Mapped[float | None] = mapped_column(Double)
+    vmax: Mapped[float | None] = mapped_column(Double)
+    last_value: Mapped[float | None] = mapped_column(Double)
+    last_wall: Mapped[float] = mapped_column(Double)
+    wall_lo: Mapped[float] = mapped_column(Double)
+    wall_hi: Mapped[float] = mapped_column(Double)
