@@ -1,0 +1,68 @@
+"""Evaluation: the deterministic policy on separate eval envs, a fixed number of episodes, unbiased by length."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from rl.envs import VecEnv
+
+PolicyFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def episode_quota(episodes: int, num_envs: int) -> np.ndarray:
+    """How many episodes each eval env contributes, so that short episodes do not crowd out long ones.
+
+    Taking the first `episodes` to finish across parallel envs over-samples short (often failed) episodes;
+    giving each env a fixed share, as SB3's evaluate_policy does, removes that bias.
+    """
+    return np.array([(episodes + i) // num_envs for i in range(num_envs)], dtype=np.int64)
+
+
+@torch.no_grad()
+def evaluate(
+    policy_fn: PolicyFn,
+    eval_envs: VecEnv,
+    episodes: int,
+    *,
+    seed: int | None = None,
+    max_steps: int | None = None,
+) -> dict[str, float]:
+    """Run `episodes` episodes with `policy_fn` (obs -> action, deterministic) and return the eval/* means.
+
+    The eval envs are reset first (with `seed` when given, which makes an evaluation repeatable), so each
+    evaluation starts from fresh episodes. eval/success_once and eval/success_at_end appear only where the env
+    reports success. `max_steps` bounds the loop for envs that never end (default: 100 horizons).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    quota = episode_quota(episodes, eval_envs.num_envs)
+    taken = np.zeros_like(quota)
+    records: list[dict[str, float]] = []
+    obs = eval_envs.reset(seed=seed)
+    horizon = eval_envs.max_episode_steps or 1000
+    limit = max_steps if max_steps is not None else 100 * horizon * max(1, int(quota.max()))
+    for _ in range(limit):
+        result = eval_envs.step(policy_fn(obs))
+        obs = result.obs
+        if result.episodes:
+            done = (result.terminated | result.truncated).cpu().numpy()
+            for env_index, record in zip(np.flatnonzero(done), result.episodes, strict=False):
+                if taken[env_index] < quota[env_index]:
+                    taken[env_index] += 1
+                    records.append(record)
+            if (taken >= quota).all():
+                break
+    if not records:
+        raise RuntimeError(f"evaluation finished no episode within {limit} steps")
+    metrics = {
+        "eval/return": float(np.mean([r["return"] for r in records])),
+        "eval/episode_len": float(np.mean([r["length"] for r in records])),
+    }
+    for key in ("success_once", "success_at_end"):
+        values = [r[key] for r in records if key in r]
+        if values:
+            metrics[f"eval/{key}"] = float(np.mean(values))
+    return metrics
