@@ -1,0 +1,198 @@
+"""`canary sync [paths]`: upload offline runs, and spools of undelivered points left behind by a process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from canary.client import CanaryClient
+from canary.errors import CanaryError, ServerError, ServerUnavailable
+from canary.sdk import Batch
+from canary.spool import (
+    KIND_FINISH,
+    KIND_HEADER,
+    KIND_METRICS,
+    KIND_SYNCED,
+    NotARecordFile,
+    RecordFile,
+    default_spool_dir,
+    scan,
+)
+
+
+@dataclass
+class SyncResult:
+    """What uploading one file did."""
+
+    path: Path
+    run_id: int
+    server: str
+    points: int
+    dropped: int
+    skipped_records: int
+    torn_tail: bool
+    finished: bool
+    created: bool
+
+    def line(self) -> str:
+        """One line for the person running `canary sync`."""
+        verb = "created run" if self.created else "into run"
+        notes = []
+        if self.dropped:
+            notes.append(f"{self.dropped} point(s) refused by the server")
+        if self.skipped_records:
+            notes.append(f"{self.skipped_records} damaged record(s) skipped")
+        if self.torn_tail:
+            notes.append("a torn last record skipped")
+        if self.finished:
+            notes.append("finished")
+        tail = f" ({'; '.join(notes)})" if notes else ""
+        return f"{self.path.name}: {self.points} point(s) {verb} {self.run_id} on {self.server}{tail}"
+
+
+def discover(directory: Path) -> list[Path]:
+    """The files `canary sync` uploads by default: offline logs and leftover spools, oldest first."""
+    if not directory.is_dir():
+        return []
+    found = [*directory.glob("offline-*.canary"), *directory.glob("run-*.spool")]
+    return sorted(found, key=lambda p: (p.stat().st_mtime, p.name))
+
+
+def _send(client: CanaryClient, run_id: int, payload: bytes) -> tuple[int, int]:
+    """Upload one batch body; a refused batch is halved until the bad point is isolated. Returns (sent, dropped)."""
+    try:
+        return client.log_metrics_raw(run_id, payload), 0
+    except ServerUnavailable:
+        raise
+    except ServerError as exc:
+        if exc.status not in (413, 422):
+            raise
+        batch = Batch.decode(payload)
+        if len(batch) <= 1:
+            print(f"canary sync: dropped a point the server refuses: {exc}", file=sys.stderr)
+            return 0, len(batch)
+        sent = dropped = 0
+        for half in batch.split():
+            s, d = _send(client, run_id, half.encode())
+            sent, dropped = sent + s, dropped + d
+        return sent, dropped
+
+
+def sync_file(
+    path: Path, *, server: str, token: str | None, timeout: float = 30.0, transport: Any = None
+) -> SyncResult:
+    """Upload one offline log (creating its run) or one leftover spool (into its run), then retire the file."""
+    if not path.is_file():
+        raise CanaryError(f"{path}: no such file")
+    found = scan(path)  # read-only first look: a file that is not ours is never touched
+    if not found.records or found.records[0].kind != KIND_HEADER:
+        raise CanaryError(f"{path}: not a Canary offline log or spool (it has no header record)")
+    header = found.records[0].json()
+    offline = bool(header.get("offline"))
+    if not offline:
+        server = header.get("server") or server  # a spool belongs to the server its run lives on
+    try:
+        file = RecordFile(path)
+    except BlockingIOError:
+        raise CanaryError(f"{path}: in use by a running process, which will deliver it itself") from None
+    except NotARecordFile as exc:
+        raise CanaryError(str(exc)) from None
+    created = finished = False
+    points = dropped = 0
+    try:
+        with CanaryClient(server, token, timeout=timeout, transport=transport) as client:
+            records = list(file.records())
+            if offline:
+                run_id, created = _offline_run(client, file, header, records, server)
+            else:
+                run_id = int(header["run_id"])
+            try:
+                for record in records:
+                    if record.kind == KIND_METRICS:
+                        sent, lost = _send(client, run_id, record.payload)
+                        points, dropped = points + sent, dropped + lost
+                    elif record.kind == KIND_FINISH:
+                        end = record.json()
+                        client.finish_run(run_id, status=end.get("status"), summary=end.get("summary"))
+                        finished = True
+            except ServerUnavailable as exc:
+                raise CanaryError(
+                    f"{path}: {exc}; {points} point(s) uploaded so far, run `canary sync` again to go on "
+                    "(nothing is duplicated)"
+                ) from exc
+    except BaseException:
+        file.close()
+        raise
+    if offline:
+        file.close()
+        path.rename(path.with_name(path.name + ".synced"))
+    else:
+        file.close(remove=True)
+    return SyncResult(
+        path=path,
+        run_id=run_id,
+        server=server,
+        points=points,
+        dropped=dropped,
+        skipped_records=found.skipped,
+        torn_tail=found.torn_tail,
+        finished=finished,
+        created=created,
+    )
+
+
+def _offline_run(
+    client: CanaryClient, file: RecordFile, header: dict[str, Any], records: list[Any], server: str
+) -> tuple[int, bool]:
+    """The run an offline log goes into: the one an interrupted sync already created, or a new one."""
+    for record in reversed(records):
+        if record.kind == KIND_SYNCED:
+            marker = record.json()
+            if marker.get("server") == client.server:
+                return int(marker["run_id"]), False
+    if header.get("run_id") is not None:
+        return int(header["run_id"]), False
+    run_id = client.create_run(
+        header.get("project") or "default",
+        name=header.get("name"),
+        group=header.get("group"),
+        config=header.get("config"),
+        tags=header.get("tags"),
+    )
+    # Remember the run before uploading, so a sync cut short resumes into it instead of making another.
+    file.append(KIND_SYNCED, json.dumps({"server": client.server, "run_id": run_id}).encode())
+    return run_id, True
+
+
+def run(args: argparse.Namespace) -> int:
+    """Upload the given files (or everything waiting in the spool directory)."""
+    if args.paths:
+        paths: list[Path] = []
+        for raw in args.paths:
+            p = Path(raw).expanduser()
+            if p.is_dir():
+                paths.extend(discover(p))
+            elif p.is_file():
+                paths.append(p)
+            else:
+                raise CanaryError(f"{raw}: no such file or directory")
+    else:
+        directory = default_spool_dir()
+        paths = discover(directory)
+        if not paths:
+            print(f"canary sync: nothing to upload in {directory}")
+            return 0
+    failures = 0
+    for path in paths:
+        try:
+            result = sync_file(path, server=args.server, token=args.token)
+        except CanaryError as exc:
+            failures += 1
+            print(f"canary sync: {exc}", file=sys.stderr)
+            continue
+        print(result.line())
+    return 1 if failures else 0
