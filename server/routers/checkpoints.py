@@ -1,0 +1,40 @@
+"""/api/runs/{id}/checkpoints: workers register checkpoints (retention runs here); anyone lists them."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request, status
+
+from server.auth import require_token
+from server.db import ReadSession, WriteSession
+from server.models import utcnow
+from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut
+from server.services import checkpoints as service
+
+router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
+
+
+@router.post(
+    "/{run_id}/checkpoints", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)]
+)
+def register_checkpoint(
+    run_id: int, body: CheckpointCreate, request: Request, session: WriteSession
+) -> CheckpointCreated:
+    """Record a checkpoint written to the artifact store, then apply the run's retention."""
+    ckpt, deleted = service.register(
+        session,
+        run_id=run_id,
+        step=body.step,
+        path=body.path,
+        metrics=body.metrics,
+        healthy=body.healthy,
+        now=utcnow(),
+        artifact_root=request.app.state.settings.artifacts,
+    )
+    return CheckpointCreated(id=ckpt.id, deleted=deleted)
+
+
+@router.get("/{run_id}/checkpoints")
+def list_checkpoints(run_id: int, session: ReadSession, include_deleted: bool = False) -> list[CheckpointOut]:
+    """A run's checkpoints, oldest first."""
+    ckpts = service.list_checkpoints(session, run_id=run_id, include_deleted=include_deleted)
+    return [CheckpointOut.model_validate(c) for c in ckpts]

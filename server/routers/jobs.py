@@ -1,0 +1,110 @@
+"""/api/jobs: submit, list, inspect, cancel and requeue jobs, and the worker's complete/release calls."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, Request, status
+
+from server import queue
+from server.auth import require_token
+from server.db import ReadSession, WriteSession
+from server.models import utcnow
+from server.schemas import (
+    CompleteRequest,
+    JobDetail,
+    JobList,
+    JobRef,
+    JobsSubmitted,
+    JobSubmit,
+    ReleaseRequest,
+)
+from server.services import jobs as service
+
+router = APIRouter(prefix="/api/jobs", tags=["jobs"])
+Authorized = [Depends(require_token)]
+
+
+def split_csv(value: str | None) -> list[str] | None:
+    """'a,b' -> ['a', 'b']; None or blank -> None."""
+    if value is None:
+        return None
+    parts = [part.strip() for part in value.split(",") if part.strip()]
+    return parts or None
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=Authorized)
+def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> JobsSubmitted:
+    """Queue one run and one job per seed, all or nothing."""
+    jobs = service.submit(
+        session,
+        config=body.config,
+        seeds=body.seeds,
+        priority=body.priority,
+        group=body.group,
+        max_attempts=request.app.state.settings.max_attempts,
+        now=utcnow(),
+    )
+    return JobsSubmitted(jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs])
+
+
+@router.get("")
+def list_jobs(
+    session: ReadSession,
+    status: Annotated[str | None, Query(description="comma-separated statuses, e.g. queued,running")] = None,
+    run_id: int | None = None,
+    worker_id: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> JobList:
+    """Jobs, newest first."""
+    rows, total = service.list_jobs(
+        session, status=split_csv(status), run_id=run_id, worker_id=worker_id, limit=limit, offset=offset
+    )
+    return JobList.model_validate({"jobs": rows, "total": total})
+
+
+@router.get("/{job_id}")
+def get_job(job_id: int, session: ReadSession) -> JobDetail:
+    """One job with its events and error tail."""
+    return JobDetail.model_validate(service.job_detail(session, job_id=job_id))
+
+
+def _detail(session: WriteSession, job_id: int) -> JobDetail:
+    return JobDetail.model_validate(service.job_detail(session, job_id=job_id))
+
+
+@router.post("/{job_id}/cancel", dependencies=Authorized)
+def cancel_job(job_id: int, session: WriteSession) -> JobDetail:
+    """Cancel: a queued job at once; a running one stops at its next heartbeat, keeping what it logged."""
+    queue.cancel(session, job_id=job_id, now=utcnow())
+    return _detail(session, job_id)
+
+
+@router.post("/{job_id}/requeue", dependencies=Authorized)
+def requeue_job(job_id: int, session: WriteSession) -> JobDetail:
+    """Put a failed or cancelled job back in the queue."""
+    queue.requeue(session, job_id=job_id, now=utcnow())
+    return _detail(session, job_id)
+
+
+@router.post("/{job_id}/complete", dependencies=Authorized)
+def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> JobDetail:
+    """The worker's final report; 409 when the lease is not this worker's."""
+    queue.complete(
+        session,
+        job_id=job_id,
+        worker_id=body.worker_id,
+        status=body.status,
+        error=body.error,
+        summary=body.summary,
+        now=utcnow(),
+    )
+    return _detail(session, job_id)
+
+
+@router.post("/{job_id}/release", dependencies=Authorized)
+def release_job(job_id: int, body: ReleaseRequest, session: WriteSession) -> JobDetail:
+    """Give a held job back to the queue without counting an attempt (graceful shutdown)."""
+    queue.release(session, job_id=job_id, worker_id=body.worker_id, reason=body.reason, now=utcnow())
+    return _detail(session, job_id)

@@ -1,0 +1,93 @@
+"""/api/runs: list and inspect runs; create and finish runs logged from outside the queue (the SDK)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query, status
+
+from server.auth import require_token
+from server.db import ReadSession, WriteSession
+from server.models import utcnow
+from server.routers.jobs import split_csv
+from server.schemas import RunCreate, RunCreated, RunFinish, RunList, RunOut
+from server.services import runs as service
+from server.services.errors import InvalidInputError
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+
+def _int_list(value: str | None, name: str) -> list[int] | None:
+    parts = split_csv(value)
+    if parts is None:
+        return None
+    try:
+        return [int(p) for p in parts]
+    except ValueError as exc:
+        raise InvalidInputError(
+            f"{name} must be comma-separated integers, got {value!r}", loc=("query", name)
+        ) from exc
+
+
+@router.get("")
+def list_runs(
+    session: ReadSession,
+    status: Annotated[str | None, Query(description="comma-separated statuses")] = None,
+    group: str | None = None,
+    tag: str | None = None,
+    q: Annotated[str | None, Query(description="text searched in name, group, project, env and algo")] = None,
+    algo: str | None = None,
+    env: str | None = None,
+    project: str | None = None,
+    ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
+    sort: Annotated[str, Query(description="field, '-' prefix for descending")] = "-created_at",
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> RunList:
+    """Runs matching every given filter."""
+    rows, total = service.list_runs(
+        session,
+        status=split_csv(status),
+        group=group,
+        tag=tag,
+        q=q,
+        algo=algo,
+        env=env,
+        project=project,
+        ids=_int_list(ids, "ids"),
+        sort=sort,
+        limit=limit,
+        offset=offset,
+    )
+    return RunList.model_validate({"runs": rows, "total": total})
+
+
+@router.get("/{run_id}")
+def get_run(run_id: int, session: ReadSession) -> RunOut:
+    """One run with its config, status, summary and alert count."""
+    return RunOut.model_validate(service.run_detail(session, run_id=run_id))
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)])
+def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
+    """Create a run logged from outside the queue."""
+    run = service.create_run(
+        session,
+        project=body.project,
+        name=body.name,
+        group=body.group,
+        config=body.config,
+        tags=body.tags,
+        source=body.source,
+        now=utcnow(),
+    )
+    return RunCreated(id=run.id)
+
+
+@router.post("/{run_id}/finish", dependencies=[Depends(require_token)])
+def finish_run(run_id: int, body: RunFinish, session: WriteSession) -> RunOut:
+    """Mark an SDK run finished with its final status and summary."""
+    service.finish_run(
+        session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()
+    )
+    return RunOut.model_validate(service.run_detail(session, run_id=run_id))

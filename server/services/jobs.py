@@ -1,0 +1,145 @@
+"""Job submission and queue views: what POST/GET /api/jobs do, over server.queue."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from rl.config import RunConfig
+from server import queue
+from server.models import Job, JobEvent, Run
+from server.queue import JobStatus
+from server.services.errors import InvalidInputError
+
+try:  # the env catalog is torch-free; without it, unknown ids fail when the job starts instead
+    from rl.env_catalog import validate_env_id
+except ImportError:  # pragma: no cover - only while the RL engine is not installed
+    validate_env_id = None
+
+
+def check_env(config: RunConfig) -> None:
+    """Refuse an env id the registries do not know, naming config.env.id."""
+    if validate_env_id is None:
+        return
+    try:
+        validate_env_id(config.env.id, config.env.backend)
+    except ValueError as exc:
+        raise InvalidInputError(str(exc), loc=("body", "config", "env", "id")) from exc
+
+
+def submit(
+    session: Session,
+    *,
+    config: RunConfig,
+    seeds: list[int] | None,
+    priority: int,
+    group: str | None,
+    max_attempts: int,
+    now: datetime,
+) -> list[Job]:
+    """Create one run and one queued job per seed (the caller's transaction makes it all or nothing)."""
+    check_env(config)
+    jobs: list[Job] = []
+    for seed in seeds if seeds is not None else [config.seed]:
+        seeded = config.with_seed(seed)
+        if group is not None:
+            seeded = seeded.model_copy(update={"group": group})
+        run = Run(
+            project="default",
+            name=seeded.name,
+            group=seeded.group,
+            tags=list(seeded.tags),
+            config=seeded.model_dump(mode="json"),
+            algo=seeded.algo,
+            env_id=seeded.env.id,
+            seed=seed,
+            status=JobStatus.QUEUED.value,
+            source="job",
+            total_timesteps=seeded.total_timesteps,
+            summary={},
+            created_at=now,
+        )
+        session.add(run)
+        session.flush()
+        job = Job(
+            run_id=run.id,
+            status=JobStatus.QUEUED.value,
+            priority=priority,
+            max_attempts=max_attempts,
+            created_at=now,
+        )
+        session.add(job)
+        session.flush()
+        session.add(
+            JobEvent(
+                job_id=job.id,
+                from_status=None,
+                to_status=JobStatus.QUEUED.value,
+                reason="submitted",
+                at=now,
+                detail={"seed": seed, "priority": priority},
+            )
+        )
+        jobs.append(job)
+    session.flush()
+    return jobs
+
+
+def _with_run(job: Job, run: Run) -> dict[str, Any]:
+    return {
+        **{c.key: getattr(job, c.key) for c in Job.__table__.columns},
+        "run_name": run.name,
+        "algo": run.algo,
+        "env_id": run.env_id,
+        "seed": run.seed,
+        "group": run.group,
+        "last_step": run.last_step,
+        "total_timesteps": run.total_timesteps,
+    }
+
+
+def list_jobs(
+    session: Session,
+    *,
+    status: list[str] | None = None,
+    run_id: int | None = None,
+    worker_id: str | None = None,
+    limit: int = 100,
+    offset: int = 0,
+) -> tuple[list[dict[str, Any]], int]:
+    """Jobs (newest first) matching the filters, each with its run's headline fields, and the total count."""
+    where = []
+    if status:
+        unknown = [s for s in status if s not in JobStatus.__members__.values()]
+        if unknown:
+            raise InvalidInputError(
+                f"unknown job status '{unknown[0]}': expected one of {', '.join(s.value for s in JobStatus)}",
+                loc=("query", "status"),
+            )
+        where.append(Job.status.in_(status))
+    if run_id is not None:
+        where.append(Job.run_id == run_id)
+    if worker_id is not None:
+        where.append(Job.worker_id == worker_id)
+    total = session.scalar(select(func.count()).select_from(Job).where(*where)) or 0
+    rows = session.execute(
+        select(Job, Run)
+        .join(Run, Run.id == Job.run_id)
+        .where(*where)
+        .order_by(Job.id.desc())
+        .limit(limit)
+        .offset(offset)
+    ).all()
+    return [_with_run(job, run) for job, run in rows], total
+
+
+def job_detail(session: Session, *, job_id: int) -> dict[str, Any]:
+    """One job with its events, its config and its run's error tail."""
+    job = queue.get_job(session, job_id)
+    run = session.get(Run, job.run_id)
+    assert run is not None
+    events = session.scalars(select(JobEvent).where(JobEvent.job_id == job.id).order_by(JobEvent.id)).all()
+    return {**_with_run(job, run), "events": events, "error_tail": run.error_tail, "config": run.config}

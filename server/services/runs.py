@@ -1,0 +1,233 @@
+"""Runs: the list and detail views, SDK-created runs, and finishing them."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+from datetime import datetime
+from typing import Any, Literal
+
+from sqlalchemy import ColumnElement, exists, func, literal_column, or_, select, text
+from sqlalchemy.orm import Session
+
+from server import queue
+from server.models import Alert, Job, Run
+from server.queue import JobStatus
+from server.services.errors import InvalidInputError, NotFoundError
+
+SORTS: dict[str, Any] = {
+    "created_at": Run.created_at,
+    "started_at": Run.started_at,
+    "finished_at": Run.finished_at,
+    "name": Run.name,
+    "status": Run.status,
+    "last_step": Run.last_step,
+    "id": Run.id,
+    "algo": Run.algo,
+    "env": Run.env_id,
+}
+RUN_STATUSES = tuple(s.value for s in JobStatus)
+
+
+def get_run(session: Session, run_id: int) -> Run:
+    """The run with this id, or NotFoundError."""
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFoundError("run", run_id)
+    return run
+
+
+def _has_tag(session: Session, tag: str) -> ColumnElement[bool]:
+    if session.get_bind().dialect.name == "postgresql":
+        return text("CAST(runs.tags AS JSONB) ? :tag").bindparams(tag=tag)
+    each = func.json_each(Run.tags).table_valued("value")
+    return exists(select(literal_column("1")).select_from(each).where(each.c.value == tag))
+
+
+def _latest_values(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, Any]]:
+    # Metric storage belongs to server.series; before it exists runs simply carry no latest values.
+    try:
+        series = importlib.import_module("server.series")
+    except ModuleNotFoundError as exc:
+        if exc.name != "server.series":
+            raise
+        return {}
+    latest = getattr(series, "latest_values", None)
+    return dict(latest(session, list(run_ids))) if latest is not None and run_ids else {}
+
+
+def _describe(session: Session, runs: Sequence[Run]) -> list[dict[str, Any]]:
+    ids = [r.id for r in runs]
+    counts: dict[int, int] = {}
+    jobs: dict[int, int] = {}
+    if ids:
+        counts = dict(
+            session.execute(
+                select(Alert.run_id, func.count()).where(Alert.run_id.in_(ids)).group_by(Alert.run_id)
+            ).all()
+        )
+        jobs = dict(
+            session.execute(
+                select(Job.run_id, func.max(Job.id)).where(Job.run_id.in_(ids)).group_by(Job.run_id)
+            ).all()
+        )
+    latest = _latest_values(session, ids)
+    out = []
+    for run in runs:
+        progress = None
+        if run.total_timesteps and run.last_step is not None:
+            progress = max(0.0, min(1.0, run.last_step / run.total_timesteps))
+        out.append(
+            {
+                **{c.key: getattr(run, c.key) for c in Run.__table__.columns},
+                "tags": run.tags or [],
+                "config": run.config or {},
+                "summary": run.summary or {},
+                "progress": progress,
+                "alerts_count": counts.get(run.id, 0),
+                "latest": latest.get(run.id, {}),
+                "job_id": jobs.get(run.id),
+            }
+        )
+    return out
+
+
+def list_runs(
+    session: Session,
+    *,
+    status: list[str] | None = None,
+    group: str | None = None,
+    tag: str | None = None,
+    q: str | None = None,
+    algo: str | None = None,
+    env: str | None = None,
+    project: str | None = None,
+    ids: list[int] | None = None,
+    sort: str = "-created_at",
+    limit: int = 100,
+    offset: int = 0,
+) -> tuple[list[dict[str, Any]], int]:
+    """Runs matching every given filter, sorted (a leading '-' is descending), and the total count."""
+    where: list[ColumnElement[bool]] = []
+    if status:
+        unknown = [s for s in status if s not in RUN_STATUSES]
+        if unknown:
+            raise InvalidInputError(
+                f"unknown run status '{unknown[0]}': expected one of {', '.join(RUN_STATUSES)}",
+                loc=("query", "status"),
+            )
+        where.append(Run.status.in_(status))
+    if group is not None:
+        where.append(Run.group == group)
+    if tag is not None:
+        where.append(_has_tag(session, tag))
+    if algo is not None:
+        where.append(Run.algo == algo)
+    if env is not None:
+        where.append(Run.env_id == env)
+    if project is not None:
+        where.append(Run.project == project)
+    if ids is not None:
+        where.append(Run.id.in_(ids))
+    if q:
+        # Plain substring search; % and _ typed by the user are matched literally.
+        pattern = "%" + q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+        where.append(
+            or_(
+                Run.name.ilike(pattern, escape="\\"),
+                Run.group.ilike(pattern, escape="\\"),
+                Run.project.ilike(pattern, escape="\\"),
+                Run.env_id.ilike(pattern, escape="\\"),
+                Run.algo.ilike(pattern, escape="\\"),
+            )
+        )
+    descending = sort.startswith("-")
+    column = SORTS.get(sort.lstrip("-"))
+    if column is None:
+        raise InvalidInputError(
+            f"unknown sort '{sort}': expected one of {', '.join(SORTS)} (prefix '-' for descending)",
+            loc=("query", "sort"),
+        )
+    order = [
+        column.desc().nulls_last() if descending else column.asc().nulls_last(),
+        Run.id.desc() if descending else Run.id,
+    ]
+    total = session.scalar(select(func.count()).select_from(Run).where(*where)) or 0
+    runs = session.scalars(select(Run).where(*where).order_by(*order).limit(limit).offset(offset)).all()
+    return _describe(session, runs), total
+
+
+def run_detail(session: Session, *, run_id: int) -> dict[str, Any]:
+    """One run as the list shows it."""
+    return _describe(session, [get_run(session, run_id)])[0]
+
+
+def create_run(
+    session: Session,
+    *,
+    project: str,
+    name: str | None,
+    group: str | None,
+    config: dict[str, Any],
+    tags: list[str],
+    source: Literal["sdk", "import"],
+    now: datetime,
+) -> Run:
+    """A run logged from outside the queue; it is running from the moment it exists."""
+    algo = config.get("algo") if isinstance(config.get("algo"), str) else None
+    env = config.get("env")
+    env_id = env.get("id") if isinstance(env, dict) and isinstance(env.get("id"), str) else None
+    if env_id is None and isinstance(config.get("env_id"), str):
+        env_id = config["env_id"]
+    seed = (
+        config.get("seed")
+        if isinstance(config.get("seed"), int) and not isinstance(config.get("seed"), bool)
+        else None
+    )
+    total = config.get("total_timesteps")
+    run = Run(
+        project=project,
+        name=name,
+        group=group,
+        tags=tags,
+        config=config,
+        algo=algo,
+        env_id=env_id,
+        seed=seed,
+        status=JobStatus.RUNNING.value,
+        source=source,
+        total_timesteps=total
+        if isinstance(total, int) and not isinstance(total, bool) and total > 0
+        else None,
+        summary={},
+        created_at=now,
+        started_at=now,
+    )
+    session.add(run)
+    session.flush()
+    return run
+
+
+def finish_run(
+    session: Session,
+    *,
+    run_id: int,
+    status: str,
+    summary: dict[str, Any] | None,
+    error: str | None,
+    now: datetime,
+) -> Run:
+    """End an SDK run with its status and summary; a queued run's status stays the queue's to set."""
+    run = get_run(session, run_id)
+    if summary:
+        run.summary = {**(run.summary or {}), **summary}
+    if run.source == "job":
+        # The worker's training child logs through the SDK too; its finish() must not end the job early.
+        session.flush()
+        return run
+    run.status = status
+    run.finished_at = now
+    if error is not None:
+        run.error_tail = queue.error_tail(error)
+    session.flush()
+    return run

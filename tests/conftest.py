@@ -1,0 +1,168 @@
+"""Shared fixtures: a migrated SQLite file, settings, an in-process client, and a real server subprocess."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.db import Database, run_migrations
+from server.settings import Settings
+
+TEST_TOKEN = "test-token-0123456789"
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def db_url(tmp_path: Path) -> str:
+    """A fresh SQLite file, migrated to head, as a database URL."""
+    url = f"sqlite:///{tmp_path / 'canary.db'}"
+    run_migrations(url)
+    return url
+
+
+@pytest.fixture
+def db(db_url: str) -> Iterator[Database]:
+    """A Database on the migrated temporary file (for service-level tests)."""
+    database = Database(db_url)
+    yield database
+    database.dispose()
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    """Settings rooted in tmp_path, with a known token and a reaper that never fires on its own in a test."""
+    return Settings(data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600)
+
+
+@pytest.fixture
+def token() -> str:
+    """The token the `client` fixture's server enforces."""
+    return TEST_TOKEN
+
+
+@pytest.fixture
+def auth_headers(token: str) -> dict[str, str]:
+    """Headers that authorize a write against `client`."""
+    return {"Authorization": f"Bearer {token}"}
+
+
+@pytest.fixture
+def client(settings: Settings) -> Iterator[TestClient]:
+    """A TestClient on create_app(settings); `client.token` and `client.auth` hold what writes need.
+
+    No Authorization header is sent by default, so tests say which requests are authorized.
+    """
+    app = create_app(settings)
+    with TestClient(app) as test_client:
+        test_client.token = TEST_TOKEN  # type: ignore[attr-defined]
+        test_client.auth_headers = {"Authorization": f"Bearer {TEST_TOKEN}"}  # type: ignore[attr-defined]
+        yield test_client
+
+
+class LiveServer:
+    """A real `python -m server` subprocess on loopback that a test can stop and bring back on the same port."""
+
+    def __init__(self, data_dir: Path, *, port: int | None = None, env: dict[str, str] | None = None) -> None:
+        self.data_dir = data_dir
+        self.port = port or free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.token = TEST_TOKEN
+        self.extra_env = dict(env or {})
+        self.log_path = data_dir.parent / f"server-{self.port}.log"
+        self.process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def headers(self) -> dict[str, str]:
+        """Headers that authorize a write."""
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def start(self, timeout: float = 60.0) -> None:
+        """Start the server (again) and wait until /api/health answers."""
+        if self.process is not None and self.process.poll() is None:
+            return
+        env = {**os.environ, "CANARY_TOKEN": self.token, **self.extra_env}
+        log = self.log_path.open("ab")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "server", "--port", str(self.port), "--data", str(self.data_dir)],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        log.close()
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(
+                    f"server exited with {self.process.returncode}:\n{self.log_path.read_text()[-3000:]}"
+                )
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError(
+            f"server did not answer /api/health within {timeout} s:\n{self.log_path.read_text()[-3000:]}"
+        )
+
+    def stop(self) -> None:
+        """Stop the server (SIGTERM, then SIGKILL if it lingers); its data dir and port stay for start()."""
+        if self.process is None:
+            return
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=10)
+        self.process = None
+
+    def kill(self) -> None:
+        """Kill the server at once (SIGKILL), as a crash would."""
+        if self.process is not None and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(timeout=10)
+        self.process = None
+
+
+@pytest.fixture
+def live_server_factory(tmp_path: Path) -> Iterator[Callable[..., LiveServer]]:
+    """Start real servers with extra environment (e.g. {"CANARY_LEASE_SECONDS": "2"}); all killed at teardown."""
+    servers: list[LiveServer] = []
+
+    def make(env: dict[str, str] | None = None, data_dir: Path | None = None) -> LiveServer:
+        server = LiveServer(data_dir or tmp_path / f"server-data-{len(servers)}", env=env)
+        servers.append(server)
+        server.start()
+        return server
+
+    yield make
+    for server in servers:
+        server.kill()
+
+
+@pytest.fixture
+def live_server(live_server_factory: Callable[..., LiveServer]) -> LiveServer:
+    """A real server subprocess on a free 127.0.0.1 port, with .url, .token, .data_dir, .stop(), .start()."""
+    return live_server_factory()
