@@ -13,16 +13,12 @@ within the grace period, the watchdog ends the process.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import logging
-import os
 import signal
 import sys
-import threading
-import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
 from types import FrameType
@@ -30,46 +26,27 @@ from typing import Any
 
 import torch
 from pydantic import ValidationError
+from rl.train import train
 
 import canary
 from canary.client import CanaryClient
 from rl.checkpoint import CheckpointError, load_checkpoint
 from rl.config import RunConfig
-from rl.train import train
 from rl.sink import StopReason
 from workers.control import ControlFiles
+from workers.lifetime import set_parent_death_signal, watch_parent
 from workers.sink import StopFlag, WorkerSink
 
 EXIT_OK = 0
 EXIT_TRAINING_ERROR = 1
 EXIT_CANNOT_START = 2
 ORPHAN_GRACE_SECONDS = 60.0
-_PR_SET_PDEATHSIG = 1
 
 log = logging.getLogger("canary.worker.child")
 
 
 class CannotStart(Exception):
     """The job cannot start at all; the message is the one line the user sees."""
-
-
-def die_with_parent(parent_pid: int, on_orphan: Callable[[], None], *, poll_seconds: float = 1.0) -> None:
-    """Arrange for `on_orphan` (then a hard exit) when the worker process that started us goes away."""
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        except (OSError, AttributeError):
-            pass  # the watchdog below still covers it
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_seconds)
-        on_orphan()
-        time.sleep(ORPHAN_GRACE_SECONDS)
-        os._exit(EXIT_TRAINING_ERROR)
-
-    threading.Thread(target=watch, name="canary-parent-watch", daemon=True).start()
 
 
 def _validation_line(exc: ValidationError) -> str:
@@ -159,7 +136,11 @@ def train_job(payload: Mapping[str, Any]) -> int:
     signal.signal(signal.SIGUSR1, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    die_with_parent(int(payload["parent_pid"]), lambda: stop.force("release"))
+    # Linux sends SIGTERM (handled above as "release") when the worker dies; the watchdog covers the rest.
+    set_parent_death_signal(signal.SIGTERM)
+    watch_parent(
+        int(payload["parent_pid"]), lambda: stop.force("release"), grace_seconds=ORPHAN_GRACE_SECONDS
+    )
 
     job = payload["job"]
     config = parse_config(job.get("config"))

@@ -27,6 +27,7 @@ import time
 import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from types import FrameType
 from typing import Any, Literal, Protocol
 
@@ -186,6 +187,31 @@ class _Attempt:
         return clean or self.killed
 
 
+def heartbeat_interval_for(job: Mapping[str, Any], default: float, *, now: datetime | None = None) -> float:
+    """How often to heartbeat a job: the default, or faster so that three beats fit in its lease."""
+    interval = default
+    hinted = job.get("heartbeat_seconds")
+    if isinstance(hinted, int | float) and hinted > 0:
+        interval = min(interval, float(hinted))
+    lease = job.get("lease_seconds")
+    if not isinstance(lease, int | float):
+        lease = None
+        expires = job.get("lease_expires_at")
+        if isinstance(expires, str):
+            try:
+                end = datetime.fromisoformat(expires.replace("Z", "+00:00"))
+            except ValueError:
+                end = None
+            if end is not None:
+                if end.tzinfo is None:
+                    end = end.replace(tzinfo=UTC)
+                lease = (end - (now or datetime.now(UTC))).total_seconds()
+    # A lease read off a skewed clock can be nonsense; only trust a plausible one.
+    if lease is not None and 0 < lease < 86_400:
+        interval = min(interval, max(lease / 3, 0.2))
+    return interval
+
+
 def default_worker_id() -> str:
     """A worker id unique across machines and restarts: host, pid and a random suffix."""
     return f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -309,9 +335,7 @@ class Worker:
             job.get("attempt"),
             f", resuming from step {job['resume']['step']}" if job.get("resume") else "",
         )
-        interval = self.heartbeat_interval
-        if isinstance(job.get("heartbeat_seconds"), int | float) and job["heartbeat_seconds"] > 0:
-            interval = min(interval, float(job["heartbeat_seconds"]))
+        interval = heartbeat_interval_for(job, self.heartbeat_interval)
         current: Mapping[str, Any] = job
         rollbacks = 0
         while True:

@@ -1,0 +1,150 @@
+"""`canary submit CONFIG`: queue one run per seed; `--wait` follows them with a progress bar each."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+from pydantic import ValidationError
+
+from canary.client import CanaryClient
+from canary.commands.runs import format_table, print_json
+from canary.commands.token import connect
+from canary.errors import CanaryError, ServerUnavailable
+from rl.config import RunConfig, load_config
+
+TERMINAL = ("succeeded", "failed", "cancelled")
+BAR_WIDTH = 30
+
+
+def parse_seeds(text: str | None) -> list[int] | None:
+    """`1,2,3` → [1, 2, 3]; each a distinct non-negative integer."""
+    if text is None:
+        return None
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            seed = int(part)
+        except ValueError:
+            raise CanaryError(f"--seeds: {part!r} is not an integer (expected e.g. --seeds 1,2,3)") from None
+        if seed < 0:
+            raise CanaryError(f"--seeds: {seed} is negative; seeds are 0 or more")
+        if seed in seeds:
+            raise CanaryError(f"--seeds: {seed} is given twice")
+        seeds.append(seed)
+    if not seeds:
+        raise CanaryError("--seeds: no seed given (expected e.g. --seeds 1,2,3)")
+    return seeds
+
+
+def read_config(path: str) -> RunConfig:
+    """Validate the config file here, so a typo is reported at once and names its field."""
+    if not Path(path).is_file():
+        raise CanaryError(f"{path}: no such file")
+    try:
+        return load_config(path)
+    except yaml.YAMLError as exc:
+        raise CanaryError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from exc
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or '(top level)'}: {err['msg']}" for err in exc.errors()
+        )
+        raise CanaryError(f"{path}: invalid run config: {problems}") from exc
+    except ValueError as exc:
+        raise CanaryError(str(exc)) from exc
+
+
+def bar_line(job: Mapping[str, Any], run: Mapping[str, Any]) -> str:
+    """One progress line: run id, seed, a bar of last_step/total_timesteps, and the status."""
+    total = run.get("total_timesteps") or (run.get("config") or {}).get("total_timesteps") or 0
+    step = int(run.get("last_step") or 0)
+    status = str(job.get("status") or run.get("status") or "?")
+    fraction = 1.0 if status == "succeeded" else (min(1.0, step / total) if total else 0.0)
+    filled = int(round(fraction * BAR_WIDTH))
+    seed = run.get("seed")
+    label = f"run {run.get('id', job.get('run_id'))}" + (f" seed {seed}" if seed is not None else "")
+    counts = f"{step:,}/{total:,}" if total else f"{step:,}"
+    return f"{label:<18} [{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {fraction:4.0%} {counts:>17}  {status}"
+
+
+def follow(
+    client: CanaryClient,
+    jobs: Sequence[Mapping[str, Any]],
+    *,
+    out: TextIO = sys.stderr,
+    interval: float = 1.0,
+    sleep: Callable[[float], None] = time.sleep,
+) -> dict[int, str]:
+    """Poll the jobs until each has ended, drawing a progress bar per run; returns job id → final status."""
+    live = out.isatty()
+    drawn = 0
+    last_lines: dict[int, str] = {}
+    final: dict[int, str] = {}
+    while True:
+        lines = []
+        try:
+            for job in jobs:
+                current = client.get_job(int(job["id"]))
+                run = client.get_run(int(current.get("run_id") or job["run_id"]))
+                status = str(current.get("status"))
+                if status in TERMINAL:
+                    final[int(job["id"])] = status
+                lines.append((int(job["id"]), bar_line(current, run), current))
+        except ServerUnavailable as exc:
+            print(f"(server unreachable: {exc}; still waiting)", file=out, flush=True)
+            sleep(max(interval, 5.0))
+            continue
+        if live:
+            if drawn:
+                out.write(f"\x1b[{drawn}F")
+            for _, line, _ in lines:
+                out.write("\x1b[2K" + line + "\n")
+            drawn = len(lines)
+        else:
+            # Not a terminal (a log file, CI): print a line only when it changes status or by a tenth.
+            for job_id, line, current in lines:
+                key = f"{current.get('status')}:{line.split(']')[1].split('%')[0].strip()[:2]}"
+                if last_lines.get(job_id) != key:
+                    last_lines[job_id] = key
+                    out.write(line + "\n")
+        out.flush()
+        if len(final) == len(jobs):
+            for job_id, _, current in lines:
+                if final[job_id] == "failed" and current.get("error"):
+                    first = str(current["error"]).strip().splitlines()[-1]
+                    print(f"job {job_id} failed: {first}", file=out)
+            return final
+        sleep(interval)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = read_config(args.config)
+    seeds = parse_seeds(args.seeds)
+    body = config.model_dump(mode="json", exclude_unset=True)
+    with connect(args) as client:
+        answer = client.submit_jobs(body, seeds=seeds, priority=args.priority, group=args.group)
+        jobs = list(answer.get("jobs", []))
+        if args.json and not args.wait:
+            print_json(answer)
+            return 0
+        if not args.json:
+            print(
+                format_table(jobs, [("job", "id"), ("run", "run_id"), ("seed", "seed"), ("status", "status")])
+            )
+        if not args.wait:
+            return 0
+        final = follow(client, jobs)
+        if args.json:
+            print_json(
+                {"jobs": [{**job, "status": final.get(int(job["id"]), job.get("status"))} for job in jobs]}
+            )
+    failed = [job_id for job_id, status in final.items() if status != "succeeded"]
+    return 1 if failed else 0

@@ -1,0 +1,153 @@
+"""`canary up`: the server and N local workers on the embedded default, until Ctrl-C or SIGTERM.
+
+The server and the workers run in their own sessions, so a Ctrl-C in the terminal reaches only this
+process, which then stops them in order: workers first (each checkpoints and releases its job while the
+server can still hear it), then the server. They also get SIGTERM if this process dies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+
+import httpx
+
+from canary.commands.server import check_port_free
+from canary.commands.token import data_dir, read_token
+from canary.errors import CanaryError
+from workers.lifetime import new_session_dying_with_parent
+
+HEALTH_TIMEOUT_SECONDS = 120.0
+WORKER_STOP_SECONDS = 150.0  # a worker waits up to 120 s for its child's final checkpoint
+SERVER_STOP_SECONDS = 15.0
+
+
+def _spawn(argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(argv, env=env, preexec_fn=new_session_dying_with_parent)  # noqa: PLW1509
+
+
+def wait_for_health(url: str, server: subprocess.Popen[bytes], timeout: float) -> None:
+    """Poll GET /api/health until it answers 200; raise if the server exits or time runs out."""
+    deadline = time.monotonic() + timeout
+    with httpx.Client(timeout=2.0) as http:
+        while True:
+            if server.poll() is not None:
+                raise CanaryError(
+                    f"the server exited with code {server.returncode} before it was ready (see above)"
+                )
+            try:
+                if http.get(f"{url}/api/health").status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            if time.monotonic() >= deadline:
+                raise CanaryError(f"the server did not answer {url}/api/health within {timeout:.0f} s")
+            time.sleep(0.2)
+
+
+def _stop(processes: list[subprocess.Popen[bytes]], sig: int, timeout: float) -> None:
+    """Send `sig` to each live process and wait for all, killing whichever outlives `timeout`."""
+    for proc in processes:
+        if proc.poll() is None:
+            proc.send_signal(sig)
+    deadline = time.monotonic() + timeout
+    for proc in processes:
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run(args: argparse.Namespace) -> int:
+    host = args.host or "127.0.0.1"
+    if args.workers < 0:
+        raise CanaryError(f"--workers must be 0 or more, got {args.workers}")
+    directory: Path = data_dir(args.data)
+    check_port_free(host, args.port)
+    directory.mkdir(parents=True, exist_ok=True)
+
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    url = f"http://{shown}:{args.port}"
+    env = dict(os.environ)
+    server = _spawn(
+        [sys.executable, "-m", "server", "--host", host, "--port", str(args.port), "--data", str(directory)],
+        env,
+    )
+    workers: list[subprocess.Popen[bytes]] = []
+    stopping = {"count": 0}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stopping["count"] += 1
+        if stopping["count"] > 1:
+            # A second Ctrl-C: workers skip the final checkpoint (their jobs still go back to the queue).
+            for proc in workers:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            wait_for_health(url, server, HEALTH_TIMEOUT_SECONDS)
+        except CanaryError:
+            _stop([server], signal.SIGTERM, SERVER_STOP_SECONDS)
+            raise
+        token = os.environ.get("CANARY_TOKEN") or read_token(directory)
+        if token is None:
+            raise CanaryError(f"the server started but left no token in {directory}")
+        worker_env = {
+            **env,
+            "CANARY_TOKEN": token,
+            "CANARY_SPOOL_DIR": str(directory / "spool"),
+        }
+        for i in range(args.workers):
+            workers.append(
+                _spawn(
+                    [
+                        sys.executable,
+                        "-m",
+                        "canary.cli",
+                        "worker",
+                        "--server",
+                        url,
+                        "--name",
+                        f"local-{i + 1}",
+                    ],
+                    worker_env,
+                )
+            )
+        print(f"Canary is up: {args.workers} worker(s), data in {directory}")
+        print(f"  dashboard  {url}/")
+        print(f"  API token  {token}")
+        print("Submit runs with `canary submit CONFIG.yaml`; Ctrl-C stops everything.", flush=True)
+
+        reported: set[int] = set()
+        while stopping["count"] == 0:
+            if server.poll() is not None:
+                print(
+                    f"canary up: the server exited with code {server.returncode}; stopping", file=sys.stderr
+                )
+                _stop(workers, signal.SIGTERM, WORKER_STOP_SECONDS)
+                return 1
+            for i, proc in enumerate(workers):
+                if proc.poll() is not None and i not in reported:
+                    reported.add(i)
+                    print(
+                        f"canary up: worker local-{i + 1} exited with code {proc.returncode}", file=sys.stderr
+                    )
+            time.sleep(0.5)
+        print("stopping: workers checkpoint and release their jobs, then the server stops", file=sys.stderr)
+        _stop(workers, signal.SIGTERM, WORKER_STOP_SECONDS)
+        _stop([server], signal.SIGTERM, SERVER_STOP_SECONDS)
+        return 0
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        # Whatever path got us here, nothing we started outlives us.
+        _stop([*workers, server], signal.SIGTERM, SERVER_STOP_SECONDS)
