@@ -319,10 +319,10 @@ class Delivery:
             self.front.appendleft(first)
             return True
         self.dropped += len(batch)
-        message = f"canary: run {self.run_id}: the server refused {len(batch)} point(s): {exc}"
-        if message not in self._warned:
-            self._warned.add(message)
-            log.warning(message)
+        if str(exc) not in self._warned:
+            # Each distinct refusal once: a run deleted on the server would otherwise warn every half second.
+            self._warned.add(str(exc))
+            log.warning("canary: run %s: the server refused %d point(s): %s", self.run_id, len(batch), exc)
         return True
 
     def close(self) -> None:

@@ -106,11 +106,11 @@ def sync_file(
     try:
         with CanaryClient(server, token, timeout=timeout, transport=transport) as client:
             records = list(file.records())
-            if offline:
-                run_id, created = _offline_run(client, file, header, records, server)
-            else:
-                run_id = int(header["run_id"])
             try:
+                if offline:
+                    run_id, created = _offline_run(client, file, header, records, server)
+                else:
+                    run_id = int(header["run_id"])
                 for record in records:
                     if record.kind == KIND_METRICS:
                         sent, lost = _send(client, run_id, record.payload)
