@@ -1,0 +1,531 @@
+"""Proximal Policy Optimization (clipped surrogate, GAE), reading top to bottom like CleanRL's ppo.py.
+
+The shared pieces come from their own modules: envs (rl.envs), normalizers (rl.normalize), evaluation
+(rl.evaluation), the clock (rl.timing), checkpoints (rl.checkpoint), seeding (rl.seeding). The maths has
+names (`compute_gae`, `ppo_loss`) so it is tested against hand-computed values.
+
+Choices worth knowing:
+- Bootstrapping (`ppo.bootstrap_at_done`): "truncated" (default) adds γ·V(true final observation) at time
+  limits and nothing at terminations; "always" bootstraps at terminations too (fixed-horizon tasks);
+  "never" cuts the return at every episode end, as many older implementations do.
+- Continuous actions are sampled from an unbounded Gaussian and clipped to [-1, 1] by the env; the stored
+  action (and its log-prob) is the unclipped sample, as in CleanRL and SB3.
+- Target KL (`ppo.target_kl`) stops the update at the first minibatch whose approx KL (k3 estimator)
+  exceeds it (ManiSkill's variant; CleanRL checks once per epoch).
+- Resume: the checkpoint holds the envs' state where the vector env can be pickled (Gymnasium sync and
+  CartPole's native env), and then a resumed run is bit-for-bit the uninterrupted one on the same CPU.
+  Async and ManiSkill envs cannot be pickled: they are reset on resume (seeded from the run seed and the
+  step), so the run continues correctly but not identically.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from rl.config import PPOConfig, RunConfig
+from rl.envs import VecEnv, make_envs
+from rl.evaluation import evaluate
+from rl.networks import mlp
+from rl.normalize import ObsNormalizer, RewardNormalizer
+from rl.seeding import get_rng_state, seed_everything, set_rng_state
+from rl.sink import TrainingSink
+from rl.timing import TrainClock
+from rl.train import TrainResult, resolve_device
+
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The agent
+
+
+class PPOAgent(nn.Module):
+    """Separate actor and critic MLPs (orthogonal init); Gaussian with a state-free log-std, or categorical."""
+
+    def __init__(self, obs_dim: int, action_dim: int, *, discrete: bool, cfg: PPOConfig) -> None:
+        super().__init__()
+        self.discrete = discrete
+        hidden = cfg.hidden_sizes
+        self.critic = mlp(
+            obs_dim, 1, hidden, activation=cfg.activation, orthogonal_init=True, output_gain=1.0
+        )
+        # A small last-layer gain starts the policy near uniform/zero-mean (CleanRL, ManiSkill).
+        self.actor = mlp(
+            obs_dim, action_dim, hidden, activation=cfg.activation, orthogonal_init=True, output_gain=0.01
+        )
+        self.log_std = None if discrete else nn.Parameter(torch.full((action_dim,), float(cfg.log_std_init)))
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def deterministic_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """The mode of the policy: what evaluation runs."""
+        out = self.actor(obs)
+        return out.argmax(dim=-1) if self.discrete else out
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A sampled action, its log-prob and the state value (one pass of each network)."""
+        out = self.actor(obs)
+        value = self.value(obs)
+        if self.discrete:
+            logits = out.log_softmax(dim=-1)
+            action = torch.multinomial(logits.exp(), 1).squeeze(-1)
+            return action, logits.gather(-1, action.unsqueeze(-1)).squeeze(-1), value
+        assert self.log_std is not None
+        std = self.log_std.exp()
+        noise = torch.randn_like(out)
+        action = out + std * noise
+        logprob = (-0.5 * noise.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
+        return action, logprob, value
+
+    def evaluate_actions(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Log-prob and entropy of given actions under the current policy, and the state value."""
+        out = self.actor(obs)
+        value = self.value(obs)
+        if self.discrete:
+            logits = out.log_softmax(dim=-1)
+            logprob = logits.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+            entropy = -(logits.exp() * logits).sum(-1)
+            return logprob, entropy, value
+        assert self.log_std is not None
+        z = (actions - out) / self.log_std.exp()
+        logprob = (-0.5 * z.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
+        entropy = (0.5 + _LOG_SQRT_2PI + self.log_std).sum().expand(obs.shape[0])
+        return logprob, entropy, value
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The maths
+
+
+def compute_gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    cut_bootstrap: torch.Tensor,
+    episode_end: torch.Tensor,
+    *,
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalized advantage estimates and returns for a rollout of shape [T, N].
+
+    `next_values[t]` is V of the true next observation of step t (the final observation where an episode
+    ended, so a truncated episode bootstraps from where it really stopped); `cut_bootstrap[t]` drops that
+    value (terminations); `episode_end[t]` stops the advantage trace from leaking into the next episode.
+    Returns (advantages, returns = advantages + values).
+    """
+    steps = rewards.shape[0]
+    keep_value = 1.0 - cut_bootstrap.float()
+    keep_trace = 1.0 - episode_end.float()
+    deltas = rewards + gamma * keep_value * next_values - values
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(steps)):
+        last = deltas[t] + gamma * gae_lambda * keep_trace[t] * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+@dataclass
+class PPOLossTerms:
+    """The total loss and the diagnostics the trainer logs (all scalar tensors)."""
+
+    loss: torch.Tensor
+    policy_loss: torch.Tensor
+    value_loss: torch.Tensor
+    entropy: torch.Tensor
+    approx_kl: torch.Tensor
+    clip_fraction: torch.Tensor
+
+
+def ppo_loss(
+    new_logprob: torch.Tensor,
+    old_logprob: torch.Tensor,
+    advantages: torch.Tensor,
+    new_values: torch.Tensor,
+    old_values: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    *,
+    clip_coef: float,
+    clip_vloss: bool,
+    vf_coef: float,
+    ent_coef: float,
+) -> PPOLossTerms:
+    """Clipped surrogate + (optionally clipped) value loss − entropy bonus, with approx KL (k3) and clip fraction.
+
+    value_loss = ½·mean((V − R)²), or with clip_vloss ½·mean(max((V − R)², (V_old + clip(V − V_old, ±c) − R)²)).
+    approx_kl = mean((r − 1) − log r), the unbiased, always-positive k3 estimator of KL(old ‖ new).
+    """
+    log_ratio = new_logprob - old_logprob
+    ratio = log_ratio.exp()
+    surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef))
+    policy_loss = surrogate.mean()
+    if clip_vloss:
+        clipped = old_values + (new_values - old_values).clamp(-clip_coef, clip_coef)
+        value_loss = 0.5 * torch.max((new_values - returns).square(), (clipped - returns).square()).mean()
+    else:
+        value_loss = 0.5 * (new_values - returns).square().mean()
+    entropy_mean = entropy.mean()
+    loss = policy_loss - ent_coef * entropy_mean + vf_coef * value_loss
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - log_ratio).mean()
+        clip_fraction = ((ratio - 1).abs() > clip_coef).float().mean()
+    return PPOLossTerms(loss, policy_loss, value_loss, entropy_mean, approx_kl, clip_fraction)
+
+
+def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
+    """1 − Var(target − predicted) / Var(target): 1 is a perfect critic, ≤ 0 no better than a constant."""
+    var = target.var()
+    if var.item() == 0:
+        return float("nan")
+    return float(1 - (target - predicted).var() / var)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The update
+
+
+def update_minibatch(
+    agent: PPOAgent,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    old_logprob: torch.Tensor,
+    advantages: torch.Tensor,
+    returns: torch.Tensor,
+    old_values: torch.Tensor,
+    cfg: PPOConfig,
+) -> tuple[PPOLossTerms, torch.Tensor]:
+    """One gradient step on one minibatch; returns the loss terms and the gradient norm before clipping."""
+    new_logprob, entropy, new_values = agent.evaluate_actions(obs, actions)
+    if cfg.norm_adv:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    terms = ppo_loss(
+        new_logprob,
+        old_logprob,
+        advantages,
+        new_values,
+        old_values,
+        returns,
+        entropy,
+        clip_coef=cfg.clip_coef,
+        clip_vloss=cfg.clip_vloss,
+        vf_coef=cfg.vf_coef,
+        ent_coef=cfg.ent_coef,
+    )
+    optimizer.zero_grad(set_to_none=True)
+    terms.loss.backward()
+    max_norm = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
+    grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), max_norm)
+    optimizer.step()
+    return terms, grad_norm
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Training
+
+
+@dataclass
+class _Rollout:
+    """Rollout storage, [T, N, ...], preallocated once."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    rewards: torch.Tensor
+    values: torch.Tensor
+    final_values: torch.Tensor
+    terminated: torch.Tensor
+    ended: torch.Tensor
+
+
+def _new_rollout(steps: int, envs: VecEnv, device: torch.device) -> _Rollout:
+    n = envs.num_envs
+    action_shape: tuple[int, ...] = (steps, n) if envs.is_discrete else (steps, n, envs.action_dim)
+    zeros = lambda *shape: torch.zeros(shape, device=device)  # noqa: E731
+    return _Rollout(
+        obs=zeros(steps, n, envs.obs_dim),
+        actions=torch.zeros(
+            action_shape, device=device, dtype=torch.long if envs.is_discrete else torch.float32
+        ),
+        logprobs=zeros(steps, n),
+        rewards=zeros(steps, n),
+        values=zeros(steps, n),
+        final_values=zeros(steps, n),
+        terminated=torch.zeros((steps, n), device=device, dtype=torch.bool),
+        ended=torch.zeros((steps, n), device=device, dtype=torch.bool),
+    )
+
+
+def _eval_seed(seed: int, eval_index: int) -> int:
+    # A function of the run seed and the evaluation's index, so a resumed run evaluates on the same episodes.
+    return seed * 100_003 + 7919 * (eval_index + 1)
+
+
+def train(config: RunConfig, sink: TrainingSink, *, resume: dict[str, Any] | None = None) -> TrainResult:
+    """Train PPO on `config` to config.total_timesteps, reporting to `sink` (see rl.train.train)."""
+    cfg = config.ppo
+    assert cfg is not None
+    started = time.perf_counter()
+    torch.set_num_threads(config.torch_threads)
+    device = resolve_device(config.device)
+    seed_everything(config.seed)
+
+    num_envs = config.env.num_envs
+    envs = make_envs(config.env, num_envs=num_envs, seed=config.seed, device=device)
+    eval_envs = make_envs(
+        config.env,
+        num_envs=config.eval.num_envs or min(config.eval.episodes, 16),
+        seed=config.seed,
+        device=device,
+        for_eval=True,
+    )
+    try:
+        return _train_loop(config, cfg, sink, envs, eval_envs, device, resume, started)
+    finally:
+        envs.close()
+        eval_envs.close()
+
+
+def _train_loop(
+    config: RunConfig,
+    cfg: PPOConfig,
+    sink: TrainingSink,
+    envs: VecEnv,
+    eval_envs: VecEnv,
+    device: torch.device,
+    resume: dict[str, Any] | None,
+    started: float,
+) -> TrainResult:
+    num_envs, steps = envs.num_envs, cfg.num_steps
+    batch_size = num_envs * steps
+    if cfg.num_minibatches > batch_size:
+        raise ValueError(
+            f"ppo.num_minibatches ({cfg.num_minibatches}) exceeds the rollout batch "
+            f"(env.num_envs × ppo.num_steps = {batch_size})"
+        )
+    minibatch_size = batch_size // cfg.num_minibatches
+    num_iterations = max(1, math.ceil(config.total_timesteps / batch_size))
+
+    agent = PPOAgent(envs.obs_dim, envs.action_dim, discrete=envs.is_discrete, cfg=cfg).to(device)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    obs_norm = ObsNormalizer(envs.obs_dim, device=device) if cfg.obs_normalization else None
+    rew_norm = (
+        RewardNormalizer(num_envs, gamma=cfg.gamma, device=device) if cfg.reward_normalization else None
+    )
+    clock = TrainClock(device)
+    buf = _new_rollout(steps, envs, device)
+    update_fn = torch.compile(update_minibatch) if cfg.compile else update_minibatch
+
+    eval_every = config.eval.every_steps
+    ckpt_every = config.checkpoint.every_steps
+    log_every = config.log_every_steps or 1
+    iteration, global_step, eval_index = 0, 0, 0
+    last_eval: dict[str, float] = {}
+    next_obs: torch.Tensor | None = None
+    if resume is not None:
+        state = resume
+        agent.load_state_dict(state["models"]["agent"])
+        optimizer.load_state_dict(state["optimizers"]["agent"])
+        if obs_norm is not None and state["normalizers"].get("obs") is not None:
+            obs_norm.load_state_dict(state["normalizers"]["obs"])
+        if rew_norm is not None and state["normalizers"].get("reward") is not None:
+            rew_norm.load_state_dict(state["normalizers"]["reward"])
+        clock.load_state_dict(state["clock"])
+        iteration, global_step, eval_index = state["iteration"], state["step"], state["eval_index"]
+        last_eval = dict(state.get("eval_metrics", {}))
+        set_rng_state(state["rng"])
+        if state.get("env_state") is not None and envs.get_state() is not None:
+            envs.set_state(state["env_state"])
+            next_obs = state["next_obs"].to(device)
+    if next_obs is None:
+        next_obs = envs.reset(seed=config.seed if resume is None else config.seed + global_step)
+    next_eval = (global_step // eval_every + 1) * eval_every
+    next_ckpt = (global_step // ckpt_every + 1) * ckpt_every if ckpt_every else None
+
+    def checkpoint_state() -> dict[str, Any]:
+        return {
+            "algo": "ppo",
+            "config": config.model_dump(mode="json"),
+            "step": global_step,
+            "iteration": iteration,
+            "eval_index": eval_index,
+            "eval_metrics": dict(last_eval),
+            "models": {"agent": agent.state_dict()},
+            "optimizers": {"agent": optimizer.state_dict()},
+            "normalizers": {
+                "obs": obs_norm.state_dict() if obs_norm is not None else None,
+                "reward": rew_norm.state_dict() if rew_norm is not None else None,
+            },
+            "rng": get_rng_state(),
+            "env_state": envs.get_state(),
+            "next_obs": next_obs.cpu().clone(),
+            "clock": clock.state_dict(),
+        }
+
+    def normalize(x: torch.Tensor) -> torch.Tensor:
+        return obs_norm(x) if obs_norm is not None else x
+
+    def policy_fn(x: torch.Tensor) -> torch.Tensor:
+        return agent.deterministic_action(normalize(x))
+
+    stop_reason = None
+    cut_at_end = cfg.bootstrap_at_done
+    while iteration < num_iterations:
+        iteration += 1
+        if cfg.anneal_lr:
+            optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1.0 - (iteration - 1) / num_iterations)
+        episodes: list[dict[str, float]] = []
+
+        with clock.rollout(), torch.no_grad():
+            for t in range(steps):
+                if obs_norm is not None:
+                    obs_norm.update(next_obs)
+                obs_in = normalize(next_obs)
+                action, logprob, value = agent.sample(obs_in)
+                buf.obs[t] = obs_in
+                buf.actions[t] = action
+                buf.logprobs[t] = logprob
+                buf.values[t] = value
+                result = envs.step(action)
+                ended = result.terminated | result.truncated
+                reward = result.reward
+                if rew_norm is not None:
+                    reward = rew_norm(reward, ended)
+                buf.rewards[t] = reward
+                buf.terminated[t] = result.terminated
+                buf.ended[t] = ended
+                if result.episodes:
+                    episodes.extend(result.episodes)
+                    # The true final observation's value, for bootstrapping where the episode was cut.
+                    buf.final_values[t] = torch.where(ended, agent.value(normalize(result.final_obs)), 0.0)
+                next_obs = result.obs
+            global_step += batch_size
+            next_value = agent.value(normalize(next_obs))
+            next_values = torch.cat([buf.values[1:], next_value.unsqueeze(0)])
+            next_values = torch.where(buf.ended, buf.final_values, next_values)
+            if cut_at_end == "truncated":
+                cut = buf.terminated
+            elif cut_at_end == "never":
+                cut = buf.ended
+            else:
+                cut = torch.zeros_like(buf.ended)
+            advantages, returns = compute_gae(
+                buf.rewards,
+                buf.values,
+                next_values,
+                cut,
+                buf.ended,
+                gamma=cfg.gamma,
+                gae_lambda=cfg.gae_lambda,
+            )
+
+        with clock.update():
+            b_obs = buf.obs.reshape(batch_size, -1)
+            b_actions = buf.actions.reshape(batch_size, *buf.actions.shape[2:])
+            b_logprobs, b_values = buf.logprobs.reshape(-1), buf.values.reshape(-1)
+            b_adv, b_returns = advantages.reshape(-1), returns.reshape(-1)
+            sums = torch.zeros(7, device=device)
+            count = 0
+            early_stop = False
+            for _epoch in range(cfg.update_epochs):
+                order = torch.randperm(batch_size, device=device)
+                for start in range(0, minibatch_size * cfg.num_minibatches, minibatch_size):
+                    idx = order[start : start + minibatch_size]
+                    terms, grad_norm = update_fn(
+                        agent,
+                        optimizer,
+                        b_obs[idx],
+                        b_actions[idx],
+                        b_logprobs[idx],
+                        b_adv[idx],
+                        b_returns[idx],
+                        b_values[idx],
+                        cfg,
+                    )
+                    sums += torch.stack(
+                        [
+                            terms.policy_loss.detach(),
+                            terms.value_loss.detach(),
+                            terms.entropy.detach(),
+                            terms.approx_kl,
+                            terms.clip_fraction,
+                            grad_norm.detach(),
+                            torch.ones((), device=device),
+                        ]
+                    )
+                    count += 1
+                    if cfg.target_kl is not None and terms.approx_kl.item() > cfg.target_kl:
+                        early_stop = True
+                        break
+                if early_stop:
+                    break
+
+        if iteration % log_every == 0 or iteration == num_iterations or episodes:
+            means = (sums[:6] / max(count, 1)).tolist()
+            metrics: dict[str, float] = {}
+            if iteration % log_every == 0 or iteration == num_iterations:
+                metrics.update(
+                    {
+                        "losses/policy_loss": means[0],
+                        "losses/value_loss": means[1],
+                        "losses/entropy": means[2],
+                        "losses/approx_kl": means[3],
+                        "losses/clip_fraction": means[4],
+                        "losses/grad_norm": means[5],
+                        "losses/explained_variance": explained_variance(b_values, b_returns),
+                        "losses/update_fraction": count / (cfg.update_epochs * cfg.num_minibatches),
+                        "train/learning_rate": float(optimizer.param_groups[0]["lr"]),
+                        **clock.metrics(global_step),
+                    }
+                )
+                if not envs.is_discrete:
+                    saturated = (buf.actions.clamp(-1.0, 1.0).abs() > 0.99).float().mean()
+                    metrics["train/action_saturation"] = float(saturated)
+            if episodes:
+                metrics["train/return"] = float(np.mean([e["return"] for e in episodes]))
+                metrics["train/episode_len"] = float(np.mean([e["length"] for e in episodes]))
+                successes = [e["success_once"] for e in episodes if "success_once" in e]
+                if successes:
+                    metrics["train/success_once"] = float(np.mean(successes))
+            sink.log(metrics, step=global_step)
+
+        finished = iteration >= num_iterations
+        checkpoint_due = False
+        if global_step >= next_eval or finished:
+            last_eval = evaluate(
+                policy_fn, eval_envs, config.eval.episodes, seed=_eval_seed(config.seed, eval_index)
+            )
+            eval_index += 1
+            next_eval = (global_step // eval_every + 1) * eval_every
+            sink.log(last_eval, step=global_step)
+            checkpoint_due = ckpt_every is None
+        if next_ckpt is not None and global_step >= next_ckpt:
+            next_ckpt = (global_step // ckpt_every + 1) * ckpt_every  # type: ignore[operator]
+            checkpoint_due = True
+        checkpoint_due = checkpoint_due or finished
+        stop_reason = sink.should_stop()
+        if checkpoint_due or stop_reason is not None:
+            sink.save_checkpoint(checkpoint_state(), step=global_step, metrics=last_eval)
+        if stop_reason is not None:
+            break
+
+    return TrainResult(
+        final_step=global_step,
+        eval_metrics=last_eval,
+        stop_reason=stop_reason,
+        rollout_time=clock.rollout_time,
+        update_time=clock.update_time,
+        wall_time=time.perf_counter() - started,
+    )
