@@ -26,13 +26,14 @@ from typing import Any
 
 import torch
 from pydantic import ValidationError
-from rl.train import train
 
 import canary
 from canary.client import CanaryClient
 from rl.checkpoint import CheckpointError, load_checkpoint
 from rl.config import RunConfig
+from rl.envs import EnvSetupError
 from rl.sink import StopReason
+from rl.train import train
 from workers.control import ControlFiles
 from workers.lifetime import set_parent_death_signal, watch_parent
 from workers.sink import StopFlag, WorkerSink
@@ -67,20 +68,8 @@ def parse_config(raw: Any) -> RunConfig:
         raise CannotStart(_validation_line(exc)) from exc
 
 
-def _start_errors() -> tuple[type[BaseException], ...]:
-    """Exception types that mean "this job cannot run here" rather than "training broke"."""
-    kinds: list[type[BaseException]] = [CheckpointError, CannotStart]
-    try:
-        from rl import envs
-
-        kinds.extend(
-            kind
-            for kind in (getattr(envs, "EnvError", None), getattr(envs, "EnvUnavailable", None))
-            if isinstance(kind, type) and issubclass(kind, BaseException)
-        )
-    except ImportError:
-        pass
-    return tuple(kinds)
+# Exceptions that mean "this job cannot run here" rather than "training broke": one line, exit 2.
+START_ERRORS: tuple[type[BaseException], ...] = (CannotStart, CheckpointError, EnvSetupError)
 
 
 def _summary(result: Any, sink: WorkerSink) -> dict[str, Any]:
@@ -167,10 +156,11 @@ def train_job(payload: Mapping[str, Any]) -> int:
     try:
         result = train(config, sink, resume=resume)
     finally:
-        # Whatever happened, the points logged so far reach the server (or the spool) before we exit.
-        run.flush()
+        # Whatever happened, the points logged so far reach the server (or the spool) before we exit; the
+        # run's status is the worker's to report, so the run is closed, not finished.
+        run.close()
         client.close()
-    outcome: StopReason | str = sink.obeyed or "finished"
+    outcome: StopReason | str = result.stop_reason or sink.obeyed or "finished"
     files.write_result(outcome, step=sink.last_step, summary=_summary(result, sink))
     return EXIT_OK
 
@@ -193,7 +183,7 @@ def main() -> int:
         return EXIT_CANNOT_START
     try:
         return train_job(payload)
-    except _start_errors() as exc:
+    except START_ERRORS as exc:
         print(f"cannot start: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
     except Exception:

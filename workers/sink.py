@@ -28,7 +28,7 @@ class MetricRun(Protocol):
 
     def log(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
 
-    def flush(self, timeout: float | None = None) -> Any: ...
+    def flush(self, timeout: float | None = None) -> bool: ...
 
 
 class CheckpointRegistry(Protocol):
@@ -103,6 +103,7 @@ class WorkerSink:
         sleep: Callable[[float], None] = time.sleep,
         progress_every: float = 1.0,
         register_retry_seconds: float = 30.0,
+        flush_timeout: float = 30.0,
     ) -> None:
         self.run = run
         self.registry = registry
@@ -114,6 +115,7 @@ class WorkerSink:
         self.sleep = sleep
         self.progress_every = progress_every
         self.register_retry_seconds = register_retry_seconds
+        self.flush_timeout = flush_timeout
         self.last_step: int | None = None
         self.obeyed: StopReason | None = None  # the stop reason training was told, if any
         self.checkpoints: list[tuple[int, Path, int | None]] = []  # (step, path, server id)
@@ -131,7 +133,9 @@ class WorkerSink:
     def save_checkpoint(self, state: dict[str, Any], *, step: int, metrics: Mapping[str, float]) -> None:
         path = save_checkpoint(state, self.checkpoint_dir / f"ckpt_{step}.pt")
         # Points up to `step` must be safe before a resume can start from here (see the module docstring).
-        self.run.flush()
+        if not self.run.flush(timeout=self.flush_timeout):
+            # Undelivered points stay in the SDK's spool and are replayed; the resume cannot lose them.
+            log.warning("points up to step %d not yet on the server; they are kept in the spool", step)
         numbers = _finite_metrics(metrics)
         if numbers:
             self.last_eval = numbers

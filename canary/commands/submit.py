@@ -62,12 +62,18 @@ def read_config(path: str) -> RunConfig:
         raise CanaryError(str(exc)) from exc
 
 
-def bar_line(job: Mapping[str, Any], run: Mapping[str, Any]) -> str:
-    """One progress line: run id, seed, a bar of last_step/total_timesteps, and the status."""
-    total = run.get("total_timesteps") or (run.get("config") or {}).get("total_timesteps") or 0
+def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, float, str]:
+    """(last step, total timesteps, fraction done, status) of one submitted run."""
+    total = int(run.get("total_timesteps") or (run.get("config") or {}).get("total_timesteps") or 0)
     step = int(run.get("last_step") or 0)
     status = str(job.get("status") or run.get("status") or "?")
     fraction = 1.0 if status == "succeeded" else (min(1.0, step / total) if total else 0.0)
+    return step, total, fraction, status
+
+
+def bar_line(job: Mapping[str, Any], run: Mapping[str, Any]) -> str:
+    """One progress line: run id, seed, a bar of last_step/total_timesteps, and the status."""
+    step, total, fraction, status = progress(job, run)
     filled = int(round(fraction * BAR_WIDTH))
     seed = run.get("seed")
     label = f"run {run.get('id', job.get('run_id'))}" + (f" seed {seed}" if seed is not None else "")
@@ -86,7 +92,7 @@ def follow(
     """Poll the jobs until each has ended, drawing a progress bar per run; returns job id → final status."""
     live = out.isatty()
     drawn = 0
-    last_lines: dict[int, str] = {}
+    last_printed: dict[int, tuple[str, int]] = {}
     final: dict[int, str] = {}
     while True:
         lines = []
@@ -97,7 +103,7 @@ def follow(
                 status = str(current.get("status"))
                 if status in TERMINAL:
                     final[int(job["id"])] = status
-                lines.append((int(job["id"]), bar_line(current, run), current))
+                lines.append((int(job["id"]), bar_line(current, run), current, run))
         except ServerUnavailable as exc:
             print(f"(server unreachable: {exc}; still waiting)", file=out, flush=True)
             sleep(max(interval, 5.0))
@@ -105,19 +111,20 @@ def follow(
         if live:
             if drawn:
                 out.write(f"\x1b[{drawn}F")
-            for _, line, _ in lines:
+            for _, line, _, _ in lines:
                 out.write("\x1b[2K" + line + "\n")
             drawn = len(lines)
         else:
             # Not a terminal (a log file, CI): print a line only when it changes status or by a tenth.
-            for job_id, line, current in lines:
-                key = f"{current.get('status')}:{line.split(']')[1].split('%')[0].strip()[:2]}"
-                if last_lines.get(job_id) != key:
-                    last_lines[job_id] = key
+            for job_id, line, current, run in lines:
+                _, _, fraction, status = progress(current, run)
+                key = (status, int(fraction * 10))
+                if last_printed.get(job_id) != key:
+                    last_printed[job_id] = key
                     out.write(line + "\n")
         out.flush()
         if len(final) == len(jobs):
-            for job_id, _, current in lines:
+            for job_id, _, current, _ in lines:
                 if final[job_id] == "failed" and current.get("error"):
                     first = str(current["error"]).strip().splitlines()[-1]
                     print(f"job {job_id} failed: {first}", file=out)
