@@ -347,3 +347,35 @@ def test_sync_refuses_a_file_that_is_not_a_canary_log(tmp_path: Path) -> None:
     with pytest.raises(CanaryError, match="not a Canary offline log"):
         sync_file(path, server=SERVER, token=None)
     assert path.read_text() == "hello"
+
+
+def test_an_unfinished_run_is_flushed_and_finished_at_exit(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    script = (
+        "import canary\n"
+        "run = canary.init('p', mode='offline')\n"
+        "for s in range(100):\n"
+        "    run.log({'x': s}, step=s)\n"
+    )
+    env = {**__import__("os").environ, "CANARY_SPOOL_DIR": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=60)
+    (path,) = discover(tmp_path)
+    found = scan(path)
+    kinds = [r.kind for r in found.records]
+    assert kinds[0] == b"H" and kinds[-1] == b"F"
+    steps = [s for r in found.records if r.kind == b"M" for s in r.json()["step"]]
+    assert steps == list(range(100))
+
+
+def test_canary_sync_cli_names_a_missing_path_and_reports_nothing_to_do(
+    tmp_path: Path, monkeypatch: Any, capsys: Any
+) -> None:
+    from canary.cli import main
+
+    assert main(["sync", str(tmp_path / "missing.canary")]) == 2
+    assert "missing.canary: no such file" in capsys.readouterr().err
+    monkeypatch.setenv("CANARY_SPOOL_DIR", str(tmp_path))
+    assert main(["sync"]) == 0
+    assert "nothing to upload" in capsys.readouterr().out
