@@ -527,10 +527,12 @@ class Run:
             self.finish(status="failed" if exc_type is not None else None)
 
     def _at_exit(self) -> None:
+        # Exiting should not hang on an absent server: what is undelivered is already safe in the spool.
+        timeout = min(self._finish_timeout, 10.0)
         if self.attached:
-            self.close()
+            self.close(timeout=timeout)
         else:
-            self.finish()
+            self.finish(timeout=timeout)
 
     def _end(
         self, timeout: float | None, *, finish: bool, status: str | None, summary: Mapping[str, Any] | None
