@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session
 
 from server import compare
 from server.compare import CompareInputError, Curve
-from server.models import Run
+from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError, ServiceError
 
 XAxis = Literal["step", "train_time", "wall_time"]
@@ -164,7 +164,15 @@ def compare_runs(session: Session, *, query: CompareQuery) -> dict[str, Any]:
     """The Compare answer: per group the grid, centre, band, n per point, warnings, and time-to-threshold."""
     runs = select_runs(session, run_ids=query.run_ids, group=query.group, tag=query.tag, status=query.status)
     groups = group_runs(runs, query.group_by)
-    curves = {rc.run.id: rc for rc in (_read_curve(session, run, query) for run in runs)}
+    counts = _series_counts(session, [r.id for r in runs], [query.metric, ROLLOUT_TIME, UPDATE_TIME])
+    if not any(key == query.metric for _, key in counts):
+        known = _known_keys(session, [r.id for r in runs])
+        raise InvalidInputError(
+            f"metric {query.metric!r} is not logged by any of the {len(runs)} selected runs"
+            + (_suggest(query.metric, known) if known else "; they have logged no metric yet"),
+            loc=("query", "metric"),
+        )
+    curves = {rc.run.id: rc for rc in (_read_curve(session, run, query, counts) for run in runs)}
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
         raise InvalidInputError(
@@ -375,32 +383,56 @@ def _method(query: CompareQuery) -> dict[str, Any]:
     }
 
 
-def _read_curve(session: Session, run: Run, query: CompareQuery) -> _RunCurve:
-    """One run's metric against the chosen x axis, or the reason it cannot be drawn."""
-    from server import series  # the series store is another room's module; imported where it is used
+def _series_counts(
+    session: Session, run_ids: Sequence[int], keys: Sequence[str]
+) -> dict[tuple[int, str], int]:
+    """How many points each (run, key) series holds, from the store's per-series summary."""
+    if not run_ids:
+        return {}
+    rows = session.execute(
+        select(MetricKey.run_id, MetricKey.key, MetricKey.count).where(
+            MetricKey.run_id.in_(run_ids), MetricKey.key.in_(keys)
+        )
+    ).all()
+    return {(rid, key): int(count or 0) for rid, key, count in rows}
 
-    steps, values = series.read_series(session, run.id, query.metric, x="step", max_points=None)
-    if len(steps) > READ_BUCKETS:
-        steps, values = series.read_series(session, run.id, query.metric, x="step", max_points=READ_BUCKETS)
-    if len(steps) == 0:
+
+def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
+    return set(session.scalars(select(MetricKey.key).where(MetricKey.run_id.in_(run_ids)).distinct()))
+
+
+def _read(session: Session, run_id: int, key: str, x: str, count: int) -> tuple[np.ndarray, np.ndarray]:
+    # Imported here so the app still starts while the series store is being built alongside.
+    from server import series
+
+    # Long series are read from the store's rollups; the grid is far coarser than READ_BUCKETS.
+    xs, values = series.read_series(
+        session, run_id, key, x=x, max_points=READ_BUCKETS if count > READ_BUCKETS else None
+    )
+    return np.asarray(xs, dtype=np.float64), np.asarray(values, dtype=np.float64)
+
+
+def _read_curve(
+    session: Session, run: Run, query: CompareQuery, counts: dict[tuple[int, str], int]
+) -> _RunCurve:
+    """One run's metric against the chosen x axis, or the reason it cannot be drawn."""
+    count = counts.get((run.id, query.metric), 0)
+    if count == 0:
         return _RunCurve(run, None, f"run {run.id} has no metric {query.metric!r}")
-    steps = np.asarray(steps, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
     if query.x == "step":
-        xs = steps
+        xs, values = _read(session, run.id, query.metric, "step", count)
     elif query.x == "train_time":
-        mapped = _train_time_at(session, run, steps)
-        if mapped is None:
+        if not counts.get((run.id, ROLLOUT_TIME)) or not counts.get((run.id, UPDATE_TIME)):
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
+        steps, values = _read(session, run.id, query.metric, "step", count)
+        mapped = _train_time_at(session, run, steps, counts)
+        if mapped is None:
+            return _RunCurve(
+                run, None, f"run {run.id} logs {ROLLOUT_TIME} and {UPDATE_TIME} at no common step"
+            )
         xs = mapped
     else:
-        wall, wvalues = series.read_series(session, run.id, query.metric, x="wall_time", max_points=None)
-        if len(wall) > READ_BUCKETS:
-            wall, wvalues = series.read_series(
-                session, run.id, query.metric, x="wall_time", max_points=READ_BUCKETS
-            )
-        wall = np.asarray(wall, dtype=np.float64)
-        values = np.asarray(wvalues, dtype=np.float64)
+        wall, values = _read(session, run.id, query.metric, "wall_time", count)
         xs = wall - _origin(run, wall)
     curve = Curve.from_points(xs, values)
     if curve.empty:
@@ -408,14 +440,12 @@ def _read_curve(session: Session, run: Run, query: CompareQuery) -> _RunCurve:
     return _RunCurve(run, curve)
 
 
-def _train_time_at(session: Session, run: Run, steps: np.ndarray) -> np.ndarray | None:
+def _train_time_at(
+    session: Session, run: Run, steps: np.ndarray, counts: dict[tuple[int, str], int]
+) -> np.ndarray | None:
     """Cumulative rollout + update seconds at the given steps; NaN past the last timed step (never extrapolated)."""
-    from server import series
-
-    rs, rv = series.read_series(session, run.id, ROLLOUT_TIME, x="step", max_points=None)
-    us, uv = series.read_series(session, run.id, UPDATE_TIME, x="step", max_points=None)
-    if len(rs) == 0 or len(us) == 0:
-        return None
+    rs, rv = _read(session, run.id, ROLLOUT_TIME, "step", counts[(run.id, ROLLOUT_TIME)])
+    us, uv = _read(session, run.id, UPDATE_TIME, "step", counts[(run.id, UPDATE_TIME)])
     rcurve = Curve.from_points(rs, rv)
     ucurve = Curve.from_points(us, uv)
     common = np.intersect1d(rcurve.x, ucurve.x)

@@ -1,0 +1,378 @@
+// Run page: every logged series as a live chart (grouped by prefix), alerts as markers at their onset,
+// checkpoints, the job's events and error tail, and the config. All numbers come from the API.
+"use strict";
+
+(() => {
+  const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtTime, fmtAgo,
+    statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, rgba } = Canary;
+  const runId = Number(document.body.dataset.runId);
+  const MAX_POINTS = 1000;
+  const PREFIX_ORDER = ["eval", "train", "losses", "time", "charts", "rollout"];
+  const ROLLOUT = "time/rollout_time";
+  const UPDATE = "time/update_time";
+  const ACTIVE = new Set(["queued", "running", "stopping"]);
+  const params = new URLSearchParams(location.search);
+  const focus = { step: params.has("at") ? Number(params.get("at")) : null, key: params.get("key") };
+  const xSelect = document.getElementById("x-axis");
+  const smoothing = document.getElementById("smoothing");
+  const keyFilter = document.getElementById("key-filter");
+  if (["step", "train_time", "wall_time"].includes(params.get("x"))) xSelect.value = params.get("x");
+
+  let run = null;
+  let keys = [];
+  let series = {};
+  let stepToX = (s) => s;
+  let alerts = [];
+  let focused = false;
+  let stopPolling = null;
+
+  // Accepts the series as columns ({x, min, max, last}) or as a list of bucket objects.
+  function normalize(payload) {
+    const src = payload && (payload.points || payload.buckets || payload.data) ? (payload.points || payload.buckets || payload.data) : payload;
+    const out = { x: [], min: [], max: [], last: [], step: null };
+    if (Array.isArray(src)) {
+      for (const p of src) {
+        out.x.push(numeric(p.x));
+        out.last.push(numeric(p.last ?? p.value));
+        out.min.push(numeric(p.min ?? p.last ?? p.value));
+        out.max.push(numeric(p.max ?? p.last ?? p.value));
+      }
+    } else if (src && Array.isArray(src.x)) {
+      out.x = src.x.map(numeric);
+      out.last = (src.last || src.value || src.values || []).map(numeric);
+      out.min = (src.min || out.last).map(numeric);
+      out.max = (src.max || out.last).map(numeric);
+      if (Array.isArray(src.step)) out.step = src.step.map(numeric);
+    }
+    return out;
+  }
+
+  function keyName(k) {
+    return typeof k === "string" ? k : k.key || k.name;
+  }
+
+  function prefixOf(key) {
+    const i = key.indexOf("/");
+    return i > 0 ? key.slice(0, i) : "other";
+  }
+
+  // Linear interpolation of y(x) at t, inside the data only (NaN outside: never extrapolated).
+  function interp(xs, ys, t) {
+    if (!xs.length || t < xs[0] || t > xs[xs.length - 1]) return NaN;
+    let lo = 0;
+    let hi = xs.length - 1;
+    while (hi - lo > 1) {
+      const mid = (lo + hi) >> 1;
+      if (xs[mid] <= t) lo = mid;
+      else hi = mid;
+    }
+    if (xs[hi] === xs[lo]) return ys[lo];
+    return ys[lo] + ((ys[hi] - ys[lo]) * (t - xs[lo])) / (xs[hi] - xs[lo]);
+  }
+
+  // TensorBoard-style debiased exponential moving average over the points in order.
+  function smooth(values, weight) {
+    if (!weight) return values;
+    let acc = 0;
+    let count = 0;
+    return values.map((v) => {
+      if (v === null || !Number.isFinite(v)) return v;
+      acc = acc * weight + (1 - weight) * v;
+      count += 1;
+      return acc / (1 - weight ** count);
+    });
+  }
+
+  async function fetchSeries(key, x) {
+    const q = new URLSearchParams({ key, x, max_points: String(MAX_POINTS) });
+    return normalize(await request(`/api/runs/${runId}/metrics?${q}`));
+  }
+
+  async function loadSeries() {
+    const axis = xSelect.value;
+    const names = keys.map(keyName);
+    const fetchAxis = axis === "wall_time" ? "wall_time" : "step";
+    const loaded = await Promise.all(names.map((k) => fetchSeries(k, fetchAxis)));
+    const next = {};
+    names.forEach((k, i) => (next[k] = loaded[i]));
+    stepToX = (s) => s;
+    if (axis === "train_time") {
+      const r = next[ROLLOUT];
+      const u = next[UPDATE];
+      if (!r || !u) {
+        flash("This run logs no time/rollout_time and time/update_time, so it has no training-time axis; showing env steps.", "info");
+        xSelect.value = "step";
+      } else {
+        // Cumulative rollout + update seconds at each step, from the two logged series.
+        const steps = r.x;
+        const total = steps.map((s, i) => r.last[i] + interp(u.x, u.last, s));
+        const xs = [0, ...steps];
+        const ts = [0, ...total];
+        stepToX = (s) => interp(xs, ts, s);
+        for (const k of names) {
+          const sr = next[k];
+          sr.step = sr.x;
+          sr.x = sr.x.map(stepToX);
+        }
+      }
+    } else if (axis === "wall_time") {
+      const ref = names.find((k) => next[k].step) || null;
+      stepToX = ref ? (s) => interp(next[ref].step, next[ref].x, s) : () => NaN;
+    }
+    series = next;
+  }
+
+  function alertKeys(alert) {
+    const found = new Set();
+    const ev = alert.evidence || {};
+    for (const candidate of [alert.key, ev.key, ...(Array.isArray(ev.keys) ? ev.keys : [])]) {
+      if (typeof candidate === "string") found.add(candidate);
+    }
+    for (const [k, v] of Object.entries(ev)) {
+      if (series[k]) found.add(k);
+      if (typeof v === "string" && series[v]) found.add(v);
+    }
+    return found;
+  }
+
+  function markers(key) {
+    const shapes = [];
+    const annotations = [];
+    const add = (step, color, label, dash) => {
+      const x = xSelect.value === "step" ? step : stepToX(step);
+      if (x === null || !Number.isFinite(x)) return;
+      const xv = xSelect.value === "wall_time" ? new Date(x * 1000).toISOString() : x;
+      shapes.push({ type: "line", xref: "x", yref: "paper", x0: xv, x1: xv, y0: 0, y1: 1, line: { color, width: 1.5, dash } });
+      annotations.push({ x: xv, y: 1, xref: "x", yref: "paper", text: label, showarrow: false, xanchor: "left",
+        yanchor: "top", font: { size: 10, color } });
+    };
+    for (const alert of alerts) {
+      const concerned = alertKeys(alert);
+      if (concerned.size && !concerned.has(key)) continue;
+      const color = alert.severity === "critical" ? "#c62828" : "#ef6c00";
+      // The signature is user-visible text; Plotly renders annotation text as its own markup, so escape it.
+      add(alert.onset_step, color, escapeForPlotly(alert.signature), "dash");
+    }
+    if (focus.step !== null && (!focus.key || focus.key === key)) add(focus.step, "#6a1b9a", "onset", "dot");
+    return { shapes, annotations };
+  }
+
+  function escapeForPlotly(text) {
+    return String(text).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
+  }
+
+  function xValues(xs) {
+    return xSelect.value === "wall_time" ? xs.map((x) => (Number.isFinite(x) ? new Date(x * 1000).toISOString() : null)) : xs;
+  }
+
+  function chartFor(key) {
+    const s = series[key];
+    const color = "#1f77b4";
+    const xs = xValues(s.x);
+    const weight = Number(smoothing.value);
+    const traces = [
+      { x: xs, y: s.max.map((v) => (Number.isFinite(v) ? v : null)), mode: "lines", line: { width: 0 }, hoverinfo: "skip", showlegend: false, name: "max" },
+      { x: xs, y: s.min.map((v) => (Number.isFinite(v) ? v : null)), mode: "lines", line: { width: 0 }, fill: "tonexty",
+        fillcolor: rgba(color, 0.15), hoverinfo: "skip", showlegend: false, name: "min" },
+    ];
+    if (weight > 0) {
+      traces.push({ x: xs, y: s.last, mode: "lines", line: { color: rgba(color, 0.3), width: 1 }, name: "raw", showlegend: false, hoverinfo: "skip" });
+    }
+    traces.push({ x: xs, y: smooth(s.last, weight), mode: "lines", line: { color, width: 1.6 }, name: key, showlegend: false });
+    const { shapes, annotations } = markers(key);
+    const layout = plotlyLayout({
+      height: 240, title: { text: escapeForPlotly(key), font: { size: 13 }, x: 0.02 }, shapes, annotations,
+      xaxis: { gridcolor: "#eee", type: xSelect.value === "wall_time" ? "date" : "linear",
+        title: { text: { step: "env steps", train_time: "training seconds", wall_time: "" }[xSelect.value], font: { size: 11 } } },
+      margin: { l: 56, r: 12, t: 30, b: 40 }, hovermode: "closest",
+    });
+    return { traces, layout };
+  }
+
+  function renderCharts() {
+    const root = document.getElementById("charts");
+    const filter = keyFilter.value.trim();
+    const names = keys.map(keyName).filter((k) => series[k] && (!filter || k.includes(filter)));
+    document.getElementById("charts-empty").hidden = keys.length > 0;
+    const byPrefix = new Map();
+    for (const k of names) {
+      const p = prefixOf(k);
+      if (!byPrefix.has(p)) byPrefix.set(p, []);
+      byPrefix.get(p).push(k);
+    }
+    const order = [...byPrefix.keys()].sort((a, b) => {
+      const ia = PREFIX_ORDER.indexOf(a);
+      const ib = PREFIX_ORDER.indexOf(b);
+      return (ia < 0 ? 99 : ia) - (ib < 0 ? 99 : ib) || a.localeCompare(b);
+    });
+    const wanted = new Set(names);
+    for (const node of root.querySelectorAll(".chart[data-key]")) {
+      if (!wanted.has(node.dataset.key)) {
+        Plotly.purge(node);
+        node.parentElement.remove();
+      }
+    }
+    for (const prefix of order) {
+      let section = root.querySelector(`section[data-prefix="${CSS.escape(prefix)}"]`);
+      if (!section) {
+        section = el("section", { class: "chart-group", dataset: { prefix } }, el("h2", { text: `${prefix}/` }), el("div", { class: "chart-grid" }));
+        root.append(section);
+      }
+      const grid = section.querySelector(".chart-grid");
+      for (const key of byPrefix.get(prefix).sort()) {
+        let node = grid.querySelector(`.chart[data-key="${CSS.escape(key)}"]`);
+        if (!node) {
+          node = el("div", { class: "chart", dataset: { key } });
+          grid.append(el("div", { class: "chart-cell" }, node));
+        }
+        const { traces, layout } = chartFor(key);
+        Plotly.react(node, traces, layout, plotlyConfig);
+      }
+    }
+    for (const section of root.querySelectorAll("section.chart-group")) {
+      if (!section.querySelector(".chart")) section.remove();
+    }
+    if (!focused && focus.step !== null) {
+      focused = true;
+      const target = (focus.key && root.querySelector(`.chart[data-key="${CSS.escape(focus.key)}"]`)) || document.getElementById("alerts");
+      if (target) target.scrollIntoView({ block: "center" });
+    }
+  }
+
+  function renderHeader() {
+    document.title = `${run.name || `Run ${run.id}`} · Canary`;
+    document.getElementById("run-name").textContent = run.name || `Run ${run.id}`;
+    clear(document.getElementById("run-status")).append(statusBadge(run.status));
+    const facts = [
+      ["id", run.id], ["project", run.project], ["group", run.group], ["algo", run.algo], ["env", run.env_id],
+      ["seed", run.seed], ["tags", (run.tags || []).join(", ")],
+      ["progress", run.total_timesteps ? `${fmtSteps(run.last_step || 0)} / ${fmtSteps(run.total_timesteps)} steps` : fmtSteps(run.last_step)],
+      ["created", fmtTime(run.created_at)], ["started", fmtTime(run.started_at)], ["finished", fmtTime(run.finished_at)],
+      ["source", run.source],
+    ];
+    const dl = clear(document.getElementById("run-facts"));
+    for (const [name, value] of facts) {
+      if (value === null || value === undefined || value === "") continue;
+      dl.append(el("div", {}, el("dt", { text: name }), el("dd", { text: String(value) })));
+    }
+    const summary = run.summary || {};
+    for (const [k, v] of Object.entries(summary).slice(0, 12)) {
+      dl.append(el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "object" ? JSON.stringify(v) : fmtNumber(numeric(v)) })));
+    }
+    document.getElementById("run-config").textContent = JSON.stringify(run.config || {}, null, 2);
+    const active = ACTIVE.has(run.status) && run.job_id;
+    document.getElementById("run-cancel").hidden = !active;
+    document.getElementById("run-stop").hidden = !(active && run.status === "running");
+  }
+
+  function renderAlerts() {
+    const root = clear(document.getElementById("run-alerts"));
+    if (!alerts.length) {
+      root.append(el("p", { class: "muted", text: "No collapse alerts on this run." }));
+      return;
+    }
+    const rows = alerts.map((a) => el("tr", {},
+      el("td", {}, severityBadge(a.severity)),
+      el("td", { text: a.signature }),
+      el("td", { class: "num" }, el("a", { href: `?at=${a.onset_step}&x=${xSelect.value}`, text: fmtSteps(a.onset_step), title: `onset at step ${a.onset_step}` })),
+      el("td", { class: "num", text: fmtSteps(a.detected_step) }),
+      el("td", { class: "advice", text: a.advice || "" }),
+      el("td", {}, el("details", {}, el("summary", { text: "evidence" }), el("pre", { text: JSON.stringify(a.evidence || {}, null, 2) }))),
+    ));
+    root.append(el("table", { class: "data" },
+      el("thead", {}, el("tr", {}, ...["severity", "signature", "onset", "detected", "advice", ""].map((h) => el("th", { text: h })))),
+      el("tbody", {}, rows)));
+  }
+
+  function renderCheckpoints(list) {
+    const root = clear(document.getElementById("run-checkpoints"));
+    if (!list.length) {
+      root.append(el("p", { class: "muted", text: "No checkpoints." }));
+      return;
+    }
+    const rows = list.map((c) => el("tr", { class: c.deleted_at ? "muted" : "" },
+      el("td", { class: "num", text: fmtSteps(c.step) }),
+      el("td", { text: c.healthy === false ? "unhealthy" : "healthy" }),
+      el("td", { text: c.kept_reason || (c.deleted_at ? "deleted" : "") }),
+      el("td", { text: Object.entries(c.metrics || {}).slice(0, 3).map(([k, v]) => `${k}=${fmtNumber(numeric(v))}`).join("  ") }),
+      el("td", { text: fmtAgo(c.created_at) }),
+    ));
+    root.append(el("table", { class: "data" },
+      el("thead", {}, el("tr", {}, ...["step", "health", "kept", "metrics", "saved"].map((h) => el("th", { text: h })))),
+      el("tbody", {}, rows)));
+  }
+
+  function renderJob(job) {
+    const root = clear(document.getElementById("run-job"));
+    if (!job) {
+      root.append(el("p", { class: "muted", text: "No job: this run was logged from outside (SDK or import)." }));
+      return;
+    }
+    root.append(el("p", {}, `job ${job.id} `, statusBadge(job.status), ` · attempt ${job.attempts} of ${job.max_attempts}`,
+      job.worker_id ? ` · worker ${job.worker_id}` : "", job.rollbacks ? ` · ${job.rollbacks} rollback(s)` : ""));
+    const events = (job.events || []).map((e) => el("tr", {},
+      el("td", { text: fmtTime(e.at) }),
+      el("td", { text: `${e.from_status || "·"} → ${e.to_status}` }),
+      el("td", { text: e.reason || "" }),
+    ));
+    if (events.length) {
+      root.append(el("table", { class: "data compact" },
+        el("thead", {}, el("tr", {}, el("th", { text: "when" }), el("th", { text: "transition" }), el("th", { text: "reason" }))),
+        el("tbody", {}, events)));
+    }
+    const tail = job.error_tail || job.error;
+    if (tail) root.append(el("h3", { text: "Error tail" }), el("pre", { class: "error-tail", text: tail }));
+  }
+
+  async function load() {
+    run = await request(`/api/runs/${runId}`);
+    renderHeader();
+    const [keyPayload, alertPayload, ckptPayload] = await Promise.all([
+      request(`/api/runs/${runId}/metrics/keys`),
+      request(`/api/runs/${runId}/alerts`),
+      request(`/api/runs/${runId}/checkpoints`).catch(() => []),
+    ]);
+    keys = items(keyPayload, "keys");
+    alerts = items(alertPayload, "alerts");
+    await loadSeries();
+    renderCharts();
+    renderAlerts();
+    renderCheckpoints(items(ckptPayload, "checkpoints"));
+    renderJob(run.job_id ? await request(`/api/jobs/${run.job_id}`) : null);
+    if (!ACTIVE.has(run.status) && stopPolling) {
+      // A finished run changes no more; one last refresh was enough.
+      stopPolling();
+      stopPolling = null;
+    }
+  }
+
+  async function act(path, what) {
+    if (!confirm(`${what} run ${run.name || run.id}?`)) return;
+    try {
+      await write(path, {});
+      flash(`${what} requested; the worker acts on its next heartbeat.`, "info");
+      await load();
+    } catch (err) {
+      flash(err.message);
+    }
+  }
+
+  document.getElementById("run-cancel").addEventListener("click", () => act(`/api/jobs/${run.job_id}/cancel`, "Cancel"));
+  document.getElementById("run-stop").addEventListener("click", () => act(`/api/jobs/${run.job_id}/stop`, "Stop"));
+  xSelect.addEventListener("change", async () => {
+    const q = new URLSearchParams(location.search);
+    q.set("x", xSelect.value);
+    history.replaceState(null, "", `?${q}`);
+    for (const node of document.querySelectorAll("#charts .chart")) Plotly.purge(node);
+    clear(document.getElementById("charts"));
+    await loadSeries();
+    renderCharts();
+  });
+  smoothing.addEventListener("input", () => {
+    document.getElementById("smoothing-value").textContent = smoothing.value;
+    renderCharts();
+  });
+  keyFilter.addEventListener("input", renderCharts);
+
+  stopPolling = poll(load, 4000);
+})();
