@@ -168,6 +168,8 @@ def train_job(payload: Mapping[str, Any]) -> int:
 def main() -> int:
     """Entry point: read the job, train it, and map failures to the exit codes in the module docstring."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # One line per HTTP request would bury the traceback the worker reports.
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
         payload = json.loads(sys.stdin.read())
         if (

@@ -23,6 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from workers.loop import Worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per heartbeat buries what matters
     client = connect(args)
     try:
         try:
