@@ -621,6 +621,17 @@ def _gym_kwargs(env_cfg: EnvConfig) -> dict[str, Any]:
     return kwargs
 
 
+class _GymnasiumFactory:
+    """Builds one sub-env; a class (not a closure) so a SyncVectorEnv holding it can be pickled for resume."""
+
+    def __init__(self, env_id: str, kwargs: dict[str, Any], stagger_limit: int | None) -> None:
+        self.env_id, self.kwargs, self.stagger_limit = env_id, kwargs, stagger_limit
+
+    def __call__(self) -> gym.Env:  # type: ignore[type-arg]
+        env = gym.make(self.env_id, **self.kwargs)
+        return _StaggeredFirstEpisode(env, self.stagger_limit) if self.stagger_limit is not None else env
+
+
 def _make_gymnasium(
     env_cfg: EnvConfig, *, num_envs: int, device: torch.device, for_eval: bool
 ) -> NumpyVecEnv:
@@ -641,15 +652,9 @@ def _make_gymnasium(
         )
         picklable = True
     else:
-
-        def env_fn(index: int) -> Callable[[], gym.Env]:  # type: ignore[type-arg]
-            def make() -> gym.Env:  # type: ignore[type-arg]
-                env = gym.make(env_cfg.id, **kwargs)
-                return _StaggeredFirstEpisode(env, stagger[index]) if stagger is not None else env
-
-            return make
-
-        fns = [env_fn(i) for i in range(num_envs)]
+        fns = [
+            _GymnasiumFactory(env_cfg.id, kwargs, stagger[i] if stagger else None) for i in range(num_envs)
+        ]
         if mode == "async":
             vec = AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
             picklable = False
@@ -664,7 +669,7 @@ def _make_gymnasium(
         max_episode_steps=horizon,
         picklable=picklable,
         stagger=stagger,
-        reward_env_fn=lambda: gym.make(env_cfg.id, **kwargs),
+        reward_env_fn=_GymnasiumFactory(env_cfg.id, kwargs, None),
     )
 
 

@@ -20,6 +20,7 @@ Choices worth knowing:
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -355,24 +356,27 @@ def _train_loop(
     next_ckpt = (global_step // ckpt_every + 1) * ckpt_every if ckpt_every else None
 
     def checkpoint_state() -> dict[str, Any]:
-        return {
-            "algo": "ppo",
-            "config": config.model_dump(mode="json"),
-            "step": global_step,
-            "iteration": iteration,
-            "eval_index": eval_index,
-            "eval_metrics": dict(last_eval),
-            "models": {"agent": agent.state_dict()},
-            "optimizers": {"agent": optimizer.state_dict()},
-            "normalizers": {
-                "obs": obs_norm.state_dict() if obs_norm is not None else None,
-                "reward": rew_norm.state_dict() if rew_norm is not None else None,
-            },
-            "rng": get_rng_state(),
-            "env_state": envs.get_state(),
-            "next_obs": next_obs.cpu().clone(),
-            "clock": clock.state_dict(),
-        }
+        # Deep copies: state_dict() tensors alias the live parameters, and a sink may keep the dict in memory.
+        return copy.deepcopy(
+            {
+                "algo": "ppo",
+                "config": config.model_dump(mode="json"),
+                "step": global_step,
+                "iteration": iteration,
+                "eval_index": eval_index,
+                "eval_metrics": dict(last_eval),
+                "models": {"agent": agent.state_dict()},
+                "optimizers": {"agent": optimizer.state_dict()},
+                "normalizers": {
+                    "obs": obs_norm.state_dict() if obs_norm is not None else None,
+                    "reward": rew_norm.state_dict() if rew_norm is not None else None,
+                },
+                "rng": get_rng_state(),
+                "env_state": envs.get_state(),
+                "next_obs": next_obs.cpu().clone(),
+                "clock": clock.state_dict(),
+            }
+        )
 
     def normalize(x: torch.Tensor) -> torch.Tensor:
         return obs_norm(x) if obs_norm is not None else x
