@@ -18,7 +18,7 @@ States and the only transitions allowed (everything else raises IllegalTransitio
     stopping -> failed       the trainer raised while stopping
     stopping -> queued       released while a stop (not a cancel) was pending: the next worker stops it
     failed   -> queued       requeued by a user (a fresh attempt budget)
-    cancelled-> queued       requeued by a user
+    cancelled -> queued      requeued by a user
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
+from fastapi import Response
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from rl.config import RunConfig
@@ -283,3 +284,16 @@ class AlertOut(APIModel):
     evidence: dict[str, Any]
     advice: str
     created_at: datetime
+
+
+def json_response(body: APIModel | list[APIModel], *, status_code: int = 200) -> Response:
+    """Serialize response models with their own config, so NaN/±Infinity anywhere (even in free-form dicts) become strings.
+
+    FastAPI's fast path serializes a declared return type through a TypeAdapter whose config wins for values
+    typed Any, writing non-finite numbers as null; summaries and metrics must keep saying "NaN".
+    """
+    if isinstance(body, list):
+        content = b"[" + b",".join(item.model_dump_json().encode() for item in body) + b"]"
+    else:
+        content = body.model_dump_json().encode()
+    return Response(content=content, status_code=status_code, media_type="application/json")

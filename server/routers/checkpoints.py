@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, status
+from fastapi import APIRouter, Depends, Request, Response, status
 
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
-from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut
+from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut, json_response
 from server.services import checkpoints as service
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
@@ -33,8 +33,8 @@ def register_checkpoint(
     return CheckpointCreated(id=ckpt.id, deleted=deleted)
 
 
-@router.get("/{run_id}/checkpoints")
-def list_checkpoints(run_id: int, session: ReadSession, include_deleted: bool = False) -> list[CheckpointOut]:
+@router.get("/{run_id}/checkpoints", response_model=list[CheckpointOut])
+def list_checkpoints(run_id: int, session: ReadSession, include_deleted: bool = False) -> Response:
     """A run's checkpoints, oldest first."""
     ckpts = service.list_checkpoints(session, run_id=run_id, include_deleted=include_deleted)
-    return [CheckpointOut.model_validate(c) for c in ckpts]
+    return json_response([CheckpointOut.model_validate(c) for c in ckpts])

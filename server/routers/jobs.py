@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
+from sqlalchemy.orm import Session
 
 from server import queue
 from server.auth import require_token
@@ -18,6 +19,7 @@ from server.schemas import (
     JobsSubmitted,
     JobSubmit,
     ReleaseRequest,
+    json_response,
 )
 from server.services import jobs as service
 
@@ -48,7 +50,7 @@ def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> Job
     return JobsSubmitted(jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs])
 
 
-@router.get("")
+@router.get("", response_model=JobList)
 def list_jobs(
     session: ReadSession,
     status: Annotated[str | None, Query(description="comma-separated statuses, e.g. queued,running")] = None,
@@ -56,40 +58,40 @@ def list_jobs(
     worker_id: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
-) -> JobList:
+) -> Response:
     """Jobs, newest first."""
     rows, total = service.list_jobs(
         session, status=split_csv(status), run_id=run_id, worker_id=worker_id, limit=limit, offset=offset
     )
-    return JobList.model_validate({"jobs": rows, "total": total})
+    return json_response(JobList.model_validate({"jobs": rows, "total": total}))
 
 
-@router.get("/{job_id}")
-def get_job(job_id: int, session: ReadSession) -> JobDetail:
+@router.get("/{job_id}", response_model=JobDetail)
+def get_job(job_id: int, session: ReadSession) -> Response:
     """One job with its events and error tail."""
-    return JobDetail.model_validate(service.job_detail(session, job_id=job_id))
+    return _detail(session, job_id)
 
 
-def _detail(session: WriteSession, job_id: int) -> JobDetail:
-    return JobDetail.model_validate(service.job_detail(session, job_id=job_id))
+def _detail(session: Session, job_id: int) -> Response:
+    return json_response(JobDetail.model_validate(service.job_detail(session, job_id=job_id)))
 
 
-@router.post("/{job_id}/cancel", dependencies=Authorized)
-def cancel_job(job_id: int, session: WriteSession) -> JobDetail:
+@router.post("/{job_id}/cancel", dependencies=Authorized, response_model=JobDetail)
+def cancel_job(job_id: int, session: WriteSession) -> Response:
     """Cancel: a queued job at once; a running one stops at its next heartbeat, keeping what it logged."""
     queue.cancel(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 
-@router.post("/{job_id}/requeue", dependencies=Authorized)
-def requeue_job(job_id: int, session: WriteSession) -> JobDetail:
+@router.post("/{job_id}/requeue", dependencies=Authorized, response_model=JobDetail)
+def requeue_job(job_id: int, session: WriteSession) -> Response:
     """Put a failed or cancelled job back in the queue."""
     queue.requeue(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 
-@router.post("/{job_id}/complete", dependencies=Authorized)
-def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> JobDetail:
+@router.post("/{job_id}/complete", dependencies=Authorized, response_model=JobDetail)
+def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> Response:
     """The worker's final report; 409 when the lease is not this worker's."""
     queue.complete(
         session,
@@ -103,8 +105,8 @@ def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> J
     return _detail(session, job_id)
 
 
-@router.post("/{job_id}/release", dependencies=Authorized)
-def release_job(job_id: int, body: ReleaseRequest, session: WriteSession) -> JobDetail:
+@router.post("/{job_id}/release", dependencies=Authorized, response_model=JobDetail)
+def release_job(job_id: int, body: ReleaseRequest, session: WriteSession) -> Response:
     """Give a held job back to the queue without counting an attempt (graceful shutdown)."""
     queue.release(session, job_id=job_id, worker_id=body.worker_id, reason=body.reason, now=utcnow())
     return _detail(session, job_id)

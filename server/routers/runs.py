@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, status
+from fastapi import APIRouter, Depends, Query, Response, status
 
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
 from server.routers.jobs import split_csv
-from server.schemas import RunCreate, RunCreated, RunFinish, RunList, RunOut
+from server.schemas import RunCreate, RunCreated, RunFinish, RunList, RunOut, json_response
 from server.services import runs as service
 from server.services.errors import InvalidInputError
 
@@ -29,7 +29,7 @@ def _int_list(value: str | None, name: str) -> list[int] | None:
         ) from exc
 
 
-@router.get("")
+@router.get("", response_model=RunList)
 def list_runs(
     session: ReadSession,
     status: Annotated[str | None, Query(description="comma-separated statuses")] = None,
@@ -43,7 +43,7 @@ def list_runs(
     sort: Annotated[str, Query(description="field, '-' prefix for descending")] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
-) -> RunList:
+) -> Response:
     """Runs matching every given filter."""
     rows, total = service.list_runs(
         session,
@@ -59,13 +59,13 @@ def list_runs(
         limit=limit,
         offset=offset,
     )
-    return RunList.model_validate({"runs": rows, "total": total})
+    return json_response(RunList.model_validate({"runs": rows, "total": total}))
 
 
-@router.get("/{run_id}")
-def get_run(run_id: int, session: ReadSession) -> RunOut:
+@router.get("/{run_id}", response_model=RunOut)
+def get_run(run_id: int, session: ReadSession) -> Response:
     """One run with its config, status, summary and alert count."""
-    return RunOut.model_validate(service.run_detail(session, run_id=run_id))
+    return json_response(RunOut.model_validate(service.run_detail(session, run_id=run_id)))
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)])
@@ -84,10 +84,10 @@ def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
     return RunCreated(id=run.id)
 
 
-@router.post("/{run_id}/finish", dependencies=[Depends(require_token)])
-def finish_run(run_id: int, body: RunFinish, session: WriteSession) -> RunOut:
+@router.post("/{run_id}/finish", dependencies=[Depends(require_token)], response_model=RunOut)
+def finish_run(run_id: int, body: RunFinish, session: WriteSession) -> Response:
     """Mark an SDK run finished with its final status and summary."""
     service.finish_run(
         session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()
     )
-    return RunOut.model_validate(service.run_detail(session, run_id=run_id))
+    return json_response(RunOut.model_validate(service.run_detail(session, run_id=run_id)))

@@ -8,7 +8,15 @@ from server import queue
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
-from server.schemas import ClaimOut, ClaimRequest, HeartbeatOut, HeartbeatRequest, ResumeOut, WorkerOut
+from server.schemas import (
+    ClaimOut,
+    ClaimRequest,
+    HeartbeatOut,
+    HeartbeatRequest,
+    ResumeOut,
+    WorkerOut,
+    json_response,
+)
 from server.services import workers as service
 
 router = APIRouter(prefix="/api/workers", tags=["workers"])
@@ -20,7 +28,7 @@ router = APIRouter(prefix="/api/workers", tags=["workers"])
     responses={204: {"description": "the queue is empty"}},
     response_model=ClaimOut,
 )
-def claim(body: ClaimRequest, request: Request, session: WriteSession) -> ClaimOut | Response:
+def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Response:
     """Atomically take the next queued job; 204 when there is none."""
     settings = request.app.state.settings
     job = service.claim(
@@ -36,7 +44,7 @@ def claim(body: ClaimRequest, request: Request, session: WriteSession) -> ClaimO
     )
     if job is None:
         return Response(status_code=status.HTTP_204_NO_CONTENT)
-    return ClaimOut.model_validate({"job": job})
+    return json_response(ClaimOut.model_validate({"job": job}))
 
 
 @router.post("/heartbeat", dependencies=[Depends(require_token)])
