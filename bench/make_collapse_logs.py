@@ -1,0 +1,482 @@
+"""Remake the labelled set of real training logs in bench/collapse_logs/ that the collapse benchmark replays.
+
+Every log is a real Stable-Baselines3 training run. A collapsing run is made by a real intervention at a
+known step (a reward change, a lower target entropy, tau = 1, a far higher learning rate, many more PPO
+epochs, a NaN from the environment, a slowed-down step); that step is the labelled onset. Nothing here writes
+a metric value that training did not produce.
+
+    python bench/make_collapse_logs.py              # every run missing from the set (one process, 1 thread)
+    python bench/make_collapse_logs.py --only NAME  # (re)make the named runs
+    python bench/make_collapse_logs.py --list       # the runs and their labels
+
+Runs log through SB3's own logger: JSON Lines points {"step", "wall_time", "key", "value"} (gzip) through a
+small output format, or SB3's TensorBoard format for the runs marked `tb`. SAC runs add a callback that
+measures what SB3 does not log (policy entropy and mean Q on a replay batch, action saturation) under
+Canary's metric names, as a user's own callback would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from stable_baselines3.common.logger import KVWriter
+
+OUT_DIR = Path(__file__).resolve().parent / "collapse_logs"
+
+
+@dataclass(frozen=True)
+class Intervention:
+    """A change made to a live run at `at_step` environment steps."""
+
+    kind: str  # target_entropy | lr | tau | n_epochs | reward_scale | reward_alive_penalty | nan_reward | slowdown
+    at_step: int
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the set: how to train it and what it is labelled."""
+
+    name: str
+    algo: str  # sac | ppo
+    env_id: str
+    total_timesteps: int
+    seed: int
+    hparams: dict[str, Any]
+    label: str  # healthy | collapse
+    signatures: tuple[str, ...] = ()
+    intervention: Intervention | None = None
+    n_envs: int = 1
+    log_every: int = 100  # SAC: env steps between logged points
+    stats_window: int = 5  # episodes averaged in rollout/ep_*_mean
+    tb: bool = False
+    note: str = ""
+
+
+# Small networks keep each SAC run under a minute on one CPU thread; Pendulum still solves in ~5k steps.
+_SAC_PENDULUM = {
+    "learning_rate": 1e-3,
+    "learning_starts": 500,
+    "batch_size": 128,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+_SAC_INVPEND = _SAC_PENDULUM
+_PPO_CARTPOLE = {
+    "n_steps": 32,
+    "batch_size": 256,
+    "gae_lambda": 0.8,
+    "gamma": 0.98,
+    "n_epochs": 20,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
+    "clip_range": 0.2,
+}
+
+RUNS: list[RunSpec] = [
+    # --- healthy ---
+    *[
+        RunSpec(
+            f"sb3_sac_pendulum_healthy_s{s}",
+            "sac",
+            "Pendulum-v1",
+            10_000,
+            s,
+            _SAC_PENDULUM,
+            "healthy",
+            tb=(s == 1),
+        )
+        for s in (1, 2, 3)
+    ],
+    RunSpec(
+        "sb3_sac_pendulum_noisy_batch16_s4",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        4,
+        {**_SAC_PENDULUM, "batch_size": 16},
+        "healthy",
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    *[
+        RunSpec(
+            f"sb3_sac_invpendulum_healthy_s{s}",
+            "sac",
+            "InvertedPendulum-v5",
+            8_000,
+            s,
+            _SAC_INVPEND,
+            "healthy",
+        )
+        for s in (1, 2)
+    ],
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_healthy_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "healthy",
+            n_envs=8,
+            stats_window=20,
+            tb=(s == 1),
+            note="zoo-style PPO; returns dip and recover",
+        )
+        for s in (1, 2, 3)
+    ],
+    # --- collapses by intervention ---
+    *[
+        RunSpec(
+            f"sb3_sac_pendulum_low_target_entropy_s{s}",
+            "sac",
+            "Pendulum-v1",
+            10_000,
+            s,
+            _SAC_PENDULUM,
+            "collapse",
+            ("sac_entropy_collapse",),
+            Intervention("target_entropy", 5000, {"value": -30.0}),
+            note="target entropy dropped from -1 to -30: the alpha loop drives alpha to zero",
+        )
+        for s in (1, 2)
+    ],
+    RunSpec(
+        "sb3_sac_pendulum_tau1_lr_s1",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_high_lr_s2",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("lr", 5000, {"value": 0.05}),
+        tb=True,
+        note="learning rate raised 50x for actor, critic and alpha",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 5000, {"value": -1.0}),
+        note="trained reward negated mid-run; the logged return is the original task reward",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_reward_change_s1",
+        "sac",
+        "InvertedPendulum-v5",
+        8_000,
+        1,
+        _SAC_INVPEND,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 4000, {"value": -1.0}),
+        note="reward changed to -1 per step (an alive penalty) mid-run: the agent learns to fall; logged return is the original",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_nan_reward_s1",
+        "sac",
+        "Pendulum-v1",
+        8_000,
+        1,
+        _SAC_PENDULUM,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 4000),
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer",
+    ),
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_epochs_lr_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "collapse",
+            ("episode_length_crash", "return_crash"),
+            Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+            n_envs=8,
+            stats_window=20,
+            note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+        )
+        for s in (1, 2)
+    ],
+    RunSpec(
+        "sb3_ppo_cartpole_reward_change_s3",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        3,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 50_000, {"value": -1.0}),
+        n_envs=8,
+        stats_window=20,
+        tb=True,
+        note="reward changed to -1 per step mid-run; the logged return is the original +1 per step",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_slowdown_s4",
+        "ppo",
+        "CartPole-v1",
+        60_000,
+        4,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("throughput_drop",),
+        Intervention("slowdown", 30_000, {"sleep_s": 0.004}),
+        n_envs=8,
+        stats_window=20,
+        note="each vector step sleeps 4 ms after the onset, as if the machine slowed down",
+    ),
+]
+
+
+class _JsonlPoints(KVWriter):
+    """An SB3 logger output format that writes every scalar as one JSON Lines point."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
+        now = time.time()
+        for key, value in key_values.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                try:
+                    value = float(value)  # numpy scalars
+                except (TypeError, ValueError):
+                    continue
+            point = {"step": int(step), "wall_time": round(now, 4), "key": key, "value": float(value)}
+            self.stream.write(json.dumps(point) + "\n")
+
+    def close(self) -> None:
+        self.stream.close()
+
+
+def _make_env(spec: RunSpec, switch: dict[str, Any]) -> Any:
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    class RewardChange(gym.Wrapper):
+        """Changes the reward the agent trains on once `switch["on"]`; Monitor inside keeps the original."""
+
+        def step(self, action: Any) -> Any:
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            if switch["on"]:
+                kind = switch["kind"]
+                if kind == "reward_scale":
+                    reward = float(reward) * switch["value"]
+                elif kind == "reward_alive_penalty":
+                    reward = switch["value"]
+                elif kind == "nan_reward" and not switch.get("fired"):
+                    reward = float("nan")
+                    switch["fired"] = True
+            return obs, reward, terminated, truncated, info
+
+    def factory() -> Any:
+        env = gym.make(spec.env_id)
+        env = Monitor(env)
+        env = RewardChange(env)
+        return env
+
+    return factory
+
+
+def _sac_diagnostics(model: Any) -> dict[str, float]:
+    """Policy entropy, mean Q and action saturation on a replay batch (what SB3's SAC does not log)."""
+    import torch as th
+
+    if model.replay_buffer.size() < 256:
+        return {}
+    batch = model.replay_buffer.sample(256, env=model._vec_normalize_env)
+    with th.no_grad():
+        actions, log_prob = model.actor.action_log_prob(batch.observations)
+        q = th.cat(model.critic(batch.observations, actions), dim=1)
+    return {
+        "losses/entropy": float(-log_prob.mean()),
+        "losses/qf_mean_values": float(q.mean()),
+        "train/action_saturation": float((actions.abs() > 0.99).float().mean()),
+    }
+
+
+def _train(spec: RunSpec, out_dir: Path) -> Path:
+    import numpy as np
+    import torch as th
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    th.set_num_threads(1)
+    switch: dict[str, Any] = {"on": False, "kind": spec.intervention.kind if spec.intervention else ""}
+    if spec.intervention:
+        switch.update(spec.intervention.params)
+    venv = DummyVecEnv([_make_env(spec, switch) for _ in range(spec.n_envs)])
+    cls = SAC if spec.algo == "sac" else PPO
+    model = cls(
+        "MlpPolicy", venv, seed=spec.seed, verbose=0, stats_window_size=spec.stats_window, **spec.hparams
+    )
+
+    tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
+    if spec.tb:
+        fmt: Any = TensorBoardOutputFormat(str(tmp))
+    else:
+        fmt = _JsonlPoints(gzip.open(tmp / f"{spec.name}.jsonl.gz", "wt"))  # noqa: SIM115 - the logger closes it
+    model.set_logger(Logger(str(tmp), [fmt]))
+
+    class Driver(BaseCallback):
+        """Applies the intervention at its step and, for SAC, logs at a fixed env-step cadence."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_log = spec.log_every
+            self.start = time.time()
+
+        def _intervene(self) -> None:
+            iv = spec.intervention
+            assert iv is not None
+            switch["on"] = True
+            new_lr = iv.params.get("lr") if iv.kind != "lr" else iv.params["value"]
+            if iv.kind == "target_entropy":
+                model.target_entropy = float(iv.params["value"])
+            if iv.kind == "tau":
+                model.tau = float(iv.params["value"])
+            if iv.kind == "n_epochs":
+                model.n_epochs = int(iv.params["value"])
+            if new_lr is not None:
+                lr = float(new_lr)
+                model.learning_rate = lr
+                model.lr_schedule = lambda _progress: lr  # SB3 resets optimizer lrs from this every update
+                for opt in (
+                    [model.policy.optimizer]
+                    if spec.algo == "ppo"
+                    else [
+                        model.actor.optimizer,
+                        model.critic.optimizer,
+                        model.ent_coef_optimizer,
+                    ]
+                ):
+                    if opt is not None:
+                        for group in opt.param_groups:
+                            group["lr"] = lr
+
+        def _on_step(self) -> bool:
+            iv = spec.intervention
+            if iv and not switch["on"] and self.num_timesteps >= iv.at_step:
+                self._intervene()
+            if iv and iv.kind == "slowdown" and switch["on"]:
+                time.sleep(iv.params["sleep_s"])
+            if spec.algo == "sac" and self.num_timesteps >= self.next_log:
+                self.next_log += spec.log_every
+                for key, value in _sac_diagnostics(model).items():
+                    self.logger.record(key, value)
+                infos = list(model.ep_info_buffer)
+                if infos:
+                    self.logger.record("rollout/ep_rew_mean", float(np.mean([e["r"] for e in infos])))
+                    self.logger.record("rollout/ep_len_mean", float(np.mean([e["l"] for e in infos])))
+                elapsed = max(time.time() - self.start, 1e-9)
+                self.logger.record(
+                    "time/fps", int(self.num_timesteps / elapsed)
+                )  # SB3's own (cumulative) fps
+                self.logger.dump(self.num_timesteps)
+            return True
+
+    # SAC: the callback dumps every log_every steps; PPO: SB3 dumps after every rollout.
+    log_interval = 10**9 if spec.algo == "sac" else 1
+    model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
+    model.logger.close()
+    venv.close()
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if spec.tb:
+        target = out_dir / spec.name
+        shutil.rmtree(target, ignore_errors=True)
+        target.mkdir()
+        for f in tmp.glob("events.out.tfevents.*"):
+            shutil.copy(f, target / f.name)
+    else:
+        target = out_dir / f"{spec.name}.jsonl.gz"
+        shutil.copy(tmp / f"{spec.name}.jsonl.gz", target)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]:
+    entry = asdict(spec)
+    entry["file"] = path.name
+    entry["onset_step"] = spec.intervention.at_step if spec.intervention else None
+    entry["signatures"] = list(spec.signatures)
+    entry["command"] = f"python bench/make_collapse_logs.py --only {spec.name}"
+    entry["train_seconds"] = round(seconds, 1)
+    return entry
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train the runs that are asked for (or missing) one after another and update the MANIFEST."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", default=None, help="run names to (re)make")
+    parser.add_argument("--list", action="store_true", help="print the runs and their labels")
+    parser.add_argument("--out", type=Path, default=OUT_DIR)
+    args = parser.parse_args(argv)
+
+    by_name = {r.name: r for r in RUNS}
+    if args.list:
+        for r in RUNS:
+            onset = r.intervention.at_step if r.intervention else "-"
+            print(f"{r.name:45s} {r.label:9s} {','.join(r.signatures) or '-':40s} onset={onset}")
+        return 0
+    unknown = [n for n in args.only or [] if n not in by_name]
+    if unknown:
+        print(f"unknown run(s): {', '.join(unknown)}", file=sys.stderr)
+        return 2
+
+    manifest_path = args.out / "MANIFEST.json"
+    manifest: dict[str, Any] = (
+        json.loads(manifest_path.read_text()) if manifest_path.exists() else {"runs": {}}
+    )
+    for spec in RUNS:
+        exists = spec.name in manifest["runs"] and (args.out / manifest["runs"][spec.name]["file"]).exists()
+        if args.only is not None and spec.name not in args.only:
+            continue
+        if args.only is None and exists:
+            continue
+        t0 = time.time()
+        path = _train(spec, args.out)
+        seconds = time.time() - t0
+        manifest["runs"][spec.name] = _manifest_entry(spec, path, seconds)
+        manifest["runs"] = {r.name: manifest["runs"][r.name] for r in RUNS if r.name in manifest["runs"]}
+        manifest_path.write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
+        print(f"{spec.name}: {seconds:.0f} s -> {path.name}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

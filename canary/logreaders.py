@@ -1,0 +1,226 @@
+"""Readers of training logs: JSON Lines points, CSV points, and TensorBoard event files or directories.
+
+Each reader yields `Point(step, wall_time, key, value)` in file order; `read_points(path)` picks the reader
+from what the path is. They serve `canary doctor` and `canary import`. Values may be NaN or ±Inf (JSON Lines
+accepts the bare `NaN`/`Infinity` tokens Python writes and the strings "NaN", "Infinity", "-Infinity").
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from canary.errors import CanaryError
+
+_NON_FINITE_STRINGS = {
+    "nan": math.nan,
+    "infinity": math.inf,
+    "+infinity": math.inf,
+    "-infinity": -math.inf,
+    "inf": math.inf,
+    "+inf": math.inf,
+    "-inf": -math.inf,
+}
+
+
+@dataclass(frozen=True)
+class Point:
+    """One logged scalar."""
+
+    step: int
+    wall_time: float | None
+    key: str
+    value: float
+
+
+def parse_value(raw: Any, *, where: str) -> float:
+    """A metric value from a number or one of the non-finite spellings; anything else is an error naming `where`."""
+    if isinstance(raw, bool):
+        raise CanaryError(f"{where}: value must be a number, got a boolean")
+    if isinstance(raw, int | float):
+        return float(raw)
+    if isinstance(raw, str):
+        text = raw.strip()
+        special = _NON_FINITE_STRINGS.get(text.lower())
+        if special is not None:
+            return special
+        try:
+            return float(text)
+        except ValueError:
+            pass
+    raise CanaryError(f"{where}: value must be a number or NaN/Infinity/-Infinity, got {raw!r}")
+
+
+def _parse_step(raw: Any, *, where: str) -> int:
+    if isinstance(raw, bool):
+        raise CanaryError(f"{where}: step must be an integer, got a boolean")
+    if isinstance(raw, int):
+        return raw
+    if isinstance(raw, float) and raw.is_integer():
+        return int(raw)
+    if isinstance(raw, str):
+        try:
+            as_float = float(raw)
+        except ValueError:
+            as_float = math.nan
+        if as_float.is_integer():
+            return int(as_float)
+    raise CanaryError(f"{where}: step must be an integer, got {raw!r}")
+
+
+def _parse_wall_time(raw: Any, *, where: str) -> float | None:
+    if raw is None or raw == "":
+        return None
+    value = parse_value(raw, where=where)
+    return value if math.isfinite(value) else None
+
+
+def _open_text(path: Path) -> IO[str]:
+    with path.open("rb") as probe:
+        magic = probe.read(2)
+    if magic == b"\x1f\x8b":
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
+    return path.open("r", encoding="utf-8")
+
+
+def _point(record: dict[str, Any], where: str) -> Point:
+    missing = [name for name in ("step", "key", "value") if name not in record]
+    if missing:
+        raise CanaryError(f"{where}: missing field(s) {', '.join(missing)}")
+    key = record["key"]
+    if not isinstance(key, str) or not key:
+        raise CanaryError(f"{where}: key must be a non-empty string, got {key!r}")
+    return Point(
+        step=_parse_step(record["step"], where=where),
+        wall_time=_parse_wall_time(record.get("wall_time"), where=where),
+        key=key,
+        value=parse_value(record["value"], where=where),
+    )
+
+
+def read_jsonl(path: str | Path) -> Iterator[Point]:
+    """Points from a JSON Lines file (plain or gzip), one {"step", "wall_time", "key", "value"} object a line."""
+    path = Path(path)
+    try:
+        with _open_text(path) as fh:
+            for lineno, line in enumerate(fh, start=1):
+                if not line.strip():
+                    continue
+                where = f"{path.name} line {lineno}"
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError as exc:
+                    raise CanaryError(f"{where}: not valid JSON ({exc.msg})") from None
+                if not isinstance(record, dict):
+                    raise CanaryError(f"{where}: expected a JSON object, got {type(record).__name__}")
+                yield _point(record, where)
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise CanaryError(f"{path}: cannot read as JSON Lines ({exc})") from None
+
+
+def read_csv(path: str | Path) -> Iterator[Point]:
+    """Points from a CSV file (plain or gzip) with a header naming step, key, value and optionally wall_time."""
+    path = Path(path)
+    try:
+        with _open_text(path) as fh:
+            reader = csv.DictReader(fh)
+            header = [h.strip() for h in reader.fieldnames or []]
+            missing = [name for name in ("step", "key", "value") if name not in header]
+            if missing:
+                raise CanaryError(
+                    f"{path.name}: CSV header lacks column(s) {', '.join(missing)} (has: {header})"
+                )
+            reader.fieldnames = header
+            for rowno, row in enumerate(reader, start=2):
+                yield _point(row, f"{path.name} row {rowno}")
+    except (OSError, UnicodeDecodeError, EOFError, csv.Error) as exc:
+        raise CanaryError(f"{path}: cannot read as CSV ({exc})") from None
+
+
+def _event_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    files = sorted(p for p in path.rglob("*") if p.is_file() and "tfevents" in p.name)
+    return files
+
+
+def read_tensorboard(path: str | Path) -> Iterator[Point]:
+    """Scalar points from a TensorBoard event file, or every event file under a directory (tag = key)."""
+    path = Path(path)
+    try:
+        from tensorboard.compat.proto import event_pb2
+        from tensorboard.compat.tensorflow_stub.errors import OutOfRangeError
+        from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import PyRecordReader_New
+        from tensorboard.util import tensor_util
+    except ImportError as exc:  # pragma: no cover - tensorboard is a dependency
+        raise CanaryError(f"reading TensorBoard logs needs the tensorboard package ({exc})") from None
+
+    files = _event_files(path)
+    if not files:
+        raise CanaryError(f"{path}: no TensorBoard event files (events.out.tfevents.*) found")
+    for file in files:
+        prefix = (
+            "" if file.parent == path or path.is_file() else f"{file.parent.relative_to(path).as_posix()}/"
+        )
+        reader = PyRecordReader_New(str(file))
+        while True:
+            try:
+                reader.GetNext()
+            except (StopIteration, OutOfRangeError):
+                break
+            except Exception as exc:  # a truncated or corrupt record
+                raise CanaryError(f"{file.name}: not a readable TensorBoard event file ({exc})") from None
+            event = event_pb2.Event.FromString(reader.record())
+            if not event.HasField("summary"):
+                continue
+            for value in event.summary.value:
+                kind = value.WhichOneof("value")
+                if kind == "simple_value":
+                    scalar = float(value.simple_value)
+                elif kind == "tensor" and value.tensor.tensor_shape.dim == []:
+                    scalar = float(tensor_util.make_ndarray(value.tensor).item())
+                else:
+                    continue  # histograms, images, text: not scalars
+                yield Point(
+                    step=int(event.step),
+                    wall_time=float(event.wall_time),
+                    key=prefix + value.tag,
+                    value=scalar,
+                )
+
+
+def detect_format(path: str | Path) -> str:
+    """Which reader fits the path: "tensorboard", "csv" or "jsonl"."""
+    path = Path(path)
+    if not path.exists():
+        raise CanaryError(f"{path}: no such file or directory")
+    if path.is_dir() or "tfevents" in path.name:
+        return "tensorboard"
+    name = path.name.lower().removesuffix(".gz")
+    if name.endswith(".csv"):
+        return "csv"
+    if name.endswith((".jsonl", ".json", ".ndjson")):
+        return "jsonl"
+    try:
+        with _open_text(path) as fh:
+            first = fh.readline().strip()
+    except (OSError, UnicodeDecodeError, EOFError):
+        return "tensorboard"  # binary and not gzip text: the event-file reader says whether it is one
+    return "jsonl" if first.startswith("{") else "csv"
+
+
+def read_points(path: str | Path) -> Iterator[Point]:
+    """Points from any supported log, chosen by what the path is."""
+    fmt = detect_format(path)
+    if fmt == "tensorboard":
+        return read_tensorboard(path)
+    if fmt == "csv":
+        return read_csv(path)
+    return read_jsonl(path)

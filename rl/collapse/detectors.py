@@ -1,0 +1,687 @@
+"""The collapse detectors: small incremental state machines over one metric series each.
+
+Every detector is scale-free: it compares a series with the run's own statistics (its best, its settled level,
+a robust noise scale from the median absolute deviation), so one setting fits Pendulum and ManiSkill alike. Each
+waits for a warm-up and asks a condition to persist before it reports, and reports the onset as the last point
+before the change, not the point where it was noticed. State is plain JSON (lists, numbers, None) so the server
+can persist it between ingest batches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar
+
+from rl.collapse import alerts as sig
+
+HISTORY = 256  # points kept per series: enough to place an onset, bounded so state stays small
+SMOOTH = 3  # a running median of 3 ignores a single outlier point
+LAG = 10  # points between a series and the reference level it is compared with
+MIN_REFERENCE = 10  # points a reference level needs before it is trusted
+
+
+@dataclass
+class RunContext:
+    """What is known about the run before any point arrives; every field is optional."""
+
+    algo: str | None = None  # "sac" | "ppo"
+    action_dim: int | None = None
+    discrete: bool | None = None
+    target_entropy: float | None = None
+    gamma: float | None = None
+    total_timesteps: int | None = None
+    learning_starts: int | None = None
+    terminates_on_failure: bool | None = None  # episodes end early when the agent fails (Hopper, CartPole)
+    disabled: list[str] = field(default_factory=list)
+
+    def warmup_step(self) -> int:
+        """No learning alarm before this step: the longer of learning_starts and 5% of the run."""
+        frac = int(0.05 * self.total_timesteps) if self.total_timesteps else 0
+        return max(self.learning_starts or 0, frac)
+
+    def persist_steps(self) -> int:
+        """How many environment steps a condition must hold, besides its count of points (1% of the run)."""
+        return int(0.01 * self.total_timesteps) if self.total_timesteps else 0
+
+    def cooldown_steps(self) -> int:
+        """Steps after an alert before the same signature may alert again (5% of the run)."""
+        return int(0.05 * self.total_timesteps) if self.total_timesteps else 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of the context."""
+        return asdict(self)
+
+
+@dataclass
+class Finding:
+    """A detector's verdict on its latest point, when the condition holds."""
+
+    severity: sig.Severity
+    onset_step: int
+    evidence: dict[str, Any]
+
+
+@dataclass
+class Board:
+    """What detectors share about the run: how far performance is below its best, the per-step reward scale."""
+
+    perf_ratio: dict[str, float] = field(
+        default_factory=dict
+    )  # per return/success key: retained fraction of best
+    crashed: dict[str, bool] = field(default_factory=dict)  # per return/success key: a crash is holding
+    latest: dict[str, float] = field(default_factory=dict)  # per canonical signal and source: latest value
+    reward_per_step: float | None = None  # largest |return| / length seen
+
+    def performance(self) -> float | None:
+        """The worst retained fraction of best performance over the performance series, or None if unknown."""
+        return min(self.perf_ratio.values()) if self.perf_ratio else None
+
+    def performance_crashed(self) -> bool:
+        """Whether any return or success crash is holding."""
+        return any(self.crashed.values())
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    n = len(ordered)
+    mid = n // 2
+    return ordered[mid] if n % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+
+
+def _mad_scale(values: list[float]) -> float:
+    """A robust standard deviation: 1.4826 x the median absolute deviation."""
+    if len(values) < 2:
+        return 0.0
+    m = _median(values)
+    return 1.4826 * _median([abs(v - m) for v in values])
+
+
+def _r(x: float | None) -> float | None:
+    return None if x is None else float(f"{x:.6g}")
+
+
+class Detector:
+    """Base class: one series in, a Finding out while the condition holds."""
+
+    kind: ClassVar[str] = ""
+    signature: str = ""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.pts: list[list[float]] = []  # [step, value] pairs, the last HISTORY of them
+        self.run_count = 0  # consecutive points the condition has held
+        self.run_since: int | None = None  # step of the first of them
+
+    def _push(self, step: int, value: float) -> None:
+        self.pts.append([step, value])
+        if len(self.pts) > HISTORY:
+            del self.pts[: len(self.pts) - HISTORY]
+
+    def _values(self) -> list[float]:
+        return [p[1] for p in self.pts]
+
+    def _smoothed(self) -> float:
+        return _median(self._values()[-SMOOTH:])
+
+    def _hold(self, cond: bool, step: int) -> None:
+        if cond:
+            if self.run_count == 0:
+                self.run_since = step
+            self.run_count += 1
+        else:
+            self.run_count = 0
+            self.run_since = None
+
+    def _held(self, k: int, ctx: RunContext, step: int) -> bool:
+        return (
+            self.run_count >= k
+            and self.run_since is not None
+            and step - self.run_since >= ctx.persist_steps()
+        )
+
+    def _step_before_run(self) -> int:
+        """The last point before the current run of the condition began."""
+        assert self.run_since is not None
+        before = [int(p[0]) for p in self.pts if p[0] < self.run_since]
+        return before[-1] if before else int(self.run_since)
+
+    def _last_step_where(self, pred: Any, *, before: int) -> int | None:
+        for s, v in reversed(self.pts):
+            if s < before and pred(v):
+                return int(s)
+        return None
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        """Take one finite point (in step order) and say whether the condition holds now."""
+        raise NotImplementedError
+
+    def state(self) -> dict[str, Any]:
+        """The detector's state as plain JSON."""
+        return {"kind": self.kind, **self.__dict__}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Detector:
+        """Rebuild a detector from `state()`."""
+        body = dict(state)
+        body.pop("kind", None)
+        obj = cls.__new__(cls)
+        obj.__dict__.update(body)
+        return obj
+
+
+class DropFromBest(Detector):
+    """Return, success or episode-length crash: far below the run's own best, and staying there.
+
+    The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level the
+    run reached and the worst it had before that. WARN when r < 0.5 and CRITICAL when r < 0.25, each for
+    K = 3 points, once the run has made real progress (best - base > 6 robust noise scales).
+    """
+
+    kind = "drop_from_best"
+    WARN_BELOW = 0.5
+    CRITICAL_BELOW = 0.25
+    K = 3
+    # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
+    MIN_GAIN_NOISE = 6.0
+
+    def __init__(
+        self,
+        key: str,
+        signature: str,
+        *,
+        floor: float | None = None,
+        min_gain: float = 0.0,
+        min_growth_ratio: float | None = None,
+    ) -> None:
+        super().__init__(key)
+        self.signature = signature
+        self.floor = floor  # a known natural base (0 for a success rate)
+        self.min_gain = min_gain  # the smallest best - base that counts as progress
+        self.min_growth_ratio = min_growth_ratio  # episode lengths: best must be this many times the base
+        self.n = 0
+        self.low: float | None = None
+        self.best: float | None = None
+        self.best_step: int | None = None
+        self.base: float | None = None
+        self.ratio: float | None = None
+        self.crit_count = 0
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        self.n += 1
+        if self.n < SMOOTH:
+            return None
+        s = self._smoothed()
+        self.low = s if self.low is None else min(self.low, s)
+        if self.best is None or s > self.best:
+            self.best, self.best_step = s, step
+            self.base = self.floor if self.floor is not None else self.low
+        assert self.base is not None
+        values = self._values()
+        diffs = [b - a for a, b in zip(values, values[1:], strict=False)]
+        noise = _mad_scale(diffs) / math.sqrt(2)
+        gain = self.best - self.base
+        grown = self.min_growth_ratio is None or (
+            self.base > 0 and self.best >= self.min_growth_ratio * self.base
+        )
+        armed = (
+            step >= ctx.warmup_step()
+            and self.n >= 2 * SMOOTH
+            and gain > max(self.MIN_GAIN_NOISE * noise, self.min_gain, 1e-12)
+        )
+        if not (armed and grown):
+            self.ratio = None
+            self._hold(False, step)
+            return None
+        r = (s - self.base) / gain
+        self.ratio = r
+        self._hold(r < self.WARN_BELOW, step)
+        self.crit_count = self.crit_count + 1 if r < self.CRITICAL_BELOW else 0
+        if not self._held(self.K, ctx, step):
+            return None
+        top = self.base + 0.8 * gain
+        assert self.run_since is not None
+        onset = self._last_step_where(lambda v: v >= top, before=self.run_since)
+        onset = self._step_before_run() if onset is None else onset
+        severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
+        return Finding(
+            severity,
+            onset,
+            {
+                "metric": self.key,
+                "level": _r(s),
+                "best": _r(self.best),
+                "best_step": self.best_step,
+                "base": _r(self.base),
+                "retained_fraction": _r(r),
+                "warn_below": self.WARN_BELOW,
+                "critical_below": self.CRITICAL_BELOW,
+                "points_below": self.run_count,
+                "noise": _r(noise),
+            },
+        )
+
+
+class ThroughputDrop(Detector):
+    """Throughput below half the median of the previous 10 healthy readings for 3 points (infrastructure)."""
+
+    kind = "throughput_drop"
+    signature = sig.THROUGHPUT_DROP
+    WARN_BELOW = 0.5
+    CRITICAL_BELOW = 0.2
+    K = 3
+    WINDOW = 10
+
+    def __init__(self, key: str, *, cumulative: bool) -> None:
+        super().__init__(key)
+        self.cumulative = cumulative
+        self.prev: list[float] | None = None  # [step, elapsed seconds] for cumulative rates
+        self.healthy: list[float] = []  # the last WINDOW rates that were not part of a drop
+        self.crit_count = 0
+
+    def rate(self, step: int, value: float) -> float | None:
+        """The current steps-per-second from this key's value (undoing a since-the-start average)."""
+        if not self.cumulative:
+            return value if value > 0 else None
+        if value <= 0 or step <= 0:
+            return None
+        elapsed = step / value
+        prev, self.prev = self.prev, [step, elapsed]
+        if prev is None or elapsed <= prev[1] or step <= prev[0]:
+            return None
+        return (step - prev[0]) / (elapsed - prev[1])
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        rate = self.rate(step, value)
+        if rate is None:
+            return None
+        return self.update_rate(step, rate, ctx)
+
+    def update_rate(self, step: int, rate: float, ctx: RunContext) -> Finding | None:
+        """Take one current rate (steps per second)."""
+        self._push(step, rate)
+        if step <= 2 * ctx.warmup_step():
+            return None  # random-action warm-up runs faster than training: measure the reference after it
+        if len(self.healthy) < 5:
+            self.healthy.append(rate)
+            return None
+        ref = _median(self.healthy)
+        low = rate < self.WARN_BELOW * ref
+        self._hold(low, step)
+        self.crit_count = self.crit_count + 1 if rate < self.CRITICAL_BELOW * ref else 0
+        if not low:
+            self.healthy = (self.healthy + [rate])[-self.WINDOW :]
+        if self.run_count < self.K:
+            return None
+        severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
+        return Finding(
+            severity,
+            self._step_before_run(),
+            {
+                "metric": self.key,
+                "steps_per_second": _r(rate),
+                "reference": _r(ref),
+                "ratio": _r(rate / ref),
+                "warn_below": self.WARN_BELOW,
+                "points_below": self.run_count,
+            },
+        )
+
+
+class _Lagged(Detector):
+    """A detector that compares its series with a reference level taken LAG points back."""
+
+    def _reference(self, fn: Any = _median) -> float | None:
+        values = self._values()
+        ref = values[: max(0, len(values) - LAG)][-3 * LAG :]
+        return fn(ref) if len(ref) >= MIN_REFERENCE else None
+
+
+class SACEntropyCollapse(_Lagged):
+    """Entropy far below its target while alpha is not rising to pull it back: the tuner has lost control.
+
+    The target is the configured one, else -|A|, else the level the entropy settled at (the median of the
+    window LAG points back). WARN when the smoothed entropy is more than max(1, |A|/2) nats below it for 5 points
+    while alpha is at or below its own reference and has not risen since the gap opened; CRITICAL when alpha has
+    also fallen ten-fold or the gap is twice the margin.
+    """
+
+    kind = "sac_entropy_collapse"
+    signature = sig.SAC_ENTROPY_COLLAPSE
+    K = 5
+
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.alpha: list[list[float]] = []
+        self.alpha_at_gap: float | None = None
+
+    def _settled_reference(self, margin: float) -> float | None:
+        """The level the entropy settled at LAG points back, or None while it was still moving (early learning)."""
+        values = self._values()
+        window = values[: max(0, len(values) - LAG)][-3 * LAG :]
+        if len(window) < MIN_REFERENCE:
+            return None
+        half = len(window) // 2
+        drift = abs(_median(window[:half]) - _median(window[half:]))
+        if drift > 0.5 * margin or _mad_scale(window) > 0.5 * margin:
+            return None
+        # While alpha is still falling from its initial value, the entropy is meant to fall with it (early
+        # learning): a level only counts as settled once alpha has settled too.
+        log_alpha = [
+            math.log(a[1]) for a in self.alpha if a[0] <= self.pts[max(0, len(self.pts) - LAG - 1)][0]
+        ]
+        log_alpha = log_alpha[-3 * LAG :]
+        if len(log_alpha) < MIN_REFERENCE:
+            return None
+        half = len(log_alpha) // 2
+        if abs(_median(log_alpha[:half]) - _median(log_alpha[half:])) > math.log(1.5):
+            return None
+        return _median(window)
+
+    def feed_alpha(self, step: int, value: float) -> None:
+        """Record one alpha point (alpha and entropy arrive as separate series)."""
+        if value > 0:
+            self.alpha.append([step, value])
+            if len(self.alpha) > HISTORY:
+                del self.alpha[: len(self.alpha) - HISTORY]
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        if step < ctx.warmup_step() or len(self.alpha) < MIN_REFERENCE + LAG:
+            self._hold(False, step)
+            return None
+        dim = ctx.action_dim or 1
+        margin = max(1.0, 0.5 * dim)
+        if ctx.target_entropy is not None:
+            target, target_from = ctx.target_entropy, "configured target"
+        elif ctx.action_dim:
+            target, target_from = -float(ctx.action_dim), "default target -|A|"
+        else:
+            ref = self._settled_reference(margin)
+            if ref is None:
+                self._hold(False, step)
+                return None
+            target, target_from = ref, "settled level"
+        alphas = [a[1] for a in self.alpha]
+        alpha_now = _median(alphas[-SMOOTH:])
+        alpha_ref = _median(alphas[: len(alphas) - LAG][-3 * LAG :])
+        h = self._smoothed()
+        gap = target - h
+        was_running = self.run_count > 0
+        in_gap = gap > margin
+        if in_gap and not was_running:
+            self.alpha_at_gap = alpha_now
+        not_rising = self.alpha_at_gap is not None and alpha_now <= self.alpha_at_gap * 1.05
+        self._hold(in_gap and not_rising and alpha_now <= alpha_ref, step)
+        if not in_gap:
+            self.alpha_at_gap = None
+        if not self._held(self.K, ctx, step):
+            return None
+        assert self.run_since is not None
+        onset = self._last_step_where(lambda v: v >= target - 0.25 * margin, before=self.run_since)
+        onset = self._step_before_run() if onset is None else onset
+        collapsed = alpha_now <= 0.1 * alpha_ref or gap >= 2 * margin
+        return Finding(
+            "critical" if collapsed else "warning",
+            onset,
+            {
+                "metric": self.key,
+                "entropy": _r(h),
+                "target": _r(target),
+                "target_from": target_from,
+                "gap_nats": _r(gap),
+                "margin_nats": margin,
+                "alpha": _r(alpha_now),
+                "alpha_reference": _r(alpha_ref),
+                "alpha_ratio": _r(alpha_now / alpha_ref) if alpha_ref > 0 else None,
+                "points": self.run_count,
+            },
+        )
+
+
+class AlphaRunaway(Detector):
+    """alpha grown a hundred-fold over its settled level (WARN) or ten-thousand-fold / above 1e3 (CRITICAL)."""
+
+    kind = "alpha_runaway"
+    signature = sig.ALPHA_RUNAWAY
+    WARN_RATIO = 100.0
+    CRITICAL_RATIO = 1e4
+    CRITICAL_ABS = 1e3
+    K = 3
+
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.ref: float | None = None
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        if step < ctx.warmup_step() or value <= 0:
+            return None
+        if self.ref is None:
+            after = [v for s, v in self.pts if s >= ctx.warmup_step() and v > 0]
+            if len(after) >= MIN_REFERENCE:
+                self.ref = _median(after[:MIN_REFERENCE])
+            return None
+        a = self._smoothed()
+        ratio = a / self.ref
+        self._hold(ratio >= self.WARN_RATIO or a > self.CRITICAL_ABS, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        assert self.run_since is not None
+        ref = self.ref
+        onset = self._last_step_where(lambda v: v <= 10 * ref, before=self.run_since)
+        onset = self._step_before_run() if onset is None else onset
+        severity: sig.Severity = (
+            "critical" if ratio >= self.CRITICAL_RATIO or a > self.CRITICAL_ABS else "warning"
+        )
+        return Finding(
+            severity,
+            onset,
+            {
+                "metric": self.key,
+                "alpha": _r(a),
+                "reference": _r(self.ref),
+                "ratio": _r(ratio),
+                "warn_ratio": self.WARN_RATIO,
+                "critical_ratio": self.CRITICAL_RATIO,
+                "points": self.run_count,
+            },
+        )
+
+
+class PPOEntropyCollapse(Detector):
+    """The policy's entropy gone while performance is below 90% of its best.
+
+    Collapsed means: a diagonal Gaussian below -1.5 nats per dimension (sigma ~ 0.055); a categorical below 10%
+    of log|A|; otherwise more than 3 nats under the starting entropy. WARN for 5 points; CRITICAL when a return
+    or success crash holds too.
+    """
+
+    kind = "ppo_entropy_collapse"
+    signature = sig.PPO_ENTROPY_COLLAPSE
+    K = 5
+
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.h0: float | None = None
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        if self.h0 is None:
+            if len(self.pts) >= 5:
+                self.h0 = _median(self._values()[:5])
+            return None
+        h = self._smoothed()
+        if ctx.discrete and ctx.action_dim and ctx.action_dim > 1:
+            limit, rule = 0.1 * math.log(ctx.action_dim), "below 10% of log|A|"
+        elif ctx.discrete is False and ctx.action_dim:
+            limit, rule = -1.5 * ctx.action_dim, "below -1.5 nats per action dimension"
+        else:
+            limit, rule = self.h0 - 3.0, "more than 3 nats below the starting entropy"
+        perf = board.performance()
+        lagging = perf is None or perf < 0.9
+        self._hold(step >= ctx.warmup_step() and h < limit and lagging, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        onset = self._step_before_run()
+        severity: sig.Severity = "critical" if board.performance_crashed() else "warning"
+        return Finding(
+            severity,
+            onset,
+            {
+                "metric": self.key,
+                "entropy": _r(h),
+                "limit": _r(limit),
+                "rule": rule,
+                "starting_entropy": _r(self.h0),
+                "performance_retained": _r(perf),
+                "points": self.run_count,
+            },
+        )
+
+
+class ActionSaturation(_Lagged):
+    """Most action components at the bounds, up sharply from the run's own level, while performance lags (WARN)."""
+
+    kind = "action_saturation"
+    signature = sig.ACTION_SATURATION
+    LIMIT = 0.5
+    RISE = 0.25
+    K = 5
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        ref = self._reference()
+        if ref is None or step < ctx.warmup_step():
+            return None
+        sat = self._smoothed()
+        perf = board.performance()
+        lagging = perf is None or perf < 0.9
+        self._hold(sat > self.LIMIT and sat >= ref + self.RISE and lagging, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        onset = self._last_step_where(lambda v: v <= ref + 0.5 * self.RISE, before=self.run_since or step)
+        onset = self._step_before_run() if onset is None else onset
+        return Finding(
+            "warning",
+            onset,
+            {
+                "metric": self.key,
+                "saturated_fraction": _r(sat),
+                "reference": _r(ref),
+                "limit": self.LIMIT,
+                "performance_retained": _r(perf),
+                "points": self.run_count,
+            },
+        )
+
+
+class QDivergence(_Lagged):
+    """Mean Q beyond what the rewards allow, or ten-fold above the largest magnitude it reached before.
+
+    Bound: |Q| <= r/(1 - gamma) with r the largest |return| / length seen (gamma 0.99 unless known). WARN when
+    the smoothed |Q| exceeds twice the bound, or ten times its running maximum of LAG points back, for 3 points;
+    CRITICAL past ten times the bound or a hundred-fold growth since the onset.
+    """
+
+    kind = "q_divergence"
+    signature = sig.Q_DIVERGENCE
+    K = 3
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        if step < ctx.warmup_step() or len(self.pts) < 2 * MIN_REFERENCE:
+            return None
+        q = abs(self._smoothed())
+        mags = [abs(v) for v in self._values()]
+        prior_max = max(mags[: len(mags) - LAG]) if len(mags) > LAG else None
+        growth = q / prior_max if prior_max and prior_max > 0 else None
+        bound = None
+        if board.reward_per_step is not None:
+            bound = board.reward_per_step / (1.0 - (ctx.gamma if ctx.gamma is not None else 0.99))
+        over_bound = bound is not None and bound > 0 and q > 2 * bound
+        grew = growth is not None and growth >= 10
+        self._hold(over_bound or grew, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        assert self.run_since is not None
+        limit = (
+            min(x for x in (2 * bound if bound else None, 2 * prior_max if prior_max else None) if x)
+            if (bound or prior_max)
+            else q
+        )
+        onset = self._last_step_where(lambda v: abs(v) <= limit, before=self.run_since)
+        onset = self._step_before_run() if onset is None else onset
+        before = [abs(v) for st, v in self.pts if st <= onset]
+        since_onset = q / max(before) if before and max(before) > 0 else None
+        critical = (bound is not None and q > 10 * bound) or (since_onset is not None and since_onset >= 100)
+        return Finding(
+            "critical" if critical else "warning",
+            onset,
+            {
+                "metric": self.key,
+                "abs_q": _r(q),
+                "bound": _r(bound),
+                "bound_factor": 2,
+                "prior_max_abs_q": _r(prior_max),
+                "growth": _r(growth),
+                "growth_factor": 10,
+                "growth_since_onset": _r(since_onset),
+                "points": self.run_count,
+            },
+        )
+
+
+class CriticLossExplosion(_Lagged):
+    """The critic loss a hundred-fold above its recent median for 3 points: an early sign of Q divergence."""
+
+    kind = "critic_loss_explosion"
+    signature = sig.Q_DIVERGENCE
+    FACTOR = 100.0
+    K = 3
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        self._push(step, value)
+        ref = self._reference()
+        if ref is None or ref <= 0 or step < ctx.warmup_step():
+            return None
+        loss = self._smoothed()
+        self._hold(loss > self.FACTOR * ref, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        onset = self._step_before_run()
+        return Finding(
+            "warning",
+            onset,
+            {
+                "metric": self.key,
+                "critic_loss": _r(loss),
+                "reference": _r(ref),
+                "factor": self.FACTOR,
+                "points": self.run_count,
+            },
+        )
+
+
+KINDS: dict[str, type[Detector]] = {
+    cls.kind: cls
+    for cls in (
+        DropFromBest,
+        ThroughputDrop,
+        SACEntropyCollapse,
+        AlphaRunaway,
+        PPOEntropyCollapse,
+        ActionSaturation,
+        QDivergence,
+        CriticLossExplosion,
+    )
+}
+
+
+def detector_from_state(state: dict[str, Any]) -> Detector:
+    """Rebuild any detector from its `state()`."""
+    kind = state.get("kind")
+    if kind not in KINDS:
+        raise ValueError(f"unknown detector kind in saved state: {kind!r}")
+    return KINDS[kind].from_state(state)

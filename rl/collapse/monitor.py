@@ -1,0 +1,321 @@
+"""The Monitor: one run's detectors fed point by point, with replay-safe deduplication and JSON state.
+
+    monitor = Monitor(RunContext(algo="sac", action_dim=6, total_timesteps=1_000_000))
+    for alert in monitor.feed("losses/alpha", step=12_000, value=0.003):
+        ...
+    saved = monitor.state_dict()          # JSON-serializable; persist it between ingest batches
+    monitor = Monitor.from_state(saved)   # carry on where it stopped
+
+Points must arrive in step order per key; a point whose step is not after the last one seen for its key (a
+retry, a replayed batch) is ignored, so a replay never alerts twice. After a rollback to step S, build a fresh
+Monitor and feed it the stored points up to S. Alerts are deduplicated per signature: one alert per episode of
+the condition (a later escalation from warning to critical is reported once more), and a new episode may
+alert only after the condition cleared and a cooldown passed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+from rl.collapse import alerts as sig
+from rl.collapse import names
+from rl.collapse.alerts import ADVICE, SEVERITY_RANK, Alert
+from rl.collapse.detectors import (
+    ActionSaturation,
+    AlphaRunaway,
+    Board,
+    CriticLossExplosion,
+    Detector,
+    DropFromBest,
+    Finding,
+    PPOEntropyCollapse,
+    QDivergence,
+    RunContext,
+    SACEntropyCollapse,
+    ThroughputDrop,
+    detector_from_state,
+)
+
+STATE_VERSION = 1
+CLEAR_POINTS = 3  # updates without the condition before an episode counts as over
+ALL_SIGNATURES = tuple(sig.TITLES)
+
+
+class Monitor:
+    """Feeds one run's metric points to its collapse detectors and turns their findings into alerts."""
+
+    def __init__(self, context: RunContext | dict[str, Any] | None = None) -> None:
+        if isinstance(context, dict):
+            unknown = set(context) - set(RunContext.__dataclass_fields__)
+            if unknown:
+                raise ValueError(f"unknown run context field(s): {', '.join(sorted(unknown))}")
+            context = RunContext(**context)
+        self.context = context or RunContext()
+        bad = [s for s in self.context.disabled if s not in ALL_SIGNATURES]
+        if bad:
+            raise ValueError(
+                f"unknown signature(s) to disable: {', '.join(bad)} (known: {', '.join(ALL_SIGNATURES)})"
+            )
+        self.board = Board()
+        self.detectors: dict[str, Detector] = {}
+        self.last_step: dict[str, int] = {}
+        self.episodes: dict[str, dict[str, Any]] = {}
+        self.alerts: list[Alert] = []
+        self.clock_key: str | None = None
+        self.clock_prev: list[float] | None = None
+
+    # --- feeding -------------------------------------------------------------------------------------------
+    def feed(self, key: str, step: int, value: float | str, wall_time: float | None = None) -> list[Alert]:
+        """Take one point and return the alerts it raises (usually none)."""
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"metric key must be a non-empty string, got {key!r}")
+        if isinstance(step, bool) or not isinstance(step, int):
+            raise ValueError(f"{key}: step must be an integer, got {step!r}")
+        x = _as_float(key, value)
+        last = self.last_step.get(key)
+        if last is not None and step <= last:
+            return []
+        self.last_step[key] = step
+        out: list[Alert] = []
+        if not math.isfinite(x):
+            if names.watched_for_non_finite(key):
+                finding = Finding(
+                    "critical", step, {"metric": key, "value": str(x), "rule": "any NaN/Inf is fatal"}
+                )
+                out += self._report(sig.NON_FINITE, key, step, finding)
+            return out
+        if names.watched_for_non_finite(key):
+            self._settle(sig.NON_FINITE, key)
+        signal = names.signal_for(key)
+        if signal is not None:
+            out += self._route(key, signal, step, x * signal.sign)
+        out += self._clock(key, step, wall_time)
+        return out
+
+    def feed_many(self, points: Iterable[Any]) -> list[Alert]:
+        """Take many points — (key, step, value[, wall_time]) tuples or objects with those attributes."""
+        out: list[Alert] = []
+        for p in points:
+            if isinstance(p, tuple | list):
+                out += self.feed(*p)
+            elif isinstance(p, dict):
+                out += self.feed(p["key"], p["step"], p["value"], p.get("wall_time"))
+            else:
+                out += self.feed(p.key, p.step, p.value, getattr(p, "wall_time", None))
+        return out
+
+    # --- routing -------------------------------------------------------------------------------------------
+    def _detector(self, name: str, factory: Any) -> Detector:
+        det = self.detectors.get(name)
+        if det is None:
+            det = factory()
+            self.detectors[name] = det
+        return det
+
+    def _enabled(self, signature: str) -> bool:
+        return signature not in self.context.disabled
+
+    def _route(self, key: str, signal: names.Signal, step: int, x: float) -> list[Alert]:
+        ctx = self.context
+        out: list[Alert] = []
+        runs: list[tuple[str, Any]] = []
+        self.board.latest[f"{signal.name}:{signal.source}"] = x
+        if signal.name == names.RETURN:
+            runs.append((f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH)))
+            self._reward_scale(signal.source)
+        elif signal.name == names.SUCCESS:
+            runs.append(
+                (f"success:{key}", lambda: DropFromBest(key, sig.SUCCESS_CRASH, floor=0.0, min_gain=0.2))
+            )
+        elif signal.name == names.EPISODE_LEN:
+            self._reward_scale(signal.source)
+            if ctx.terminates_on_failure is not False:
+                runs.append(
+                    (
+                        f"eplen:{key}",
+                        lambda: DropFromBest(key, sig.EPISODE_LENGTH_CRASH, min_growth_ratio=1.5),
+                    )
+                )
+        elif signal.name == names.ALPHA:
+            if ctx.algo != "ppo":
+                runs.append((f"alpha:{key}", lambda: AlphaRunaway(key)))
+                for det in self.detectors.values():
+                    if isinstance(det, SACEntropyCollapse):
+                        det.feed_alpha(step, x)
+                self.board.latest["alpha_seen"] = 1.0
+        elif signal.name == names.ENTROPY:
+            sac = ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest)
+            if sac:
+                name = f"sac_entropy:{key}"
+                if name not in self.detectors:
+                    fresh = SACEntropyCollapse(key)
+                    self._backfill_alpha(fresh)
+                    self.detectors[name] = fresh
+                runs.append((name, None))
+            elif ctx.algo == "ppo" or ctx.algo is None:
+                runs.append((f"ppo_entropy:{key}", lambda: PPOEntropyCollapse(key)))
+        elif signal.name == names.Q_VALUE:
+            runs.append((f"q:{key}", lambda: QDivergence(key)))
+        elif signal.name == names.CRITIC_LOSS:
+            runs.append((f"qloss:{key}", lambda: CriticLossExplosion(key)))
+        elif signal.name == names.SATURATION:
+            runs.append((f"saturation:{key}", lambda: ActionSaturation(key)))
+        elif signal.name == names.THROUGHPUT:
+            runs.append((f"throughput:{key}", lambda: ThroughputDrop(key, cumulative=signal.cumulative)))
+        for name, factory in runs:
+            det = self._detector(name, factory)
+            finding = det.update(step, x, ctx, self.board)
+            if isinstance(det, DropFromBest) and det.signature in (sig.RETURN_CRASH, sig.SUCCESS_CRASH):
+                if det.ratio is None:
+                    self.board.perf_ratio.pop(key, None)
+                else:
+                    self.board.perf_ratio[key] = det.ratio
+                self.board.crashed[key] = finding is not None
+            if finding is None:
+                self._settle(det.signature, key)
+            elif self._enabled(det.signature):
+                out += self._report(det.signature, key, step, finding)
+        return out
+
+    def _backfill_alpha(self, det: Detector) -> None:
+        for other in self.detectors.values():
+            if isinstance(other, AlphaRunaway) and isinstance(det, SACEntropyCollapse):
+                for s, v in other.pts:
+                    det.feed_alpha(int(s), v)
+
+    def _reward_scale(self, source: str) -> None:
+        ret = self.board.latest.get(f"{names.RETURN}:{source}")
+        length = self.board.latest.get(f"{names.EPISODE_LEN}:{source}")
+        if ret is None or not length or length <= 0:
+            return
+        per_step = abs(ret) / length
+        if self.board.reward_per_step is None or per_step > self.board.reward_per_step:
+            self.board.reward_per_step = per_step
+
+    def _clock(self, key: str, step: int, wall_time: float | None) -> list[Alert]:
+        """Throughput from wall times, for logs that carry no throughput metric of their own."""
+        if wall_time is None or any(
+            isinstance(d, ThroughputDrop) and d.key != "wall_time" for d in self.detectors.values()
+        ):
+            return []
+        if self.clock_key is None:
+            self.clock_key = key
+        if key != self.clock_key:
+            return []
+        prev, self.clock_prev = self.clock_prev, [step, wall_time]
+        if prev is None or step <= prev[0] or wall_time <= prev[1]:
+            return []
+        det = self._detector("throughput:wall_time", lambda: ThroughputDrop("wall_time", cumulative=False))
+        assert isinstance(det, ThroughputDrop)
+        finding = det.update_rate(step, (step - prev[0]) / (wall_time - prev[1]), self.context)
+        if finding is None:
+            self._settle(det.signature, "wall_time")
+            return []
+        return self._report(det.signature, "wall_time", step, finding) if self._enabled(det.signature) else []
+
+    # --- episodes and deduplication -----------------------------------------------------------------------
+    def _report(self, signature: str, key: str, step: int, finding: Any) -> list[Alert]:
+        if not self._enabled(signature):
+            return []
+        ep = self.episodes.get(signature)
+        if ep is not None and ep["open"]:
+            ep["quiet"] = 0
+            ep["keys"] = sorted(set(ep["keys"]) | {key})
+            if SEVERITY_RANK[finding.severity] <= SEVERITY_RANK[ep["severity"]]:
+                return []
+        elif ep is not None and step < ep["last_step"] + self.context.cooldown_steps():
+            return []
+        alert = Alert(
+            signature=signature,
+            severity=finding.severity,
+            onset_step=int(min(finding.onset_step, step)),
+            detected_step=int(step),
+            key=key,
+            evidence=finding.evidence,
+            advice=ADVICE[signature],
+        )
+        self.episodes[signature] = {
+            "open": True,
+            "severity": finding.severity,
+            "last_step": step,
+            "quiet": 0,
+            "keys": sorted({key} | set(ep["keys"] if ep and ep["open"] else [])),
+        }
+        self.alerts.append(alert)
+        return [alert]
+
+    def _settle(self, signature: str, key: str) -> None:
+        ep = self.episodes.get(signature)
+        if ep is None or not ep["open"] or key not in ep["keys"]:
+            return
+        ep["quiet"] += 1
+        if ep["quiet"] >= CLEAR_POINTS:
+            ep["open"] = False
+
+    # --- state ---------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue later, as plain JSON."""
+        return {
+            "version": STATE_VERSION,
+            "context": self.context.to_dict(),
+            "board": {
+                "perf_ratio": self.board.perf_ratio,
+                "crashed": self.board.crashed,
+                "latest": self.board.latest,
+                "reward_per_step": self.board.reward_per_step,
+            },
+            "detectors": {name: det.state() for name, det in self.detectors.items()},
+            "last_step": dict(self.last_step),
+            "episodes": {k: dict(v) for k, v in self.episodes.items()},
+            "alerts": [a.to_dict() for a in self.alerts],
+            "clock_key": self.clock_key,
+            "clock_prev": self.clock_prev,
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Monitor:
+        """A Monitor that carries on from `state_dict()`."""
+        if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
+            raise ValueError(f"not a collapse monitor state of version {STATE_VERSION}")
+        mon = cls(state["context"])
+        board = state["board"]
+        mon.board = Board(
+            perf_ratio=dict(board["perf_ratio"]),
+            crashed=dict(board["crashed"]),
+            latest=dict(board["latest"]),
+            reward_per_step=board["reward_per_step"],
+        )
+        mon.detectors = {name: detector_from_state(s) for name, s in state["detectors"].items()}
+        mon.last_step = {k: int(v) for k, v in state["last_step"].items()}
+        mon.episodes = {k: dict(v) for k, v in state["episodes"].items()}
+        mon.alerts = [Alert.from_dict(a) for a in state["alerts"]]
+        mon.clock_key = state["clock_key"]
+        mon.clock_prev = state["clock_prev"]
+        return mon
+
+
+def _as_float(key: str, value: float | str) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"{key}: value must be a number, got a boolean")
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        spelled = {
+            "nan": math.nan,
+            "infinity": math.inf,
+            "-infinity": -math.inf,
+            "inf": math.inf,
+            "-inf": -math.inf,
+        }
+        if value.strip().lower() in spelled:
+            return spelled[value.strip().lower()]
+    raise ValueError(f"{key}: value must be a number or 'NaN'/'Infinity'/'-Infinity', got {value!r}")
+
+
+def replay(points: Iterable[Any], context: RunContext | dict[str, Any] | None = None) -> list[Alert]:
+    """All alerts a finished series of points raises, in the order they were raised."""
+    mon = Monitor(context)
+    mon.feed_many(points)
+    return list(mon.alerts)

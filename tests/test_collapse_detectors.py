@@ -1,0 +1,305 @@
+"""Each collapse detector on hand-made series: it fires on the signature, stays quiet on healthy and noisy runs,
+and places the onset where the change began."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rl.collapse import Alert, Monitor, RunContext
+
+STEP = 100
+N = 200  # points per series: steps 100 .. 20000
+TOTAL = STEP * N
+
+
+def steps() -> list[int]:
+    return [STEP * (i + 1) for i in range(N)]
+
+
+def learning_curve(
+    rng: np.random.Generator, lo: float, hi: float, noise: float, rise: int = 60
+) -> np.ndarray:
+    """A curve that climbs from lo to hi over `rise` points, then plateaus, with Gaussian noise."""
+    t = np.arange(N)
+    base = lo + (hi - lo) * np.clip(t / rise, 0, 1)
+    return base + rng.normal(0, noise, N)
+
+
+def crash_at(series: np.ndarray, index: int, level: float, over: int = 4) -> np.ndarray:
+    """The same series after a drop to `level` that starts at `index` and takes `over` points."""
+    out = series.copy()
+    for j in range(index, N):
+        w = min(1.0, (j - index + 1) / over)
+        out[j] = (1 - w) * series[j] + w * (level + (series[j] - series[min(j, index)]) * 0.0)
+    return out
+
+
+def run(series: dict[str, np.ndarray | list[float]], context: RunContext | None = None) -> list[Alert]:
+    """Feed series (interleaved by step, as a trainer logs them) and return all alerts."""
+    mon = Monitor(context or RunContext(total_timesteps=TOTAL))
+    for i, s in enumerate(steps()):
+        for key, values in series.items():
+            mon.feed(key, s, float(values[i]))
+    return mon.alerts
+
+
+def of(alerts: list[Alert], signature: str) -> list[Alert]:
+    return [a for a in alerts if a.signature == signature]
+
+
+# --- return / success / episode-length crash ------------------------------------------------------------------
+
+
+def test_return_crash_fires_with_onset_at_the_drop() -> None:
+    rng = np.random.default_rng(0)
+    healthy = learning_curve(rng, -1200, -150, 30)
+    crashed = crash_at(healthy, 120, -1150)
+    found = of(run({"eval/return": crashed}), "return_crash")
+    assert len(found) >= 1
+    first = found[0]
+    assert 118 * STEP <= first.onset_step <= 121 * STEP
+    assert 121 * STEP <= first.detected_step <= 130 * STEP
+    assert found[-1].severity == "critical"
+    assert first.evidence["retained_fraction"] < 0.5
+    assert "critic" in first.advice
+
+
+def test_return_crash_is_quiet_on_a_noisy_healthy_run_with_dips_that_recover() -> None:
+    rng = np.random.default_rng(1)
+    series = learning_curve(rng, -1200, -150, 60)
+    for start in (80, 130, 170):  # two-point dips to 40% of progress, then recovery
+        series[start : start + 2] = -1200 + 0.4 * 1050
+    assert of(run({"train/return": series}), "return_crash") == []
+
+
+def test_return_crash_needs_real_progress_first() -> None:
+    rng = np.random.default_rng(2)
+    flat = -800 + rng.normal(0, 50, N)  # never learned: a low stretch is not a crash
+    assert run({"train/return": flat}) == []
+
+
+def test_success_crash_fires_after_a_real_success_level() -> None:
+    rng = np.random.default_rng(3)
+    success = np.clip(learning_curve(rng, 0.0, 0.9, 0.05), 0, 1)
+    crashed = crash_at(success, 150, 0.02, over=2)
+    found = of(run({"eval/success_once": crashed}), "success_crash")
+    assert found and 148 * STEP <= found[0].onset_step <= 151 * STEP
+
+
+def test_success_crash_ignores_a_run_that_never_succeeded() -> None:
+    rng = np.random.default_rng(4)
+    low = np.clip(rng.normal(0.05, 0.05, N), 0, 1)
+    assert run({"eval/success_once": low}) == []
+
+
+def test_episode_length_crash_on_a_task_that_terminates_on_failure() -> None:
+    rng = np.random.default_rng(5)
+    lengths = np.clip(learning_curve(rng, 20, 500, 15), 1, 500)
+    crashed = crash_at(lengths, 100, 18)
+    found = of(run({"rollout/ep_len_mean": crashed}), "episode_length_crash")
+    assert found and 98 * STEP <= found[0].onset_step <= 101 * STEP
+    assert found[0].detected_step - 100 * STEP <= 10 * STEP
+
+
+def test_episode_length_is_not_a_crash_where_shorter_means_better() -> None:
+    rng = np.random.default_rng(6)
+    lengths = np.clip(learning_curve(rng, 200, 40, 5), 1, 200)  # terminates on success: lengths shrink
+    assert run({"charts/episodic_length": lengths}) == []
+    fixed = np.full(N, 200.0)  # fixed horizon (Pendulum)
+    assert run({"rollout/ep_len_mean": fixed}) == []
+
+
+def test_episode_length_crash_can_be_ruled_out_by_context() -> None:
+    rng = np.random.default_rng(5)
+    crashed = crash_at(np.clip(learning_curve(rng, 20, 500, 15), 1, 500), 100, 18)
+    ctx = RunContext(total_timesteps=TOTAL, terminates_on_failure=False)
+    assert of(run({"rollout/ep_len_mean": crashed}, ctx), "episode_length_crash") == []
+
+
+# --- non-finite -------------------------------------------------------------------------------------------------
+
+
+def test_one_nan_is_enough_and_onset_is_that_step() -> None:
+    loss = [0.5] * N
+    loss[77] = math.nan
+    found = of(run({"losses/qf_loss": loss}), "non_finite")
+    assert len(found) == 1
+    assert found[0].severity == "critical"
+    assert found[0].onset_step == found[0].detected_step == 78 * STEP
+    assert found[0].evidence["metric"] == "losses/qf_loss"
+
+
+def test_infinity_in_alpha_and_the_string_spelling_are_caught() -> None:
+    mon = Monitor(RunContext(total_timesteps=TOTAL))
+    assert of(mon.feed("losses/alpha", 10, "Infinity"), "non_finite")
+    mon2 = Monitor()
+    assert of(mon2.feed("train/obs_rms_var", 10, float("-inf")), "non_finite")
+
+
+def test_non_finite_bookkeeping_is_not_a_collapse() -> None:
+    assert Monitor().feed("time/sps", 10, math.nan) == []
+
+
+# --- SAC entropy collapse and alpha runaway -------------------------------------------------------------------
+
+
+def _sac_series(rng: np.random.Generator, collapse_at: int | None) -> dict[str, np.ndarray]:
+    entropy = -6.0 + rng.normal(0, 0.3, N)
+    log_alpha = np.log(0.1) + rng.normal(0, 0.05, N)
+    if collapse_at is not None:
+        k = np.arange(N - collapse_at)
+        log_alpha[collapse_at:] = np.log(0.1) - 0.15 * k  # the tuner keeps lowering alpha
+        entropy[collapse_at:] = -6.0 - np.minimum(8.0, 0.25 * k) + rng.normal(0, 0.3, N - collapse_at)
+    return {"losses/entropy": entropy, "losses/alpha": np.exp(log_alpha)}
+
+
+@pytest.mark.parametrize(
+    "context",
+    [
+        RunContext(total_timesteps=TOTAL, algo="sac", action_dim=6),
+        RunContext(total_timesteps=TOTAL, algo="sac", target_entropy=-6.0),
+        RunContext(total_timesteps=TOTAL),  # no context: the settled level is the reference
+    ],
+)
+def test_sac_entropy_collapse_fires_with_onset_near_the_start(context: RunContext) -> None:
+    found = of(run(_sac_series(np.random.default_rng(7), 100), context), "sac_entropy_collapse")
+    assert found, "entropy collapse not detected"
+    assert 95 * STEP <= found[0].onset_step <= 104 * STEP
+    assert found[0].detected_step <= 125 * STEP
+    assert "alpha" in found[0].advice and "target entropy" in found[0].advice
+
+
+def test_sac_entropy_dip_that_alpha_pulls_back_is_healthy() -> None:
+    rng = np.random.default_rng(8)
+    series = _sac_series(rng, None)
+    series["losses/entropy"][100:115] -= 2.5  # a dip below target ...
+    series["losses/alpha"][100:115] *= np.exp(
+        np.linspace(0, 1.5, 15)
+    )  # ... that the tuner answers by raising alpha
+    ctx = RunContext(total_timesteps=TOTAL, algo="sac", action_dim=6)
+    assert of(run(series, ctx), "sac_entropy_collapse") == []
+    assert run(_sac_series(np.random.default_rng(9), None), RunContext(total_timesteps=TOTAL)) == []
+
+
+def test_sac_early_learning_entropy_fall_is_not_a_collapse() -> None:
+    rng = np.random.default_rng(10)
+    t = np.arange(N)
+    # alpha falls from 1 to its settled level while entropy falls to the target: what every SAC run does
+    alpha = np.exp(np.log(1.0) + (np.log(0.1) - np.log(1.0)) * np.clip(t / 40, 0, 1) + rng.normal(0, 0.03, N))
+    entropy = 1.0 - 7.0 * np.clip(t / 40, 0, 1) + rng.normal(0, 0.3, N)
+    assert of(run({"losses/entropy": entropy, "losses/alpha": alpha}), "sac_entropy_collapse") == []
+
+
+def test_alpha_runaway() -> None:
+    rng = np.random.default_rng(11)
+    alpha = 0.1 * np.exp(rng.normal(0, 0.05, N))
+    alpha[120:] = 0.1 * np.exp(0.2 * np.arange(N - 120))
+    found = of(run({"train/ent_coef": alpha}), "alpha_runaway")
+    assert found and 118 * STEP <= found[0].onset_step <= 135 * STEP
+    assert found[-1].severity == "critical"
+
+
+# --- PPO entropy, saturation, Q divergence, throughput ----------------------------------------------------------
+
+
+def test_ppo_entropy_collapse_while_performance_lags() -> None:
+    rng = np.random.default_rng(12)
+    entropy = np.concatenate([np.full(80, 2.8), np.linspace(2.8, -6.0, 40), np.full(N - 120, -6.0)])
+    entropy = entropy + rng.normal(0, 0.05, N)
+    ret = learning_curve(rng, 0, 100, 3, rise=40)
+    ret[100:] = 20 + rng.normal(0, 3, N - 100)
+    ctx = RunContext(total_timesteps=TOTAL, algo="ppo", action_dim=2, discrete=False)
+    found = of(run({"train/entropy_loss": -entropy, "train/return": ret}, ctx), "ppo_entropy_collapse")
+    assert found
+    assert found[0].evidence["entropy"] < -3.0
+
+
+def test_ppo_low_entropy_on_a_solved_task_is_fine() -> None:
+    rng = np.random.default_rng(13)
+    entropy = np.linspace(0.69, 0.01, N)  # CartPole: a solved policy is near-deterministic
+    ret = learning_curve(rng, 20, 500, 5)
+    ctx = RunContext(total_timesteps=TOTAL, algo="ppo", action_dim=2, discrete=True)
+    assert run({"losses/entropy": entropy, "train/return": ret}, ctx) == []
+
+
+def test_action_saturation_warns_when_performance_lags() -> None:
+    rng = np.random.default_rng(14)
+    sat = np.clip(0.05 + rng.normal(0, 0.02, N), 0, 1)
+    sat[110:] = np.clip(0.95 + rng.normal(0, 0.02, N - 110), 0, 1)
+    ret = learning_curve(rng, -1000, -200, 20)
+    ret[110:] = -900 + rng.normal(0, 20, N - 110)
+    found = of(run({"train/action_saturation": sat, "eval/return": ret}), "action_saturation")
+    assert found and found[0].severity == "warning"
+    assert 105 * STEP <= found[0].onset_step <= 111 * STEP
+    healthy = np.clip(0.3 + rng.normal(0, 0.05, N), 0, 1)  # bang-bang control on a solved task
+    assert (
+        of(
+            run({"train/action_saturation": healthy, "eval/return": learning_curve(rng, -1000, -200, 20)}),
+            "action_saturation",
+        )
+        == []
+    )
+
+
+def test_q_divergence_from_growth_and_from_the_reward_bound() -> None:
+    rng = np.random.default_rng(15)
+    q = learning_curve(rng, -1, -80, 3, rise=40)
+    q[120:] = -80 * np.exp(0.4 * np.arange(N - 120))  # ten-fold within six points
+    found = of(run({"losses/qf1_values": q}), "q_divergence")
+    assert found and 118 * STEP <= found[0].onset_step <= 135 * STEP
+    assert found[-1].severity == "critical"
+    # with returns and lengths known, |Q| beyond r/(1-gamma) is divergence even when it grew slowly
+    slow = learning_curve(rng, -1, -5000, 10, rise=150)
+    ret, length = np.full(N, -1000.0), np.full(N, 200.0)
+    found = of(
+        run({"losses/qf_mean_values": slow, "train/return": ret, "train/episode_len": length}), "q_divergence"
+    )
+    assert found and found[0].evidence["bound"] == pytest.approx(500.0)
+
+
+def test_q_growing_to_its_level_early_is_healthy() -> None:
+    rng = np.random.default_rng(16)
+    q = learning_curve(rng, -0.1, -300, 5, rise=50)
+    loss = np.abs(learning_curve(rng, 0.2, 5, 0.5))
+    assert run({"losses/qf_mean_values": q, "losses/qf_loss": loss}) == []
+
+
+def test_critic_loss_explosion_is_a_q_divergence_warning() -> None:
+    rng = np.random.default_rng(17)
+    loss = np.abs(1.0 + rng.normal(0, 0.2, N))
+    loss[150:] = 1e4
+    found = of(run({"train/critic_loss": loss}), "q_divergence")
+    assert found and found[0].severity == "warning" and 149 * STEP <= found[0].onset_step <= 151 * STEP
+
+
+def test_throughput_drop_is_infrastructure_and_ignores_blips() -> None:
+    rng = np.random.default_rng(18)
+    sps = 200 + rng.normal(0, 10, N)
+    sps[60] = sps[61] = 50  # a two-point blip
+    sps[140:] = 60
+    found = of(run({"time/sps": sps}), "throughput_drop")
+    assert len(found) == 1
+    assert found[0].infrastructure
+    assert found[0].onset_step == 140 * STEP
+
+
+def test_throughput_from_a_since_the_start_average() -> None:
+    rng = np.random.default_rng(19)
+    rate = 200 + rng.normal(0, 5, N)
+    rate[140:] = 50
+    elapsed = np.cumsum(STEP / rate)
+    fps = np.array(steps()) / elapsed  # SB3's time/fps: steps since start / seconds since start
+    found = of(run({"time/fps": fps}), "throughput_drop")
+    assert found and found[0].onset_step == 140 * STEP
+
+
+def test_throughput_from_wall_times_when_no_rate_is_logged() -> None:
+    mon = Monitor(RunContext(total_timesteps=TOTAL))
+    wall = 0.0
+    for i, s in enumerate(steps()):
+        wall += STEP / (200.0 if i < 140 else 40.0)
+        mon.feed("losses/qf_loss", s, 1.0, wall_time=wall)
+    assert [a.onset_step for a in of(mon.alerts, "throughput_drop")] == [140 * STEP]
