@@ -43,6 +43,7 @@ log = logging.getLogger("canary")
 
 Mode = Literal["online", "offline", "disabled"]
 DEFAULT_SERVER = "http://127.0.0.1:8000"
+MAX_KEY_LENGTH = 256  # what the server's ingest accepts
 
 
 # -- batches --------------------------------------------------------------------------------------------
@@ -472,8 +473,10 @@ class Run:
                     continue
                 if not isinstance(key, str) or not key.strip():
                     raise CanaryError(f"metric names must be non-empty strings, got {key!r}")
-                if len(key) > 255:
-                    raise CanaryError(f"metric name {key[:40]!r}… is {len(key)} characters; at most 255")
+                if len(key) > MAX_KEY_LENGTH:
+                    raise CanaryError(
+                        f"metric name {key[:40]!r}… is {len(key)} characters; at most {MAX_KEY_LENGTH}"
+                    )
                 self._key_index[key] = len(self._keys)
                 self._keys.append(key)
             return [self._key_index[k] for k in metrics]

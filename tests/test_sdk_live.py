@@ -22,9 +22,11 @@ OUTAGE_S = 30.0  # the figure the fault test is specified with
 def series_points(client: CanaryClient, run_id: int, key: str) -> list[tuple[int, float]]:
     """Every (step, value) of one series, as the server returns it without downsampling."""
     answer: dict[str, Any] = client.get_series(run_id, key)
-    steps = answer.get("x", answer.get("step"))
-    values = answer.get("value", answer.get("y"))
-    assert isinstance(steps, list) and isinstance(values, list), f"unexpected series answer: {list(answer)}"
+    # Without max_points every bucket holds one point, so its `last` is that point's value.
+    buckets = answer["buckets"]
+    steps, values = buckets["step"], buckets["last"]
+    assert not answer["downsampled"] and set(buckets["count"]) <= {1}
+    assert answer["points"] == len(steps)
     return list(zip(steps, values, strict=True))
 
 
