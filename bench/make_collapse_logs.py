@@ -203,12 +203,12 @@ RUNS: list[RunSpec] = [
         "sb3_sac_pendulum_nan_reward_s1",
         "sac",
         "Pendulum-v1",
-        8_000,
+        6_000,
         1,
         _SAC_PENDULUM,
         "collapse",
         ("non_finite",),
-        Intervention("nan_reward", 4000),
+        Intervention("nan_reward", 3000),
         note="the environment returns one NaN reward; it poisons the critic through the replay buffer",
     ),
     *[
@@ -462,7 +462,8 @@ def main(argv: list[str] | None = None) -> int:
     manifest: dict[str, Any] = (
         json.loads(manifest_path.read_text()) if manifest_path.exists() else {"runs": {}}
     )
-    for spec in RUNS:
+    # Cheapest first (PPO on CartPole takes seconds, SAC minutes), so an interrupted remake keeps the most runs.
+    for spec in sorted(RUNS, key=lambda r: r.algo != "ppo"):
         exists = spec.name in manifest["runs"] and (args.out / manifest["runs"][spec.name]["file"]).exists()
         if args.only is not None and spec.name not in args.only:
             continue

@@ -1,0 +1,157 @@
+"""`canary doctor` on JSON Lines, CSV and TensorBoard logs, and the log readers' handling of bad input."""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canary.cli import main
+from canary.errors import CanaryError
+from canary.logreaders import Point, detect_format, read_points
+
+STEP = 100
+N = 150
+
+
+def crash_series() -> list[tuple[str, int, float]]:
+    """Returns that climb, then crash at step 10100 and stay down; a steady critic loss beside them."""
+    rng = np.random.default_rng(0)
+    out = []
+    for i in range(N):
+        step = STEP * (i + 1)
+        ret = -1200 + 1050 * min(1.0, i / 50) + rng.normal(0, 25)
+        if i >= 100:
+            ret = -1150 + rng.normal(0, 25)
+        out.append(("rollout/ep_rew_mean", step, float(ret)))
+        out.append(("train/critic_loss", step, float(abs(1 + rng.normal(0, 0.1)))))
+    return out
+
+
+def healthy_series() -> list[tuple[str, int, float]]:
+    return [(k, s, v) for k, s, v in crash_series() if s <= 100 * STEP]
+
+
+def write_jsonl(path: Path, series: list[tuple[str, int, float]], *, gz: bool = False) -> Path:
+    opener = gzip.open if gz else open
+    with opener(path, "wt") as fh:
+        for key, step, value in series:
+            fh.write(json.dumps({"step": step, "wall_time": 1.7e9 + step / 100, "key": key, "value": value}) + "\n")
+    return path
+
+
+def doctor_json(path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, dict]:
+    rc = main(["doctor", str(path), "--json"])
+    return rc, json.loads(capsys.readouterr().out)
+
+
+def test_doctor_json_on_a_jsonl_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, body = doctor_json(write_jsonl(tmp_path / "run.jsonl", crash_series()), capsys)
+    assert rc == 1  # a learning alert fired
+    crash = [a for a in body["alerts"] if a["signature"] == "return_crash"]
+    assert crash
+    alert = crash[0]
+    assert set(alert) >= {"signature", "severity", "onset_step", "detected_step", "evidence", "advice"}
+    assert 99 * STEP <= alert["onset_step"] <= 101 * STEP
+    assert alert["detected_step"] >= alert["onset_step"]
+    assert alert["evidence"]["metric"] == "rollout/ep_rew_mean"
+
+
+def test_doctor_on_a_gzip_jsonl_and_a_csv_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _, from_gz = doctor_json(write_jsonl(tmp_path / "run.jsonl.gz", crash_series(), gz=True), capsys)
+    csv_path = tmp_path / "run.csv"
+    with csv_path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["step", "wall_time", "key", "value"])
+        for key, step, value in crash_series():
+            writer.writerow([step, 1.7e9 + step / 100, key, repr(value)])
+    _, from_csv = doctor_json(csv_path, capsys)
+    strip = [(a["signature"], a["onset_step"], a["detected_step"]) for a in from_csv["alerts"]]
+    assert strip == [(a["signature"], a["onset_step"], a["detected_step"]) for a in from_gz["alerts"]]
+    assert strip
+
+
+def test_doctor_on_a_tensorboard_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    logdir = tmp_path / "tb" / "run_1"
+    writer = SummaryWriter(str(logdir))
+    for key, step, value in crash_series():
+        writer.add_scalar(key, value, step)
+    writer.close()
+    points = list(read_points(tmp_path / "tb"))
+    assert {p.key for p in points} == {"run_1/rollout/ep_rew_mean", "run_1/train/critic_loss"}
+    # keys under a run folder are prefixed; doctor on the run folder itself reads the bare tags
+    rc, body = doctor_json(logdir, capsys)
+    assert rc == 1
+    assert any(a["signature"] == "return_crash" and 99 * STEP <= a["onset_step"] <= 101 * STEP
+               for a in body["alerts"])
+
+
+def test_doctor_plain_report_says_what_when_why_and_what_to_do(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    main(["doctor", str(write_jsonl(tmp_path / "run.jsonl", crash_series()))])
+    out = capsys.readouterr().out
+    assert "return crash" in out and "began near step" in out and "why:" in out and "what to do:" in out
+
+
+def test_doctor_on_a_healthy_log_says_what_it_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["doctor", str(write_jsonl(tmp_path / "ok.jsonl", healthy_series()))])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "No collapse found" in out and "return (rollout/ep_rew_mean)" in out
+
+
+def test_doctor_reports_nan_written_by_python_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    series = healthy_series() + [("train/critic_loss", 101 * STEP, math.nan)]
+    rc, body = doctor_json(write_jsonl(tmp_path / "nan.jsonl", series), capsys)
+    assert [a["signature"] for a in body["alerts"]] == ["non_finite"]
+    assert body["alerts"][0]["evidence"]["value"] == "nan"
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("", "holds no metric points"),
+        ("not json\n", "line 1: not valid JSON"),
+        ('{"step": 1, "key": "a"}\n', "missing field(s) value"),
+        ('{"step": "x", "key": "a", "value": 1}\n', "step must be an integer"),
+        ('{"step": 1, "key": "a", "value": "lots"}\n', "value must be a number"),
+        ("[1, 2]\n", "expected a JSON object"),
+    ],
+)
+def test_unreadable_jsonl_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str,
+                                            message: str) -> None:
+    path = tmp_path / "bad.jsonl"
+    path.write_text(content)
+    assert main(["doctor", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("canary doctor:") and message in err and "\n" not in err
+
+
+def test_missing_paths_bad_csv_and_empty_tensorboard_dirs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["doctor", str(tmp_path / "nope.jsonl")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("time,metric\n1,2\n")
+    assert main(["doctor", str(bad_csv)]) == 2
+    assert "lacks column(s) step, key, value" in capsys.readouterr().err
+    empty = tmp_path / "empty_dir"
+    empty.mkdir()
+    assert main(["doctor", str(empty)]) == 2
+    assert "no TensorBoard event files" in capsys.readouterr().err
+
+
+def test_readers_accept_non_finite_spellings_and_detect_formats(tmp_path: Path) -> None:
+    path = tmp_path / "points"
+    path.write_text('{"step": 1, "key": "a", "value": "Infinity"}\n{"step": 2, "key": "a", "value": NaN}\n')
+    assert detect_format(path) == "jsonl"
+    points = list(read_points(path))
+    assert points[0] == Point(1, None, "a", math.inf) and math.isnan(points[1].value)
+    with pytest.raises(CanaryError, match="no such file"):
+        detect_format(tmp_path / "missing.csv")
