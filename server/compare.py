@@ -286,16 +286,23 @@ def time_to_threshold(
 
 
 def small_n_warning(n_runs: int, n: NDArray[np.int64]) -> str | None:
-    """The warning a group carries when its seed count is too small for the band to be trusted, else None."""
-    present = n[n > 0]
+    """The warning a group carries when too few seeds back its band (anywhere on the grid), else None."""
     if n_runs <= 1:
         return "a single run: the curve is that run, with no interval"
-    if present.size and present.min() < SMALL_N:
-        low = int(present.min())
-        if low == 1:
-            return f"only 1 run at some x (of {n_runs}): no interval there; intervals from fewer than {SMALL_N} seeds are wide and fragile"
-        return f"n = {low} at some x (< {SMALL_N} seeds): the interval is wide and fragile; add seeds before concluding"
-    return None
+    present = n[n > 0]
+    low = int(present.min()) if present.size else 0
+    parts = []
+    if n_runs < SMALL_N:
+        parts.append(
+            f"n = {n_runs} seeds (< {SMALL_N}): the 95% interval is wide and fragile; add seeds before concluding"
+        )
+    if low < n_runs:
+        tail = " (no interval where one run is left)" if low == 1 else ""
+        if n_runs >= SMALL_N and low < SMALL_N:
+            parts.append(f"n falls to {low} (< {SMALL_N}) where runs end{tail}")
+        elif n_runs < SMALL_N:
+            parts.append(f"n falls to {low} where runs end{tail}")
+    return "; ".join(parts) or None
 
 
 def group_seed(run_ids: Sequence[int]) -> int:

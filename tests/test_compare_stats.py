@@ -170,11 +170,14 @@ def test_summarize_methods_and_errors() -> None:
 
 
 def test_small_n_warning() -> None:
-    assert compare.small_n_warning(1, np.array([1, 1])) is not None
-    assert "n = 2" in (compare.small_n_warning(3, np.array([3, 3, 2, 0])) or "")
-    assert "n = 3" in (compare.small_n_warning(3, np.array([3, 3])) or "")
+    assert "single run" in (compare.small_n_warning(1, np.array([1, 1])) or "")
+    three = compare.small_n_warning(3, np.array([3, 3, 2, 1, 0])) or ""
+    assert "n = 3 seeds" in three and "falls to 1" in three and "no interval" in three
+    assert compare.small_n_warning(3, np.array([3, 3])) == (
+        "n = 3 seeds (< 5): the 95% interval is wide and fragile; add seeds before concluding"
+    )
     assert compare.small_n_warning(6, np.array([6, 6, 5])) is None
-    assert "n = 4" in (compare.small_n_warning(6, np.array([6, 4])) or "")
+    assert "falls to 4" in (compare.small_n_warning(6, np.array([6, 4])) or "")
 
 
 def test_group_seed_depends_only_on_the_group_runs() -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server import compare
+from server import compare, series
 from server.compare import CompareInputError, Curve
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError, ServiceError
@@ -402,9 +402,6 @@ def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
 
 
 def _read(session: Session, run_id: int, key: str, x: str, count: int) -> tuple[np.ndarray, np.ndarray]:
-    # Imported here so the app still starts while the series store is being built alongside.
-    from server import series
-
     # Long series are read from the store's rollups; the grid is far coarser than READ_BUCKETS.
     xs, values = series.read_series(
         session, run_id, key, x=x, max_points=READ_BUCKETS if count > READ_BUCKETS else None
@@ -424,13 +421,10 @@ def _read_curve(
     elif query.x == "train_time":
         if not counts.get((run.id, ROLLOUT_TIME)) or not counts.get((run.id, UPDATE_TIME)):
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
-        steps, values = _read(session, run.id, query.metric, "step", count)
-        mapped = _train_time_at(session, run, steps, counts)
-        if mapped is None:
-            return _RunCurve(
-                run, None, f"run {run.id} logs {ROLLOUT_TIME} and {UPDATE_TIME} at no common step"
-            )
-        xs = mapped
+        # The store maps each point's step onto cumulative rollout + update seconds, never extrapolating.
+        xs, values = _read(session, run.id, query.metric, "train_time", count)
+        if xs.size == 0:
+            return _RunCurve(run, None, f"run {run.id} has no {query.metric!r} point inside its timed steps")
     else:
         wall, values = _read(session, run.id, query.metric, "wall_time", count)
         xs = wall - _origin(run, wall)
@@ -438,27 +432,6 @@ def _read_curve(
     if curve.empty:
         return _RunCurve(run, None, f"run {run.id} has only non-finite values of {query.metric!r}")
     return _RunCurve(run, curve)
-
-
-def _train_time_at(
-    session: Session, run: Run, steps: np.ndarray, counts: dict[tuple[int, str], int]
-) -> np.ndarray | None:
-    """Cumulative rollout + update seconds at the given steps; NaN past the last timed step (never extrapolated)."""
-    rs, rv = _read(session, run.id, ROLLOUT_TIME, "step", counts[(run.id, ROLLOUT_TIME)])
-    us, uv = _read(session, run.id, UPDATE_TIME, "step", counts[(run.id, UPDATE_TIME)])
-    rcurve = Curve.from_points(rs, rv)
-    ucurve = Curve.from_points(us, uv)
-    common = np.intersect1d(rcurve.x, ucurve.x)
-    if common.size == 0:
-        return None
-    total = np.interp(common, rcurve.x, rcurve.y) + np.interp(common, ucurve.x, ucurve.y)
-    # Both are cumulative seconds, so no training time has passed at step 0.
-    if common[0] > 0:
-        common = np.concatenate([[0.0], common])
-        total = np.concatenate([[0.0], total])
-    out = np.interp(steps, common, total)
-    out[(steps < common[0]) | (steps > common[-1])] = np.nan
-    return np.asarray(out, dtype=np.float64)
 
 
 def _origin(run: Run, wall: np.ndarray) -> float:

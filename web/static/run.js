@@ -21,14 +21,14 @@
   let run = null;
   let keys = [];
   let series = {};
-  let stepToX = (s) => s;
   let alerts = [];
   let focused = false;
   let stopPolling = null;
 
   // Accepts the series as columns ({x, min, max, last}) or as a list of bucket objects.
   function normalize(payload) {
-    const src = payload && (payload.points || payload.buckets || payload.data) ? (payload.points || payload.buckets || payload.data) : payload;
+    const nested = payload && [payload.buckets, payload.points, payload.data].find((v) => v && typeof v === "object");
+    const src = nested || payload;
     const out = { x: [], min: [], max: [], last: [], step: null };
     if (Array.isArray(src)) {
       for (const p of src) {
@@ -91,35 +91,22 @@
   async function loadSeries() {
     const axis = xSelect.value;
     const names = keys.map(keyName);
-    const fetchAxis = axis === "wall_time" ? "wall_time" : "step";
-    const loaded = await Promise.all(names.map((k) => fetchSeries(k, fetchAxis)));
+    if (axis === "train_time" && !(names.includes(ROLLOUT) && names.includes(UPDATE))) {
+      flash("This run logs no time/rollout_time and time/update_time, so it has no training-time axis; showing env steps.", "info");
+      xSelect.value = "step";
+    }
+    const loaded = await Promise.all(names.map((k) => fetchSeries(k, xSelect.value)));
     const next = {};
     names.forEach((k, i) => (next[k] = loaded[i]));
-    stepToX = (s) => s;
-    if (axis === "train_time") {
-      const r = next[ROLLOUT];
-      const u = next[UPDATE];
-      if (!r || !u) {
-        flash("This run logs no time/rollout_time and time/update_time, so it has no training-time axis; showing env steps.", "info");
-        xSelect.value = "step";
-      } else {
-        // Cumulative rollout + update seconds at each step, from the two logged series.
-        const steps = r.x;
-        const total = steps.map((s, i) => r.last[i] + interp(u.x, u.last, s));
-        const xs = [0, ...steps];
-        const ts = [0, ...total];
-        stepToX = (s) => interp(xs, ts, s);
-        for (const k of names) {
-          const sr = next[k];
-          sr.step = sr.x;
-          sr.x = sr.x.map(stepToX);
-        }
-      }
-    } else if (axis === "wall_time") {
-      const ref = names.find((k) => next[k].step) || null;
-      stepToX = ref ? (s) => interp(next[ref].step, next[ref].x, s) : () => NaN;
-    }
+    // Alert onsets are steps; each chart maps them onto its x axis through the steps the API sent with it.
     series = next;
+  }
+
+  function stepToX(key, step) {
+    const s = series[key];
+    if (xSelect.value === "step") return step;
+    if (!s || !s.step || !s.step.length) return NaN;
+    return interp(s.step, s.x, step);
   }
 
   function alertKeys(alert) {
@@ -139,7 +126,7 @@
     const shapes = [];
     const annotations = [];
     const add = (step, color, label, dash) => {
-      const x = xSelect.value === "step" ? step : stepToX(step);
+      const x = stepToX(key, step);
       if (x === null || !Number.isFinite(x)) return;
       const xv = xSelect.value === "wall_time" ? new Date(x * 1000).toISOString() : x;
       shapes.push({ type: "line", xref: "x", yref: "paper", x0: xv, x1: xv, y0: 0, y1: 1, line: { color, width: 1.5, dash } });

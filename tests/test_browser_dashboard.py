@@ -1,0 +1,244 @@
+"""The dashboard in headless Chromium against a real server, with runs created through the API."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"
+XSS_NAME = "<img src=x onerror=alert(1)>"
+LAUNCH_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(
+        not os.path.exists(CHROMIUM), reason=f"headless tests need Debian's chromium at {CHROMIUM}"
+    ),
+]
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright python package is not installed")
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    """One headless Chromium for the module (starting it is the slow part)."""
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser: Any) -> Iterator[Any]:
+    """A fresh page that fails the test on any script error or alert dialog."""
+    context = browser.new_context(viewport={"width": 1400, "height": 1000})
+    pg = context.new_page()
+    errors: list[str] = []
+    dialogs: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    # HTTP errors the page handles (a 422 it shows inline) log "Failed to load resource"; those are not script errors.
+    pg.on(
+        "console",
+        lambda msg: (
+            errors.append(msg.text)
+            if msg.type == "error" and not msg.text.startswith("Failed to load resource")
+            else None
+        ),
+    )
+
+    def on_dialog(dialog: Any) -> None:
+        dialogs.append(dialog.message)
+        dialog.dismiss()
+
+    pg.on("dialog", on_dialog)
+    pg.script_errors = errors  # type: ignore[attr-defined]
+    pg.dialogs = dialogs  # type: ignore[attr-defined]
+    yield pg
+    context.close()
+    assert not dialogs, f"a dialog opened (script injection?): {dialogs}"
+
+
+def shot(pg: Any, name: str) -> None:
+    """Save a full-page screenshot under tests/screenshots/."""
+    SCREENSHOTS.mkdir(exist_ok=True)
+    pg.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True)
+
+
+def make_run(
+    server: Any, *, name: str, group: str | None, config: dict[str, Any], tags: list[str] | None = None
+) -> int:
+    """Create a run through POST /api/runs, as the SDK does."""
+    body = {"project": "browser-tests", "name": name, "group": group, "config": config, "tags": tags or []}
+    r = httpx.post(f"{server.url}/api/runs", json=body, headers=server.headers, timeout=10)
+    assert r.status_code == 201, r.text
+    return int(r.json()["id"])
+
+
+def log_points(
+    server: Any, run_id: int, series: dict[str, list[tuple[int, float]]], t0: float = 1.7e9
+) -> None:
+    """Post series {key: [(step, value)]} in the columnar ingest format."""
+    keys = list(series)
+    body: dict[str, list[Any]] = {"keys": keys, "key": [], "step": [], "value": [], "wall_time": []}
+    for k, points in enumerate(series.values()):
+        for step, value in points:
+            body["key"].append(k)
+            body["step"].append(step)
+            body["value"].append(value)
+            body["wall_time"].append(t0 + step / 100.0)
+    r = httpx.post(f"{server.url}/api/runs/{run_id}/metrics", json=body, headers=server.headers, timeout=10)
+    assert r.status_code in (200, 201, 202), r.text
+
+
+def training_curves(speed: float, seed: int, steps: int = 20) -> dict[str, list[tuple[int, float]]]:
+    """Success rate rising over env steps, with cumulative rollout/update seconds (a tiny synthetic run)."""
+    out: dict[str, list[tuple[int, float]]] = {
+        "eval/success_once": [],
+        "time/rollout_time": [],
+        "time/update_time": [],
+    }
+    out["losses/qf_loss"] = []
+    for i in range(steps + 1):
+        step = i * 1000
+        success = 1.0 / (1.0 + math.exp(-(i * speed - 6 + 0.4 * seed)))
+        out["eval/success_once"].append((step, round(success, 4)))
+        out["time/rollout_time"].append((step, i * 0.5))
+        out["time/update_time"].append((step, i * (0.3 + 0.05 * seed)))
+        out["losses/qf_loss"].append((step, 1.0 / (1 + i) + 0.01 * seed))
+    return out
+
+
+@pytest.fixture
+def two_groups(live_server: Any) -> dict[str, list[int]]:
+    """Two groups of 3 seeds (sac fast, ppo slower) plus a run whose name is an XSS probe."""
+    ids: dict[str, list[int]] = {"sac": [], "ppo": []}
+    for algo, speed in (("sac", 1.0), ("ppo", 0.6)):
+        for seed in (1, 2, 3):
+            config = {"algo": algo, "env": {"id": "PickCube-v1"}, "seed": seed}
+            rid = make_run(live_server, name=f"{algo}-s{seed}", group=f"{algo}-pickcube", config=config)
+            log_points(live_server, rid, training_curves(speed, seed))
+            ids[algo].append(rid)
+    xss = make_run(live_server, name=XSS_NAME, group=XSS_NAME, config={"algo": "sac"}, tags=[XSS_NAME])
+    log_points(live_server, xss, training_curves(1.0, 1, steps=5))
+    ids["xss"] = [xss]
+    return ids
+
+
+def test_runs_page_lists_runs_and_keeps_the_xss_name_as_text(
+    page: Any, live_server: Any, two_groups: dict
+) -> None:
+    page.goto(f"{live_server.url}/")
+    page.wait_for_selector("#runs-table tbody tr")
+    rows = page.locator("#runs-table tbody tr")
+    assert rows.count() == 7
+    names = page.locator("#runs-table .run-name").all_text_contents()
+    assert {"sac-s1", "ppo-s3", XSS_NAME} <= set(names)
+    # The probe is a text node, never an element.
+    assert page.locator("#runs-table img").count() == 0
+    assert page.evaluate("() => window.__xss === undefined")
+    page.fill("input[name=group]", "sac-pickcube")
+    page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
+    shot(page, "runs")
+    page.check(f"#runs-table tr[data-run-id='{two_groups['sac'][0]}'] input.select-run")
+    page.check(f"#runs-table tr[data-run-id='{two_groups['sac'][1]}'] input.select-run")
+    page.click("#compare-selected")
+    page.wait_for_url("**/compare?run_ids=*")
+    assert not page.script_errors, page.script_errors
+
+
+def test_run_page_shows_charts_grouped_by_prefix(page: Any, live_server: Any, two_groups: dict) -> None:
+    rid = two_groups["sac"][0]
+    page.goto(f"{live_server.url}/runs/{rid}")
+    page.wait_for_selector(".chart[data-key='eval/success_once'] .main-svg")
+    chart = ".chart[data-key='eval/success_once']"
+    # The line holds the run's 21 logged points (the last value per bucket).
+    assert page.eval_on_selector(chart, "c => c.data[c.data.length - 1].y.length") == 21
+    prefixes = page.eval_on_selector_all("section.chart-group", "els => els.map(e => e.dataset.prefix)")
+    assert prefixes[:2] == ["eval", "losses"] and "time" in prefixes
+    assert page.locator("#run-name").text_content() == "sac-s1"
+    # Switching to training wall time redraws the charts on that axis.
+    page.select_option("#x-axis", "train_time")
+    page.wait_for_function(
+        "() => { const c = document.querySelector(\".chart[data-key='eval/success_once']\");"
+        " return c && c.layout && c.layout.xaxis.title.text === 'training seconds'; }"
+    )
+    xs = page.eval_on_selector(chart, "c => c.data[c.data.length - 1].x")
+    assert xs[0] == 0 and xs[-1] == pytest.approx(20 * (0.5 + 0.35))
+    assert page.locator(f"{chart} .scatterlayer .trace").count() >= 3
+    shot(page, "run")
+    assert not page.script_errors, page.script_errors
+
+
+def test_compare_two_groups_draws_two_means_two_bands_and_the_small_n_warning(
+    page: Any, live_server: Any, two_groups: dict
+) -> None:
+    ids = ",".join(str(i) for i in two_groups["sac"] + two_groups["ppo"])
+    page.goto(f"{live_server.url}/compare?run_ids={ids}&metric=eval/success_once&x=train_time&threshold=0.9")
+    page.wait_for_selector("#compare-chart .main-svg")
+    kinds = page.evaluate(
+        "() => document.getElementById('compare-chart').data.map(t => t.meta.kind + ':' + t.meta.group)"
+    )
+    centers = sorted(k for k in kinds if k.startswith("center:"))
+    bands = {k for k in kinds if k.startswith("band:")}
+    assert centers == ["center:ppo-pickcube", "center:sac-pickcube"]
+    assert bands == {"band:ppo-pickcube", "band:sac-pickcube"}
+    # Two filled band polygons are actually drawn in the SVG.
+    assert page.locator("#compare-chart .scatterlayer .trace .fills path").count() >= 2
+    assert page.locator("#groups-table .n-runs").all_text_contents() == ["3", "3"]
+    warnings = page.locator("#compare-warnings .small-n").all_text_contents()
+    assert len(warnings) == 2 and all("n = 3" in w for w in warnings)
+    assert page.locator("#threshold-table .reached").count() == 2
+    shot(page, "compare")
+    # Per-seed traces on demand: three per group.
+    page.check("input[name=traces]")
+    page.click("#compare-form button[type=submit]")
+    page.wait_for_function(
+        "() => document.getElementById('compare-chart').data.filter(t => t.meta.kind === 'trace').length === 6"
+    )
+    assert not page.script_errors, page.script_errors
+
+
+def test_compare_shows_a_clear_message_for_unknown_runs(page: Any, live_server: Any) -> None:
+    page.goto(f"{live_server.url}/compare?run_ids=99999&metric=eval/success_once&x=step")
+    page.wait_for_selector("#flash.error")
+    assert "99999" in page.locator("#flash").text_content()
+
+
+def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_server: Any) -> None:
+    page.goto(f"{live_server.url}/submit")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+    page.reload()
+    page.wait_for_selector("[name='env.id']")
+    # A bad value first: the API's error lands next to the field it names.
+    page.fill("[name='total_timesteps']", "-5")
+    page.click("#submit-button")
+    page.wait_for_selector(".field-error[data-error-for='total_timesteps']:not(:empty)")
+    page.fill("[name='total_timesteps']", "2000")
+    page.fill("[name='_seeds']", "1,2,3")
+    page.fill("[name='_group']", "from-the-form")
+    page.click("#submit-button")
+    page.wait_for_selector("#submitted-runs li")
+    assert page.locator("#submitted-runs li").count() == 3
+    shot(page, "submit")
+    runs = httpx.get(f"{live_server.url}/api/runs", params={"group": "from-the-form"}, timeout=10).json()[
+        "runs"
+    ]
+    assert len(runs) == 3 and {r["status"] for r in runs} == {"queued"}
+    page.click("text=See them in Runs")
+    page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
+    assert not page.script_errors, page.script_errors
