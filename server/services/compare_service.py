@@ -266,14 +266,14 @@ def to_csv(answer: dict[str, Any]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     key_names = list(dict.fromkeys(k for g in answer["groups"] for k in g["key"]))
     method = answer["method"]
-    writer.writerow(["group", *key_names, "x", "center", "low", "high", "n"])
+    writer.writerow(["label", *key_names, "x", "center", "low", "high", "n"])
     for g in answer["groups"]:
         keys = [_csv_value(g["key"].get(k)) for k in key_names]
         for row in zip(g["x"], g["center"], g["low"], g["high"], g["n"], strict=True):
             writer.writerow([g["label"], *keys, *(_csv_value(v) for v in row)])
     if "threshold" in answer:
         writer.writerow([])
-        writer.writerow(["group", "threshold", "direction", "reached", "n_runs", "mean", "low", "high"])
+        writer.writerow(["label", "threshold", "direction", "reached", "n_runs", "mean", "low", "high"])
         for g in answer["groups"]:
             t = g["time_to_threshold"]
             writer.writerow(

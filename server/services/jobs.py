@@ -5,25 +5,19 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from rl.config import RunConfig
+from rl.env_catalog import validate_env_id
 from server import queue
 from server.models import Job, JobEvent, Run
 from server.queue import JobStatus
 from server.services.errors import InvalidInputError
 
-try:  # the env catalog is torch-free; without it, unknown ids fail when the job starts instead
-    from rl.env_catalog import validate_env_id
-except ImportError:  # pragma: no cover - only while the RL engine is not installed
-    validate_env_id = None
-
 
 def check_env(config: RunConfig) -> None:
     """Refuse an env id the registries do not know, naming config.env.id."""
-    if validate_env_id is None:
-        return
     try:
         validate_env_id(config.env.id, config.env.backend)
     except ValueError as exc:
@@ -111,7 +105,7 @@ def list_jobs(
     offset: int = 0,
 ) -> tuple[list[dict[str, Any]], int]:
     """Jobs (newest first) matching the filters, each with its run's headline fields, and the total count."""
-    where = []
+    where: list[ColumnElement[bool]] = []
     if status:
         unknown = [s for s in status if s not in JobStatus.__members__.values()]
         if unknown:

@@ -7,7 +7,8 @@ from collections.abc import Sequence
 from datetime import datetime
 from typing import Any, Literal
 
-from sqlalchemy import ColumnElement, exists, func, literal_column, or_, select, text
+from sqlalchemy import ColumnElement, cast, exists, func, literal_column, or_, select
+from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Session
 
 from server import queue
@@ -39,7 +40,7 @@ def get_run(session: Session, run_id: int) -> Run:
 
 def _has_tag(session: Session, tag: str) -> ColumnElement[bool]:
     if session.get_bind().dialect.name == "postgresql":
-        return text("CAST(runs.tags AS JSONB) ? :tag").bindparams(tag=tag)
+        return cast(Run.tags, JSONB).has_key(tag)
     each = func.json_each(Run.tags).table_valued("value")
     return exists(select(literal_column("1")).select_from(each).where(each.c.value == tag))
 
