@@ -38,7 +38,8 @@ NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 COLUMNS = ("keys", "key", "step", "value", "wall_time")
 MAX_KEY_LENGTH = 256
 MAX_KEYS_PER_BATCH = 10_000
-MAX_STEP = 2**63 - 1
+# Steps are exact in a float64 up to 2**53 (and in JavaScript, which draws the charts), so that is the bound.
+MAX_STEP = 2**53
 
 # Rollup geometry. Level L of a series groups its points by `step >> (chunk_shift + LEVEL_BITS * L)`: each
 # level is 4x coarser than the one below, so a read always finds a level with 8 to 32 chunks per bucket.
@@ -496,10 +497,13 @@ class Chunks:
         """Chunks from metric_rollups rows selected as ROLLUP_SELECT does (NULL values read as NaN)."""
         if not rows:
             return cls.empty()
+        # One C-speed conversion of the whole result; ids and steps are exact in float64 (steps <= MAX_STEP).
+        table = np.array(rows, dtype=np.float64).reshape(len(rows), len(cls.FIELDS))
         k = cls.INT_FIELDS
-        ints = np.array([r[:k] for r in rows], dtype=np.int64).reshape(-1, k)
-        floats = np.array([r[k:] for r in rows], dtype=np.float64).reshape(-1, len(cls.FIELDS) - k)
-        return cls(*(ints[:, j] for j in range(k)), *(floats[:, j] for j in range(floats.shape[1])))
+        return cls(
+            *(table[:, j].astype(np.int64) for j in range(k)),
+            *(np.ascontiguousarray(table[:, j]) for j in range(k, len(cls.FIELDS))),
+        )
 
     @classmethod
     def empty(cls) -> Chunks:
@@ -717,10 +721,9 @@ def read_points(conn: Connection, key_id: int, lo: int, hi: int) -> tuple[np.nda
         cursor.close()
     if not rows:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64), np.zeros(0, dtype=np.float64)
-    steps = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-    # float64 conversion reads NULL (how NaN is stored) back as NaN.
-    rest = np.array([r[1:] for r in rows], dtype=np.float64)
-    return steps, rest[:, 0].copy(), rest[:, 1].copy()
+    # float64 conversion reads NULL (how NaN is stored) back as NaN; steps are exact up to MAX_STEP.
+    table = np.array(rows, dtype=np.float64).reshape(len(rows), 3)
+    return table[:, 0].astype(np.int64), np.ascontiguousarray(table[:, 1]), np.ascontiguousarray(table[:, 2])
 
 
 def _count(conn: Connection, sql: _Sql, key_id: int) -> int:

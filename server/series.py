@@ -3,9 +3,9 @@
 Downsampling splits the x range into at most `max_points` buckets and keeps each bucket's smallest and
 largest value (so a one-step spike survives) and its last point (so the line ends where the series ends).
 A long series is answered from the rollups ingest maintains (`metric_rollups`): on the step axis buckets are
-aligned to whole rollup chunks, so the answer is exact while reading some 8 to 32 rows per bucket instead of
+aligned to whole rollup chunks, so the answer is exact while reading some 4 to 16 rows per bucket instead of
 every point. On the wall-time axis a chunk falls in the bucket of its last point, so a bucket edge is blurred
-by at most one chunk (an eighth of a bucket or less).
+by at most one chunk (a quarter of a bucket or less).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.ingest import MAX_STEP, ROLLUP_LEVELS, ROLLUP_SELECT, Chunks, level_shift, read_points
+from server.ingest import MAX_STEP, ROLLUP_LEVELS, Chunks, level_shift, read_points
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError
 
@@ -31,7 +31,8 @@ MAX_BUCKETS = 100_000
 # Up to this many points a series is read raw and bucketed exactly; that is cheaper than any rollup read.
 RAW_READ_LIMIT = 20_000
 # A rollup level serves a read only if every bucket spans at least this many of its chunks.
-CHUNKS_PER_BUCKET = 8
+# Fewer would blur wall-time bucket edges more; more would read more rows (each level is 4x finer).
+CHUNKS_PER_BUCKET = 4
 
 
 @dataclass
@@ -274,9 +275,8 @@ def downsample(
         bucket = (chunks.chunk * width - origin) // bucket_width
         grouped = chunks.regroup(bucket)
         return Buckets.of_chunks(grouped, grouped.step_hi)
-    bucket = _wall_bucket(
-        chunks.last_wall, float(chunks.wall_lo.min()), float(chunks.wall_hi.max()), max_points
-    )
+    lo, hi = _wall_range(conn, row.id)
+    bucket = _wall_bucket(chunks.last_wall, lo, hi, max_points)
     order = np.lexsort((chunks.last_wall, bucket))
     grouped = chunks.take(order).regroup(bucket[order])
     return Buckets.of_chunks(grouped, grouped.last_wall)
@@ -313,18 +313,52 @@ def _wall_bucket(walls: np.ndarray, lo: float, hi: float, max_points: int) -> np
     return np.clip(raw, 0, max_points - 1)
 
 
+def _mark(conn: Any) -> str:
+    """The bound-parameter placeholder of the connection's driver."""
+    return "?" if conn.dialect.paramstyle == "qmark" else "%s"
+
+
 def _read_rollup(conn: Any, key_id: int, level: int) -> Chunks:
-    """Every chunk of one rollup level of a series, in chunk order."""
+    """Every chunk of one rollup level of a series, in chunk order (wall_lo/wall_hi not read: see _wall_range)."""
     cursor = conn.connection.dbapi_connection.cursor()
     try:
-        placeholder = "?" if conn.dialect.paramstyle == "qmark" else "%s"
+        m = _mark(conn)
+        # Only the columns a read draws: fetching is most of the cost of a read, and it grows with columns.
         cursor.execute(
-            ROLLUP_SELECT + f"WHERE key_id = {placeholder} AND level = {placeholder} ORDER BY chunk",
+            "SELECT chunk, n, nan_n, step_hi, vmin, vmax, last_value, last_wall FROM metric_rollups "
+            f"WHERE key_id = {m} AND level = {m} ORDER BY chunk",
             (key_id, level),
         )
-        return Chunks.of_rows(cursor.fetchall())
+        rows = cursor.fetchall()
     finally:
         cursor.close()
+    if not rows:
+        return Chunks.empty()
+    table = np.array(rows, dtype=np.float64).reshape(len(rows), 8)
+    last_wall = np.ascontiguousarray(table[:, 7])
+    return Chunks(
+        key=np.zeros(len(rows), dtype=np.int64),
+        chunk=table[:, 0].astype(np.int64),
+        n=table[:, 1].astype(np.int64),
+        nan_n=table[:, 2].astype(np.int64),
+        step_hi=table[:, 3].astype(np.int64),
+        vmin=np.ascontiguousarray(table[:, 4]),
+        vmax=np.ascontiguousarray(table[:, 5]),
+        last_value=np.ascontiguousarray(table[:, 6]),
+        last_wall=last_wall,
+        wall_lo=last_wall,
+        wall_hi=last_wall,
+    )
+
+
+def _wall_range(conn: Any, key_id: int) -> tuple[float, float]:
+    """The earliest and latest wall time of a series with rollups, from its coarsest level (a few rows)."""
+    m = _mark(conn)
+    row = conn.exec_driver_sql(
+        f"SELECT min(wall_lo), max(wall_hi) FROM metric_rollups WHERE key_id = {m} AND level = {m}",
+        (key_id, ROLLUP_LEVELS - 1),
+    ).one()
+    return float(row[0]), float(row[1])
 
 
 def _bucket_points(
