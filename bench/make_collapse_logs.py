@@ -9,10 +9,11 @@ a metric value that training did not produce.
     python bench/make_collapse_logs.py --only NAME  # (re)make the named runs
     python bench/make_collapse_logs.py --list       # the runs and their labels
 
-Runs log through SB3's own logger: JSON Lines points {"step", "wall_time", "key", "value"} (gzip) through a
+SB3 runs log through SB3's own logger: JSON Lines points {"step", "wall_time", "key", "value"} (gzip) through a
 small output format, or SB3's TensorBoard format for the runs marked `tb`. SAC runs add a callback that
 measures what SB3 does not log (policy entropy and mean Q on a replay batch, action saturation) under
-Canary's metric names, as a user's own callback would.
+Canary's metric names, as a user's own callback would. Canary runs are `canary train --log-jsonl` processes;
+a Canary collapse resumes the run from its own checkpoint at the onset with a changed setting.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class RunSpec:
     """One run of the set: how to train it and what it is labelled."""
 
     name: str
-    algo: str  # sac | ppo
+    algo: str  # sac | ppo (Stable-Baselines3) | canary_sac (Canary's own trainer, `canary train`)
     env_id: str
     total_timesteps: int
     seed: int
@@ -79,6 +80,16 @@ _PPO_CARTPOLE = {
     "ent_coef": 0.0,
     "learning_rate": 1e-3,
     "clip_range": 0.2,
+}
+
+# Canary's own SAC (`canary train`); a collapse is a resume from the run's own checkpoint with a changed config.
+_CANARY_SAC = {
+    "learning_starts": 500,
+    "batch_size": 128,
+    "hidden_sizes": [64, 64],
+    "policy_lr": 1e-3,
+    "q_lr": 1e-3,
+    "q_layer_norm": False,
 }
 
 RUNS: list[RunSpec] = [
@@ -242,6 +253,28 @@ RUNS: list[RunSpec] = [
         stats_window=20,
         tb=True,
         note="reward changed to -1 per step mid-run; the logged return is the original +1 per step",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_healthy_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "healthy",
+        note="Canary's SAC trainer via canary train --log-jsonl",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_tiny_alpha_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("resume_config", 5000, {"autotune": False, "alpha": 1e-6}),
+        note="the healthy run resumed from its step-5000 checkpoint with autotune off and alpha fixed at 1e-6",
     ),
     RunSpec(
         "sb3_ppo_cartpole_slowdown_s4",
@@ -429,6 +462,59 @@ def _train(spec: RunSpec, out_dir: Path) -> Path:
     return target
 
 
+def _canary_train(config: dict[str, Any], workdir: Path, name: str, checkpoints: bool) -> Path:
+    """One `canary train` process; returns its JSON Lines log."""
+    import subprocess
+
+    import yaml
+
+    cfg_path = workdir / f"{name}.yaml"
+    cfg_path.write_text(yaml.safe_dump(config))
+    log = workdir / f"{name}.jsonl"
+    cmd = [sys.executable, "-m", "canary.cli", "train", str(cfg_path), "--log-jsonl", str(log), "--quiet"]
+    if checkpoints:
+        cmd += ["--checkpoint-dir", str(workdir / "checkpoints")]
+    subprocess.run(cmd, check=True, cwd=Path(__file__).resolve().parent.parent)
+    return log
+
+
+def _train_canary(spec: RunSpec, out_dir: Path) -> Path:
+    """A Canary SAC run; a collapse resumes the same run's checkpoint at the onset with the changed settings."""
+    tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
+    base: dict[str, Any] = {
+        "algo": "sac",
+        "env": {"id": spec.env_id, "num_envs": 1},
+        "total_timesteps": spec.total_timesteps,
+        "seed": spec.seed,
+        "torch_threads": 1,
+        "device": "cpu",
+        "log_every_steps": spec.log_every,
+        "sac": dict(spec.hparams),
+        "eval": {"every_steps": 1000, "episodes": 3},
+    }
+    iv = spec.intervention
+    if iv is None:
+        lines = _canary_train(base, tmp, spec.name, checkpoints=False).read_text().splitlines()
+    else:
+        first = {**base, "checkpoint": {"every_steps": iv.at_step, "keep_last": 5}}
+        first_log = _canary_train(first, tmp, spec.name + "_a", checkpoints=True)
+        ckpts = sorted((tmp / "checkpoints").glob("*.pt"))
+        at = [c for c in ckpts if int(c.stem.split("_")[-1]) == iv.at_step]
+        if not at:
+            raise RuntimeError(f"no checkpoint at step {iv.at_step} (have {[c.name for c in ckpts]})")
+        second = {**base, "resume_from": str(at[0]), "sac": {**base["sac"], **iv.params}}
+        second_log = _canary_train(second, tmp, spec.name + "_b", checkpoints=False)
+        # The run's history is the first run up to the checkpoint, then the resumed run.
+        lines = [ln for ln in first_log.read_text().splitlines() if json.loads(ln)["step"] <= iv.at_step]
+        lines += [ln for ln in second_log.read_text().splitlines() if json.loads(ln)["step"] > iv.at_step]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / f"{spec.name}.jsonl.gz"
+    with gzip.open(target, "wt") as fh:
+        fh.write("\n".join(lines) + "\n")
+    shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
 def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]:
     entry = asdict(spec)
     entry["file"] = path.name
@@ -437,6 +523,30 @@ def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]
     entry["command"] = f"python bench/make_collapse_logs.py --only {spec.name}"
     entry["train_seconds"] = round(seconds, 1)
     return entry
+
+
+def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
+    """A table of the runs for people; MANIFEST.json beside it is what the benchmark reads."""
+    lines = [
+        "# Labelled collapse logs",
+        "",
+        "Real Stable-Baselines3 training logs (no value was written by hand). A collapsing run was made to collapse",
+        "by an intervention at `onset_step`; its labelled signatures are the ones that intervention is expected to",
+        "cause. Remake any run with its command (one CPU thread; SAC runs take about a minute on an idle core).",
+        "Formats: `*.jsonl.gz` holds JSON Lines points; a directory holds SB3's TensorBoard event file.",
+        "",
+        "| run | label | signatures | onset | steps | env | intervention | note | command |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, e in manifest["runs"].items():
+        iv = e["intervention"]
+        what = f"{iv['kind']} {iv['params']}" if iv else "-"
+        lines.append(
+            f"| {name} | {e['label']} | {', '.join(e['signatures']) or '-'} | {e['onset_step'] or '-'} | "
+            f"{e['total_timesteps']} | {e['env_id']} ({e['algo']}, {e['n_envs']} env) | {what} | {e['note'] or '-'} | "
+            f"`{e['command']}` |"
+        )
+    path.write_text("\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -463,18 +573,19 @@ def main(argv: list[str] | None = None) -> int:
         json.loads(manifest_path.read_text()) if manifest_path.exists() else {"runs": {}}
     )
     # Cheapest first (PPO on CartPole takes seconds, SAC minutes), so an interrupted remake keeps the most runs.
-    for spec in sorted(RUNS, key=lambda r: r.algo != "ppo"):
+    for spec in sorted(RUNS, key=lambda r: (r.algo != "ppo", r.algo.startswith("canary"))):
         exists = spec.name in manifest["runs"] and (args.out / manifest["runs"][spec.name]["file"]).exists()
         if args.only is not None and spec.name not in args.only:
             continue
         if args.only is None and exists:
             continue
         t0 = time.time()
-        path = _train(spec, args.out)
+        path = _train_canary(spec, args.out) if spec.algo.startswith("canary") else _train(spec, args.out)
         seconds = time.time() - t0
         manifest["runs"][spec.name] = _manifest_entry(spec, path, seconds)
         manifest["runs"] = {r.name: manifest["runs"][r.name] for r in RUNS if r.name in manifest["runs"]}
         manifest_path.write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
+        write_manifest_md(manifest, args.out / "MANIFEST.md")
         print(f"{spec.name}: {seconds:.0f} s -> {path.name}", flush=True)
     return 0
 

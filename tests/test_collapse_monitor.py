@@ -30,8 +30,11 @@ def crashing_run(seed: int = 0) -> list[tuple[str, int, float, float]]:
     for i in range(N):
         step = STEP * (i + 1)
         wall += STEP / sps[i]
-        points += [("eval/return", step, float(ret[i]), wall), ("losses/qf_loss", step, float(loss[i]), wall),
-                   ("time/sps", step, float(sps[i]), wall)]
+        points += [
+            ("eval/return", step, float(ret[i]), wall),
+            ("losses/qf_loss", step, float(loss[i]), wall),
+            ("time/sps", step, float(sps[i]), wall),
+        ]
     return points
 
 
@@ -146,3 +149,23 @@ def test_sb3_ppo_entropy_loss_is_read_as_entropy() -> None:
         mon.feed("train/entropy_loss", STEP * (i + 1), -h)
     found = [a for a in mon.alerts if a.signature == "ppo_entropy_collapse"]
     assert found and found[0].evidence["entropy"] == pytest.approx(-4.0)
+
+
+def test_context_from_a_run_config() -> None:
+    from rl.config import RunConfig
+
+    cfg = RunConfig.model_validate(
+        {
+            "algo": "sac",
+            "env": {"id": "PickCube-v1", "ignore_terminations": True},
+            "total_timesteps": 50_000,
+            "sac": {"learning_starts": 2000, "target_entropy": -4.0, "gamma": 0.8},
+            "collapse": {"disabled": ["throughput_drop"]},
+        }
+    )
+    ctx = RunContext.from_run_config(cfg, action_dim=4, discrete=False)
+    assert (ctx.algo, ctx.action_dim, ctx.target_entropy, ctx.gamma) == ("sac", 4, -4.0, 0.8)
+    assert ctx.warmup_step() == 2500 and ctx.terminates_on_failure is False
+    mon = Monitor(ctx)
+    assert mon.context.disabled == ["throughput_drop"]
+    assert Monitor.from_state(json.loads(json.dumps(mon.state_dict()))).context == ctx

@@ -41,7 +41,9 @@ def write_jsonl(path: Path, series: list[tuple[str, int, float]], *, gz: bool = 
     opener = gzip.open if gz else open
     with opener(path, "wt") as fh:
         for key, step, value in series:
-            fh.write(json.dumps({"step": step, "wall_time": 1.7e9 + step / 100, "key": key, "value": value}) + "\n")
+            fh.write(
+                json.dumps({"step": step, "wall_time": 1.7e9 + step / 100, "key": key, "value": value}) + "\n"
+            )
     return path
 
 
@@ -89,25 +91,32 @@ def test_doctor_on_a_tensorboard_directory(tmp_path: Path, capsys: pytest.Captur
     # keys under a run folder are prefixed; doctor on the run folder itself reads the bare tags
     rc, body = doctor_json(logdir, capsys)
     assert rc == 1
-    assert any(a["signature"] == "return_crash" and 99 * STEP <= a["onset_step"] <= 101 * STEP
-               for a in body["alerts"])
+    assert any(
+        a["signature"] == "return_crash" and 99 * STEP <= a["onset_step"] <= 101 * STEP
+        for a in body["alerts"]
+    )
 
 
-def test_doctor_plain_report_says_what_when_why_and_what_to_do(tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_doctor_plain_report_says_what_when_why_and_what_to_do(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     main(["doctor", str(write_jsonl(tmp_path / "run.jsonl", crash_series()))])
     out = capsys.readouterr().out
     assert "return crash" in out and "began near step" in out and "why:" in out and "what to do:" in out
 
 
-def test_doctor_on_a_healthy_log_says_what_it_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_doctor_on_a_healthy_log_says_what_it_checked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     rc = main(["doctor", str(write_jsonl(tmp_path / "ok.jsonl", healthy_series()))])
     out = capsys.readouterr().out
     assert rc == 0
     assert "No collapse found" in out and "return (rollout/ep_rew_mean)" in out
 
 
-def test_doctor_reports_nan_written_by_python_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_doctor_reports_nan_written_by_python_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     series = healthy_series() + [("train/critic_loss", 101 * STEP, math.nan)]
     rc, body = doctor_json(write_jsonl(tmp_path / "nan.jsonl", series), capsys)
     assert [a["signature"] for a in body["alerts"]] == ["non_finite"]
@@ -125,8 +134,9 @@ def test_doctor_reports_nan_written_by_python_json(tmp_path: Path, capsys: pytes
         ("[1, 2]\n", "expected a JSON object"),
     ],
 )
-def test_unreadable_jsonl_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str,
-                                            message: str) -> None:
+def test_unreadable_jsonl_is_one_clear_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, message: str
+) -> None:
     path = tmp_path / "bad.jsonl"
     path.write_text(content)
     assert main(["doctor", str(path)]) == 2
@@ -134,7 +144,9 @@ def test_unreadable_jsonl_is_one_clear_line(tmp_path: Path, capsys: pytest.Captu
     assert err.startswith("canary doctor:") and message in err and "\n" not in err
 
 
-def test_missing_paths_bad_csv_and_empty_tensorboard_dirs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_paths_bad_csv_and_empty_tensorboard_dirs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["doctor", str(tmp_path / "nope.jsonl")]) == 2
     assert "no such file" in capsys.readouterr().err
     bad_csv = tmp_path / "bad.csv"

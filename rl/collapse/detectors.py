@@ -52,6 +52,27 @@ class RunContext:
         """The JSON form of the context."""
         return asdict(self)
 
+    @classmethod
+    def from_run_config(
+        cls, config: Any, *, action_dim: int | None = None, discrete: bool | None = None
+    ) -> RunContext:
+        """The context a server or trainer knows from a `rl.config.RunConfig` (plus the env's action space)."""
+        algo_cfg = config.algo_config
+        return cls(
+            algo=config.algo,
+            action_dim=action_dim,
+            discrete=discrete,
+            target_entropy=getattr(algo_cfg, "target_entropy", None)
+            if getattr(algo_cfg, "autotune", True)
+            else None,
+            gamma=algo_cfg.gamma,
+            total_timesteps=config.total_timesteps,
+            learning_starts=getattr(algo_cfg, "learning_starts", None),
+            # a fixed-horizon ManiSkill run never ends early, so episode length says nothing there
+            terminates_on_failure=False if config.env.ignore_terminations else None,
+            disabled=list(config.collapse.disabled),
+        )
+
 
 @dataclass
 class Finding:
@@ -174,13 +195,15 @@ class DropFromBest(Detector):
     """Return, success or episode-length crash: far below the run's own best, and staying there.
 
     The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level the
-    run reached and the worst it had before that. WARN when r < 0.5 and CRITICAL when r < 0.25, each for
-    K = 3 points, once the run has made real progress (best - base > 6 robust noise scales).
+    run reached and the worst it had before that. WARN when r < 0.25 and CRITICAL when r < 0.1, each for
+    K = 3 points, once the run has made real progress (best - base > 6 robust noise scales). Healthy PPO runs
+    dip to half their progress and recover; a collapse loses nearly all of it (a success rate at 20% of its
+    best is the usual definition), so "far below" starts at a quarter.
     """
 
     kind = "drop_from_best"
-    WARN_BELOW = 0.5
-    CRITICAL_BELOW = 0.25
+    WARN_BELOW = 0.25
+    CRITICAL_BELOW = 0.1
     K = 3
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
     MIN_GAIN_NOISE = 6.0
@@ -264,7 +287,7 @@ class DropFromBest(Detector):
 
 
 class ThroughputDrop(Detector):
-    """Throughput below half the median of the previous 10 healthy readings for 3 points (infrastructure)."""
+    """Throughput below half the median of the previous 10 healthy readings for 3 points and 1% of the run."""
 
     kind = "throughput_drop"
     signature = sig.THROUGHPUT_DROP
@@ -312,7 +335,7 @@ class ThroughputDrop(Detector):
         self.crit_count = self.crit_count + 1 if rate < self.CRITICAL_BELOW * ref else 0
         if not low:
             self.healthy = (self.healthy + [rate])[-self.WINDOW :]
-        if self.run_count < self.K:
+        if not self._held(self.K, ctx, step):
             return None
         severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
         return Finding(

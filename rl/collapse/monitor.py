@@ -149,6 +149,8 @@ class Monitor:
             sac = ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest)
             if sac:
                 name = f"sac_entropy:{key}"
+                # entropy logged before alpha first appeared went to the PPO reading; this is SAC after all
+                self.detectors.pop(f"ppo_entropy:{key}", None)
                 if name not in self.detectors:
                     fresh = SACEntropyCollapse(key)
                     self._backfill_alpha(fresh)
