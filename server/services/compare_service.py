@@ -10,6 +10,8 @@ from __future__ import annotations
 import csv
 import io
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -37,9 +39,14 @@ X_LABELS = {
 }
 MAX_POINTS = 5_000
 MAX_RUNS = 500
-# Series longer than this are read downsampled (this many buckets); the grid has at most MAX_POINTS points,
-# so the interpolated curve stays within one bucket of the full-resolution one.
-READ_BUCKETS = 20_000
+# A series longer than READ_FACTOR × the grid is read as that many min/max/last buckets from the store's
+# rollups (the last value per bucket), so each grid interval spans several buckets and interpolation stays
+# within a fraction of a grid interval of the full-resolution curve.
+READ_FACTOR = 2
+MIN_READ_BUCKETS = 2_000
+# Series reads are cached by their summary (count, last step, last wall time), which every ingest changes:
+# a cached read is never stale, and re-asking with another centre, band or threshold reads nothing.
+CACHE_SIZE = 256
 # Run attributes a group_by path may name when the config does not hold it (runs logged by the SDK).
 RUN_FIELDS = {
     "group": "group",
@@ -383,55 +390,97 @@ def _method(query: CompareQuery) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class _Summary:
+    count: int
+    last_step: int | None
+    last_wall_time: float | None
+
+
 def _series_counts(
     session: Session, run_ids: Sequence[int], keys: Sequence[str]
-) -> dict[tuple[int, str], int]:
-    """How many points each (run, key) series holds, from the store's per-series summary."""
+) -> dict[tuple[int, str], _Summary]:
+    """Each (run, key) series' size and last point, from the store's per-series summary."""
     if not run_ids:
         return {}
     rows = session.execute(
-        select(MetricKey.run_id, MetricKey.key, MetricKey.count).where(
-            MetricKey.run_id.in_(run_ids), MetricKey.key.in_(keys)
-        )
+        select(
+            MetricKey.run_id, MetricKey.key, MetricKey.count, MetricKey.last_step, MetricKey.last_wall_time
+        ).where(MetricKey.run_id.in_(run_ids), MetricKey.key.in_(keys))
     ).all()
-    return {(rid, key): int(count or 0) for rid, key, count in rows}
+    return {(rid, key): _Summary(int(count), last, wall) for rid, key, count, last, wall in rows if count}
 
 
 def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
     return set(session.scalars(select(MetricKey.key).where(MetricKey.run_id.in_(run_ids)).distinct()))
 
 
-def _read(session: Session, run_id: int, key: str, x: str, count: int) -> tuple[np.ndarray, np.ndarray]:
-    # Long series are read from the store's rollups; the grid is far coarser than READ_BUCKETS.
-    xs, values = series.read_series(
-        session, run_id, key, x=x, max_points=READ_BUCKETS if count > READ_BUCKETS else None
-    )
-    return np.asarray(xs, dtype=np.float64), np.asarray(values, dtype=np.float64)
+_cache: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def _read(
+    session: Session, run_id: int, key: str, x: str, summary: _Summary, points: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """One series as float arrays, downsampled when long, through the summary-keyed cache."""
+    buckets = max(MIN_READ_BUCKETS, READ_FACTOR * points)
+    max_points = buckets if summary.count > buckets else None
+    ident = (session.get_bind().engine.url, run_id, key, x, max_points, summary)
+    with _cache_lock:
+        hit = _cache.get(ident)
+        if hit is not None:
+            _cache.move_to_end(ident)
+            return hit
+    xs, values = series.read_series(session, run_id, key, x=x, max_points=max_points)
+    out = (np.asarray(xs, dtype=np.float64), np.asarray(values, dtype=np.float64))
+    with _cache_lock:
+        _cache[ident] = out
+        while len(_cache) > CACHE_SIZE:
+            _cache.popitem(last=False)
+    return out
 
 
 def _read_curve(
-    session: Session, run: Run, query: CompareQuery, counts: dict[tuple[int, str], int]
+    session: Session, run: Run, query: CompareQuery, counts: dict[tuple[int, str], _Summary]
 ) -> _RunCurve:
     """One run's metric against the chosen x axis, or the reason it cannot be drawn."""
-    count = counts.get((run.id, query.metric), 0)
-    if count == 0:
+    summary = counts.get((run.id, query.metric))
+    if summary is None:
         return _RunCurve(run, None, f"run {run.id} has no metric {query.metric!r}")
     if query.x == "step":
-        xs, values = _read(session, run.id, query.metric, "step", count)
+        xs, values = _read(session, run.id, query.metric, "step", summary, query.points)
     elif query.x == "train_time":
-        if not counts.get((run.id, ROLLOUT_TIME)) or not counts.get((run.id, UPDATE_TIME)):
+        rollout = counts.get((run.id, ROLLOUT_TIME))
+        update = counts.get((run.id, UPDATE_TIME))
+        if rollout is None or update is None:
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
-        # The store maps each point's step onto cumulative rollout + update seconds, never extrapolating.
-        xs, values = _read(session, run.id, query.metric, "train_time", count)
-        if xs.size == 0:
-            return _RunCurve(run, None, f"run {run.id} has no {query.metric!r} point inside its timed steps")
+        steps, values = _read(session, run.id, query.metric, "step", summary, query.points)
+        rs, rv = _read(session, run.id, ROLLOUT_TIME, "step", rollout, query.points)
+        us, uv = _read(session, run.id, UPDATE_TIME, "step", update, query.points)
+        xs = _train_time_at(steps, Curve.from_points(rs, rv), Curve.from_points(us, uv))
     else:
-        wall, values = _read(session, run.id, query.metric, "wall_time", count)
+        wall, values = _read(session, run.id, query.metric, "wall_time", summary, query.points)
         xs = wall - _origin(run, wall)
     curve = Curve.from_points(xs, values)
     if curve.empty:
-        return _RunCurve(run, None, f"run {run.id} has only non-finite values of {query.metric!r}")
+        return _RunCurve(run, None, f"run {run.id} has no finite {query.metric!r} point on x={query.x}")
     return _RunCurve(run, curve)
+
+
+def _train_time_at(steps: np.ndarray, rollout: Curve, update: Curve) -> np.ndarray:
+    """Cumulative rollout + update seconds at the given steps, by linear interpolation in step.
+
+    Each time series is interpolated only inside its own logged steps (NaN elsewhere, so those points are
+    dropped): the same rule the series store applies to its train_time axis.
+    """
+    out = np.full(steps.shape, np.nan)
+    if rollout.empty or update.empty:
+        return out
+    inside = (steps >= max(rollout.x[0], update.x[0])) & (steps <= min(rollout.x[-1], update.x[-1]))
+    out[inside] = np.interp(steps[inside], rollout.x, rollout.y) + np.interp(
+        steps[inside], update.x, update.y
+    )
+    return out
 
 
 def _origin(run: Run, wall: np.ndarray) -> float:
