@@ -9,8 +9,10 @@ Canary: a real server (`python -m server`, temporary data dir) and client thread
 batches (10 interleaved series, steps increasing) to their own run; points/s is points over the wall time
 from the first request to the last answer, median of --repeats runs.
 MLflow: a tracking server with a SQLite backend, driven by `MlflowClient.log_batch` at its 1,000-metric limit
-with the same threads and points. MLflow is not a Canary dependency (its pins clash), so it lives in its own
-virtualenv under bench/out/, created on first use with pip.
+with the same threads (on fewer points by default: it is far slower, and a rate is a rate). MLflow is not a
+Canary dependency (its pins clash), so it lives in its own virtualenv under bench/out/, created on first use.
+The server's CPU time per batch is printed beside each Canary figure: on a busy machine it says what the
+server itself costs, which the wall-clock rate cannot.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import time
 from pathlib import Path
 
 import httpx
+import psutil
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = Path(__file__).resolve().parent / "out"
@@ -110,6 +113,7 @@ def bench_canary(points: int, batch: int, threads: int, repeats: int) -> list[fl
     rates = []
     try:
         wait_until_up(f"{url}/api/health", process)
+        server_cpu = psutil.Process(process.pid)
         per_thread = points // threads
         for repeat in range(repeats):
             bodies = [canary_bodies(per_thread, batch, offset=repeat * 10**6 + t) for t in range(threads)]
@@ -139,15 +143,23 @@ def bench_canary(points: int, batch: int, threads: int, repeats: int) -> list[fl
             for w in workers:
                 w.start()
             barrier.wait()
+            cpu_before = server_cpu.cpu_times()
             began = time.perf_counter()
             for w in workers:
                 w.join()
             elapsed = time.perf_counter() - began
+            cpu_after = server_cpu.cpu_times()
             if failures:
                 raise RuntimeError("; ".join(failures))
-            rates.append(per_thread * threads / elapsed)
+            total = per_thread * threads
+            rates.append(total / elapsed)
+            # The server's own CPU per batch: the ceiling it would reach on an idle core, whatever else runs here.
+            cpu = (cpu_after.user + cpu_after.system) - (cpu_before.user + cpu_before.system)
             print(
-                f"  canary  threads={threads} repeat {repeat + 1}: {rates[-1]:>12,.0f} points/s", flush=True
+                f"  canary  threads={threads} repeat {repeat + 1}: {rates[-1]:>12,.0f} points/s"
+                f"   (server CPU {cpu / (total / batch) * 1e3:.1f} ms per batch,"
+                f" {total / cpu:,.0f} points per CPU-second)",
+                flush=True,
             )
     finally:
         stop(process)
@@ -323,7 +335,10 @@ def main() -> None:
     parser.add_argument("--threads", default="1,2", help="client thread counts to measure, comma-separated")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting (the median is reported)")
     parser.add_argument(
-        "--mlflow-points", type=int, default=None, help="points for MLflow (default: --points)"
+        "--mlflow-points",
+        type=int,
+        default=100_000,
+        help="points per MLflow run (default 100,000: at its few thousand points/s, 2M would take most of an hour)",
     )
     parser.add_argument("--no-mlflow", action="store_true", help="skip the MLflow comparison")
     parser.add_argument(
@@ -333,7 +348,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.points, args.repeats = 200_000, 1
-        args.mlflow_points = args.mlflow_points or 20_000
+        args.mlflow_points = min(args.mlflow_points, 20_000)
     thread_counts = [int(t) for t in args.threads.split(",") if t.strip()]
     if args.points < args.batch or any(t < 1 for t in thread_counts):
         parser.error("--points must be at least --batch and thread counts at least 1")
@@ -349,7 +364,7 @@ def main() -> None:
         print(f"canary  threads={threads}: median {canary[threads]:,.0f} points/s")
     if args.no_mlflow:
         return
-    mlflow_points = args.mlflow_points or args.points
+    mlflow_points = args.mlflow_points
     print(f"== mlflow: {mlflow_points:,} points via log_batch of {MLFLOW_BATCH:,} metrics")
     for threads in thread_counts:
         rate = statistics.median(bench_mlflow(mlflow_points, threads, args.repeats))
