@@ -116,10 +116,9 @@ def main() -> None:
                             session, run_id=run_id, key=KEY, x=x, max_points=args.buckets
                         )
 
+                n = len(read()["buckets"]["x"])  # type: ignore[index]
                 ms = timed(read, args.repeats)
-                print(
-                    f"in-process  x={x:<9} {args.points:,} points -> {args.buckets:,} buckets: median {ms:7.1f} ms"
-                )
+                print(f"in-process  x={x:<9} {args.points:,} points -> {n:,} buckets: median {ms:7.1f} ms")
 
             def raw() -> object:
                 with db.read() as session:
