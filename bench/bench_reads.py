@@ -97,10 +97,11 @@ def main() -> None:
                 answer = client.get(f"/api/runs/{run_id}/metrics", params=params).json()
                 assert answer["points"] == args.points, answer["points"]
                 n = len(answer["buckets"]["x"])
-                ms = timed(
-                    lambda p=params: client.get(f"/api/runs/{run_id}/metrics", params=p).raise_for_status(),
-                    args.repeats,
-                )
+
+                def get(p: dict[str, object] = params) -> object:
+                    return client.get(f"/api/runs/{run_id}/metrics", params=p).raise_for_status()  # type: ignore[arg-type]
+
+                ms = timed(get, args.repeats)
                 print(f"HTTP        x={x:<9} {args.points:,} points -> {n:,} buckets: median {ms:7.1f} ms")
 
         from server import series
