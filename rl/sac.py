@@ -614,7 +614,8 @@ def _run(
         if global_step >= next_eval or at_end:
             last_eval = evaluate(policy, eval_envs, config.eval.episodes, seed=config.seed + evals_done)
             evals_done += 1
-            sink.log(last_eval, step=global_step)
+            # The training clock goes with each evaluation, so eval curves can be drawn on training wall time.
+            sink.log({**last_eval, **clock.metrics(global_step)}, step=global_step)
             next_eval = _next_multiple(global_step, eval_every)
             if next_ckpt is None or at_end:
                 checkpoint(global_step, last_eval)
