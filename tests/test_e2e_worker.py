@@ -81,10 +81,7 @@ def wait_jobs(client: CanaryClient, job_ids: list[int], timeout: float = 240) ->
 
 def series_steps(client: CanaryClient, run_id: int, key: str) -> list[int]:
     answer = client.get_series(run_id, key)
-    steps = answer.get("step", answer.get("x"))
-    if steps is None and "points" in answer:
-        steps = [p["step"] if isinstance(p, dict) else p[0] for p in answer["points"]]
-    return [int(s) for s in steps or []]
+    return [int(s) for s in answer["buckets"]["step"]]
 
 
 def test_two_seeds_of_a_small_ppo_job_train_to_success_and_their_series_are_readable(
