@@ -285,10 +285,10 @@ RUNS: list[RunSpec] = [
         _PPO_CARTPOLE,
         "collapse",
         ("throughput_drop",),
-        Intervention("slowdown", 30_000, {"sleep_s": 0.004}),
+        Intervention("slowdown", 30_000, {"sleep_s": 0.015}),
         n_envs=8,
         stats_window=20,
-        note="each vector step sleeps 4 ms after the onset, as if the machine slowed down",
+        note="each vector step sleeps 15 ms after the onset (about 3x slower), as if the machine slowed down",
     ),
 ]
 

@@ -303,3 +303,20 @@ def test_throughput_from_wall_times_when_no_rate_is_logged() -> None:
         wall += STEP / (200.0 if i < 140 else 40.0)
         mon.feed("losses/qf_loss", s, 1.0, wall_time=wall)
     assert [a.onset_step for a in of(mon.alerts, "throughput_drop")] == [140 * STEP]
+
+
+def test_a_collapsed_run_that_bounces_once_alerts_once() -> None:
+    rng = np.random.default_rng(20)
+    series = crash_at(learning_curve(rng, 20, 500, 10), 100, 30)
+    series[140] = 400  # one good point in the middle of the collapse
+    found = of(run({"rollout/ep_len_mean": series}), "episode_length_crash")
+    assert [a.severity for a in found] in (["critical"], ["warning", "critical"])
+
+
+def test_a_best_set_by_the_random_warm_up_policy_is_not_progress() -> None:
+    rng = np.random.default_rng(21)
+    # SAC on Pendulum: returns first get worse while the critic warms up, then improve
+    t = np.arange(N)
+    series = np.where(t < 30, -900 - 20 * t, -1500 + 20 * (t - 30)).clip(max=-150) + rng.normal(0, 20, N)
+    ctx = RunContext(total_timesteps=TOTAL, learning_starts=2000)
+    assert of(run({"rollout/ep_rew_mean": series}, ctx), "return_crash") == []

@@ -194,16 +194,19 @@ class Detector:
 class DropFromBest(Detector):
     """Return, success or episode-length crash: far below the run's own best, and staying there.
 
-    The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level the
-    run reached and the worst it had before that. WARN when r < 0.25 and CRITICAL when r < 0.1, each for
-    K = 3 points, once the run has made real progress (best - base > 6 robust noise scales). Healthy PPO runs
-    dip to half their progress and recover; a collapse loses nearly all of it (a success rate at 20% of its
-    best is the usual definition), so "far below" starts at a quarter.
+    The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level
+    the run reached since warm-up and the level of the untrained policy (the median of the points logged during
+    warm-up; a best set by the random warm-up policy is not progress). WARN when r < 0.25 and CRITICAL when
+    r < 0.1, each for K = 3 points, once the run has made real progress (best - base > 6 robust noise scales).
+    Healthy PPO runs dip to half their progress and recover; a collapse loses nearly all of it (a success rate
+    at 20% of its best is the usual definition), so "far below" starts at a quarter. Once alarmed, the crash
+    holds until the run is back above half its progress for K points, so a collapsed run that bounces alerts once.
     """
 
     kind = "drop_from_best"
     WARN_BELOW = 0.25
     CRITICAL_BELOW = 0.1
+    RECOVERED_ABOVE = 0.5
     K = 3
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
     MIN_GAIN_NOISE = 6.0
@@ -223,46 +226,61 @@ class DropFromBest(Detector):
         self.min_gain = min_gain  # the smallest best - base that counts as progress
         self.min_growth_ratio = min_growth_ratio  # episode lengths: best must be this many times the base
         self.n = 0
-        self.low: float | None = None
+        self.warmup: list[float] = []  # values logged before the warm-up step
         self.best: float | None = None
         self.best_step: int | None = None
         self.base: float | None = None
         self.ratio: float | None = None
         self.crit_count = 0
+        self.alarmed = False
+        self.recover_count = 0
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         self.n += 1
-        if self.n < SMOOTH:
+        if step < ctx.warmup_step():
+            self.warmup.append(value)
             return None
+        if self.base is None:
+            if self.floor is not None:
+                self.base = self.floor
+            elif self.warmup:
+                self.base = _median(self.warmup[-HISTORY:])
+            elif self.n >= SMOOTH:
+                self.base = self._smoothed()
+            else:
+                return None
         s = self._smoothed()
-        self.low = s if self.low is None else min(self.low, s)
         if self.best is None or s > self.best:
             self.best, self.best_step = s, step
-            self.base = self.floor if self.floor is not None else self.low
-        assert self.base is not None
         values = self._values()
-        diffs = [b - a for a, b in zip(values, values[1:], strict=False)]
+        # A windowed mean logged more often than episodes end repeats itself; repeats say nothing about noise.
+        diffs = [b - a for a, b in zip(values, values[1:], strict=False) if b != a]
         noise = _mad_scale(diffs) / math.sqrt(2)
         gain = self.best - self.base
         grown = self.min_growth_ratio is None or (
             self.base > 0 and self.best >= self.min_growth_ratio * self.base
         )
-        armed = (
-            step >= ctx.warmup_step()
-            and self.n >= 2 * SMOOTH
-            and gain > max(self.MIN_GAIN_NOISE * noise, self.min_gain, 1e-12)
-        )
+        armed = self.n >= 2 * SMOOTH and gain > max(self.MIN_GAIN_NOISE * noise, self.min_gain, 1e-12)
         if not (armed and grown):
             self.ratio = None
+            self.alarmed = False
             self._hold(False, step)
             return None
         r = (s - self.base) / gain
         self.ratio = r
-        self._hold(r < self.WARN_BELOW, step)
         self.crit_count = self.crit_count + 1 if r < self.CRITICAL_BELOW else 0
-        if not self._held(self.K, ctx, step):
-            return None
+        if self.alarmed:
+            self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
+            if self.recover_count >= self.K:
+                self.alarmed, self.recover_count = False, 0
+                self._hold(False, step)
+                return None
+        else:
+            self._hold(r < self.WARN_BELOW, step)
+            if not self._held(self.K, ctx, step):
+                return None
+            self.alarmed, self.recover_count = True, 0
         top = self.base + 0.8 * gain
         assert self.run_since is not None
         onset = self._last_step_where(lambda v: v >= top, before=self.run_since)
