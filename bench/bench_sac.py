@@ -112,9 +112,9 @@ def run_sb3(seed: int, budget: int, eval_every: int) -> Outcome:
             started = time.perf_counter()
             mean, _ = evaluate_policy(self.model, eval_env, n_eval_episodes=EVAL_EPISODES, deterministic=True)
             self.eval_time += time.perf_counter() - started
-            self.last_return = float(mean)
-            if mean >= TARGET:
-                self.hit = (self.num_timesteps, float(mean))
+            self.last_return = float(np.mean(mean))
+            if self.last_return >= TARGET:
+                self.hit = (self.num_timesteps, self.last_return)
                 return False
             return True
 
@@ -153,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
     config = load_config(args.config)
+    if config.algo != "sac" or config.sac is None or config.env.id != "Pendulum-v1":
+        parser.error(f"{args.config} must be a SAC config for Pendulum-v1")
     print(
         f"SAC Pendulum-v1 to eval return >= {TARGET} ({EVAL_EPISODES} deterministic episodes, "
         f"checked every {args.eval_every} steps, budget {args.budget}); torch threads 1"

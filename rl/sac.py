@@ -24,7 +24,7 @@ import copy
 import math
 import pickle
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -142,7 +142,7 @@ def clamp_log_alpha(log_alpha: torch.Tensor, alpha_floor: float | None) -> None:
             log_alpha.clamp_(min=math.log(alpha_floor))
 
 
-def _grad_norm(params: list[torch.Tensor], max_norm: float | None) -> torch.Tensor:
+def _grad_norm(params: Sequence[torch.Tensor], max_norm: float | None) -> torch.Tensor:
     if max_norm is not None:
         return torch.nn.utils.clip_grad_norm_(params, max_norm)
     grads = [p.grad for p in params if p.grad is not None]

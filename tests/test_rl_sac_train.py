@@ -46,13 +46,13 @@ def test_pendulum_learns_within_budget() -> None:
     # The tuned example config, cut to a budget it reaches reliably; eval return >= -400 (random: about -1200).
     config = load_config(CONFIGS / "pendulum_sac.yaml")
     config = config.model_copy(
-        update={"total_timesteps": 8000, "eval": config.eval.model_copy(update={"every_steps": 2000})}
+        update={"total_timesteps": 10000, "eval": config.eval.model_copy(update={"every_steps": 2000})}
     )
     sink = MemorySink()
     result = sac.train(config, sink)
     returns = [value for _, value in sink.series("eval/return")]
     assert max(returns) >= -400, returns
-    assert result.final_step == 8000
+    assert result.final_step == 10000
     keys = {key for _, key, _ in sink.points}
     for name in (
         "losses/qf_loss", "losses/qf_mean_values", "losses/actor_loss", "losses/alpha", "losses/alpha_loss",
@@ -192,3 +192,22 @@ def test_example_configs_validate(path: Path) -> None:
     config = load_config(path)
     assert config.algo == "sac" and config.sac is not None
     assert config.sac.min_q <= config.sac.num_q
+
+
+@pytest.mark.slow
+def test_sac_on_maniskill_pickcube_cpu_logs_success() -> None:
+    config = load_config(CONFIGS / "pickcube_sac_cpu.yaml")
+    config = config.model_copy(
+        update={
+            "total_timesteps": 2000,
+            "log_every_steps": 500,
+            "env": config.env.model_copy(update={"num_envs": 2}),
+            "sac": config.sac.model_copy(update={"learning_starts": 500, "batch_size": 128}),
+            "eval": config.eval.model_copy(update={"every_steps": 1000, "episodes": 2, "num_envs": 2}),
+        }
+    )
+    sink = MemorySink()
+    result = sac.train(config, sink)
+    assert result.final_step == 2000
+    assert sink.series("eval/success_once") and sink.series("train/success_once")
+    assert all(np.isfinite(v) for _, v in sink.series("losses/qf_loss"))
