@@ -350,6 +350,16 @@ class SACAgent:
         self.actor_optimizer.load_state_dict(optimizers["actor"])
         self.critic_optimizer.load_state_dict(optimizers["critic"])
         self.alpha_optimizer.load_state_dict(optimizers["alpha"])
+        # The config, not the checkpoint, sets learning rates and the alpha floor: a rollback that lowers the
+        # learning rates or raises the floor (collapse mitigation) must take effect on the restored run.
+        for optimizer, lr in (
+            (self.actor_optimizer, self.cfg.policy_lr),
+            (self.critic_optimizer, self.cfg.q_lr),
+            (self.alpha_optimizer, self.cfg.alpha_lr or self.cfg.q_lr),
+        ):
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+        clamp_log_alpha(self.log_alpha, self.cfg.alpha_floor)
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -182,3 +182,22 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch() -> None:
     for _ in range(50):
         last = agent.critic_step(obs, actions, rewards, next_obs, stop, None, None)[0].item()
     assert last < 0.5 * first
+
+
+def test_restored_agent_takes_learning_rates_and_floor_from_the_config() -> None:
+    source = SACAgent(
+        SACConfig(hidden_sizes=[8], alpha=0.01),
+        obs_dim=2,
+        action_dim=1,
+        discrete=False,
+        device=torch.device("cpu"),
+    )
+    source.actor_step(torch.randn(4, 2))
+    mitigated = SACConfig(hidden_sizes=[8], policy_lr=1e-5, q_lr=2e-5, alpha_floor=0.1)
+    restored = SACAgent(mitigated, obs_dim=2, action_dim=1, discrete=False, device=torch.device("cpu"))
+    restored.load_state_dict(source.state_dict())
+    assert restored.actor_optimizer.param_groups[0]["lr"] == 1e-5
+    assert restored.critic_optimizer.param_groups[0]["lr"] == 2e-5
+    assert restored.alpha.item() == pytest.approx(0.1)
+    for name, tensor in source.actor.state_dict().items():
+        assert torch.equal(tensor, restored.actor.state_dict()[name])
