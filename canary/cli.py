@@ -11,12 +11,18 @@ DEFAULT_SERVER = "http://127.0.0.1:8000"
 
 
 def _server_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--server", default=os.environ.get("CANARY_SERVER", DEFAULT_SERVER), help="Canary server URL")
-    p.add_argument("--token", default=os.environ.get("CANARY_TOKEN"), help="API token (default: CANARY_TOKEN)")
+    p.add_argument(
+        "--server", default=os.environ.get("CANARY_SERVER", DEFAULT_SERVER), help="Canary server URL"
+    )
+    p.add_argument(
+        "--token", default=os.environ.get("CANARY_TOKEN"), help="API token (default: CANARY_TOKEN)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="canary", description="RL experiment runner with collapse detection")
+    parser = argparse.ArgumentParser(
+        prog="canary", description="RL experiment runner with collapse detection"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("up", help="server + local workers on the embedded default (SQLite)")
@@ -35,8 +41,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
     p.add_argument("--burst", action="store_true", help="exit when the queue is empty")
     p.add_argument("--name", default=None, help="worker name shown in the Queue page")
-    p.add_argument("--executor", choices=["local", "ray"], default="local")
-    p.add_argument("--ray-address", default=None)
+    p.add_argument(
+        "--executor", choices=["local", "ray"], default="local", help="where training runs (default: local)"
+    )
+    p.add_argument(
+        "--ray-address",
+        default=os.environ.get("RAY_ADDRESS"),
+        help="Ray cluster to submit to (host:port, ray://host:10001 or auto; default: start a local instance)",
+    )
+    p.add_argument(
+        "--artifact-dir",
+        default=os.environ.get("CANARY_WORKER_ARTIFACT_DIR"),
+        help="a directory every worker mounts (same path everywhere) for checkpoints; default: the server's",
+    )
     p.add_argument("--poll", type=float, default=1.0, help="seconds between claims when the queue is empty")
 
     p = sub.add_parser("submit", help="queue runs from a config file")

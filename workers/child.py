@@ -130,7 +130,15 @@ def train_job(payload: Mapping[str, Any]) -> int:
     watch_parent(
         int(payload["parent_pid"]), lambda: stop.force("release"), grace_seconds=ORPHAN_GRACE_SECONDS
     )
+    return run_training(payload, files=files, stop=stop)
 
+
+def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopFlag) -> int:
+    """The training entry point every executor shares: train the payload's job, write result.json, return 0.
+
+    `payload` is `{job, server, token, control_dir}`; how the stop flag gets set (signals and a control
+    file, or the control file alone) is the caller's. Failures propagate; `describe_failure` maps them.
+    """
     job = payload["job"]
     config = parse_config(job.get("config"))
     if job.get("rollback"):
@@ -165,6 +173,13 @@ def train_job(payload: Mapping[str, Any]) -> int:
     return EXIT_OK
 
 
+def describe_failure(exc: BaseException) -> tuple[int, str]:
+    """The exit code and stderr text for a failed job: one line if it cannot start, else the traceback."""
+    if isinstance(exc, START_ERRORS):
+        return EXIT_CANNOT_START, f"cannot start: {exc}"
+    return EXIT_TRAINING_ERROR, "".join(traceback.format_exception(exc)).rstrip()
+
+
 def main() -> int:
     """Entry point: read the job, train it, and map failures to the exit codes in the module docstring."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -185,12 +200,10 @@ def main() -> int:
         return EXIT_CANNOT_START
     try:
         return train_job(payload)
-    except START_ERRORS as exc:
-        print(f"cannot start: {exc}", file=sys.stderr)
-        return EXIT_CANNOT_START
-    except Exception:
-        traceback.print_exc(file=sys.stderr)
-        return EXIT_TRAINING_ERROR
+    except Exception as exc:
+        code, text = describe_failure(exc)
+        print(text, file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

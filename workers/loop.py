@@ -14,6 +14,7 @@ How a job ends, and what the worker tells the server:
 | obeyed a `release` (this worker shuts down)   | release: back to the queue, no attempt counted |
 | raised, or exited non-zero                    | complete `failed` with the end of its stderr  |
 | was killed by a signal we did not send        | complete `failed` naming the signal           |
+| was lost by its executor (Ray node or process gone) | nothing: the lease expires, the job is requeued and resumed |
 | anything, after the server said 409           | nothing: the job is someone else's now        |
 """
 
@@ -28,6 +29,7 @@ import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 from types import FrameType
 from typing import Any, Literal, Protocol
 
@@ -69,6 +71,9 @@ class ChildExit:
     returncode: int
     result: dict[str, Any] | None  # what the child wrote on a clean exit: {outcome, step, summary}
     stderr_tail: str
+    # The executor lost the child without us killing it (a Ray node or worker process died): nobody can
+    # say how training ended, so the job is left to its lease, which requeues it to resume from a checkpoint.
+    lost: bool = False
 
 
 class Execution(Protocol):
@@ -123,6 +128,12 @@ def decide_report(exit: ChildExit, *, requested: StopReason | None, lease_lost: 
     """Map how a child ended (and what we had asked of it) to the one report the server gets."""
     if lease_lost:
         return Report("none", reason="lease lost: the server gave the job to another worker")
+    if exit.lost and not killed:
+        return Report(
+            "none",
+            reason=f"training was lost ({exit.stderr_tail or 'its process or node died'}); "
+            "the lease will expire and requeue it",
+        )
     result = exit.result
     if exit.returncode == 0 and result is not None:
         outcome = result.get("outcome")
@@ -212,6 +223,17 @@ def heartbeat_interval_for(job: Mapping[str, Any], default: float, *, now: datet
     return interval
 
 
+def with_artifact_root(job: Mapping[str, Any], root: str | Path | None) -> Mapping[str, Any]:
+    """The job with its artifact_dir under `root` (a directory every worker mounts) instead of the server's.
+
+    Checkpoints are registered with the absolute paths the child writes, so any worker that mounts `root`
+    at the same path resumes from them; without `root` the server's artifact_dir is used as given.
+    """
+    if root is None:
+        return job
+    return {**job, "artifact_dir": str(Path(root).expanduser().resolve() / "runs" / str(job["run_id"]))}
+
+
 def default_worker_id() -> str:
     """A worker id unique across machines and restarts: host, pid and a random suffix."""
     return f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -235,6 +257,7 @@ class Worker:
         stop_grace: float = 120.0,
         report_retry_seconds: float = 60.0,
         lease_seconds: float | None = None,
+        artifact_root: str | Path | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -259,6 +282,7 @@ class Worker:
         self.stop_grace = stop_grace
         self.report_retry_seconds = report_retry_seconds
         self.lease_seconds = lease_seconds
+        self.artifact_root = artifact_root
         self.clock = clock
         self.sleep = sleep
         self.jobs_done = 0
@@ -327,6 +351,7 @@ class Worker:
 
     def run_job(self, job: Mapping[str, Any]) -> Report:
         """Supervise one claimed job from start to report."""
+        job = with_artifact_root(job, self.artifact_root)
         job_id = int(job["id"])
         log.info(
             "job %d (run %s, attempt %s) claimed%s",

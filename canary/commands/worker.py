@@ -1,4 +1,4 @@
-"""`canary worker`: one worker that claims jobs from a server and trains each in a child process."""
+"""`canary worker`: one worker that claims jobs from a server and trains each in a child process or on Ray."""
 
 from __future__ import annotations
 
@@ -10,17 +10,13 @@ from canary.errors import CanaryError, ServerUnavailable
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.executor == "ray":
-        raise CanaryError(
-            "the Ray executor is not available in this build; use --executor local (the default)"
-        )
+    """Claim and train jobs until told to stop (or the queue is empty, with --burst)."""
     if args.max_jobs is not None and args.max_jobs < 1:
         raise CanaryError(f"--max-jobs must be at least 1, got {args.max_jobs}")
     if args.poll <= 0:
         raise CanaryError(f"--poll must be positive, got {args.poll}")
 
-    from workers.executors.local import LocalExecutor
-    from workers.loop import Worker
+    from workers.loop import Executor, Worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per heartbeat buries what matters
@@ -30,10 +26,22 @@ def run(args: argparse.Namespace) -> int:
             client.health()
         except ServerUnavailable as exc:
             raise CanaryError(f"cannot reach the Canary server at {args.server}: {exc}") from exc
-        executor = LocalExecutor(server=client.server, token=client.token)
+        executor: Executor
+        if args.executor == "ray":
+            try:
+                from workers.executors.ray import RayExecutor
+            except ImportError as exc:
+                raise CanaryError(f"--executor ray needs the ray package (pip install ray): {exc}") from exc
+            executor = RayExecutor(server=client.server, token=client.token, address=args.ray_address)
+            executor.connect()
+        else:
+            from workers.executors.local import LocalExecutor
+
+            executor = LocalExecutor(server=client.server, token=client.token)
         worker = Worker(
             client,
             executor,
+            artifact_root=args.artifact_dir,
             name=args.name,
             burst=args.burst,
             max_jobs=args.max_jobs,
@@ -44,5 +52,9 @@ def run(args: argparse.Namespace) -> int:
             return worker.run()
         finally:
             restore()
+            if args.executor == "ray":
+                import ray
+
+                ray.shutdown()  # stops the local instance this worker started; only disconnects from a cluster
     finally:
         client.close()
