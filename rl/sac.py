@@ -50,13 +50,17 @@ SATURATION_THRESHOLD = 0.99
 # The maths
 
 
-def draw_critics(num_q: int, min_q: int, generator: torch.Generator | None = None) -> torch.Tensor | None:
+def draw_critics(
+    num_q: int, min_q: int, generator: torch.Generator | None = None, device: torch.device | None = None
+) -> torch.Tensor | None:
     """Indices of the `min_q` target critics whose minimum forms the target (None: all of them)."""
     if not 1 <= min_q <= num_q:
         raise ValueError(f"min_q must be in [1, num_q={num_q}], got {min_q}")
     if min_q == num_q:
         return None
-    return torch.randperm(num_q, generator=generator)[:min_q]
+    # Drawn on the CPU generator (the same stream on every device), then moved to where the critics live.
+    members = torch.randperm(num_q, generator=generator)[:min_q]
+    return members if device is None else members.to(device)
 
 
 def stop_bootstrap_flag(terminated: torch.Tensor, truncated: torch.Tensor, mode: str) -> torch.Tensor:
@@ -590,7 +594,7 @@ def _run(
                     replay.anneal_beta(global_step / config.total_timesteps)
                 for _ in range(cfg.grad_steps_per_iteration):
                     batch = _prepare(replay.sample(cfg.batch_size), normalizer, device)
-                    members = draw_critics(cfg.num_q, cfg.min_q)
+                    members = draw_critics(cfg.num_q, cfg.min_q, device=device)
                     qf_loss, q_mean, grad_norm, td = agent.critic_step(
                         batch.obs,
                         batch.actions,
