@@ -35,7 +35,14 @@ from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-TUNED_ON = {"sb3_sac_pendulum_healthy_s1", "sb3_sac_pendulum_healthy_s2", "sb3_ppo_cartpole_healthy_s1"}
+TUNED_ON = {
+    "sb3_sac_pendulum_healthy_s1",
+    "sb3_sac_pendulum_healthy_s2",
+    "sb3_sac_pendulum_healthy_s3",
+    "sb3_ppo_cartpole_healthy_s1",
+    "sb3_ppo_cartpole_epochs_lr_s1",
+    "sb3_ppo_cartpole_slowdown_s4",
+}
 
 
 @dataclass

@@ -1,0 +1,66 @@
+"""The labelled set of real training logs: every file reads, and the detectors keep finding what they found."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+LOG_DIR = ROOT / "bench" / "collapse_logs"
+MANIFEST = (
+    json.loads((LOG_DIR / "MANIFEST.json").read_text())["runs"]
+    if (LOG_DIR / "MANIFEST.json").exists()
+    else {}
+)
+
+
+def _bench() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("bench_collapse", ROOT / "bench" / "bench_collapse.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["bench_collapse"] = module  # dataclasses look their module up while the class is built
+    spec.loader.exec_module(module)
+    return module
+
+
+pytestmark = pytest.mark.skipif(not MANIFEST, reason="the labelled log set is not present")
+
+
+def test_manifest_describes_every_file_with_its_label_and_command() -> None:
+    for name, entry in MANIFEST.items():
+        assert (LOG_DIR / entry["file"]).exists(), name
+        assert entry["label"] in ("healthy", "collapse")
+        assert entry["command"].endswith(f"--only {name}")
+        if entry["label"] == "collapse":
+            assert entry["signatures"] and entry["onset_step"] is not None
+        else:
+            assert entry["onset_step"] is None and not entry["signatures"]
+
+
+def test_the_set_is_small() -> None:
+    total = sum(f.stat().st_size for f in LOG_DIR.rglob("*") if f.is_file())
+    assert total < 5 * 1024 * 1024
+
+
+def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
+    bench = _bench()
+    results = {"canary": [], "baseline": []}
+    for name, entry in MANIFEST.items():
+        points, total = bench._load(entry)
+        for set_name, fn in (("canary", bench.canary_detections), ("baseline", bench.baseline_detections)):
+            results[set_name].append(
+                bench.RunResult(
+                    name, entry["label"], entry["signatures"], entry["onset_step"], total, fn(points, total)
+                )
+            )
+    canary = bench.score(results["canary"])["overall"]
+    baseline = bench.score(results["baseline"])["overall"]
+    assert canary["recall"] >= baseline["recall"]
+    assert canary["false_alarm_rate"] <= baseline["false_alarm_rate"]
+    assert canary["false_alarm_rate_critical"] <= 0.1
+    assert canary["recall"] >= 0.8
