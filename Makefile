@@ -19,15 +19,18 @@ $(STAMP): requirements.txt pyproject.toml
 
 install: $(STAMP) system-deps
 
-# Debian packages: a Vulkan device for ManiSkill (Mesa lavapipe >= 24.3), Chromium for the browser tests.
+# Debian packages: a Vulkan device for ManiSkill (Mesa lavapipe >= 24.3), Chromium for the browser tests,
+# PostgreSQL and docker-compose for the PostgreSQL tests and the compose-file check.
 system-deps:
 	@bash scripts/system-deps.sh
 
 run: install
 	$(VENV)/bin/canary up --port $(PORT) --workers $(WORKERS) --data $(DATA)
 
+# The suite runs inside a throwaway PostgreSQL cluster on loopback (scripts/test-postgres.sh), so the
+# database tests run on SQLite and on PostgreSQL; without PostgreSQL the SQLite half runs and the rest skips.
 test: install
-	$(PY) -m pytest -q
+	bash scripts/test-postgres.sh $(PY) -m pytest -q
 
 test-slow: install
 	$(PY) -m pytest -q -m slow

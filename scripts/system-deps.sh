@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# System packages Canary needs beyond pip: Chromium (+ chromedriver) for the browser tests, and a Vulkan
-# device for ManiSkill (SAPIEN needs one even for state observations with rendering off).
+# System packages Canary needs beyond pip: Chromium (+ chromedriver) for the browser tests, a Vulkan
+# device for ManiSkill (SAPIEN needs one even for state observations with rendering off), PostgreSQL for
+# the PostgreSQL half of the tests (scripts/test-postgres.sh starts a throwaway cluster; no service is
+# enabled or started here), and docker-compose (v1, Python) so the tests can validate docker-compose.yml.
 #
 # Vulkan: SAPIEN needs VK_KHR_external_semaphore_fd, which Mesa's lavapipe (a CPU Vulkan driver) has only
 # from Mesa 24.3. Debian bookworm ships 22.3.6, so we fetch mesa-vulkan-drivers from bookworm-backports into
@@ -24,6 +26,8 @@ manual_instructions() {
     cat >&2 <<'EOF'
 system-deps: apt-get is not available here; install these yourself:
   - Chromium and a matching chromedriver (only for the browser tests).
+  - PostgreSQL server binaries (initdb, pg_ctl) for the PostgreSQL half of the tests, and docker-compose
+    to validate docker-compose.yml; without them those tests skip and say why.
   - For ManiSkill: the Vulkan loader (libvulkan1 / vulkan-loader) and a Vulkan driver that offers
     VK_KHR_external_semaphore_fd: an NVIDIA driver, or Mesa's lavapipe (mesa-vulkan-drivers / vulkan-swrast)
     at version 24.3 or newer. Point VK_ICD_FILENAMES at the driver's ICD json if it is not found by default.
@@ -49,13 +53,19 @@ fi
 installed() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
 
 missing=()
-for pkg in chromium chromium-driver libvulkan1 libllvm15; do
+for pkg in chromium chromium-driver libvulkan1 libllvm15 postgresql docker-compose; do
     installed "$pkg" || missing+=("$pkg")
 done
 if [ "${#missing[@]}" -gt 0 ]; then
     say "installing ${missing[*]}"
     $SUDO apt-get update -qq
+    # Where services may start, the package starts a cluster of its own; the tests never use it: stop it.
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
+    if [[ " ${missing[*]} " == *" postgresql "* ]] && command -v pg_lsclusters >/dev/null 2>&1; then
+        pg_lsclusters -h 2>/dev/null | while read -r version cluster _; do
+            $SUDO pg_ctlcluster "$version" "$cluster" stop 2>/dev/null || true
+        done
+    fi
 fi
 
 lavapipe_lib() { find "$VULKAN_DIR/root" -name 'libvulkan_lvp.so' 2>/dev/null | head -n 1; }

@@ -1,13 +1,18 @@
 """The database: engine, sessions, the single writer path, and migrations to head.
 
-SQLite is the embedded default. It allows one writer at a time, so every write in this process goes through
+SQLite is the embedded default; PostgreSQL (`postgresql+psycopg://…`) is the other supported database, with
+the same schema and migrations. SQLite allows one writer at a time, so every write in this process goes through
 `Database.write_lock` and opens its transaction with `BEGIN IMMEDIATE`: the write lock is taken up front, and
 other processes (or a second server) wait on the busy timeout instead of failing with "database is locked"
 halfway through a transaction. Reads use plain deferred transactions and never block behind writers (WAL).
+On PostgreSQL the lock and the hooks are not needed for correctness (row locks and SKIP LOCKED are), but the
+lock stays: one write at a time per server process keeps both backends behaving alike.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -53,6 +58,28 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
 
 
+NONFINITE_JSON = {math.inf: "Infinity", -math.inf: "-Infinity"}
+
+
+def _json_safe(value: Any) -> Any:
+    """`value` with NaN and the infinities spelled as the strings the API answers with."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else NONFINITE_JSON[value]
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def dumps_strict_json(value: Any) -> str:
+    """JSON that PostgreSQL accepts: its json type refuses the bare NaN/Infinity tokens Python writes."""
+    try:
+        return json.dumps(value, allow_nan=False)
+    except ValueError:
+        return json.dumps(_json_safe(value), allow_nan=False)
+
+
 def make_engine(database_url: str) -> Engine:
     """An engine for a database URL, with the SQLite settings Canary depends on."""
     if is_sqlite(database_url):
@@ -67,7 +94,13 @@ def make_engine(database_url: str) -> Engine:
         )
         _install_sqlite_hooks(engine)
         return engine
-    return create_engine(database_url, pool_pre_ping=True, pool_size=16, max_overflow=16)
+    return create_engine(
+        database_url,
+        pool_pre_ping=True,
+        pool_size=16,
+        max_overflow=16,
+        json_serializer=dumps_strict_json,
+    )
 
 
 class Database:

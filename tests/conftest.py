@@ -1,4 +1,11 @@
-"""Shared fixtures: a migrated SQLite file, settings, an in-process client, and a real server subprocess."""
+"""Shared fixtures: a migrated database, settings, an in-process client, and a real server subprocess.
+
+The database-facing fixtures run on SQLite by default. A module marked `pytestmark = pytest.mark.backends`
+runs each of its database tests twice, on SQLite and on PostgreSQL: the `backend` fixture is parametrized,
+and on PostgreSQL every test gets a database of its own on the server CANARY_TEST_POSTGRES_URL names
+(`scripts/test-postgres.sh` starts a throwaway one; `make test` runs the suite inside it), dropped after.
+Without that variable the PostgreSQL half skips and says why.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +15,16 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.pool import NullPool
 
 from server.app import create_app
 from server.db import Database, run_migrations
@@ -21,6 +32,91 @@ from server.settings import Settings
 
 TEST_TOKEN = "test-token-0123456789"
 REPO_ROOT = Path(__file__).resolve().parent.parent
+BACKENDS = ("sqlite", "postgres")
+POSTGRES_ENV = "CANARY_TEST_POSTGRES_URL"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "backends: run the module's database tests on SQLite and on PostgreSQL (`backend` fixture)"
+    )
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "backend" in metafunc.fixturenames and metafunc.definition.get_closest_marker("backends"):
+        metafunc.parametrize("backend", BACKENDS, indirect=True)
+
+
+class PostgresDatabases:
+    """Creates uniquely named databases on one PostgreSQL server and drops them all at close()."""
+
+    def __init__(self, admin_url: str) -> None:
+        self.admin_url = admin_url
+        self.engine = create_engine(admin_url, isolation_level="AUTOCOMMIT", poolclass=NullPool)
+        self.names: list[str] = []
+
+    def create(self) -> str:
+        """A new empty database; returns its URL."""
+        name = f"canary_test_{uuid.uuid4().hex[:12]}"
+        with self.engine.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        self.names.append(name)
+        return make_url(self.admin_url).set(database=name).render_as_string(hide_password=False)
+
+    def drop_all(self) -> None:
+        """Drop every database this object created (closing whatever is still connected to them)."""
+        with self.engine.connect() as conn:
+            for name in self.names:
+                conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        self.names.clear()
+
+    def close(self) -> None:
+        self.drop_all()
+        self.engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def postgres_server() -> Iterator[PostgresDatabases]:
+    """The PostgreSQL server the tests may use; skips when CANARY_TEST_POSTGRES_URL is unset or unreachable."""
+    url = os.environ.get(POSTGRES_ENV)
+    if not url:
+        pytest.skip(
+            f"PostgreSQL half skipped: {POSTGRES_ENV} is unset (`make test` starts a throwaway server "
+            "with scripts/test-postgres.sh when the postgresql package is installed)"
+        )
+    databases = PostgresDatabases(url)
+    try:
+        with databases.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except Exception as exc:  # any driver or network error: say which server and why
+        databases.engine.dispose()
+        pytest.skip(f"PostgreSQL half skipped: cannot connect to {POSTGRES_ENV}: {exc}")
+    yield databases
+    databases.close()
+
+
+@pytest.fixture
+def backend(request: pytest.FixtureRequest) -> str:
+    """The database backend of this test: "sqlite", unless the module is marked `backends`."""
+    return str(getattr(request, "param", "sqlite"))
+
+
+@pytest.fixture
+def fresh_database(backend: str, request: pytest.FixtureRequest) -> Iterator[Callable[[], str | None]]:
+    """Makes new empty PostgreSQL databases for this test (dropped after it); None on SQLite (a file per data dir)."""
+    if backend != "postgres":
+        yield lambda: None
+        return
+    server: PostgresDatabases = request.getfixturevalue("postgres_server")
+    created: list[str] = []
+
+    def make() -> str:
+        url = server.create()
+        created.append(url)
+        return url
+
+    yield make
+    server.drop_all()
 
 
 def free_port() -> int:
@@ -31,9 +127,9 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def db_url(tmp_path: Path) -> str:
-    """A fresh SQLite file, migrated to head, as a database URL."""
-    url = f"sqlite:///{tmp_path / 'canary.db'}"
+def db_url(tmp_path: Path, fresh_database: Callable[[], str | None]) -> str:
+    """A fresh database (a SQLite file, or a new PostgreSQL database), migrated to head, as a URL."""
+    url = fresh_database() or f"sqlite:///{tmp_path / 'canary.db'}"
     run_migrations(url)
     return url
 
@@ -47,9 +143,11 @@ def db(db_url: str) -> Iterator[Database]:
 
 
 @pytest.fixture
-def settings(tmp_path: Path) -> Settings:
+def settings(tmp_path: Path, fresh_database: Callable[[], str | None]) -> Settings:
     """Settings rooted in tmp_path, with a known token and a reaper that never fires on its own in a test."""
-    return Settings(data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600)
+    return Settings(
+        data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600, database_url=fresh_database()
+    )
 
 
 @pytest.fixture
@@ -147,12 +245,25 @@ class LiveServer:
 
 
 @pytest.fixture
-def live_server_factory(tmp_path: Path) -> Iterator[Callable[..., LiveServer]]:
-    """Start real servers with extra environment (e.g. {"CANARY_LEASE_SECONDS": "2"}); all killed at teardown."""
+def live_server_factory(
+    tmp_path: Path, fresh_database: Callable[[], str | None]
+) -> Iterator[Callable[..., LiveServer]]:
+    """Start real servers with extra environment (e.g. {"CANARY_LEASE_SECONDS": "2"}); all killed at teardown.
+
+    A server on a data dir seen before gets the same database again (a restart); a new one gets a fresh one.
+    """
     servers: list[LiveServer] = []
+    databases: dict[Path, str | None] = {}
 
     def make(env: dict[str, str] | None = None, data_dir: Path | None = None) -> LiveServer:
-        server = LiveServer(data_dir or tmp_path / f"server-data-{len(servers)}", env=env)
+        data_dir = data_dir or tmp_path / f"server-data-{len(servers)}"
+        if data_dir not in databases:
+            databases[data_dir] = fresh_database()
+        env = dict(env or {})
+        url = databases[data_dir]
+        if url is not None:
+            env.setdefault("CANARY_DATABASE_URL", url)
+        server = LiveServer(data_dir, env=env)
         servers.append(server)
         server.start()
         return server

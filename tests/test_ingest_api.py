@@ -11,6 +11,9 @@ from fastapi.testclient import TestClient
 
 from server import ingest
 
+# Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
+pytestmark = pytest.mark.backends
+
 
 def new_run(client: TestClient) -> int:
     """Create an SDK run and return its id."""

@@ -8,6 +8,10 @@ from collections import Counter
 from typing import Any
 
 import httpx
+import pytest
+
+# Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
+pytestmark = pytest.mark.backends
 
 WRITERS = 8
 POINTS_PER_WRITER = 100_000

@@ -16,6 +16,9 @@ from server.db import Database
 from server.models import Job, JobEvent
 from server.services import jobs as job_service
 
+# Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
+pytestmark = pytest.mark.backends
+
 CONFIG = RunConfig.model_validate({"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 1000})
 
 
@@ -89,7 +92,10 @@ def test_claims_by_8_workers_on_separate_connections_never_double_claim(db_url: 
 
 
 @pytest.mark.parametrize("n", [2000])
-def test_2000_claims_over_rest_on_a_live_server_never_double_claim(live_server, n: int) -> None:  # type: ignore[no-untyped-def]
+def test_2000_claims_over_rest_on_a_live_server_never_double_claim(live_server_factory, n: int) -> None:  # type: ignore[no-untyped-def]
+    # Nobody heartbeats these claims: a lease long enough that none expires mid-race (a busy machine makes
+    # 2,000 claims slow), so a job seen twice can only be a double claim, never a legitimate requeue.
+    live_server = live_server_factory({"CANARY_LEASE_SECONDS": "3600"})
     config = CONFIG.model_dump(mode="json")
     for first in range(0, n, 1000):  # a submission takes at most 1,000 seeds
         response = httpx.post(

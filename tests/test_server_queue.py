@@ -15,6 +15,9 @@ from server.queue import TRANSITIONS, IllegalTransition, JobStatus, LeaseLost
 from server.services import jobs as job_service
 from server.services.errors import ConflictError
 
+# Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
+pytestmark = pytest.mark.backends
+
 T0 = datetime(2025, 1, 1, 12, 0, tzinfo=UTC)
 CONFIG = RunConfig.model_validate({"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 1000})
 
