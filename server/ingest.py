@@ -350,10 +350,11 @@ def store_batch(session: Session, *, run_id: int, batch: Batch) -> int:
     key_ids = np.repeat(np.array([s.id for s in series], dtype=np.int64), ends - starts)
     cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
     try:
-        cursor.executemany(
-            sql.q(POINT_UPSERT),
-            list(zip(key_ids.tolist(), steps.tolist(), walls.tolist(), _nulls(values), strict=True)),
-        )
+        rows = list(zip(key_ids.tolist(), steps.tolist(), walls.tolist(), _nulls(values), strict=True))
+        if conn.dialect.name == "postgresql":
+            _copy_upsert_points(cursor, rows)
+        else:
+            cursor.executemany(sql.q(POINT_UPSERT), rows)
         cursor.executemany(sql.q(SUMMARY_UPDATE), _update_rollups(conn, cursor, sql, series))
     finally:
         cursor.close()
@@ -364,6 +365,31 @@ def store_batch(session: Session, *, run_id: int, batch: Batch) -> int:
     )
     _notify(session, run_id, {s.key: (s.steps, s.values) for s in series})
     return len(batch)
+
+
+POINTS_STAGING = (
+    "CREATE TEMP TABLE IF NOT EXISTS metric_points_in "
+    "(key_id integer, step bigint, wall_time double precision, value double precision) ON COMMIT DELETE ROWS"
+)
+POINTS_FROM_STAGING = (
+    "INSERT INTO metric_points (key_id, step, wall_time, value) SELECT key_id, step, wall_time, value "
+    "FROM metric_points_in ON CONFLICT (key_id, step) DO UPDATE SET wall_time = excluded.wall_time, "
+    "value = excluded.value"
+)
+
+
+def _copy_upsert_points(cursor: Any, rows: list[tuple[Any, ...]]) -> None:
+    """PostgreSQL: COPY the points into a session temp table, then one INSERT … ON CONFLICT from it.
+
+    An executemany is one round of parse/bind/execute per point on PostgreSQL; COPY streams them (the rows
+    are unique on (key_id, step) already, as ON CONFLICT needs within one statement).
+    """
+    cursor.execute(POINTS_STAGING)
+    with cursor.copy("COPY metric_points_in (key_id, step, wall_time, value) FROM STDIN") as copy:
+        for row in rows:
+            copy.write_row(row)
+    cursor.execute(POINTS_FROM_STAGING)
+    cursor.execute("DELETE FROM metric_points_in")
 
 
 def _group_starts(ids: np.ndarray) -> np.ndarray:
