@@ -12,6 +12,7 @@ import gzip
 import io
 import json
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,3 +225,95 @@ def read_points(path: str | Path) -> Iterator[Point]:
     if fmt == "csv":
         return read_csv(path)
     return read_jsonl(path)
+
+
+# -- for `canary import`: one run per event directory, and the hyperparameters found in it ---------------
+
+
+def event_directories(root: str | Path) -> list[Path]:
+    """Every directory under `root` (itself included) that directly holds TensorBoard event files, sorted."""
+    root = Path(root)
+    if root.is_file():
+        return [root.parent]
+    return sorted({p.parent for p in root.rglob("*") if p.is_file() and "tfevents" in p.name})
+
+
+def read_tensorboard_run(directory: str | Path) -> Iterator[Point]:
+    """Scalar points of the event files directly in `directory` (a run's files: several after a restart)."""
+    directory = Path(directory)
+    files = sorted(p for p in directory.iterdir() if p.is_file() and "tfevents" in p.name)
+    if not files:
+        raise CanaryError(f"{directory}: no TensorBoard event files (events.out.tfevents.*) found")
+    for file in files:
+        yield from read_tensorboard(file)
+
+
+_TABLE_ROW = re.compile(r"^\|\s*(?P<key>[^|]+?)\s*\|\s*(?P<value>.*?)\s*\|\s*$")
+
+
+def _hparam_value(text: str) -> Any:
+    """A hyperparameter written as text back to a bool, int, float or None where it reads as one."""
+    stripped = text.strip()
+    lowered = stripped.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    if lowered == "none":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(stripped)
+        except ValueError:
+            pass
+    return stripped
+
+
+def parse_markdown_table(text: str) -> dict[str, Any]:
+    """The `|param|value|` rows of a markdown table (CleanRL's hyperparameters text) as a dict."""
+    out: dict[str, Any] = {}
+    for line in text.splitlines():
+        match = _TABLE_ROW.match(line.strip())
+        if match is None:
+            continue
+        key, value = match["key"], match["value"]
+        if set(key) <= set("-: ") or (key, value) == ("param", "value"):
+            continue
+        out[key] = _hparam_value(value)
+    return out
+
+
+def read_tensorboard_hparams(directory: str | Path) -> dict[str, Any]:
+    """Hyperparameters the event files in `directory` carry: the hparams plugin's, and a "hyperparameters" text table."""
+    try:
+        from tensorboard.compat.proto import event_pb2
+        from tensorboard.compat.tensorflow_stub.errors import OutOfRangeError
+        from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import PyRecordReader_New
+        from tensorboard.plugins.hparams import plugin_data_pb2
+    except ImportError:  # pragma: no cover - tensorboard is a dependency
+        return {}
+    found: dict[str, Any] = {}
+    directory = Path(directory)
+    for file in sorted(p for p in directory.iterdir() if p.is_file() and "tfevents" in p.name):
+        reader = PyRecordReader_New(str(file))
+        while True:
+            try:
+                reader.GetNext()
+            except (StopIteration, OutOfRangeError):
+                break
+            except Exception:  # a torn tail: the scalar reader reports it
+                break
+            event = event_pb2.Event.FromString(reader.record())
+            if not event.HasField("summary"):
+                continue
+            for value in event.summary.value:
+                plugin = value.metadata.plugin_data.plugin_name
+                if plugin == "hparams":
+                    data = plugin_data_pb2.HParamsPluginData.FromString(value.metadata.plugin_data.content)
+                    if data.HasField("session_start_info"):
+                        for name, hp in data.session_start_info.hparams.items():
+                            kind = hp.WhichOneof("kind")
+                            found[name] = getattr(hp, kind) if kind else None
+                elif plugin == "text" and value.tag.split("/")[0] == "hyperparameters":
+                    strings = value.tensor.string_val
+                    if strings:
+                        found.update(parse_markdown_table(strings[0].decode("utf-8", "replace")))
+    return {k: (int(v) if isinstance(v, float) and v.is_integer() else v) for k, v in found.items()}

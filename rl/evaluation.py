@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from rl.envs import VecEnv
+
+if TYPE_CHECKING:
+    from rl.recording import EpisodeRecorder
 
 PolicyFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -29,23 +33,48 @@ def evaluate(
     *,
     seed: int | None = None,
     max_steps: int | None = None,
+    recorder: EpisodeRecorder | None = None,
 ) -> dict[str, float]:
     """Run `episodes` episodes with `policy_fn` (obs -> action, deterministic) and return the eval/* means.
 
     The eval envs are reset first (with `seed` when given, which makes an evaluation repeatable), so each
     evaluation starts from fresh episodes. eval/success_once and eval/success_at_end appear only where the env
-    reports success. `max_steps` bounds the loop for envs that never end (default: 100 horizons).
+    reports success. `max_steps` bounds the loop for envs that never end (default: 100 horizons). A
+    `recorder` (rl.recording) writes the episodes it covers to a Rerun file; the metrics are the same with it.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     quota = episode_quota(episodes, eval_envs.num_envs)
-    taken = np.zeros_like(quota)
-    records: list[dict[str, float]] = []
     obs = eval_envs.reset(seed=seed)
     horizon = eval_envs.max_episode_steps or 1000
     limit = max_steps if max_steps is not None else 100 * horizon * max(1, int(quota.max()))
+    if recorder is None:
+        return _run_episodes(policy_fn, eval_envs, obs, quota, limit, None)
+    recorder.start(eval_envs, obs)
+    metrics: dict[str, float] | None = None
+    try:
+        metrics = _run_episodes(policy_fn, eval_envs, obs, quota, limit, recorder)
+        return metrics
+    finally:
+        recorder.close(metrics)
+
+
+def _run_episodes(
+    policy_fn: PolicyFn,
+    eval_envs: VecEnv,
+    obs: torch.Tensor,
+    quota: np.ndarray,
+    limit: int,
+    recorder: EpisodeRecorder | None,
+) -> dict[str, float]:
+    """Step the eval envs until every env has finished its quota of episodes; the eval/* means."""
+    taken = np.zeros_like(quota)
+    records: list[dict[str, float]] = []
     for _ in range(limit):
-        result = eval_envs.step(policy_fn(obs))
+        actions = policy_fn(obs)
+        result = eval_envs.step(actions)
+        if recorder is not None:
+            recorder.on_step(actions, result)
         obs = result.obs
         if result.episodes:
             done = (result.terminated | result.truncated).cpu().numpy()

@@ -35,6 +35,8 @@ ROUTER_MODULES = (
     "alerts",
     "metrics",
     "compare",
+    "export",
+    "recordings",
     "pages",
 )
 STATIC_DIR = Path(__file__).resolve().parent.parent / "web" / "static"

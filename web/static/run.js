@@ -289,6 +289,28 @@
       el("tbody", {}, rows)));
   }
 
+  // Evaluation recordings (.rrd): open in Rerun's web viewer, served by the Canary machine on 127.0.0.1,
+  // or download for the desktop viewer (`rerun FILE`).
+  function renderRecordings(list) {
+    const root = clear(document.getElementById("run-recordings"));
+    if (!list.length) {
+      root.append(el("p", { class: "muted", text: "No recordings (set eval.record: true to record evaluation episodes)." }));
+      return;
+    }
+    const rows = list.map((r) => el("tr", {},
+      el("td", { class: "num", text: r.step === null || r.step === undefined ? "" : fmtSteps(r.step) }),
+      el("td", { text: r.reason || "" }),
+      el("td", { text: Object.entries(r.metrics || {}).slice(0, 2).map(([k, v]) => `${k}=${fmtNumber(numeric(v))}`).join("  ") }),
+      el("td", { class: "num", text: `${(r.bytes / 1e6).toFixed(1)} MB` }),
+      el("td", {},
+        el("a", { href: r.viewer, target: "_blank", rel: "noopener", text: "open in viewer" }), " · ",
+        el("a", { href: r.download, download: r.name, text: "download" })),
+    ));
+    root.append(el("table", { class: "data" },
+      el("thead", {}, el("tr", {}, ...["step", "reason", "metrics", "size", ""].map((h) => el("th", { text: h })))),
+      el("tbody", {}, rows)));
+  }
+
   function renderJob(job) {
     const root = clear(document.getElementById("run-job"));
     if (!job) {
@@ -314,10 +336,11 @@
   async function load() {
     run = await request(`/api/runs/${runId}`);
     renderHeader();
-    const [keyPayload, alertPayload, ckptPayload] = await Promise.all([
+    const [keyPayload, alertPayload, ckptPayload, recPayload] = await Promise.all([
       request(`/api/runs/${runId}/metrics/keys`),
       request(`/api/runs/${runId}/alerts`),
       request(`/api/runs/${runId}/checkpoints`).catch(() => []),
+      request(`/api/runs/${runId}/recordings`).catch(() => ({ recordings: [] })),
     ]);
     keys = items(keyPayload, "keys");
     alerts = items(alertPayload, "alerts");
@@ -325,6 +348,7 @@
     renderCharts();
     renderAlerts();
     renderCheckpoints(items(ckptPayload, "checkpoints"));
+    renderRecordings(items(recPayload, "recordings"));
     renderJob(run.job_id ? await request(`/api/jobs/${run.job_id}`) : null);
     if (!ACTIVE.has(run.status) && stopPolling) {
       // A finished run changes no more; one last refresh was enough.

@@ -1,0 +1,301 @@
+"""`canary import PATH [--group G]`: TensorBoard, CSV and JSON Lines logs become Canary runs.
+
+A directory is searched recursively: each directory holding TensorBoard event files is one run (named by its
+path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run. A run's config comes from the
+hyperparameters in its event files and from a `config.yaml`, `args.json` or similar file beside the log (or
+one level up). Points keep their wall times and go up in columnar batches; then the collapse detectors look
+at every run. Where the server already runs them on ingest, the run's alerts are read back from the API;
+otherwise the detectors are replayed here. An unreadable file is reported and the rest still imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from canary.client import CanaryClient
+from canary.commands.runs import format_table
+from canary.commands.token import connect
+from canary.errors import CanaryError
+from canary.logreaders import (
+    Point,
+    detect_format,
+    event_directories,
+    read_csv,
+    read_jsonl,
+    read_tensorboard_hparams,
+    read_tensorboard_run,
+)
+
+BATCH_POINTS = 50_000
+DEFAULT_PROJECT = "import"
+CONFIG_FILES = ("config.yaml", "config.yml", "args.json", "config.json", "hparams.yaml", "params.json")
+POINT_SUFFIXES = (".csv", ".jsonl", ".ndjson")
+
+
+@dataclass
+class Source:
+    """One run to import: a directory of event files, or one CSV / JSON Lines file."""
+
+    kind: str  # tensorboard | csv | jsonl
+    path: Path
+    name: str
+
+    def points(self) -> Iterator[Point]:
+        """The source's points, in file order."""
+        if self.kind == "tensorboard":
+            return read_tensorboard_run(self.path)
+        if self.kind == "csv":
+            return read_csv(self.path)
+        return read_jsonl(self.path)
+
+
+@dataclass
+class Imported:
+    """What importing one source did."""
+
+    source: Source
+    run_id: int | None = None
+    points: int = 0
+    metrics: int = 0
+    first_step: int | None = None
+    last_step: int | None = None
+    alerts: list[dict[str, Any]] = field(default_factory=list)
+    alerts_from: str = ""
+    error: str | None = None
+
+
+def discover(path: str | Path) -> list[Source]:
+    """The runs a path holds (see the module docstring); a path that holds none is an error."""
+    root = Path(path)
+    if not root.exists():
+        raise CanaryError(f"{root}: no such file or directory")
+    if root.is_file():
+        kind = detect_format(root)
+        directory = root.parent if kind == "tensorboard" else root
+        return [Source(kind, directory, root.parent.name if kind == "tensorboard" else root.stem)]
+    sources: list[Source] = []
+    for directory in event_directories(root):
+        rel = directory.relative_to(root).as_posix()
+        sources.append(Source("tensorboard", directory, root.name if rel == "." else rel))
+    for file in sorted(p for p in root.rglob("*") if p.is_file()):
+        name = file.name.lower().removesuffix(".gz")
+        if name.endswith(POINT_SUFFIXES):
+            kind = "csv" if name.endswith(".csv") else "jsonl"
+            sources.append(Source(kind, file, file.relative_to(root).as_posix()))
+    if not sources:
+        raise CanaryError(
+            f"{root}: found no TensorBoard event files (events.out.tfevents.*), .csv or .jsonl logs in it"
+        )
+    return sources
+
+
+def _load_config_file(path: Path) -> dict[str, Any]:
+    text = path.read_text(encoding="utf-8")
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text)
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise CanaryError(f"{path.name}: expected a mapping of settings, got {type(data).__name__}")
+    return data
+
+
+def find_config(source: Source) -> dict[str, Any]:
+    """The run's config: a config file beside the log (or one level up), merged with the event files' hparams."""
+    from canary.integrations.tensorboard import canary_config
+
+    directory = source.path if source.path.is_dir() else source.path.parent
+    found: dict[str, Any] = {}
+    for place in (directory, directory.parent):
+        for name in CONFIG_FILES:
+            candidate = place / name
+            if candidate.is_file():
+                try:
+                    found = _load_config_file(candidate)
+                except (OSError, ValueError, CanaryError) as exc:
+                    print(
+                        f"  note: {candidate.name} is not a readable config ({exc}); ignored", file=sys.stderr
+                    )
+                    continue
+                found["config_file"] = name
+                break
+        if found:
+            break
+    hparams = read_tensorboard_hparams(directory) if source.kind == "tensorboard" else {}
+    if not found and not hparams:
+        return {}
+    if "algo" in found or isinstance(found.get("env"), dict):
+        return {**found, **({"hparams": hparams} if hparams else {})}  # already a Canary-style config
+    return canary_config({**found, **hparams})
+
+
+def columnar(points: list[Point]) -> tuple[list[str], list[dict[str, Any]]]:
+    """Points (deduplicated on key and step, the last one kept) as ingest batches of BATCH_POINTS, in step order."""
+    latest: dict[tuple[str, int], Point] = {}
+    for p in points:
+        latest[(p.key, p.step)] = p
+    ordered = sorted(latest.values(), key=lambda p: p.step)
+    keys = sorted({p.key for p in ordered})
+    index = {k: i for i, k in enumerate(keys)}
+    known = [p.wall_time for p in ordered if p.wall_time is not None]
+    fill = known[0] if known else None
+    batches: list[dict[str, Any]] = []
+    for start in range(0, len(ordered), BATCH_POINTS):
+        chunk = ordered[start : start + BATCH_POINTS]
+        batch: dict[str, Any] = {
+            "keys": keys,
+            "key": [index[p.key] for p in chunk],
+            "step": [p.step for p in chunk],
+            "value": [p.value for p in chunk],
+        }
+        if fill is not None:
+            walls = []
+            for p in chunk:
+                if p.wall_time is not None:
+                    fill = p.wall_time
+                walls.append(fill)
+            batch["wall_time"] = walls
+        batches.append(batch)
+    return keys, batches
+
+
+def local_alerts(points: list[Point], config: dict[str, Any]) -> list[dict[str, Any]]:
+    """The alerts the collapse detectors raise over the points, replayed here."""
+    from canary.commands.doctor import diagnose
+    from rl.collapse import RunContext
+
+    algo = config.get("algo") if config.get("algo") in ("sac", "ppo") else None
+    total = config.get("total_timesteps") if isinstance(config.get("total_timesteps"), int) else None
+    alerts = diagnose(sorted(points, key=lambda p: p.step), RunContext(algo=algo, total_timesteps=total))
+    return [a.to_dict() for a in alerts]
+
+
+def import_source(
+    client: CanaryClient,
+    source: Source,
+    *,
+    project: str,
+    group: str | None,
+    progress: Callable[[str], None],
+) -> Imported:
+    """Read one source, create its run, upload its points, and collect its alerts."""
+    result = Imported(source)
+    try:
+        points = list(source.points())
+    except CanaryError as exc:
+        result.error = str(exc)
+        return result
+    if not points:
+        result.error = "the log holds no scalar points"
+        return result
+    config = find_config(source)
+    keys, batches = columnar(points)
+    result.points = sum(len(b["step"]) for b in batches)
+    result.metrics = len(keys)
+    result.first_step = batches[0]["step"][0]
+    result.last_step = batches[-1]["step"][-1]
+    body: dict[str, Any] = {
+        "project": project,
+        "name": source.name[:200],
+        "config": config,
+        "source": "import",
+    }
+    if group is not None:
+        body["group"] = group
+    response = client.request("POST", "/api/runs", body=body).json()
+    result.run_id = int(response["id"])
+    sent = 0
+    for batch in batches:
+        client.log_metrics(result.run_id, batch)
+        sent += len(batch["step"])
+        progress(f"  run {result.run_id}: {sent}/{result.points} points uploaded")
+    client.finish_run(result.run_id, status="succeeded", summary={"imported_points": result.points})
+    server_alerts = client.list_alerts(result.run_id)
+    if server_alerts:
+        result.alerts, result.alerts_from = server_alerts, "server"
+    else:
+        result.alerts, result.alerts_from = local_alerts(points, config), "replayed here"
+    return result
+
+
+def _progress_printer() -> Callable[[str], None]:
+    if sys.stdout.isatty():
+        return lambda line: print(f"\r{line}", end="", flush=True)
+    return lambda line: None
+
+
+def _describe(result: Imported) -> list[str]:
+    if result.error:
+        return [f"  error: {result.error}"]
+    lines = [
+        f"  run {result.run_id}: {result.points} points, {result.metrics} metrics, "
+        f"steps {result.first_step}..{result.last_step}"
+    ]
+    if not result.alerts:
+        lines.append("  collapse detectors: nothing found")
+    else:
+        lines.append(f"  collapse detectors ({result.alerts_from}): {len(result.alerts)} alert(s)")
+        for alert in result.alerts:
+            where = f" in {alert['key']}" if alert.get("key") else ""
+            lines.append(
+                f"    [{str(alert.get('severity', '')).upper()}] {alert.get('signature')}{where}, "
+                f"from step {alert.get('onset_step')}"
+            )
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Import every run under the path, print progress, per-run findings and a summary; 1 if any failed."""
+    sources = discover(args.path)
+    project = getattr(args, "project", None) or DEFAULT_PROJECT
+    client = connect(args)
+    progress = _progress_printer()
+    results: list[Imported] = []
+    with client:
+        client.health()
+        for i, source in enumerate(sources, start=1):
+            print(f"[{i}/{len(sources)}] {source.name} ({source.kind})", flush=True)
+            result = import_source(client, source, project=project, group=args.group, progress=progress)
+            if sys.stdout.isatty():
+                print("\r", end="")
+            for line in _describe(result):
+                print(line, flush=True)
+            results.append(result)
+    rows = [
+        {
+            "run": r.run_id,
+            "name": r.source.name,
+            "points": r.points if not r.error else None,
+            "metrics": r.metrics if not r.error else None,
+            "steps": f"{r.first_step}..{r.last_step}" if not r.error else None,
+            "alerts": len(r.alerts) if not r.error else None,
+            "result": "error" if r.error else "imported",
+        }
+        for r in results
+    ]
+    print()
+    print(
+        format_table(
+            rows,
+            [
+                ("run", "run"),
+                ("name", "name"),
+                ("points", "points"),
+                ("metrics", "metrics"),
+                ("steps", "steps"),
+                ("alerts", "alerts"),
+                ("result", "result"),
+            ],
+        )
+    )
+    failed = sum(1 for r in results if r.error)
+    print(f"\n{len(results) - failed} run(s) imported into project {project!r}, {failed} failed.")
+    return 1 if failed else 0

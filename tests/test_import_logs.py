@@ -1,0 +1,120 @@
+"""`canary import`: a folder of TensorBoard, JSON Lines and CSV logs becomes runs with configs and wall times."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from canary.cli import main as canary_main
+from canary.client import CanaryClient
+from canary.commands.import_logs import columnar, discover
+from canary.errors import CanaryError
+from canary.logreaders import Point, read_tensorboard_hparams
+
+
+def _write_tree(root: Path) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(root / "cleanrl" / "run_a")) as writer:
+        writer.add_text(
+            "hyperparameters", "|param|value|\n|-|-|\n|env_id|Hopper-v4|\n|seed|7|\n|exp_name|td3|"
+        )
+        for step in range(0, 1000, 100):
+            writer.add_scalar("charts/episodic_return", step / 10, step, walltime=1_700_000_000 + step)
+    jsonl = root / "ppo_b" / "metrics.jsonl"
+    jsonl.parent.mkdir(parents=True)
+    lines = [
+        {"step": s, "wall_time": 1_600_000_000.5 + s, "key": "losses/qf_loss", "value": 0.5}
+        for s in range(10)
+    ]
+    lines[-1]["value"] = "NaN"
+    lines.append({"step": 3, "wall_time": 1_600_000_003.5, "key": "eval/return", "value": 12.0})
+    jsonl.write_text("\n".join(json.dumps(line) for line in lines) + "\n")
+    (root / "ppo_b" / "config.yaml").write_text("algo: ppo\nenv: {id: CartPole-v1}\nseed: 2\n")
+    csv_dir = root / "c"
+    csv_dir.mkdir()
+    (csv_dir / "log.csv").write_text("step,key,value\n1,train/return,1.5\n2,train/return,2.5\n")
+    (csv_dir / "args.json").write_text(json.dumps({"env_id": "Ant-v4", "seed": 5, "exp_name": "sac_x"}))
+    (root / "broken.jsonl").write_text('{"step": 1, "key": "a", "value": 1}\nnot json\n')
+
+
+def test_discover_and_hparams(tmp_path: Path) -> None:
+    _write_tree(tmp_path)
+    sources = {s.name: s.kind for s in discover(tmp_path)}
+    assert sources == {
+        "cleanrl/run_a": "tensorboard",
+        "broken.jsonl": "jsonl",
+        "c/log.csv": "csv",
+        "ppo_b/metrics.jsonl": "jsonl",
+    }
+    assert read_tensorboard_hparams(tmp_path / "cleanrl" / "run_a") == {
+        "env_id": "Hopper-v4",
+        "seed": 7,
+        "exp_name": "td3",
+    }
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(CanaryError, match="found no TensorBoard"):
+        discover(empty)
+
+
+def test_columnar_dedupes_and_fills_wall_times() -> None:
+    points = [
+        Point(2, None, "a", 1.0),
+        Point(1, 10.0, "b", 2.0),
+        Point(2, 11.0, "a", 3.0),
+        Point(3, None, "b", 4.0),
+    ]
+    keys, batches = columnar(points)
+    assert keys == ["a", "b"]
+    (batch,) = batches
+    assert batch["step"] == [1, 2, 3] and batch["value"] == [
+        2.0,
+        3.0,
+        4.0,
+    ]  # (a, 2) kept once, its last value
+    assert batch["wall_time"] == [10.0, 11.0, 11.0]
+
+
+def test_import_a_folder(live_server: Any, tmp_path: Path, capsys: Any) -> None:
+    root = tmp_path / "logs"
+    _write_tree(root)
+    code = canary_main(
+        ["import", str(root), "--group", "old", "--server", live_server.url, "--token", live_server.token]
+    )
+    out = capsys.readouterr().out
+    assert code == 1  # the broken file failed; the other three were imported
+    assert "broken.jsonl line 2: not valid JSON" in out
+    assert "3 run(s) imported" in out and "1 failed" in out
+    assert "non_finite in losses/qf_loss" in out
+
+    with CanaryClient(live_server.url, live_server.token) as client:
+        runs = {r["name"]: r for r in client.list_runs(group="old")}
+        assert set(runs) == {"cleanrl/run_a", "ppo_b/metrics.jsonl", "c/log.csv"}
+        tb = client.get_run(runs["cleanrl/run_a"]["id"])
+        assert (
+            tb["config"]["algo"] == "td3"
+            and tb["config"]["env"]["id"] == "Hopper-v4"
+            and tb["config"]["seed"] == 7
+        )
+        tb_series = client.get_series(tb["id"], "charts/episodic_return")["buckets"]
+        assert tb_series["step"] == list(range(0, 1000, 100))
+        assert tb_series["wall_time"] == [1_700_000_000 + s for s in range(0, 1000, 100)]
+        ppo = client.get_run(runs["ppo_b/metrics.jsonl"]["id"])
+        assert ppo["config"]["algo"] == "ppo" and ppo["config"]["env"]["id"] == "CartPole-v1"
+        assert ppo["status"] == "succeeded"
+        loss = client.get_series(ppo["id"], "losses/qf_loss")["buckets"]
+        assert loss["wall_time"][:2] == [1_600_000_000.5, 1_600_000_001.5]
+        assert loss["last"][-1] != loss["last"][-1]  # NaN kept
+        csv_run = client.get_run(runs["c/log.csv"]["id"])
+        assert csv_run["config"]["env"]["id"] == "Ant-v4" and csv_run["config"]["algo"] == "sac"
+        assert client.get_series(csv_run["id"], "train/return")["buckets"]["last"] == [1.5, 2.5]
+
+
+def test_import_of_a_missing_path_is_a_clear_error(capsys: Any, tmp_path: Path) -> None:
+    code = canary_main(["import", str(tmp_path / "nope"), "--token", "x"])
+    assert code == 2
+    assert "no such file or directory" in capsys.readouterr().err
