@@ -101,18 +101,30 @@ def maniskill_assets(env_id: str) -> tuple[str, ...]:
     return MANISKILL_TASKS.get(env_id, ())
 
 
+def _registered_by_maniskill(spec: object) -> bool:
+    """True for the ids mani_skill adds to Gymnasium's registry when it is imported (they are ManiSkill tasks)."""
+    entry_point = getattr(spec, "entry_point", None)
+    entry_point = getattr(entry_point, "func", entry_point)  # mani_skill registers functools.partial(make, …)
+    module = entry_point if isinstance(entry_point, str) else getattr(entry_point, "__module__", "") or ""
+    return module.startswith("mani_skill")
+
+
 def gymnasium_ids() -> list[str]:
-    """Every id in Gymnasium's registry (including envs of installed plugins registered at import)."""
+    """Every Gymnasium id (plugins registered at import included), leaving out ManiSkill's own registrations."""
     import gymnasium
 
-    return sorted(gymnasium.envs.registry.keys())
+    registry = gymnasium.envs.registry
+    return sorted(k for k, spec in registry.items() if not _registered_by_maniskill(spec))
 
 
 def is_gymnasium(env_id: str) -> bool:
     """True when Gymnasium knows this id (or it names its module, 'pkg.module:Env-v0', imported at make time)."""
     import gymnasium
 
-    return env_id in gymnasium.envs.registry or (":" in env_id and env_id.split(":", 1)[1] != "")
+    spec = gymnasium.envs.registry.get(env_id)
+    if spec is not None:
+        return not _registered_by_maniskill(spec)
+    return ":" in env_id and env_id.split(":", 1)[1] != ""
 
 
 def validate_env_id(env_id: str, backend: str = "auto") -> None:
