@@ -37,6 +37,7 @@ from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
 from rl.networks import CategoricalActor, CriticEnsemble, SquashedGaussianActor
 from rl.normalize import ObsNormalizer
+from rl.recording import eval_recorder
 from rl.replay import Batch, HindsightReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import StopReason, TrainingSink
@@ -626,7 +627,13 @@ def _run(
 
         at_end = global_step >= config.total_timesteps
         if global_step >= next_eval or at_end:
-            last_eval = evaluate(policy, eval_envs, config.eval.episodes, seed=config.seed + evals_done)
+            last_eval = evaluate(
+                policy,
+                eval_envs,
+                config.eval.episodes,
+                seed=config.seed + evals_done,
+                recorder=eval_recorder(config, sink, step=global_step),
+            )
             evals_done += 1
             # The training clock goes with each evaluation, so eval curves can be drawn on training wall time.
             sink.log({**last_eval, **clock.metrics(global_step)}, step=global_step)
