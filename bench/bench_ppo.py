@@ -42,27 +42,41 @@ class _UntilSolved(MemorySink):
         super().__init__()
         self.solved_step: int | None = None
         self.train_time: float | None = None
-        self._time = 0.0
+        self.split = (0.0, 0.0)
+        self._split = (0.0, 0.0)
 
     def log(self, metrics: Mapping[str, float], *, step: int) -> None:
+        """Keep the latest rollout/update seconds; at the first eval >= THRESHOLD, freeze them."""
         if "time/rollout_time" in metrics:
-            self._time = metrics["time/rollout_time"] + metrics["time/update_time"]
+            self._split = (metrics["time/rollout_time"], metrics["time/update_time"])
         if self.solved_step is None and metrics.get("eval/return", float("-inf")) >= THRESHOLD:
-            self.solved_step, self.train_time = step, self._time
+            self.solved_step, self.split = step, self._split
+            self.train_time = sum(self._split)
 
     def should_stop(self) -> StopReason | None:
+        """Stop once solved."""
         return "stop" if self.solved_step is not None else None
 
 
-def canary_cartpole(seed: int, eval_every: int) -> tuple[float | None, int | None]:
+Outcome = tuple[float | None, int | None, str]  # training seconds (None: not solved), solved step, detail
+
+
+def canary_cartpole(seed: int, eval_every: int) -> Outcome:
+    """Canary PPO with configs/cartpole_ppo.yaml; time = time/rollout_time + time/update_time when solved."""
     config = load_config(CONFIG).with_seed(seed)
     config = config.model_copy(update={"eval": config.eval.model_copy(update={"every_steps": eval_every})})
     sink = _UntilSolved()
-    train(config, sink)
-    return sink.train_time, sink.solved_step
+    result = train(config, sink)
+    rollout, update = sink.split
+    outside = result.wall_time - result.rollout_time - result.update_time
+    detail = (
+        f"rollout {rollout:.2f} + update {update:.2f} s; eval/logging/setup outside the clock {outside:.2f} s"
+    )
+    return sink.train_time, sink.solved_step, detail
 
 
-def sb3_cartpole(seed: int, eval_every: int) -> tuple[float | None, int | None]:
+def sb3_cartpole(seed: int, eval_every: int) -> Outcome:
+    """SB3 PPO, zoo hyperparameters; time = learn() wall time minus the eval callback's evaluations."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
@@ -111,10 +125,12 @@ def sb3_cartpole(seed: int, eval_every: int) -> tuple[float | None, int | None]:
     callback = Eval()
     start = time.perf_counter()
     model.learn(total_timesteps=100_000, callback=callback)
-    elapsed = time.perf_counter() - start - callback.eval_time
+    learn_time = time.perf_counter() - start
+    elapsed = learn_time - callback.eval_time
     env.close()
     eval_env.close()
-    return (elapsed if callback.solved_step is not None else None), callback.solved_step
+    detail = f"learn() {learn_time:.2f} s minus eval {callback.eval_time:.2f} s"
+    return (elapsed if callback.solved_step is not None else None), callback.solved_step, detail
 
 
 def _median(values: list[float | None]) -> float:
@@ -123,18 +139,37 @@ def _median(values: list[float | None]) -> float:
 
 
 def bench_cartpole(seeds: list[int], eval_every: int) -> None:
+    """Canary vs SB3 training seconds to eval return >= THRESHOLD, per seed, medians and their ratio."""
     print(f"== PPO CartPole-v1 to eval return >= {THRESHOLD:.0f} (training time, evaluation excluded)")
-    rows = {"canary": [], "sb3": []}  # type: dict[str, list[float | None]]
+    print(f"   both sides: 10 deterministic eval episodes every {eval_every} env steps, 1 torch thread")
+    rows: dict[str, list[float | None]] = {"canary": [], "sb3": []}
     for seed in seeds:
         for name, fn in (("canary", canary_cartpole), ("sb3", sb3_cartpole)):
-            seconds, step = fn(seed, eval_every)
+            seconds, step, detail = fn(seed, eval_every)
             rows[name].append(seconds)
-            shown = f"{seconds:7.2f} s at step {step}" if seconds is not None else "not solved in 1e5 steps"
-            print(f"  seed {seed}  {name:6s} {shown}", flush=True)
+            shown = (
+                f"{seconds:7.2f} s at step {step:6d}" if seconds is not None else "not solved in 1e5 steps"
+            )
+            print(f"  seed {seed}  {name:6s} {shown}  ({detail})", flush=True)
+        pair = rows["canary"][-1], rows["sb3"][-1]
+        if pair[0] is not None and pair[1] is not None:
+            print(f"  seed {seed}  ratio canary/sb3 {pair[0] / pair[1]:.2f}", flush=True)
     canary, sb3 = _median(rows["canary"]), _median(rows["sb3"])
     print(
         f"  median canary {canary:.2f} s, sb3 {sb3:.2f} s, ratio canary/sb3 = {canary / sb3:.2f} (goal <= 0.50)"
     )
+
+
+def _random_sps(seed: int, steps: int) -> float:
+    """Steps per second of the Pendulum-v1 x 64 vector env driven by uniform random actions."""
+    envs = make_envs(EnvConfig(id="Pendulum-v1"), num_envs=64, seed=seed, device="cpu")
+    envs.reset()
+    start = time.perf_counter()
+    for _ in range(steps):
+        envs.step(torch.rand(64, 1) * 2 - 1)
+    sps = steps * 64 / (time.perf_counter() - start)
+    envs.close()
+    return sps
 
 
 def bench_rollout(seeds: list[int], steps_per_env: int = 256, iterations: int = 8) -> None:
@@ -143,14 +178,8 @@ def bench_rollout(seeds: list[int], steps_per_env: int = 256, iterations: int = 
     )
     ratios = []
     for seed in seeds:
-        envs = make_envs(EnvConfig(id="Pendulum-v1"), num_envs=64, seed=seed, device="cpu")
-        envs.reset()
         total = steps_per_env * iterations
-        start = time.perf_counter()
-        for _ in range(total):
-            envs.step(torch.rand(64, 1) * 2 - 1)
-        random_sps = total * 64 / (time.perf_counter() - start)
-        envs.close()
+        before = _random_sps(seed, total)
         config = RunConfig.model_validate(
             {
                 "algo": "ppo",
@@ -163,6 +192,9 @@ def bench_rollout(seeds: list[int], steps_per_env: int = 256, iterations: int = 
         )
         result = train(config, MemorySink())
         ppo_sps = result.final_step / result.rollout_time
+        # The random-action baseline runs right before and right after, so a load change on a shared machine
+        # during the PPO run shows up on both sides.
+        random_sps = (before + _random_sps(seed, total)) / 2
         ratios.append(ppo_sps / random_sps)
         print(
             f"  seed {seed}  random {random_sps:9,.0f} sps  ppo rollout {ppo_sps:9,.0f} sps  ratio {ratios[-1]:.2f}"

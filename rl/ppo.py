@@ -33,7 +33,6 @@ from torch import nn
 from rl.config import PPOConfig, RunConfig
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
-from rl.networks import mlp
 from rl.normalize import ObsNormalizer, RewardNormalizer
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import TrainingSink
@@ -47,34 +46,72 @@ _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 # The agent
 
 
+def _orthogonal_linear(in_dim: int, out_dim: int, *, gain: float) -> nn.Linear:
+    """A Linear layer with orthogonal weights of the given gain and zero bias."""
+    linear = nn.Linear(in_dim, out_dim)
+    nn.init.orthogonal_(linear.weight, gain=gain)
+    nn.init.zeros_(linear.bias)
+    return linear
+
+
 class PPOAgent(nn.Module):
-    """Separate actor and critic MLPs (orthogonal init); Gaussian with a state-free log-std, or categorical."""
+    """Actor and critic MLPs of the same widths evaluated together, one batched matmul per hidden layer.
+
+    The two towers' hidden weights are stacked ([2, in, out]: tower 0 the actor, 1 the critic) and run with
+    `torch.baddbmm`, so a forward pass of both networks costs one op per layer instead of two; on a CPU at PPO's
+    sizes per-op overhead, not arithmetic, is most of the update time. The towers share no parameters, so this
+    is exactly two separate MLPs (orthogonal init, as CleanRL). Gaussian with a state-free log-std, or categorical.
+    """
 
     def __init__(self, obs_dim: int, action_dim: int, *, discrete: bool, cfg: PPOConfig) -> None:
         super().__init__()
         self.discrete = discrete
-        hidden = cfg.hidden_sizes
-        self.critic = mlp(
-            obs_dim, 1, hidden, activation=cfg.activation, orthogonal_init=True, output_gain=1.0
-        )
+        self._act = torch.tanh if cfg.activation == "tanh" else torch.relu
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        last = obs_dim
+        for width in cfg.hidden_sizes:
+            weight = torch.empty(2, last, width)
+            for tower in range(2):
+                init = torch.empty(width, last)
+                nn.init.orthogonal_(init, gain=math.sqrt(2.0))
+                weight[tower] = init.T
+            self.weights.append(nn.Parameter(weight))
+            self.biases.append(nn.Parameter(torch.zeros(2, 1, width)))
+            last = width
         # A small last-layer gain starts the policy near uniform/zero-mean (CleanRL, ManiSkill).
-        self.actor = mlp(
-            obs_dim, action_dim, hidden, activation=cfg.activation, orthogonal_init=True, output_gain=0.01
-        )
+        self.actor_head = _orthogonal_linear(last, action_dim, gain=0.01)
+        self.critic_head = _orthogonal_linear(last, 1, gain=1.0)
         self.log_std = None if discrete else nn.Parameter(torch.full((action_dim,), float(cfg.log_std_init)))
 
+    def _tower(self, obs: torch.Tensor, tower: int) -> torch.Tensor:
+        """The hidden features of one tower alone (0 actor, 1 critic), for passes that need only one."""
+        h = obs
+        for weight, bias in zip(self.weights, self.biases, strict=True):
+            h = self._act(torch.addmm(bias[tower], h, weight[tower]))
+        return h
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor output (logits or Gaussian mean) and state value, both towers in one pass."""
+        if len(self.weights) == 0:
+            return self.actor_head(obs), self.critic_head(obs).squeeze(-1)
+        h = obs.unsqueeze(0).expand(2, *obs.shape)
+        for weight, bias in zip(self.weights, self.biases, strict=True):
+            h = self._act(torch.baddbmm(bias, h, weight))
+        return self.actor_head(h[0]), self.critic_head(h[1]).squeeze(-1)
+
     def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.critic(obs).squeeze(-1)
+        """The state value (critic tower only)."""
+        return self.critic_head(self._tower(obs, 1)).squeeze(-1)
 
     def deterministic_action(self, obs: torch.Tensor) -> torch.Tensor:
         """The mode of the policy: what evaluation runs."""
-        out = self.actor(obs)
+        out = self.actor_head(self._tower(obs, 0))
         return out.argmax(dim=-1) if self.discrete else out
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """A sampled action, its log-prob and the state value (one pass of each network)."""
-        out = self.actor(obs)
-        value = self.value(obs)
+        out, value = self(obs)
         if self.discrete:
             logits = out.log_softmax(dim=-1)
             action = torch.multinomial(logits.exp(), 1).squeeze(-1)
@@ -90,8 +127,7 @@ class PPOAgent(nn.Module):
         self, obs: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Log-prob and entropy of given actions under the current policy, and the state value."""
-        out = self.actor(obs)
-        value = self.value(obs)
+        out, value = self(obs)
         if self.discrete:
             logits = out.log_softmax(dim=-1)
             logprob = logits.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
@@ -147,6 +183,19 @@ class PPOLossTerms:
     entropy: torch.Tensor
     approx_kl: torch.Tensor
     clip_fraction: torch.Tensor
+
+    def stats(self, grad_norm: torch.Tensor) -> torch.Tensor:
+        """The logged diagnostics as one detached vector (no host sync): the losses, KL, clip fraction, grad norm."""
+        return torch.stack(
+            [
+                self.policy_loss.detach(),
+                self.value_loss.detach(),
+                self.entropy.detach(),
+                self.approx_kl,
+                self.clip_fraction,
+                grad_norm.detach(),
+            ]
+        )
 
 
 def ppo_loss(
@@ -320,7 +369,8 @@ def _train_loop(
     num_iterations = max(1, math.ceil(config.total_timesteps / batch_size))
 
     agent = PPOAgent(envs.obs_dim, envs.action_dim, discrete=envs.is_discrete, cfg=cfg).to(device)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    # fused: one kernel for all parameters instead of a few small ops per parameter tensor.
+    optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5, fused=True)
     obs_norm = ObsNormalizer(envs.obs_dim, device=device) if cfg.obs_normalization else None
     rew_norm = (
         RewardNormalizer(num_envs, gamma=cfg.gamma, device=device) if cfg.reward_normalization else None
@@ -440,44 +490,40 @@ def _train_loop(
             b_actions = buf.actions.reshape(batch_size, *buf.actions.shape[2:])
             b_logprobs, b_values = buf.logprobs.reshape(-1), buf.values.reshape(-1)
             b_adv, b_returns = advantages.reshape(-1), returns.reshape(-1)
-            sums = torch.zeros(7, device=device)
-            count = 0
-            early_stop = False
+            stats: list[torch.Tensor] = []
             for _epoch in range(cfg.update_epochs):
-                order = torch.randperm(batch_size, device=device)
+                # One minibatch is the whole batch: shuffling it would change nothing but the summation order.
+                if cfg.num_minibatches > 1:
+                    order = torch.randperm(batch_size, device=device)
+                    e_obs, e_actions, e_logprobs = b_obs[order], b_actions[order], b_logprobs[order]
+                    e_adv, e_returns, e_values = b_adv[order], b_returns[order], b_values[order]
+                else:
+                    e_obs, e_actions, e_logprobs = b_obs, b_actions, b_logprobs
+                    e_adv, e_returns, e_values = b_adv, b_returns, b_values
                 for start in range(0, minibatch_size * cfg.num_minibatches, minibatch_size):
-                    idx = order[start : start + minibatch_size]
+                    mb = slice(start, start + minibatch_size)
                     terms, grad_norm = update_fn(
                         agent,
                         optimizer,
-                        b_obs[idx],
-                        b_actions[idx],
-                        b_logprobs[idx],
-                        b_adv[idx],
-                        b_returns[idx],
-                        b_values[idx],
+                        e_obs[mb],
+                        e_actions[mb],
+                        e_logprobs[mb],
+                        e_adv[mb],
+                        e_returns[mb],
+                        e_values[mb],
                         cfg,
                     )
-                    sums += torch.stack(
-                        [
-                            terms.policy_loss.detach(),
-                            terms.value_loss.detach(),
-                            terms.entropy.detach(),
-                            terms.approx_kl,
-                            terms.clip_fraction,
-                            grad_norm.detach(),
-                            torch.ones((), device=device),
-                        ]
-                    )
-                    count += 1
+                    stats.append(terms.stats(grad_norm))
                     if cfg.target_kl is not None and terms.approx_kl.item() > cfg.target_kl:
-                        early_stop = True
                         break
-                if early_stop:
-                    break
+                else:
+                    continue
+                break  # target KL reached: the remaining epochs are skipped too
+            count = len(stats)
+            sums = torch.stack(stats).sum(0)
 
         if iteration % log_every == 0 or iteration == num_iterations or episodes:
-            means = (sums[:6] / max(count, 1)).tolist()
+            means = (sums / max(count, 1)).tolist()
             metrics: dict[str, float] = {}
             if iteration % log_every == 0 or iteration == num_iterations:
                 metrics.update(
