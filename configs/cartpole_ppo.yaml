@@ -13,6 +13,7 @@ ppo:
   num_steps: 32
   learning_rate: 0.001
   anneal_lr: true
+  anneal_clip: true   # the zoo decays the clip range with the lr (clip lin_0.2)
   gamma: 0.98
   gae_lambda: 0.8
   num_minibatches: 1

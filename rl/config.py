@@ -28,14 +28,17 @@ class EnvConfig(_Section):
         default="auto", description="auto: ManiSkill when the id is a ManiSkill task, else Gymnasium"
     )
     sim_backend: Literal["auto", "cpu", "gpu"] = Field(
-        default="auto", description="ManiSkill only: gpu batches all envs on CUDA; cpu runs one env per process"
+        default="auto",
+        description="ManiSkill only: gpu batches all envs on CUDA; cpu runs one env per process",
     )
     vectorization: Literal["auto", "sync", "async"] = Field(
-        default="auto", description="Gymnasium vectorization; auto = sync for cheap envs (IPC costs more than they do)"
+        default="auto",
+        description="Gymnasium vectorization; auto = sync for cheap envs (IPC costs more than they do)",
     )
     max_episode_steps: int | None = Field(default=None, ge=1, description="time limit override")
     staggered_reset: bool = Field(
-        default=False, description="spread the first resets of the envs across the horizon (fast-SAC study, App. B)"
+        default=False,
+        description="spread the first resets of the envs across the horizon (fast-SAC study, App. B)",
     )
     ignore_terminations: bool = Field(
         default=False, description="ManiSkill: run fixed-horizon episodes, counting success at any step"
@@ -52,7 +55,9 @@ class ReplayConfig(_Section):
 
     kind: Literal["uniform", "prioritized", "her"] = "uniform"
     alpha: float = Field(default=0.6, ge=0, le=1, description="PER: priority exponent")
-    beta0: float = Field(default=0.4, ge=0, le=1, description="PER: initial importance-sampling exponent, annealed to 1")
+    beta0: float = Field(
+        default=0.4, ge=0, le=1, description="PER: initial importance-sampling exponent, annealed to 1"
+    )
     eps: float = Field(default=1e-6, gt=0, description="PER: added to |TD error|")
     her_k: int = Field(default=4, ge=1, description="HER: relabelled goals per real one (future strategy)")
     her_strategy: Literal["future", "final", "episode"] = "future"
@@ -64,24 +69,36 @@ class SACConfig(_Section):
     batch_size: int = Field(default=256, ge=1)
     buffer_size: int = Field(default=1_000_000, ge=1)
     buffer_device: Literal["auto", "cpu", "cuda"] = "auto"
-    learning_starts: int = Field(default=5_000, ge=0, description="env steps of random actions before updates")
+    learning_starts: int = Field(
+        default=5_000, ge=0, description="env steps of random actions before updates"
+    )
     gamma: float = Field(default=0.99, gt=0, le=1)
     tau: float = Field(default=0.005, gt=0, le=1, description="Polyak factor for the target critics")
     policy_lr: float = Field(default=3e-4, gt=0)
     q_lr: float = Field(default=3e-4, gt=0)
     alpha_lr: float | None = Field(default=None, gt=0, description="defaults to q_lr")
-    alpha: float = Field(default=0.2, gt=0, description="fixed entropy coefficient, or the initial one when autotune")
+    alpha: float = Field(
+        default=0.2, gt=0, description="fixed entropy coefficient, or the initial one when autotune"
+    )
     autotune: bool = True
-    target_entropy: float | None = Field(default=None, description="default: -|A| (continuous), scale*log|A| (discrete)")
+    target_entropy: float | None = Field(
+        default=None, description="default: -|A| (continuous), scale*log|A| (discrete)"
+    )
     target_entropy_scale: float = Field(default=0.89, gt=0, le=1, description="discrete SAC only")
-    alpha_floor: float | None = Field(default=None, ge=0, description="alpha never goes below this (a collapse mitigation)")
+    alpha_floor: float | None = Field(
+        default=None, ge=0, description="alpha never goes below this (a collapse mitigation)"
+    )
     num_q: int = Field(default=2, ge=1, le=32, description="critic ensemble size")
-    min_q: int = Field(default=2, ge=1, le=32, description="the target is the min over this many critics drawn at random")
+    min_q: int = Field(
+        default=2, ge=1, le=32, description="the target is the min over this many critics drawn at random"
+    )
     q_layer_norm: bool = True
     hidden_sizes: list[Annotated[int, Field(ge=1)]] = Field(default_factory=lambda: [256, 256])
     log_std_min: float = -5.0
     log_std_max: float = 2.0
-    steps_per_env_per_iteration: int = Field(default=1, ge=1, description="env steps per env between update phases")
+    steps_per_env_per_iteration: int = Field(
+        default=1, ge=1, description="env steps per env between update phases"
+    )
     grad_steps_per_iteration: int = Field(default=1, ge=1, description="Q updates per iteration")
     policy_frequency: int = Field(default=1, ge=1, description="actor (and alpha) update every N Q updates")
     target_network_frequency: int = Field(default=1, ge=1, description="target update every N Q updates")
@@ -109,6 +126,9 @@ class PPOConfig(_Section):
     num_steps: int = Field(default=128, ge=1, description="rollout length per env per iteration")
     learning_rate: float = Field(default=3e-4, gt=0)
     anneal_lr: bool = False
+    anneal_clip: bool = Field(
+        default=False, description="decay clip_coef linearly to 0 over training, like the lr"
+    )
     gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, ge=0, le=1)
     num_minibatches: int = Field(default=4, ge=1)
@@ -143,7 +163,9 @@ class CheckpointConfig(_Section):
 
     every_steps: int | None = Field(default=None, ge=1, description="default: at every evaluation")
     keep_last: int = Field(default=3, ge=1)
-    save_replay: bool = Field(default=False, description="include the replay buffer (large) so resume is exact")
+    save_replay: bool = Field(
+        default=False, description="include the replay buffer (large) so resume is exact"
+    )
 
 
 class MitigationConfig(_Section):
@@ -164,7 +186,9 @@ class CollapseConfig(_Section):
     )
     mitigation: MitigationConfig = Field(default_factory=MitigationConfig)
     webhooks: list[str] = Field(default_factory=list, description="URLs notified of this run's alerts")
-    disabled: list[str] = Field(default_factory=list, description="detector signatures to switch off for this run")
+    disabled: list[str] = Field(
+        default_factory=list, description="detector signatures to switch off for this run"
+    )
 
 
 class ResourcesConfig(_Section):
@@ -183,11 +207,15 @@ class RunConfig(_Section):
     total_timesteps: int = Field(gt=0, description="environment steps, summed over all parallel envs")
     seed: int = Field(default=1, ge=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    torch_threads: int = Field(default=1, ge=1, description="torch intra-op threads (1 is fastest on shared cores)")
+    torch_threads: int = Field(
+        default=1, ge=1, description="torch intra-op threads (1 is fastest on shared cores)"
+    )
     name: str | None = Field(default=None, max_length=200)
     group: str | None = Field(default=None, max_length=200)
     tags: list[str] = Field(default_factory=list)
-    log_every_steps: int | None = Field(default=None, ge=1, description="training-metric cadence; default by algo")
+    log_every_steps: int | None = Field(
+        default=None, ge=1, description="training-metric cadence; default by algo"
+    )
     sac: SACConfig | None = None
     ppo: PPOConfig | None = None
     eval: EvalConfig = Field(default_factory=EvalConfig)
@@ -216,7 +244,11 @@ class RunConfig(_Section):
 
     def reward_signature(self) -> dict[str, Any]:
         """The settings that define the reward; a resume whose signature differs is a reward change."""
-        return {"env": self.env.id, "reward_scale": self.env.reward_scale, "reward_kwargs": self.env.reward_kwargs}
+        return {
+            "env": self.env.id,
+            "reward_scale": self.env.reward_scale,
+            "reward_kwargs": self.env.reward_kwargs,
+        }
 
 
 def load_config(path: str | Path) -> RunConfig:

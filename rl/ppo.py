@@ -34,6 +34,7 @@ from rl.config import PPOConfig, RunConfig
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
 from rl.normalize import ObsNormalizer, RewardNormalizer
+from rl.recording import eval_recorder
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import TrainingSink
 from rl.timing import TrainClock
@@ -256,6 +257,7 @@ def update_minibatch(
     returns: torch.Tensor,
     old_values: torch.Tensor,
     cfg: PPOConfig,
+    clip_coef: float,
 ) -> tuple[PPOLossTerms, torch.Tensor]:
     """One gradient step on one minibatch; returns the loss terms and the gradient norm before clipping."""
     new_logprob, entropy, new_values = agent.evaluate_actions(obs, actions)
@@ -269,7 +271,7 @@ def update_minibatch(
         old_values,
         returns,
         entropy,
-        clip_coef=cfg.clip_coef,
+        clip_coef=clip_coef,
         clip_vloss=cfg.clip_vloss,
         vf_coef=cfg.vf_coef,
         ent_coef=cfg.ent_coef,
@@ -438,8 +440,10 @@ def _train_loop(
     cut_at_end = cfg.bootstrap_at_done
     while iteration < num_iterations:
         iteration += 1
+        remaining = 1.0 - (iteration - 1) / num_iterations
         if cfg.anneal_lr:
-            optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1.0 - (iteration - 1) / num_iterations)
+            optimizer.param_groups[0]["lr"] = cfg.learning_rate * remaining
+        clip_coef = cfg.clip_coef * remaining if cfg.anneal_clip else cfg.clip_coef
         episodes: list[dict[str, float]] = []
 
         with clock.rollout(), torch.no_grad():
@@ -512,6 +516,7 @@ def _train_loop(
                         e_returns[mb],
                         e_values[mb],
                         cfg,
+                        clip_coef,
                     )
                     stats.append(terms.stats(grad_norm))
                     if cfg.target_kl is not None and terms.approx_kl.item() > cfg.target_kl:
@@ -555,7 +560,11 @@ def _train_loop(
         checkpoint_due = False
         if global_step >= next_eval or finished:
             last_eval = evaluate(
-                policy_fn, eval_envs, config.eval.episodes, seed=_eval_seed(config.seed, eval_index)
+                policy_fn,
+                eval_envs,
+                config.eval.episodes,
+                seed=_eval_seed(config.seed, eval_index),
+                recorder=eval_recorder(config, sink, step=global_step),
             )
             eval_index += 1
             next_eval = (global_step // eval_every + 1) * eval_every
