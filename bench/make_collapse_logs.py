@@ -181,10 +181,10 @@ RUNS: list[RunSpec] = [
         2,
         _SAC_PENDULUM,
         "collapse",
-        ("q_divergence", "return_crash"),
+        ("return_crash",),
         Intervention("lr", 5000, {"value": 0.05}),
         tb=True,
-        note="learning rate raised 50x for actor, critic and alpha",
+        note="learning rate raised 50x for actor, critic and alpha: the policy collapsed; the critic did not diverge (|Q| 80 -> 190, inside the reward bound), so q_divergence is not among its labels",
     ),
     RunSpec(
         "sb3_sac_pendulum_reward_flip_s3",
@@ -193,10 +193,24 @@ RUNS: list[RunSpec] = [
         10_000,
         3,
         _SAC_PENDULUM,
+        "healthy",
+        (),
+        Intervention("reward_scale", 5000, {"value": -1.0}),
+        note="trained reward negated mid-run, but the replay buffer full of old-reward transitions dilutes the "
+        "change: the return stayed near its best (-120 to -190) to the end, so it is labelled by that outcome",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_resume_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
         "collapse",
         ("return_crash",),
-        Intervention("reward_scale", 5000, {"value": -1.0}),
-        note="trained reward negated mid-run; the logged return is the original task reward",
+        Intervention("reward_scale", 5000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied at the onset, as a resume without the saved buffer "
+        "onto a changed reward does; the logged return is the original task reward",
     ),
     RunSpec(
         "sb3_sac_invpendulum_reward_change_s1",
@@ -220,7 +234,7 @@ RUNS: list[RunSpec] = [
         "collapse",
         ("non_finite",),
         Intervention("nan_reward", 3000),
-        note="the environment returns one NaN reward; it poisons the critic through the replay buffer",
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer (distribution argument validation off, so training goes on with NaN losses instead of raising)",
     ),
     *[
         RunSpec(
@@ -265,16 +279,30 @@ RUNS: list[RunSpec] = [
         note="Canary's SAC trainer via canary train --log-jsonl",
     ),
     RunSpec(
-        "canary_sac_pendulum_resume_tiny_alpha_s1",
+        "canary_sac_pendulum_resume_fixed_alpha_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "healthy",
+        (),
+        Intervention("resume_config", 5000, {"autotune": False, "alpha": 1e-6}),
+        note="resumed from its step-5000 checkpoint asking for autotune off and alpha 1e-6; the trainer kept the "
+        "checkpoint's alpha (0.185, now fixed), the return stayed near its best: labelled healthy by that outcome",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_tau1_s1",
         "canary_sac",
         "Pendulum-v1",
         10_000,
         1,
         _CANARY_SAC,
         "collapse",
-        ("sac_entropy_collapse",),
-        Intervention("resume_config", 5000, {"autotune": False, "alpha": 1e-6}),
-        note="the healthy run resumed from its step-5000 checkpoint with autotune off and alpha fixed at 1e-6",
+        ("q_divergence", "return_crash"),
+        Intervention("resume_config", 5000, {"tau": 1.0, "q_lr": 1e-2, "policy_lr": 1e-2}),
+        note="resumed from its step-5000 checkpoint with tau = 1 and a 10x learning rate: |Q| 80 -> 2000, "
+        "return -150 -> -1500",
     ),
     RunSpec(
         "sb3_ppo_cartpole_slowdown_s4",
@@ -360,7 +388,7 @@ def _sac_diagnostics(model: Any) -> dict[str, float]:
     }
 
 
-def _train(spec: RunSpec, out_dir: Path) -> Path:
+def _train(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     import numpy as np
     import torch as th
     from stable_baselines3 import PPO, SAC
@@ -369,6 +397,12 @@ def _train(spec: RunSpec, out_dir: Path) -> Path:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     th.set_num_threads(1)
+    # With argument validation on (the default), a NaN reaching the policy raises inside SB3 and kills training
+    # before the next log dump, so the log never shows it; off, training goes on with NaN losses, as in
+    # libraries that do not validate (and as python -O runs do).
+    th.distributions.Distribution.set_default_validate_args(
+        not (spec.intervention and spec.intervention.kind == "nan_reward")
+    )
     switch: dict[str, Any] = {"on": False, "kind": spec.intervention.kind if spec.intervention else ""}
     if spec.intervention:
         switch.update(spec.intervention.params)
@@ -402,6 +436,8 @@ def _train(spec: RunSpec, out_dir: Path) -> Path:
                 model.target_entropy = float(iv.params["value"])
             if iv.kind == "tau":
                 model.tau = float(iv.params["value"])
+            if iv.params.get("reset_buffer"):
+                model.replay_buffer.reset()  # what a resume without the saved buffer starts from
             if iv.kind == "n_epochs":
                 model.n_epochs = int(iv.params["value"])
             if new_lr is not None:
@@ -444,7 +480,13 @@ def _train(spec: RunSpec, out_dir: Path) -> Path:
 
     # SAC: the callback dumps every log_every steps; PPO: SB3 dumps after every rollout.
     log_interval = 10**9 if spec.algo == "sac" else 1
-    model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
+    ended: str | None = None
+    try:
+        model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
+    except (
+        ValueError
+    ) as exc:  # a NaN that reached the policy: SB3's distribution refuses it and training dies
+        ended = f"training stopped at step {model.num_timesteps}: {str(exc).splitlines()[0][:120]}"
     model.logger.close()
     venv.close()
 
@@ -459,7 +501,7 @@ def _train(spec: RunSpec, out_dir: Path) -> Path:
         target = out_dir / f"{spec.name}.jsonl.gz"
         shutil.copy(tmp / f"{spec.name}.jsonl.gz", target)
     shutil.rmtree(tmp, ignore_errors=True)
-    return target
+    return target, ended
 
 
 def _canary_train(config: dict[str, Any], workdir: Path, name: str, checkpoints: bool) -> Path:
@@ -478,7 +520,7 @@ def _canary_train(config: dict[str, Any], workdir: Path, name: str, checkpoints:
     return log
 
 
-def _train_canary(spec: RunSpec, out_dir: Path) -> Path:
+def _train_canary(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     """A Canary SAC run; a collapse resumes the same run's checkpoint at the onset with the changed settings."""
     tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
     base: dict[str, Any] = {
@@ -512,13 +554,15 @@ def _train_canary(spec: RunSpec, out_dir: Path) -> Path:
     with gzip.open(target, "wt") as fh:
         fh.write("\n".join(lines) + "\n")
     shutil.rmtree(tmp, ignore_errors=True)
-    return target
+    return target, None
 
 
 def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]:
     entry = asdict(spec)
     entry["file"] = path.name
-    entry["onset_step"] = spec.intervention.at_step if spec.intervention else None
+    entry["onset_step"] = (
+        spec.intervention.at_step if spec.intervention and spec.label == "collapse" else None
+    )
     entry["signatures"] = list(spec.signatures)
     entry["command"] = f"python bench/make_collapse_logs.py --only {spec.name}"
     entry["train_seconds"] = round(seconds, 1)
@@ -572,6 +616,16 @@ def main(argv: list[str] | None = None) -> int:
     manifest: dict[str, Any] = (
         json.loads(manifest_path.read_text()) if manifest_path.exists() else {"runs": {}}
     )
+    # Labels live in RUNS: refresh them (and the notes) in entries made earlier, keeping their measured fields.
+    for spec in RUNS:
+        old = manifest["runs"].get(spec.name)
+        if old is not None:
+            fresh = _manifest_entry(spec, args.out / old["file"], old["train_seconds"])
+            manifest["runs"][spec.name] = {**fresh, "ended": old.get("ended", "completed")}
+    manifest["runs"] = {r.name: manifest["runs"][r.name] for r in RUNS if r.name in manifest["runs"]}
+    if manifest["runs"]:
+        manifest_path.write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
+        write_manifest_md(manifest, args.out / "MANIFEST.md")
     # Cheapest first (PPO on CartPole takes seconds, SAC minutes), so an interrupted remake keeps the most runs.
     for spec in sorted(RUNS, key=lambda r: (r.algo != "ppo", r.algo.startswith("canary"))):
         exists = spec.name in manifest["runs"] and (args.out / manifest["runs"][spec.name]["file"]).exists()
@@ -580,9 +634,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.only is None and exists:
             continue
         t0 = time.time()
-        path = _train_canary(spec, args.out) if spec.algo.startswith("canary") else _train(spec, args.out)
+        path, ended = (
+            _train_canary(spec, args.out) if spec.algo.startswith("canary") else _train(spec, args.out)
+        )
         seconds = time.time() - t0
         manifest["runs"][spec.name] = _manifest_entry(spec, path, seconds)
+        manifest["runs"][spec.name]["ended"] = ended or "completed"
         manifest["runs"] = {r.name: manifest["runs"][r.name] for r in RUNS if r.name in manifest["runs"]}
         manifest_path.write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
         write_manifest_md(manifest, args.out / "MANIFEST.md")
