@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import logging
 import math
@@ -246,4 +247,14 @@ def serve(settings: Settings | None = None) -> None:
 
     settings = settings or Settings()
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", access_log=False)
+    # httptools and uvloop (uvicorn[standard]) parse and schedule requests in C; "auto" would fall back to
+    # the pure-Python h11 parser and asyncio loop silently if they were missing.
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        access_log=False,
+        http="httptools" if importlib.util.find_spec("httptools") else "auto",
+        loop="uvloop" if importlib.util.find_spec("uvloop") else "auto",
+    )

@@ -33,8 +33,8 @@ CONFIDENCE = 0.95
 DEFAULT_RESAMPLES = 2_000
 SMALL_N = 5
 IQM_TRIM = 0.25
-# Elements of one bootstrap block (resamples × runs × grid columns); bounds memory to ~64 MB of float64.
-_BOOTSTRAP_BLOCK = 8_000_000
+# Elements of one bootstrap block (resamples × runs × grid columns): small enough to stay in cache.
+_BOOTSTRAP_BLOCK = 1_000_000
 
 
 class CompareInputError(ValueError):
@@ -196,19 +196,56 @@ def bootstrap_band(
             continue
         rng = np.random.default_rng(_pattern_seed(seed, rows))
         idx = rng.integers(0, m, size=(resamples, m))
-        stats_b = np.empty((resamples, cols.size))
-        step = max(1, _BOOTSTRAP_BLOCK // (resamples * m))
-        for start in range(0, cols.size, step):
-            chunk = data[:, start : start + step]
-            resampled = chunk[idx]  # [resamples, m, chunk]
-            if center == "iqm":
-                resampled.sort(axis=1)
-                stats_b[:, start : start + step] = trimmed_mean_sorted(resampled, axis=1)
-            else:
-                stats_b[:, start : start + step] = resampled.mean(axis=1)
-        low[cols] = np.quantile(stats_b, alpha, axis=0)
-        high[cols] = np.quantile(stats_b, 1 - alpha, axis=0)
+        # A resample is how many times it drew each run: every statistic below is a weighted sum over runs.
+        counts = np.bincount((idx + m * np.arange(resamples)[:, None]).ravel(), minlength=resamples * m)
+        counts = counts.reshape(resamples, m)
+        # The statistic of every resample at every column, column-major: [columns, resamples].
+        stats_b = _resampled_trimmed_means(data, counts) if center == "iqm" else (data.T @ counts.T) / m
+        low[cols], high[cols] = _row_quantiles(stats_b, (alpha, 1 - alpha))
     return Summary(center=mid, low=low, high=high, n=n)
+
+
+def _resampled_trimmed_means(data: FloatArray, counts: NDArray[np.int64]) -> FloatArray:
+    """[cols, resamples]: the trimmed mean of each resample (a row of `counts`, draws per run) at each column.
+
+    Each column is sorted once. A resample's sorted sample is each run repeated as often as it was drawn, so
+    with v_j the j-th smallest value and C_j how many draws fall at rank j or below, the kept positions
+    [cut, m - cut) sum to v_m (m - cut) - v_1 cut - sum_j clip(C_j, cut, m - cut) (v_j+1 - v_j). That is
+    scipy's `trim_mean(values[draw], 0.25)` for every draw without sorting any resample.
+    """
+    m, cols = data.shape
+    cut = int(IQM_TRIM * m)
+    order = np.argsort(data, axis=0, kind="stable")
+    ranked = np.take_along_axis(data, order, axis=0)  # [m, cols]
+    gaps = np.ascontiguousarray(np.diff(ranked, axis=0).T)  # [cols, m - 1]
+    ends = ranked[-1] * (m - cut) - ranked[0] * cut
+    resamples = counts.shape[0]
+    # Draws per run, run-major, in the smallest integer type that holds a running count up to m.
+    by_run = np.ascontiguousarray(counts.T.astype(np.int8 if m < 128 else np.int32))
+    out = np.empty((cols, resamples))
+    step = max(1, _BOOTSTRAP_BLOCK // (resamples * m))
+    for start in range(0, cols, step):
+        span = slice(start, start + step)
+        running = by_run[order[:-1, span].T]  # [chunk, m - 1, resamples]: draws of the run at each rank
+        for j in range(1, m - 1):  # a running sum by rank (np.cumsum along a middle axis is far slower)
+            running[:, j] += running[:, j - 1]
+        np.clip(running, cut, m - cut, out=running)
+        inner = np.matmul(gaps[span, None, :], running.astype(np.float64))[:, 0, :]
+        out[span] = ends[span, None] - inner
+    return out / (m - 2 * cut)
+
+
+def _row_quantiles(values: FloatArray, qs: Sequence[float]) -> list[FloatArray]:
+    """np.quantile(values, q, axis=1) (linear interpolation) for each q, by one partial sort of every row."""
+    n = values.shape[1]
+    spots = [(q * (n - 1), int(np.floor(q * (n - 1)))) for q in qs]
+    kth = sorted({k for _, lo in spots for k in (lo, min(lo + 1, n - 1))})
+    part = np.partition(values, kth, axis=1)
+    out = []
+    for pos, lo in spots:
+        a, b = part[:, lo], part[:, min(lo + 1, n - 1)]
+        out.append(np.asarray(a + (b - a) * (pos - lo), dtype=np.float64))
+    return out
 
 
 def summarize(

@@ -306,10 +306,14 @@ class _Series:
         return self.last_step is None or int(self.steps[0]) > self.last_step
 
 
-POINT_UPSERT = (
-    "INSERT INTO metric_points (key_id, step, wall_time, value) VALUES (?, ?, ?, ?) "
+POINT_INSERT = "INSERT INTO metric_points (key_id, step, wall_time, value)"
+POINT_CONFLICT = (
     "ON CONFLICT (key_id, step) DO UPDATE SET wall_time = excluded.wall_time, value = excluded.value"
 )
+POINT_UPSERT = f"{POINT_INSERT} VALUES (?, ?, ?, ?) {POINT_CONFLICT}"
+# Bound parameters per INSERT on SQLite. One statement carrying a few hundred VALUES rows costs about half of
+# the same rows sent one per statement through executemany (the per-statement step and reset dominate).
+MAX_PARAMS_PER_STATEMENT = 996
 SUMMARY_UPDATE = (
     "UPDATE metric_keys SET count = ?, nan_count = ?, first_step = ?, last_step = ?, last_value = ?, "
     "last_wall_time = ?, min_value = ?, max_value = ?, chunk_shift = ? WHERE id = ?"
@@ -350,11 +354,11 @@ def store_batch(session: Session, *, run_id: int, batch: Batch) -> int:
     key_ids = np.repeat(np.array([s.id for s in series], dtype=np.int64), ends - starts)
     cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
     try:
-        rows = list(zip(key_ids.tolist(), steps.tolist(), walls.tolist(), _nulls(values), strict=True))
+        columns = [key_ids.tolist(), steps.tolist(), walls.tolist(), _nulls(values)]
         if conn.dialect.name == "postgresql":
-            _copy_upsert_points(cursor, rows)
+            _copy_upsert_points(cursor, list(zip(*columns, strict=True)))
         else:
-            cursor.executemany(sql.q(POINT_UPSERT), rows)
+            _insert_many(cursor, sql, POINT_INSERT, POINT_CONFLICT, _interleave(columns))
         cursor.executemany(sql.q(SUMMARY_UPDATE), _update_rollups(conn, cursor, sql, series))
     finally:
         cursor.close()
@@ -392,6 +396,34 @@ def _copy_upsert_points(cursor: Any, rows: list[tuple[Any, ...]]) -> None:
     cursor.execute("DELETE FROM metric_points_in")
 
 
+def _interleave(columns: Sequence[list[Any]]) -> list[Any]:
+    """Equal-length columns as one flat list, row after row (what a multi-row VALUES binds)."""
+    width = len(columns)
+    flat: list[Any] = [None] * (width * len(columns[0]))
+    for j, column in enumerate(columns):
+        flat[j::width] = column
+    return flat
+
+
+def _insert_many(cursor: Any, sql: _Sql, head: str, tail: str, flat: list[Any], width: int = 4) -> None:
+    """Run `head VALUES (…) tail` for every row of `flat` (rows laid end to end), many rows per statement.
+
+    On SQLite each statement carries up to MAX_PARAMS_PER_STATEMENT parameters; the remainder, and every
+    row on other drivers, goes through a plain one-row executemany.
+    """
+    one = "(" + ", ".join("?" * width) + ")"
+    per = MAX_PARAMS_PER_STATEMENT // width if not sql.format else 1
+    size = per * width
+    full = len(flat) // size * size if per > 1 else 0
+    if full:
+        statement = f"{head} VALUES {', '.join([one] * per)} {tail}"
+        cursor.executemany(statement, [flat[i : i + size] for i in range(0, full, size)])
+    if full < len(flat):
+        cursor.executemany(
+            sql.q(f"{head} VALUES {one} {tail}"), [flat[i : i + width] for i in range(full, len(flat), width)]
+        )
+
+
 def _group_starts(ids: np.ndarray) -> np.ndarray:
     """Where each run of equal consecutive ids begins."""
     change = np.empty(ids.size, dtype=bool)
@@ -416,6 +448,11 @@ class _Sql:
         if style not in ("qmark", "format", "pyformat"):
             raise RuntimeError(f"metric ingest needs a qmark or format DBAPI driver, this one uses {style}")
         self._format = style != "qmark"
+
+    @property
+    def format(self) -> bool:
+        """Whether the driver takes %s placeholders (everything but SQLite's qmark)."""
+        return self._format
 
     def q(self, text: str) -> str:
         """The statement with placeholders this driver understands."""
@@ -582,23 +619,31 @@ class Chunks:
         both = both.take(np.lexsort((both.step_hi, both.chunk, both.key)))
         return both.regroup(both.chunk)
 
-    def rows(self, level: int) -> list[tuple[Any, ...]]:
-        """metric_rollups rows (key_id, level, chunk, ...) for executemany, NaN values as None."""
+    def rows(self, level: int) -> list[Any]:
+        """metric_rollups rows (key_id, level, chunk, ...) laid end to end for `_insert_many`, NaN as None."""
+        if len(self) == 0:
+            return []
         cols: list[list[Any]] = [getattr(self, f).tolist() for f in self.FIELDS]
         for j in (5, 6, 7):  # vmin, vmax, last_value may be NaN; wall times never are
             cols[j] = _nulls(getattr(self, self.FIELDS[j]))
-        return list(zip(cols[0], [level] * len(self), *cols[1:], strict=True))
+        return _interleave([cols[0], [level] * len(self), *cols[1:]])
 
 
 ROLLUP_COLUMNS = "key_id, chunk, n, nan_n, step_hi, vmin, vmax, last_value, last_wall, wall_lo, wall_hi"
 ROLLUP_SELECT = f"SELECT {ROLLUP_COLUMNS} FROM metric_rollups "
-ROLLUP_UPSERT = (
-    f"INSERT INTO metric_rollups (key_id, level, {ROLLUP_COLUMNS[len('key_id, ') :]}) "
-    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (key_id, level, chunk) DO UPDATE SET "
+ROLLUP_INSERT = f"INSERT INTO metric_rollups (key_id, level, {ROLLUP_COLUMNS[len('key_id, ') :]})"
+ROLLUP_CONFLICT = (
+    "ON CONFLICT (key_id, level, chunk) DO UPDATE SET "
     "n = excluded.n, nan_n = excluded.nan_n, step_hi = excluded.step_hi, vmin = excluded.vmin, "
     "vmax = excluded.vmax, last_value = excluded.last_value, last_wall = excluded.last_wall, "
     "wall_lo = excluded.wall_lo, wall_hi = excluded.wall_hi"
 )
+ROLLUP_WIDTH = 12
+
+
+def _upsert_rollups(cursor: Any, sql: _Sql, flat: list[Any]) -> None:
+    """Upsert metric_rollups rows given laid end to end (as `Chunks.rows` makes them)."""
+    _insert_many(cursor, sql, ROLLUP_INSERT, ROLLUP_CONFLICT, flat, width=ROLLUP_WIDTH)
 
 
 def level_shift(chunk_shift: int, level: int) -> int:
@@ -636,7 +681,7 @@ def _update_rollups(conn: Connection, cursor: Any, sql: _Sql, series: list[_Seri
             steps, values, walls = read_points(conn, s.id, 0, MAX_STEP)
             s.chunk_shift = choose_chunk_shift(steps)
             points = Chunks.of_points(np.full(steps.size, s.id, dtype=np.int64), steps, values, walls)
-            cursor.executemany(sql.q(ROLLUP_UPSERT), _level_rows(points, np.array([s.chunk_shift])))
+            _upsert_rollups(cursor, sql, _level_rows(points, np.array([s.chunk_shift])))
             summaries.append(_summary_from_top(conn, sql, s))
         elif not s.appends:
             _rebuild_range(conn, cursor, sql, s)
@@ -646,13 +691,13 @@ def _update_rollups(conn: Connection, cursor: Any, sql: _Sql, series: list[_Seri
 
 def _level_rows(
     points: Chunks, shifts: np.ndarray, stored: Callable[[int, Chunks], Chunks] | None = None
-) -> list[tuple[Any, ...]]:
-    """metric_rollups rows of every level for these points; `stored` folds in what a level already holds.
+) -> list[Any]:
+    """metric_rollups rows (laid end to end) of every level for these points; `stored` folds in what a level already holds.
 
     `shifts` gives each point's series chunk_shift (or one shift for all). Each level is built from the new
     points alone and only then merged with its stored rows, so no stored point is ever counted twice.
     """
-    rows: list[tuple[Any, ...]] = []
+    rows: list[Any] = []
     new = points
     for level in range(ROLLUP_LEVELS):
         new = new.regroup(new.chunk >> (shifts if level == 0 else LEVEL_BITS))
@@ -691,7 +736,7 @@ def _fold_in(conn: Connection, cursor: Any, sql: _Sql, growing: list[_Series]) -
                 wanted.append((key_id, chunk))
         return _select_chunks(cursor, sql, level, wanted)
 
-    cursor.executemany(sql.q(ROLLUP_UPSERT), _level_rows(points, shifts, stored))
+    _upsert_rollups(cursor, sql, _level_rows(points, shifts, stored))
 
 
 def _select_chunks(cursor: Any, sql: _Sql, level: int, wanted: list[tuple[int, int]]) -> Chunks:
@@ -720,7 +765,7 @@ def _rebuild_range(conn: Connection, cursor: Any, sql: _Sql, s: _Series) -> None
     lo, hi = int(s.steps[0]) >> shift, int(s.steps[-1]) >> shift
     steps, values, walls = read_points(conn, s.id, lo << shift, ((hi + 1) << shift) - 1)
     points = Chunks.of_points(np.full(steps.size, s.id, dtype=np.int64), steps, values, walls)
-    cursor.executemany(sql.q(ROLLUP_UPSERT), points.regroup(steps >> shift).rows(0))
+    _upsert_rollups(cursor, sql, points.regroup(steps >> shift).rows(0))
     for level in range(1, ROLLUP_LEVELS):
         lo, hi = lo >> LEVEL_BITS, hi >> LEVEL_BITS
         cursor.execute(
@@ -728,7 +773,7 @@ def _rebuild_range(conn: Connection, cursor: Any, sql: _Sql, s: _Series) -> None
             (s.id, level - 1, lo << LEVEL_BITS, ((hi + 1) << LEVEL_BITS) - 1),
         )
         children = Chunks.of_rows(cursor.fetchall())
-        cursor.executemany(sql.q(ROLLUP_UPSERT), children.regroup(children.chunk >> LEVEL_BITS).rows(level))
+        _upsert_rollups(cursor, sql, children.regroup(children.chunk >> LEVEL_BITS).rows(level))
 
 
 def read_points(conn: Connection, key_id: int, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server import compare, series
+from server import compare, ingest
 from server.compare import CompareInputError, Curve
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError, ServiceError
@@ -39,9 +39,9 @@ X_LABELS = {
 }
 MAX_POINTS = 5_000
 MAX_RUNS = 500
-# A series longer than READ_FACTOR × the grid is read as that many min/max/last buckets from the store's
-# rollups (the last value per bucket), so each grid interval spans several buckets and interpolation stays
-# within a fraction of a grid interval of the full-resolution curve.
+# A series longer than max(MIN_READ_BUCKETS, READ_FACTOR × the grid) points is read as about that many of its
+# own points, taken from the store's rollups (the last point of each chunk), so each grid interval spans
+# several of them and interpolation stays within a fraction of a grid interval of the full-resolution curve.
 READ_FACTOR = 2
 MIN_READ_BUCKETS = 2_000
 # Series reads are cached by their summary (count, last step, last wall time), which every ingest changes:
@@ -179,7 +179,8 @@ def compare_runs(session: Session, *, query: CompareQuery) -> dict[str, Any]:
             + (_suggest(query.metric, known) if known else "; they have logged no metric yet"),
             loc=("query", "metric"),
         )
-    curves = {rc.run.id: rc for rc in (_read_curve(session, run, query, counts) for run in runs)}
+    read = _prefetch(session, _wanted(runs, query, counts), query.points)
+    curves = {rc.run.id: rc for rc in (_read_curve(run, query, counts, read) for run in runs)}
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
         raise InvalidInputError(
@@ -392,9 +393,14 @@ def _method(query: CompareQuery) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class _Summary:
+    """A series as metric_keys describes it: enough to pick what to read, and a cache key every ingest changes."""
+
     count: int
     last_step: int | None
     last_wall_time: float | None
+    key_id: int = 0
+    first_step: int | None = None
+    chunk_shift: int | None = None
 
 
 def _series_counts(
@@ -405,10 +411,21 @@ def _series_counts(
         return {}
     rows = session.execute(
         select(
-            MetricKey.run_id, MetricKey.key, MetricKey.count, MetricKey.last_step, MetricKey.last_wall_time
+            MetricKey.run_id,
+            MetricKey.key,
+            MetricKey.count,
+            MetricKey.last_step,
+            MetricKey.last_wall_time,
+            MetricKey.id,
+            MetricKey.first_step,
+            MetricKey.chunk_shift,
         ).where(MetricKey.run_id.in_(run_ids), MetricKey.key.in_(keys))
     ).all()
-    return {(rid, key): _Summary(int(count), last, wall) for rid, key, count, last, wall in rows if count}
+    return {
+        (rid, key): _Summary(int(count), last, wall, key_id, first, shift)
+        for rid, key, count, last, wall, key_id, first, shift in rows
+        if count
+    }
 
 
 def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
@@ -419,47 +436,180 @@ _cache: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = OrderedDic
 _cache_lock = threading.Lock()
 
 
-def _read(
-    session: Session, run_id: int, key: str, x: str, summary: _Summary, points: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """One series as float arrays, downsampled when long, through the summary-keyed cache."""
-    buckets = max(MIN_READ_BUCKETS, READ_FACTOR * points)
-    max_points = buckets if summary.count > buckets else None
-    ident = (session.get_bind().engine.url, run_id, key, x, max_points, summary)
+def _read_budget(points: int) -> int:
+    """How many points of a series a comparison on a grid of `points` reads at least (when it has them)."""
+    return max(MIN_READ_BUCKETS, READ_FACTOR * points)
+
+
+def _prefetch(
+    session: Session, wanted: Iterable[tuple[int, str, str, _Summary]], points: int
+) -> dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]]:
+    """Every (run, key, x) series a comparison needs as (xs, values), read compactly, through the cache.
+
+    A series no longer than the budget is read whole, all such series in one query. A longer one is read
+    from the rollups: the last point of every chunk of the coarsest level with at least the budget of
+    chunks, strided down towards the budget, plus the series' own first and last points. Every point read
+    is a real logged point, so interpolating between them never leaves the series' own x range.
+    """
+    budget = _read_budget(points)
+    url = session.get_bind().engine.url
+    out: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]] = {}
+    missing: dict[tuple[int, str, str], _Summary] = {}
     with _cache_lock:
-        hit = _cache.get(ident)
-        if hit is not None:
-            _cache.move_to_end(ident)
-            return hit
-    xs, values = series.read_series(session, run_id, key, x=x, max_points=max_points)
-    out = (np.asarray(xs, dtype=np.float64), np.asarray(values, dtype=np.float64))
-    with _cache_lock:
-        _cache[ident] = out
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
+        for run_id, key, x, summary in wanted:
+            ident = (url, run_id, key, x, budget, summary)
+            hit = _cache.get(ident)
+            if hit is not None:
+                _cache.move_to_end(ident)
+                out[(run_id, key, x)] = hit
+            else:
+                missing[(run_id, key, x)] = summary
+    if not missing:
+        return out
+    conn = session.connection()
+    cursor = _Cursor(conn.connection.dbapi_connection.cursor(), conn.dialect.paramstyle)  # type: ignore[union-attr]
+    try:
+        whole = {s.key_id for s in missing.values() if _plan(s, budget) is None}
+        raw = _read_whole(cursor, sorted(whole))
+        for (run_id, key, x), summary in missing.items():
+            plan = _plan(summary, budget)
+            if plan is None:
+                steps, values, walls = raw.get(summary.key_id, _NO_POINTS)
+            else:
+                steps, values, walls = _read_strided(cursor, summary, *plan)
+            if x == "step":
+                got = (steps.astype(np.float64), values)
+            else:
+                order = np.argsort(walls, kind="stable")
+                got = (walls[order], values[order])
+            out[(run_id, key, x)] = got
+            with _cache_lock:
+                _cache[(url, run_id, key, x, budget, summary)] = got
+                while len(_cache) > CACHE_SIZE:
+                    _cache.popitem(last=False)
+    finally:
+        cursor.close()
     return out
 
 
+_NO_POINTS = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+
+
+class _Cursor:
+    """A DBAPI cursor that takes SQL written with `?` placeholders whatever the driver's paramstyle."""
+
+    def __init__(self, cursor: Any, paramstyle: str) -> None:
+        self._cursor = cursor
+        self._format = paramstyle != "qmark"
+
+    def execute(self, sql: str, params: Sequence[Any]) -> None:
+        """Run one statement."""
+        if self._format:
+            sql = sql.replace("%", "%%").replace("?", "%s")
+        self._cursor.execute(sql, tuple(params))
+
+    def fetchall(self) -> list[Any]:
+        """Every row of the last statement."""
+        return list(self._cursor.fetchall())
+
+    def close(self) -> None:
+        """Close the cursor."""
+        self._cursor.close()
+
+
+def _plan(summary: _Summary, budget: int) -> tuple[int, int] | None:
+    """(rollup level, stride in chunks) that gives a series at least `budget` points, or None to read it whole."""
+    first, last, shift = summary.first_step, summary.last_step, summary.chunk_shift
+    if summary.count <= budget or shift is None or first is None or last is None:
+        return None
+    for level in range(ingest.ROLLUP_LEVELS - 1, -1, -1):
+        width_shift = ingest.level_shift(shift, level)
+        chunks = min(summary.count, (last >> width_shift) - (first >> width_shift) + 1)
+        if chunks >= budget:
+            return level, max(1, chunks // budget)
+    return None
+
+
+def _read_whole(cursor: Any, key_ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Every point of these series, in one query: {key_id: (steps, values with NaN, wall times)}."""
+    out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for start in range(0, len(key_ids), 500):
+        part = key_ids[start : start + 500]
+        cursor.execute(
+            "SELECT key_id, step, value, wall_time FROM metric_points "
+            f"WHERE key_id IN ({', '.join('?' * len(part))}) ORDER BY key_id, step",
+            part,
+        )
+        rows = cursor.fetchall()
+        if not rows:
+            continue
+        table = np.array(rows, dtype=np.float64).reshape(len(rows), 4)
+        ids = table[:, 0].astype(np.int64)
+        bounds = np.flatnonzero(np.diff(ids)) + 1
+        for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), ids.size], strict=True):
+            out[int(ids[lo])] = (table[lo:hi, 1].astype(np.int64), table[lo:hi, 2], table[lo:hi, 3])
+    return out
+
+
+def _read_strided(
+    cursor: Any, summary: _Summary, level: int, stride: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A long series as the last points of every `stride`-th chunk of a rollup level, with its first and last."""
+    assert summary.chunk_shift is not None and summary.last_step is not None
+    last_chunk = summary.last_step >> ingest.level_shift(summary.chunk_shift, level)
+    # The residue of the last chunk, so the series' last point is always among those read.
+    cursor.execute(
+        "SELECT step_hi, last_value, last_wall FROM metric_rollups WHERE key_id = ? AND level = ? "
+        "AND chunk % ? = ?",
+        (summary.key_id, level, stride, last_chunk % stride),
+    )
+    rows = cursor.fetchall()
+    cursor.execute(
+        "SELECT step, value, wall_time FROM metric_points WHERE key_id = ? AND step = ?",
+        (summary.key_id, summary.first_step),
+    )
+    rows += cursor.fetchall()
+    if not rows:
+        return _NO_POINTS
+    table = np.array(rows, dtype=np.float64).reshape(len(rows), 3)
+    steps = table[:, 0].astype(np.int64)
+    # The first point comes last and may also end the first chunk: sort by step and drop the repeat.
+    order = np.argsort(steps, kind="stable")
+    steps, table = steps[order], table[order]
+    keep = np.append(steps[1:] != steps[:-1], True)
+    return steps[keep], table[keep, 1], table[keep, 2]
+
+
+def _wanted(
+    runs: Sequence[Run], query: CompareQuery, counts: dict[tuple[int, str], _Summary]
+) -> list[tuple[int, str, str, _Summary]]:
+    """The (run, key, x, summary) series a comparison reads: the metric, and the time keys for train_time."""
+    x = "wall_time" if query.x == "wall_time" else "step"
+    keys = [query.metric, ROLLOUT_TIME, UPDATE_TIME] if query.x == "train_time" else [query.metric]
+    return [(r.id, k, x, counts[(r.id, k)]) for r in runs for k in keys if (r.id, k) in counts]
+
+
 def _read_curve(
-    session: Session, run: Run, query: CompareQuery, counts: dict[tuple[int, str], _Summary]
+    run: Run,
+    query: CompareQuery,
+    counts: dict[tuple[int, str], _Summary],
+    read: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]],
 ) -> _RunCurve:
-    """One run's metric against the chosen x axis, or the reason it cannot be drawn."""
+    """One run's metric against the chosen x axis (from the prefetched series), or why it cannot be drawn."""
     summary = counts.get((run.id, query.metric))
     if summary is None:
         return _RunCurve(run, None, f"run {run.id} has no metric {query.metric!r}")
     if query.x == "step":
-        xs, values = _read(session, run.id, query.metric, "step", summary, query.points)
+        xs, values = read[(run.id, query.metric, "step")]
     elif query.x == "train_time":
-        rollout = counts.get((run.id, ROLLOUT_TIME))
-        update = counts.get((run.id, UPDATE_TIME))
-        if rollout is None or update is None:
+        if (run.id, ROLLOUT_TIME) not in counts or (run.id, UPDATE_TIME) not in counts:
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
-        steps, values = _read(session, run.id, query.metric, "step", summary, query.points)
-        rs, rv = _read(session, run.id, ROLLOUT_TIME, "step", rollout, query.points)
-        us, uv = _read(session, run.id, UPDATE_TIME, "step", update, query.points)
+        steps, values = read[(run.id, query.metric, "step")]
+        rs, rv = read[(run.id, ROLLOUT_TIME, "step")]
+        us, uv = read[(run.id, UPDATE_TIME, "step")]
         xs = _train_time_at(steps, Curve.from_points(rs, rv), Curve.from_points(us, uv))
     else:
-        wall, values = _read(session, run.id, query.metric, "wall_time", summary, query.points)
+        wall, values = read[(run.id, query.metric, "wall_time")]
         xs = wall - _origin(run, wall)
     curve = Curve.from_points(xs, values)
     if curve.empty:
