@@ -355,6 +355,18 @@ def main() -> None:
 
     print("== where the time goes")
     breakdown(args.batch, 20 if not args.quick else 5)
+    print("== the same with an ingest listener registered (a savepoint per batch, as the collapse feed has)")
+    from server import ingest
+
+    def listener(_session: object, _run_id: int, points: ingest.SeriesBatch) -> None:
+        for steps, values in points.values():
+            float(values.sum()) + int(steps[-1])
+
+    ingest.add_listener(listener)
+    try:
+        breakdown(args.batch, 20 if not args.quick else 5)
+    finally:
+        ingest.remove_listener(listener)
     if args.breakdown_only:
         return
     print(f"== canary: {args.points:,} points in {args.batch:,}-point batches")
