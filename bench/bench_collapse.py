@@ -3,13 +3,16 @@
     python bench/bench_collapse.py            # the table, per signature and overall
     python bench/bench_collapse.py --runs     # plus every run's alerts
     python bench/bench_collapse.py --json     # the figures as JSON
+    python bench/bench_collapse.py --speed    # Monitor.feed points per second over the set
 
 Both are given only what `canary doctor` knows: the log itself, its last step as the run's length, no config.
 Figures, for each detector set:
-- recall: collapsing runs where a labelled signature fires at or after the labelled onset;
+- recall: collapsing runs where a labelled signature fires at or after the labelled onset, and had not fired
+  before it (a trip-wire already tripped before the collapse began tells the user nothing new about it);
 - false alarms: healthy runs with any learning alert (any severity; critical-only beside it);
 - early alarms: collapsing runs with a learning alert before the labelled onset;
-- delay: detection step minus labelled onset, as % of the run's length (median over detected runs);
+- delay: detection step minus labelled onset, as % of the run's length (median over those true detections
+  only; read the baseline's beside its false-alarm rate: a detector that fires on every run is "fast");
 - onset error: |estimated onset - labelled onset| as % of the run's length (median).
 Throughput (an infrastructure signal) is scored on its own and kept out of the learning false-alarm rate.
 Runs listed in TUNED_ON were looked at while the detectors were adjusted; the held-out rows leave them out.
@@ -22,6 +25,7 @@ import json
 import math
 import statistics
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,10 +137,13 @@ class RunResult:
     def hit(self, signature: str | None = None) -> Detection | None:
         """The first labelled detection at or after the onset (for one signature, or any labelled one)."""
         wanted = [signature] if signature else self.signatures
+        if self.onset is None:
+            return None
+        tripped_early = {d.signature for d in self.detections if d.detected_step < self.onset}
         hits = [
             d
             for d in self.detections
-            if d.signature in wanted and self.onset is not None and d.detected_step >= self.onset
+            if d.signature in wanted and d.signature not in tripped_early and d.detected_step >= self.onset
         ]
         return min(hits, key=lambda d: d.detected_step) if hits else None
 
@@ -189,6 +196,46 @@ def score(results: list[RunResult]) -> dict[str, Any]:
     return {"per_signature": per_signature, "overall": overall}
 
 
+def feed_speed(entries: list[dict[str, Any]], repeats: int = 3) -> tuple[int, float]:
+    """Points and the best points/s of Monitor.feed over every labelled log (each run a fresh Monitor)."""
+    runs = [_load(e) for e in entries]
+    n = sum(len(points) for points, _ in runs)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for points, total in runs:
+            monitor = Monitor(RunContext(total_timesteps=total))
+            for p in points:
+                monitor.feed(p.key, p.step, p.value, p.wall_time)
+        best = min(best, time.perf_counter() - t0)
+    return n, n / best
+
+
+def quiet_signatures_only(results: list[RunResult]) -> list[RunResult]:
+    """The same results, keeping only alerts of signatures that stay quiet on at least 90% of healthy runs.
+
+    A rule that fires on most healthy runs carries no information when it fires on a collapsing one, however
+    soon after the onset that happens; this is the honest view of the baseline's recall and delay.
+    """
+    healthy = [r for r in results if r.label == "healthy"]
+    noisy = {
+        s
+        for s in {d.signature for r in healthy for d in r.detections}
+        if sum(1 for r in healthy if any(d.signature == s for d in r.detections)) > 0.1 * len(healthy)
+    }
+    return [
+        RunResult(
+            r.name,
+            r.label,
+            r.signatures,
+            r.onset,
+            r.total,
+            [d for d in r.detections if d.signature not in noisy],
+        )
+        for r in results
+    ]
+
+
 def _fmt(x: Any, pct: bool = False) -> str:
     if x is None:
         return "-"
@@ -200,9 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", action="store_true", help="print every run's alerts")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--speed", action="store_true", help="measure Monitor.feed points/s and exit")
     args = parser.parse_args(argv)
 
     manifest = json.loads((LOG_DIR / "MANIFEST.json").read_text())["runs"]
+    if args.speed:
+        n, rate = feed_speed(list(manifest.values()))
+        print(f"Monitor.feed: {n} points of {len(manifest)} logs, {rate:,.0f} points/s (best of 3)")
+        return 0
     sets = {"canary": canary_detections, "baseline": baseline_detections}
     results: dict[str, list[RunResult]] = {name: [] for name in sets}
     for name, entry in manifest.items():
@@ -217,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     for set_name, res in results.items():
         report[set_name] = score(res)
         report[f"{set_name}_heldout"] = score([r for r in res if r.name not in TUNED_ON])
+        report[f"{set_name}_quiet"] = score(quiet_signatures_only(res))
     if args.json:
         print(json.dumps(report, indent=1))
         return 0
@@ -256,6 +309,17 @@ def main(argv: list[str] | None = None) -> int:
             f"{'  early alarms':24s} {'':4s} | {_fmt(c['early_alarm_rate']):>7s} {'':>17s} | "
             f"{_fmt(b['early_alarm_rate']):>7s}"
         )
+    c, b = report["canary_quiet"]["overall"], report["baseline_quiet"]["overall"]
+    print(
+        f"{'quiet signatures only':24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} "
+        f"{_fmt(c['median_delay_pct'], True):>7s} {_fmt(c['median_onset_error_pct'], True):>9s} | "
+        f"{_fmt(b['recall']):>7s} {_fmt(b['median_delay_pct'], True):>7s} "
+        f"{_fmt(b['median_onset_error_pct'], True):>9s}"
+    )
+    print(
+        "  (only signatures that stay quiet on >= 90% of healthy runs count: the baseline's entropy and return"
+        "\n   trip-wires fire on most healthy runs, so their 'delay' above says nothing about a collapse)"
+    )
     c, b = report["canary"]["overall"], report["baseline"]["overall"]
     print(
         f"\nhealthy runs with an infrastructure (throughput) alert: canary {c['healthy_runs_with_infrastructure_alerts']}"

@@ -320,3 +320,88 @@ def test_a_best_set_by_the_random_warm_up_policy_is_not_progress() -> None:
     series = np.where(t < 30, -900 - 20 * t, -1500 + 20 * (t - 30)).clip(max=-150) + rng.normal(0, 20, N)
     ctx = RunContext(total_timesteps=TOTAL, learning_starts=2000)
     assert of(run({"rollout/ep_rew_mean": series}, ctx), "return_crash") == []
+
+
+# --- leading indicators and agreement ----------------------------------------------------------------------------
+
+
+def _lead_board(series: dict[str, np.ndarray]) -> dict:
+    mon = Monitor(RunContext(total_timesteps=TOTAL))
+    for i, s in enumerate(steps()):
+        for key, values in series.items():
+            mon.feed(key, s, float(values[i]))
+    return mon.board.leads
+
+
+def test_a_sudden_critic_loss_jump_is_a_leading_shift_with_onset_at_the_jump() -> None:
+    rng = np.random.default_rng(30)
+    loss = np.exp(rng.normal(0, 0.1, N))
+    loss[120:] *= 20.0
+    lead = _lead_board({"losses/qf_loss": loss})["losses/qf_loss"]
+    assert lead[0] == "critic_loss" and lead[3] == 1
+    assert lead[1] == 120 * STEP and lead[2] <= 123 * STEP
+
+
+def test_a_slow_drift_is_not_a_leading_shift() -> None:
+    rng = np.random.default_rng(31)
+    # a critic loss that grows 100-fold over the run while the policy improves, and alpha's steady early fall
+    loss = np.exp(np.linspace(0, math.log(100), N) + rng.normal(0, 0.1, N))
+    alpha = np.exp(np.linspace(0, math.log(0.02), N) + rng.normal(0, 0.02, N))
+    assert _lead_board({"losses/qf_loss": loss, "losses/alpha": alpha}) == {}
+
+
+def _half_drop(rng: np.random.Generator) -> np.ndarray:
+    ret = learning_curve(rng, -1200, -150, 20)
+    return crash_at(
+        ret, 120, -1200 + 0.35 * 1050, over=2
+    )  # to 35% of the progress: below half, above a quarter
+
+
+def test_a_drop_to_a_third_with_a_critic_shock_is_a_return_crash_placed_at_the_shock() -> None:
+    rng = np.random.default_rng(32)
+    ret = _half_drop(rng)
+    loss = np.exp(rng.normal(0, 0.1, N))
+    loss[116:] *= 30.0  # the critic jumps a few points before the return falls (a reward change)
+    found = of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash")
+    assert found and found[0].severity == "warning"
+    assert found[0].onset_step == 116 * STEP
+    assert found[0].detected_step <= 124 * STEP
+    assert found[0].evidence["agreeing_shift"]["signal"] == "critic_loss"
+
+
+def test_the_same_drop_without_a_leading_shock_is_not_a_crash() -> None:
+    rng = np.random.default_rng(32)
+    ret = _half_drop(rng)
+    loss = np.exp(rng.normal(0, 0.1, N))
+    assert of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash") == []
+
+
+def test_a_shock_long_before_a_dip_does_not_confirm_it() -> None:
+    rng = np.random.default_rng(33)
+    ret = _half_drop(rng)
+    loss = np.exp(rng.normal(0, 0.1, N))
+    loss[60:80] *= 30.0  # a shock 40 points (20% of the run) before the dip: outside the agreement window
+    assert of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash") == []
+
+
+def test_sac_alpha_falling_suddenly_with_the_entropy_is_an_early_entropy_collapse() -> None:
+    rng = np.random.default_rng(34)
+    entropy = -1.0 + rng.normal(0, 0.08, N)
+    log_alpha = np.log(0.2) + rng.normal(0, 0.01, N)
+    k = np.arange(N - 100)
+    log_alpha[100:] = np.log(0.2) - 0.4 - 0.2 * k  # the target entropy dropped: the tuner cuts alpha at once
+    entropy[100:] -= np.minimum(4.0, 0.15 * (k + 1))  # ... and the entropy follows
+    found = of(run({"losses/entropy": entropy, "losses/alpha": np.exp(log_alpha)}), "sac_entropy_collapse")
+    assert found and found[0].severity == "warning"
+    assert 99 * STEP <= found[0].onset_step <= 100 * STEP
+    assert found[0].detected_step <= 106 * STEP
+    assert "alpha_shift" in found[0].evidence
+
+
+def test_sac_alpha_falling_while_the_entropy_holds_is_not_a_collapse() -> None:
+    rng = np.random.default_rng(35)
+    entropy = -1.0 + rng.normal(0, 0.08, N)
+    log_alpha = np.log(0.2) + rng.normal(0, 0.01, N)
+    log_alpha[100:] -= 0.6  # alpha lowered once (e.g. a resume with another alpha), entropy unchanged
+    found = of(run({"losses/entropy": entropy, "losses/alpha": np.exp(log_alpha)}), "sac_entropy_collapse")
+    assert found == []

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
 from rl.collapse import alerts as sig
+from rl.collapse import names
 
 HISTORY = 256  # points kept per series: enough to place an onset, bounded so state stays small
 SMOOTH = 3  # a running median of 3 ignores a single outlier point
@@ -41,8 +42,20 @@ class RunContext:
         return max(self.learning_starts or 0, frac)
 
     def persist_steps(self) -> int:
-        """How many environment steps a condition must hold, besides its count of points (1% of the run)."""
-        return int(0.01 * self.total_timesteps) if self.total_timesteps else 0
+        """Environment steps a condition must hold besides its count of points: none, persistence is in points.
+
+        A fraction of the run made a 100k-step PPO run wait 4 log points where a 10k-step SAC run waited 1, for
+        the same evidence; each detector's K (consecutive log points) is the whole persistence rule now.
+        """
+        return 0
+
+    def agreement_steps(self) -> int | None:
+        """How far apart a leading indicator and a performance drop may be and still count as one event.
+
+        10% of the run (the reference's recommendation for leading + performance agreement); None when the
+        run's length is unknown, and the caller falls back to a count of log points.
+        """
+        return int(0.1 * self.total_timesteps) if self.total_timesteps else None
 
     def cooldown_steps(self) -> int:
         """Steps after an alert before the same signature may alert again (5% of the run)."""
@@ -93,6 +106,8 @@ class Board:
     crashed: dict[str, bool] = field(default_factory=dict)  # per return/success key: a crash is holding
     latest: dict[str, float] = field(default_factory=dict)  # per canonical signal and source: latest value
     reward_per_step: float | None = None  # largest |return| / length seen
+    # per leading-indicator key: [signal, onset_step, detected_step, direction (+1/-1), z, active (1/0)]
+    leads: dict[str, list[Any]] = field(default_factory=dict)
 
     def performance(self) -> float | None:
         """The worst retained fraction of best performance over the performance series, or None if unknown."""
@@ -101,6 +116,18 @@ class Board:
     def performance_crashed(self) -> bool:
         """Whether any return or success crash is holding."""
         return any(self.crashed.values())
+
+    def fresh_leads(
+        self, since: int, *, signals: tuple[str, ...] | None = None, direction: int | None = None
+    ) -> list[list[Any]]:
+        """Leading-indicator shifts detected at or after `since` (optionally of some signals or one direction)."""
+        return [
+            lead
+            for lead in self.leads.values()
+            if lead[2] >= since
+            and (signals is None or lead[0] in signals)
+            and (direction is None or lead[3] == direction)
+        ]
 
 
 def _median(values: list[float]) -> float:
@@ -116,6 +143,15 @@ def _mad_scale(values: list[float]) -> float:
         return 0.0
     m = _median(values)
     return 1.4826 * _median([abs(v - m) for v in values])
+
+
+def _agreement_window(det: Detector, step: int, ctx: RunContext) -> int:
+    """Steps within which a leading shift and this detector's condition count as one event."""
+    window = ctx.agreement_steps()
+    if window is None:  # run length unknown: 30 of this series' log points
+        spacing = (step - int(det.pts[0][0])) // max(1, len(det.pts) - 1) if det.pts else 1
+        window = 30 * max(1, spacing)
+    return window
 
 
 def _r(x: float | None) -> float | None:
@@ -143,7 +179,7 @@ class Detector:
         return [p[1] for p in self.pts]
 
     def _smoothed(self) -> float:
-        return _median(self._values()[-SMOOTH:])
+        return _median([p[1] for p in self.pts[-SMOOTH:]])
 
     def _hold(self, cond: bool, step: int) -> None:
         if cond:
@@ -201,6 +237,12 @@ class DropFromBest(Detector):
     Healthy PPO runs dip to half their progress and recover; a collapse loses nearly all of it (a success rate
     at 20% of its best is the usual definition), so "far below" starts at a quarter. Once alarmed, the crash
     holds until the run is back above half its progress for K points, so a collapsed run that bounces alerts once.
+
+    Agreement confirms sooner: when a leading indicator shifted suddenly (LeadingShift: the critic's loss or
+    values, alpha, the entropy or KL jumped) within the agreement window, a drop below half the progress for
+    K_AGREE points is a WARN, and below a quarter a CRITICAL. Two independent signals that move together are
+    stronger evidence than one that moved further, and the leading one says where the change began, so the
+    onset is placed at its shift. Healthy dips to half the progress come without such a shock.
     """
 
     kind = "drop_from_best"
@@ -208,6 +250,15 @@ class DropFromBest(Detector):
     CRITICAL_BELOW = 0.1
     RECOVERED_ABOVE = 0.5
     K = 3
+    NOISE_EVERY = 4
+    # defaults for states saved before these fields existed (from_state fills only what was saved)
+    half_count = 0
+    half_since: int | None = None
+    lead: list[Any] | None = None
+    noise: float | None = None
+    AGREE_WARN_BELOW = 0.5
+    AGREE_CRITICAL_BELOW = 0.25
+    K_AGREE = 2
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
     MIN_GAIN_NOISE = 6.0
 
@@ -234,6 +285,15 @@ class DropFromBest(Detector):
         self.crit_count = 0
         self.alarmed = False
         self.recover_count = 0
+        self.half_count = 0  # consecutive points below AGREE_WARN_BELOW
+        self.half_since: int | None = None
+        self.lead: list[Any] | None = None  # the leading shift that confirmed this episode, if one did
+        self.noise: float | None = None
+
+    def _agreeing_lead(self, step: int, ctx: RunContext, board: Board) -> list[Any] | None:
+        """The latest leading shift detected within the agreement window before `step`, if any."""
+        leads = board.fresh_leads(step - _agreement_window(self, step, ctx))
+        return max(leads, key=lambda lead: lead[2]) if leads else None
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
@@ -253,10 +313,13 @@ class DropFromBest(Detector):
         s = self._smoothed()
         if self.best is None or s > self.best:
             self.best, self.best_step = s, step
-        values = self._values()
-        # A windowed mean logged more often than episodes end repeats itself; repeats say nothing about noise.
-        diffs = [b - a for a, b in zip(values, values[1:], strict=False) if b != a]
-        noise = _mad_scale(diffs) / math.sqrt(2)
+        if self.noise is None or self.n % self.NOISE_EVERY == 0:
+            # The noise scale over the whole history moves slowly: refreshing it every few points is enough.
+            values = self._values()
+            # A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise.
+            diffs = [b - a for a, b in zip(values, values[1:], strict=False) if b != a]
+            self.noise = _mad_scale(diffs) / math.sqrt(2)
+        noise = self.noise
         gain = self.best - self.base
         grown = self.min_growth_ratio is None or (
             self.base > 0 and self.best >= self.min_growth_ratio * self.base
@@ -270,22 +333,35 @@ class DropFromBest(Detector):
         r = (s - self.base) / gain
         self.ratio = r
         self.crit_count = self.crit_count + 1 if r < self.CRITICAL_BELOW else 0
+        self.half_count = self.half_count + 1 if r < self.AGREE_WARN_BELOW else 0
+        if self.half_count == 1:
+            self.half_since = step
         if self.alarmed:
             self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
             if self.recover_count >= self.K:
-                self.alarmed, self.recover_count = False, 0
+                self.alarmed, self.recover_count, self.lead = False, 0, None
                 self._hold(False, step)
                 return None
+            self._hold(r < self.WARN_BELOW, step)
         else:
             self._hold(r < self.WARN_BELOW, step)
-            if not self._held(self.K, ctx, step):
+            lead = self._agreeing_lead(step, ctx, board) if self.half_count >= self.K_AGREE else None
+            if not self._held(self.K, ctx, step) and lead is None:
                 return None
-            self.alarmed, self.recover_count = True, 0
+            self.alarmed, self.recover_count, self.lead = True, 0, lead
         top = self.base + 0.8 * gain
-        assert self.run_since is not None
-        onset = self._last_step_where(lambda v: v >= top, before=self.run_since)
-        onset = self._step_before_run() if onset is None else onset
-        severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
+        since = self.run_since if self.run_since is not None else self.half_since
+        assert since is not None
+        onset = self._last_step_where(lambda v: v >= top, before=since)
+        if onset is None:
+            before = [int(p[0]) for p in self.pts if p[0] < since]
+            onset = before[-1] if before else since
+        if self.lead is not None:
+            onset = min(onset, int(self.lead[1]))
+        critical = self.crit_count >= self.K or (
+            self.lead is not None and r < self.AGREE_CRITICAL_BELOW and self.run_count >= self.K_AGREE
+        )
+        severity: sig.Severity = "critical" if critical else "warning"
         return Finding(
             severity,
             onset,
@@ -300,6 +376,9 @@ class DropFromBest(Detector):
                 "critical_below": self.CRITICAL_BELOW,
                 "points_below": self.run_count,
                 "noise": _r(noise),
+                "agreeing_shift": None
+                if self.lead is None
+                else {"signal": self.lead[0], "onset_step": self.lead[1], "detected_step": self.lead[2]},
             },
         )
 
@@ -386,16 +465,57 @@ class SACEntropyCollapse(_Lagged):
     window LAG points back). WARN when the smoothed entropy is more than max(1, |A|/2) nats below it for 5 points
     while alpha is at or below its own reference and has not risen since the gap opened; CRITICAL when alpha has
     also fallen ten-fold or the gap is twice the margin.
+
+    Faster, by agreement: a sudden fall of alpha (a LeadingShift) while the entropy sits below the level it held
+    before that fall (by more than ENTROPY_Z robust sigmas of it) for K_AGREE points is a WARN. A tuner holding a
+    fixed target lowers alpha only while the entropy is above the target; alpha falling abruptly while the
+    entropy falls means the target itself dropped below the policy (a wrong target entropy or action
+    dimension, the seeds' "tuner drives alpha toward zero"), and the entropy will keep falling.
     """
 
     kind = "sac_entropy_collapse"
     signature = sig.SAC_ENTROPY_COLLAPSE
     K = 5
+    K_AGREE = 2
+    ENTROPY_Z = 3.0
+    agree_count = 0  # default for states saved before the fast path existed
 
     def __init__(self, key: str) -> None:
         super().__init__(key)
         self.alpha: list[list[float]] = []
         self.alpha_at_gap: float | None = None
+        self.agree_count = 0
+
+    def _agreement(self, step: int, ctx: RunContext, board: Board) -> Finding | None:
+        """The fast path: an abrupt fall of alpha with the entropy held below its level before the fall."""
+        falls = board.fresh_leads(
+            step - _agreement_window(self, step, ctx), signals=(names.ALPHA,), direction=-1
+        )
+        below = False
+        if falls:
+            fall = max(falls, key=lambda lead: lead[2])
+            before = [p[1] for p in self.pts if p[0] <= fall[1]][-3 * LAG :]
+            if len(before) >= MIN_REFERENCE:
+                level = _median(before)
+                scale = max(_mad_scale(before), 0.05)
+                h = self._smoothed()
+                below = h < level - self.ENTROPY_Z * scale
+        self.agree_count = self.agree_count + 1 if below else 0
+        if self.agree_count < self.K_AGREE:
+            return None
+        return Finding(
+            "warning",
+            int(fall[1]),
+            {
+                "metric": self.key,
+                "entropy": _r(h),
+                "level_before": _r(level),
+                "noise": _r(scale),
+                "rule": "alpha fell suddenly while the entropy fell below its level before",
+                "alpha_shift": {"onset_step": fall[1], "detected_step": fall[2], "z": fall[4]},
+                "points": self.agree_count,
+            },
+        )
 
     def _settled_reference(self, margin: float) -> float | None:
         """The level the entropy settled at LAG points back, or None while it was still moving (early learning)."""
@@ -442,7 +562,7 @@ class SACEntropyCollapse(_Lagged):
             ref = self._settled_reference(margin)
             if ref is None:
                 self._hold(False, step)
-                return None
+                return self._agreement(step, ctx, board)
             target, target_from = ref, "settled level"
         alphas = [a[1] for a in self.alpha]
         alpha_now = _median(alphas[-SMOOTH:])
@@ -457,8 +577,9 @@ class SACEntropyCollapse(_Lagged):
         self._hold(in_gap and not_rising and alpha_now <= alpha_ref, step)
         if not in_gap:
             self.alpha_at_gap = None
+        fast = self._agreement(step, ctx, board)
         if not self._held(self.K, ctx, step):
-            return None
+            return fast
         assert self.run_since is not None
         onset = self._last_step_where(lambda v: v >= target - 0.25 * margin, before=self.run_since)
         onset = self._step_before_run() if onset is None else onset
@@ -705,6 +826,108 @@ class CriticLossExplosion(_Lagged):
         )
 
 
+class LeadingShift(Detector):
+    """A sudden, sustained level shift in a leading indicator: alpha, entropy, Q, a critic, value or alpha loss, KL.
+
+    These move before the return does: after a reward change the critic is calibrated to the old reward, so its
+    loss and values jump at once while the policy takes thousands of steps to get worse; a wrong target entropy
+    moves alpha and its loss at the first update. Robust two-sided CUSUM: each point is standardised against the
+    median of the REF in-control points before it, scaled by the largest of their robust spread (MAD), their
+    drift between halves (so a steady trend, such as alpha's fall early in training, is not a shift) and a floor
+    (FLOOR in log units for positive series, a fraction of the level otherwise); S+ = max(0, S+ + z - ALLOW),
+    alike downwards. Only points beyond ALLOW robust sigmas accumulate, and a shift is posted to the board when
+    S passes H within MIN_POINTS..MAX_POINTS points of its start: a 25-sigma jump confirms in 2 points, a
+    10-sigma one in 3, while a slow drift that needs more points to get there is training moving on, not a
+    shock (healthy critic losses grow like that while the policy improves). Its onset is the last point where
+    S was 0.
+    It never alerts by itself (a leading indicator alone is not a collapse): it lets the performance and
+    entropy detectors confirm a drop sooner and place its onset where the change began.
+    """
+
+    kind = "leading_shift"
+    REF = 20
+    ALLOW = 3.0
+    H = 20.0
+    MIN_POINTS = 2
+    MAX_POINTS = 5
+    FLOOR = 0.05
+    REBASE_EVERY = 4
+
+    def __init__(self, key: str, signal: str, *, log: bool) -> None:
+        super().__init__(key)
+        self.signal = signal
+        self.log = log
+        self.ref: list[float] = []  # in-control points (transformed) the current point is compared with
+        self.centre: float | None = None
+        self.scale: float | None = None
+        self.cusum = [0.0, 0.0]  # upward, downward
+        self.since: list[int | None] = [None, None]  # step before each excursion began
+        self.count = [0, 0]
+        self.prev_step: int | None = None
+        self.excursion: list[float] = []  # transformed points since an excursion began, to re-baseline on
+        self.fresh = 0  # in-control points added to the reference since it was last summarised
+
+    def _rebase(self) -> None:
+        self.fresh = 0
+        ref = self.ref
+        self.centre = _median(ref)
+        half = len(ref) // 2
+        drift = abs(_median(ref[:half]) - _median(ref[half:]))
+        floor = self.FLOOR if self.log else self.FLOOR * abs(self.centre) + 1e-12
+        self.scale = max(_mad_scale(ref), drift, floor)
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        prev, self.prev_step = self.prev_step, step
+        if self.log:
+            if value == 0:
+                return None
+            y = math.log(abs(value))
+        else:
+            y = value
+        if step < ctx.warmup_step():
+            return None
+        if self.centre is None or self.scale is None:
+            self.ref.append(y)
+            if len(self.ref) >= self.REF:
+                self._rebase()
+            return None
+        z = (y - self.centre) / self.scale
+        for side, signed in ((0, z), (1, -z)):
+            was = self.cusum[side]
+            self.cusum[side] = max(0.0, was + signed - self.ALLOW)
+            if self.cusum[side] > 0.0:
+                if was == 0.0:
+                    self.since[side], self.count[side] = prev if prev is not None else step, 0
+                self.count[side] += 1
+            else:
+                self.since[side], self.count[side] = None, 0
+        active = self.cusum[0] > 0.0 or self.cusum[1] > 0.0
+        lead = board.leads.get(self.key)
+        if lead is not None:
+            lead[5] = 1 if active and self.cusum[0 if lead[3] > 0 else 1] > 0.0 else 0
+        for side in (0, 1):
+            since = self.since[side]
+            sudden = self.MIN_POINTS <= self.count[side] <= self.MAX_POINTS
+            new = lead is None or lead[1] != since
+            if self.cusum[side] > self.H and sudden and since is not None and new:
+                board.leads[self.key] = [self.signal, since, step, 1 if side == 0 else -1, _r(z), 1]
+        if not active:
+            self.excursion = []
+            self.ref.append(y)
+            del self.ref[: len(self.ref) - self.REF]
+            self.fresh += 1
+            if self.fresh >= self.REBASE_EVERY:  # the reference moves slowly: refresh it every few points
+                self._rebase()
+        else:
+            # A shift that lasts REF points is the new level: compare later points with it.
+            self.excursion.append(y)
+            if len(self.excursion) >= self.REF:
+                self.ref, self.excursion = self.excursion[-self.REF :], []
+                self.cusum, self.since, self.count = [0.0, 0.0], [None, None], [0, 0]
+                self._rebase()
+        return None
+
+
 KINDS: dict[str, type[Detector]] = {
     cls.kind: cls
     for cls in (
@@ -716,6 +939,7 @@ KINDS: dict[str, type[Detector]] = {
         ActionSaturation,
         QDivergence,
         CriticLossExplosion,
+        LeadingShift,
     )
 }
 

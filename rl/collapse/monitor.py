@@ -30,6 +30,7 @@ from rl.collapse.detectors import (
     Detector,
     DropFromBest,
     Finding,
+    LeadingShift,
     PPOEntropyCollapse,
     QDivergence,
     RunContext,
@@ -41,6 +42,19 @@ from rl.collapse.detectors import (
 STATE_VERSION = 1
 CLEAR_POINTS = 3  # updates without the condition before an episode counts as over
 ALL_SIGNATURES = tuple(sig.TITLES)
+# Leading indicators watched for sudden shifts, and whether each is compared in log space (positive series whose
+# changes are multiplicative) or as is (entropy in nats, Q and the alpha loss, which may cross zero). PPO's value
+# loss is left out: its targets are the returns of the episodes just collected, so it jumps with every dip of
+# a healthy run (by 10^3 on CartPole) and is no independent evidence; SAC's critic loss is measured on replay
+# data, so it answers a change of reward or dynamics, not the latest episodes.
+LEADING: dict[str, bool] = {
+    names.ALPHA: True,
+    names.ENTROPY: False,
+    names.Q_VALUE: False,
+    names.CRITIC_LOSS: True,
+    names.KL: True,
+    names.ALPHA_LOSS: False,
+}
 
 
 class Monitor:
@@ -65,6 +79,9 @@ class Monitor:
         self.alerts: list[Alert] = []
         self.clock_key: str | None = None
         self.clock_prev: list[float] | None = None
+        # derived from the above, never saved: per-key lookups that would otherwise run on every point
+        self._watched: dict[str, bool] = {}
+        self._rate_logged = False
 
     # --- feeding -------------------------------------------------------------------------------------------
     def feed(self, key: str, step: int, value: float | str, wall_time: float | None = None) -> list[Alert]:
@@ -79,14 +96,17 @@ class Monitor:
             return []
         self.last_step[key] = step
         out: list[Alert] = []
+        watched = self._watched.get(key)
+        if watched is None:
+            watched = self._watched[key] = names.watched_for_non_finite(key)
         if not math.isfinite(x):
-            if names.watched_for_non_finite(key):
+            if watched:
                 finding = Finding(
                     "critical", step, {"metric": key, "value": str(x), "rule": "any NaN/Inf is fatal"}
                 )
                 out += self._report(sig.NON_FINITE, key, step, finding)
             return out
-        if names.watched_for_non_finite(key):
+        if watched:
             self._settle(sig.NON_FINITE, key)
         signal = names.signal_for(key)
         if signal is not None:
@@ -122,6 +142,11 @@ class Monitor:
         out: list[Alert] = []
         runs: list[tuple[str, Any]] = []
         self.board.latest[f"{signal.name}:{signal.source}"] = x
+        log = LEADING.get(signal.name)
+        if log is not None:
+            # first, so the detectors fed this same point see the shift it completes
+            lead = self._detector(f"lead:{key}", lambda: LeadingShift(key, signal.name, log=log))
+            lead.update(step, x, ctx, self.board)
         if signal.name == names.RETURN:
             runs.append((f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH)))
             self._reward_scale(signal.source)
@@ -165,6 +190,7 @@ class Monitor:
         elif signal.name == names.SATURATION:
             runs.append((f"saturation:{key}", lambda: ActionSaturation(key)))
         elif signal.name == names.THROUGHPUT:
+            self._rate_logged = True
             runs.append((f"throughput:{key}", lambda: ThroughputDrop(key, cumulative=signal.cumulative)))
         for name, factory in runs:
             det = self._detector(name, factory)
@@ -198,9 +224,7 @@ class Monitor:
 
     def _clock(self, key: str, step: int, wall_time: float | None) -> list[Alert]:
         """Throughput from wall times, for logs that carry no throughput metric of their own."""
-        if wall_time is None or any(
-            isinstance(d, ThroughputDrop) and d.key != "wall_time" for d in self.detectors.values()
-        ):
+        if wall_time is None or self._rate_logged:
             return []
         if self.clock_key is None:
             self.clock_key = key
@@ -267,6 +291,7 @@ class Monitor:
                 "crashed": self.board.crashed,
                 "latest": self.board.latest,
                 "reward_per_step": self.board.reward_per_step,
+                "leads": self.board.leads,
             },
             "detectors": {name: det.state() for name, det in self.detectors.items()},
             "last_step": dict(self.last_step),
@@ -288,6 +313,7 @@ class Monitor:
             crashed=dict(board["crashed"]),
             latest=dict(board["latest"]),
             reward_per_step=board["reward_per_step"],
+            leads={k: list(v) for k, v in board.get("leads", {}).items()},
         )
         mon.detectors = {name: detector_from_state(s) for name, s in state["detectors"].items()}
         mon.last_step = {k: int(v) for k, v in state["last_step"].items()}
@@ -295,6 +321,9 @@ class Monitor:
         mon.alerts = [Alert.from_dict(a) for a in state["alerts"]]
         mon.clock_key = state["clock_key"]
         mon.clock_prev = state["clock_prev"]
+        mon._rate_logged = any(
+            isinstance(d, ThroughputDrop) and d.key != "wall_time" for d in mon.detectors.values()
+        )
         return mon
 
 

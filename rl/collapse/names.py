@@ -31,6 +31,7 @@ CRITIC_LOSS = "critic_loss"
 SATURATION = "action_saturation"
 THROUGHPUT = "throughput"
 KL = "approx_kl"
+ALPHA_LOSS = "alpha_loss"
 
 SIGNALS: dict[str, Signal] = {
     # Canary (ManiSkill/CleanRL style)
@@ -46,6 +47,7 @@ SIGNALS: dict[str, Signal] = {
     "losses/qf_mean_values": Signal(Q_VALUE),
     "losses/qf_loss": Signal(CRITIC_LOSS),
     "losses/approx_kl": Signal(KL),
+    "losses/alpha_loss": Signal(ALPHA_LOSS),
     "train/action_saturation": Signal(SATURATION),
     "time/sps": Signal(THROUGHPUT),
     # Stable-Baselines3
@@ -59,6 +61,7 @@ SIGNALS: dict[str, Signal] = {
     "train/entropy_loss": Signal(ENTROPY, sign=-1.0),
     "train/critic_loss": Signal(CRITIC_LOSS),
     "train/approx_kl": Signal(KL),
+    "train/ent_coef_loss": Signal(ALPHA_LOSS),
     "time/fps": Signal(THROUGHPUT, cumulative=True),
     # CleanRL
     "charts/episodic_return": Signal(RETURN),
