@@ -1,10 +1,12 @@
 # PPO on CartPole-v1, tuned for training wall time on a CPU: CartPole's native vectorized env (8 copies in
-# one numpy array), the rl-baselines3-zoo schedule (n_steps 32, one 256-sample minibatch, 20 epochs,
-# gamma 0.98, lambda 0.8, linearly annealed lr 1e-3), and ReLU instead of tanh: on this CPU tanh and its
-# backward were most of a 64x64 update's cost, and ReLU solves in as few steps.
-# Tried and slower in seconds (3 seeds, eval every 5k or 2k steps): 16 envs x 32 (steady at 2k-step evals,
-# but at 5k-step evals one seed needed 60k steps), 32 envs x 16 or 32, 10-15 epochs, lr 1.5e-3-3e-3,
-# vf_coef 1. Solves (eval return 475+ at 5k-step evals) in about 10-25k steps.
+# one numpy array) and the rl-baselines3-zoo hyperparameters (n_steps 32, one 256-sample minibatch, 20 epochs,
+# gamma 0.98, lambda 0.8, lr 1e-3 and clip 0.2 both decayed linearly, tanh, vf_coef 0.5).
+# vf_coef is 1.0 here because Canary's value loss is ½·mean((V − R)²) (CleanRL's convention) while SB3's, for
+# which the zoo tuned 0.5, is mean((V − R)²) without the ½: 1.0 gives the same gradient. With the max grad norm
+# of 0.5 shared by actor and critic the scale matters; with it and tanh, one update on the same batch from the
+# same weights matches SB3's to 1e-7. ReLU (used before) makes a gradient step ~25% cheaper on this CPU but
+# learned slower: eval return ~10 after 2k steps vs ~70 with tanh, and a median of 24.6k vs 14.3k steps to a
+# 475 eval (5 seeds, evals every 2,048 steps).
 algo: ppo
 env: {id: CartPole-v1, num_envs: 8}
 total_timesteps: 100000
@@ -19,6 +21,7 @@ ppo:
   num_minibatches: 1
   update_epochs: 20
   ent_coef: 0.0
+  vf_coef: 1.0
   hidden_sizes: [64, 64]
-  activation: relu
+  activation: tanh
 eval: {every_steps: 5000, episodes: 10}
