@@ -236,6 +236,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_request_bytes)
     _install_error_handlers(app)
     _include_routers(app)
+    importlib.import_module("server.collapse").install(app)  # detectors on ingest, alerts, webhooks, policies
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

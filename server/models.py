@@ -106,6 +106,8 @@ class Job(Base):
     lease_expires_at: Mapped[datetime | None] = mapped_column()
     requested_action: Mapped[str | None] = mapped_column(String(16))
     rollbacks: Mapped[int] = mapped_column(Integer, default=0)
+    # Set by a collapse alert; the next heartbeat tells the worker to record the next evaluation.
+    record_next_eval: Mapped[bool] = mapped_column(Boolean, default=False)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column()
@@ -162,10 +164,10 @@ class Checkpoint(Base):
 
 
 class Alert(Base):
-    """A collapse detection on a run; (run, signature, onset step) is unique so re-detection dedupes."""
+    """A collapse detection on a run; unique per (run, signature, onset step, rollback generation)."""
 
     __tablename__ = "alerts"
-    __table_args__ = (UniqueConstraint("run_id", "signature", "onset_step"),)
+    __table_args__ = (UniqueConstraint("run_id", "signature", "onset_step", "generation"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
@@ -176,6 +178,8 @@ class Alert(Base):
     evidence: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     advice: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
+    updated_at: Mapped[datetime | None] = mapped_column()  # set when a warning escalates to critical
+    generation: Mapped[int] = mapped_column(Integer, default=0)  # rollbacks of the run before this alert
 
 
 class DetectorState(Base):

@@ -23,6 +23,7 @@ States and the only transitions allowed (everything else raises IllegalTransitio
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
@@ -35,6 +36,17 @@ from server.models import Alert, Checkpoint, Job, JobEvent, Run, Worker
 from server.services.errors import ConflictError, NotFoundError
 
 ERROR_TAIL_CHARS = 8000
+# Signatures about the machine, not learning: they never choose where a rollback returns to.
+INFRASTRUCTURE_SIGNATURES = ("throughput_drop",)
+
+RollbackListener = Callable[[Session, int, int], None]
+_rollback_listeners: list[RollbackListener] = []
+
+
+def add_rollback_listener(listener: RollbackListener) -> None:
+    """Call `listener(session, run_id, checkpoint_step)` when a rollback is delivered, in its transaction."""
+    if listener not in _rollback_listeners:
+        _rollback_listeners.append(listener)
 
 
 class JobStatus(StrEnum):
@@ -156,6 +168,7 @@ class HeartbeatAnswer:
     action: str
     lease_expires_at: datetime
     rollback_to: Resume | None = None
+    record_next_eval: bool = False
 
 
 def get_job(session: Session, job_id: int) -> Job:
@@ -182,7 +195,10 @@ def latest_checkpoint(
 def rollback_target(session: Session, run_id: int) -> Resume | None:
     """The last healthy checkpoint before the run's latest alert onset (or the last healthy one)."""
     onset = session.scalar(
-        select(Alert.onset_step).where(Alert.run_id == run_id).order_by(Alert.id.desc()).limit(1)
+        select(Alert.onset_step)
+        .where(Alert.run_id == run_id, Alert.signature.not_in(INFRASTRUCTURE_SIGNATURES))
+        .order_by(Alert.id.desc())
+        .limit(1)
     )
     target = latest_checkpoint(session, run_id, healthy_only=True, before_step=onset)
     return target or latest_checkpoint(session, run_id, healthy_only=True)
@@ -274,7 +290,18 @@ def claim(
     run.finished_at = None
     upsert_worker(session, worker_id=worker_id, now=now, name=name, host=host, pid=pid, current_job_id=job.id)
     session.flush()
-    return Claim(job=job, run=run, resume=latest_checkpoint(session, run.id))
+    return Claim(job=job, run=run, resume=latest_checkpoint(session, run.id) or _resume_from(session, run))
+
+
+def _resume_from(session: Session, run: Run) -> Resume | None:
+    """Where a run with no checkpoint of its own starts: the checkpoint its config's resume_from names."""
+    spec = (run.config or {}).get("resume_from")
+    if not spec:
+        return None
+    from server.services.checkpoints import resolve_resume_from  # services import the queue
+
+    ckpt, _source = resolve_resume_from(session, str(spec))
+    return None if ckpt is None else Resume(ckpt.id, ckpt.path, ckpt.step)
 
 
 def _leased_job(session: Session, *, job_id: int, worker_id: str) -> Job:
@@ -302,6 +329,8 @@ def heartbeat(
     if run is not None and step is not None and (run.last_step is None or step > run.last_step):
         run.last_step = step
     action = job.requested_action or "continue"
+    record_next_eval = bool(job.record_next_eval)
+    job.record_next_eval = False
     rollback_to = None
     if action == "rollback":
         # A rollback is delivered once: the worker restarts from the checkpoint and the job goes on running.
@@ -315,8 +344,15 @@ def heartbeat(
             now=now,
             detail={"rollbacks": job.rollbacks, "checkpoint": rollback_to.as_dict() if rollback_to else None},
         )
+        for listener in list(_rollback_listeners):
+            listener(session, job.run_id, rollback_to.step if rollback_to else 0)
     session.flush()
-    return HeartbeatAnswer(action=action, lease_expires_at=job.lease_expires_at, rollback_to=rollback_to)
+    return HeartbeatAnswer(
+        action=action,
+        lease_expires_at=job.lease_expires_at,
+        rollback_to=rollback_to,
+        record_next_eval=record_next_eval,
+    )
 
 
 def _finish_run(
@@ -492,7 +528,15 @@ def cancel(session: Session, *, job_id: int, now: datetime, reason: str = "cance
     return job
 
 
-def request_action(session: Session, *, job_id: int, action: str, now: datetime, reason: str) -> Job:
+def request_action(
+    session: Session,
+    *,
+    job_id: int,
+    action: str,
+    now: datetime,
+    reason: str,
+    detail: dict[str, Any] | None = None,
+) -> Job:
     """Ask a running job to stop (keep what it trained) or roll back to its last healthy checkpoint."""
     if action not in ("stop", "rollback"):
         raise ValueError(f"action must be 'stop' or 'rollback' (cancel has its own call), not {action!r}")
@@ -503,7 +547,14 @@ def request_action(session: Session, *, job_id: int, action: str, now: datetime,
         return job
     if action == "stop":
         if job.status == JobStatus.RUNNING:
-            transition(session, job, JobStatus.STOPPING, reason=reason, now=now, detail={"action": "stop"})
+            transition(
+                session,
+                job,
+                JobStatus.STOPPING,
+                reason=reason,
+                now=now,
+                detail={**(detail or {}), "action": "stop"},
+            )
             run = session.get(Run, job.run_id)
             if run is not None:
                 run.status = JobStatus.STOPPING.value
@@ -511,7 +562,9 @@ def request_action(session: Session, *, job_id: int, action: str, now: datetime,
     else:
         if job.requested_action is None:
             job.requested_action = "rollback"
-            record_event(session, job, reason=reason, now=now, detail={"action": "rollback"})
+            record_event(
+                session, job, reason=reason, now=now, detail={**(detail or {}), "action": "rollback"}
+            )
     session.flush()
     return job
 

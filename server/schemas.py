@@ -62,8 +62,17 @@ class JobRef(APIModel):
     status: str
 
 
+class SubmitWarning(APIModel):
+    """Something about a submission worth knowing that did not stop it (e.g. a reward change on resume)."""
+
+    code: str
+    message: str
+    changed: dict[str, Any] = Field(default_factory=dict)
+
+
 class JobsSubmitted(APIModel):
     jobs: list[JobRef]
+    warnings: list[SubmitWarning] = Field(default_factory=list)
 
 
 class JobEventOut(APIModel):
@@ -222,6 +231,7 @@ class HeartbeatOut(APIModel):
     action: Literal["continue", "cancel", "stop", "rollback"]
     lease_expires_at: datetime
     rollback_to: ResumeOut | None = None
+    record_next_eval: bool = False
 
 
 class CompleteRequest(RequestModel):
@@ -284,6 +294,10 @@ class AlertOut(APIModel):
     evidence: dict[str, Any]
     advice: str
     created_at: datetime
+    updated_at: datetime | None = None
+    run_name: str | None = None
+    key: str | None = Field(default=None, description="the metric that tripped the detector")
+    infrastructure: bool = False
 
 
 def json_response(body: APIModel | list[APIModel], *, status_code: int = 200) -> Response:

@@ -46,6 +46,7 @@ class ControlFiles:
         self.control = self.directory / "control"
         self.progress = self.directory / "progress.json"
         self.result = self.directory / "result.json"
+        self.record = self.directory / "record"
         self.stdout = self.directory / "stdout.log"
         self.stderr = self.directory / "stderr.log"
 
@@ -62,6 +63,19 @@ class ControlFiles:
         except FileNotFoundError:
             return None
         return cast(StopReason, text) if text in STOP_REASONS else None
+
+    def request_recording(self, reason: str = "after-alert") -> None:
+        """Ask the child to record its next evaluation (the server asks after a collapse alert)."""
+        write_atomic(self.record, reason)
+
+    def take_recording_request(self) -> str | None:
+        """The recording the parent asked for, consumed: the next call answers None until it asks again."""
+        try:
+            reason = self.record.read_text().strip()
+            self.record.unlink()
+        except FileNotFoundError:
+            return None
+        return reason or None
 
     def write_progress(self, step: int) -> None:
         """Record the last env step the trainer reached (the parent heartbeats with it)."""

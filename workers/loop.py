@@ -35,6 +35,7 @@ from typing import Any, Literal, Protocol
 
 from canary.errors import LeaseLost, ServerError, ServerUnavailable
 from rl.sink import StopReason
+from workers.control import ControlFiles
 
 log = logging.getLogger("canary.worker")
 
@@ -196,6 +197,14 @@ class _Attempt:
             return False
         clean = self.exit.returncode == 0 and (self.exit.result or {}).get("outcome") == "rollback"
         return clean or self.killed
+
+
+def _request_recording(job_id: int, execution: Execution) -> None:
+    """Pass the server's after-alert recording request to the child through its control files."""
+    files = getattr(execution, "files", None)
+    if isinstance(files, ControlFiles):
+        log.info("job %d: server asks to record the next evaluation", job_id)
+        files.request_recording("after-alert")
 
 
 def heartbeat_interval_for(job: Mapping[str, Any], default: float, *, now: datetime | None = None) -> float:
@@ -408,6 +417,8 @@ class Worker:
                     next_beat = now + interval
                     answer = self._heartbeat(job_id, execution)
                     action = answer.get("action")
+                    if answer.get("record_next_eval"):
+                        _request_recording(job_id, execution)
                     if action == "lease_lost":
                         attempt.lease_lost = True
                         execution.kill()

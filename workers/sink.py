@@ -146,6 +146,10 @@ class WorkerSink:
         self.last_step = max(step, self.last_step or 0)
         self.files.write_progress(self.last_step)
 
+    def take_recording_request(self) -> str | None:
+        """The recording asked for ("after-alert") once after the server asked, else None."""
+        return self.files.take_recording_request()
+
     def should_stop(self) -> StopReason | None:
         reason = self.stop.reason()
         if reason is not None:

@@ -1,16 +1,25 @@
-"""/api/alerts and /api/runs/{id}/alerts: collapse alerts with their evidence and advice."""
+"""/api/alerts and /api/runs/{id}/alerts: collapse alerts with their evidence and advice; /api/alerts/stream live."""
 
 from __future__ import annotations
 
-from typing import Annotated
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Header, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import StreamingResponse
 
-from server.db import ReadSession
+from server.app import encode_non_finite
+from server.db import ReadSession, get_db
 from server.schemas import AlertOut, json_response
 from server.services import alerts as service
 
 router = APIRouter(prefix="/api", tags=["alerts"])
+
+STREAM_POLL_S = 0.25
+KEEPALIVE_S = 15.0
 
 
 @router.get("/alerts", response_model=list[AlertOut])
@@ -22,11 +31,81 @@ def list_alerts(
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Annotated[int, Query(ge=0)] = 0,
 ) -> Response:
-    """Alerts of every run, newest first."""
+    """Alerts of every run, newest first, each with its run's name."""
     alerts = service.list_alerts(
         session, run_id=run_id, severity=severity, signature=signature, limit=limit, offset=offset
     )
     return json_response([AlertOut.model_validate(a) for a in alerts])
+
+
+def _sse(event: str, alert: dict[str, Any]) -> bytes:
+    data = json.dumps(encode_non_finite(alert), default=str, allow_nan=False)
+    return f"id: {alert['id']}\nevent: {event}\ndata: {data}\n\n".encode()
+
+
+@router.get("/alerts/stream", response_class=StreamingResponse)
+async def stream_alerts(
+    request: Request,
+    run_id: int | None = None,
+    after_id: Annotated[
+        int | None, Query(ge=0, description="first replay stored alerts with a larger id")
+    ] = None,
+    max_events: Annotated[
+        int | None, Query(ge=1, description="end the stream after this many events")
+    ] = None,
+    last_event_id: Annotated[str | None, Header()] = None,
+) -> StreamingResponse:
+    """Server-sent events: `alert.raised` and `alert.escalated`, each with the alert as JSON data.
+
+    With `after_id` (or the Last-Event-ID header a reconnecting client sends) the stored alerts after that
+    id come first; then every alert as it is committed.
+    """
+    watch = request.app.state.collapse
+    if after_id is None and last_event_id and last_event_id.strip().isdigit():
+        after_id = int(last_event_id.strip())
+    db = get_db(request)
+
+    def stored() -> list[dict[str, Any]]:
+        with db.read() as session:
+            return service.list_alerts(
+                session, run_id=run_id, after_id=after_id, newest_first=False, limit=1000
+            )
+
+    async def events() -> AsyncIterator[bytes]:
+        sent = 0
+        with watch.hub.subscribe() as inbox:
+            seen: set[int] = set()
+            if after_id is not None:
+                for alert in await run_in_threadpool(stored):
+                    seen.add(alert["id"])
+                    yield _sse("alert.escalated" if alert.get("updated_at") else "alert.raised", alert)
+                    sent += 1
+                    if max_events is not None and sent >= max_events:
+                        return
+            yield b": connected\n\n"
+            idle = 0.0
+            while not await request.is_disconnected():
+                batch = watch.hub.drain(inbox)
+                for item in batch:
+                    alert = item["alert"]
+                    if run_id is not None and alert["run_id"] != run_id:
+                        continue
+                    if item["event"] == "alert.raised" and alert["id"] in seen:
+                        continue  # replayed from the database already
+                    yield _sse(item["event"], alert)
+                    sent += 1
+                    if max_events is not None and sent >= max_events:
+                        return
+                if batch:
+                    idle = 0.0
+                await asyncio.sleep(STREAM_POLL_S)
+                idle += STREAM_POLL_S
+                if idle >= KEEPALIVE_S:
+                    idle = 0.0
+                    yield b": keepalive\n\n"
+
+    headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    return StreamingResponse(events(), media_type="text/event-stream", headers=headers)
 
 
 @router.get("/runs/{run_id}/alerts", response_model=list[AlertOut])

@@ -19,6 +19,7 @@ from server.schemas import (
     JobsSubmitted,
     JobSubmit,
     ReleaseRequest,
+    SubmitWarning,
     json_response,
 )
 from server.services import jobs as service
@@ -37,7 +38,8 @@ def split_csv(value: str | None) -> list[str] | None:
 
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=Authorized)
 def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> JobsSubmitted:
-    """Queue one run and one job per seed, all or nothing."""
+    """Queue one run and one job per seed, all or nothing; `warnings` names a reward change on resume."""
+    warnings: list[dict[str, object]] = []
     jobs = service.submit(
         session,
         config=body.config,
@@ -46,8 +48,12 @@ def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> Job
         group=body.group,
         max_attempts=request.app.state.settings.max_attempts,
         now=utcnow(),
+        warnings=warnings,
     )
-    return JobsSubmitted(jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs])
+    return JobsSubmitted(
+        jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs],
+        warnings=[SubmitWarning.model_validate(w) for w in warnings],
+    )
 
 
 @router.get("", response_model=JobList)
@@ -80,6 +86,13 @@ def _detail(session: Session, job_id: int) -> Response:
 def cancel_job(job_id: int, session: WriteSession) -> Response:
     """Cancel: a queued job at once; a running one stops at its next heartbeat, keeping what it logged."""
     queue.cancel(session, job_id=job_id, now=utcnow())
+    return _detail(session, job_id)
+
+
+@router.post("/{job_id}/stop", dependencies=Authorized, response_model=JobDetail)
+def stop_job(job_id: int, session: WriteSession) -> Response:
+    """Stop a running job cleanly: a final checkpoint, then it ends succeeded (stopped early); 409 otherwise."""
+    service.stop(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 

@@ -60,7 +60,12 @@ def heartbeat(body: HeartbeatRequest, request: Request, session: WriteSession) -
     )
     rollback_to = ResumeOut.model_validate(answer.rollback_to.as_dict()) if answer.rollback_to else None
     return HeartbeatOut.model_validate(
-        {"action": answer.action, "lease_expires_at": answer.lease_expires_at, "rollback_to": rollback_to}
+        {
+            "action": answer.action,
+            "lease_expires_at": answer.lease_expires_at,
+            "rollback_to": rollback_to,
+            "record_next_eval": answer.record_next_eval,
+        }
     )
 
 

@@ -13,7 +13,10 @@ from rl.env_catalog import validate_env_id
 from server import queue
 from server.models import Job, JobEvent, Run
 from server.queue import JobStatus
+from server.services.checkpoints import resolve_resume_from
 from server.services.errors import InvalidInputError
+
+REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kwargs": "env.reward_kwargs"}
 
 
 def check_env(config: RunConfig) -> None:
@@ -22,6 +25,61 @@ def check_env(config: RunConfig) -> None:
         validate_env_id(config.env.id, config.env.backend)
     except ValueError as exc:
         raise InvalidInputError(str(exc), loc=("body", "config", "env", "id")) from exc
+
+
+def reward_change(session: Session, *, config: RunConfig) -> dict[str, Any] | None:
+    """How the reward settings of `config` differ from those of the checkpoint its resume_from names.
+
+    None when the config does not resume or nothing changed; otherwise `{code, message, changed, …}` with
+    `changed` mapping each config path to `{"checkpoint": old, "config": new}`. 422 when resume_from names
+    nothing the server knows of a run id or a `checkpoint:<id>`.
+    """
+    spec = config.resume_from
+    if not spec:
+        return None
+    ckpt, source = resolve_resume_from(session, spec)
+    loc = ("body", "config", "resume_from")
+    if source is None:
+        if spec.strip().isdigit() or spec.strip().startswith(("checkpoint:", "ckpt:")):
+            raise InvalidInputError(f"resume_from '{spec}': no such run or checkpoint", loc=loc)
+        return {
+            "code": "resume_unverified",
+            "message": f"resume_from '{spec}' is not a checkpoint this server registered; "
+            "its reward settings could not be compared",
+            "changed": {},
+        }
+    try:
+        old = RunConfig.model_validate(source.config).reward_signature()
+    except ValueError:
+        return {
+            "code": "resume_unverified",
+            "message": f"resume_from '{spec}': run {source.id} has no run config to compare reward settings with",
+            "changed": {},
+        }
+    new = config.reward_signature()
+    changed = {
+        REWARD_FIELDS.get(k, k): {"checkpoint": old.get(k), "config": new.get(k)}
+        for k in sorted(set(old) | set(new))
+        if old.get(k) != new.get(k)
+    }
+    if not changed:
+        return None
+    what = ", ".join(f"{path}: {v['checkpoint']!r} -> {v['config']!r}" for path, v in changed.items())
+    reset = config.collapse.mitigation.reset_critic
+    advice = (
+        "collapse.mitigation.reset_critic is set: the critic is to be reset on resume"
+        if reset
+        else "the critic is calibrated to the old reward; set collapse.mitigation.reset_critic to reset it, "
+        "or expect an episode-length or return crash soon after the resume"
+    )
+    return {
+        "code": "reward_change",
+        "message": f"reward change on resume from {spec} (run {source.id}): {what}; {advice}",
+        "changed": changed,
+        "source_run_id": source.id,
+        "checkpoint_id": ckpt.id if ckpt is not None else None,
+        "reset_critic": reset,
+    }
 
 
 def submit(
@@ -33,9 +91,16 @@ def submit(
     group: str | None,
     max_attempts: int,
     now: datetime,
+    warnings: list[dict[str, Any]] | None = None,
 ) -> list[Job]:
-    """Create one run and one queued job per seed (the caller's transaction makes it all or nothing)."""
+    """Create one run and one queued job per seed (the caller's transaction makes it all or nothing).
+
+    A reward change on resume is appended to `warnings` (when given) and recorded as a job event.
+    """
     check_env(config)
+    change = reward_change(session, config=config)
+    if change is not None and warnings is not None:
+        warnings.append(change)
     jobs: list[Job] = []
     for seed in seeds if seeds is not None else [config.seed]:
         seeded = config.with_seed(seed)
@@ -77,9 +142,16 @@ def submit(
                 detail={"seed": seed, "priority": priority},
             )
         )
+        if change is not None:
+            queue.record_event(session, job, reason=change["code"].replace("_", " "), now=now, detail=change)
         jobs.append(job)
     session.flush()
     return jobs
+
+
+def stop(session: Session, *, job_id: int, now: datetime) -> Job:
+    """Ask a running job to stop cleanly: its trainer writes a final checkpoint and the job succeeds early."""
+    return queue.request_action(session, job_id=job_id, action="stop", now=now, reason="stop asked by user")
 
 
 def _with_run(job: Job, run: Run) -> dict[str, Any]:

@@ -1,0 +1,153 @@
+"""What collapse detection adds to metric ingest: store_batch with and without the detectors' listener.
+
+Each batch is what a SAC trainer sends: every detector-watched key (losses, alpha, entropy, Q, saturation,
+returns, episode lengths, throughput) at each logged step, plus a few keys no detector reads. Prints the
+microseconds per batch and per point with the listener off and on, and the stored detector state's size.
+
+    .venv/bin/python bench/bench_ingest_collapse.py [--batches 200] [--steps-per-batch 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from server import collapse, ingest  # noqa: E402
+from server.db import Database, run_migrations  # noqa: E402
+from server.models import DetectorState, Run, utcnow  # noqa: E402
+from server.settings import Settings  # noqa: E402
+from server.webhooks import WebhookDispatcher  # noqa: E402
+
+WATCHED = [
+    "eval/return",
+    "losses/actor_loss",
+    "losses/alpha",
+    "losses/alpha_loss",
+    "losses/entropy",
+    "losses/grad_norm",
+    "losses/qf_loss",
+    "losses/qf_mean_values",
+    "time/sps",
+    "train/action_saturation",
+    "train/episode_len",
+    "train/return",
+]
+UNWATCHED = ["time/rollout_time", "time/update_time", "charts/learning_rate"]
+
+
+def make_batches(n: int, steps_per_batch: int, step_every: int = 100) -> list[ingest.Batch]:
+    """Healthy-looking SAC batches, deterministic."""
+    rng = random.Random(0)
+    keys = WATCHED + UNWATCHED
+    out = []
+    step = 0
+    for _ in range(n):
+        idx: list[int] = []
+        steps: list[int] = []
+        values: list[float] = []
+        for _ in range(steps_per_batch):
+            step += step_every
+            for i, key in enumerate(keys):
+                idx.append(i)
+                steps.append(step)
+                values.append(_value(key, step, rng))
+        payload: dict[str, Any] = {
+            "keys": keys,
+            "key": idx,
+            "step": steps,
+            "value": values,
+            "wall_time": [1.7e9 + s / 1000 for s in steps],
+        }
+        out.append(ingest.validate_batch(payload))
+    return out
+
+
+def _value(key: str, step: int, rng: random.Random) -> float:
+    if key == "losses/alpha":
+        return 0.2 * math.exp(-step / 200_000) + rng.random() * 0.01
+    if key == "losses/entropy":
+        return -1.0 + rng.gauss(0, 0.1)
+    if key.endswith("return"):
+        return -1000 + step / 200 + rng.gauss(0, 30)
+    if key == "train/episode_len":
+        return 200.0
+    if key == "time/sps":
+        return 3000 + rng.gauss(0, 100)
+    if key == "train/action_saturation":
+        return 0.05 + rng.random() * 0.02
+    return 1.0 + rng.random()
+
+
+def run(db: Database, batches: list[ingest.Batch], *, watch: bool) -> list[float]:
+    """Seconds per store_batch call (each in its own write transaction, as the endpoint does)."""
+    with db.write() as session:
+        run_row = Run(project="bench", name="bench", source="sdk", config={}, created_at=utcnow())
+        session.add(run_row)
+        session.flush()
+        run_id = run_row.id
+    timings = []
+    for b in batches:
+        t0 = time.perf_counter()
+        with db.write() as session:
+            ingest.store_batch(session, run_id=run_id, batch=b)
+        timings.append(time.perf_counter() - t0)
+    if watch:
+        with db.read() as session:
+            row = session.get(DetectorState, run_id)
+            size = len(str(row.state)) if row is not None else 0
+        print(f"  detector state after {len(batches)} batches: {size / 1024:.1f} KiB (repr)")
+    return timings
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batches", type=int, default=200)
+    parser.add_argument("--steps-per-batch", type=int, default=50)
+    args = parser.parse_args()
+    batches = make_batches(args.batches, args.steps_per_batch)
+    points = len(batches[0])
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{tmp}/bench.db"
+        run_migrations(url)
+        db = Database(url)
+        settings = Settings(data_dir=Path(tmp), token="bench-token-0123456789")
+        watcher = collapse.CollapseWatch(db, settings, WebhookDispatcher(db), collapse.AlertHub())
+        collapse._watches[str(db.engine.url)] = watcher
+        print(
+            f"{len(batches)} batches of {points} points ({len(WATCHED)} watched + {len(UNWATCHED)} other keys)"
+        )
+        results = {}
+        for label, watch in (
+            ("ingest only", False),
+            ("ingest + detectors", True),
+            ("ingest only (again)", False),
+        ):
+            if watch:
+                ingest.add_listener(collapse._dispatch)
+            else:
+                ingest.remove_listener(collapse._dispatch)
+            timings = run(db, batches, watch=watch)
+            med = statistics.median(timings)
+            results[label] = med
+            print(f"  {label:22s} median {med * 1e6:8.0f} us/batch  {med * 1e6 / points:6.2f} us/point")
+        base = (results["ingest only"] + results["ingest only (again)"]) / 2
+        extra = results["ingest + detectors"] - base
+        print(
+            f"detectors add {extra * 1e6:.0f} us/batch = {extra * 1e6 / points:.2f} us/point ({extra / base:+.0%})"
+        )
+        ingest.remove_listener(collapse._dispatch)
+        db.dispose()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,545 @@
+"""Collapse detection on ingest: every stored batch feeds its run's detectors, and what they find is acted on.
+
+`install(app)` registers one ingest listener. For each batch it
+
+1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
+   `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
+2. feeds it only the keys a detector reads, in step order (a key watched only for NaN/Inf costs nothing per
+   point unless the batch has a non-finite value or such an episode is open),
+3. stores the state and the alerts in the ingest transaction: one row per (run, signature) episode; a
+   warning that escalates to critical updates its row; a replayed or duplicated point is ignored by the
+   Monitor, and an alert whose (run, signature, onset) row exists is never inserted twice,
+4. for each new or escalated alert: queues webhooks (settings and the job's `collapse.webhooks`), publishes
+   it to the live stream once the transaction commits, asks the job's worker to record its next evaluation,
+   and applies the job's `collapse.on_collapse` policy (notify | stop | rollback), each as a job event.
+
+After a rollback is delivered to the worker, the run's Monitor is rebuilt from the stored points up to the
+checkpoint's step as soon as the new training child's first points arrive (points the old child sent after
+the rollback was asked are fed to the old Monitor, and no policy acts on them).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections.abc import Iterator
+from contextlib import asynccontextmanager, contextmanager
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from fastapi import FastAPI
+from sqlalchemy import event as orm_event
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from rl.collapse import INFRASTRUCTURE, Monitor, RunContext, names
+from rl.collapse import alerts as sig
+from rl.collapse.alerts import SEVERITY_RANK
+from rl.collapse.alerts import Alert as Finding
+from rl.config import RunConfig
+from server import ingest, queue
+from server.db import Database
+from server.models import Alert, DetectorState, Job, MetricKey, MetricPoint, Run, utcnow
+from server.services import checkpoints as checkpoint_service
+from server.settings import Settings
+from server.webhooks import WebhookDispatcher
+
+log = logging.getLogger("canary.collapse")
+
+IGNORED, NON_FINITE_ONLY, SIGNAL = 0, 1, 2
+_kinds: dict[str, int] = {}
+
+
+def watch_kind(key: str) -> int:
+    """Whether a detector reads this key: not at all, only for NaN/Inf, or as a signal (memoized per key)."""
+    kind = _kinds.get(key)
+    if kind is None:
+        if names.signal_for(key) is not None:
+            kind = SIGNAL
+        elif names.watched_for_non_finite(key):
+            kind = NON_FINITE_ONLY
+        else:
+            kind = IGNORED
+        if len(_kinds) < 100_000:
+            _kinds[key] = kind
+    return kind
+
+
+# -- run context -----------------------------------------------------------------------------------------
+
+_action_spaces: dict[str, tuple[int | None, bool | None]] = {}
+_action_lock = threading.Lock()
+
+
+def action_space_of(config: RunConfig) -> tuple[int | None, bool | None]:
+    """(action dimension, discrete) of a Gymnasium env id, made once per process; (None, None) when unknown."""
+    from rl.env_catalog import is_maniskill
+
+    env = config.env
+    if env.backend == "maniskill" or (env.backend == "auto" and is_maniskill(env.id)):
+        return None, None  # building a ManiSkill env here would need its simulator; the detectors do without
+    cache_key = json.dumps([env.id, env.kwargs], sort_keys=True, default=str)
+    with _action_lock:
+        if cache_key in _action_spaces:
+            return _action_spaces[cache_key]
+        found: tuple[int | None, bool | None] = (None, None)
+        try:
+            import gymnasium
+            from gymnasium import spaces
+
+            made = gymnasium.make(env.id, **env.kwargs)
+            try:
+                space = made.action_space
+                if isinstance(space, spaces.Discrete):
+                    found = (int(space.n), True)
+                elif isinstance(space, spaces.Box):
+                    found = (int(np.prod(space.shape)), False)
+            finally:
+                made.close()
+        except Exception as exc:  # an env the server cannot build: the context simply lacks the action space
+            log.info("action space of %s unknown to the server (%s)", env.id, exc)
+        _action_spaces[cache_key] = found
+        return found
+
+
+def run_config_of(run: Run) -> RunConfig | None:
+    """The run's validated RunConfig for runs Canary trains; None for SDK and imported runs."""
+    if run.source != "job" or not run.config:
+        return None
+    try:
+        return RunConfig.model_validate(run.config)
+    except ValueError:
+        return None
+
+
+def context_for(run: Run) -> RunContext:
+    """What the detectors know before any point: from the run config for job runs, nothing for the others."""
+    config = run_config_of(run)
+    if config is None:
+        return RunContext()
+    action_dim, discrete = action_space_of(config)
+    return RunContext.from_run_config(config, action_dim=action_dim, discrete=discrete)
+
+
+# -- the live stream -------------------------------------------------------------------------------------
+
+
+class AlertHub:
+    """Fans committed alert events out to the live stream's subscribers (each a bounded list it drains)."""
+
+    def __init__(self, max_backlog: int = 1000) -> None:
+        self.max_backlog = max_backlog
+        self._lock = threading.Lock()
+        self._subscribers: list[list[dict[str, Any]]] = []
+
+    @contextmanager
+    def subscribe(self) -> Iterator[list[dict[str, Any]]]:
+        """A list that receives every event published while the context is open."""
+        inbox: list[dict[str, Any]] = []
+        with self._lock:
+            self._subscribers.append(inbox)
+        try:
+            yield inbox
+        finally:
+            with self._lock:
+                self._subscribers.remove(inbox)
+
+    def publish(self, events: list[dict[str, Any]]) -> None:
+        """Hand events to every subscriber (a subscriber that stopped reading loses the oldest)."""
+        with self._lock:
+            for inbox in self._subscribers:
+                inbox.extend(events)
+                del inbox[: max(0, len(inbox) - self.max_backlog)]
+
+    def drain(self, inbox: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Take what a subscriber's inbox holds."""
+        with self._lock:
+            taken = list(inbox)
+            inbox.clear()
+        return taken
+
+
+# -- the listener ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Loaded:
+    """A run's Monitor as last stored, and the rollback (if any) whose rebuild is pending."""
+
+    version: datetime | None
+    monitor: Monitor
+    rebuild_to: int | None = None
+    generation: int = 0  # rollbacks this run's Monitor was rebuilt after
+
+
+@dataclass
+class _Raised:
+    """One stored alert row that is new or escalated, to notify and act on after storing."""
+
+    row: Alert
+    event: str  # "alert.raised" | "alert.escalated"
+    infrastructure: bool
+
+
+class CollapseWatch:
+    """The detectors of every run this server ingests for, their alerts, notifications and policies."""
+
+    def __init__(
+        self, db: Database, settings: Settings, dispatcher: WebhookDispatcher, hub: AlertHub
+    ) -> None:
+        self.db = db
+        self.settings = settings
+        self.dispatcher = dispatcher
+        self.hub = hub
+        self._cache: dict[int, _Loaded] = {}
+
+    # -- loading and storing state --------------------------------------------------------------------
+
+    def _load(self, session: Session, run_id: int) -> _Loaded:
+        version = session.scalar(select(DetectorState.updated_at).where(DetectorState.run_id == run_id))
+        cached = self._cache.get(run_id)
+        if cached is not None and version is not None and cached.version == version:
+            return cached
+        if version is None:
+            run = session.get(Run, run_id)
+            return _Loaded(None, Monitor(context_for(run) if run is not None else None))
+        state = session.scalar(select(DetectorState.state).where(DetectorState.run_id == run_id)) or {}
+        return _Loaded(
+            version,
+            Monitor.from_state(state["monitor"]),
+            state.get("rebuild_to"),
+            int(state.get("generation", 0)),
+        )
+
+    def _store(self, session: Session, run_id: int, loaded: _Loaded) -> None:
+        now = utcnow()
+        state = {
+            "monitor": loaded.monitor.state_dict(),
+            "rebuild_to": loaded.rebuild_to,
+            "generation": loaded.generation,
+        }
+        if loaded.version is None:
+            session.add(DetectorState(run_id=run_id, state=state, updated_at=now))
+            session.flush()
+        else:
+            session.execute(
+                update(DetectorState)
+                .where(DetectorState.run_id == run_id)
+                .values(state=state, updated_at=now)
+            )
+        loaded.version = now
+        self._cache[run_id] = loaded
+
+    # -- ingest ---------------------------------------------------------------------------------------
+
+    def on_ingest(self, session: Session, run_id: int, points: ingest.SeriesBatch) -> None:
+        """The ingest listener: feed the batch's watched keys to the run's Monitor and act on what it finds."""
+        watched = [(key, kind) for key in points if (kind := watch_kind(key)) != IGNORED]
+        if not watched:
+            return
+        try:
+            loaded = self._load(session, run_id)
+            if loaded.rebuild_to is not None and self._new_child(loaded.monitor, points, watched):
+                loaded.monitor = self._rebuilt(session, run_id, loaded.rebuild_to)
+                loaded.rebuild_to = None
+                loaded.generation += 1
+            found = self._feed(loaded.monitor, points, watched)
+            self._store(session, run_id, loaded)
+            raised = [
+                r
+                for f, esc in found
+                if (r := self._save_alert(session, run_id, f, esc, generation=loaded.generation)) is not None
+            ]
+            if raised:
+                self._after_alerts(session, run_id, raised, acting=loaded.rebuild_to is None)
+        except Exception:
+            self._cache.pop(run_id, None)  # the savepoint rolls back; reload what the database holds
+            raise
+
+    @staticmethod
+    def _new_child(monitor: Monitor, points: ingest.SeriesBatch, watched: list[tuple[str, int]]) -> bool:
+        """Whether a batch comes from the child restarted by a rollback: it logs steps the old one already did."""
+        for key, _kind in watched:
+            last = monitor.last_step.get(key)
+            steps = points[key][0]
+            if last is not None and steps.size and int(steps[0]) <= last:
+                return True
+        return False
+
+    @staticmethod
+    def _feed(
+        monitor: Monitor, points: ingest.SeriesBatch, watched: list[tuple[str, int]]
+    ) -> list[tuple[Finding, bool]]:
+        """Feed the watched points in step order; returns each alert and whether it escalates an open warning."""
+        nonfinite_open = monitor.episodes.get(sig.NON_FINITE, {})
+        open_keys = set(nonfinite_open.get("keys", [])) if nonfinite_open.get("open") else set()
+        fed: list[str] = []
+        parts_steps: list[np.ndarray] = []
+        parts_values: list[np.ndarray] = []
+        for key, kind in watched:
+            steps, values = points[key]
+            if steps.size == 0:
+                continue
+            if kind == NON_FINITE_ONLY and key not in open_keys and bool(np.isfinite(values).all()):
+                # Feeding these finite points would only move the key's replay mark: move it directly.
+                top = int(steps[-1])
+                if top > monitor.last_step.get(key, -(2**62)):
+                    monitor.last_step[key] = top
+                continue
+            fed.append(key)
+            parts_steps.append(steps)
+            parts_values.append(values)
+        if not fed:
+            return []
+        sizes = [s.size for s in parts_steps]
+        all_steps = np.concatenate(parts_steps)
+        all_values = np.concatenate(parts_values)
+        key_index = np.repeat(np.arange(len(fed)), sizes)
+        order = np.argsort(all_steps, kind="stable")
+        found: list[tuple[Finding, bool]] = []
+        warnings_open = _open_warnings(monitor)
+        feed = monitor.feed
+        for i, step, value in zip(
+            key_index[order].tolist(), all_steps[order].tolist(), all_values[order].tolist(), strict=True
+        ):
+            was_open = {s for s in warnings_open if monitor.episodes[s]["open"]} if warnings_open else set()
+            alerts = feed(fed[i], step, value)
+            if alerts:
+                for alert in alerts:
+                    found.append((alert, alert.severity == "critical" and alert.signature in was_open))
+                warnings_open = _open_warnings(monitor)
+        return found
+
+    def _rebuilt(self, session: Session, run_id: int, up_to: int) -> Monitor:
+        """A fresh Monitor fed the run's stored points up to `up_to` (its alerts are already stored)."""
+        run = session.get(Run, run_id)
+        monitor = Monitor(context_for(run) if run is not None else None)
+        keys = session.execute(select(MetricKey.id, MetricKey.key).where(MetricKey.run_id == run_id)).all()
+        wanted = {kid: key for kid, key in keys if watch_kind(key) != IGNORED}
+        if wanted and up_to > 0:
+            rows = session.execute(
+                select(MetricPoint.key_id, MetricPoint.step, MetricPoint.value)
+                .where(MetricPoint.key_id.in_(list(wanted)), MetricPoint.step <= up_to)
+                .order_by(MetricPoint.step)
+            )
+            for kid, step, value in rows:
+                monitor.feed(wanted[kid], int(step), math.nan if value is None else float(value))
+        log.info("run %d: detectors rebuilt from stored points up to step %d after a rollback", run_id, up_to)
+        return monitor
+
+    def note_rollback(self, session: Session, run_id: int, step: int) -> None:
+        """A rollback to `step` was delivered: rebuild the Monitor when the restarted child's points arrive."""
+        loaded = self._load(session, run_id)
+        loaded.rebuild_to = int(step)
+        self._store(session, run_id, loaded)
+        # Everything after the checkpoint rolled back to belongs to the abandoned timeline.
+        checkpoint_service.mark_unhealthy_from(session, run_id=run_id, step=int(step) + 1)
+
+    # -- alerts ---------------------------------------------------------------------------------------
+
+    def _save_alert(
+        self, session: Session, run_id: int, found: Finding, escalates: bool, *, generation: int = 0
+    ) -> _Raised | None:
+        """Store one Monitor alert as a new row or as the escalation of its episode's row; None if stored already."""
+        infrastructure = found.signature in INFRASTRUCTURE
+        evidence = {**found.evidence, "key": found.key}
+        now = utcnow()
+        row = None
+        if escalates:
+            row = session.scalars(
+                select(Alert)
+                .where(
+                    Alert.run_id == run_id, Alert.signature == found.signature, Alert.generation == generation
+                )
+                .order_by(Alert.id.desc())
+                .limit(1)
+            ).first()
+        if row is None:
+            row = session.scalars(
+                select(Alert).where(
+                    Alert.run_id == run_id,
+                    Alert.signature == found.signature,
+                    Alert.onset_step == found.onset_step,
+                    Alert.generation == generation,
+                )
+            ).first()
+            escalates = row is not None
+        if row is not None:
+            if SEVERITY_RANK.get(found.severity, 0) <= SEVERITY_RANK.get(row.severity, 0):
+                return None
+            row.severity = found.severity
+            row.detected_step = found.detected_step
+            row.evidence = {**evidence, "escalated_from": "warning"}
+            row.advice = found.advice
+            row.updated_at = now
+            session.flush()
+            return _Raised(row, "alert.escalated", infrastructure)
+        row = Alert(
+            run_id=run_id,
+            signature=found.signature,
+            severity=found.severity,
+            onset_step=found.onset_step,
+            detected_step=found.detected_step,
+            evidence=evidence,
+            advice=found.advice,
+            created_at=now,
+            generation=generation,
+        )
+        session.add(row)
+        session.flush()
+        return _Raised(row, "alert.raised", infrastructure)
+
+    def _after_alerts(self, session: Session, run_id: int, raised: list[_Raised], *, acting: bool) -> None:
+        run = session.get(Run, run_id)
+        config = run_config_of(run) if run is not None else None
+        job = session.scalars(
+            select(Job).where(Job.run_id == run_id).order_by(Job.id.desc()).limit(1)
+        ).first()
+        urls = list(self.settings.webhooks) + (list(config.collapse.webhooks) if config else [])
+        events: list[dict[str, Any]] = []
+        queued = False
+        for item in raised:
+            if urls:
+                queued = bool(self.dispatcher.enqueue(session, item.row, urls, event=item.event)) or queued
+            events.append({"event": item.event, "alert": alert_event(item.row, run)})
+            if job is not None and config is not None and acting and not item.infrastructure:
+                apply_policy(session, job=job, config=config, alert=item.row, event=item.event)
+        hub, dispatcher = self.hub, self.dispatcher
+
+        def committed(_session: Session) -> None:
+            hub.publish(events)
+            if queued:
+                dispatcher.wake()
+
+        orm_event.listen(session, "after_commit", committed, once=True)
+
+
+def alert_event(row: Alert, run: Run | None) -> dict[str, Any]:
+    """An alert as the live stream and the list endpoints show it."""
+    return {
+        "id": row.id,
+        "run_id": row.run_id,
+        "run_name": run.name if run is not None else None,
+        "key": (row.evidence or {}).get("key"),
+        "signature": row.signature,
+        "severity": row.severity,
+        "onset_step": row.onset_step,
+        "detected_step": row.detected_step,
+        "evidence": row.evidence,
+        "advice": row.advice,
+        "infrastructure": row.signature in INFRASTRUCTURE,
+        "created_at": row.created_at.isoformat() if row.created_at else None,
+        "updated_at": row.updated_at.isoformat() if row.updated_at else None,
+    }
+
+
+def _open_warnings(monitor: Monitor) -> set[str]:
+    return {s for s, ep in monitor.episodes.items() if ep.get("open") and ep.get("severity") == "warning"}
+
+
+# -- policies --------------------------------------------------------------------------------------------
+
+
+def apply_policy(session: Session, *, job: Job, config: RunConfig, alert: Alert, event: str) -> str:
+    """Act on a learning alert per the job's collapse policy; returns what was done (also a job event)."""
+    now = utcnow()
+    policy = config.collapse
+    detail = {
+        "alert_id": alert.id,
+        "signature": alert.signature,
+        "severity": alert.severity,
+        "onset_step": alert.onset_step,
+        "detected_step": alert.detected_step,
+        "policy": policy.on_collapse,
+        "escalation": event == "alert.escalated",
+    }
+    if job.status not in queue.LEASED:
+        return "none"
+    if job.status == queue.JobStatus.RUNNING:
+        job.record_next_eval = True
+    below = SEVERITY_RANK[alert.severity] < SEVERITY_RANK[policy.min_severity]
+    if policy.on_collapse == "notify" or below:
+        why = (
+            f"below min_severity {policy.min_severity}"
+            if below and policy.on_collapse != "notify"
+            else "notify"
+        )
+        queue.record_event(
+            session, job, reason=f"collapse alert: {alert.signature} ({why})", now=now, detail=detail
+        )
+        return "notify"
+    if job.requested_action is not None or job.status != queue.JobStatus.RUNNING:
+        queue.record_event(
+            session,
+            job,
+            reason=f"collapse alert: {alert.signature} (a {job.requested_action or job.status} is already under way)",
+            now=now,
+            detail=detail,
+        )
+        return "none"
+    action = policy.on_collapse
+    if action == "rollback" and job.rollbacks >= policy.max_rollbacks:
+        detail["max_rollbacks"] = policy.max_rollbacks
+        action = "stop"
+        reason = (
+            f"collapse policy: {alert.signature}; max_rollbacks ({policy.max_rollbacks}) reached, stopping"
+        )
+    elif action == "rollback":
+        marked = checkpoint_service.mark_unhealthy_from(session, run_id=job.run_id, step=alert.onset_step)
+        detail.update(
+            rollback=job.rollbacks + 1, max_rollbacks=policy.max_rollbacks, unhealthy_checkpoints=marked
+        )
+        reason = f"collapse policy: {alert.signature} at step {alert.onset_step}; rolling back"
+    else:
+        reason = f"collapse policy: {alert.signature}; stopping with a final checkpoint"
+    queue.request_action(session, job_id=job.id, action=action, now=now, reason=reason, detail=detail)
+    return action
+
+
+# -- wiring ----------------------------------------------------------------------------------------------
+
+_watches: dict[str, CollapseWatch] = {}
+
+
+def _watch_of(session: Session) -> CollapseWatch | None:
+    return _watches.get(str(session.get_bind().engine.url))
+
+
+def _dispatch(session: Session, run_id: int, points: ingest.SeriesBatch) -> None:
+    watch = _watch_of(session)
+    if watch is not None:
+        watch.on_ingest(session, run_id, points)
+
+
+def _rollback_delivered(session: Session, run_id: int, step: int) -> None:
+    watch = _watch_of(session)
+    if watch is not None:
+        watch.note_rollback(session, run_id, step)
+
+
+def install(app: FastAPI) -> CollapseWatch:
+    """Watch every ingested run of this app's database; webhooks are sent while the app runs."""
+    db: Database = app.state.db
+    settings: Settings = app.state.settings
+    watch = CollapseWatch(db, settings, WebhookDispatcher(db), AlertHub())
+    _watches[str(db.engine.url)] = watch
+    ingest.add_listener(_dispatch)
+    queue.add_rollback_listener(_rollback_delivered)
+    app.state.collapse = watch
+    inner = app.router.lifespan_context
+
+    @asynccontextmanager
+    async def lifespan(app_: FastAPI) -> Any:
+        watch.dispatcher.start()
+        try:
+            async with inner(app_) as state:
+                yield state
+        finally:
+            watch.dispatcher.stop()
+
+    app.router.lifespan_context = lifespan
+    return watch

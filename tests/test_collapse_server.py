@@ -1,0 +1,241 @@
+"""Collapse detection on ingest: state across batches and restarts, replay safety, escalation, the live stream."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from rl.collapse import Monitor, RunContext
+from rl.collapse.alerts import Alert as Finding
+from rl.config import RunConfig
+from server import collapse
+from server.app import create_app
+from server.models import Alert, DetectorState, Run
+from server.settings import Settings
+
+KEYS = [
+    "eval/return",
+    "losses/alpha",
+    "losses/entropy",
+    "losses/grad_norm",
+    "losses/qf_loss",
+    "time/rollout_time",
+]
+
+
+@pytest.fixture
+def app_client(settings: Settings) -> Iterator[TestClient]:
+    with TestClient(create_app(settings)) as client:
+        client.headers.update({"Authorization": f"Bearer {settings.token}"})
+        yield client
+
+
+def new_run(client: TestClient, **body: Any) -> int:
+    response = client.post("/api/runs", json={"project": "p", "name": "watched", **body})
+    assert response.status_code in (200, 201), response.text
+    return int(response.json()["id"])
+
+
+def batch(points: list[tuple[str, int, float]]) -> dict[str, Any]:
+    keys = sorted({k for k, _, _ in points})
+    return {
+        "keys": keys,
+        "key": [keys.index(k) for k, _, _ in points],
+        "step": [s for _, s, _ in points],
+        "value": [
+            v if math.isfinite(v) else str(v).replace("inf", "Infinity").replace("nan", "NaN")
+            for *_, v in points
+        ],
+        "wall_time": [1.7e9 + s for _, s, _ in points],
+    }
+
+
+def send(client: TestClient, run_id: int, points: list[tuple[str, int, float]]) -> None:
+    response = client.post(f"/api/runs/{run_id}/metrics", json=batch(points))
+    assert response.status_code == 200, response.text
+
+
+def series(steps: range, seed: int = 0) -> list[list[tuple[str, int, float]]]:
+    """Per step, one point of every key: a healthy-looking noisy run."""
+    rng = random.Random(seed)
+    out = []
+    for step in steps:
+        out.append(
+            [
+                ("eval/return", step, -500 + step / 10 + rng.gauss(0, 20)),
+                ("losses/alpha", step, 0.2 * math.exp(-step / 20_000) + rng.random() * 0.01),
+                ("losses/entropy", step, -1 + rng.gauss(0, 0.1)),
+                ("losses/grad_norm", step, 1 + rng.random()),
+                ("losses/qf_loss", step, 1 + rng.random()),
+                ("time/rollout_time", step, 0.1),
+            ]
+        )
+    return out
+
+
+def stored_state(settings: Settings, run_id: int) -> dict[str, Any]:
+    from server.db import Database
+
+    db = Database(settings.db_url)
+    try:
+        with db.read() as session:
+            row = session.get(DetectorState, run_id)
+            assert row is not None
+            return row.state
+    finally:
+        db.dispose()
+
+
+def alerts_of(client: TestClient, run_id: int) -> list[dict[str, Any]]:
+    response = client.get(f"/api/runs/{run_id}/alerts")
+    assert response.status_code == 200
+    return response.json()
+
+
+def test_detector_state_persists_across_batches_and_a_restart_exactly_as_one_uninterrupted_feed(
+    settings: Settings,
+) -> None:
+    rows = series(range(100, 30_100, 100))
+    thirds = [rows[:100], rows[100:200], rows[200:]]
+    with TestClient(create_app(settings)) as client:
+        client.headers.update({"Authorization": f"Bearer {settings.token}"})
+        run_id = new_run(client)
+        for part in thirds[:2]:
+            send(client, run_id, [p for step in part for p in step])
+    # a new server on the same database: nothing in memory, the state comes from detector_state
+    with TestClient(create_app(settings)) as client:
+        client.headers.update({"Authorization": f"Bearer {settings.token}"})
+        send(client, run_id, [p for step in thirds[2] for p in step])
+        served = alerts_of(client, run_id)
+
+    direct = Monitor(RunContext())
+    for step in rows:
+        for key, s, v in sorted(step):
+            if key != "time/rollout_time":
+                direct.feed(key, s, v)
+    expected = json.loads(json.dumps(direct.state_dict()))
+    assert stored_state(settings, run_id)["monitor"] == expected
+    assert [(a["signature"], a["onset_step"]) for a in served] == [
+        (a.signature, a.onset_step) for a in reversed(direct.alerts)
+    ]
+
+
+def test_replayed_and_duplicated_points_never_duplicate_an_alert(
+    app_client: TestClient, settings: Settings
+) -> None:
+    run_id = new_run(app_client)
+    healthy = [p for step in series(range(100, 2100, 100)) for p in step]
+    send(app_client, run_id, healthy)
+    broken = [("losses/qf_loss", 2100, math.inf), ("losses/alpha", 2100, math.nan)]
+    send(app_client, run_id, broken)
+    first = alerts_of(app_client, run_id)
+    assert [a["signature"] for a in first] == ["non_finite"]
+    assert first[0]["severity"] == "critical" and first[0]["onset_step"] == 2100
+    assert first[0]["run_name"] == "watched"
+    # the SDK retries the same batch, then a spool replays everything since the start
+    send(app_client, run_id, broken)
+    send(app_client, run_id, healthy + broken)
+    # and a restarted server sees the replay once more
+    with TestClient(create_app(settings)) as again:
+        again.headers.update({"Authorization": f"Bearer {settings.token}"})
+        send(again, run_id, healthy + broken)
+        assert alerts_of(again, run_id) == first
+    listed = app_client.get("/api/alerts").json()
+    assert [a["id"] for a in listed] == [first[0]["id"]]
+
+
+def test_a_detector_exception_never_fails_ingest(
+    app_client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run_id = new_run(app_client)
+
+    def broken(*_args: Any, **_kwargs: Any) -> list[Any]:
+        raise RuntimeError("detector bug")
+
+    monkeypatch.setattr(Monitor, "feed", broken)
+    send(app_client, run_id, [("losses/qf_loss", 10, math.nan), ("losses/qf_loss", 20, 1.0)])
+    got = app_client.get(f"/api/runs/{run_id}/metrics", params={"key": "losses/qf_loss"}).json()
+    assert [int(s) for s in got["buckets"]["step"]] == [10, 20]
+    monkeypatch.undo()
+    send(app_client, run_id, [("losses/qf_loss", 30, math.nan)])  # the next batch is watched again
+    assert [a["detected_step"] for a in alerts_of(app_client, run_id)] == [30]
+
+
+def test_unwatched_keys_create_no_detector_state(app_client: TestClient, settings: Settings) -> None:
+    run_id = new_run(app_client)
+    send(app_client, run_id, [("charts/learning_rate", 1, 0.1), ("time/rollout_time", 1, math.nan)])
+    from server.db import Database
+
+    db = Database(settings.db_url)
+    try:
+        with db.read() as session:
+            assert session.get(DetectorState, run_id) is None
+    finally:
+        db.dispose()
+
+
+def test_a_warning_that_escalates_updates_its_row(app_client: TestClient) -> None:
+    run_id = new_run(app_client)
+    watch: collapse.CollapseWatch = app_client.app.state.collapse  # type: ignore[attr-defined]
+    warning = Finding("action_saturation", "warning", 500, 600, "train/action_saturation", {"frac": 0.9}, "a")
+    critical = Finding(
+        "action_saturation", "critical", 550, 900, "train/action_saturation", {"frac": 1.0}, "a"
+    )
+    with watch.db.write() as session:
+        first = watch._save_alert(session, run_id, warning, False)
+        second = watch._save_alert(session, run_id, critical, True)
+        again = watch._save_alert(session, run_id, critical, True)
+        assert first is not None and second is not None and again is None
+        assert second.event == "alert.escalated" and second.row.id == first.row.id
+    rows = alerts_of(app_client, run_id)
+    assert len(rows) == 1
+    assert (
+        rows[0]["severity"] == "critical" and rows[0]["onset_step"] == 500 and rows[0]["detected_step"] == 900
+    )
+    assert rows[0]["updated_at"] is not None
+
+
+def test_the_stream_replays_stored_alerts_after_an_id_then_ends_at_max_events(app_client: TestClient) -> None:
+    run_id = new_run(app_client)
+    send(app_client, run_id, [("losses/qf_loss", 10, math.nan)])
+    send(app_client, run_id, [("eval/return", 20, math.inf)])
+    with app_client.stream("GET", "/api/alerts/stream", params={"after_id": 0, "max_events": 1}) as response:
+        assert response.headers["content-type"].startswith("text/event-stream")
+        text = "".join(response.iter_text())
+    assert text.startswith("id: ") and "event: alert.raised" in text
+    data = json.loads(text.split("data: ", 1)[1].split("\n", 1)[0])
+    assert data["run_id"] == run_id and data["signature"] == "non_finite" and data["detected_step"] == 10
+
+
+def test_job_runs_get_their_context_from_the_config_and_sdk_runs_none() -> None:
+    config = RunConfig.model_validate(
+        {
+            "algo": "sac",
+            "env": {"id": "Pendulum-v1"},
+            "total_timesteps": 10_000,
+            "sac": {"learning_starts": 500},
+        }
+    )
+    run = Run(source="job", config=config.model_dump(mode="json"))
+    ctx = collapse.context_for(run)
+    assert (ctx.algo, ctx.action_dim, ctx.discrete, ctx.learning_starts) == ("sac", 1, False, 500)
+    assert collapse.context_for(Run(source="sdk", config={"algo": "sac"})) == RunContext()
+
+
+def test_alert_rows_are_unique_per_generation(app_client: TestClient) -> None:
+    run_id = new_run(app_client)
+    watch: collapse.CollapseWatch = app_client.app.state.collapse  # type: ignore[attr-defined]
+    nan = Finding("non_finite", "critical", 600, 600, "losses/qf_loss", {}, "a")
+    with watch.db.write() as session:
+        assert watch._save_alert(session, run_id, nan, False) is not None
+        assert watch._save_alert(session, run_id, nan, False) is None
+        assert watch._save_alert(session, run_id, nan, False, generation=1) is not None
+        count = len(session.scalars(select(Alert).where(Alert.run_id == run_id)).all())
+    assert count == 2
