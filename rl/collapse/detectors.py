@@ -9,6 +9,7 @@ can persist it between ingest batches.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
@@ -519,8 +520,8 @@ class SACEntropyCollapse(_Lagged):
 
     def _settled_reference(self, margin: float) -> float | None:
         """The level the entropy settled at LAG points back, or None while it was still moving (early learning)."""
-        values = self._values()
-        window = values[: max(0, len(values) - LAG)][-3 * LAG :]
+        end = max(0, len(self.pts) - LAG)
+        window = [p[1] for p in self.pts[max(0, end - 3 * LAG) : end]]
         if len(window) < MIN_REFERENCE:
             return None
         half = len(window) // 2
@@ -529,10 +530,10 @@ class SACEntropyCollapse(_Lagged):
             return None
         # While alpha is still falling from its initial value, the entropy is meant to fall with it (early
         # learning): a level only counts as settled once alpha has settled too.
-        log_alpha = [
-            math.log(a[1]) for a in self.alpha if a[0] <= self.pts[max(0, len(self.pts) - LAG - 1)][0]
-        ]
-        log_alpha = log_alpha[-3 * LAG :]
+        # alpha arrives in step order, so the points at or before the cutoff are a prefix: bisect, don't scan.
+        cutoff = self.pts[max(0, len(self.pts) - LAG - 1)][0]
+        last = bisect.bisect_right(self.alpha, cutoff, key=lambda a: a[0])
+        log_alpha = [math.log(a[1]) for a in self.alpha[max(0, last - 3 * LAG) : last]]
         if len(log_alpha) < MIN_REFERENCE:
             return None
         half = len(log_alpha) // 2
@@ -564,9 +565,11 @@ class SACEntropyCollapse(_Lagged):
                 self._hold(False, step)
                 return self._agreement(step, ctx, board)
             target, target_from = ref, "settled level"
-        alphas = [a[1] for a in self.alpha]
-        alpha_now = _median(alphas[-SMOOTH:])
-        alpha_ref = _median(alphas[: len(alphas) - LAG][-3 * LAG :])
+        n_alpha = len(self.alpha)
+        alpha_now = _median([a[1] for a in self.alpha[-SMOOTH:]])
+        alpha_ref = _median(
+            [a[1] for a in self.alpha[max(0, n_alpha - LAG - 3 * LAG) : max(0, n_alpha - LAG)]]
+        )
         h = self._smoothed()
         gap = target - h
         was_running = self.run_count > 0
