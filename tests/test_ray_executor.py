@@ -155,7 +155,9 @@ def test_killing_the_ray_tasks_process_requeues_the_job_and_it_resumes_from_its_
     pid = wait_for(lambda: worker.executions[0].pid, 30, "the Ray task's pid")
     os.kill(pid, signal.SIGKILL)
 
-    final = wait_for(lambda: (j := client.get_job(job_id))["status"] in TERMINAL and j, 240, "the resumed job")
+    final = wait_for(
+        lambda: (j := client.get_job(job_id))["status"] in TERMINAL and j, 240, "the resumed job"
+    )
     assert final["status"] == "succeeded", final
     reasons = [e["reason"] for e in final.get("events", [])]
     assert "lease expired" in reasons, reasons
