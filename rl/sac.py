@@ -206,6 +206,7 @@ class SACAgent:
         self.critic.to(device)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)
+        self._critic_init = copy.deepcopy(self.critic.state_dict())
         self.target_entropy = float(cfg.target_entropy) if cfg.target_entropy is not None else default_target
         initial_alpha = max(cfg.alpha, cfg.alpha_floor or 0.0)
         self.log_alpha = torch.tensor(math.log(initial_alpha), device=device, requires_grad=cfg.autotune)
@@ -344,6 +345,16 @@ class SACAgent:
                 "alpha": self.alpha_optimizer.state_dict(),
             },
         }
+
+    def reset_critic(self) -> None:
+        """Put the critics and their targets back to their initial weights, with fresh optimizer moments.
+
+        The mitigation for a reward change on resume: a critic calibrated to the old reward misleads the actor
+        (the failure catalogue's episode-length crash), so it is relearned from the replay buffer instead.
+        """
+        self.critic.load_state_dict(self._critic_init)
+        self.critic_target.load_state_dict(self._critic_init)
+        self.critic_optimizer.state.clear()
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         models, optimizers = state["models"], state["optimizers"]
@@ -526,11 +537,16 @@ def _run(
     updates = 0
     evals_done = 0
     last_eval: dict[str, float] = {}
+    actor_hold_until = 0  # env step before which only the critic learns (re-warming after a critic reset)
 
     if resume is not None:
         global_step, updates, evals_done, last_eval, obs = _restore(
             resume, config, agent, replay, normalizer, clock, acc, envs
         )
+        actor_hold_until = int(resume.get("sac", {}).get("actor_hold_until", 0))
+        if resume.get("reset_critic"):
+            agent.reset_critic()
+            actor_hold_until = global_step + max(cfg.learning_starts, cfg.batch_size)
     else:
         obs = envs.reset(seed=config.seed)
     next_log = _next_multiple(global_step, log_every)
@@ -546,7 +562,9 @@ def _run(
 
     def checkpoint(step: int, metrics: dict[str, float]) -> None:
         state = _checkpoint_state(config, agent, replay, normalizer, clock, acc, envs, obs, step, updates)
-        state["sac"].update(evals_done=evals_done, last_eval=dict(last_eval))
+        state["sac"].update(
+            evals_done=evals_done, last_eval=dict(last_eval), actor_hold_until=actor_hold_until
+        )
         sink.save_checkpoint(state, step=step, metrics=metrics)
 
     per_prioritized = isinstance(replay, PrioritizedReplayBuffer)
@@ -611,7 +629,7 @@ def _run(
                     acc.critic += torch.stack((qf_loss, q_mean, grad_norm))
                     acc.critic_count += 1
                     updates += 1
-                    if updates % cfg.policy_frequency == 0:
+                    if updates % cfg.policy_frequency == 0 and global_step >= actor_hold_until:
                         actor_loss, log_prob = agent.actor_step(batch.obs)
                         alpha_loss = agent.update_alpha(log_prob)
                         acc.actor += torch.stack((actor_loss, agent.alpha, alpha_loss, -log_prob.mean()))

@@ -111,6 +111,19 @@ def apply_rollback_mitigation(config: RunConfig) -> RunConfig:
     return updated
 
 
+def wants_critic_reset(config: RunConfig, checkpoint: Mapping[str, Any], *, rollback: bool) -> bool:
+    """True when the config asks to reset the critic and this start is a rollback or changes the reward."""
+    if not config.collapse.mitigation.reset_critic:
+        return False
+    if rollback:
+        return True
+    try:
+        previous = RunConfig.model_validate(checkpoint.get("config") or {})
+    except ValueError:
+        return True  # the checkpoint's settings cannot be compared: treat the reward as changed
+    return previous.reward_signature() != config.reward_signature()
+
+
 def train_job(payload: Mapping[str, Any]) -> int:
     """Train the job described by `payload` (what the local executor writes on stdin); returns the exit code."""
     files = ControlFiles(payload["control_dir"])
@@ -148,6 +161,8 @@ def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopF
     resume: dict[str, Any] | None = None
     if job.get("resume"):
         resume = load_checkpoint(job["resume"]["path"])
+        if wants_critic_reset(config, resume, rollback=bool(job.get("rollback"))):
+            resume["reset_critic"] = True
 
     server, token = payload["server"], payload.get("token")
     run_id = int(job["run_id"])
