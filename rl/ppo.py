@@ -297,7 +297,7 @@ class _Rollout:
     logprobs: torch.Tensor
     rewards: torch.Tensor
     values: torch.Tensor
-    final_values: torch.Tensor
+    final_obs: torch.Tensor
     terminated: torch.Tensor
     ended: torch.Tensor
 
@@ -314,7 +314,7 @@ def _new_rollout(steps: int, envs: VecEnv, device: torch.device) -> _Rollout:
         logprobs=zeros(steps, n),
         rewards=zeros(steps, n),
         values=zeros(steps, n),
-        final_values=zeros(steps, n),
+        final_obs=zeros(steps, n, envs.obs_dim),
         terminated=torch.zeros((steps, n), device=device, dtype=torch.bool),
         ended=torch.zeros((steps, n), device=device, dtype=torch.bool),
     )
@@ -466,13 +466,16 @@ def _train_loop(
                 buf.ended[t] = ended
                 if result.episodes:
                     episodes.extend(result.episodes)
-                    # The true final observation's value, for bootstrapping where the episode was cut.
-                    buf.final_values[t] = torch.where(ended, agent.value(normalize(result.final_obs)), 0.0)
+                # The true final observation (normalized with this step's statistics), valued after the loop.
+                buf.final_obs[t] = normalize(result.final_obs)
                 next_obs = result.obs
             global_step += batch_size
             next_value = agent.value(normalize(next_obs))
             next_values = torch.cat([buf.values[1:], next_value.unsqueeze(0)])
-            next_values = torch.where(buf.ended, buf.final_values, next_values)
+            # V(true final observation) where an episode ended, for bootstrapping where it was cut: one critic
+            # pass over those observations of the whole rollout (the weights do not change during it) instead
+            # of one pass per step where an episode ended.
+            next_values[buf.ended] = agent.value(buf.final_obs[buf.ended])
             if cut_at_end == "truncated":
                 cut = buf.terminated
             elif cut_at_end == "never":
