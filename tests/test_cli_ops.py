@@ -53,9 +53,16 @@ def test_token_reads_the_data_dir_and_explains_when_there_is_none(
     assert "no data directory" in capsys.readouterr().err
 
 
-def test_ray_executor_is_refused_with_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["worker", "--executor", "ray", "--token", "t"]) == 2
-    assert "Ray executor is not available" in capsys.readouterr().err
+def test_worker_with_no_server_says_so_in_one_line_before_starting_any_executor(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = f"http://127.0.0.1:{port}"
+    assert main(["worker", "--executor", "ray", "--server", server, "--token", "t"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot reach the Canary server at {server}" in err and err.count("\n") == 1
 
 
 def test_up_says_clearly_when_the_port_is_taken(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
