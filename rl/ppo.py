@@ -67,7 +67,8 @@ class PPOAgent(nn.Module):
     def __init__(self, obs_dim: int, action_dim: int, *, discrete: bool, cfg: PPOConfig) -> None:
         super().__init__()
         self.discrete = discrete
-        self._act = torch.tanh if cfg.activation == "tanh" else torch.relu
+        # In place on each layer's fresh output: one allocation fewer per layer (both save what backward needs).
+        self._act_ = torch.Tensor.tanh_ if cfg.activation == "tanh" else torch.Tensor.relu_
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         last = obs_dim
@@ -84,22 +85,31 @@ class PPOAgent(nn.Module):
         self.actor_head = _orthogonal_linear(last, action_dim, gain=0.01)
         self.critic_head = _orthogonal_linear(last, 1, gain=1.0)
         self.log_std = None if discrete else nn.Parameter(torch.full((action_dim,), float(cfg.log_std_init)))
+        # The same Parameter objects as a plain tuple: iterating ParameterLists costs more than the tiny
+        # matmuls of a rollout step (load_state_dict copies in place, so these stay the live weights).
+        self._hidden = tuple(zip(self.weights, self.biases, strict=True))
 
     def _tower(self, obs: torch.Tensor, tower: int) -> torch.Tensor:
         """The hidden features of one tower alone (0 actor, 1 critic), for passes that need only one."""
         h = obs
-        for weight, bias in zip(self.weights, self.biases, strict=True):
-            h = self._act(torch.addmm(bias[tower], h, weight[tower]))
+        for weight, bias in self._hidden:
+            h = self._act_(torch.addmm(bias[tower], h, weight[tower]))
         return h
+
+    def _heads(self, actor_h: torch.Tensor, critic_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor output and state value from each tower's last features (addmm: what nn.Linear computes)."""
+        actor, critic = self.actor_head, self.critic_head
+        out = torch.addmm(actor.bias, actor_h, actor.weight.t())
+        return out, torch.addmm(critic.bias, critic_h, critic.weight.t()).squeeze(-1)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor output (logits or Gaussian mean) and state value, both towers in one pass."""
-        if len(self.weights) == 0:
-            return self.actor_head(obs), self.critic_head(obs).squeeze(-1)
+        if not self._hidden:
+            return self._heads(obs, obs)
         h = obs.unsqueeze(0).expand(2, *obs.shape)
-        for weight, bias in zip(self.weights, self.biases, strict=True):
-            h = self._act(torch.baddbmm(bias, h, weight))
-        return self.actor_head(h[0]), self.critic_head(h[1]).squeeze(-1)
+        for weight, bias in self._hidden:
+            h = self._act_(torch.baddbmm(bias, h, weight))
+        return self._heads(h[0], h[1])
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """The state value (critic tower only)."""
@@ -470,6 +480,10 @@ def _train_loop(
                 buf.final_obs[t] = normalize(result.final_obs)
                 next_obs = result.obs
             global_step += batch_size
+
+        # Advantages are learning, not acting: they count as update time (the rollout is the env-stepping loop,
+        # as the fast-SAC study times it).
+        with clock.update(), torch.no_grad():
             next_value = agent.value(normalize(next_obs))
             next_values = torch.cat([buf.values[1:], next_value.unsqueeze(0)])
             # V(true final observation) where an episode ended, for bootstrapping where it was cut: one critic
