@@ -208,8 +208,10 @@ def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, 
     assert callback.run is not None and callback.run.id is not None
     with CanaryClient(live_server.url, live_server.token) as client:
         live_alerts = client.list_alerts(callback.run.id)
+    # The server ran the detectors on the live run's points as they arrived: the collapse raised its alert.
+    assert any(a["signature"] == "q_divergence" for a in live_alerts), live_alerts
     acted_on = [a for a in live_alerts if a["severity"] == "critical" and not a.get("infrastructure")]
-    if acted_on:  # the server runs the detectors on ingest: the stop policy acted on what it found
+    if acted_on:  # the callback stops only on critical learning alerts
         assert callback.stopped_by is not None and model.num_timesteps < 800
     capsys.readouterr()
     code = canary_main(
