@@ -120,7 +120,7 @@ class VecEnv(ABC):
         """Number of action components (Box) or of choices (Discrete)."""
         if isinstance(self.single_action_space, spaces.Discrete):
             return int(self.single_action_space.n)
-        return int(np.prod(self.single_action_space.shape))
+        return int(np.prod(self.single_action_space.shape or ()))
 
     @abstractmethod
     def reset(self, seed: int | None = None) -> torch.Tensor:
@@ -300,10 +300,10 @@ def _step_success(infos: Mapping[str, Any], done: np.ndarray, num_envs: int) -> 
     return None
 
 
-class _StaggeredFirstEpisode(gym.Wrapper):  # type: ignore[type-arg]
+class _StaggeredFirstEpisode(gym.Wrapper):
     """Truncates the first episode after `limit` steps (the staggered-reset option)."""
 
-    def __init__(self, env: gym.Env, limit: int) -> None:  # type: ignore[type-arg]
+    def __init__(self, env: gym.Env, limit: int) -> None:
         super().__init__(env)
         self.limit = limit
         self.first = True
@@ -341,7 +341,7 @@ class _CartPoleSameStep:
     dead step, so every step() is a real transition for every env.
     """
 
-    def __init__(self, env: VectorEnv) -> None:  # type: ignore[type-arg]
+    def __init__(self, env: VectorEnv) -> None:
         self.env = env
         self.unwrapped = env.unwrapped
         self.num_envs = env.num_envs
@@ -360,7 +360,7 @@ class _CartPoleSameStep:
         done = terminated | truncated
         infos: dict[str, Any] = {}
         if done.any():
-            base = self.unwrapped
+            base: Any = self.unwrapped  # gymnasium's CartPoleVectorEnv: its state arrays are not typed
             final = obs.copy()
             count = int(done.sum())
             base.state[:, done] = base.np_random.uniform(low=base.low, high=base.high, size=(4, count))
@@ -387,7 +387,7 @@ class NumpyVecEnv(VecEnv):
         max_episode_steps: int | None,
         picklable: bool,
         stagger: list[int] | None = None,
-        reward_env_fn: Callable[[], gym.Env] | None = None,  # type: ignore[type-arg]
+        reward_env_fn: Callable[[], gym.Env] | None = None,
     ) -> None:
         self._vec = vec
         self.num_envs = int(vec.num_envs)
@@ -405,7 +405,7 @@ class NumpyVecEnv(VecEnv):
         self._tracker = _EpisodeTracker(self.num_envs)
         self._stagger = stagger
         self._reward_env_fn = reward_env_fn
-        self._reward_env: gym.Env | None = None  # type: ignore[type-arg]
+        self._reward_env: gym.Env | None = None
         self._seed = 0
 
     def _flatten(self, obs: Any) -> np.ndarray:
@@ -627,7 +627,7 @@ class _GymnasiumFactory:
     def __init__(self, env_id: str, kwargs: dict[str, Any], stagger_limit: int | None) -> None:
         self.env_id, self.kwargs, self.stagger_limit = env_id, kwargs, stagger_limit
 
-    def __call__(self) -> gym.Env:  # type: ignore[type-arg]
+    def __call__(self) -> gym.Env:
         env = gym.make(self.env_id, **self.kwargs)
         return _StaggeredFirstEpisode(env, self.stagger_limit) if self.stagger_limit is not None else env
 
@@ -642,7 +642,7 @@ def _make_gymnasium(
         raise EnvSetupError(f"cannot make '{env_cfg.id}': {exc}") from exc
     horizon = env_cfg.max_episode_steps or spec.max_episode_steps
     stagger = _stagger_limits(num_envs, horizon) if env_cfg.staggered_reset and not for_eval else None
-    mode = env_cfg.vectorization
+    mode: str = env_cfg.vectorization
     native = spec.vector_entry_point is not None and env_cfg.id.startswith("CartPole-") and stagger is None
     if mode == "auto":
         mode = "native" if native else "sync"
@@ -705,8 +705,8 @@ def _make_maniskill(env_cfg: EnvConfig, *, num_envs: int, device: torch.device, 
 
         kwargs.setdefault("render_backend", "none")
 
-        def env_fn(index: int) -> Callable[[], gym.Env]:  # type: ignore[type-arg]
-            def make() -> gym.Env:  # type: ignore[type-arg]
+        def env_fn(index: int) -> Callable[[], gym.Env]:
+            def make() -> gym.Env:
                 env = gym.make(env_cfg.id, num_envs=1, sim_backend="physx_cpu", **kwargs)
                 env = CPUGymWrapper(env, ignore_terminations=ignore_terminations)
                 return _StaggeredFirstEpisode(env, stagger[index]) if stagger is not None else env

@@ -330,6 +330,13 @@ def _new_rollout(steps: int, envs: VecEnv, device: torch.device) -> _Rollout:
     )
 
 
+def _current(obs: torch.Tensor | None) -> torch.Tensor:
+    """The rollout's current observation, which exists once the envs were reset (before any checkpoint)."""
+    if obs is None:
+        raise RuntimeError("no current observation: the envs were never reset")
+    return obs
+
+
 def _eval_seed(seed: int, eval_index: int) -> int:
     # A function of the run seed and the evaluation's index, so a resumed run evaluates on the same episodes.
     return seed * 100_003 + 7919 * (eval_index + 1)
@@ -435,7 +442,7 @@ def _train_loop(
                 },
                 "rng": get_rng_state(),
                 "env_state": envs.get_state(),
-                "next_obs": next_obs.cpu().clone(),
+                "next_obs": _current(next_obs).cpu().clone(),
                 "clock": clock.state_dict(),
             }
         )
