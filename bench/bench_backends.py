@@ -13,10 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -24,6 +21,7 @@ import uuid
 from pathlib import Path
 
 import httpx
+from servers import start_server, stop
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.pool import NullPool
@@ -34,41 +32,6 @@ HEADERS = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json
 KEYS = [f"losses/k{i}" for i in range(10)]
 BATCH = 10_000
 CONFIG = {"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 1000}
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def start_server(data_dir: Path, database_url: str | None) -> tuple[subprocess.Popen[bytes], str]:
-    """A `python -m server` on a free loopback port, waited for until /api/health answers."""
-    port = free_port()
-    env = {**os.environ, "CANARY_TOKEN": TOKEN, "CANARY_LEASE_SECONDS": "3600"}
-    if database_url:
-        env["CANARY_DATABASE_URL"] = database_url
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server", "--port", str(port), "--data", str(data_dir)],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the server exited with {process.returncode}")
-        try:
-            if httpx.get(f"{url}/api/health", timeout=1).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    process.kill()
-    raise RuntimeError("the server did not come up")
 
 
 def bodies(points: int, offset: int) -> list[bytes]:
@@ -132,13 +95,15 @@ def claim_latencies(url: str, jobs: int) -> list[float]:
 def measure(label: str, database_url: str | None, points: int, jobs: int) -> None:
     """Print ingest and claim figures for one backend."""
     with tempfile.TemporaryDirectory(prefix="canary-bench-") as tmp:
-        process, url = start_server(Path(tmp) / "data", database_url)
+        env = {"CANARY_LEASE_SECONDS": "3600"}
+        if database_url:
+            env["CANARY_DATABASE_URL"] = database_url
+        process, url = start_server(Path(tmp) / "data", token=TOKEN, env=env)
         try:
             rates = {threads: ingest_rate(url, points, threads) for threads in (1, 4)}
             lat = sorted(claim_latencies(url, jobs))
         finally:
-            process.terminate()
-            process.wait(timeout=30)
+            stop(process)
     p95 = lat[min(len(lat) - 1, int(0.95 * len(lat)))]
     print(
         f"{label:<10} ingest {rates[1]:>9,.0f} points/s (1 client)  {rates[4]:>9,.0f} points/s (4 clients)   "

@@ -15,10 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 from fastapi.testclient import TestClient
+from servers import start_server, stop
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -127,12 +125,6 @@ def bench_compare(*, runs: int, points: int, grid: int, repeats: int) -> None:
                     )
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def bench_runs_page(*, runs: int, repeats: int) -> None:
     """Time the Runs page with `runs` runs until every row is drawn, in headless Chromium."""
     if not os.path.exists(CHROMIUM):
@@ -161,26 +153,8 @@ def bench_runs_page(*, runs: int, repeats: int) -> None:
                     now=now,
                 )
         app.state.db.dispose()
-        port = free_port()
-        env = {**os.environ, "CANARY_TOKEN": TOKEN}
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "--port", str(port), "--data", str(data)],
-            cwd=ROOT,
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
+        proc, url = start_server(data, token=TOKEN, timeout=60)
         try:
-            import httpx
-
-            url = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                try:
-                    if httpx.get(f"{url}/api/health", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.1)
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
                 page = browser.new_page(viewport={"width": 1400, "height": 1000})
@@ -198,11 +172,7 @@ def bench_runs_page(*, runs: int, repeats: int) -> None:
                 f"(median of {repeats}; goal <= 1000 ms)"
             )
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop(proc)
 
 
 def main() -> None:

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -32,6 +30,7 @@ from pathlib import Path
 
 import httpx
 import psutil
+from servers import free_port, start_server, stop, wait_until_up
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = Path(__file__).resolve().parent / "out"
@@ -39,39 +38,6 @@ MLFLOW_VENV = OUT / "mlflow-venv"
 TOKEN = "bench-token-0123456789"
 KEYS = [f"losses/k{i}" for i in range(10)]
 MLFLOW_BATCH = 1000  # MLflow's LogBatch limit: at most 1,000 metrics per request
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def wait_until_up(url: str, process: subprocess.Popen[bytes], timeout: float = 120.0) -> None:
-    """Poll a URL until it answers 200, or fail if the process dies or time runs out."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"server exited with {process.returncode} before answering {url}")
-        try:
-            if httpx.get(url, timeout=1.0).status_code == 200:
-                return
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"{url} did not answer within {timeout} s")
-
-
-def stop(process: subprocess.Popen[bytes]) -> None:
-    """Terminate a server we started, and make sure it is gone."""
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=15)
 
 
 def canary_bodies(points: int, batch: int, offset: int) -> list[bytes]:
@@ -98,21 +64,10 @@ def canary_bodies(points: int, batch: int, offset: int) -> list[bytes]:
 def bench_canary(points: int, batch: int, threads: int, repeats: int) -> list[float]:
     """Points/s of each repeat, against one fresh Canary server."""
     data = Path(tempfile.mkdtemp(prefix="canary-bench-"))
-    port = free_port()
-    env = {**os.environ, "CANARY_TOKEN": TOKEN}
-    log = (data / "server.log").open("wb")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server", "--port", str(port), "--data", str(data / "data")],
-        cwd=ROOT,
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
+    process, url = start_server(data / "data", token=TOKEN, log=data / "server.log")
     headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
     rates = []
     try:
-        wait_until_up(f"{url}/api/health", process)
         server_cpu = psutil.Process(process.pid)
         per_thread = points // threads
         for repeat in range(repeats):
@@ -163,7 +118,6 @@ def bench_canary(points: int, batch: int, threads: int, repeats: int) -> list[fl
             )
     finally:
         stop(process)
-        log.close()
         shutil.rmtree(data, ignore_errors=True)
     return rates
 

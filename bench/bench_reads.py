@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,7 +26,7 @@ import httpx
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_ingest import free_port, stop, wait_until_up  # noqa: E402
+from servers import start_server, stop  # noqa: E402
 
 TOKEN = "bench-token-0123456789"
 KEY = "losses/qf_loss"
@@ -61,19 +59,9 @@ def main() -> None:
         parser.error("--repeats must be at least 7, --points and --buckets at least 1")
 
     data = Path(tempfile.mkdtemp(prefix="canary-reads-"))
-    port = free_port()
-    log = (data / "server.log").open("wb")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server", "--port", str(port), "--data", str(data / "data")],
-        cwd=ROOT,
-        env={**os.environ, "CANARY_TOKEN": TOKEN},
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
+    process, url = start_server(data / "data", token=TOKEN, log=data / "server.log")
     headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
     try:
-        wait_until_up(f"{url}/api/health", process)
         with httpx.Client(base_url=url, timeout=120) as client:
             run_id = client.post("/api/runs", json={"project": "bench"}, headers=headers).json()["id"]
             began = time.perf_counter()
@@ -131,7 +119,6 @@ def main() -> None:
             db.dispose()
     finally:
         stop(process)
-        log.close()
         shutil.rmtree(data, ignore_errors=True)
 
 

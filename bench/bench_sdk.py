@@ -10,19 +10,16 @@ several repetitions and the ratios against the goals (<= 5 us per point; <= 2 % 
 from __future__ import annotations
 
 import argparse
-import os
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
-
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
+
+from servers import start_server, stop  # noqa: E402
 
 import canary  # noqa: E402
 
@@ -39,38 +36,6 @@ KEYS = [
     "time/rollout_time",
     "time/sps",
 ]
-
-
-def free_port() -> int:
-    """A loopback port nothing listens on now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def start_server(data_dir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    """A real Canary server subprocess; returns it and its URL once /api/health answers."""
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server", "--port", str(port), "--data", str(data_dir)],
-        cwd=REPO_ROOT,
-        env={**os.environ, "CANARY_TOKEN": TOKEN},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise SystemExit(f"the server exited with {process.returncode}")
-        try:
-            if httpx.get(f"{url}/api/health", timeout=1).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    process.kill()
-    raise SystemExit("the server did not answer /api/health within 60 s")
 
 
 def bench_log_cost(url: str, spool: Path, calls: int) -> tuple[float, float]:
@@ -137,7 +102,7 @@ def main() -> None:
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="canary-bench-sdk-") as tmp:
         tmp_path = Path(tmp)
-        process, url = start_server(tmp_path / "data")
+        process, url = start_server(tmp_path / "data", token=TOKEN, timeout=60)
         try:
             logged, delivered = [], []
             for _ in range(args.reps):
@@ -168,12 +133,7 @@ def main() -> None:
                 f"  slowdown               {slowdown:+6.2f} %   goal <= 2 %   ratio on/off {t_on / t_off:.4f}"
             )
         finally:
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            stop(process)
 
 
 if __name__ == "__main__":
