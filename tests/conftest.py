@@ -18,6 +18,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -277,3 +278,26 @@ def live_server_factory(
 def live_server(live_server_factory: Callable[..., LiveServer]) -> LiveServer:
     """A real server subprocess on a free 127.0.0.1 port, with .url, .token, .data_dir, .stop(), .start()."""
     return live_server_factory()
+
+
+@pytest.fixture
+def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
+    """Start `canary worker` processes; any still running at teardown are killed."""
+    started: list[subprocess.Popen[bytes]] = []
+
+    def start(server: Any, *extra: str) -> subprocess.Popen[bytes]:
+        log = (tmp_path / f"worker-{len(started)}.log").open("wb")
+        env = {**os.environ, "CANARY_SPOOL_DIR": str(tmp_path / "spool"), "OMP_NUM_THREADS": "1"}
+        argv = [sys.executable, "-m", "canary.cli", "worker", "--server", server.url, "--token", server.token]
+        proc = subprocess.Popen(
+            [*argv, "--poll", "0.2", *extra], stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+        log.close()
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

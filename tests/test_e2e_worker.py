@@ -5,13 +5,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+from worker_jobs import TERMINAL, ppo_config, wait_for
 
 from canary.client import CanaryClient
 from rl.checkpoint import save_checkpoint
@@ -19,56 +18,8 @@ from rl.config import RunConfig
 from rl.sink import MemorySink
 from rl.train import train
 
-TERMINAL = ("succeeded", "failed", "cancelled")
 # Keys PPO logs at every iteration or evaluation, independent of when episodes happen to end.
 STEADY_KEYS = ("losses/policy_loss", "losses/entropy", "train/learning_rate", "eval/return")
-
-
-def ppo_config(total: int, checkpoint_every: int | None = None) -> dict[str, Any]:
-    config: dict[str, Any] = {
-        "algo": "ppo",
-        "env": {"id": "CartPole-v1", "num_envs": 2},
-        "total_timesteps": total,
-        "seed": 1,
-        "ppo": {"num_steps": 64, "update_epochs": 1, "num_minibatches": 2, "hidden_sizes": [16, 16]},
-        "eval": {"every_steps": 512, "episodes": 1},
-    }
-    if checkpoint_every:
-        config["checkpoint"] = {"every_steps": checkpoint_every}
-    return config
-
-
-@pytest.fixture
-def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
-    """Start `canary worker` processes; any still running at teardown are killed."""
-    started: list[subprocess.Popen[bytes]] = []
-
-    def start(server: Any, *extra: str) -> subprocess.Popen[bytes]:
-        log = (tmp_path / f"worker-{len(started)}.log").open("wb")
-        env = {**os.environ, "CANARY_SPOOL_DIR": str(tmp_path / "spool"), "OMP_NUM_THREADS": "1"}
-        argv = [sys.executable, "-m", "canary.cli", "worker", "--server", server.url, "--token", server.token]
-        proc = subprocess.Popen(
-            [*argv, "--poll", "0.2", *extra], stdout=log, stderr=subprocess.STDOUT, env=env
-        )
-        log.close()
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-
-
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.3)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def wait_jobs(client: CanaryClient, job_ids: list[int], timeout: float = 240) -> dict[int, dict[str, Any]]:

@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import pytest
 from fastapi.testclient import TestClient
+from worker_jobs import TERMINAL
 
 from canary.client import CanaryClient
 
-TERMINAL = ("succeeded", "failed", "cancelled")
 WORKER = "policy-test-worker"
 
 
@@ -172,29 +169,6 @@ def test_a_reward_change_on_resume_is_flagged_at_submission_and_the_job_resumes_
 
 
 # -- real training made to collapse on purpose -------------------------------------------------------------
-
-
-@pytest.fixture
-def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
-    """Start `canary worker` processes; any still running at teardown are killed."""
-    started: list[subprocess.Popen[bytes]] = []
-
-    def start(server: Any, *extra: str) -> subprocess.Popen[bytes]:
-        log = (tmp_path / f"worker-{len(started)}.log").open("wb")
-        env = {**os.environ, "CANARY_SPOOL_DIR": str(tmp_path / "spool"), "OMP_NUM_THREADS": "1"}
-        argv = [sys.executable, "-m", "canary.cli", "worker", "--server", server.url, "--token", server.token]
-        proc = subprocess.Popen(
-            [*argv, "--poll", "0.2", *extra], stdout=log, stderr=subprocess.STDOUT, env=env
-        )
-        log.close()
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
 
 
 def wait_job(client: CanaryClient, job_id: int, timeout: float = 240) -> dict[str, Any]:

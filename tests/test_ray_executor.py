@@ -5,12 +5,13 @@ from __future__ import annotations
 import os
 import signal
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+import worker_jobs
+from worker_jobs import TERMINAL, wait_for
 
 from canary.client import CanaryClient
 from workers.loop import Worker
@@ -18,8 +19,6 @@ from workers.loop import Worker
 ray = pytest.importorskip("ray", reason="the Ray executor tests need the ray package")
 
 from workers.executors.ray import RayExecutor, task_options  # noqa: E402
-
-TERMINAL = ("succeeded", "failed", "cancelled")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -39,28 +38,8 @@ def ray_instance(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
 
 
 def ppo_config(total: int, checkpoint_every: int | None = None) -> dict[str, Any]:
-    config: dict[str, Any] = {
-        "algo": "ppo",
-        "env": {"id": "CartPole-v1", "num_envs": 2},
-        "total_timesteps": total,
-        "seed": 1,
-        "ppo": {"num_steps": 64, "update_epochs": 1, "num_minibatches": 2, "hidden_sizes": [16, 16]},
-        "eval": {"every_steps": 512, "episodes": 1},
-        "resources": {"cpus": 1},
-    }
-    if checkpoint_every:
-        config["checkpoint"] = {"every_steps": checkpoint_every}
-    return config
-
-
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.3)
-    raise AssertionError(f"timed out waiting for {what}")
+    """The tiny PPO job, asking Ray for one CPU."""
+    return worker_jobs.ppo_config(total, checkpoint_every, resources={"cpus": 1})
 
 
 class WorkerThread:
