@@ -10,9 +10,11 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, cast, get_args
 
+from canary.errors import CanaryError
 from rl.sink import StopReason
 
 STOP_REASONS: tuple[str, ...] = get_args(StopReason)
@@ -28,6 +30,19 @@ def write_atomic(path: Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def new_attempt_directory(job: Mapping[str, Any]) -> str:
+    """Create a fresh directory for this attempt of `job` under its artifact_dir's `attempts/`; returns its path."""
+    artifact_dir = job.get("artifact_dir")
+    if not artifact_dir:
+        raise CanaryError(f"job {job.get('id')} came without an artifact_dir; is the server a Canary server?")
+    attempts = Path(artifact_dir) / "attempts"
+    try:
+        attempts.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CanaryError(f"cannot create the job's artifact directory {attempts}: {exc}") from exc
+    return tempfile.mkdtemp(prefix=f"job{job['id']}-attempt{job.get('attempt', 0)}-", dir=attempts)
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:

@@ -8,14 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 from collections.abc import Mapping
-from pathlib import Path
 from typing import IO, Any
 
-from canary.errors import CanaryError
 from rl.sink import StopReason
-from workers.control import ControlFiles
+from workers.control import ControlFiles, new_attempt_directory
 from workers.loop import ChildExit
 
 
@@ -75,17 +72,7 @@ class LocalExecutor:
 
     def start(self, job: Mapping[str, Any]) -> LocalExecution:
         """Start the child for `job` with a fresh attempt directory under the job's artifact_dir."""
-        artifact_dir = job.get("artifact_dir")
-        if not artifact_dir:
-            raise CanaryError(
-                f"job {job.get('id')} came without an artifact_dir; is the server a Canary server?"
-            )
-        attempts = Path(artifact_dir) / "attempts"
-        try:
-            attempts.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise CanaryError(f"cannot create the job's artifact directory {attempts}: {exc}") from exc
-        directory = tempfile.mkdtemp(prefix=f"job{job['id']}-attempt{job.get('attempt', 0)}-", dir=attempts)
+        directory = new_attempt_directory(job)
         files = ControlFiles(directory)
 
         env = dict(os.environ if self.env is None else self.env)

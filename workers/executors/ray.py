@@ -19,18 +19,15 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import tempfile
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import ray
 from pydantic import ValidationError
 
-from canary.errors import CanaryError
 from rl.config import RunConfig
 from rl.sink import StopReason
-from workers.control import ControlFiles
+from workers.control import ControlFiles, new_attempt_directory
 from workers.loop import ChildExit
 
 log = logging.getLogger("canary.worker.ray")
@@ -155,17 +152,7 @@ class RayExecutor:
 
     def start(self, job: Mapping[str, Any]) -> RayExecution:
         """Submit the job's task with a fresh attempt directory under the job's artifact_dir."""
-        artifact_dir = job.get("artifact_dir")
-        if not artifact_dir:
-            raise CanaryError(
-                f"job {job.get('id')} came without an artifact_dir; is the server a Canary server?"
-            )
-        attempts = Path(artifact_dir) / "attempts"
-        try:
-            attempts.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise CanaryError(f"cannot create the job's artifact directory {attempts}: {exc}") from exc
-        directory = tempfile.mkdtemp(prefix=f"job{job['id']}-attempt{job.get('attempt', 0)}-", dir=attempts)
+        directory = new_attempt_directory(job)
         os.chmod(directory, 0o755)
         self.connect()
         config = job.get("config") or {}
