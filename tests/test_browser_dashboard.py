@@ -10,6 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
+from metric_series import columnar_body
 
 CHROMIUM = "/usr/bin/chromium"
 SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"
@@ -93,14 +94,7 @@ def log_points(
     server: Any, run_id: int, series: dict[str, list[tuple[int, float]]], t0: float = 1.7e9
 ) -> None:
     """Post series {key: [(step, value)]} in the columnar ingest format."""
-    keys = list(series)
-    body: dict[str, list[Any]] = {"keys": keys, "key": [], "step": [], "value": [], "wall_time": []}
-    for k, points in enumerate(series.values()):
-        for step, value in points:
-            body["key"].append(k)
-            body["step"].append(step)
-            body["value"].append(value)
-            body["wall_time"].append(t0 + step / 100.0)
+    body = columnar_body(series, t0=t0, steps_per_second=100.0)
     r = httpx.post(f"{server.url}/api/runs/{run_id}/metrics", json=body, headers=server.headers, timeout=10)
     assert r.status_code in (200, 201, 202), r.text
 

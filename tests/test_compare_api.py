@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from metric_series import columnar_body
 from scipy import stats
 
 
@@ -22,14 +23,7 @@ def make_run(
 
 
 def log(client: TestClient, run_id: int, series: dict[str, list[tuple[int, float]]]) -> None:
-    keys = list(series)
-    body: dict[str, list[Any]] = {"keys": keys, "key": [], "step": [], "value": [], "wall_time": []}
-    for k, points in enumerate(series.values()):
-        for step, value in points:
-            body["key"].append(k)
-            body["step"].append(step)
-            body["value"].append(value)
-            body["wall_time"].append(1.7e9 + step)
+    body = columnar_body(series)
     r = client.post(f"/api/runs/{run_id}/metrics", json=body, headers=client.auth_headers)  # type: ignore[attr-defined]
     assert r.status_code == 200, r.text
 
