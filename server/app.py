@@ -173,15 +173,7 @@ class Reaper:
 
 def _include_routers(app: FastAPI) -> None:
     for name in ROUTER_MODULES:
-        module_name = f"server.routers.{name}"
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            log.warning("router module %s is missing; its endpoints are not served", module_name)
-            continue
-        app.include_router(module.router)
+        app.include_router(importlib.import_module(f"server.routers.{name}").router)
 
 
 def _install_error_handlers(app: FastAPI) -> None:
