@@ -231,6 +231,17 @@ class SACAgent:
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
 
+    def _fit_critic(
+        self, q: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None
+    ) -> tuple[torch.Tensor, ...]:
+        """One optimizer step of the critics toward `target`; returns (loss, mean Q, grad norm, |TD| per sample)."""
+        loss, td = sac_critic_loss(q, target, weights)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = _grad_norm(self.critic_params, self.cfg.max_grad_norm)
+        self.critic_optimizer.step()
+        return loss.detach(), q.detach().mean(), grad_norm, td
+
     # Continuous actions -----------------------------------------------------------------------------
 
     def _critic_step(
@@ -253,12 +264,7 @@ class SACAgent:
                 rewards, stop, next_q, next_log_prob, alpha=alpha, gamma=self.cfg.gamma
             )
         q = self.critic(torch.cat([obs, actions], dim=1)).squeeze(-1)
-        loss, td = sac_critic_loss(q, target, weights)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = _grad_norm(self.critic_params, self.cfg.max_grad_norm)
-        self.critic_optimizer.step()
-        return loss.detach(), q.detach().mean(), grad_norm, td
+        return self._fit_critic(q, target, weights)
 
     def _actor_step(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """One actor update; returns (actor loss, log π of the batch)."""
@@ -297,12 +303,7 @@ class SACAgent:
         q_all = self.critic(obs)
         index = actions.long().view(1, -1, 1).expand(q_all.shape[0], -1, 1)
         q = q_all.gather(2, index).squeeze(-1)
-        loss, td = sac_critic_loss(q, target, weights)
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = _grad_norm(self.critic_params, self.cfg.max_grad_norm)
-        self.critic_optimizer.step()
-        return loss.detach(), q.detach().mean(), grad_norm, td
+        return self._fit_critic(q, target, weights)
 
     def _discrete_actor_step(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Returns (actor loss, E_π[log π] per sample): the expected log-probability drives alpha."""
