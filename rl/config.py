@@ -173,7 +173,11 @@ class MitigationConfig(_Section):
 
     alpha_floor: float | None = Field(default=None, ge=0)
     lr_scale: float | None = Field(default=None, gt=0, le=1)
-    reset_critic: bool = False
+    reset_critic: bool = Field(
+        default=False,
+        description="relearn the critic from scratch: SAC re-initialises its critics and holds the actor for "
+        "learning_starts steps; PPO re-initialises its value tower and holds the policy for 3 iterations",
+    )
 
 
 class CollapseConfig(_Section):

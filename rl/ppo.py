@@ -47,6 +47,11 @@ _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 # The agent
 
 
+# Iterations after a critic reset in which only the value function learns (the policy's advantages are zero):
+# a fresh critic needs a few rollouts before its advantages say more than noise.
+REWARM_ITERATIONS = 3
+
+
 def _orthogonal_linear(in_dim: int, out_dim: int, *, gain: float) -> nn.Linear:
     """A Linear layer with orthogonal weights of the given gain and zero bias."""
     linear = nn.Linear(in_dim, out_dim)
@@ -88,6 +93,36 @@ class PPOAgent(nn.Module):
         # The same Parameter objects as a plain tuple: iterating ParameterLists costs more than the tiny
         # matmuls of a rollout step (load_state_dict copies in place, so these stay the live weights).
         self._hidden = tuple(zip(self.weights, self.biases, strict=True))
+
+    @torch.no_grad()
+    def reset_critic(self, optimizer: torch.optim.Optimizer | None = None) -> None:
+        """Fresh initial weights for the critic tower and head (the actor is kept), with fresh optimizer moments.
+
+        The mitigation for a reward change on resume or a rollback: a value function calibrated to the old
+        reward gives the actor wrong advantages, so it is relearned from new rollouts (see the re-warm in
+        `train`). The critic's slices of the stacked hidden weights get the same orthogonal init as at creation.
+        """
+        for weight, bias in self._hidden:
+            init = torch.empty(weight.shape[2], weight.shape[1])
+            nn.init.orthogonal_(init, gain=math.sqrt(2.0))
+            weight[1].copy_(init.T)
+            bias[1].zero_()
+        fresh = _orthogonal_linear(self.critic_head.in_features, 1, gain=1.0)
+        self.critic_head.weight.copy_(fresh.weight)
+        self.critic_head.bias.copy_(fresh.bias)
+        if optimizer is None:
+            return
+        for weight, bias in self._hidden:
+            for param in (weight, bias):
+                for name in ("exp_avg", "exp_avg_sq"):
+                    moment = optimizer.state.get(param, {}).get(name)
+                    if moment is not None:
+                        moment[1].zero_()
+        for param in self.critic_head.parameters():
+            for name in ("exp_avg", "exp_avg_sq"):
+                moment = optimizer.state.get(param, {}).get(name)
+                if moment is not None:
+                    moment.zero_()
 
     def _tower(self, obs: torch.Tensor, tower: int) -> torch.Tensor:
         """The hidden features of one tower alone (0 actor, 1 critic), for passes that need only one."""
@@ -404,10 +439,15 @@ def _train_loop(
     iteration, global_step, eval_index = 0, 0, 0
     last_eval: dict[str, float] = {}
     next_obs: torch.Tensor | None = None
+    policy_hold_until = 0  # iteration up to which only the critic learns (re-warming after a reset)
     if resume is not None:
         state = resume
         agent.load_state_dict(state["models"]["agent"])
         optimizer.load_state_dict(state["optimizers"]["agent"])
+        # The config, not the checkpoint, sets the learning rate: a rollback that lowers it (collapse
+        # mitigation) or a resume that changes it must take effect (annealing rescales it below).
+        for group in optimizer.param_groups:
+            group["lr"] = cfg.learning_rate
         if obs_norm is not None and state["normalizers"].get("obs") is not None:
             obs_norm.load_state_dict(state["normalizers"]["obs"])
         if rew_norm is not None and state["normalizers"].get("reward") is not None:
@@ -419,6 +459,10 @@ def _train_loop(
         if state.get("env_state") is not None and envs.get_state() is not None:
             envs.set_state(state["env_state"])
             next_obs = state["next_obs"].to(device)
+        policy_hold_until = int(state.get("policy_hold_until", 0))
+        if state.get("reset_critic"):
+            agent.reset_critic(optimizer)
+            policy_hold_until = iteration + REWARM_ITERATIONS
     if next_obs is None:
         next_obs = envs.reset(seed=config.seed if resume is None else config.seed + global_step)
     next_eval = (global_step // eval_every + 1) * eval_every
@@ -432,6 +476,7 @@ def _train_loop(
                 "config": config.model_dump(mode="json"),
                 "step": global_step,
                 "iteration": iteration,
+                "policy_hold_until": policy_hold_until,
                 "eval_index": eval_index,
                 "eval_metrics": dict(last_eval),
                 "models": {"agent": agent.state_dict()},
@@ -518,6 +563,8 @@ def _train_loop(
             b_actions = buf.actions.reshape(batch_size, *buf.actions.shape[2:])
             b_logprobs, b_values = buf.logprobs.reshape(-1), buf.values.reshape(-1)
             b_adv, b_returns = advantages.reshape(-1), returns.reshape(-1)
+            if iteration <= policy_hold_until:
+                b_adv = torch.zeros_like(b_adv)  # a freshly reset critic's advantages are noise: fit it first
             stats: list[torch.Tensor] = []
             for _epoch in range(cfg.update_epochs):
                 # One minibatch is the whole batch: shuffling it would change nothing but the summation order.
