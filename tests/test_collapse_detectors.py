@@ -275,6 +275,23 @@ def test_critic_loss_explosion_is_a_q_divergence_warning() -> None:
     assert found and found[0].severity == "warning" and 149 * STEP <= found[0].onset_step <= 151 * STEP
 
 
+def test_a_larger_critic_loss_explosion_is_believed_sooner_but_never_on_one_point() -> None:
+    rng = np.random.default_rng(19)
+    base = np.abs(1.0 + rng.normal(0, 0.2, N))
+    huge = base.copy()
+    huge[150:] = 1e5  # 10^5 x the reference: two points carry the evidence of three at 100x
+    found = of(run({"train/critic_loss": huge}), "q_divergence")
+    assert found and found[0].detected_step == 152 * STEP and found[0].onset_step == 150 * STEP
+    assert found[0].evidence["evidence_log10"] >= 6
+    bare = base.copy()
+    bare[150:] = 150.0  # just above 100x: it takes the full three points
+    found = of(run({"train/critic_loss": bare}), "q_divergence")
+    assert found and found[0].detected_step == 153 * STEP
+    spikes = base.copy()
+    spikes[[60, 100, 140]] = 1e8  # single enormous spikes, each followed by a normal point
+    assert of(run({"train/critic_loss": spikes}), "q_divergence") == []
+
+
 def test_throughput_drop_is_infrastructure_and_ignores_blips() -> None:
     rng = np.random.default_rng(18)
     sps = 200 + rng.normal(0, 10, N)
@@ -405,3 +422,31 @@ def test_sac_alpha_falling_while_the_entropy_holds_is_not_a_collapse() -> None:
     log_alpha[100:] -= 0.6  # alpha lowered once (e.g. a resume with another alpha), entropy unchanged
     found = of(run({"losses/entropy": entropy, "losses/alpha": np.exp(log_alpha)}), "sac_entropy_collapse")
     assert found == []
+
+
+def _target_entropy_drop(seed: int, *, alpha_rises: bool) -> list[Alert]:
+    """SB3-style logs where the alpha loss jumps at point 100 (a lower target) and the entropy starts falling."""
+    rng = np.random.default_rng(seed)
+    entropy = -1.0 + rng.normal(0, 0.1, N)
+    alpha = 0.2 * np.exp(rng.normal(0, 0.005, N))
+    alpha_loss = -0.2 + rng.normal(0, 0.15, N)
+    k = np.arange(N - 100)
+    alpha_loss[100:] = -60.0 - 0.3 * k  # the tuner's error term jumps at once
+    entropy[100:] -= np.minimum(3.0, 0.2 * (k + 1))
+    # a slow decline, too gentle for a LeadingShift of alpha itself; or a rise (the tuner fighting a collapse)
+    alpha[100:] *= np.exp((0.05 if alpha_rises else -0.02) * (k + 1))
+    return run({"losses/entropy": entropy, "losses/alpha": alpha, "losses/alpha_loss": alpha_loss})
+
+
+def test_an_alpha_loss_shock_with_the_entropy_falling_is_an_early_entropy_collapse() -> None:
+    found = of(_target_entropy_drop(36, alpha_rises=False), "sac_entropy_collapse")
+    assert found and found[0].severity == "warning"
+    assert 99 * STEP <= found[0].onset_step <= 100 * STEP
+    assert found[0].detected_step <= 104 * STEP
+    assert "alpha_shift" in found[0].evidence
+
+
+def test_an_alpha_loss_shock_while_alpha_rises_is_not_the_fast_entropy_collapse() -> None:
+    found = of(_target_entropy_drop(36, alpha_rises=True), "sac_entropy_collapse")
+    # the tuner raising alpha is doing its job: no fast alert (the slow rule needs alpha not rising either)
+    assert all(a.detected_step > 104 * STEP or "alpha_shift" not in a.evidence for a in found)

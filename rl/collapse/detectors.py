@@ -467,18 +467,22 @@ class SACEntropyCollapse(_Lagged):
     while alpha is at or below its own reference and has not risen since the gap opened; CRITICAL when alpha has
     also fallen ten-fold or the gap is twice the margin.
 
-    Faster, by agreement: a sudden fall of alpha (a LeadingShift) while the entropy sits below the level it held
-    before that fall (by more than ENTROPY_Z robust sigmas of it) for K_AGREE points is a WARN. A tuner holding a
-    fixed target lowers alpha only while the entropy is above the target; alpha falling abruptly while the
-    entropy falls means the target itself dropped below the policy (a wrong target entropy or action
-    dimension, the seeds' "tuner drives alpha toward zero"), and the entropy will keep falling.
+    Faster, by agreement: a sudden shift of the tuner (a LeadingShift: alpha falling, or the alpha loss jumping
+    while alpha does not rise) while the entropy sits below the level it held before that shift (by more than
+    ENTROPY_Z robust sigmas of it) for K_AGREE consecutive points is a WARN. A tuner holding a fixed target
+    lowers alpha only while the entropy is above the target; alpha falling abruptly while the entropy falls
+    means the target itself dropped below the policy (a wrong target entropy or action dimension, the seeds'
+    "tuner drives alpha toward zero"), and the entropy will keep falling. Two independent signals moving
+    together are the evidence here, so each entropy point is tested as logged (no running median) at 2 sigmas:
+    a healthy run shows no tuner shock, and a shock followed by the entropy returning to its level (a spike
+    the tuner corrected) never sits below that level.
     """
 
     kind = "sac_entropy_collapse"
     signature = sig.SAC_ENTROPY_COLLAPSE
     K = 5
     K_AGREE = 2
-    ENTROPY_Z = 3.0
+    ENTROPY_Z = 2.0
     agree_count = 0  # default for states saved before the fast path existed
 
     def __init__(self, key: str) -> None:
@@ -488,10 +492,13 @@ class SACEntropyCollapse(_Lagged):
         self.agree_count = 0
 
     def _agreement(self, step: int, ctx: RunContext, board: Board) -> Finding | None:
-        """The fast path: an abrupt fall of alpha with the entropy held below its level before the fall."""
-        falls = board.fresh_leads(
-            step - _agreement_window(self, step, ctx), signals=(names.ALPHA,), direction=-1
-        )
+        """The fast path: a sudden shift of the tuner with the entropy held below its level before the shift."""
+        since = step - _agreement_window(self, step, ctx)
+        falls = board.fresh_leads(since, signals=(names.ALPHA,), direction=-1) + [
+            lead
+            for lead in board.fresh_leads(since, signals=(names.ALPHA_LOSS,))
+            if self._alpha_not_risen(lead)
+        ]
         below = False
         if falls:
             fall = max(falls, key=lambda lead: lead[2])
@@ -499,7 +506,7 @@ class SACEntropyCollapse(_Lagged):
             if len(before) >= MIN_REFERENCE:
                 level = _median(before)
                 scale = max(_mad_scale(before), 0.05)
-                h = self._smoothed()
+                h = self.pts[-1][1]
                 below = h < level - self.ENTROPY_Z * scale
         self.agree_count = self.agree_count + 1 if below else 0
         if self.agree_count < self.K_AGREE:
@@ -517,6 +524,13 @@ class SACEntropyCollapse(_Lagged):
                 "points": self.agree_count,
             },
         )
+
+    def _alpha_not_risen(self, lead: list[Any]) -> bool:
+        """Whether alpha is no higher now than before the lead's onset (a tuner raising alpha is doing its job)."""
+        before = [a[1] for a in self.alpha if a[0] <= lead[1]][-SMOOTH:]
+        if not before or not self.alpha:
+            return False
+        return _median([a[1] for a in self.alpha[-SMOOTH:]]) <= 1.05 * _median(before)
 
     def _settled_reference(self, margin: float) -> float | None:
         """The level the entropy settled at LAG points back, or None while it was still moving (early learning)."""
@@ -799,21 +813,32 @@ class QDivergence(_Lagged):
 
 
 class CriticLossExplosion(_Lagged):
-    """The critic loss a hundred-fold above its recent median for 3 points: an early sign of Q divergence."""
+    """The critic loss a hundred-fold above its recent median: an early sign of Q divergence (WARN).
+
+    Each point above FACTOR x the reference adds log10(loss / reference) to the evidence of its run of
+    consecutive such points; the run alerts once that evidence reaches what K points at the bare threshold
+    give (K x log10(FACTOR)), and never on fewer than MIN_POINTS points. Three points a hundred-fold up alert,
+    as do two ten-thousand-fold up: the larger the explosion, the sooner it is believed, and a single spike
+    never alerts.
+    """
 
     kind = "critic_loss_explosion"
     signature = sig.Q_DIVERGENCE
     FACTOR = 100.0
     K = 3
+    MIN_POINTS = 2
+    evidence = 0.0  # default for states saved before the evidence rule existed
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         ref = self._reference()
         if ref is None or ref <= 0 or step < ctx.warmup_step():
             return None
-        loss = self._smoothed()
-        self._hold(loss > self.FACTOR * ref, step)
-        if not self._held(self.K, ctx, step):
+        loss = value
+        above = loss > self.FACTOR * ref
+        self._hold(above, step)
+        self.evidence = self.evidence + math.log10(loss / ref) if above else 0.0
+        if self.run_count < self.MIN_POINTS or self.evidence < self.K * math.log10(self.FACTOR):
             return None
         onset = self._step_before_run()
         return Finding(
@@ -825,6 +850,7 @@ class CriticLossExplosion(_Lagged):
                 "reference": _r(ref),
                 "factor": self.FACTOR,
                 "points": self.run_count,
+                "evidence_log10": _r(self.evidence),
             },
         )
 
