@@ -13,9 +13,12 @@ Figures, for each detector set:
 - early alarms: collapsing runs with a learning alert before the labelled onset;
 - delay: detection step minus labelled onset, as % of the run's length (median over those true detections
   only; read the baseline's beside its false-alarm rate: a detector that fires on every run is "fast");
-- onset error: |estimated onset - labelled onset| as % of the run's length (median).
+- onset error: |estimated onset - labelled onset| as % of the run's length (median);
+- paired delay: the two delays over the collapsing runs both sets detect, the like-for-like comparison (each
+  set's own median above is over the runs it found, and a set that finds the hard runs pays for them there).
 Throughput (an infrastructure signal) is scored on its own and kept out of the learning false-alarm rate.
-Runs listed in TUNED_ON were looked at while the detectors were adjusted; the held-out rows leave them out.
+Each run's `split` in the MANIFEST says whether it was looked at while the detectors were adjusted ("tuning")
+or made and labelled afterwards and scored once ("heldout"); the table gives both and their union.
 """
 
 from __future__ import annotations
@@ -39,14 +42,7 @@ from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-TUNED_ON = {
-    "sb3_sac_pendulum_healthy_s1",
-    "sb3_sac_pendulum_healthy_s2",
-    "sb3_sac_pendulum_healthy_s3",
-    "sb3_ppo_cartpole_healthy_s1",
-    "sb3_ppo_cartpole_epochs_lr_s1",
-    "sb3_ppo_cartpole_slowdown_s4",
-}
+SPLITS = ("tuning", "heldout")
 
 
 @dataclass
@@ -130,6 +126,7 @@ class RunResult:
     onset: int | None
     total: int
     detections: list[Detection]
+    split: str = "tuning"
 
     def learning(self) -> list[Detection]:
         return [d for d in self.detections if d.signature not in INFRASTRUCTURE]
@@ -196,6 +193,31 @@ def score(results: list[RunResult]) -> dict[str, Any]:
     return {"per_signature": per_signature, "overall": overall}
 
 
+def delay_pct(result: RunResult) -> float | None:
+    """Detection delay of a run's first true hit, as % of its length (None when it was not found)."""
+    h = result.hit()
+    if h is None or result.onset is None:
+        return None
+    return 100.0 * (h.detected_step - result.onset) / result.total
+
+
+def paired_delays(first: list[RunResult], second: list[RunResult]) -> dict[str, Any]:
+    """Median delays of two detector sets over the learning collapses both of them found."""
+    pairs = [
+        (delay_pct(a), delay_pct(b))
+        for a, b in zip(first, second, strict=True)
+        if a.label == "collapse" and not set(a.signatures) <= INFRASTRUCTURE
+    ]
+    both = [(x, y) for x, y in pairs if x is not None and y is not None]
+    return {
+        "runs": len(both),
+        "first_median_delay_pct": statistics.median(x for x, _ in both) if both else None,
+        "second_median_delay_pct": statistics.median(y for _, y in both) if both else None,
+        "first_faster": sum(1 for x, y in both if x < y),
+        "second_faster": sum(1 for x, y in both if y < x),
+    }
+
+
 def feed_speed(entries: list[dict[str, Any]], repeats: int = 3) -> tuple[int, float]:
     """Points and the best points/s of Monitor.feed over every labelled log (each run a fresh Monitor)."""
     runs = [_load(e) for e in entries]
@@ -231,6 +253,7 @@ def quiet_signatures_only(results: list[RunResult]) -> list[RunResult]:
             r.onset,
             r.total,
             [d for d in r.detections if d.signature not in noisy],
+            r.split,
         )
         for r in results
     ]
@@ -262,22 +285,36 @@ def main(argv: list[str] | None = None) -> int:
         for set_name, fn in sets.items():
             results[set_name].append(
                 RunResult(
-                    name, entry["label"], entry["signatures"], entry["onset_step"], total, fn(points, total)
+                    name,
+                    entry["label"],
+                    entry["signatures"],
+                    entry["onset_step"],
+                    total,
+                    fn(points, total),
+                    entry.get("split", "tuning"),
                 )
             )
     report: dict[str, Any] = {}
     for set_name, res in results.items():
         report[set_name] = score(res)
-        report[f"{set_name}_heldout"] = score([r for r in res if r.name not in TUNED_ON])
+        for split in SPLITS:
+            report[f"{set_name}_{split}"] = score([r for r in res if r.split == split])
         report[f"{set_name}_quiet"] = score(quiet_signatures_only(res))
+    report["paired"] = paired_delays(results["canary"], results["baseline"])
+    for split in SPLITS:
+        report[f"paired_{split}"] = paired_delays(
+            [r for r in results["canary"] if r.split == split],
+            [r for r in results["baseline"] if r.split == split],
+        )
     if args.json:
         print(json.dumps(report, indent=1))
         return 0
 
     labels = [e["label"] for e in manifest.values()]
+    splits = [e.get("split", "tuning") for e in manifest.values()]
     print(
         f"{len(manifest)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
-        f"({len(TUNED_ON)} looked at while tuning)\n"
+        f"({splits.count('tuning')} looked at while tuning, {splits.count('heldout')} held out)\n"
     )
     print(
         f"{'signature':24s} {'runs':>4s} | {'recall':>7s} {'delay':>7s} {'onset err':>9s} | "
@@ -292,9 +329,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
             f"{_fmt(b['median_delay_pct'], True):>7s} {_fmt(b['median_onset_error_pct'], True):>9s}"
         )
-    for tag in ("", "_heldout"):
+    for tag in ("", "_tuning", "_heldout"):
         c, b = report[f"canary{tag}"]["overall"], report[f"baseline{tag}"]["overall"]
-        title = "overall (learning)" if not tag else "held-out (learning)"
+        if not c["runs"]:
+            continue
+        title = {"": "all (learning)", "_tuning": "tuning split", "_heldout": "held-out split"}[tag]
         print(
             f"{title:24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} {_fmt(c['median_delay_pct'], True):>7s} "
             f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
@@ -320,6 +359,17 @@ def main(argv: list[str] | None = None) -> int:
         "  (only signatures that stay quiet on >= 90% of healthy runs count: the baseline's entropy and return"
         "\n   trip-wires fire on most healthy runs, so their 'delay' above says nothing about a collapse)"
     )
+    for tag in ("", "_tuning", "_heldout"):
+        pd = report[f"paired{tag}"]
+        if not pd["runs"]:
+            continue
+        title = {"": "paired delay, all", "_tuning": "paired, tuning", "_heldout": "paired, held-out"}[tag]
+        print(
+            f"{title:24s} {pd['runs']:4d} | {'':>7s} {_fmt(pd['first_median_delay_pct'], True):>7s} "
+            f"{'':>9s} | {'':>7s} {_fmt(pd['second_median_delay_pct'], True):>7s}   "
+            f"(faster: canary {pd['first_faster']}, baseline {pd['second_faster']})"
+        )
+    print("  (median delays over the collapses both sets found)")
     c, b = report["canary"]["overall"], report["baseline"]["overall"]
     print(
         f"\nhealthy runs with an infrastructure (throughput) alert: canary {c['healthy_runs_with_infrastructure_alerts']}"

@@ -25,7 +25,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -48,7 +48,9 @@ class RunSpec:
     """One run of the set: how to train it and what it is labelled."""
 
     name: str
-    algo: str  # sac | ppo (Stable-Baselines3) | canary_sac (Canary's own trainer, `canary train`)
+    algo: (
+        str  # sac | ppo (Stable-Baselines3) | canary_sac | canary_ppo (Canary's own trainers, `canary train`)
+    )
     env_id: str
     total_timesteps: int
     seed: int
@@ -61,6 +63,9 @@ class RunSpec:
     stats_window: int = 5  # episodes averaged in rollout/ep_*_mean
     tb: bool = False
     note: str = ""
+    # "tuning": looked at while the detectors were adjusted; "heldout": made (and labelled) after the detectors
+    # were frozen, scored once, kept out of any later tuning
+    split: str = "tuning"
 
 
 # Small networks keep each SAC run under a minute on one CPU thread; Pendulum still solves in ~5k steps.
@@ -90,6 +95,27 @@ _CANARY_SAC = {
     "policy_lr": 1e-3,
     "q_lr": 1e-3,
     "q_layer_norm": False,
+}
+
+# Canary's own PPO on CartPole (configs/cartpole_ppo.yaml without the annealing, so a resume keeps its lr).
+_CANARY_PPO = {
+    "num_steps": 32,
+    "learning_rate": 2e-3,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "num_minibatches": 1,
+    "update_epochs": 4,
+    "vf_coef": 1.0,
+    "hidden_sizes": [64, 64],
+}
+_PPO_ACROBOT = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "gae_lambda": 0.94,
+    "gamma": 0.99,
+    "n_epochs": 4,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
 }
 
 RUNS: list[RunSpec] = [
@@ -320,6 +346,281 @@ RUNS: list[RunSpec] = [
     ),
 ]
 
+# --- the first held-out batch: specified and labelled before they were trained, with seeds the first runs never
+# used, and scored once with the detectors as they were (the figures are in MANIFEST.md); the detectors were then
+# adjusted looking at them too, so they count as tuning runs now.
+BATCH_1: list[RunSpec] = [
+    RunSpec("sb3_sac_pendulum_healthy_s5", "sac", "Pendulum-v1", 10_000, 5, _SAC_PENDULUM, "healthy"),
+    RunSpec(
+        "sb3_sac_pendulum_noisy_batch16_s6",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        6,
+        {**_SAC_PENDULUM, "batch_size": 16},
+        "healthy",
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_noisy_lr3e3_s7",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        7,
+        {**_SAC_PENDULUM, "learning_rate": 3e-3, "batch_size": 32},
+        "healthy",
+        note="3x learning rate and a small batch: a noisy run that still learns",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_healthy_s3", "sac", "InvertedPendulum-v5", 8_000, 3, _SAC_INVPEND, "healthy"
+    ),
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_healthy_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "healthy",
+            n_envs=8,
+            stats_window=20,
+            note="zoo-style PPO; returns dip and recover",
+        )
+        for s in (5,)
+    ],
+    RunSpec(
+        "sb3_ppo_cartpole_noisy_nsteps8_s6",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        6,
+        {**_PPO_CARTPOLE, "n_steps": 8, "batch_size": 64},
+        "healthy",
+        n_envs=8,
+        stats_window=20,
+        note="4x shorter rollouts: noisier updates, returns that dip and recover",
+    ),
+    RunSpec(
+        "sb3_ppo_acrobot_healthy_s1",
+        "ppo",
+        "Acrobot-v1",
+        150_000,
+        1,
+        _PPO_ACROBOT,
+        "healthy",
+        n_envs=8,
+        stats_window=20,
+        note="an env where learning shortens episodes (they end on success)",
+    ),
+    RunSpec(
+        "canary_ppo_cartpole_healthy_s1",
+        "canary_ppo",
+        "CartPole-v1",
+        100_000,
+        1,
+        _CANARY_PPO,
+        "healthy",
+        n_envs=16,
+        note="Canary's PPO trainer via canary train --log-jsonl",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_low_target_entropy_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 5000, {"value": -30.0}),
+        note="target entropy dropped from -1 to -30: the alpha loop drives alpha to zero",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_lr_s2",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_s6",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        6,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("tau", 5000, {"value": 1.0}),
+        note="tau = 1 alone (no target smoothing): the return fell to the random policy's level for 30% of the "
+        "run and climbed back only at the end; |Q| grew 8x, under the 10x of a divergence, so q_divergence is "
+        "not among its labels (first labelled healthy by the final-10% rule alone: see `outcome`)",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_high_lr_s4",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        4,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence",),
+        Intervention("lr", 5000, {"value": 0.05}),
+        note="learning rate raised 50x for actor, critic and alpha, labelled return_crash before training; the "
+        "critic diverged (|Q| 10^6-fold), alpha ran away and SB3 stopped at step 5654 on a NaN policy before "
+        "the return had fallen: relabelled q_divergence by the outcome rule",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_resume_s5",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        5,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 5000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied at the onset; the logged return is the original",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_reward_change_s2",
+        "sac",
+        "InvertedPendulum-v5",
+        8_000,
+        2,
+        _SAC_INVPEND,
+        "healthy",
+        (),
+        Intervention("reward_alive_penalty", 4000, {"value": -1.0}),
+        note="reward changed to -1 per step (an alive penalty) mid-run, labelled collapse before training; by "
+        "the end the episodes kept 81% of their length (the buffer's old rewards dilute the change): healthy",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_epochs_s4",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        4,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 50_000, {"value": 200}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 20 -> 200 mid-run (too many epochs on each rollout), learning rate unchanged",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_epochs_lr_s5",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        5,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_reward_change_s6",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        6,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 50_000, {"value": -1.0}),
+        n_envs=8,
+        stats_window=20,
+        note="reward changed to -1 per step mid-run; the logged return is the original +1 per step",
+    ),
+    RunSpec(
+        "sb3_ppo_acrobot_epochs_lr_s2",
+        "ppo",
+        "Acrobot-v1",
+        150_000,
+        2,
+        _PPO_ACROBOT,
+        "healthy",
+        (),
+        Intervention("n_epochs", 75_000, {"value": 100, "lr": 0.03}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 4 -> 100 and learning rate 1e-3 -> 3e-2 mid-run, labelled collapse before training; "
+        "the return kept 99% of its progress (the clip range held the policy): healthy by outcome",
+    ),
+    RunSpec(
+        "canary_ppo_cartpole_resume_epochs_lr_s2",
+        "canary_ppo",
+        "CartPole-v1",
+        100_000,
+        2,
+        _CANARY_PPO,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("resume_config", 51_200, {"update_epochs": 100, "learning_rate": 0.05}),
+        n_envs=16,
+        note="resumed from its step-51200 checkpoint with 100 epochs per rollout and a 25x learning rate",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_low_target_entropy_s2",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _CANARY_SAC,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("resume_config", 5000, {"target_entropy": -30.0}),
+        note="resumed from its step-5000 checkpoint with target entropy -30 (default -1)",
+    ),
+]
+RUNS += BATCH_1
+
+
+def _like(name: str, seed: int, **changes: Any) -> RunSpec:
+    """A run made like an earlier one, with another seed (and the name that says so)."""
+    base = next(r for r in RUNS if r.name == name)
+    fields: dict[str, Any] = {"note": f"made as {name}, another seed", **changes}
+    return replace(base, name=f"{name.rsplit('_s', 1)[0]}_s{seed}", seed=seed, tb=False, **fields)
+
+
+# --- the held-out batch: specified and labelled (by the rule in `outcome`, written before they were trained)
+# after the detectors were last adjusted, seeds no earlier run used, scored once.
+HELDOUT: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 8),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 9),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 10),
+    _like("sb3_sac_invpendulum_healthy_s1", 4),
+    _like("sb3_ppo_cartpole_healthy_s1", 7),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 8),
+    _like("sb3_ppo_acrobot_healthy_s1", 3),
+    _like("canary_sac_pendulum_healthy_s1", 3),
+    _like("canary_ppo_cartpole_healthy_s1", 4),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 7),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 9),
+    _like("sb3_sac_pendulum_tau1_s6", 10),
+    _like("sb3_sac_pendulum_high_lr_s2", 8, signatures=("return_crash",)),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 8),
+    _like("sb3_sac_pendulum_nan_reward_s1", 2),
+    _like("sb3_ppo_cartpole_epochs_s4", 9),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 10),
+    _like("sb3_ppo_cartpole_reward_change_s3", 9),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 6),
+    _like("canary_sac_pendulum_resume_tau1_s1", 4),
+    _like("canary_sac_pendulum_resume_low_target_entropy_s2", 5),
+]
+RUNS += [replace(r, split="heldout") for r in HELDOUT]
+
 
 class _JsonlPoints(KVWriter):
     """An SB3 logger output format that writes every scalar as one JSON Lines point."""
@@ -521,18 +822,19 @@ def _canary_train(config: dict[str, Any], workdir: Path, name: str, checkpoints:
 
 
 def _train_canary(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
-    """A Canary SAC run; a collapse resumes the same run's checkpoint at the onset with the changed settings."""
+    """A Canary run; a collapse resumes the same run's checkpoint at the onset with the changed settings."""
     tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
+    algo = spec.algo.removeprefix("canary_")
     base: dict[str, Any] = {
-        "algo": "sac",
-        "env": {"id": spec.env_id, "num_envs": 1},
+        "algo": algo,
+        "env": {"id": spec.env_id, "num_envs": spec.n_envs},
         "total_timesteps": spec.total_timesteps,
         "seed": spec.seed,
         "torch_threads": 1,
         "device": "cpu",
         "log_every_steps": spec.log_every,
-        "sac": dict(spec.hparams),
-        "eval": {"every_steps": 1000, "episodes": 3},
+        algo: dict(spec.hparams),
+        "eval": {"every_steps": 1000 if algo == "sac" else 5000, "episodes": 3},
     }
     iv = spec.intervention
     if iv is None:
@@ -544,7 +846,7 @@ def _train_canary(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         at = [c for c in ckpts if int(c.stem.split("_")[-1]) == iv.at_step]
         if not at:
             raise RuntimeError(f"no checkpoint at step {iv.at_step} (have {[c.name for c in ckpts]})")
-        second = {**base, "resume_from": str(at[0]), "sac": {**base["sac"], **iv.params}}
+        second = {**base, "resume_from": str(at[0]), algo: {**base[algo], **iv.params}}
         second_log = _canary_train(second, tmp, spec.name + "_b", checkpoints=False)
         # The run's history is the first run up to the checkpoint, then the resumed run.
         lines = [ln for ln in first_log.read_text().splitlines() if json.loads(ln)["step"] <= iv.at_step]
@@ -574,23 +876,131 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
     lines = [
         "# Labelled collapse logs",
         "",
-        "Real Stable-Baselines3 training logs (no value was written by hand). A collapsing run was made to collapse",
-        "by an intervention at `onset_step`; its labelled signatures are the ones that intervention is expected to",
-        "cause. Remake any run with its command (one CPU thread; SAC runs take about a minute on an idle core).",
+        "Real training logs of Stable-Baselines3 and of Canary's own trainers (no value was written by hand). A",
+        "collapsing run was made to collapse by an intervention at `onset_step`; its labelled signatures are the",
+        "ones that intervention caused, checked against the log by one fixed rule",
+        "(`python bench/make_collapse_logs.py --outcomes`; an intervention that did not collapse its run is",
+        "labelled healthy by that outcome). `split`: `tuning` runs were looked at while the detectors were",
+        "adjusted; `heldout` runs were specified, labelled and trained after that, and scored once.",
+        "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "Formats: `*.jsonl.gz` holds JSON Lines points; a directory holds SB3's TensorBoard event file.",
         "",
-        "| run | label | signatures | onset | steps | env | intervention | note | command |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| run | split | label | signatures | onset | steps | env | intervention | note | command |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, e in manifest["runs"].items():
         iv = e["intervention"]
         what = f"{iv['kind']} {iv['params']}" if iv else "-"
         lines.append(
-            f"| {name} | {e['label']} | {', '.join(e['signatures']) or '-'} | {e['onset_step'] or '-'} | "
+            f"| {name} | {e.get('split', 'tuning')} | {e['label']} | {', '.join(e['signatures']) or '-'} | {e['onset_step'] or '-'} | "
             f"{e['total_timesteps']} | {e['env_id']} ({e['algo']}, {e['n_envs']} env) | {what} | {e['note'] or '-'} | "
             f"`{e['command']}` |"
         )
     path.write_text("\n".join(lines) + "\n")
+
+
+def _series(points: list[Any], signal: str) -> list[tuple[int, float]]:
+    """One canonical signal's finite points in step order, from its eval key where there is one."""
+    import math
+
+    from rl.collapse import names
+
+    keys: dict[str, Any] = {}
+    for p in points:
+        sgl = names.signal_for(p.key)
+        if sgl is not None and sgl.name == signal:
+            keys[p.key] = sgl
+    if not keys:
+        return []
+    key = sorted(keys, key=lambda k: keys[k].source != "eval")[0]
+    sign = keys[key].sign
+    return sorted((p.step, p.value * sign) for p in points if p.key == key and math.isfinite(p.value))
+
+
+def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
+    """What a run's log shows happened, against its label: the check a label by intervention must pass.
+
+    Performance (return; episode length where the label names it) "collapsed" when its median over the last
+    10% of the run keeps less than half of the progress the run had made before the onset, or when it stayed
+    below a quarter of the progress it had made so far for a stretch of at least 20% of the run (the issue's
+    "far below the run's own best, and staying there"; a collapse the run climbed out of only near its end is
+    still one). Progress: a 5-point running median above the median of the first 5% (or the first point, for
+    sparse evals); the last 10% of its points, for a run that stopped early. The entropy "collapsed" when it
+    ends more than 1 nat below its level before the onset and alpha ended at least ten-fold lower; Q "diverged"
+    when a 3-point median of |Q| after the onset passes ten times its largest magnitude before. A collapse
+    label whose signature did not happen is relabelled by outcome (the MANIFEST notes say so for every such
+    run). The first held-out batch was labelled by the final-10% rule alone, which called a run whose return
+    sat at the random policy's level for 30% of the run healthy; the stretch rule was added then, and every
+    label was rechecked with it (the second held-out batch was labelled by it from the start).
+    """
+    import statistics
+
+    from canary.logreaders import read_points
+    from rl.collapse import names
+
+    points = list(read_points(log_dir / entry["file"]))
+    total = max(p.step for p in points)
+    onset = entry["onset_step"] or (entry["intervention"] or {}).get("at_step") or total
+    out: dict[str, Any] = {"run": entry["name"], "label": entry["label"]}
+
+    def retained(signal: str) -> tuple[float | None, float | None]:
+        series = _series(points, signal)
+        if len(series) < 10:
+            return None, None
+        early = [v for s, v in series if s <= 0.05 * total] or [series[0][1]]  # sparse evals: the first one
+        base = statistics.median(early)
+        before = [v for s, v in series if s <= onset]
+        if len(before) < 5:
+            return None, None
+        best = max(statistics.median(before[i : i + 5]) for i in range(len(before) - 4))
+        final = statistics.median(v for _, v in series[-max(1, len(series) // 10) :])
+        # the longest stretch (fraction of the run) below a quarter of the progress made so far
+        start = onset if onset < total else 0.05 * total
+        running, since, longest = None, None, 0.0
+        for i in range(4, len(series)):
+            step = series[i][0]
+            level = statistics.median(v for _, v in series[i - 4 : i + 1])
+            running = level if running is None else max(running, level)
+            low = step > start and running > base and (level - base) < 0.25 * (running - base)
+            if low and since is None:
+                since = step
+            if since is not None:
+                longest = max(longest, (step - since) / total)
+            if not low:
+                since = None
+        return ((final - base) / (best - base) if best > base else None), longest
+
+    (out["return_retained"], out["return_low_stretch"]) = retained(names.RETURN)
+    (out["episode_len_retained"], out["episode_len_low_stretch"]) = retained(names.EPISODE_LEN)
+
+    def crashed(kind: str) -> bool:
+        r, stretch = out[f"{kind}_retained"], out[f"{kind}_low_stretch"]
+        return (r is not None and r < 0.5) or (stretch is not None and stretch >= 0.2)
+
+    entropy, alpha = _series(points, names.ENTROPY), _series(points, names.ALPHA)
+    if [1 for s, _ in entropy if s <= onset] and [1 for s, _ in alpha if s <= onset]:
+        h_before = statistics.median([v for s, v in entropy if s <= onset][-10:])
+        h_after = statistics.median([v for _, v in entropy[-max(1, len(entropy) // 10) :]])
+        a_before = statistics.median([v for s, v in alpha if s <= onset][-10:])
+        a_after = statistics.median([v for _, v in alpha[-max(1, len(alpha) // 10) :]])
+        out["entropy_drop_nats"] = h_before - h_after
+        out["alpha_ratio"] = a_after / a_before if a_before > 0 else None
+    q = _series(points, names.Q_VALUE)
+    if [1 for s, _ in q if s <= onset]:
+        q_before = max(abs(v) for s, v in q if s <= onset)
+        after = [abs(v) for s, v in q if s > onset]
+        peaks = [statistics.median(after[i : i + 3]) for i in range(max(0, len(after) - 2))]
+        out["q_growth"] = max(peaks) / q_before if peaks and q_before > 0 else None
+    happened = {
+        "return_crash": crashed("return"),
+        "episode_length_crash": crashed("episode_len"),
+        "sac_entropy_collapse": out.get("entropy_drop_nats", 0) > 1.0
+        and (out.get("alpha_ratio") or 1) <= 0.1,
+        "q_divergence": (out.get("q_growth") or 0) >= 10,
+    }
+    out["labelled"] = {s: happened.get(s) for s in entry["signatures"]}
+    out["unlabelled_but_seen"] = [s for s, seen in happened.items() if seen and s not in entry["signatures"]]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -599,7 +1009,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="*", default=None, help="run names to (re)make")
     parser.add_argument("--list", action="store_true", help="print the runs and their labels")
     parser.add_argument("--out", type=Path, default=OUT_DIR)
+    parser.add_argument(
+        "--outcomes", action="store_true", help="print what each run's log shows against its label, and exit"
+    )
     args = parser.parse_args(argv)
+    if args.outcomes:
+        runs = json.loads((args.out / "MANIFEST.json").read_text())["runs"]
+        for entry in runs.values():
+            print(
+                json.dumps(
+                    {
+                        k: (round(v, 3) if isinstance(v, float) else v)
+                        for k, v in outcome(entry, args.out).items()
+                    }
+                )
+            )
+        return 0
 
     by_name = {r.name: r for r in RUNS}
     if args.list:

@@ -19,13 +19,17 @@ MANIFEST = (
 )
 
 
-def _bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_collapse", ROOT / "bench" / "bench_collapse.py")
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
-    sys.modules["bench_collapse"] = module  # dataclasses look their module up while the class is built
+    sys.modules[name] = module  # dataclasses look their module up while the class is built
     spec.loader.exec_module(module)
     return module
+
+
+def _bench() -> ModuleType:
+    return _load("bench_collapse")
 
 
 pytestmark = pytest.mark.skipif(not MANIFEST, reason="the labelled log set is not present")
@@ -42,6 +46,18 @@ def test_manifest_describes_every_file_with_its_label_and_command() -> None:
             assert entry["onset_step"] is None and not entry["signatures"]
 
 
+def test_every_label_agrees_with_what_its_log_shows() -> None:
+    """A collapse label names what the intervention did, checked against the log by one fixed rule."""
+    maker = _load("make_collapse_logs")
+    for name, entry in MANIFEST.items():
+        seen = maker.outcome(entry, LOG_DIR)
+        # a signature the rule cannot check from the log (non-finite, throughput) is None, not False
+        assert all(v is not False for v in seen["labelled"].values()), (name, seen)
+        if entry["label"] == "healthy":
+            assert seen["return_retained"] is None or seen["return_retained"] >= 0.5, (name, seen)
+        assert entry["split"] in ("tuning", "heldout"), name
+
+
 def test_the_set_is_small() -> None:
     total = sum(f.stat().st_size for f in LOG_DIR.rglob("*") if f.is_file())
     assert total < 5 * 1024 * 1024
@@ -55,7 +71,13 @@ def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
         for set_name, fn in (("canary", bench.canary_detections), ("baseline", bench.baseline_detections)):
             results[set_name].append(
                 bench.RunResult(
-                    name, entry["label"], entry["signatures"], entry["onset_step"], total, fn(points, total)
+                    name,
+                    entry["label"],
+                    entry["signatures"],
+                    entry["onset_step"],
+                    total,
+                    fn(points, total),
+                    entry["split"],
                 )
             )
     canary = bench.score(results["canary"])["overall"]
