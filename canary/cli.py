@@ -101,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("import", help="import TensorBoard, CSV or JSON Lines logs as runs")
     p.add_argument("path")
     p.add_argument("--group", default=None)
+    p.add_argument("--project", default=None, help="the project the runs go into (default: import)")
     _server_args(p)
 
     return parser

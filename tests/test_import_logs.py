@@ -114,6 +114,28 @@ def test_import_a_folder(live_server: Any, tmp_path: Path, capsys: Any) -> None:
         assert client.get_series(csv_run["id"], "train/return")["buckets"]["last"] == [1.5, 2.5]
 
 
+def test_import_into_a_named_project(live_server: Any, tmp_path: Path, capsys: Any) -> None:
+    log = tmp_path / "run.jsonl"
+    log.write_text('{"step": 1, "key": "train/return", "value": 2.0}\n')
+    code = canary_main(
+        [
+            "import",
+            str(log),
+            "--project",
+            "old-sweeps",
+            "--server",
+            live_server.url,
+            "--token",
+            live_server.token,
+        ]
+    )
+    assert code == 0, capsys.readouterr()
+    assert "into project 'old-sweeps'" in capsys.readouterr().out
+    with CanaryClient(live_server.url, live_server.token) as client:
+        assert [r["project"] for r in client.list_runs(project="old-sweeps")] == ["old-sweeps"]
+        assert client.list_runs(project="import") == []
+
+
 def test_import_of_a_missing_path_is_a_clear_error(capsys: Any, tmp_path: Path) -> None:
     code = canary_main(["import", str(tmp_path / "nope"), "--token", "x"])
     assert code == 2
