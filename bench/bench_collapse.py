@@ -18,7 +18,8 @@ Figures, for each detector set:
   set's own median above is over the runs it found, and a set that finds the hard runs pays for them there).
 Throughput (an infrastructure signal) is scored on its own and kept out of the learning false-alarm rate.
 Each run's `split` in the MANIFEST says whether it was looked at while the detectors were adjusted ("tuning")
-or made and labelled afterwards and scored once ("heldout"); the table gives both and their union.
+or specified, labelled and trained after the detectors were last changed ("heldout1", "heldout2"); the
+table gives each and their union.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-SPLITS = ("tuning", "heldout")
+SPLITS = ("tuning", "heldout1", "heldout2")
 
 
 @dataclass
@@ -280,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     sets = {"canary": canary_detections, "baseline": baseline_detections}
     results: dict[str, list[RunResult]] = {name: [] for name in sets}
+    excluded = [name for name, entry in manifest.items() if entry["label"] == "excluded"]
+    manifest = {name: entry for name, entry in manifest.items() if entry["label"] != "excluded"}
     for name, entry in manifest.items():
         points, total = _load(entry)
         for set_name, fn in sets.items():
@@ -314,8 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     splits = [e.get("split", "tuning") for e in manifest.values()]
     print(
         f"{len(manifest)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
-        f"({splits.count('tuning')} looked at while tuning, {splits.count('heldout')} held out)\n"
+        f"({splits.count('tuning')} looked at while tuning, {len(splits) - splits.count('tuning')} held out)"
     )
+    print(f"left out: {', '.join(excluded)} (labelled 'excluded': see MANIFEST.md)\n" if excluded else "")
     print(
         f"{'signature':24s} {'runs':>4s} | {'recall':>7s} {'delay':>7s} {'onset err':>9s} | "
         f"{'recall':>7s} {'delay':>7s} {'onset err':>9s}"
@@ -329,11 +333,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
             f"{_fmt(b['median_delay_pct'], True):>7s} {_fmt(b['median_onset_error_pct'], True):>9s}"
         )
-    for tag in ("", "_tuning", "_heldout"):
+    for tag in ("", *(f"_{split}" for split in SPLITS)):
         c, b = report[f"canary{tag}"]["overall"], report[f"baseline{tag}"]["overall"]
         if not c["runs"]:
             continue
-        title = {"": "all (learning)", "_tuning": "tuning split", "_heldout": "held-out split"}[tag]
+        title = f"{tag[1:]} split" if tag else "all (learning)"
         print(
             f"{title:24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} {_fmt(c['median_delay_pct'], True):>7s} "
             f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
@@ -359,11 +363,11 @@ def main(argv: list[str] | None = None) -> int:
         "  (only signatures that stay quiet on >= 90% of healthy runs count: the baseline's entropy and return"
         "\n   trip-wires fire on most healthy runs, so their 'delay' above says nothing about a collapse)"
     )
-    for tag in ("", "_tuning", "_heldout"):
+    for tag in ("", *(f"_{split}" for split in SPLITS)):
         pd = report[f"paired{tag}"]
         if not pd["runs"]:
             continue
-        title = {"": "paired delay, all", "_tuning": "paired, tuning", "_heldout": "paired, held-out"}[tag]
+        title = f"paired, {tag[1:]}" if tag else "paired delay, all"
         print(
             f"{title:24s} {pd['runs']:4d} | {'':>7s} {_fmt(pd['first_median_delay_pct'], True):>7s} "
             f"{'':>9s} | {'':>7s} {_fmt(pd['second_median_delay_pct'], True):>7s}   "

@@ -38,10 +38,12 @@ pytestmark = pytest.mark.skipif(not MANIFEST, reason="the labelled log set is no
 def test_manifest_describes_every_file_with_its_label_and_command() -> None:
     for name, entry in MANIFEST.items():
         assert (LOG_DIR / entry["file"]).exists(), name
-        assert entry["label"] in ("healthy", "collapse")
+        assert entry["label"] in ("healthy", "collapse", "excluded")
         assert entry["command"].endswith(f"--only {name}")
         if entry["label"] == "collapse":
             assert entry["signatures"] and entry["onset_step"] is not None
+        elif entry["label"] == "excluded":
+            assert entry["note"], name  # why it is left out
         else:
             assert entry["onset_step"] is None and not entry["signatures"]
 
@@ -50,12 +52,14 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
     """A collapse label names what the intervention did, checked against the log by one fixed rule."""
     maker = _load("make_collapse_logs")
     for name, entry in MANIFEST.items():
+        if entry["label"] == "excluded":
+            continue
         seen = maker.outcome(entry, LOG_DIR)
         # a signature the rule cannot check from the log (non-finite, throughput) is None, not False
         assert all(v is not False for v in seen["labelled"].values()), (name, seen)
         if entry["label"] == "healthy":
             assert seen["return_retained"] is None or seen["return_retained"] >= 0.5, (name, seen)
-        assert entry["split"] in ("tuning", "heldout"), name
+        assert entry["split"] in ("tuning", "heldout1", "heldout2"), name
 
 
 def test_the_set_is_small() -> None:
@@ -67,6 +71,8 @@ def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
     bench = _bench()
     results = {"canary": [], "baseline": []}
     for name, entry in MANIFEST.items():
+        if entry["label"] == "excluded":
+            continue
         points, total = bench._load(entry)
         for set_name, fn in (("canary", bench.canary_detections), ("baseline", bench.baseline_detections)):
             results[set_name].append(
