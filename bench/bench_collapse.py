@@ -43,7 +43,7 @@ from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-SPLITS = ("tuning", "heldout1", "heldout2")
+SPLITS = ("tuning", "heldout1", "heldout2", "heldout3")
 
 
 @dataclass

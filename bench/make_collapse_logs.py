@@ -650,6 +650,32 @@ HELDOUT_2: list[RunSpec] = [
 ]
 RUNS += [replace(r, split="heldout2") for r in HELDOUT_2]
 
+# --- the third held-out batch: specified and labelled before they were trained, after the detectors were
+# changed in the light of the second batch's first score; seeds no earlier run of their kind used, scored once.
+HELDOUT_3: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 11),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 12),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 11),
+    _like("sb3_sac_invpendulum_healthy_s1", 5),
+    _like("sb3_ppo_cartpole_healthy_s1", 11),
+    _like("sb3_ppo_cartpole_healthy_s1", 12),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 11),
+    _like("sb3_ppo_acrobot_healthy_s1", 4),
+    _like("canary_sac_pendulum_healthy_s1", 4),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 11),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 11),
+    _like("sb3_sac_pendulum_high_lr_s2", 11, signatures=("return_crash",)),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 11),
+    _like("sb3_sac_pendulum_nan_reward_s1", 3),
+    _like("sb3_sac_invpendulum_reward_change_s1", 3),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 11),
+    _like("sb3_ppo_cartpole_reward_change_s3", 12),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 7),
+    _like("canary_sac_pendulum_resume_tau1_s1", 5),
+    _like("canary_sac_pendulum_resume_low_target_entropy_s2", 6),
+]
+RUNS += [replace(r, split="heldout3") for r in HELDOUT_3]
+
 
 class _JsonlPoints(KVWriter):
     """An SB3 logger output format that writes every scalar as one JSON Lines point."""
