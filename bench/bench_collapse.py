@@ -44,6 +44,9 @@ from rl.collapse import names as signal_names  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
 SPLITS = ("tuning", "heldout1", "heldout2", "heldout3")
+# Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
+# score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
+LOOKED_AT = ("tuning", "heldout1", "heldout2")
 
 
 @dataclass
@@ -317,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
     splits = [e.get("split", "tuning") for e in manifest.values()]
     print(
         f"{len(manifest)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
-        f"({splits.count('tuning')} looked at while tuning, {len(splits) - splits.count('tuning')} held out)"
+        f"({sum(1 for s in splits if s in LOOKED_AT)} looked at while tuning the detectors as they stand, "
+        f"{sum(1 for s in splits if s not in LOOKED_AT)} held out from them)"
     )
     print(f"left out: {', '.join(excluded)} (labelled 'excluded': see MANIFEST.md)\n" if excluded else "")
     print(

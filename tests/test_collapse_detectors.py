@@ -75,6 +75,24 @@ def test_return_crash_is_quiet_on_a_noisy_healthy_run_with_dips_that_recover() -
     assert of(run({"train/return": series}), "return_crash") == []
 
 
+def test_a_long_dip_to_a_fifth_of_the_progress_that_recovers_is_not_a_crash() -> None:
+    rng = np.random.default_rng(40)
+    series = learning_curve(rng, 20, 500, 10)
+    series[110:130] = 20 + 0.2 * 480 + rng.normal(0, 10, 20)  # 20 points at a fifth, as healthy PPO runs dip
+    assert of(run({"train/return": series}), "return_crash") == []
+
+
+def test_a_drop_to_the_untrained_level_warns_then_turns_critical_as_it_stays() -> None:
+    rng = np.random.default_rng(41)
+    series = learning_curve(rng, 20, 500, 10)
+    series[110:] = 20 + rng.normal(0, 10, N - 110)  # back to the untrained policy's level, and staying there
+    found = of(run({"train/return": series}), "return_crash")
+    assert [a.severity for a in found] == ["warning", "critical"]
+    assert found[0].detected_step - found[0].onset_step <= 5 * STEP
+    assert found[1].detected_step - found[0].detected_step == 3 * STEP  # 6 points below instead of 3
+    assert found[1].evidence["critical_after_points"] == 6
+
+
 def test_return_crash_needs_real_progress_first() -> None:
     rng = np.random.default_rng(2)
     flat = -800 + rng.normal(0, 50, N)  # never learned: a low stretch is not a crash
@@ -450,3 +468,17 @@ def test_an_alpha_loss_shock_while_alpha_rises_is_not_the_fast_entropy_collapse(
     found = of(_target_entropy_drop(36, alpha_rises=True), "sac_entropy_collapse")
     # the tuner raising alpha is doing its job: no fast alert (the slow rule needs alpha not rising either)
     assert all(a.detected_step > 104 * STEP or "alpha_shift" not in a.evidence for a in found)
+
+
+def test_sac_entropy_pushed_down_while_alpha_keeps_falling_is_measured_from_the_last_settled_level() -> None:
+    rng = np.random.default_rng(42)
+    entropy = -1.0 + rng.normal(0, 0.08, N)
+    alpha = 0.2 * np.exp(rng.normal(0, 0.01, N))
+    k = np.arange(N - 100)
+    alpha[100:] *= np.exp(-0.03 * (k + 1))  # a lower target: the tuner keeps lowering alpha, never settling
+    entropy[100:] -= np.minimum(3.0, 0.04 * (k + 1))  # ... and the entropy sinks with it, slowly
+    found = of(run({"losses/entropy": entropy, "losses/alpha": alpha}), "sac_entropy_collapse")
+    assert found, "entropy collapse not detected"
+    assert found[0].evidence["target_from"].startswith("level settled at step")
+    # the last window still judged settled already holds the first points of the slow fall: a little lower
+    assert -1.4 < found[0].evidence["target"] < -0.9

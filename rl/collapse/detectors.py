@@ -233,11 +233,13 @@ class DropFromBest(Detector):
 
     The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level
     the run reached since warm-up and the level of the untrained policy (the median of the points logged during
-    warm-up; a best set by the random warm-up policy is not progress). WARN when r < 0.25 and CRITICAL when
-    r < 0.1, each for K = 3 points, once the run has made real progress (best - base > 6 robust noise scales).
-    Healthy PPO runs dip to half their progress and recover; a collapse loses nearly all of it (a success rate
-    at 20% of its best is the usual definition), so "far below" starts at a quarter. Once alarmed, the crash
-    holds until the run is back above half its progress for K points, so a collapsed run that bounces alerts once.
+    warm-up; a best set by the random warm-up policy is not progress). WARN when r < 0.1 for K = 3 points, and
+    CRITICAL when it has stayed there for CRITICAL_K = 6, once the run has made real progress (best - base > 6
+    robust noise scales). Healthy PPO runs dip to a third of their progress, some to an eighth, and recover
+    (measured on the labelled set's 32 healthy runs: a quarter, the first setting, alarmed on 6 of them); a
+    collapse loses nearly all of it, back to the untrained policy's level, so "far below" is under a tenth.
+    Once alarmed, the crash holds until the run is back above half its progress for K points, so a collapsed
+    run that bounces alerts once.
 
     Agreement confirms sooner: when a leading indicator shifted suddenly (LeadingShift: the critic's loss or
     values, alpha, the entropy or KL jumped) within the agreement window, a drop below half the progress for
@@ -247,10 +249,11 @@ class DropFromBest(Detector):
     """
 
     kind = "drop_from_best"
-    WARN_BELOW = 0.25
+    WARN_BELOW = 0.1
     CRITICAL_BELOW = 0.1
     RECOVERED_ABOVE = 0.5
     K = 3
+    CRITICAL_K = 6
     NOISE_EVERY = 4
     # defaults for states saved before these fields existed (from_state fills only what was saved)
     half_count = 0
@@ -359,7 +362,7 @@ class DropFromBest(Detector):
             onset = before[-1] if before else since
         if self.lead is not None:
             onset = min(onset, int(self.lead[1]))
-        critical = self.crit_count >= self.K or (
+        critical = self.crit_count >= self.CRITICAL_K or (
             self.lead is not None and r < self.AGREE_CRITICAL_BELOW and self.run_count >= self.K_AGREE
         )
         severity: sig.Severity = "critical" if critical else "warning"
@@ -375,6 +378,7 @@ class DropFromBest(Detector):
                 "retained_fraction": _r(r),
                 "warn_below": self.WARN_BELOW,
                 "critical_below": self.CRITICAL_BELOW,
+                "critical_after_points": self.CRITICAL_K,
                 "points_below": self.run_count,
                 "noise": _r(noise),
                 "agreeing_shift": None
@@ -463,7 +467,7 @@ class SACEntropyCollapse(_Lagged):
     """Entropy far below its target while alpha is not rising to pull it back: the tuner has lost control.
 
     The target is the configured one, else -|A|, else the level the entropy settled at (the median of the
-    window LAG points back). WARN when the smoothed entropy is more than max(1, |A|/2) nats below it for 5 points
+    window LAG points back, once alpha had settled too; while alpha moves, the last such level). WARN when the smoothed entropy is more than max(1, |A|/2) nats below it for 5 points
     while alpha is at or below its own reference and has not risen since the gap opened; CRITICAL when alpha has
     also fallen ten-fold or the gap is twice the margin.
 
@@ -484,11 +488,15 @@ class SACEntropyCollapse(_Lagged):
     K_AGREE = 2
     ENTROPY_Z = 2.0
     agree_count = 0  # default for states saved before the fast path existed
+    settled: list[float] | None = (
+        None  # [step, level]: the last settled entropy level (default for old states)
+    )
 
     def __init__(self, key: str) -> None:
         super().__init__(key)
         self.alpha: list[list[float]] = []
         self.alpha_at_gap: float | None = None
+        self.settled: list[float] | None = None
         self.agree_count = 0
 
     def _agreement(self, step: int, ctx: RunContext, board: Board) -> Finding | None:
@@ -575,10 +583,17 @@ class SACEntropyCollapse(_Lagged):
             target, target_from = -float(ctx.action_dim), "default target -|A|"
         else:
             ref = self._settled_reference(margin)
+            target_from = "settled level"
+            if ref is not None:
+                self.settled = [step, ref]
+            elif self.settled is not None:
+                # alpha is moving now, so no level counts as settled; the last one that did is still the best
+                # estimate of the target the tuner held the entropy at
+                ref, target_from = self.settled[1], f"level settled at step {int(self.settled[0])}"
             if ref is None:
                 self._hold(False, step)
                 return self._agreement(step, ctx, board)
-            target, target_from = ref, "settled level"
+            target = ref
         n_alpha = len(self.alpha)
         alpha_now = _median([a[1] for a in self.alpha[-SMOOTH:]])
         alpha_ref = _median(
