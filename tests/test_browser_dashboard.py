@@ -63,6 +63,9 @@ def page(browser: Any) -> Iterator[Any]:
     )
 
     def on_dialog(dialog: Any) -> None:
+        if dialog.type == "confirm" and getattr(pg, "accept_confirms", False):
+            dialog.accept()  # a confirmation the test asked for (e.g. "Cancel job 3?")
+            return
         dialogs.append(dialog.message)
         dialog.dismiss()
 
@@ -235,4 +238,78 @@ def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_
     assert len(runs) == 3 and {r["status"] for r in runs} == {"queued"}
     page.click("text=See them in Runs")
     page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
+    assert not page.script_errors, page.script_errors
+
+
+def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(page: Any, live_server: Any) -> None:
+    """A real SB3 log (PPO made to collapse mid-run) streamed in: the Alerts page lists what ingest raised."""
+    from canary.logreaders import read_points
+
+    log = (
+        Path(__file__).resolve().parent.parent
+        / "bench"
+        / "collapse_logs"
+        / "sb3_ppo_cartpole_epochs_lr_s2.jsonl.gz"
+    )
+    if not log.exists():
+        pytest.skip("the labelled log set is not present")
+    series: dict[str, list[tuple[int, float]]] = {}
+    for p in read_points(log):
+        if p.key in ("rollout/ep_rew_mean", "rollout/ep_len_mean", "train/entropy_loss"):
+            series.setdefault(p.key, []).append((p.step, p.value))
+    rid = make_run(
+        live_server,
+        name="ppo-epochs-collapse",
+        group="alerts-page",
+        config={"algo": "ppo", "env": {"id": "CartPole-v1"}},
+    )
+    for key, points in series.items():  # in batches, as a trainer streams them
+        for i in range(0, len(points), 100):
+            log_points(live_server, rid, {key: points[i : i + 100]})
+    api = httpx.get(f"{live_server.url}/api/alerts", params={"run_id": rid}, timeout=10).json()
+    signatures = {a["signature"] for a in api}
+    assert {"return_crash", "episode_length_crash"} <= signatures, api
+
+    page.goto(f"{live_server.url}/alerts?run_id={rid}")
+    page.wait_for_function(
+        "n => document.querySelectorAll('#alerts-table tbody tr').length === n", arg=len(api)
+    )
+    rows = page.locator("#alerts-table tbody tr")
+    shown = {rows.nth(i).locator("td.signature").inner_text() for i in range(rows.count())}
+    assert shown == signatures
+    assert page.locator("#alerts-table tbody tr a", has_text="ppo-epochs-collapse").count() == len(api)
+    onset = page.locator(".onset-link").first.get_attribute("href")
+    assert onset is not None and onset.startswith(f"/runs/{rid}?at=")
+    page.select_option("[name='severity']", "critical")
+    page.wait_for_function(
+        "n => document.querySelectorAll('#alerts-table tbody tr').length === n",
+        arg=sum(1 for a in api if a["severity"] == "critical"),
+    )
+    shot(page, "alerts")
+    assert not page.script_errors, page.script_errors
+
+
+def test_queue_page_groups_submitted_jobs_by_state_and_cancels_one(page: Any, live_server: Any) -> None:
+    config = {"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 2000}
+    r = httpx.post(
+        f"{live_server.url}/api/jobs",
+        json={"config": config, "seeds": [1, 2], "group": "queue-page"},
+        headers=live_server.headers,
+        timeout=10,
+    )
+    assert r.status_code == 201, r.text
+    jobs = r.json()["jobs"]
+    page.goto(f"{live_server.url}/queue")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+    page.reload()
+    page.wait_for_selector("table[data-state='queued'] tbody tr")
+    queued = page.locator("table[data-state='queued'] tbody tr", has_text="queue-page")
+    assert queued.count() == 2
+    page.accept_confirms = True  # the cancel confirmation
+    queued.first.locator("button", has_text="Cancel").click()
+    page.wait_for_selector("table[data-state='cancelled'] tbody tr")
+    states = {
+        j["id"]: httpx.get(f"{live_server.url}/api/jobs/{j['id']}", timeout=10).json()["status"] for j in jobs
+    }
+    assert sorted(states.values()) == ["cancelled", "queued"]
     assert not page.script_errors, page.script_errors
