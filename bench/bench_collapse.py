@@ -152,6 +152,29 @@ class RunResult:
         return self.onset is not None and any(d.detected_step < self.onset for d in self.learning())
 
 
+def replay_all(manifest: dict[str, dict[str, Any]]) -> dict[str, list[RunResult]]:
+    """Both detector sets over every scored run of a MANIFEST's "runs" (those labelled "excluded" left out)."""
+    sets = {"canary": canary_detections, "baseline": baseline_detections}
+    results: dict[str, list[RunResult]] = {name: [] for name in sets}
+    for name, entry in manifest.items():
+        if entry["label"] == "excluded":
+            continue
+        points, total = _load(entry)
+        for set_name, fn in sets.items():
+            results[set_name].append(
+                RunResult(
+                    name,
+                    entry["label"],
+                    entry["signatures"],
+                    entry["onset_step"],
+                    total,
+                    fn(points, total),
+                    entry.get("split", "tuning"),
+                )
+            )
+    return results
+
+
 def _load(entry: dict[str, Any]) -> tuple[list[Point], int]:
     points = sorted(read_points(LOG_DIR / entry["file"]), key=lambda p: p.step)
     return points, max(p.step for p in points)
@@ -282,24 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         n, rate = feed_speed(list(manifest.values()))
         print(f"Monitor.feed: {n} points of {len(manifest)} logs, {rate:,.0f} points/s (best of 3)")
         return 0
-    sets = {"canary": canary_detections, "baseline": baseline_detections}
-    results: dict[str, list[RunResult]] = {name: [] for name in sets}
     excluded = [name for name, entry in manifest.items() if entry["label"] == "excluded"]
-    manifest = {name: entry for name, entry in manifest.items() if entry["label"] != "excluded"}
-    for name, entry in manifest.items():
-        points, total = _load(entry)
-        for set_name, fn in sets.items():
-            results[set_name].append(
-                RunResult(
-                    name,
-                    entry["label"],
-                    entry["signatures"],
-                    entry["onset_step"],
-                    total,
-                    fn(points, total),
-                    entry.get("split", "tuning"),
-                )
-            )
+    results = replay_all(manifest)
     report: dict[str, Any] = {}
     for set_name, res in results.items():
         report[set_name] = score(res)
@@ -316,10 +323,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(report, indent=1))
         return 0
 
-    labels = [e["label"] for e in manifest.values()]
-    splits = [e.get("split", "tuning") for e in manifest.values()]
+    scored = [e for e in manifest.values() if e["label"] != "excluded"]
+    labels = [e["label"] for e in scored]
+    splits = [e.get("split", "tuning") for e in scored]
     print(
-        f"{len(manifest)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
+        f"{len(scored)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
         f"({sum(1 for s in splits if s in LOOKED_AT)} looked at while tuning the detectors as they stand, "
         f"{sum(1 for s in splits if s not in LOOKED_AT)} held out from them)"
     )

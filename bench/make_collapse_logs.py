@@ -926,6 +926,20 @@ def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]
     return entry
 
 
+# Each held-out batch's first score (`python bench/bench_collapse.py` at the commit named), kept because later
+# detector changes looked at the batch: the figures the detectors earned before anyone tuned them on it.
+FIRST_SCORES = [
+    "heldout1 (20 runs), detectors of commit 74ae512, labels by the final-10% rule: recall 0.89 (8 of 9), "
+    "false alarms 3 of 11 healthy runs (2 critical), median delay 4.9% (baseline 5.0%); paired delay 4.9% vs "
+    "5.2% over the 6 collapses both found. With the stretch rule's one relabel (sb3_sac_pendulum_tau1_s6): recall "
+    "0.90, false alarms 2 of 10, median delay 6.3% (baseline 5.0%).",
+    "heldout2 (21 runs, 1 excluded), the same detectors: recall 0.80 (8 of 10), false alarms 4 of 10 healthy runs "
+    "(2 critical), median delay 2.9% (baseline 4.0%); paired delay 2.7% vs 4.0% over 7. The false alarms were "
+    "return/length warnings on PPO CartPole runs with deep dips that recovered, and a tau = 1 SAC run whose "
+    "return fell and climbed back; the detectors were then changed (commit 5219e6c).",
+]
+
+
 def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
     """A table of the runs for people; MANIFEST.json beside it is what the benchmark reads."""
     lines = [
@@ -940,6 +954,10 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "detectors were last adjusted, and never tuned on (see the comments above their specs).",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "Formats: `*.jsonl.gz` holds JSON Lines points; a directory holds SB3's TensorBoard event file.",
+        "",
+        "First scores of the held-out batches:",
+        "",
+        *[f"- {line}" for line in FIRST_SCORES],
         "",
         "| run | split | label | signatures | onset | steps | env | intervention | note | command |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",

@@ -69,23 +69,7 @@ def test_the_set_is_small() -> None:
 
 def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
     bench = _bench()
-    results = {"canary": [], "baseline": []}
-    for name, entry in MANIFEST.items():
-        if entry["label"] == "excluded":
-            continue
-        points, total = bench._load(entry)
-        for set_name, fn in (("canary", bench.canary_detections), ("baseline", bench.baseline_detections)):
-            results[set_name].append(
-                bench.RunResult(
-                    name,
-                    entry["label"],
-                    entry["signatures"],
-                    entry["onset_step"],
-                    total,
-                    fn(points, total),
-                    entry["split"],
-                )
-            )
+    results = bench.replay_all(MANIFEST)
     canary = bench.score(results["canary"])["overall"]
     baseline = bench.score(results["baseline"])["overall"]
     assert canary["recall"] >= baseline["recall"]
