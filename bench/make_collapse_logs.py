@@ -664,12 +664,26 @@ HELDOUT_3: list[RunSpec] = [
     _like("canary_sac_pendulum_healthy_s1", 4),
     _like("sb3_sac_pendulum_low_target_entropy_s1", 11),
     _like("sb3_sac_pendulum_tau1_lr_s1", 11),
-    _like("sb3_sac_pendulum_high_lr_s2", 11, signatures=("return_crash",)),
+    _like(
+        "sb3_sac_pendulum_high_lr_s2",
+        11,
+        signatures=("q_divergence",),
+        note="made as sb3_sac_pendulum_high_lr_s2, another seed, and labelled return_crash; the critic diverged "
+        "(|Q| 3x10^6-fold) and SB3 stopped at step 5645 on a NaN policy before the return had fallen: "
+        "relabelled q_divergence by the outcome rule",
+    ),
     _like("sb3_sac_pendulum_reward_flip_resume_s3", 11),
     _like("sb3_sac_pendulum_nan_reward_s1", 3),
     _like("sb3_sac_invpendulum_reward_change_s1", 3),
     _like("sb3_ppo_cartpole_epochs_lr_s1", 11),
-    _like("sb3_ppo_cartpole_reward_change_s3", 12),
+    _like(
+        "sb3_ppo_cartpole_reward_change_s3",
+        12,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_ppo_cartpole_reward_change_s3, another seed, and labelled a collapse; by the end the "
+        "episodes kept 73% of their length and never stayed low: healthy by outcome",
+    ),
     _like("canary_ppo_cartpole_resume_epochs_lr_s2", 7),
     _like("canary_sac_pendulum_resume_tau1_s1", 5),
     _like("canary_sac_pendulum_resume_low_target_entropy_s2", 6),
@@ -1001,12 +1015,14 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     still one). Progress: a 5-point running median above the median of the first 5% (or the first point, for
     sparse evals); the last 10% of its points, for a run that stopped early. The entropy "collapsed" when it
     ends more than 1 nat below its level before the onset and alpha ended at least ten-fold lower; Q "diverged"
-    when a 3-point median of |Q| after the onset passes ten times its largest magnitude before. A collapse
+    when a 3-point median of |Q| after the onset passes ten times its largest magnitude before; non-finite when
+    a watched series (losses, Q, alpha, …) holds a NaN or infinity at or after the onset. A collapse
     label whose signature did not happen is relabelled by outcome (the MANIFEST notes say so for every such
     run). The first held-out batch was labelled by the final-10% rule alone, which called a run whose return
     sat at the random policy's level for 30% of the run healthy; the stretch rule was added then, and every
     label was rechecked with it (the second held-out batch was labelled by it from the start).
     """
+    import math
     import statistics
 
     from canary.logreaders import read_points
@@ -1071,6 +1087,10 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
         "sac_entropy_collapse": out.get("entropy_drop_nats", 0) > 1.0
         and (out.get("alpha_ratio") or 1) <= 0.1,
         "q_divergence": (out.get("q_growth") or 0) >= 10,
+        "non_finite": any(
+            p.step >= onset and not math.isfinite(p.value) and names.watched_for_non_finite(p.key)
+            for p in points
+        ),
     }
     out["labelled"] = {s: happened.get(s) for s in entry["signatures"]}
     out["unlabelled_but_seen"] = [s for s, seen in happened.items() if seen and s not in entry["signatures"]]
