@@ -63,8 +63,8 @@ class RunSpec:
     stats_window: int = 5  # episodes averaged in rollout/ep_*_mean
     tb: bool = False
     note: str = ""
-    # "tuning": looked at while the detectors were adjusted; "heldout1", "heldout2": specified and labelled
-    # before they were trained, after the detectors were last adjusted, and never tuned on
+    # "tuning": looked at while the detectors were first adjusted; "heldoutN": a batch specified and labelled
+    # before it was trained and scored once with the detectors of that time (FIRST_SCORES)
     split: str = "tuning"
 
 
@@ -951,6 +951,10 @@ FIRST_SCORES = [
     "(2 critical), median delay 2.9% (baseline 4.0%); paired delay 2.7% vs 4.0% over 7. The false alarms were "
     "return/length warnings on PPO CartPole runs with deep dips that recovered, and a tau = 1 SAC run whose "
     "return fell and climbed back; the detectors were then changed (commit 5219e6c).",
+    "heldout3 (20 runs), detectors of commit 5219e6c, not changed since: recall 1.00 (10 of 10; baseline 0.90), "
+    "false alarms 1 of 10 healthy runs (baseline 10 of 10): a noisy SAC run whose return fell back in early "
+    "learning (steps 1,400-1,700 of 10,000); median delay 3.0% (baseline 4.0%); paired delay 3.0% vs 4.0% over "
+    "the 9 collapses both found (Canary faster on 7, the baseline on 1).",
 ]
 
 
@@ -963,9 +967,10 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "collapsing run was made to collapse by an intervention at `onset_step`; its labelled signatures are the",
         "ones that intervention caused, checked against the log by one fixed rule",
         "(`python bench/make_collapse_logs.py --outcomes`; an intervention that did not collapse its run is",
-        "labelled healthy by that outcome). `split`: `tuning` runs were looked at while the detectors were",
-        "adjusted; `heldout1` and `heldout2` runs were specified and labelled before they were trained, after the",
-        "detectors were last adjusted, and never tuned on (see the comments above their specs).",
+        "labelled healthy by that outcome). `split`: `tuning` runs were looked at while the detectors were first",
+        "adjusted; each `heldoutN` batch was specified and labelled before it was trained and scored once with the",
+        "detectors of that time (its first score is below). heldout1 and heldout2 were looked at when the detectors",
+        "changed after them (commit 5219e6c); heldout3 has not been. `excluded` runs are kept but not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "Formats: `*.jsonl.gz` holds JSON Lines points; a directory holds SB3's TensorBoard event file.",
         "",
