@@ -347,9 +347,9 @@ RUNS: list[RunSpec] = [
 ]
 
 # --- the first held-out batch: specified and labelled before they were trained, with seeds the first runs never
-# used, and scored with the detectors as they were; the detectors were not changed after. Its first scoring
-# showed one label wrong by the first outcome rule (sb3_sac_pendulum_tau1_s6, see `outcome`), so the rule
-# gained its stretch test and every label was rechecked.
+# used, and scored with the detectors as they were (commit 74ae512). Its first scoring showed one label wrong by
+# the first outcome rule (sb3_sac_pendulum_tau1_s6, see `outcome`), so the rule gained its stretch test and every
+# label was rechecked. The detectors changed after the second batch, looking at this one too.
 HELDOUT_1: list[RunSpec] = [
     RunSpec("sb3_sac_pendulum_healthy_s5", "sac", "Pendulum-v1", 10_000, 5, _SAC_PENDULUM, "healthy"),
     RunSpec(
@@ -596,7 +596,8 @@ def _like(name: str, seed: int, **changes: Any) -> RunSpec:
 
 
 # --- the second held-out batch: specified and labelled (checked by `outcome` as it stands) before they were
-# trained, seeds no earlier run of their kind used, scored once with the detectors of the first batch.
+# trained, seeds no earlier run of their kind used, scored once with the detectors of the first batch; the
+# detectors were then changed looking at it (commit 5219e6c).
 HELDOUT_2: list[RunSpec] = [
     _like("sb3_sac_pendulum_healthy_s1", 8),
     _like("sb3_sac_pendulum_noisy_batch16_s4", 9),
