@@ -314,11 +314,18 @@ class CanaryClient:
             return None
         return answer.get("job", answer) if isinstance(answer, dict) else None
 
-    def heartbeat(self, worker_id: str, job_id: int, step: int | None = None) -> dict[str, Any]:
-        """Renew a lease; returns `{action, lease_expires_at}`. Raises LeaseLost when the job was reclaimed."""
+    def heartbeat(
+        self, worker_id: str, job_id: int, step: int | None = None, lease_seconds: float | None = None
+    ) -> dict[str, Any]:
+        """Renew a lease (for `lease_seconds`, else the server's length); returns `{action, lease_expires_at}`.
+
+        Raises LeaseLost when the job was reclaimed.
+        """
         body: dict[str, Any] = {"worker_id": worker_id, "job_id": int(job_id)}
         if step is not None:
             body["step"] = int(step)
+        if lease_seconds is not None:
+            body["lease_seconds"] = lease_seconds
         return self._lease_call("POST", "/api/workers/heartbeat", body)
 
     def complete_job(

@@ -225,6 +225,9 @@ class HeartbeatRequest(RequestModel):
     worker_id: str = WorkerId
     job_id: int
     step: int | None = Field(default=None, ge=0)
+    lease_seconds: float | None = Field(
+        default=None, gt=0, le=3600, description="the lease this renewal grants; default: the server's"
+    )
 
 
 class HeartbeatOut(APIModel):

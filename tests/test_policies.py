@@ -274,7 +274,9 @@ def test_the_worker_passes_a_recording_request_to_the_childs_sink_once(tmp_path:
     execution = _Execution(files)
 
     class Client:
-        def heartbeat(self, worker_id: str, job_id: int, step: int | None = None) -> dict[str, Any]:
+        def heartbeat(
+            self, worker_id: str, job_id: int, step: int | None = None, lease_seconds: float | None = None
+        ) -> dict[str, Any]:
             return {"action": "continue", "record_next_eval": True}
 
     class Executor:

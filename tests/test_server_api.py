@@ -352,3 +352,29 @@ def test_token_is_generated_once_and_owner_only(tmp_path: Path) -> None:
     assert first == second and len(first) >= 32
     assert (data / "token").stat().st_mode & 0o777 == 0o600
     assert create_app(Settings(data_dir=data, token="override")).state.token == "override"
+
+
+def test_a_heartbeat_renews_for_the_lease_the_worker_asks_for(client: TestClient) -> None:
+    from datetime import datetime
+
+    submit(client)
+    body = {"worker_id": "slow-box", "lease_seconds": 600}
+    job = client.post("/api/workers/claim", json=body, headers=client.auth_headers).json()["job"]
+
+    def end(answer: dict[str, Any]) -> datetime:
+        return datetime.fromisoformat(answer["lease_expires_at"].replace("Z", "+00:00"))
+
+    beat = {"worker_id": "slow-box", "job_id": job["id"]}
+    asked = client.post(
+        "/api/workers/heartbeat", json={**beat, "lease_seconds": 600}, headers=client.auth_headers
+    )
+    assert asked.status_code == 200, asked.text
+    default = client.post("/api/workers/heartbeat", json=beat, headers=client.auth_headers).json()
+    server_lease = client.app.state.settings.lease_seconds
+    # the asked renewal ends as far out as the claim did; one without a length ends the server's lease later
+    assert abs((end(asked.json()) - end(job)).total_seconds()) < 60
+    assert abs((end(asked.json()) - end(default)).total_seconds() - (600 - server_lease)) < 60
+    too_long = client.post(
+        "/api/workers/heartbeat", json={**beat, "lease_seconds": 1e6}, headers=client.auth_headers
+    )
+    assert too_long.status_code == 422 and "lease_seconds" in too_long.text

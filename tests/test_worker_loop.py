@@ -113,6 +113,7 @@ class FakeClient:
         self.jobs = list(jobs)
         self.heartbeat_script = heartbeat or (lambda n: {"action": "continue"})
         self.beats: list[tuple[int, int | None]] = []
+        self.leases: list[float | None] = []  # what each claim and heartbeat asked for
         self.completed: list[dict[str, Any]] = []
         self.released: list[tuple[int, str]] = []
         self.claims = 0
@@ -122,13 +123,17 @@ class FakeClient:
     def claim(
         self, worker_id: str, name: str | None = None, lease_seconds: float | None = None
     ) -> dict[str, Any] | None:
+        self.leases.append(lease_seconds)
         self.claims += 1
         if self.claim_errors:
             raise self.claim_errors.pop(0)
         return self.jobs.pop(0) if self.jobs else None
 
-    def heartbeat(self, worker_id: str, job_id: int, step: int | None = None) -> dict[str, Any]:
+    def heartbeat(
+        self, worker_id: str, job_id: int, step: int | None = None, lease_seconds: float | None = None
+    ) -> dict[str, Any]:
         self.beats.append((job_id, step))
+        self.leases.append(lease_seconds)
         return self.heartbeat_script(len(self.beats))
 
     def complete_job(
@@ -155,7 +160,9 @@ def job(job_id: int, **extra: Any) -> dict[str, Any]:
     return {"id": job_id, "run_id": 100 + job_id, "attempt": 1, "config": {}, "resume": None, **extra}
 
 
-def make(client: FakeClient, clock: Clock, **child: Any) -> tuple[Worker, FakeExecutor]:
+def make(
+    client: FakeClient, clock: Clock, *, lease_seconds: float | None = None, **child: Any
+) -> tuple[Worker, FakeExecutor]:
     executor = FakeExecutor(clock, **child)
     worker = Worker(
         client,
@@ -167,6 +174,7 @@ def make(client: FakeClient, clock: Clock, **child: Any) -> tuple[Worker, FakeEx
         stop_grace=5.0,
         clock=clock,
         sleep=clock.sleep,
+        lease_seconds=lease_seconds,
     )
     return worker, executor
 
@@ -182,6 +190,14 @@ def test_job_that_finishes_is_completed_succeeded_with_heartbeats_carrying_the_s
     assert len(steps) == 3 and steps == sorted(steps) and steps[0] == 200
     assert client.claims == 2  # the second claim found the queue empty, and burst exited
     assert executor.executions[0].requests == []
+
+
+def test_heartbeats_renew_for_the_lease_the_worker_claimed_with() -> None:
+    clock = Clock()
+    client = FakeClient([job(1)])
+    worker, _ = make(client, clock, duration=7.0, lease_seconds=120.0)
+    assert worker.run() == 0
+    assert len(client.beats) == 3 and client.leases == [120.0] * 5  # 2 claims, 3 heartbeats
 
 
 def test_training_error_fails_the_job_with_the_stderr_tail() -> None:

@@ -51,7 +51,9 @@ class WorkerClient(Protocol):
         self, worker_id: str, name: str | None = None, lease_seconds: float | None = None
     ) -> dict[str, Any] | None: ...
 
-    def heartbeat(self, worker_id: str, job_id: int, step: int | None = None) -> dict[str, Any]: ...
+    def heartbeat(
+        self, worker_id: str, job_id: int, step: int | None = None, lease_seconds: float | None = None
+    ) -> dict[str, Any]: ...
 
     def complete_job(
         self,
@@ -447,7 +449,10 @@ class Worker:
     def _heartbeat(self, job_id: int, execution: Execution) -> dict[str, Any]:
         """Renew the lease; returns the server's answer, with action "lease_lost" when the job is not ours."""
         try:
-            answer = self.client.heartbeat(self.worker_id, job_id, step=execution.last_step())
+            # renewed for the length this worker asked for at claim (None: the server's)
+            answer = self.client.heartbeat(
+                self.worker_id, job_id, step=execution.last_step(), lease_seconds=self.lease_seconds
+            )
         except LeaseLost:
             log.warning(
                 "job %d: lease lost (the server gave it to another worker); stopping its training", job_id

@@ -56,7 +56,7 @@ def heartbeat(body: HeartbeatRequest, request: Request, session: WriteSession) -
         job_id=body.job_id,
         step=body.step,
         now=utcnow(),
-        lease_seconds=request.app.state.settings.lease_seconds,
+        lease_seconds=body.lease_seconds or request.app.state.settings.lease_seconds,
     )
     rollback_to = ResumeOut.model_validate(answer.rollback_to.as_dict()) if answer.rollback_to else None
     return HeartbeatOut.model_validate(
