@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import socket
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -303,8 +305,15 @@ class CanaryClient:
     def claim(
         self, worker_id: str, name: str | None = None, lease_seconds: float | None = None
     ) -> dict[str, Any] | None:
-        """Claim the next queued job; returns the job (with config and resume info) or None when the queue is empty."""
-        body: dict[str, Any] = {"worker_id": worker_id}
+        """Claim the next queued job; returns the job (with config and resume info) or None when the queue is empty.
+
+        The claim also tells the server this process's host and pid (the Queue page lists them).
+        """
+        body: dict[str, Any] = {
+            "worker_id": worker_id,
+            "host": socket.gethostname()[:200],
+            "pid": os.getpid(),
+        }
         if name is not None:
             body["name"] = name
         if lease_seconds is not None:

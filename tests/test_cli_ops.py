@@ -81,3 +81,67 @@ def test_worker_without_a_token_says_where_to_get_one(
     monkeypatch.chdir(tmp_path)
     assert main(["worker", "--server", "http://127.0.0.1:9"]) == 2
     assert "no API token" in capsys.readouterr().err
+
+
+def test_up_starts_a_worker_again_after_it_dies(tmp_path: Path) -> None:
+    """`canary up` with one worker: kill -9 the worker, and a new one (another pid) registers."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "CANARY_TOKEN": "up-restart-token"}
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "canary.cli",
+            "up",
+            "--port",
+            str(port),
+            "--data",
+            str(tmp_path),
+            "--workers",
+            "1",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+    def worker_pids() -> set[int]:
+        try:
+            rows = httpx.get(f"{url}/api/workers", timeout=2).json()
+        except (httpx.HTTPError, ValueError):
+            return set()
+        rows = rows["workers"] if isinstance(rows, dict) else rows
+        return {int(w["pid"]) for w in rows if w.get("pid") and w.get("alive")}
+
+    def wait_for(pred: object, what: str, limit: float = 90.0) -> set[int]:
+        deadline = time.monotonic() + limit  # a bound on waiting, not a measurement
+        while time.monotonic() < deadline:
+            assert up.poll() is None, up.stderr.read().decode() if up.stderr else ""
+            pids = worker_pids()
+            if pred(pids):  # type: ignore[operator]
+                return pids
+            time.sleep(0.5)
+        raise AssertionError(f"timed out waiting for {what}")
+
+    try:
+        first = wait_for(lambda pids: len(pids) == 1, "the first worker")
+        os.kill(next(iter(first)), signal.SIGKILL)
+        wait_for(lambda pids: bool(pids - first), "a worker with another pid")
+    finally:
+        up.send_signal(signal.SIGTERM)
+        _, err = up.communicate(timeout=60)
+    text = err.decode()
+    assert "worker local-1 exited with code -9; starting it again in 1 s" in text, text
+    assert "worker local-1 started again" in text
+    assert up.returncode == 0

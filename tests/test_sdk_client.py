@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import socket
 from typing import Any
 
 import httpx
@@ -96,7 +98,12 @@ def test_claim_returns_none_on_204_and_the_job_otherwise() -> None:
     answers = [httpx.Response(204), httpx.Response(200, json={"job": {"id": 4, "run_id": 9}})]
 
     def handler(request: httpx.Request) -> httpx.Response:
-        assert json.loads(request.content) == {"worker_id": "w1", "lease_seconds": 30}
+        assert json.loads(request.content) == {
+            "worker_id": "w1",
+            "lease_seconds": 30,
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+        }
         return answers.pop(0)
 
     client = make_client(handler)

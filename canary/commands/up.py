@@ -2,7 +2,10 @@
 
 The server and the workers run in their own sessions, so a Ctrl-C in the terminal reaches only this
 process, which then stops them in order: workers first (each checkpoints and releases its job while the
-server can still hear it), then the server. They also get SIGTERM if this process dies.
+server can still hear it), then the server. They also get SIGTERM if this process dies. A worker that exits
+on its own is started again (its job, if it held one, comes back to the queue when its lease runs out), after
+a back-off that doubles while it keeps dying quickly; after RESTART_GIVE_UP quick deaths in a row it is left
+down, and said so.
 """
 
 from __future__ import annotations
@@ -26,6 +29,10 @@ from workers.lifetime import new_session_dying_with_parent
 HEALTH_TIMEOUT_SECONDS = 120.0
 WORKER_STOP_SECONDS = 150.0  # a worker waits up to 120 s for its child's final checkpoint
 SERVER_STOP_SECONDS = 15.0
+RESTART_FIRST_DELAY = 1.0  # seconds before a dead worker is started again; doubles per quick death
+RESTART_MAX_DELAY = 60.0
+QUICK_DEATH_SECONDS = 60.0  # a worker that lived longer than this starts the back-off afresh
+RESTART_GIVE_UP = 5  # quick deaths in a row after which a worker is left down
 
 
 def _spawn(argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
@@ -106,28 +113,22 @@ def run(args: argparse.Namespace) -> int:
             "CANARY_TOKEN": token,
             "CANARY_SPOOL_DIR": str(directory / "spool"),
         }
+
+        def start_worker(i: int) -> subprocess.Popen[bytes]:
+            argv = [sys.executable, "-m", "canary.cli", "worker", "--server", url, "--name", f"local-{i + 1}"]
+            return _spawn(argv, worker_env)
+
+        started = [time.monotonic()] * args.workers
+        quick_deaths = [0] * args.workers
+        restart_at: dict[int, float] = {}  # worker index -> when to start it again
         for i in range(args.workers):
-            workers.append(
-                _spawn(
-                    [
-                        sys.executable,
-                        "-m",
-                        "canary.cli",
-                        "worker",
-                        "--server",
-                        url,
-                        "--name",
-                        f"local-{i + 1}",
-                    ],
-                    worker_env,
-                )
-            )
+            workers.append(start_worker(i))
         print(f"Canary is up: {args.workers} worker(s), data in {directory}")
         print(f"  dashboard  {url}/")
         print(f"  API token  {token}")
         print("Submit runs with `canary submit CONFIG.yaml`; Ctrl-C stops everything.", flush=True)
 
-        reported: set[int] = set()
+        given_up: set[int] = set()
         while stopping["count"] == 0:
             if server.poll() is not None:
                 print(
@@ -135,12 +136,35 @@ def run(args: argparse.Namespace) -> int:
                 )
                 _stop(workers, signal.SIGTERM, WORKER_STOP_SECONDS)
                 return 1
+            now = time.monotonic()
             for i, proc in enumerate(workers):
-                if proc.poll() is not None and i not in reported:
-                    reported.add(i)
+                if i in given_up:
+                    continue
+                if i in restart_at:
+                    if now >= restart_at[i]:
+                        del restart_at[i]
+                        workers[i], started[i] = start_worker(i), now
+                        print(f"canary up: worker local-{i + 1} started again", file=sys.stderr)
+                    continue
+                if proc.poll() is None:
+                    continue
+                quick_deaths[i] = quick_deaths[i] + 1 if now - started[i] < QUICK_DEATH_SECONDS else 1
+                if quick_deaths[i] >= RESTART_GIVE_UP:
+                    given_up.add(i)
                     print(
-                        f"canary up: worker local-{i + 1} exited with code {proc.returncode}", file=sys.stderr
+                        f"canary up: worker local-{i + 1} exited with code {proc.returncode}, the "
+                        f"{quick_deaths[i]}th time in a row within {QUICK_DEATH_SECONDS:.0f} s of starting; "
+                        "leaving it down (its output above says why)",
+                        file=sys.stderr,
                     )
+                    continue
+                delay = min(RESTART_MAX_DELAY, RESTART_FIRST_DELAY * 2 ** (quick_deaths[i] - 1))
+                restart_at[i] = now + delay
+                print(
+                    f"canary up: worker local-{i + 1} exited with code {proc.returncode}; "
+                    f"starting it again in {delay:.0f} s",
+                    file=sys.stderr,
+                )
             time.sleep(0.5)
         print("stopping: workers checkpoint and release their jobs, then the server stops", file=sys.stderr)
         _stop(workers, signal.SIGTERM, WORKER_STOP_SECONDS)
