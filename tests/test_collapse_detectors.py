@@ -482,3 +482,17 @@ def test_sac_entropy_pushed_down_while_alpha_keeps_falling_is_measured_from_the_
     assert found[0].evidence["target_from"].startswith("level settled at step")
     # the last window still judged settled already holds the first points of the slow fall: a little lower
     assert -1.4 < found[0].evidence["target"] < -0.9
+
+
+def test_q_divergence_keeps_its_prior_maximum_equal_to_a_full_scan() -> None:
+    from rl.collapse.detectors import HISTORY, LAG, QDivergence
+
+    rng = np.random.default_rng(43)
+    det = QDivergence("losses/qf_mean_values")
+    values = rng.normal(0, 1, 3 * HISTORY) * np.exp(rng.normal(0, 1, 3 * HISTORY))  # outliers come and go
+    for i, v in enumerate(values):
+        det._push(100 * (i + 1), float(v))
+        if i % 3:  # not asked at every point: the points in between must be folded in too
+            continue
+        expected = max(abs(p[1]) for p in det.pts[: len(det.pts) - LAG]) if len(det.pts) > LAG else None
+        assert det._prior_max() == expected

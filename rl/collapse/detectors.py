@@ -458,8 +458,8 @@ class _Lagged(Detector):
     """A detector that compares its series with a reference level taken LAG points back."""
 
     def _reference(self, fn: Any = _median) -> float | None:
-        values = self._values()
-        ref = values[: max(0, len(values) - LAG)][-3 * LAG :]
+        end = max(0, len(self.pts) - LAG)
+        ref = [p[1] for p in self.pts[max(0, end - 3 * LAG) : end]]  # only the window: this runs every point
         return fn(ref) if len(ref) >= MIN_REFERENCE else None
 
 
@@ -782,14 +782,38 @@ class QDivergence(_Lagged):
     kind = "q_divergence"
     signature = sig.Q_DIVERGENCE
     K = 3
+    # [max |Q|, its step, last step folded in] over the points older than LAG (default for older states)
+    prior: list[float] | None = None
+
+    def _prior_max(self) -> float | None:
+        """max |Q| over the kept points but the last LAG, kept up to date instead of rescanned every point.
+
+        Each call folds in the points that became older than LAG since the last one; the full scan runs only
+        when the maximum itself has dropped out of the kept history.
+        """
+        n = len(self.pts)
+        if n <= LAG:
+            return None
+        head = self.pts[: n - LAG]
+        cached = self.prior
+        if cached is None or cached[1] < self.pts[0][0]:  # none yet, or the maximum was dropped
+            best = max(head, key=lambda p: abs(p[1]))
+            self.prior = [abs(best[1]), best[0], head[-1][0]]
+            return self.prior[0]
+        for s, v in reversed(head):
+            if s <= cached[2]:
+                break
+            if abs(v) > cached[0]:
+                cached[0], cached[1] = abs(v), s
+        cached[2] = head[-1][0]
+        return cached[0]
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         if step < ctx.warmup_step() or len(self.pts) < 2 * MIN_REFERENCE:
             return None
         q = abs(self._smoothed())
-        mags = [abs(v) for v in self._values()]
-        prior_max = max(mags[: len(mags) - LAG]) if len(mags) > LAG else None
+        prior_max = self._prior_max()
         growth = q / prior_max if prior_max and prior_max > 0 else None
         bound = None
         if board.reward_per_step is not None:
