@@ -952,7 +952,8 @@ FIRST_SCORES = [
     "(2 critical), median delay 2.9% (baseline 4.0%); paired delay 2.7% vs 4.0% over 7. The false alarms were "
     "return/length warnings on PPO CartPole runs with deep dips that recovered, and a tau = 1 SAC run whose "
     "return fell and climbed back; the detectors were then changed (commit 5219e6c).",
-    "heldout3 (20 runs), detectors of commit 5219e6c, not changed since: recall 1.00 (10 of 10; baseline 0.90), "
+    "heldout3 (20 runs), detectors of commit 5219e6c (since then only made faster, with the same output on the "
+    "whole set): recall 1.00 (10 of 10; baseline 0.90), "
     "false alarms 1 of 10 healthy runs (baseline 10 of 10): a noisy SAC run whose return fell back in early "
     "learning (steps 1,400-1,700 of 10,000); median delay 3.0% (baseline 4.0%); paired delay 3.0% vs 4.0% over "
     "the 9 collapses both found (Canary faster on 7, the baseline on 1).",
