@@ -112,17 +112,19 @@ class PPOAgent(nn.Module):
         self.critic_head.bias.copy_(fresh.bias)
         if optimizer is None:
             return
-        for weight, bias in self._hidden:
-            for param in (weight, bias):
-                for name in ("exp_avg", "exp_avg_sq"):
-                    moment = optimizer.state.get(param, {}).get(name)
-                    if moment is not None:
-                        moment[1].zero_()
-        for param in self.critic_head.parameters():
+
+        def fresh_moments(param: torch.Tensor, part: int | None) -> None:
+            """Zero Adam's moments of a parameter (of its critic slice `part` for the stacked towers)."""
             for name in ("exp_avg", "exp_avg_sq"):
                 moment = optimizer.state.get(param, {}).get(name)
                 if moment is not None:
-                    moment.zero_()
+                    (moment if part is None else moment[part]).zero_()
+
+        for weight, bias in self._hidden:
+            fresh_moments(weight, 1)
+            fresh_moments(bias, 1)
+        for param in self.critic_head.parameters():
+            fresh_moments(param, None)
 
     def _tower(self, obs: torch.Tensor, tower: int) -> torch.Tensor:
         """The hidden features of one tower alone (0 actor, 1 critic), for passes that need only one."""

@@ -467,9 +467,10 @@ class SACEntropyCollapse(_Lagged):
     """Entropy far below its target while alpha is not rising to pull it back: the tuner has lost control.
 
     The target is the configured one, else -|A|, else the level the entropy settled at (the median of the
-    window LAG points back, once alpha had settled too; while alpha moves, the last such level). WARN when the smoothed entropy is more than max(1, |A|/2) nats below it for 5 points
-    while alpha is at or below its own reference and has not risen since the gap opened; CRITICAL when alpha has
-    also fallen ten-fold or the gap is twice the margin.
+    window LAG points back, once alpha had settled too; while alpha moves, the last such level). WARN when the
+    smoothed entropy is more than max(1, |A|/2) nats below it for 5 points while alpha is at or below its own
+    reference and has not risen since the gap opened; CRITICAL when alpha has also fallen ten-fold or the gap
+    is twice the margin.
 
     Faster, by agreement: a sudden shift of the tuner (a LeadingShift: alpha falling, or the alpha loss jumping
     while alpha does not rise) while the entropy sits below the level it held before that shift (by more than
@@ -488,9 +489,8 @@ class SACEntropyCollapse(_Lagged):
     K_AGREE = 2
     ENTROPY_Z = 2.0
     agree_count = 0  # default for states saved before the fast path existed
-    settled: list[float] | None = (
-        None  # [step, level]: the last settled entropy level (default for old states)
-    )
+    # [step, level]: the last settled entropy level (the class default serves states saved before it existed)
+    settled: list[float] | None = None
 
     def __init__(self, key: str) -> None:
         super().__init__(key)
@@ -536,7 +536,7 @@ class SACEntropyCollapse(_Lagged):
     def _alpha_not_risen(self, lead: list[Any]) -> bool:
         """Whether alpha is no higher now than before the lead's onset (a tuner raising alpha is doing its job)."""
         before = [a[1] for a in self.alpha if a[0] <= lead[1]][-SMOOTH:]
-        if not before or not self.alpha:
+        if not before:
             return False
         return _median([a[1] for a in self.alpha[-SMOOTH:]]) <= 1.05 * _median(before)
 
