@@ -17,9 +17,10 @@ Figures, for each detector set:
 - paired delay: the two delays over the collapsing runs both sets detect, the like-for-like comparison (each
   set's own median above is over the runs it found, and a set that finds the hard runs pays for them there).
 Throughput (an infrastructure signal) is scored on its own and kept out of the learning false-alarm rate.
-Each run's `split` in the MANIFEST says whether it was looked at while the detectors were adjusted ("tuning")
-or specified, labelled and trained after the detectors were last changed ("heldout1", "heldout2"); the
-table gives each and their union.
+Each run's `split` in the MANIFEST names its batch: "tuning" (looked at while the detectors were first
+adjusted) or "heldoutN" (specified and labelled before it was trained, scored once; MANIFEST.md keeps that
+first score); LOOKED_AT lists the batches the detectors as they stand were adjusted against. The table gives
+each batch and their union.
 """
 
 from __future__ import annotations
