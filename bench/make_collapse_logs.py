@@ -691,6 +691,32 @@ HELDOUT_3: list[RunSpec] = [
 ]
 RUNS += [replace(r, split="heldout3") for r in HELDOUT_3]
 
+# --- the fourth held-out batch: more evidence for the detectors of the third (no change in between), specified
+# and labelled before they were trained, seeds no earlier run of their kind used, scored once.
+HELDOUT_4: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 13),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 13),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 13),
+    _like("sb3_sac_invpendulum_healthy_s1", 6),
+    _like("sb3_ppo_cartpole_healthy_s1", 13),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 13),
+    _like("sb3_ppo_acrobot_healthy_s1", 5),
+    _like("canary_sac_pendulum_healthy_s1", 5),
+    _like("canary_ppo_cartpole_healthy_s1", 5),
+    _like("sb3_sac_invpendulum_healthy_s1", 7),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 13),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 13),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 13),
+    _like("sb3_sac_pendulum_nan_reward_s1", 4),
+    _like("sb3_sac_invpendulum_reward_change_s1", 4),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 14),
+    _like("sb3_ppo_cartpole_epochs_s4", 14),
+    _like("sb3_ppo_cartpole_reward_change_s3", 14),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 8),
+    _like("canary_sac_pendulum_resume_tau1_s1", 6),
+]
+RUNS += [replace(r, split="heldout4") for r in HELDOUT_4]
+
 
 class _JsonlPoints(KVWriter):
     """An SB3 logger output format that writes every scalar as one JSON Lines point."""
