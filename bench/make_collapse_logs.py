@@ -708,7 +708,14 @@ HELDOUT_4: list[RunSpec] = [
     _like("sb3_sac_pendulum_tau1_lr_s1", 13),
     _like("sb3_sac_pendulum_reward_flip_resume_s3", 13),
     _like("sb3_sac_pendulum_nan_reward_s1", 4),
-    _like("sb3_sac_invpendulum_reward_change_s1", 4),
+    _like(
+        "sb3_sac_invpendulum_reward_change_s1",
+        4,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_sac_invpendulum_reward_change_s1, another seed, and labelled a collapse; by the end "
+        "the episodes kept 71% of their length and never stayed low: healthy by outcome",
+    ),
     _like("sb3_ppo_cartpole_epochs_lr_s1", 14),
     _like("sb3_ppo_cartpole_epochs_s4", 14),
     _like("sb3_ppo_cartpole_reward_change_s3", 14),
