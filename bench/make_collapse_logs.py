@@ -990,6 +990,13 @@ FIRST_SCORES = [
     "false alarms 1 of 10 healthy runs (baseline 10 of 10): a noisy SAC run whose return fell back in early "
     "learning (steps 1,400-1,700 of 10,000); median delay 3.0% (baseline 4.0%); paired delay 3.0% vs 4.0% over "
     "the 9 collapses both found (Canary faster on 7, the baseline on 1).",
+    "heldout4 (20 runs), the same detectors: recall 0.89 (8 of 9; baseline 0.67; the miss is a PPO run given 200 "
+    "epochs that ended at 42% of its progress without ever staying low), false alarms 1 of 11 healthy runs, a "
+    "warning (baseline 11 of 11): an SAC entropy warning on an InvertedPendulum run whose reward change lowered "
+    "its entropy 0.7 nats, under the outcome rule's 1 nat; median delay 3.3% (baseline 4.0%); paired 3.3% vs "
+    "4.0% over 6. Batches 3 and 4 together (19 collapses, 21 healthy): recall 0.95 (baseline 0.79), false "
+    "alarms 2 of 21 (baseline 21 of 21), median delay 3.0% (baseline 4.0%), paired 3.0% vs 4.0% over 15 "
+    "(Canary faster on 11, the baseline on 2).",
 ]
 
 
