@@ -1012,7 +1012,7 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "labelled healthy by that outcome). `split`: `tuning` runs were looked at while the detectors were first",
         "adjusted; each `heldoutN` batch was specified and labelled before it was trained and scored once with the",
         "detectors of that time (its first score is below). heldout1 and heldout2 were looked at when the detectors",
-        "changed after them (commit 5219e6c); heldout3 has not been. `excluded` runs are kept but not scored.",
+        "changed after them (commit 5219e6c); heldout3 and heldout4 have not been. `excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "Formats: `*.jsonl.gz` holds JSON Lines points; a directory holds SB3's TensorBoard event file.",
         "",
