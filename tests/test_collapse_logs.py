@@ -76,3 +76,5 @@ def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
     assert canary["false_alarm_rate"] <= baseline["false_alarm_rate"]
     assert canary["false_alarm_rate_critical"] <= 0.1
     assert canary["recall"] >= 0.8
+    paired = bench.paired_delays(results["canary"], results["baseline"])
+    assert paired["first_median_delay_pct"] <= paired["second_median_delay_pct"]  # over the runs both find
