@@ -34,18 +34,9 @@ from server.app import create_app  # noqa: E402
 from server.services import compare_service  # noqa: E402
 from server.services import runs as runs_service  # noqa: E402
 from server.settings import Settings  # noqa: E402
+from web.headless import CHROMIUM, LAUNCH_ARGS  # noqa: E402
 
-CHROMIUM = "/usr/bin/chromium"
 TOKEN = "bench-token-0123456789"
-LAUNCH_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
 
 
 def seed_compare_data(app: object, *, runs: int, points: int) -> list[int]:

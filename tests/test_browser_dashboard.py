@@ -12,18 +12,10 @@ import httpx
 import pytest
 from metric_series import columnar_body
 
-CHROMIUM = "/usr/bin/chromium"
+from web.headless import CHROMIUM, LAUNCH_ARGS
+
 SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"
 XSS_NAME = "<img src=x onerror=alert(1)>"
-LAUNCH_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--disable-quic",
-]
 
 pytestmark = [
     pytest.mark.browser,

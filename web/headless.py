@@ -1,0 +1,18 @@
+"""Headless Chromium for driving the dashboard: Debian's browser and the flags that keep it quiet and offline.
+
+Used by the browser tests, the Runs-page benchmark and the screenshot script (Playwright's own browser
+download does not work on the machines Canary is built on, so it launches this one by path).
+"""
+
+from __future__ import annotations
+
+CHROMIUM = "/usr/bin/chromium"
+LAUNCH_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
