@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -112,6 +113,51 @@ def make_engine(database_url: str) -> Engine:
     )
 
 
+class FairLock:
+    """A mutex granted in arrival order: a writer that just released it cannot take it again ahead of a waiter.
+
+    A plain threading.Lock lets the releasing thread win the race to re-acquire, so a big ingest stored in
+    slices could starve a heartbeat waiting between them. Here release hands the lock to the oldest waiter.
+    """
+
+    def __init__(self) -> None:
+        self._guard = threading.Lock()
+        self._held = False
+        self._waiters: deque[threading.Lock] = deque()
+
+    def acquire(self) -> bool:
+        """Wait for the lock (after everyone who asked before)."""
+        with self._guard:
+            if not self._held:
+                self._held = True
+                return True
+            turn = threading.Lock()
+            turn.acquire()
+            self._waiters.append(turn)
+        turn.acquire()  # released by the holder's release(), which hands the lock over still held
+        return True
+
+    def release(self) -> None:
+        """Hand the lock to the oldest waiter, or free it."""
+        with self._guard:
+            if self._waiters:
+                self._waiters.popleft().release()
+            else:
+                self._held = False
+
+    @property
+    def waiting(self) -> int:
+        """How many threads wait for the lock now."""
+        return len(self._waiters)
+
+    def __enter__(self) -> FairLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
 class Database:
     """One database: an engine, read and write session factories, and the lock that makes writes single-file."""
 
@@ -123,7 +169,7 @@ class Database:
         self.write_sessionmaker = sessionmaker(
             bind=self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False
         )
-        self.write_lock = threading.Lock()
+        self.write_lock = FairLock()
 
     @classmethod
     def from_settings(cls, settings: Settings) -> Database:

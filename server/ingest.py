@@ -3,7 +3,9 @@
 The body is the columnar form of docs/internals.md: `{keys, key, step, value, wall_time}`. A batch of 10,000
 points is validated column by column (no per-point objects), so the common case costs a few C-speed passes;
 only a rejected batch walks its points to name the first bad one. Points are stored with an upsert on
-(series, step): a retry or a replayed spool overwrites instead of duplicating, and the last write wins.
+(series, step): a retry or a replayed spool overwrites instead of duplicating, and the last write wins. A big
+batch is stored in slices of bounded size, each its own write transaction (`store_in_slices`), so no other
+write waits long behind it.
 
 Every stored batch also updates each touched series' summary row (count, extremes, last point) and its
 rollups (chunk summaries at several resolutions, in `metric_rollups`), which is what makes a downsampled read
@@ -16,15 +18,19 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Connection
+from sqlalchemy import Connection, update
 from sqlalchemy.orm import Session
 
+from server.models import Run, utcnow
 from server.services.errors import InvalidInputError, NotFoundError
 
 try:
@@ -34,9 +40,30 @@ except ImportError:  # an optional speed-up: the stdlib decoder gives the same a
 
 log = logging.getLogger("canary.ingest")
 
-NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+# The strings a value may be instead of a number, matched without regard to case ("NaN", "inf", "-Infinity",
+# ...): trackers and loggers spell the non-finite floats every which way, and a spelling is never a reason to
+# lose a batch. JSON null is NaN too (what JavaScript's JSON.stringify writes for NaN and the infinities).
+NONFINITE = {
+    "nan": math.nan,
+    "inf": math.inf,
+    "-inf": -math.inf,
+    "infinity": math.inf,
+    "-infinity": -math.inf,
+}
+# The same set as a JSON Schema pattern (ECMA regexes have no case-insensitive flag, hence the classes).
+NONFINITE_PATTERN = "^([Nn][Aa][Nn]|-?[Ii][Nn][Ff]([Ii][Nn][Ii][Tt][Yy])?)$"
 COLUMNS = ("keys", "key", "step", "value", "wall_time")
+VALUE_TYPES = {int, float, str, type(None)}
 MAX_KEY_LENGTH = 256
+# What a metric name may not hold: C0/C1 controls (PostgreSQL refuses NUL in text, and none can be typed or
+# shown) and lone UTF-16 surrogates, which decode from JSON's \uD800 escapes but are not text any database
+# can encode. Nor may it start or end with white space. KEY_PATTERN says the same in the regex dialect that
+# both Python and JSON Schema read, so the OpenAPI document describes exactly the names ingest accepts.
+_SPACE = "\\t\\n\\v\\f\\r \\x85\\xa0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000\\ufeff"
+_CONTROL = "\\x00-\\x1f\\x7f-\\x9f\\ud800-\\udfff"
+KEY_PATTERN = f"^[^{_SPACE}{_CONTROL}]([^{_CONTROL}]*[^{_SPACE}{_CONTROL}])?$"
+_KEY = re.compile(KEY_PATTERN)
+_BAD_KEY_CHAR = re.compile(f"[{_CONTROL}]")
 MAX_KEYS_PER_BATCH = 10_000
 # Steps are exact in a float64 up to 2**53 (and in JavaScript, which draws the charts), so that is the bound.
 MAX_STEP = 2**53
@@ -82,6 +109,16 @@ class Batch:
 
     def __len__(self) -> int:
         return int(self.step.size)
+
+    def slice(self, start: int, stop: int) -> Batch:
+        """Points start to stop-1, in the order they were sent, naming the same keys."""
+        return Batch(
+            keys=self.keys,
+            key=self.key[start:stop],
+            step=self.step[start:stop],
+            value=self.value[start:stop],
+            wall_time=self.wall_time[start:stop],
+        )
 
 
 def parse_batch(body: bytes, *, now: Callable[[], float] = time.time) -> Batch:
@@ -182,7 +219,16 @@ def _check_keys(keys: list[Any]) -> list[str]:
     for i, name in enumerate(keys):
         if type(name) is not str:
             raise InvalidInputError(f"keys[{i}] must be a string, got {_kind(name)}", loc=("body", "keys", i))
-        if not name or len(name) > MAX_KEY_LENGTH or name != name.strip():
+        if not name or len(name) > MAX_KEY_LENGTH or _KEY.fullmatch(name) is None:
+            bad = _BAD_KEY_CHAR.search(name)
+            if bad is not None:
+                char = bad.group()
+                what = "a lone UTF-16 surrogate" if "\ud800" <= char <= "\udfff" else "a control character"
+                raise InvalidInputError(
+                    f"keys[{i}] {_show(name)} holds {what} (U+{ord(char):04X} at position {bad.start()}); "
+                    "a metric name must be printable text",
+                    loc=("body", "keys", i),
+                )
             raise InvalidInputError(
                 f"keys[{i}] {_show(name)} must be 1 to {MAX_KEY_LENGTH} characters without surrounding spaces",
                 loc=("body", "keys", i),
@@ -227,24 +273,27 @@ def _int_column(col: list[Any], name: str, *, low: int, high: int, what: str) ->
 
 
 def _value_column(col: list[Any]) -> np.ndarray:
-    """The value column as float64: numbers, or the strings that spell NaN and the infinities."""
+    """The value column as float64: numbers, null (NaN), or the strings that spell NaN and the infinities."""
     if not col:
         return np.zeros(0, dtype=np.float64)
     types = set(map(type, col))
-    if not types <= {int, float, str}:
-        i = _first(col, lambda v: type(v) not in (int, float, str))
+    if not types <= VALUE_TYPES:
+        i = _first(col, lambda v: type(v) not in VALUE_TYPES)
         raise InvalidInputError(
-            f"value[{i}] must be a number or one of 'NaN', 'Infinity', '-Infinity', got {_kind(col[i])} {_show(col[i])}",
+            f"value[{i}] must be a number, null (NaN) or one of 'NaN', 'Infinity', '-Infinity', got "
+            f"{_kind(col[i])} {_show(col[i])}",
             loc=("body", "value", i),
         )
     if str in types:
         for i, v in enumerate(col):
-            if type(v) is str and v not in NONFINITE:
+            if type(v) is str and v.lower() not in NONFINITE:
                 raise InvalidInputError(
-                    f"value[{i}] is the string {_show(v)}: only 'NaN', 'Infinity' and '-Infinity' may be strings",
+                    f"value[{i}] is the string {_show(v)}: the only strings a value may be are 'NaN', 'inf', "
+                    "'-inf', 'Infinity' and '-Infinity' (in any case)",
                     loc=("body", "value", i),
                 )
-        col = [NONFINITE[v] if type(v) is str else v for v in col]
+        col = [NONFINITE[v.lower()] if type(v) is str else v for v in col]
+    # numpy turns None into NaN in a float64 array, so null needs no pass of its own.
     try:
         return np.array(col, dtype=np.float64)
     except OverflowError:
@@ -320,14 +369,44 @@ SUMMARY_UPDATE = (
 )
 
 
-def store_batch(session: Session, *, run_id: int, batch: Batch) -> int:
+def store_in_slices(
+    write: Callable[[], AbstractContextManager[Session]],
+    *,
+    run_id: int,
+    batch: Batch,
+    slice_points: int,
+    now: Callable[[], datetime] = utcnow,
+) -> int:
+    """Store a validated batch as consecutive slices of at most `slice_points` points, one write each.
+
+    `write()` opens one write transaction (Database.write): the write lock is held for one slice at a time, so
+    a heartbeat or a claim waits behind one slice, never behind a million points. Slices follow the order the
+    points were sent, as smaller batches would have: per point the outcome is the same (upsert on series and
+    step, the later write wins). What changes is that a big batch is no longer all-or-nothing if the server
+    dies midway; the client, unanswered, sends it again whole, and the upsert makes that harmless. The batch
+    was validated whole before this is called, so a bad point still stores nothing.
+    """
+    if slice_points < 1:
+        raise ValueError(f"slice_points must be at least 1, got {slice_points}")
+    accepted = 0
+    # An empty batch still takes one transaction: it says the run is alive, and that the run exists.
+    for start in range(0, max(len(batch), 1), slice_points):
+        with write() as session:
+            part = batch.slice(start, start + slice_points)
+            accepted += store_batch(session, run_id=run_id, batch=part, seen_at=now())
+    return accepted
+
+
+def store_batch(session: Session, *, run_id: int, batch: Batch, seen_at: datetime | None = None) -> int:
     """Store a validated batch for a run (upsert on series and step), update summaries; returns points accepted.
 
     Runs inside the caller's write transaction: either all of the batch is stored or, on error, none of it.
+    The run's last_seen_at becomes `seen_at` (default now), even for an empty batch: the SDK's keep-alive.
     """
     conn = session.connection()
     sql = _Sql(conn)
-    if conn.exec_driver_sql(sql.q("SELECT id FROM runs WHERE id = ?"), (run_id,)).first() is None:
+    seen = conn.execute(update(Run).where(Run.id == run_id).values(last_seen_at=seen_at or utcnow()))
+    if seen.rowcount == 0:
         raise NotFoundError("run", run_id)
     if len(batch) == 0:
         return 0

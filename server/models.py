@@ -86,6 +86,9 @@ class Run(Base):
     started_at: Mapped[datetime | None] = mapped_column()
     finished_at: Mapped[datetime | None] = mapped_column()
     error_tail: Mapped[str | None] = mapped_column(Text)
+    # When the run last sent anything (created, a metric batch, a finish). A run logged from a script has no
+    # lease, so this is how a dead script's run is told apart from a quiet one (shown as crashed).
+    last_seen_at: Mapped[datetime | None] = mapped_column()
 
     jobs: Mapped[list[Job]] = relationship(back_populates="run", lazy="raise")
 

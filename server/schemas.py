@@ -178,6 +178,9 @@ class RunOut(APIModel):
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
+    last_seen_at: datetime | None = Field(
+        default=None, description="when the run last sent anything; a silent script's run shows as crashed"
+    )
     error_tail: str | None
     alerts_count: int
     latest: dict[str, Any]

@@ -30,6 +30,20 @@ class Settings(BaseSettings):
     reaper_interval_s: float = Field(default=2.0, gt=0, description="how often expired leases are reaped")
     webhooks: list[str] = Field(default_factory=list, description="URLs notified of every alert")
 
+    # -- metric ingest and run liveness (docs/internals.md: "Ingest slicing", "Crashed runs") --
+    ingest_slice_points: int = Field(
+        default=20_000,
+        ge=1,
+        description="a batch is stored in write transactions of at most this many points, so no other "
+        "write (a heartbeat, a claim) waits long behind a big one",
+    )
+    crashed_after_s: float = Field(
+        default=300.0,
+        gt=0,
+        description="a run logged from a script (no lease) that sends nothing for this long shows as "
+        "crashed until it logs again; the SDK sends a keep-alive every 60 s while it has nothing to send",
+    )
+
     @model_validator(mode="after")
     def _fill_defaults(self) -> Settings:
         self.data_dir = self.data_dir.expanduser()

@@ -137,7 +137,8 @@ def test_an_empty_batch_is_accepted(client: TestClient) -> None:
 
 BAD_BATCHES = [
     ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [1.0, "oops"]}, "value", 1),
-    ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [1.0, None]}, "value", 1),
+    ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [1.0, {"v": 2.0}]}, "value", 1),
+    ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [1.0, "-nan"]}, "value", 1),
     ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [True, 1.0]}, "value", 0),
     ({"keys": ["a"], "key": [0, 0], "step": [1, 2], "value": [1.0, [2.0]]}, "value", 1),
     ({"keys": ["a"], "key": [0, 0, 0], "step": [1, -2, 3], "value": [1, 2, 3]}, "step", 1),

@@ -17,21 +17,34 @@ router = APIRouter(tags=["metrics"])
 BATCH_SCHEMA: dict[str, Any] = {
     "type": "object",
     "description": (
-        "A columnar batch: point i is (keys[key[i]], step[i], value[i], wall_time[i]). Values are numbers or "
-        "'NaN', 'Infinity', '-Infinity'; wall_time (seconds since the epoch) defaults to the server's clock."
+        "A columnar batch: point i is (keys[key[i]], step[i], value[i], wall_time[i]). Values are numbers, "
+        "null (NaN) or the strings 'NaN', 'inf', '-inf', 'Infinity', '-Infinity' in any case; wall_time "
+        "(seconds since the epoch) defaults to the server's clock. Key names are printable text (no control "
+        "characters, no lone surrogates)."
     ),
     "required": ["keys", "key", "step", "value"],
     "additionalProperties": False,
     "properties": {
         "keys": {
             "type": "array",
-            "items": {"type": "string", "minLength": 1, "maxLength": ingest.MAX_KEY_LENGTH},
+            "items": {
+                "type": "string",
+                "minLength": 1,
+                "maxLength": ingest.MAX_KEY_LENGTH,
+                "pattern": ingest.KEY_PATTERN,
+            },
         },
         "key": {"type": "array", "items": {"type": "integer", "minimum": 0}},
         "step": {"type": "array", "items": {"type": "integer", "minimum": 0}},
         "value": {
             "type": "array",
-            "items": {"anyOf": [{"type": "number"}, {"type": "string", "enum": sorted(ingest.NONFINITE)}]},
+            "items": {
+                "anyOf": [
+                    {"type": "number"},
+                    {"type": "null"},
+                    {"type": "string", "pattern": ingest.NONFINITE_PATTERN},
+                ]
+            },
         },
         "wall_time": {"type": "array", "items": {"type": "number"}},
     },
@@ -45,11 +58,10 @@ BATCH_SCHEMA: dict[str, Any] = {
 }
 
 
-def _store(db: Database, run_id: int, body: bytes) -> int:
-    """Parse outside the write lock (so writers parse in parallel), then store under it."""
+def _store(db: Database, run_id: int, body: bytes, slice_points: int) -> int:
+    """Parse outside the write lock (so writers parse in parallel), then store under it, a slice at a time."""
     batch = ingest.parse_batch(body)
-    with db.write() as session:
-        return ingest.store_batch(session, run_id=run_id, batch=batch)
+    return ingest.store_in_slices(db.write, run_id=run_id, batch=batch, slice_points=slice_points)
 
 
 @router.post(
@@ -67,7 +79,8 @@ def _store(db: Database, run_id: int, body: bytes) -> int:
 )
 async def post_metrics(run_id: int, request: Request) -> dict[str, int]:
     """Store a columnar batch of points for a run; answers how many points it accepted."""
-    limit = request.app.state.settings.max_request_bytes
+    settings = request.app.state.settings
+    limit = settings.max_request_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise HTTPException(
@@ -81,7 +94,9 @@ async def post_metrics(run_id: int, request: Request) -> dict[str, int]:
             raise HTTPException(
                 status.HTTP_413_CONTENT_TOO_LARGE, f"request body exceeds the limit of {limit} bytes"
             )
-    accepted = await run_in_threadpool(_store, request.app.state.db, run_id, bytes(body))
+    accepted = await run_in_threadpool(
+        _store, request.app.state.db, run_id, bytes(body), settings.ingest_slice_points
+    )
     return {"accepted": accepted}
 
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query, Response, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
@@ -29,8 +29,14 @@ def _int_list(value: str | None, name: str) -> list[int] | None:
         ) from exc
 
 
+def _liveness(request: Request) -> dict[str, Any]:
+    """What shows a silent script's run as crashed: the time now and the server's timeout."""
+    return {"now": utcnow(), "crashed_after": request.app.state.settings.crashed_after_s}
+
+
 @router.get("", response_model=RunList)
 def list_runs(
+    request: Request,
     session: ReadSession,
     status: Annotated[str | None, Query(description="comma-separated statuses")] = None,
     group: str | None = None,
@@ -58,14 +64,17 @@ def list_runs(
         sort=sort,
         limit=limit,
         offset=offset,
+        **_liveness(request),
     )
     return json_response(RunList.model_validate({"runs": rows, "total": total}))
 
 
 @router.get("/{run_id}", response_model=RunOut)
-def get_run(run_id: int, session: ReadSession) -> Response:
+def get_run(run_id: int, request: Request, session: ReadSession) -> Response:
     """One run with its config, status, summary and alert count."""
-    return json_response(RunOut.model_validate(service.run_detail(session, run_id=run_id)))
+    return json_response(
+        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(request)))
+    )
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)])
@@ -85,9 +94,11 @@ def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
 
 
 @router.post("/{run_id}/finish", dependencies=[Depends(require_token)], response_model=RunOut)
-def finish_run(run_id: int, body: RunFinish, session: WriteSession) -> Response:
+def finish_run(run_id: int, body: RunFinish, request: Request, session: WriteSession) -> Response:
     """Mark an SDK run finished with its final status and summary."""
     service.finish_run(
         session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()
     )
-    return json_response(RunOut.model_validate(service.run_detail(session, run_id=run_id)))
+    return json_response(
+        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(request)))
+    )

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Sequence
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any, Literal
 
-from sqlalchemy import ColumnElement, cast, exists, func, literal_column, or_, select
+from sqlalchemy import ColumnElement, and_, cast, exists, false, func, literal_column, not_, or_, select
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Session
 
@@ -27,7 +27,40 @@ SORTS: dict[str, Any] = {
     "algo": Run.algo,
     "env": Run.env_id,
 }
-RUN_STATUSES = tuple(s.value for s in JobStatus)
+# A status no row stores: a run logged from a script (no lease watches it) still "running" but silent for
+# longer than the server's crashed_after_s is shown as crashed, and is running again with its next batch.
+CRASHED = "crashed"
+RUN_STATUSES = (*(s.value for s in JobStatus), CRASHED)
+
+
+def _silent(now: datetime, crashed_after: float) -> ColumnElement[bool]:
+    """The runs shown as crashed at `now`: running, not a queued job's run, and nothing heard for a while."""
+    return and_(
+        Run.status == JobStatus.RUNNING.value,
+        Run.source != "job",
+        func.coalesce(Run.last_seen_at, Run.created_at) < now - timedelta(seconds=crashed_after),
+    )
+
+
+def shown_status(run: Run, *, now: datetime | None, crashed_after: float | None) -> str:
+    """The status a person sees: the stored one, or crashed for a script's run gone silent (see _silent)."""
+    if now is None or crashed_after is None or run.source == "job":
+        return run.status
+    seen = run.last_seen_at or run.created_at
+    if run.status == JobStatus.RUNNING.value and seen < now - timedelta(seconds=crashed_after):
+        return CRASHED
+    return run.status
+
+
+def _status_is(status: str, *, now: datetime | None, crashed_after: float | None) -> ColumnElement[bool]:
+    """The filter for one shown status."""
+    if now is None or crashed_after is None:
+        return false() if status == CRASHED else Run.status == status
+    if status == CRASHED:
+        return _silent(now, crashed_after)
+    if status == JobStatus.RUNNING.value:
+        return and_(Run.status == status, not_(_silent(now, crashed_after)))
+    return Run.status == status
 
 
 def get_run(session: Session, run_id: int) -> Run:
@@ -57,7 +90,9 @@ def _latest_values(session: Session, run_ids: Sequence[int]) -> dict[int, dict[s
     return dict(latest(session, list(run_ids))) if latest is not None and run_ids else {}
 
 
-def _describe(session: Session, runs: Sequence[Run]) -> list[dict[str, Any]]:
+def _describe(
+    session: Session, runs: Sequence[Run], *, now: datetime | None, crashed_after: float | None
+) -> list[dict[str, Any]]:
     ids = [r.id for r in runs]
     counts: dict[int, int] = {}
     jobs: dict[int, int] = {}
@@ -81,6 +116,7 @@ def _describe(session: Session, runs: Sequence[Run]) -> list[dict[str, Any]]:
         out.append(
             {
                 **{c.key: getattr(run, c.key) for c in Run.__table__.columns},
+                "status": shown_status(run, now=now, crashed_after=crashed_after),
                 "tags": run.tags or [],
                 "config": run.config or {},
                 "summary": run.summary or {},
@@ -107,8 +143,13 @@ def list_runs(
     sort: str = "-created_at",
     limit: int = 100,
     offset: int = 0,
+    now: datetime | None = None,
+    crashed_after: float | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
-    """Runs matching every given filter, sorted (a leading '-' is descending), and the total count."""
+    """Runs matching every given filter, sorted (a leading '-' is descending), and the total count.
+
+    With `now` and `crashed_after` (seconds) a silent script's run is shown, and filtered, as crashed.
+    """
     where: list[ColumnElement[bool]] = []
     if status:
         unknown = [s for s in status if s not in RUN_STATUSES]
@@ -117,7 +158,7 @@ def list_runs(
                 f"unknown run status '{unknown[0]}': expected one of {', '.join(RUN_STATUSES)}",
                 loc=("query", "status"),
             )
-        where.append(Run.status.in_(status))
+        where.append(or_(*(_status_is(s, now=now, crashed_after=crashed_after) for s in status)))
     if group is not None:
         where.append(Run.group == group)
     if tag is not None:
@@ -155,12 +196,14 @@ def list_runs(
     ]
     total = session.scalar(select(func.count()).select_from(Run).where(*where)) or 0
     runs = session.scalars(select(Run).where(*where).order_by(*order).limit(limit).offset(offset)).all()
-    return _describe(session, runs), total
+    return _describe(session, runs, now=now, crashed_after=crashed_after), total
 
 
-def run_detail(session: Session, *, run_id: int) -> dict[str, Any]:
+def run_detail(
+    session: Session, *, run_id: int, now: datetime | None = None, crashed_after: float | None = None
+) -> dict[str, Any]:
     """One run as the list shows it."""
-    return _describe(session, [get_run(session, run_id)])[0]
+    return _describe(session, [get_run(session, run_id)], now=now, crashed_after=crashed_after)[0]
 
 
 def create_run(
@@ -203,6 +246,7 @@ def create_run(
         summary={},
         created_at=now,
         started_at=now,
+        last_seen_at=now,
     )
     session.add(run)
     session.flush()
@@ -220,6 +264,7 @@ def finish_run(
 ) -> Run:
     """End an SDK run with its status and summary; a queued run's status stays the queue's to set."""
     run = get_run(session, run_id)
+    run.last_seen_at = now
     if summary:
         run.summary = {**(run.summary or {}), **summary}
     if run.source == "job":

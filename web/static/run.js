@@ -10,7 +10,8 @@
   const PREFIX_ORDER = ["eval", "train", "losses", "time", "charts", "rollout"];
   const ROLLOUT = "time/rollout_time";
   const UPDATE = "time/update_time";
-  const ACTIVE = new Set(["queued", "running", "stopping"]);
+  // A crashed run (a silent script) is watched too: it is running again as soon as it logs.
+  const ACTIVE = new Set(["queued", "running", "stopping", "crashed"]);
   const params = new URLSearchParams(location.search);
   const focus = { step: params.has("at") ? Number(params.get("at")) : null, key: params.get("key") };
   const xSelect = document.getElementById("x-axis");
