@@ -101,7 +101,10 @@ def test_training_error_fails_the_job_with_the_traceback_tail(
     client = CanaryClient(live_server.url, live_server.token)
     job = client.submit_jobs(ppo_config(512))["jobs"][0]
     # A checkpoint of another algorithm: resuming from it makes train() raise inside the child.
-    bogus = save_checkpoint({"step": 128, "algo": "sac"}, tmp_path / "ckpt_128.pt")
+    run_dir = (
+        live_server.data_dir / "artifacts" / "runs" / str(job["run_id"])
+    )  # checkpoints stay in their run
+    bogus = save_checkpoint({"step": 128, "algo": "sac"}, run_dir / "ckpt_128.pt")
     client.register_checkpoint(int(job["run_id"]), 128, str(bogus), {})
     start_worker(live_server, "--burst")
     final = wait_jobs(client, [int(job["id"])])[int(job["id"])]

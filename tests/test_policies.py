@@ -61,7 +61,7 @@ def beat(client: TestClient, job_id: int) -> dict[str, Any]:
 def checkpoint(client: TestClient, run_id: int, step: int, ret: float, healthy: bool = True) -> int:
     body = {
         "step": step,
-        "path": f"/elsewhere/ckpt_{step}.pt",
+        "path": f"ckpt_{step}.pt",
         "metrics": {"eval/return": ret},
         "healthy": healthy,
     }

@@ -2,8 +2,13 @@
 
 Exit codes the worker reads:
   0  training returned; `result.json` in the attempt directory says whether it finished or obeyed a stop
-  1  training raised: the traceback is the end of stderr, and the worker stores that tail as the job's error
-  2  the job cannot start (bad config, unknown or uninstalled env, missing checkpoint): one line on stderr
+  1  training raised: the traceback
+  2  the job cannot start (bad config, unknown or uninstalled env, missing checkpoint): one line
+
+On 1 and 2 the child writes that text as `{"outcome": "failed", "error": …}` in `result.json`, and the worker
+reports it as the job's error. Stderr gets it too, for the log, but stderr also holds whatever libraries
+printed (a first run's font-cache notice, a deprecation warning), so it is only the fallback for a child
+that died before it could say why.
 
 The child dies with its worker: PR_SET_PDEATHSIG asks Linux for SIGTERM when the parent goes, and a
 watchdog thread that polls the parent pid covers other systems and the race before prctl ran. Either way
@@ -29,12 +34,12 @@ from pydantic import ValidationError
 
 import canary
 from canary.client import CanaryClient
-from rl.checkpoint import CheckpointError, load_checkpoint
+from rl.checkpoint import CheckpointError, confined_checkpoint, load_checkpoint
 from rl.config import RunConfig
 from rl.envs import EnvSetupError
 from rl.sink import StopReason
 from rl.train import train
-from workers.control import ControlFiles
+from workers.control import ControlFiles, write_atomic
 from workers.lifetime import set_parent_death_signal, watch_parent
 from workers.sink import StopFlag, WorkerSink
 
@@ -160,7 +165,7 @@ def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopF
     torch.set_num_threads(config.torch_threads)
     resume: dict[str, Any] | None = None
     if job.get("resume"):
-        resume = load_checkpoint(job["resume"]["path"])
+        resume = load_checkpoint(confined_checkpoint(job["resume"]["path"], artifact_stores(job)))
         if wants_critic_reset(config, resume, rollback=bool(job.get("rollback"))):
             resume["reset_critic"] = True
 
@@ -186,6 +191,22 @@ def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopF
     outcome: StopReason | str = result.stop_reason or sink.obeyed or "finished"
     files.write_result(outcome, step=sink.last_step, summary=_summary(result, sink))
     return EXIT_OK
+
+
+def artifact_stores(job: Mapping[str, Any]) -> list[Path]:
+    """The artifact stores a job may resume from: the root above its artifact_dir (`<root>/runs/<id>`), and
+    the server's when the worker writes under its own root."""
+    dirs = [job.get("artifact_dir"), job.get("server_artifact_dir")]
+    return [Path(d).parent.parent for d in dirs if d]
+
+
+def write_failure(files: ControlFiles, code: int, text: str) -> None:
+    """Record why the job failed in `result.json`, where the worker reads the job's error from."""
+    payload = {"outcome": "failed", "exit_code": code, "error": text}
+    try:
+        write_atomic(files.result, json.dumps(payload))
+    except OSError as exc:  # the worker falls back to the end of stderr
+        log.warning("cannot write the failure to %s: %s", files.result, exc)
 
 
 def describe_failure(exc: BaseException) -> tuple[int, str]:
@@ -217,6 +238,7 @@ def main() -> int:
         return train_job(payload)
     except Exception as exc:
         code, text = describe_failure(exc)
+        write_failure(ControlFiles(payload["control_dir"]), code, text)
         print(text, file=sys.stderr)
         return code
 

@@ -12,7 +12,7 @@ How a job ends, and what the worker tells the server:
 | obeyed a `cancel`                             | complete `cancelled`                          |
 | obeyed a `rollback`                           | none yet: a new child resumes from the checkpoint the heartbeat named |
 | obeyed a `release` (this worker shuts down)   | release: back to the queue, no attempt counted |
-| raised, or exited non-zero                    | complete `failed` with the end of its stderr  |
+| raised, or exited non-zero                    | complete `failed` with the error it reported (its stderr's end if it reported none) |
 | was killed by a signal we did not send        | complete `failed` naming the signal           |
 | was lost by its executor (Ray node or process gone) | nothing: the lease expires, the job is requeued and resumed |
 | anything, after the server said 409           | nothing: the job is someone else's now        |
@@ -127,6 +127,14 @@ def _error_text(message: str, tail: str) -> str:
     return text if len(text) <= ERROR_MAX_CHARS else "…" + text[-(ERROR_MAX_CHARS - 1) :]
 
 
+def _reported_failure(result: Mapping[str, Any] | None) -> str | None:
+    """The error a failed child wrote in its result (`{"outcome": "failed", "error": …}`), if it wrote one."""
+    if not result or result.get("outcome") != "failed":
+        return None
+    error = result.get("error")
+    return (error.strip() or None) if isinstance(error, str) else None
+
+
 def decide_report(exit: ChildExit, *, requested: StopReason | None, lease_lost: bool, killed: bool) -> Report:
     """Map how a child ended (and what we had asked of it) to the one report the server gets."""
     if lease_lost:
@@ -163,6 +171,10 @@ def decide_report(exit: ChildExit, *, requested: StopReason | None, lease_lost: 
         return Report(
             "complete", status="succeeded", summary={"stopped_early": True, "killed_after_grace": True}
         )
+    failure = _reported_failure(result)
+    if exit.returncode > 0 and failure is not None:
+        # The child said why it failed: that, not whatever a library printed on stderr before it.
+        return Report("complete", status="failed", error=_error_text(failure, ""))
     if exit.returncode < 0:
         name = _signal_name(-exit.returncode)
         hint = " (often the kernel's out-of-memory killer)" if -exit.returncode == signal.SIGKILL else ""
@@ -242,7 +254,9 @@ def with_artifact_root(job: Mapping[str, Any], root: str | Path | None) -> Mappi
     """
     if root is None:
         return job
-    return {**job, "artifact_dir": str(Path(root).expanduser().resolve() / "runs" / str(job["run_id"]))}
+    local = str(Path(root).expanduser().resolve() / "runs" / str(job["run_id"]))
+    # The server's directory stays known: a resume may still name a checkpoint written there.
+    return {**job, "artifact_dir": local, "server_artifact_dir": job.get("artifact_dir")}
 
 
 def default_worker_id() -> str:

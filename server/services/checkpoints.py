@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import shutil
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.models import Alert, Checkpoint, Run
+from server.services.errors import InvalidInputError
 from server.services.runs import get_run
+from server.services.workers import run_artifact_dir
 
 log = logging.getLogger("canary.server")
 
@@ -51,23 +52,73 @@ def best_checkpoint(checkpoints: list[Checkpoint]) -> tuple[Checkpoint, str] | N
     return None
 
 
-def resolve_path(path: str, artifact_root: Path) -> Path:
-    """A checkpoint path as the server sees it (relative paths are under the artifact store)."""
+def run_dir_of(path: Path, run_id: int) -> Path | None:
+    """The `<root>/runs/<run_id>` directory a resolved path lies strictly inside, or None."""
+    for parent in path.parents:
+        if parent.name == str(run_id) and parent.parent.name == "runs":
+            return parent
+    return None
+
+
+def confine_path(path: str, *, run_id: int, artifact_root: Path) -> Path:
+    """A checkpoint path resolved (symlinks too) and proven to lie in the run's artifact directory.
+
+    A relative path is taken from the run's directory in this server's artifact store. Inside the store the
+    path must stay in `runs/<run_id>/`; a worker writing under its own shared root (`canary worker
+    --artifact-dir`) registers paths laid out the same way, `<root>/runs/<run_id>/…`. Anything else, and a
+    path the operating system cannot take (a NUL byte), is an InvalidInputError naming the path.
+    """
+    loc = ("body", "path")
+    if "\x00" in path:
+        raise InvalidInputError("checkpoint path contains a NUL byte", loc=loc)
+    run_dir = run_artifact_dir(artifact_root, run_id)
     candidate = Path(path)
-    return candidate if candidate.is_absolute() else artifact_root / candidate
-
-
-def _delete_file(path: str, artifact_root: Path) -> None:
-    target = resolve_path(path, artifact_root).resolve()
-    root = artifact_root.resolve()
-    # Only files inside the artifact store are ours to delete; a path elsewhere is only marked deleted.
-    if not target.is_relative_to(root) or target == root:
-        log.warning("checkpoint %s is outside the artifact store; marked deleted, file left alone", path)
-        return
-    if target.is_dir():
-        shutil.rmtree(target, ignore_errors=True)
+    if not candidate.is_absolute():
+        candidate = run_dir / candidate
+    try:
+        resolved = candidate.resolve()
+        store = artifact_root.resolve()
+    except (OSError, RuntimeError, ValueError) as exc:  # a symlink loop, a name the system refuses
+        raise InvalidInputError(f"checkpoint path {path!r} cannot be resolved: {exc}", loc=loc) from exc
+    own = store / "runs" / str(run_id)
+    if resolved.is_relative_to(store):
+        confined = resolved != own and resolved.is_relative_to(own)
     else:
-        target.unlink(missing_ok=True)
+        confined = run_dir_of(resolved, run_id) is not None
+    if not confined:
+        raise InvalidInputError(
+            f"checkpoint path {path!r} is outside run {run_id}'s artifact directory "
+            f"({run_dir.resolve()}/, or <artifact root>/runs/{run_id}/ on a worker's shared root)",
+            loc=loc,
+        )
+    return resolved
+
+
+def owned_file(path: str, *, run_id: int, artifact_root: Path) -> Path | None:
+    """The file a checkpoint row names when it provably belongs to the run, else None.
+
+    Provably: a regular file, after resolving symlinks, strictly inside `runs/<run_id>/` of this server's
+    artifact store. Rows registered before paths were checked may name anything; they get None.
+    """
+    if "\x00" in path:
+        return None
+    try:
+        run_dir = run_artifact_dir(artifact_root, run_id).resolve()
+        candidate = Path(path)
+        target = (candidate if candidate.is_absolute() else run_dir / candidate).resolve()
+    except (OSError, RuntimeError, ValueError):
+        return None
+    if not target.is_relative_to(run_dir) or target == run_dir or not target.is_file():
+        return None
+    return target
+
+
+def _delete_file(target: Path | None, path: str) -> None:
+    if target is None:
+        # Not provably this run's: the row is marked deleted, whatever the path names is left alone.
+        log.warning("checkpoint %r is not a file of its run's artifact directory; file left alone", path)
+        return
+    target.unlink(missing_ok=True)
 
 
 def apply_retention(session: Session, *, run: Run, now: datetime, artifact_root: Path) -> list[int]:
@@ -97,14 +148,15 @@ def apply_retention(session: Session, *, run: Run, now: datetime, artifact_root:
     deleted = []
     # A rolled-back run writes its checkpoints again under the same names: a row being dropped may share its
     # file with a newer row that is kept, and that file must stay.
-    kept_paths = {c.path for c in live if reasons[c.id]}
+    files = {c.id: owned_file(c.path, run_id=run.id, artifact_root=artifact_root) for c in live}
+    kept_files = {files[c.id] for c in live if reasons[c.id]}
     for ckpt in live:
         why = reasons[ckpt.id]
         if why:
             ckpt.kept_reason = ",".join(dict.fromkeys(why))
             continue
-        if ckpt.path not in kept_paths:
-            _delete_file(ckpt.path, artifact_root)
+        if files[ckpt.id] is None or files[ckpt.id] not in kept_files:
+            _delete_file(files[ckpt.id], ckpt.path)
         ckpt.deleted_at = now
         ckpt.kept_reason = None
         deleted.append(ckpt.id)
@@ -123,9 +175,15 @@ def register(
     now: datetime,
     artifact_root: Path,
 ) -> tuple[Checkpoint, list[int]]:
-    """Record a checkpoint the worker wrote, then apply retention; returns it and the ids retention deleted."""
+    """Record a checkpoint the worker wrote, then apply retention; returns it and the ids retention deleted.
+
+    The path is stored resolved, once confine_path has shown it lies in the run's artifact directory.
+    """
     run = get_run(session, run_id)
-    ckpt = Checkpoint(run_id=run.id, step=step, path=path, metrics=metrics, healthy=healthy, created_at=now)
+    confined = confine_path(path, run_id=run.id, artifact_root=artifact_root)
+    ckpt = Checkpoint(
+        run_id=run.id, step=step, path=str(confined), metrics=metrics, healthy=healthy, created_at=now
+    )
     session.add(ckpt)
     session.flush()
     deleted = apply_retention(session, run=run, now=now, artifact_root=artifact_root)
