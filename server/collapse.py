@@ -525,7 +525,8 @@ def install(app: FastAPI) -> CollapseWatch:
     """Watch every ingested run of this app's database; webhooks are sent while the app runs."""
     db: Database = app.state.db
     settings: Settings = app.state.settings
-    watch = CollapseWatch(db, settings, WebhookDispatcher(db), AlertHub())
+    dispatcher = WebhookDispatcher(db, allow_private=settings.webhook_allow_private)
+    watch = CollapseWatch(db, settings, dispatcher, AlertHub())
     _watches[str(db.engine.url)] = watch
     ingest.add_listener(_dispatch)
     queue.add_rollback_listener(_rollback_delivered)

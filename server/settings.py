@@ -30,6 +30,29 @@ class Settings(BaseSettings):
     reaper_interval_s: float = Field(default=2.0, gt=0, description="how often expired leases are reaped")
     webhooks: list[str] = Field(default_factory=list, description="URLs notified of every alert")
 
+    # -- what outsiders can make the server reach or spend (docs/internals.md: "Webhook address policy",
+    # "Trusted hosts", "Compare budget", "Viewer lifecycle") --
+    webhook_allow_private: bool = Field(
+        default=False,
+        description="let webhooks post to loopback, link-local and private addresses (off: public ones only)",
+    )
+    trusted_hosts: list[str] = Field(
+        default_factory=list,
+        description="Host header values the server answers (DNS-rebinding guard; '*' for any, '*.lab.org' "
+        "for a domain); empty: localhost, 127.0.0.1, ::1 and the bound address, or any host when bound to "
+        "all interfaces; JSON list in the env",
+    )
+    compare_max_cost: int = Field(
+        default=100_000_000,
+        ge=1,
+        description="GET /api/compare refuses a bootstrap costing more than this many resamples × runs × "
+        "grid points",
+    )
+    max_viewers: int = Field(default=2, ge=1, description="Rerun web viewers running at once")
+    viewer_idle_s: float = Field(
+        default=600.0, gt=0, description="a Rerun viewer not opened again for this long is stopped"
+    )
+
     # -- metric ingest and run liveness (docs/internals.md: "Ingest slicing", "Crashed runs") --
     ingest_slice_points: int = Field(
         default=20_000,

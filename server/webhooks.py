@@ -8,15 +8,24 @@ a stopped server are picked up again when the next one starts.
 
 A URL is sent a generic JSON body, or Slack's `{"text": …}` when it is written `slack+https://…` (the prefix
 is dropped before posting).
+
+Address policy: only http(s) URLs, and only to public addresses. A host that is, or resolves to, a loopback,
+link-local, private or otherwise non-global address is refused (at submission, `check_webhook_url`, and again
+before every post, since DNS can change), unless the server's `webhook_allow_private` setting allows it. A
+post goes to the address that was checked (the name is kept for the Host header and TLS), so a name cannot
+resolve to a public address for the check and a private one for the connection.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 import httpx
 from sqlalchemy import select
@@ -33,6 +42,70 @@ PENDING, DELIVERED, FAILED = "pending", "delivered", "failed"
 ERROR_CHARS = 500
 
 Poster = Callable[[str, dict[str, Any], float], None]
+Resolver = Callable[[str, int], list[str]]
+ALLOW_SETTING = "CANARY_WEBHOOK_ALLOW_PRIVATE"
+
+
+class WebhookURLError(ValueError):
+    """A webhook URL the address policy refuses; the message says why."""
+
+
+def resolve_host(host: str, port: int) -> list[str]:
+    """Every address `host` resolves to for a TCP connection, in the resolver's order."""
+    infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    return list(dict.fromkeys(str(info[4][0]) for info in infos))
+
+
+def _internal(address: str) -> bool:
+    ip = ipaddress.ip_address(address.split("%", 1)[0])  # an IPv6 zone ("fe80::1%eth0") is not part of it
+    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+        ip = ip.ipv4_mapped
+    return not ip.is_global or ip.is_multicast
+
+
+def check_webhook_url(
+    url: str, *, allow_private: bool, resolve: Resolver = resolve_host, must_resolve: bool = True
+) -> list[str]:
+    """The addresses a webhook URL may be posted to, or WebhookURLError saying why the policy refuses it.
+
+    Only http(s) with a host. Unless `allow_private`, every address the host is or resolves to must be
+    public. A name that does not resolve is refused when `must_resolve` (sending), accepted otherwise
+    (submission: it is checked again before every post). With `allow_private` no lookup is made ([]).
+    """
+    target, _kind = target_of(url)
+    try:
+        parts = urlsplit(target)
+        port = parts.port
+    except ValueError as exc:
+        raise WebhookURLError(f"webhook {url!r} is not a valid URL: {exc}") from None
+    if parts.scheme not in ("http", "https"):
+        raise WebhookURLError(
+            f"webhook {url!r}: only http:// and https:// URLs are allowed, not {parts.scheme or 'no scheme'}"
+        )
+    host = parts.hostname
+    if not host:
+        raise WebhookURLError(f"webhook {url!r} has no host")
+    if allow_private:
+        return []
+    try:
+        ipaddress.ip_address(host.split("%", 1)[0])
+        addresses, literal = [host], True
+    except ValueError:
+        literal = False
+        try:
+            addresses = resolve(host, port or (443 if parts.scheme == "https" else 80))
+        except (OSError, UnicodeError) as exc:
+            if must_resolve:
+                raise WebhookURLError(f"webhook host {host!r} does not resolve: {exc}") from None
+            return []
+    internal = [a for a in addresses if _internal(a)]
+    if internal:
+        via = "is" if literal else f"resolves to {internal[0]},"
+        raise WebhookURLError(
+            f"webhook {url!r}: {host} {via} a loopback, link-local or private address; webhooks go only "
+            f"to public addresses unless the server allows private ones ({ALLOW_SETTING}=1)"
+        )
+    return addresses
 
 
 def target_of(url: str) -> tuple[str, str]:
@@ -92,6 +165,27 @@ def _post(url: str, body: dict[str, Any], timeout: float) -> None:
         raise RuntimeError(f"HTTP {response.status_code}: {response.text[:200]}")
 
 
+def pinned_url(url: str, address: str) -> tuple[str, dict[str, str], dict[str, Any]]:
+    """`url` rewritten to connect to `address`, with the Host header and TLS name of the original host."""
+    parts = urlsplit(url)
+    host = parts.hostname or ""
+    netloc = f"[{address}]" if ":" in address else address
+    if parts.port is not None:
+        netloc += f":{parts.port}"
+    headers = {"Host": parts.netloc.rsplit("@", 1)[-1]}
+    extensions: dict[str, Any] = {"sni_hostname": host} if parts.scheme == "https" else {}
+    return urlunsplit(parts._replace(netloc=netloc)), headers, extensions
+
+
+def _post_to(address: str, url: str, body: dict[str, Any], timeout: float) -> None:
+    pinned, headers, extensions = pinned_url(url, address)
+    # No proxy from the environment: the connection must go to the address that was checked.
+    with httpx.Client(timeout=timeout, trust_env=False) as client:
+        response = client.post(pinned, json=body, headers=headers, extensions=extensions)
+    if response.status_code >= 300:
+        raise RuntimeError(f"HTTP {response.status_code}: {response.text[:200]}")
+
+
 class WebhookDispatcher:
     """Queues alert deliveries in the database and sends them from one background thread."""
 
@@ -104,17 +198,22 @@ class WebhookDispatcher:
         max_backoff_s: float = 300.0,
         timeout_s: float = 5.0,
         poll_s: float = 5.0,
-        post: Poster = _post,
+        post: Poster | None = None,
         clock: Callable[[], float] = time.monotonic,
+        allow_private: bool = False,
+        resolve: Resolver = resolve_host,
     ) -> None:
+        """`post` replaces the HTTP call (tests); `allow_private` lifts the address policy (the setting)."""
         self.db = db
         self.max_attempts = max_attempts
         self.backoff_s = backoff_s
         self.max_backoff_s = max_backoff_s
         self.timeout_s = timeout_s
         self.poll_s = poll_s
-        self.post = post
+        self.post = post or self._post_checked
         self.clock = clock
+        self.allow_private = allow_private
+        self.resolve = resolve
         self._due: dict[int, float] = {}  # delivery id -> when its next attempt may run (absent: now)
         self._events: dict[int, str] = {}  # delivery id -> "alert.raised" | "alert.escalated"
         self._wake = threading.Event()
@@ -191,6 +290,14 @@ class WebhookDispatcher:
             self._attempt(delivery_id)
             attempted += 1
         return attempted
+
+    def _post_checked(self, url: str, body: dict[str, Any], timeout: float) -> None:
+        """Post under the address policy: checked now, and sent to the checked address only."""
+        addresses = check_webhook_url(url, allow_private=self.allow_private, resolve=self.resolve)
+        if not addresses:  # private addresses allowed: nothing to pin
+            _post(url, body, timeout)
+            return
+        _post_to(addresses[0], url, body, timeout)
 
     def _attempt(self, delivery_id: int) -> None:
         with self.db.read() as session:

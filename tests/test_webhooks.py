@@ -53,6 +53,17 @@ class Receiver:
 
 
 @pytest.fixture
+def settings(tmp_path: Any) -> Settings:
+    """The suite's settings, with private webhook addresses allowed: the receiver listens on 127.0.0.1."""
+    return Settings(
+        data_dir=tmp_path / "data",
+        token="test-token-0123456789",
+        reaper_interval_s=3600,
+        webhook_allow_private=True,
+    )
+
+
+@pytest.fixture
 def receiver() -> Iterator[Receiver]:
     r = Receiver(fail_first=2)
     yield r
@@ -86,6 +97,7 @@ def test_a_failing_webhook_is_retried_with_backoff_and_its_attempts_are_logged(
         token="test-token-0123456789",
         reaper_interval_s=3600,
         webhooks=[f"{receiver.url}/generic", f"slack+{receiver.url}/slack"],
+        webhook_allow_private=True,
     )
     with TestClient(create_app(settings)) as client:
         dispatcher = client.app.state.collapse.dispatcher  # type: ignore[attr-defined]

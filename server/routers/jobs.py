@@ -49,6 +49,7 @@ def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> Job
         max_attempts=request.app.state.settings.max_attempts,
         now=utcnow(),
         warnings=warnings,
+        allow_private_webhooks=request.app.state.settings.webhook_allow_private,
     )
     return JobsSubmitted(
         jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs],

@@ -15,6 +15,7 @@ from server.models import Job, JobEvent, Run
 from server.queue import JobStatus
 from server.services.checkpoints import resolve_resume_from
 from server.services.errors import InvalidInputError
+from server.webhooks import WebhookURLError, check_webhook_url
 
 REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kwargs": "env.reward_kwargs"}
 
@@ -25,6 +26,16 @@ def check_env(config: RunConfig) -> None:
         validate_env_id(config.env.id, config.env.backend)
     except ValueError as exc:
         raise InvalidInputError(str(exc), loc=("body", "config", "env", "id")) from exc
+
+
+def check_webhooks(config: RunConfig, *, allow_private: bool) -> None:
+    """Refuse, naming the entry, a `collapse.webhooks` URL the address policy forbids (server/webhooks.py)."""
+    for index, url in enumerate(config.collapse.webhooks):
+        try:
+            # A name that does not resolve now is let through: every post checks the address again.
+            check_webhook_url(url, allow_private=allow_private, must_resolve=False)
+        except WebhookURLError as exc:
+            raise InvalidInputError(str(exc), loc=("body", "config", "collapse", "webhooks", index)) from exc
 
 
 def reward_change(session: Session, *, config: RunConfig) -> dict[str, Any] | None:
@@ -92,12 +103,14 @@ def submit(
     max_attempts: int,
     now: datetime,
     warnings: list[dict[str, Any]] | None = None,
+    allow_private_webhooks: bool = False,
 ) -> list[Job]:
     """Create one run and one queued job per seed (the caller's transaction makes it all or nothing).
 
     A reward change on resume is appended to `warnings` (when given) and recorded as a job event.
     """
     check_env(config)
+    check_webhooks(config, allow_private=allow_private_webhooks)
     change = reward_change(session, config=config)
     if change is not None and warnings is not None:
         warnings.append(change)
