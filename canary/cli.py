@@ -75,6 +75,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("doctor", help="replay a finished log through the collapse detectors")
     p.add_argument("log", help="JSON Lines, CSV, or a TensorBoard event file or directory")
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--fail-on",
+        choices=("warning", "critical"),
+        default=None,
+        help="exit 1 only when a learning alert of this severity or worse fires (default: any learning alert)",
+    )
+    p.add_argument(
+        "--algo", choices=("sac", "ppo"), default=None, help="the algorithm, where the log does not say"
+    )
+    p.add_argument(
+        "--gamma",
+        type=float,
+        default=None,
+        help="the discount, for the Q bound (default: the log's hyperparameters, else 0.99)",
+    )
 
     p = sub.add_parser("runs", help="list runs")
     p.add_argument("--status", default=None)

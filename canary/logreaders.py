@@ -1,8 +1,9 @@
 """Readers of training logs: JSON Lines points, CSV points, and TensorBoard event files or directories.
 
 Each reader yields `Point(step, wall_time, key, value)` in file order; `read_points(path)` picks the reader
-from what the path is. They serve `canary doctor` and `canary import`. Values may be NaN or ±Inf (JSON Lines
-accepts the bare `NaN`/`Infinity` tokens Python writes and the strings "NaN", "Infinity", "-Infinity").
+from what the path is. They serve `canary doctor` and `canary import`. Values may be NaN or ±Inf: JSON Lines
+accepts the bare `NaN`/`Infinity` tokens Python writes, `null` (how pandas and JavaScript write them) and the
+strings "nan", "inf", "-inf", "infinity" in any case; CSV the same strings and an empty cell.
 """
 
 from __future__ import annotations
@@ -20,8 +21,16 @@ from typing import IO, Any
 
 from canary.errors import CanaryError
 
+# Spellings of a non-finite value, compared lower-cased. A JSON `null` and an empty CSV cell are NaN too: pandas'
+# to_json, JavaScript's JSON.stringify(NaN) and many loggers write a NaN or an infinity as null, pandas' to_csv as
+# an empty cell. A non-finite point is a signal (often the collapse itself), never a reason to reject a log.
 _NON_FINITE_STRINGS = {
     "nan": math.nan,
+    "+nan": math.nan,
+    "-nan": math.nan,
+    "null": math.nan,
+    "none": math.nan,
+    "": math.nan,
     "infinity": math.inf,
     "+infinity": math.inf,
     "-infinity": -math.inf,
@@ -29,6 +38,11 @@ _NON_FINITE_STRINGS = {
     "+inf": math.inf,
     "-inf": -math.inf,
 }
+
+
+MAX_STEP = 2**53  # the largest step the server stores (every integer up to it is exact as a float)
+# lone UTF-16 surrogates (a JSON "\\ud800" escape decodes to one) and control characters: no metric name holds them
+_UNPRINTABLE = re.compile(r"[\ud800-\udfff\x00-\x1f\x7f]")
 
 
 @dataclass(frozen=True)
@@ -43,6 +57,8 @@ class Point:
 
 def parse_value(raw: Any, *, where: str) -> float:
     """A metric value from a number or one of the non-finite spellings; anything else is an error naming `where`."""
+    if raw is None:
+        return math.nan
     if isinstance(raw, bool):
         raise CanaryError(f"{where}: value must be a number, got a boolean")
     if isinstance(raw, int | float):
@@ -56,7 +72,7 @@ def parse_value(raw: Any, *, where: str) -> float:
             return float(text)
         except ValueError:
             pass
-    raise CanaryError(f"{where}: value must be a number or NaN/Infinity/-Infinity, got {raw!r}")
+    raise CanaryError(f"{where}: value must be a number, null or NaN/Infinity/-Infinity, got {raw!r}")
 
 
 def _parse_step(raw: Any, *, where: str) -> int:
@@ -96,38 +112,60 @@ def _point(record: dict[str, Any], where: str) -> Point:
     if missing:
         raise CanaryError(f"{where}: missing field(s) {', '.join(missing)}")
     key = record["key"]
-    if not isinstance(key, str) or not key:
+    if not isinstance(key, str) or not key.strip():
         raise CanaryError(f"{where}: key must be a non-empty string, got {key!r}")
+    bad = _UNPRINTABLE.search(key)
+    if bad is not None:
+        raise CanaryError(f"{where}: key {key!r} holds an unprintable character (U+{ord(bad.group()):04X})")
+    step = _parse_step(record["step"], where=where)
+    if not 0 <= step <= MAX_STEP:
+        raise CanaryError(f"{where}: step must be between 0 and 2**53, got {step}")
     return Point(
-        step=_parse_step(record["step"], where=where),
+        step=step,
         wall_time=_parse_wall_time(record.get("wall_time"), where=where),
         key=key,
         value=parse_value(record["value"], where=where),
     )
 
 
-def read_jsonl(path: str | Path) -> Iterator[Point]:
-    """Points from a JSON Lines file (plain or gzip), one {"step", "wall_time", "key", "value"} object a line."""
+def _jsonl_record(line: str, where: str) -> Point:
+    try:
+        record = json.loads(line)
+    except json.JSONDecodeError as exc:
+        raise CanaryError(f"{where}: not valid JSON ({exc.msg})") from None
+    except RecursionError:
+        raise CanaryError(f"{where}: JSON nested too deeply") from None
+    if not isinstance(record, dict):
+        raise CanaryError(f"{where}: expected a JSON object, got {type(record).__name__}")
+    return _point(record, where)
+
+
+def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
+    """Points from a JSON Lines file (plain or gzip), one {"step", "wall_time", "key", "value"} object a line.
+
+    A bad line is an error, unless `skipped` is given: then it is left out and its reason appended there.
+    """
     path = Path(path)
     try:
         with _open_text(path) as fh:
             for lineno, line in enumerate(fh, start=1):
                 if not line.strip():
                     continue
-                where = f"{path.name} line {lineno}"
                 try:
-                    record = json.loads(line)
-                except json.JSONDecodeError as exc:
-                    raise CanaryError(f"{where}: not valid JSON ({exc.msg})") from None
-                if not isinstance(record, dict):
-                    raise CanaryError(f"{where}: expected a JSON object, got {type(record).__name__}")
-                yield _point(record, where)
+                    yield _jsonl_record(line, f"{path.name} line {lineno}")
+                except CanaryError as exc:
+                    if skipped is None:
+                        raise
+                    skipped.append(str(exc))
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise CanaryError(f"{path}: cannot read as JSON Lines ({exc})") from None
 
 
-def read_csv(path: str | Path) -> Iterator[Point]:
-    """Points from a CSV file (plain or gzip) with a header naming step, key, value and optionally wall_time."""
+def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
+    """Points from a CSV file (plain or gzip) with a header naming step, key, value and optionally wall_time.
+
+    A bad row is an error, unless `skipped` is given: then it is left out and its reason appended there.
+    """
     path = Path(path)
     try:
         with _open_text(path) as fh:
@@ -140,7 +178,12 @@ def read_csv(path: str | Path) -> Iterator[Point]:
                 )
             reader.fieldnames = header
             for rowno, row in enumerate(reader, start=2):
-                yield _point(row, f"{path.name} row {rowno}")
+                try:
+                    yield _point(row, f"{path.name} row {rowno}")
+                except CanaryError as exc:
+                    if skipped is None:
+                        raise
+                    skipped.append(str(exc))
     except (OSError, UnicodeDecodeError, EOFError, csv.Error) as exc:
         raise CanaryError(f"{path}: cannot read as CSV ({exc})") from None
 

@@ -4,8 +4,9 @@
 
 1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
    `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
-2. feeds it only the keys a detector reads, in step order (a key watched only for NaN/Inf costs nothing per
-   point unless the batch has a non-finite value or such an episode is open),
+2. feeds it only the keys a detector reads, by step and then key name as `canary doctor` does (a key
+   watched only for NaN/Inf costs nothing per point unless the batch has a non-finite value or such an
+   episode is open),
 3. stores the state and the alerts in the ingest transaction: one row per (run, signature) episode; a
    warning that escalates to critical updates its row; a replayed or duplicated point is ignored by the
    Monitor, and an alert whose (run, signature, onset) row exists is never inserted twice,
@@ -117,10 +118,11 @@ def run_config_of(run: Run) -> RunConfig | None:
 
 
 def context_for(run: Run) -> RunContext:
-    """What the detectors know before any point: from the run config for job runs, nothing for the others."""
+    """What the detectors know before any point: from the run config for job runs; for SDK and imported runs,
+    what their logged config says (algo, total_timesteps, gamma), as `canary doctor` and `canary import` read it."""
     config = run_config_of(run)
     if config is None:
-        return RunContext()
+        return RunContext.from_logged_config(run.config)
     action_dim, discrete = action_space_of(config)
     return RunContext.from_run_config(config, action_dim=action_dim, discrete=discrete)
 
@@ -299,7 +301,10 @@ class CollapseWatch:
         all_steps = np.concatenate(parts_steps)
         all_values = np.concatenate(parts_values)
         key_index = np.repeat(np.arange(len(fed)), sizes)
-        order = np.argsort(all_steps, kind="stable")
+        # by step, then by key name: the order `canary doctor` replays a log in, so both raise the same alerts
+        rank = np.empty(len(fed), dtype=np.int64)
+        rank[np.argsort(np.array(fed, dtype=object), kind="stable")] = np.arange(len(fed))
+        order = np.lexsort((rank[key_index], all_steps))
         found: list[tuple[Finding, bool]] = []
         warnings_open = _open_warnings(monitor)
         feed = monitor.feed

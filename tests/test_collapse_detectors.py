@@ -269,13 +269,14 @@ def test_q_divergence_from_growth_and_from_the_reward_bound() -> None:
     found = of(run({"losses/qf1_values": q}), "q_divergence")
     assert found and 118 * STEP <= found[0].onset_step <= 135 * STEP
     assert found[-1].severity == "critical"
-    # with returns and lengths known, |Q| beyond r/(1-gamma) is divergence even when it grew slowly
+    # with returns and lengths known, |Q| beyond the bound is divergence even when it grew slowly; the bound is
+    # max(r / (1 - gamma), max |return|) = max(5 / 0.01, 1000)
     slow = learning_curve(rng, -1, -5000, 10, rise=150)
     ret, length = np.full(N, -1000.0), np.full(N, 200.0)
     found = of(
         run({"losses/qf_mean_values": slow, "train/return": ret, "train/episode_len": length}), "q_divergence"
     )
-    assert found and found[0].evidence["bound"] == pytest.approx(500.0)
+    assert found and found[0].evidence["bound"] == pytest.approx(1000.0)
 
 
 def test_q_growing_to_its_level_early_is_healthy() -> None:

@@ -120,7 +120,7 @@ def test_doctor_reports_nan_written_by_python_json(
     series = healthy_series() + [("train/critic_loss", 101 * STEP, math.nan)]
     rc, body = doctor_json(write_jsonl(tmp_path / "nan.jsonl", series), capsys)
     assert [a["signature"] for a in body["alerts"]] == ["non_finite"]
-    assert body["alerts"][0]["evidence"]["value"] == "nan"
+    assert body["alerts"][0]["evidence"]["value"] == "NaN"  # spelled as the API spells it
 
 
 @pytest.mark.parametrize(

@@ -1,47 +1,63 @@
-"""`canary doctor LOG [--json]`: replay a finished training log through the collapse detectors and report."""
+"""`canary doctor LOG [--json] [--fail-on warning|critical]`: replay a finished training log through the collapse
+detectors and report.
+
+Exit status: 0 when nothing fired that the run should fail on, 1 when it did (by default any learning alert;
+with `--fail-on critical` only a critical one), 2 when the log cannot be read.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from canary.client import encode_nonfinite
 from canary.errors import CanaryError
-from canary.logreaders import Point, read_points
-from rl.collapse import Alert, Monitor, RunContext
+from canary.integrations.tensorboard import canary_config
+from canary.logreaders import Point, detect_format, read_points, read_tensorboard_hparams
+from rl.collapse import Alert, Monitor, RunContext, episodes_of
 from rl.collapse import names as signal_names
+from rl.collapse.alerts import SEVERITY_RANK
 
 
 def load_points(path: str | Path) -> list[Point]:
-    """Every point of the log, in step order (stable, so each key keeps its own order)."""
+    """Every point of the log in the order the server's detectors see them: by step, then by key name.
+
+    Ingest feeds each batch's points to the detectors in that order too, so a log diagnosed here and the same
+    log streamed to the server raise the same alerts.
+    """
     points = list(read_points(path))
     if not points:
         raise CanaryError(f"{path}: the log holds no metric points")
-    points.sort(key=lambda p: p.step)
+    points.sort(key=lambda p: (p.step, p.key))
     return points
 
 
 def diagnose(points: list[Point], context: RunContext | None = None) -> list[Alert]:
-    """The alerts a finished run raises; the run's length is taken from its last step unless given."""
+    """The alerts a finished run raises, one per episode as the server stores them (an escalation to critical
+    folded into its warning); the run's length is taken from its last step unless given."""
     ctx = context or RunContext()
     if ctx.total_timesteps is None:
         ctx.total_timesteps = max(p.step for p in points) or None
     monitor = Monitor(ctx)
     monitor.feed_many(points)
-    return list(monitor.alerts)
+    return episodes_of(monitor.alerts)
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
+def context_from_log(path: str | Path, *, algo: str | None = None, gamma: float | None = None) -> RunContext:
+    """What the log's own hyperparameters (TensorBoard hparams or CleanRL's table) say, overridden by flags."""
+    hparams: dict[str, Any] = {}
+    if detect_format(path) == "tensorboard":
+        directory = Path(path) if Path(path).is_dir() else Path(path).parent
+        hparams = read_tensorboard_hparams(directory)
+    ctx = RunContext.from_logged_config(canary_config(hparams) if hparams else {})
+    if algo is not None:
+        ctx.algo = algo
+    if gamma is not None:
+        ctx.gamma = gamma
+    return ctx
 
 
 def _what_was_checked(points: list[Point]) -> list[str]:
@@ -85,15 +101,24 @@ def report(path: str | Path, points: list[Point], alerts: list[Alert]) -> str:
     return "\n".join(lines)
 
 
+def should_fail(alerts: list[Alert], fail_on: str | None) -> bool:
+    """Whether the alerts fail the run: any learning alert by default, else those at or above `fail_on`."""
+    floor = SEVERITY_RANK[fail_on] if fail_on else SEVERITY_RANK["warning"]
+    return any(not a.infrastructure and SEVERITY_RANK[a.severity] >= floor for a in alerts)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Read the log, replay it through the detectors, print the report; exit 1 when a learning alert fired."""
+    """Read the log, replay it through the detectors, print the report; exit 1 when an alert fails the run."""
     points = load_points(args.log)
-    alerts = diagnose(points)
+    gamma = getattr(args, "gamma", None)
+    if gamma is not None and not 0.0 <= gamma < 1.0:
+        raise CanaryError(f"--gamma must be in [0, 1), got {gamma}")
+    alerts = diagnose(points, context_from_log(args.log, algo=getattr(args, "algo", None), gamma=gamma))
     if args.json:
         body = {
             "alerts": [
                 {
-                    k: _json_safe(v)
+                    k: v
                     for k, v in a.to_dict().items()
                     if k
                     in ("signature", "severity", "onset_step", "detected_step", "evidence", "advice", "key")
@@ -101,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
                 for a in alerts
             ]
         }
-        print(json.dumps(body, indent=2))
+        # non-finite numbers as the API writes them ("NaN", "Infinity", "-Infinity"): plain JSON has none
+        print(json.dumps(encode_nonfinite(body), indent=2, allow_nan=False))
     else:
         print(report(args.log, points, alerts))
-    return 1 if any(not a.infrastructure for a in alerts) else 0
+    return 1 if should_fail(alerts, getattr(args, "fail_on", None)) else 0

@@ -6,6 +6,16 @@
 
 from rl.collapse.alerts import ADVICE, INFRASTRUCTURE, TITLES, Alert
 from rl.collapse.detectors import RunContext
-from rl.collapse.monitor import ALL_SIGNATURES, Monitor, replay
+from rl.collapse.monitor import ALL_SIGNATURES, Monitor, episodes_of, replay
 
-__all__ = ["ADVICE", "ALL_SIGNATURES", "INFRASTRUCTURE", "TITLES", "Alert", "Monitor", "RunContext", "replay"]
+__all__ = [
+    "ADVICE",
+    "ALL_SIGNATURES",
+    "INFRASTRUCTURE",
+    "TITLES",
+    "Alert",
+    "Monitor",
+    "RunContext",
+    "episodes_of",
+    "replay",
+]

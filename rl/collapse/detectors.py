@@ -67,6 +67,35 @@ class RunContext:
         return asdict(self)
 
     @classmethod
+    def from_logged_config(cls, config: Any) -> RunContext:
+        """What a config logged beside a run says (an SDK run's, the SB3 callback's, an import's hyperparameters).
+
+        Reads `algo` (sac | ppo), `total_timesteps` and `gamma` from the top level, from the algorithm's own
+        section (`config["sac"]["gamma"]`, as the SB3 callback writes it) or from `hparams` (a TensorBoard
+        log's); whatever is missing or malformed stays unknown. `canary doctor`, `canary import` and ingest all
+        build the context of a run they did not train this way, so they diagnose it alike.
+        """
+        if not isinstance(config, dict):
+            return cls()
+        raw_hparams, raw_algo = config.get("hparams"), config.get("algo")
+        hparams: dict[str, Any] = raw_hparams if isinstance(raw_hparams, dict) else {}
+        algo = raw_algo.lower() if isinstance(raw_algo, str) and raw_algo.lower() in ("sac", "ppo") else None
+        raw_section = config.get(algo) if algo else None
+        section: dict[str, Any] = raw_section if isinstance(raw_section, dict) else {}
+
+        def pick(name: str) -> Any:
+            for place in (config, section, hparams):
+                if name in place:
+                    return place[name]
+            return None
+
+        total = pick("total_timesteps")
+        total = total if isinstance(total, int) and not isinstance(total, bool) and total > 0 else None
+        gamma = pick("gamma")
+        ok = isinstance(gamma, int | float) and not isinstance(gamma, bool) and 0.0 <= float(gamma) < 1.0
+        return cls(algo=algo, total_timesteps=total, gamma=float(gamma) if ok else None)
+
+    @classmethod
     def from_run_config(
         cls, config: Any, *, action_dim: int | None = None, discrete: bool | None = None
     ) -> RunContext:
@@ -109,6 +138,20 @@ class Board:
     reward_per_step: float | None = None  # largest |return| / length seen
     # per leading-indicator key: [signal, onset_step, detected_step, direction (+1/-1), z, active (1/0)]
     leads: dict[str, list[Any]] = field(default_factory=dict)
+    max_abs_return: float | None = None  # largest |return| seen
+
+    def q_bound(self, gamma: float | None) -> float | None:
+        """The largest |Q| the logged rewards allow, or None before a return and an episode length were seen.
+
+        max(r / (1 - gamma), max |return|), r the per-step reward scale (largest |return| / length): a critic's
+        value is a discounted sum of rewards, so it cannot exceed r / (1 - gamma) where rewards are spread over
+        the episode, nor (much) the largest return where they come at once (a sparse or terminal reward, which
+        r, an average per step, understates). gamma is DEFAULT_GAMMA where nothing says otherwise.
+        """
+        if self.reward_per_step is None:
+            return None
+        g = gamma if gamma is not None and 0.0 <= gamma < 1.0 else names.DEFAULT_GAMMA
+        return max(self.reward_per_step / (1.0 - g), self.max_abs_return or 0.0)
 
     def performance(self) -> float | None:
         """The worst retained fraction of best performance over the performance series, or None if unknown."""
@@ -389,7 +432,13 @@ class DropFromBest(Detector):
 
 
 class ThroughputDrop(Detector):
-    """Throughput below half the median of the previous 10 healthy readings for 3 points and 1% of the run."""
+    """Throughput below half the median of the previous 10 healthy readings for 3 points and 1% of the run.
+
+    A cumulative rate (steps since the start / seconds since the start, as SB3's time/fps and CleanRL's
+    charts/SPS are) is turned back into a current one over the last SPAN of the elapsed time, not between two
+    neighbouring points: those loggers round to whole steps per second, and between neighbours a rounding of
+    1,000 to 1,050 reads as a current rate swinging by half. A flat cumulative rate is a steady current one.
+    """
 
     kind = "throughput_drop"
     signature = sig.THROUGHPUT_DROP
@@ -397,11 +446,14 @@ class ThroughputDrop(Detector):
     CRITICAL_BELOW = 0.2
     K = 3
     WINDOW = 10
+    SPAN = 0.2  # of the elapsed time: the stretch a cumulative rate is differenced over
+    elapsed_at: list[list[float]] | None = None  # default for states saved before the span rule existed
 
     def __init__(self, key: str, *, cumulative: bool) -> None:
         super().__init__(key)
         self.cumulative = cumulative
-        self.prev: list[float] | None = None  # [step, elapsed seconds] for cumulative rates
+        self.prev: list[float] | None = None  # [step, elapsed seconds] of the latest cumulative reading
+        self.elapsed_at: list[list[float]] | None = []  # [step, elapsed seconds] over the last SPAN
         self.healthy: list[float] = []  # the last WINDOW rates that were not part of a drop
         self.crit_count = 0
 
@@ -412,10 +464,23 @@ class ThroughputDrop(Detector):
         if value <= 0 or step <= 0:
             return None
         elapsed = step / value
-        prev, self.prev = self.prev, [step, elapsed]
-        if prev is None or elapsed <= prev[1] or step <= prev[0]:
+        if self.elapsed_at is None:
+            self.elapsed_at = []
+        history = self.elapsed_at
+        self.prev = [step, elapsed]
+        # the latest earlier reading at least SPAN of the elapsed time back (the oldest kept if none is)
+        start = None
+        while history and history[0][1] <= elapsed * (1.0 - self.SPAN):
+            start = history.pop(0)
+        if start is not None:
+            history.insert(0, start)
+        history.append([step, elapsed])
+        if len(history) > HISTORY:
+            del history[: len(history) - HISTORY]
+        first = history[0]
+        if first[0] >= step or first[1] >= elapsed:
             return None
-        return (step - prev[0]) / (elapsed - prev[1])
+        return (step - first[0]) / (elapsed - first[1])
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         rate = self.rate(step, value)
@@ -440,9 +505,12 @@ class ThroughputDrop(Detector):
         if not self._held(self.K, ctx, step):
             return None
         severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
+        onset = self._step_before_run()
+        if self.cumulative and self.elapsed_at:
+            onset = min(onset, self._cumulative_onset(ref))
         return Finding(
             severity,
-            self._step_before_run(),
+            onset,
             {
                 "metric": self.key,
                 "steps_per_second": _r(rate),
@@ -452,6 +520,19 @@ class ThroughputDrop(Detector):
                 "points_below": self.run_count,
             },
         )
+
+    def _cumulative_onset(self, ref: float) -> int:
+        """Where a drop seen through a span-differenced cumulative rate began: the rate between neighbouring
+        readings (3-point median, against rounding) was last at or above WARN_BELOW x the reference there."""
+        hist = self.elapsed_at or []
+        rates = [
+            (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else math.inf
+            for a, b in zip(hist, hist[1:], strict=False)
+        ]
+        for i in range(len(rates) - 1, 1, -1):
+            if _median(rates[i - 2 : i + 1]) >= self.WARN_BELOW * ref:
+                return int(hist[i][0])
+        return int(hist[0][0])
 
 
 class _Lagged(Detector):
@@ -650,24 +731,33 @@ class AlphaRunaway(Detector):
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
-        if step < ctx.warmup_step() or value <= 0:
+        if value <= 0:
             return None
-        if self.ref is None:
-            after = [v for s, v in self.pts if s >= ctx.warmup_step() and v > 0]
-            if len(after) >= MIN_REFERENCE:
-                self.ref = _median(after[:MIN_REFERENCE])
-            return None
-        a = self._smoothed()
-        ratio = a / self.ref
-        self._hold(ratio >= self.WARN_RATIO or a > self.CRITICAL_ABS, step)
-        if not self._held(self.K, ctx, step):
-            return None
+        if step < ctx.warmup_step() or self.ref is None:
+            if step >= ctx.warmup_step():
+                after = [v for s, v in self.pts if s >= ctx.warmup_step() and v > 0]
+                if len(after) >= MIN_REFERENCE:
+                    self.ref = _median(after[:MIN_REFERENCE])
+            # no reference yet: only a value no healthy run reaches speaks (a run broken from its first point)
+            a = self._smoothed()
+            self._hold(a > self.CRITICAL_ABS, step)
+            if not self._held(self.K, ctx, step):
+                return None
+            ratio: float | None = a / self.ref if self.ref else None
+        else:
+            a = self._smoothed()
+            ratio = a / self.ref
+            self._hold(ratio >= self.WARN_RATIO or a > self.CRITICAL_ABS, step)
+            if not self._held(self.K, ctx, step):
+                return None
         assert self.run_since is not None
-        ref = self.ref
+        ref = self.ref if self.ref is not None else self.CRITICAL_ABS / 10
         onset = self._last_step_where(lambda v: v <= 10 * ref, before=self.run_since)
         onset = self._step_before_run() if onset is None else onset
         severity: sig.Severity = (
-            "critical" if ratio >= self.CRITICAL_RATIO or a > self.CRITICAL_ABS else "warning"
+            "critical"
+            if (ratio is not None and ratio >= self.CRITICAL_RATIO) or a > self.CRITICAL_ABS
+            else "warning"
         )
         return Finding(
             severity,
@@ -682,6 +772,154 @@ class AlphaRunaway(Detector):
                 "points": self.run_count,
             },
         )
+
+
+class AlphaCollapse(Detector):
+    """alpha driven toward zero by orders of magnitude and still falling: the entropy tuner chasing a target the
+    policy cannot or should not reach (a target entropy set far too low, or a wrong action dimension).
+
+    A run whose target is mis-set has an entropy that follows the bad target, so "entropy far below its target"
+    never holds there; what still shows is alpha itself, and, where the alpha loss is logged, the gap between
+    the policy's entropy and its target read back from (alpha, alpha loss) (names.ALPHA_LOSS_FORM). Healthy SAC
+    settles alpha between about 1e-2 and 1 (Stable-Baselines3 and CleanRL start it at 1) with the entropy close
+    to its target. WARN when, for K points:
+    - the smoothed alpha is below LOW and at most a tenth of its largest value over the last FALL_WINDOW points
+      (far below any healthy level and still falling fast), or
+    - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is either below
+      GAP_ALPHA or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
+      opened): the tuner keeps pushing a settled alpha down, so the target moved away from the policy. Early in
+      training the entropy is far above its target too, but alpha is still falling from its initial value then.
+    CRITICAL below FLOOR, when both hold, or when the logged entropy is more than NATS_PER_DIM nats per action
+    dimension below zero (a near-deterministic policy). No warm-up and no healthy stretch are needed: the first
+    rule holds for any run, so a target mis-set from step 0 is caught too. Once alarmed, the episode lasts until
+    alpha is back above three times the level it alarmed at (and above LOW).
+    """
+
+    kind = "alpha_collapse"
+    signature = sig.SAC_ENTROPY_COLLAPSE
+    LOW = 1e-3
+    FLOOR = 1e-4
+    GAP_ALPHA = 1e-2
+    GAP_NATS = 3.0
+    SETTLED_DECADES = 0.3
+    NATS_PER_DIM = -5.0
+    FALL_WINDOW = 20
+    K = 3
+
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.gap: list[float] | None = None  # [step, target - entropy] from the latest alpha-loss point
+        self.gap_since: int | None = None  # index into pts where the current wide gap opened
+        self.alarm_alpha: float | None = None  # the smoothed alpha when the current episode alarmed
+
+    def feed_gap(self, step: int, alpha_loss: float, form: str) -> None:
+        """Read target - entropy back from an alpha-loss point and the latest alpha (see names.ALPHA_LOSS_FORM)."""
+        if not self.pts:
+            return
+        alpha = self.pts[-1][1]
+        if alpha <= 0:
+            return
+        if form == "log_alpha":
+            log_alpha = math.log(alpha)
+            if abs(log_alpha) < 0.5:  # alpha near 1: the loss carries too little of the gap to divide it out
+                return
+            gap = -alpha_loss / log_alpha
+        else:
+            gap = -alpha_loss / alpha
+        self.gap = [step, gap]
+
+    def _settled_before(self, index: int) -> bool:
+        """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before `index` (the point
+        before it left out too: a logged alpha is a mean over the updates since the last log, so the point
+        where the gap is first seen has already begun to fall)."""
+        window = [p[1] for p in self.pts[max(0, index - 1 - self.FALL_WINDOW) : max(0, index - 1)]]
+        if len(window) < self.FALL_WINDOW // 2:
+            return False
+        return math.log10(max(window) / min(window)) < self.SETTLED_DECADES
+
+    def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
+        if value <= 0:
+            return None
+        self._push(step, value)
+        if len(self.pts) < SMOOTH:
+            return None
+        a = self._smoothed()
+        window = [p[1] for p in self.pts[-self.FALL_WINDOW :]]
+        peak = max(window)
+        low = a < self.LOW and a <= 0.1 * peak
+        gap = self.gap[1] if self.gap is not None and step - self.gap[0] <= 2 * self._spacing() else None
+        wide = gap is not None and gap < -self.GAP_NATS
+        if not wide:
+            self.gap_since = None
+        elif self.gap_since is None or self.gap_since >= len(self.pts):
+            self.gap_since = len(self.pts) - 1
+        recent = [p[1] for p in self.pts[-(self.K + 1) :]]
+        still_falling = len(recent) > self.K and recent[-1] < recent[0]
+        chasing = (
+            wide
+            and still_falling
+            and self.gap_since is not None
+            and (a < self.GAP_ALPHA or self._settled_before(self.gap_since))
+        )
+        entropy = board.latest.get(f"{names.ENTROPY}:train")
+        dim = ctx.action_dim if ctx.discrete is False and ctx.action_dim else None
+        deterministic = entropy is not None and dim is not None and entropy < self.NATS_PER_DIM * dim
+        if self.alarm_alpha is not None:
+            recovered = a > max(self.LOW, 3.0 * self.alarm_alpha)
+            if recovered:
+                self.alarm_alpha = None
+            cond = not recovered
+        else:
+            cond = low or chasing
+        self._hold(cond, step)
+        if not self._held(self.K, ctx, step):
+            return None
+        if self.alarm_alpha is None:
+            self.alarm_alpha = a
+        onset = self._fall_start()
+        critical = a < self.FLOOR or (low and chasing) or deterministic
+        return Finding(
+            "critical" if critical else "warning",
+            onset,
+            {
+                "metric": self.key,
+                "alpha": _r(a),
+                "alpha_peak_recent": _r(peak),
+                "low": self.LOW,
+                "floor": self.FLOOR,
+                "entropy_minus_target": None if gap is None else _r(-gap),
+                "gap_nats": self.GAP_NATS,
+                "entropy": _r(entropy),
+                "rule": "alpha far below any healthy level and still falling"
+                if low
+                else "alpha falling while the entropy stays far above its target",
+                "points": self.run_count,
+            },
+        )
+
+    def _spacing(self) -> int:
+        """Typical steps between this series' points."""
+        if len(self.pts) < 2:
+            return 1
+        return max(1, int((self.pts[-1][0] - self.pts[0][0]) // (len(self.pts) - 1)))
+
+    def _fall_start(self) -> int:
+        """Where the current fall began: walking back, the first point where alpha fell at under a quarter of the
+        pace of its latest K points (or rose). Early training's slower fall from alpha's initial value is not
+        part of a collapse that began later."""
+        logs = [math.log(max(p[1], 1e-300)) for p in self.pts]
+        n = len(logs)
+        k = min(self.K, n - 1)
+        pace = (logs[-1 - k] - logs[-1]) / max(1.0, self.pts[-1][0] - self.pts[-1 - k][0])
+        if pace <= 0:
+            return int(self.pts[-1 - k][0])
+        i = n - 1
+        while i > 0:
+            drop = (logs[i - 1] - logs[i]) / max(1.0, self.pts[i][0] - self.pts[i - 1][0])
+            if drop < 0.25 * pace:
+                break
+            i -= 1
+        return int(self.pts[i][0])
 
 
 class PPOEntropyCollapse(Detector):
@@ -774,14 +1012,19 @@ class ActionSaturation(_Lagged):
 class QDivergence(_Lagged):
     """Mean Q beyond what the rewards allow, or ten-fold above the largest magnitude it reached before.
 
-    Bound: |Q| <= r/(1 - gamma) with r the largest |return| / length seen (gamma 0.99 unless known). WARN when
-    the smoothed |Q| exceeds twice the bound, or ten times its running maximum of LAG points back, for 3 points;
-    CRITICAL past ten times the bound or a hundred-fold growth since the onset.
+    Bound: Board.q_bound, the most |Q| the logged rewards allow. A run whose critic diverges from its first
+    updates has no healthy stretch to compare with, so the bound alone speaks from the first point: the smoothed
+    |Q| above HARD_FACTOR times the bound for K points is CRITICAL at any step. After warm-up and a history of
+    2 x MIN_REFERENCE points, WARN when it exceeds SOFT_FACTOR times the bound, or ten times its running maximum
+    of LAG points back, for K points; CRITICAL past HARD_FACTOR times the bound or a hundred-fold growth since
+    the onset. Fed SAC's actor loss (alpha log pi - Q) where Q itself is not logged: its magnitude follows |Q|.
     """
 
     kind = "q_divergence"
     signature = sig.Q_DIVERGENCE
     K = 3
+    SOFT_FACTOR = 2.0
+    HARD_FACTOR = 10.0
     # [max |Q|, its step, last step folded in] over the points older than LAG (default for older states)
     prior: list[float] | None = None
 
@@ -810,30 +1053,32 @@ class QDivergence(_Lagged):
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
-        if step < ctx.warmup_step() or len(self.pts) < 2 * MIN_REFERENCE:
+        q = abs(self._smoothed()) if len(self.pts) >= SMOOTH else None
+        if q is None:
             return None
-        q = abs(self._smoothed())
-        prior_max = self._prior_max()
+        bound = board.q_bound(ctx.gamma)
+        bound = bound if bound is not None and bound > 0 else None
+        beyond = bound is not None and q > self.HARD_FACTOR * bound
+        history = step >= ctx.warmup_step() and len(self.pts) >= 2 * MIN_REFERENCE
+        prior_max = self._prior_max() if history else None
         growth = q / prior_max if prior_max and prior_max > 0 else None
-        bound = None
-        if board.reward_per_step is not None:
-            bound = board.reward_per_step / (1.0 - (ctx.gamma if ctx.gamma is not None else 0.99))
-        over_bound = bound is not None and bound > 0 and q > 2 * bound
+        over_bound = history and bound is not None and q > self.SOFT_FACTOR * bound
         grew = growth is not None and growth >= 10
-        self._hold(over_bound or grew, step)
+        self._hold(beyond or over_bound or grew, step)
         if not self._held(self.K, ctx, step):
             return None
         assert self.run_since is not None
-        limit = (
-            min(x for x in (2 * bound if bound else None, 2 * prior_max if prior_max else None) if x)
-            if (bound or prior_max)
-            else q
-        )
+        limits = [
+            x
+            for x in (self.SOFT_FACTOR * bound if bound else None, 2 * prior_max if prior_max else None)
+            if x
+        ]
+        limit = min(limits) if limits else q
         onset = self._last_step_where(lambda v: abs(v) <= limit, before=self.run_since)
         onset = self._step_before_run() if onset is None else onset
         before = [abs(v) for st, v in self.pts if st <= onset]
         since_onset = q / max(before) if before and max(before) > 0 else None
-        critical = (bound is not None and q > 10 * bound) or (since_onset is not None and since_onset >= 100)
+        critical = beyond or (since_onset is not None and since_onset >= 100)
         return Finding(
             "critical" if critical else "warning",
             onset,
@@ -841,7 +1086,10 @@ class QDivergence(_Lagged):
                 "metric": self.key,
                 "abs_q": _r(q),
                 "bound": _r(bound),
-                "bound_factor": 2,
+                "gamma": ctx.gamma if ctx.gamma is not None else names.DEFAULT_GAMMA,
+                "gamma_from": "run config" if ctx.gamma is not None else "default",
+                "bound_factor": self.SOFT_FACTOR,
+                "hard_factor": self.HARD_FACTOR,
                 "prior_max_abs_q": _r(prior_max),
                 "growth": _r(growth),
                 "growth_factor": 10,
@@ -866,10 +1114,42 @@ class CriticLossExplosion(_Lagged):
     FACTOR = 100.0
     K = 3
     MIN_POINTS = 2
+    BOUND_FACTOR = 10.0
     evidence = 0.0  # default for states saved before the evidence rule existed
+    bound_count = 0  # default for states saved before the bound rule existed
+
+    def _beyond_bound(self, step: int, loss: float, ctx: RunContext, board: Board) -> Finding | None:
+        """A loss no run with bounded values can have: above BOUND_FACTOR x the squared Q bound, MIN_POINTS in a row.
+
+        A TD error is at most |r| + 2 max|Q|, about three Q bounds, so a mean squared one past ten squared bounds
+        means the values themselves are far outside it. It needs no history: a critic broken from its first
+        updates is caught by it.
+        """
+        bound = board.q_bound(ctx.gamma)
+        over = bound is not None and bound > 0 and loss > self.BOUND_FACTOR * bound * bound
+        self.bound_count = self.bound_count + 1 if over else 0
+        if self.bound_count < self.MIN_POINTS or bound is None:
+            return None
+        start = len(self.pts) - self.bound_count
+        onset = int(self.pts[start - 1][0]) if start > 0 else int(self.pts[start][0])
+        return Finding(
+            "critical",
+            onset,
+            {
+                "metric": self.key,
+                "critic_loss": _r(loss),
+                "q_bound": _r(bound),
+                "loss_bound": _r(self.BOUND_FACTOR * bound * bound),
+                "rule": f"critic loss above {self.BOUND_FACTOR:g} x the squared Q bound",
+                "points": self.bound_count,
+            },
+        )
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
+        beyond = self._beyond_bound(step, value, ctx, board)
+        if beyond is not None:
+            return beyond
         ref = self._reference()
         if ref is None or ref <= 0 or step < ctx.warmup_step():
             return None
@@ -1003,6 +1283,7 @@ KINDS: dict[str, type[Detector]] = {
         ThroughputDrop,
         SACEntropyCollapse,
         AlphaRunaway,
+        AlphaCollapse,
         PPOEntropyCollapse,
         ActionSaturation,
         QDivergence,

@@ -24,6 +24,7 @@ from rl.collapse import names
 from rl.collapse.alerts import ADVICE, SEVERITY_RANK, Alert
 from rl.collapse.detectors import (
     ActionSaturation,
+    AlphaCollapse,
     AlphaRunaway,
     Board,
     CriticLossExplosion,
@@ -82,10 +83,13 @@ class Monitor:
         # derived from the above, never saved: per-key lookups that would otherwise run on every point
         self._watched: dict[str, bool] = {}
         self._rate_logged = False
+        self._value = math.nan  # the point being fed, named in the evidence of what it raises
 
     # --- feeding -------------------------------------------------------------------------------------------
-    def feed(self, key: str, step: int, value: float | str, wall_time: float | None = None) -> list[Alert]:
-        """Take one point and return the alerts it raises (usually none)."""
+    def feed(
+        self, key: str, step: int, value: float | str | None, wall_time: float | None = None
+    ) -> list[Alert]:
+        """Take one point and return the alerts it raises (usually none); None (JSON null) is a NaN."""
         if not isinstance(key, str) or not key:
             raise ValueError(f"metric key must be a non-empty string, got {key!r}")
         if isinstance(step, bool) or not isinstance(step, int):
@@ -95,6 +99,7 @@ class Monitor:
         if last is not None and step <= last:
             return []
         self.last_step[key] = step
+        self._value = x
         out: list[Alert] = []
         watched = self._watched.get(key)
         if watched is None:
@@ -102,7 +107,7 @@ class Monitor:
         if not math.isfinite(x):
             if watched:
                 finding = Finding(
-                    "critical", step, {"metric": key, "value": str(x), "rule": "any NaN/Inf is fatal"}
+                    "critical", step, {"metric": key, "value": x, "rule": "any NaN/Inf is fatal"}
                 )
                 out += self._report(sig.NON_FINITE, key, step, finding)
             return out
@@ -166,6 +171,7 @@ class Monitor:
         elif signal.name == names.ALPHA:
             if ctx.algo != "ppo":
                 runs.append((f"alpha:{key}", lambda: AlphaRunaway(key)))
+                runs.append((f"alpha_collapse:{key}", lambda: AlphaCollapse(key)))
                 for det in self.detectors.values():
                     if isinstance(det, SACEntropyCollapse):
                         det.feed_alpha(step, x)
@@ -183,8 +189,18 @@ class Monitor:
                 runs.append((name, None))
             elif ctx.algo == "ppo" or ctx.algo is None:
                 runs.append((f"ppo_entropy:{key}", lambda: PPOEntropyCollapse(key)))
+        elif signal.name == names.ALPHA_LOSS:
+            form = names.ALPHA_LOSS_FORM.get(key)
+            if form is not None:
+                for det in self.detectors.values():
+                    if isinstance(det, AlphaCollapse):
+                        det.feed_gap(step, x, form)
         elif signal.name == names.Q_VALUE:
             runs.append((f"q:{key}", lambda: QDivergence(key)))
+        elif signal.name == names.ACTOR_LOSS:
+            # alpha log pi - Q: read as |Q| for SAC only (a PPO policy loss is another quantity)
+            if ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest):
+                runs.append((f"q:{key}", lambda: QDivergence(key)))
         elif signal.name == names.CRITIC_LOSS:
             runs.append((f"qloss:{key}", lambda: CriticLossExplosion(key)))
         elif signal.name == names.SATURATION:
@@ -221,6 +237,8 @@ class Monitor:
         per_step = abs(ret) / length
         if self.board.reward_per_step is None or per_step > self.board.reward_per_step:
             self.board.reward_per_step = per_step
+        if self.board.max_abs_return is None or abs(ret) > self.board.max_abs_return:
+            self.board.max_abs_return = abs(ret)
 
     def _clock(self, key: str, step: int, wall_time: float | None) -> list[Alert]:
         """Throughput from wall times, for logs that carry no throughput metric of their own."""
@@ -246,26 +264,36 @@ class Monitor:
         if not self._enabled(signature):
             return []
         ep = self.episodes.get(signature)
+        escalates: int | None = None
         if ep is not None and ep["open"]:
             ep["quiet"] = 0
             ep["keys"] = sorted(set(ep["keys"]) | {key})
             if SEVERITY_RANK[finding.severity] <= SEVERITY_RANK[ep["severity"]]:
                 return []
+            escalates = int(ep.get("first_step", ep["last_step"]))
         elif ep is not None and step < ep["last_step"] + self.context.cooldown_steps():
             return []
+        # the evidence names the logged point that fired it, whatever the detector computed from it
+        evidence = {
+            k: _spelled(v)
+            for k, v in {"metric": key, **finding.evidence, "logged_value": self._value}.items()
+        }
+        if escalates is not None:
+            evidence["escalates_alert_of_step"] = escalates  # the same episode: one alert row, now critical
         alert = Alert(
             signature=signature,
             severity=finding.severity,
             onset_step=int(min(finding.onset_step, step)),
             detected_step=int(step),
             key=key,
-            evidence=finding.evidence,
+            evidence=evidence,
             advice=ADVICE[signature],
         )
         self.episodes[signature] = {
             "open": True,
             "severity": finding.severity,
             "last_step": step,
+            "first_step": step if escalates is None else escalates,
             "quiet": 0,
             "keys": sorted({key} | set(ep["keys"] if ep and ep["open"] else [])),
         }
@@ -291,6 +319,7 @@ class Monitor:
                 "crashed": self.board.crashed,
                 "latest": self.board.latest,
                 "reward_per_step": self.board.reward_per_step,
+                "max_abs_return": self.board.max_abs_return,
                 "leads": self.board.leads,
             },
             "detectors": {name: det.state() for name, det in self.detectors.items()},
@@ -314,6 +343,7 @@ class Monitor:
             latest=dict(board["latest"]),
             reward_per_step=board["reward_per_step"],
             leads={k: list(v) for k, v in board.get("leads", {}).items()},
+            max_abs_return=board.get("max_abs_return"),
         )
         mon.detectors = {name: detector_from_state(s) for name, s in state["detectors"].items()}
         mon.last_step = {k: int(v) for k, v in state["last_step"].items()}
@@ -327,7 +357,17 @@ class Monitor:
         return mon
 
 
-def _as_float(key: str, value: float | str) -> float:
+def _spelled(value: Any) -> Any:
+    """A non-finite float as the API spells it ("NaN", "Infinity", "-Infinity"): alerts travel as plain JSON to
+    the database, webhooks and `canary doctor --json`, and plain JSON has no NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
+    return value
+
+
+def _as_float(key: str, value: float | str | None) -> float:
+    if value is None:  # JSON null: how pandas and JavaScript write a NaN or an infinity
+        return math.nan
     if isinstance(value, bool):
         raise ValueError(f"{key}: value must be a number, got a boolean")
     if isinstance(value, int | float):
@@ -339,10 +379,40 @@ def _as_float(key: str, value: float | str) -> float:
             "-infinity": -math.inf,
             "inf": math.inf,
             "-inf": -math.inf,
+            "null": math.nan,
         }
         if value.strip().lower() in spelled:
             return spelled[value.strip().lower()]
     raise ValueError(f"{key}: value must be a number or 'NaN'/'Infinity'/'-Infinity', got {value!r}")
+
+
+def episodes_of(alerts: Iterable[Alert]) -> list[Alert]:
+    """One alert per episode of a signature, as the server stores them: a critical escalation folded into the
+    warning that opened its episode (the warning's onset kept; severity, detected step and evidence from the
+    escalation, marked "escalated_from": "warning")."""
+    out: list[Alert] = []
+    opened: dict[
+        tuple[str, int], int
+    ] = {}  # (signature, detected step of the episode's first alert) -> index
+    for alert in alerts:
+        first = alert.evidence.get("escalates_alert_of_step")
+        index = opened.get((alert.signature, int(first))) if first is not None else None
+        if index is None:
+            opened[(alert.signature, alert.detected_step)] = len(out)
+            out.append(alert)
+            continue
+        was = out[index]
+        out[index] = Alert(
+            signature=was.signature,
+            severity=alert.severity,
+            onset_step=was.onset_step,
+            detected_step=alert.detected_step,
+            key=alert.key,
+            evidence={**alert.evidence, "escalated_from": "warning"},
+            advice=alert.advice,
+        )
+        opened[(alert.signature, alert.detected_step)] = index  # a later escalation names this one
+    return out
 
 
 def replay(points: Iterable[Any], context: RunContext | dict[str, Any] | None = None) -> list[Alert]:

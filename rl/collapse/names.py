@@ -32,6 +32,20 @@ SATURATION = "action_saturation"
 THROUGHPUT = "throughput"
 KL = "approx_kl"
 ALPHA_LOSS = "alpha_loss"
+ACTOR_LOSS = (
+    "actor_loss"  # SAC's actor loss, alpha * log pi - Q: its magnitude follows |Q| when Q is not logged
+)
+
+# gamma where neither the run config nor the log's hyperparameters say (Stable-Baselines3's and CleanRL's default)
+DEFAULT_GAMMA = 0.99
+
+# How each alpha-loss key was computed, so the gap between the policy's entropy and its target can be read back
+# from (alpha, alpha loss): with g = mean(log pi + target) = target - entropy, SB3 writes -log(alpha) * g and
+# CleanRL and Canary write -alpha * g.
+ALPHA_LOSS_FORM: dict[str, str] = {
+    "train/ent_coef_loss": "log_alpha",
+    "losses/alpha_loss": "alpha",
+}
 
 SIGNALS: dict[str, Signal] = {
     # Canary (ManiSkill/CleanRL style)
@@ -48,6 +62,7 @@ SIGNALS: dict[str, Signal] = {
     "losses/qf_loss": Signal(CRITIC_LOSS),
     "losses/approx_kl": Signal(KL),
     "losses/alpha_loss": Signal(ALPHA_LOSS),
+    "losses/actor_loss": Signal(ACTOR_LOSS),
     "train/action_saturation": Signal(SATURATION),
     "time/sps": Signal(THROUGHPUT),
     # Stable-Baselines3
@@ -62,6 +77,7 @@ SIGNALS: dict[str, Signal] = {
     "train/critic_loss": Signal(CRITIC_LOSS),
     "train/approx_kl": Signal(KL),
     "train/ent_coef_loss": Signal(ALPHA_LOSS),
+    "train/actor_loss": Signal(ACTOR_LOSS),
     "time/fps": Signal(THROUGHPUT, cumulative=True),
     # CleanRL
     "charts/episodic_return": Signal(RETURN),
