@@ -17,6 +17,8 @@ x-canary: &canary
     CANARY_ARTIFACT_DIR: /artifacts
     CANARY_WORKER_ARTIFACT_DIR: /artifacts
     CANARY_SERVER: http://server:8000
+    # Workers reach the server by its service name: a Host the server must answer (its DNS-rebinding guard).
+    CANARY_TRUSTED_HOSTS: '["server"]'
   volumes:
     - data:/data
     - artifacts:/artifacts

@@ -7,6 +7,7 @@ import importlib.util
 import json
 import logging
 import math
+import socket
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -139,6 +140,82 @@ class BodyLimitMiddleware:
         await send({"type": "http.response.body", "body": body})
 
 
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+ALL_INTERFACES = ("0.0.0.0", "::", "")
+
+
+def trusted_hosts(settings: Settings) -> list[str] | None:
+    """The Host names the server answers (None: any): loopback names, the bound address, and the setting's.
+
+    Bound to all interfaces, the bound address is this machine's name; the address a connection arrived on
+    is always accepted as well (TrustedHostMiddleware), since a client that typed it reached the server
+    directly, which no DNS rebinding can do.
+    """
+    configured = [h.strip().lower().rstrip(".") for h in settings.trusted_hosts if h.strip()]
+    if "*" in configured:
+        return None
+    bound = settings.host.strip("[]").lower()
+    own = socket.gethostname().lower() if bound in ALL_INTERFACES else bound
+    return list(dict.fromkeys([*LOOPBACK_NAMES, own, *configured]))
+
+
+def host_name(header: str) -> str:
+    """The name in a Host header value, without port, brackets or a trailing dot, lower case."""
+    value = header.strip().lower()
+    if value.startswith("["):
+        return value[1 : value.find("]")] if "]" in value else value
+    name = value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+    return name.rstrip(".")
+
+
+class TrustedHostMiddleware:
+    """Answer 400 to a request whose Host header names no host this server is (the DNS-rebinding guard).
+
+    A page on a site whose name was made to resolve to this server's address can read the open endpoints
+    in a visitor's browser; its requests still carry that site's name as Host, which is refused here.
+    """
+
+    def __init__(self, app: ASGIApp, hosts: list[str] | None) -> None:
+        self.app = app
+        self.hosts = hosts
+
+    def _trusted(self, name: str, scope: Scope) -> bool:
+        assert self.hosts is not None
+        if name in self.hosts:
+            return True
+        if any(h.startswith("*.") and name.endswith(h[1:]) for h in self.hosts):
+            return True
+        server = scope.get("server")
+        return bool(server) and name == str(server[0]).strip("[]").lower()
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or self.hosts is None:
+            await self.app(scope, receive, send)
+            return
+        header = next((v.decode("latin-1") for k, v in scope.get("headers", []) if k == b"host"), None)
+        # A request without Host (HTTP/1.0) does not come from a browser, and a browser always sends one.
+        if header is None or self._trusted(host_name(header), scope):
+            await self.app(scope, receive, send)
+            return
+        body = json.dumps(
+            {
+                "detail": f"Host {header[:100]!r} is not a name of this server; if it is, add it to the "
+                "trusted_hosts setting (CANARY_TRUSTED_HOSTS, a JSON list)"
+            }
+        ).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 400,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})
+
+
 class Reaper:
     """A background thread that returns expired leases to the queue every few seconds."""
 
@@ -226,6 +303,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.db = db
     app.state.token = token
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_request_bytes)
+    app.add_middleware(TrustedHostMiddleware, hosts=trusted_hosts(settings))  # outermost: checked first
     _install_error_handlers(app)
     _include_routers(app)
     importlib.import_module("server.collapse").install(app)  # detectors on ingest, alerts, webhooks, policies

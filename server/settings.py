@@ -38,9 +38,9 @@ class Settings(BaseSettings):
     )
     trusted_hosts: list[str] = Field(
         default_factory=list,
-        description="Host header values the server answers (DNS-rebinding guard; '*' for any, '*.lab.org' "
-        "for a domain); empty: localhost, 127.0.0.1, ::1 and the bound address, or any host when bound to "
-        "all interfaces; JSON list in the env",
+        description="Host names the server answers besides localhost, 127.0.0.1, ::1, the bound address "
+        "(this machine's name when bound to all interfaces) and the address a request arrived on: the "
+        "DNS-rebinding guard; '*.lab.org' for a domain, '*' for any; JSON list in the env",
     )
     compare_max_cost: int = Field(
         default=100_000_000,

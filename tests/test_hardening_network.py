@@ -155,3 +155,61 @@ def test_a_post_goes_to_the_checked_address_with_the_names_host_header(receiver:
         {"Host": "hooks.example.com"},
         {"sni_hostname": "hooks.example.com"},
     )
+
+
+# -- trusted hosts: the DNS-rebinding guard -------------------------------------------------------------------
+
+REBOUND = ("evil.example", "evil.example:8000", "127.0.0.1.evil.example", "localhost.evil.example:8000")
+
+
+def status_for(client: TestClient, host: str) -> int:
+    return client.get("/api/runs", headers={"Host": host}).status_code
+
+
+def test_a_host_header_the_server_does_not_know_is_refused(tmp_path: Path) -> None:
+    with app_client(tmp_path) as client:
+        for host in REBOUND:
+            answer = client.get("/api/runs", headers={"Host": host})
+            assert answer.status_code == 400, host
+            assert (
+                "trusted_hosts" in answer.json()["detail"]
+                and "CANARY_TRUSTED_HOSTS" in answer.json()["detail"]
+            )
+        assert client.get("/api/health", headers={"Host": "evil.example"}).status_code == 400
+        for host in (
+            "localhost",
+            "localhost:8000",
+            "LocalHost.",
+            "127.0.0.1:8000",
+            "[::1]:8000",
+            "testserver",
+        ):
+            assert status_for(client, host) == 200, host
+
+
+def test_the_trusted_hosts_setting_adds_names_and_domains(tmp_path: Path) -> None:
+    with app_client(tmp_path, trusted_hosts=["canary.lab.example", "*.corp.example"]) as client:
+        for host in ("canary.lab.example", "canary.lab.example:8000", "gpu1.corp.example", "localhost"):
+            assert status_for(client, host) == 200, host
+        for host in ("corp.example", "lab.example", *REBOUND):
+            assert status_for(client, host) == 400, host
+    with app_client(tmp_path, trusted_hosts=["*"]) as client:
+        assert all(status_for(client, host) == 200 for host in REBOUND)
+
+
+def test_bound_to_all_interfaces_the_machines_own_name_is_answered(tmp_path: Path) -> None:
+    import socket
+
+    with app_client(tmp_path, host="0.0.0.0") as client:
+        assert status_for(client, socket.gethostname()) == 200
+        assert status_for(client, "evil.example") == 400
+
+
+def test_a_real_server_refuses_a_rebound_name_but_answers_the_address_it_was_reached_on(
+    live_server: Any,
+) -> None:
+    import httpx
+
+    assert httpx.get(f"{live_server.url}/api/runs", headers={"Host": "evil.example"}).status_code == 400
+    assert httpx.get(f"{live_server.url}/api/runs").status_code == 200  # Host: 127.0.0.1:<port>
+    assert httpx.get(f"http://localhost:{live_server.port}/api/runs").status_code == 200
