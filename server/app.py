@@ -186,7 +186,7 @@ class TrustedHostMiddleware:
         if any(h.startswith("*.") and name.endswith(h[1:]) for h in self.hosts):
             return True
         server = scope.get("server")
-        return bool(server) and name == str(server[0]).strip("[]").lower()
+        return server is not None and name == str(server[0]).strip("[]").lower()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or self.hosts is None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 
 from server.compare import CompareInputError
@@ -17,6 +17,7 @@ router = APIRouter(tags=["compare"])
 
 @router.get("/api/compare", response_model=None)
 def get_compare(
+    request: Request,
     session: ReadSession,
     metric: str | None = Query(None, description="the metric to compare, e.g. eval/success_once"),
     run_ids: str | None = Query(None, description="comma-separated run ids; or use the filters below"),
@@ -39,7 +40,10 @@ def get_compare(
     resamples: int = Query(2000, description="bootstrap resamples"),
     format: str = Query("json", description="json | csv"),
 ) -> dict[str, Any] | Response:
-    """Groups of runs → per group the x grid, centre, 95% band, n per point and the method used."""
+    """Groups of runs → per group the x grid, centre, 95% band, n per point and the method used.
+
+    A bootstrap over more than the server's compare_max_cost (resamples × runs × points) is refused (422).
+    """
     if format not in ("json", "csv"):
         raise InvalidInputError(f"format={format!r} is unknown; use json or csv", loc=("query", "format"))
     query = compare_service.parse_query(
@@ -59,7 +63,9 @@ def get_compare(
         resamples=resamples,
     )
     try:
-        answer = compare_service.compare_runs(session, query=query)
+        answer = compare_service.compare_runs(
+            session, query=query, max_cost=request.app.state.settings.compare_max_cost
+        )
     except CompareInputError as exc:
         raise InvalidInputError(str(exc), loc=("query",)) from exc
     if format == "csv":

@@ -8,6 +8,7 @@ a group's curve or band.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import math
 import threading
@@ -47,6 +48,11 @@ MIN_READ_BUCKETS = 2_000
 # Series reads are cached by their summary (count, last step, last wall time), which every ingest changes:
 # a cached read is never stale, and re-asking with another centre, band or threshold reads nothing.
 CACHE_SIZE = 256
+# The bootstrap is the one cost that grows with the query (resamples × runs × grid points): the settings'
+# compare_max_cost caps it; its results are cached by a digest of the very numbers they summarize, so a
+# repeated comparison is never resampled again and a cached band can never belong to other data.
+DEFAULT_MAX_COST = 100_000_000
+SUMMARY_CACHE_SIZE = 128
 # Run attributes a group_by path may name when the config does not hold it (runs logged by the SDK).
 RUN_FIELDS = {
     "group": "group",
@@ -167,9 +173,32 @@ def parse_query(
     )
 
 
-def compare_runs(session: Session, *, query: CompareQuery) -> dict[str, Any]:
-    """The Compare answer: per group the grid, centre, band, n per point, warnings, and time-to-threshold."""
+def compare_cost(query: CompareQuery, n_runs: int) -> int:
+    """What a comparison costs in bootstrap draws: resamples × runs × grid points (0 without a bootstrap)."""
+    return query.resamples * n_runs * query.points if query.band == "bootstrap95" else 0
+
+
+def check_cost(query: CompareQuery, n_runs: int, *, max_cost: int) -> None:
+    """Refuse, before anything is read, a comparison whose bootstrap costs more than `max_cost`."""
+    cost = compare_cost(query, n_runs)
+    if cost > max_cost:
+        raise InvalidInputError(
+            f"this comparison would cost {cost:,} bootstrap draws (resamples {query.resamples} × "
+            f"{n_runs} runs × points {query.points}), over the server's budget of {max_cost:,}: "
+            "lower resamples or points, or compare fewer runs",
+            loc=("query", "resamples"),
+        )
+
+
+def compare_runs(
+    session: Session, *, query: CompareQuery, max_cost: int = DEFAULT_MAX_COST
+) -> dict[str, Any]:
+    """The Compare answer: per group the grid, centre, band, n per point, warnings, and time-to-threshold.
+
+    A bootstrap costing more than `max_cost` (compare_cost) is an InvalidInputError naming resamples.
+    """
     runs = select_runs(session, run_ids=query.run_ids, group=query.group, tag=query.tag, status=query.status)
+    check_cost(query, len(runs), max_cost=max_cost)
     groups = group_runs(runs, query.group_by)
     counts = _series_counts(session, [r.id for r in runs], [query.metric, ROLLOUT_TIME, UPDATE_TIME])
     if not any(key == query.metric for _, key in counts):
@@ -328,7 +357,7 @@ def _group_answer(group: _Group, curves: dict[int, _RunCurve], query: CompareQue
     run_curves = [rc.curve for rc in used if rc.curve is not None]
     grid = compare.make_grid(run_curves, query.points)
     aligned = compare.align(run_curves, grid)
-    summary = compare.summarize(
+    summary = summarize_cached(
         aligned,
         center=query.center,
         band=query.band,
@@ -434,6 +463,26 @@ def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
 
 _cache: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = OrderedDict()
 _cache_lock = threading.Lock()
+_summaries: OrderedDict[tuple[Any, ...], compare.Summary] = OrderedDict()
+
+
+def summarize_cached(
+    aligned: np.ndarray, *, center: compare.Center, band: compare.Band, resamples: int, seed: int
+) -> compare.Summary:
+    """compare.summarize, remembered by a digest of `aligned` and the method: the same numbers, the same band."""
+    digest = hashlib.blake2b(np.ascontiguousarray(aligned, dtype=np.float64).tobytes(), digest_size=16)
+    ident = (digest.hexdigest(), aligned.shape, center, band, resamples if band == "bootstrap95" else 0, seed)
+    with _cache_lock:
+        hit = _summaries.get(ident)
+        if hit is not None:
+            _summaries.move_to_end(ident)
+            return hit
+    summary = compare.summarize(aligned, center=center, band=band, resamples=resamples, seed=seed)
+    with _cache_lock:
+        _summaries[ident] = summary
+        while len(_summaries) > SUMMARY_CACHE_SIZE:
+            _summaries.popitem(last=False)
+    return summary
 
 
 def _read_budget(points: int) -> int:
