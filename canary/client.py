@@ -82,6 +82,15 @@ def _detail(response: httpx.Response) -> str:
     return detail if isinstance(detail, str) else json.dumps(detail)
 
 
+def _raw_detail(response: httpx.Response) -> Any:
+    """The `detail` of an error answer as the server sent it (None when it is not JSON)."""
+    try:
+        payload = response.json()
+    except ValueError:
+        return None
+    return payload.get("detail") if isinstance(payload, dict) else None
+
+
 def _items(payload: Any, name: str) -> list[dict[str, Any]]:
     """A list answer, whether the server sent a bare list or wrapped it as {name: [...]}."""
     if isinstance(payload, list):
@@ -168,7 +177,7 @@ class CanaryClient:
             raise ServerUnavailable(message, status=status, retry_after=_retry_after(response))
         if status in (401, 403):
             message += " (pass the server's API token with --token or CANARY_TOKEN)"
-        raise ServerError(message, status=status)
+        raise ServerError(message, status=status, detail=_raw_detail(response))
 
     def _json(self, method: str, path: str, **kwargs: Any) -> Any:
         response = self.request(method, path, **kwargs)

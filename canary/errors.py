@@ -6,11 +6,12 @@ class CanaryError(Exception):
 
 
 class ServerError(CanaryError):
-    """The server answered with an error; the message carries its detail."""
+    """The server answered with an error; the message carries its detail, `detail` the answer's own."""
 
-    def __init__(self, message: str, *, status: int | None = None) -> None:
+    def __init__(self, message: str, *, status: int | None = None, detail: object = None) -> None:
         super().__init__(message)
         self.status = status
+        self.detail = detail  # e.g. a 422's [{"loc": [...], "msg": ...}], for callers that act on it
 
 
 class LeaseLost(ServerError):

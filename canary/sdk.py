@@ -5,6 +5,11 @@ batches and hands them to a `Delivery`, which sends them through the columnar in
 and retries when the server is unreachable, keeps every undelivered batch in an append-only spool file so a
 crash loses nothing already handed over, and replays the spool in order when the server returns. Every
 point is idempotent on (run, key, step) on the server, so a replay never duplicates anything.
+
+A batch the server refuses for good (a 4xx other than a bad token) never holds up the points behind it: the
+refused points are cut out (exactly the key or point a 422 names, else by halving) and set aside on disk
+with the reason, reported once, and the rest goes on. While it has nothing to send, the sender tells the
+server the run is alive every `keepalive` seconds, so a quiet script is never shown as crashed.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import logging
 import operator
 import os
 import random
+import re
 import threading
 import time
 from collections import deque
@@ -31,6 +37,7 @@ from canary.spool import (
     KIND_METRICS,
     Record,
     RecordFile,
+    SetAside,
     Spool,
     default_spool_dir,
     orphan_spools,
@@ -44,6 +51,37 @@ log = logging.getLogger("canary")
 Mode = Literal["online", "offline", "disabled"]
 DEFAULT_SERVER = "http://127.0.0.1:8000"
 MAX_KEY_LENGTH = 256  # what the server's ingest accepts
+MAX_STEP = 2**53  # likewise: steps stay exact in a float64 (and in the browser that draws them)
+# The names the server's ingest accepts (server/ingest.py KEY_PATTERN, the same text; a test holds them
+# equal): no control characters, no lone UTF-16 surrogates, no white space at either end. Checked when a name
+# is first logged, so a bad name is the script's error at once, not a batch the server refuses later.
+_SPACE = "\\t\\n\\v\\f\\r \\x85\\xa0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000\\ufeff"
+_CONTROL = "\\x00-\\x1f\\x7f-\\x9f\\ud800-\\udfff"
+KEY_PATTERN = f"^[^{_SPACE}{_CONTROL}]([^{_CONTROL}]*[^{_SPACE}{_CONTROL}])?$"
+_KEY = re.compile(KEY_PATTERN)
+_BAD_KEY_CHAR = re.compile(f"[{_CONTROL}]")
+EMPTY_BATCH = b'{"keys":[],"key":[],"step":[],"value":[]}'
+# The fields of a refused batch whose index names one point (a 422's loc is ["body", field, index]).
+_POINT_FIELDS = ("key", "step", "value", "wall_time")
+
+
+def key_problem(key: object) -> str | None:
+    """Why the server would refuse this metric name, or None when it is fine."""
+    if not isinstance(key, str) or not key.strip():
+        return f"metric names must be non-empty strings, got {key!r}"
+    if len(key) > MAX_KEY_LENGTH:
+        return f"metric name {key[:40]!r}… is {len(key)} characters; at most {MAX_KEY_LENGTH}"
+    if _KEY.fullmatch(key) is None:
+        bad = _BAD_KEY_CHAR.search(key)
+        if bad is None:
+            return f"metric name {key!r} starts or ends with white space"
+        char = bad.group()
+        what = "a lone UTF-16 surrogate" if "\ud800" <= char <= "\udfff" else "a control character"
+        return (
+            f"metric name {key!r} holds {what} (U+{ord(char):04X} at position {bad.start()}); "
+            "a metric name must be printable text"
+        )
+    return None
 
 
 # -- batches --------------------------------------------------------------------------------------------
@@ -96,6 +134,78 @@ class Batch:
             Batch(self.keys, self.key[h:], self.step[h:], self.value[h:], self.wall_time[h:]),
         )
 
+    def take(self, rows: Sequence[int], keys: list[str] | None = None) -> Batch:
+        """The points at these positions, in order; with `keys`, renumbered to name the same keys in that list."""
+        if keys is None:
+            return Batch(
+                self.keys,
+                [self.key[i] for i in rows],
+                [self.step[i] for i in rows],
+                [self.value[i] for i in rows],
+                [self.wall_time[i] for i in rows],
+            )
+        where = {name: j for j, name in enumerate(keys)}
+        renumber = [where.get(name, -1) for name in self.keys]
+        return Batch(
+            keys,
+            [renumber[self.key[i]] for i in rows],
+            [self.step[i] for i in rows],
+            [self.value[i] for i in rows],
+            [self.wall_time[i] for i in rows],
+        )
+
+    def compact(self) -> Batch:
+        """The same points naming only the keys they use (the server refuses a batch for any bad name listed)."""
+        used = sorted(set(self.key))
+        if len(used) == len(self.keys):
+            return self
+        return self.take(range(len(self)), [self.keys[i] for i in used])
+
+    def without_key(self, index: int) -> tuple[Batch, Batch]:
+        """(every point of the other keys, which no longer lists keys[index]; the points of keys[index])."""
+        name = self.keys[index]
+        mine = [i for i, k in enumerate(self.key) if k == index]
+        others = [i for i, k in enumerate(self.key) if k != index]
+        rest = self.take(others, [k for j, k in enumerate(self.keys) if j != index])
+        return rest, self.take(mine, [name])
+
+    def without_point(self, index: int) -> tuple[Batch, Batch]:
+        """(every point but the one at `index`; that point alone)."""
+        return self.take([i for i in range(len(self)) if i != index]), self.take([index])
+
+
+def isolate_refused(batch: Batch, exc: ServerError) -> tuple[list[Batch], Batch | None]:
+    """After the server refused `batch` for good: what to send instead, in order, and what to set aside.
+
+    A 422 that names a key (keys[i]) or a point (value[j], step[j], ...) sets aside exactly that and sends the
+    rest; a 413 or a 422 that names neither is halved until the bad point stands alone; any other refusal
+    (a run that is gone, a conflict) sets the whole batch aside.
+    """
+    field, index = _refused_at(exc)
+    if field == "keys" and index is not None and 0 <= index < len(batch.keys):
+        rest, refused = batch.without_key(index)
+        return ([rest] if len(rest) else []), refused
+    if field in _POINT_FIELDS and index is not None and 0 <= index < len(batch):
+        rest, refused = batch.without_point(index)
+        return ([rest] if len(rest) else []), refused
+    if exc.status in (413, 422) and len(batch) > 1:
+        return list(batch.split()), None
+    return [], batch
+
+
+def _refused_at(exc: ServerError) -> tuple[str | None, int | None]:
+    """The field and index a 422 names first, as ingest's loc ["body", field, index] gives them."""
+    detail = exc.detail
+    if exc.status != 422 or not isinstance(detail, list) or not detail or not isinstance(detail[0], dict):
+        return None, None
+    loc = detail[0].get("loc")
+    if not isinstance(loc, list) or len(loc) != 3 or loc[0] != "body":
+        return None, None
+    field, index = loc[1], loc[2]
+    if not isinstance(field, str) or type(index) is not int:
+        return None, None
+    return field, index
+
 
 # -- retry policy and delivery -------------------------------------------------------------------------
 
@@ -133,9 +243,10 @@ class MetricsTransport(Protocol):
 class Delivery:
     """Gets batches to the server in order, exactly once in effect, surviving outages and crashes.
 
-    Plain and single-threaded: the sender thread calls `put()` and `pump()`; tests call them with a fake
-    transport and clock. Order of sending: split pieces of a refused batch, then spools left by earlier
-    processes of this run, then this process's spool, then batches still in memory.
+    Plain and single-threaded: the sender thread calls `put()`, `pump()` and `keep_alive()`; tests call them
+    with a fake transport and clock. Order of sending: what is left of a refused batch, then spools left by
+    earlier processes of this run, then this process's spool, then batches still in memory. What the server
+    refuses for good goes to `set_aside` (a `.rejected` file beside the spool), never in front of the rest.
     """
 
     def __init__(
@@ -149,6 +260,7 @@ class Delivery:
         clock: Callable[[], float] = time.monotonic,
         rng: Callable[[], float] = random.random,
         fsync: bool = False,
+        keepalive: float = 60.0,
     ) -> None:
         self.transport = transport
         self.run_id = run_id
@@ -156,6 +268,9 @@ class Delivery:
         self.clock = clock
         self.rng = rng
         self.spool = Spool(spool_dir, server=server, run_id=run_id, fsync=fsync)
+        self.set_aside = SetAside(spool_dir, server=server, run_id=run_id, fsync=fsync)
+        self.keepalive = keepalive
+        self.last_contact = clock()
         self.orphans: deque[RecordFile] = deque(orphan_spools(spool_dir, server=server, run_id=run_id))
         self._orphan_cursor = 0
         self.front: deque[Batch] = deque()
@@ -167,7 +282,6 @@ class Delivery:
             None  # why sending stopped for good (bad token, gave up): data stays spooled
         )
         self.delivered = 0
-        self.dropped = 0
         self._warned: set[str] = set()
         for orphan in self.orphans:
             log.info("canary: replaying %s left by an earlier process of run %s", orphan.path.name, run_id)
@@ -190,6 +304,20 @@ class Delivery:
     def idle(self) -> bool:
         """Nothing waits to be delivered."""
         return not (self.front or self.queue or self.orphans or self.spool.has_pending())
+
+    def keep_alive(self) -> None:
+        """Tell the server the run is alive (an empty batch) when nothing reached it for `keepalive` seconds.
+
+        Only when all is delivered and the server was reachable: otherwise the next real batch says as much.
+        """
+        now = self.clock()
+        if self.stalled or self.failures or not self.idle() or now - self.last_contact < self.keepalive:
+            return
+        self.last_contact = now
+        try:
+            self.transport.log_metrics_raw(self.run_id, EMPTY_BATCH)
+        except CanaryError as exc:  # a missed keep-alive costs nothing; real batches report real trouble
+            log.debug("canary: run %s: keep-alive not delivered: %s", self.run_id, exc)
 
     def pending_points(self) -> int:
         """Points in memory still waiting (spooled ones are on disk and not counted here)."""
@@ -222,6 +350,7 @@ class Delivery:
                     return None
                 continue
             self.delivered += accepted if accepted else (len(batch) if batch is not None else 0)
+            self.last_contact = now
             self._consume(source, record)
             if self.failures:
                 log.warning("canary: server reachable again; run %s delivery resumed", self.run_id)
@@ -313,23 +442,47 @@ class Delivery:
             assert record is not None
             batch = Batch.decode(record.payload)
         self._consume(source, record)
-        if exc.status in (413, 422) and len(batch) > 1:
-            # Too big, or one bad point sinks the whole batch: halve until the bad point stands alone.
-            first, second = batch.split()
-            self.front.appendleft(second)
-            self.front.appendleft(first)
-            return True
-        self.dropped += len(batch)
-        if str(exc) not in self._warned:
-            # Each distinct refusal once: a run deleted on the server would otherwise warn every half second.
-            self._warned.add(str(exc))
-            log.warning("canary: run %s: the server refused %d point(s): %s", self.run_id, len(batch), exc)
+        again, refused = isolate_refused(batch, exc)
+        self.front.extendleft(reversed(again))
+        if refused is not None:
+            self._set_aside(refused, exc)
         return True
 
+    def _set_aside(self, refused: Batch, exc: ServerError) -> None:
+        """Keep points the server refuses for good on disk with the reason; say so loudly, once per reason."""
+        path = self.set_aside.path()
+        if len(refused):
+            path = self.set_aside.add(
+                refused.encode(), points=len(refused), status=exc.status, reason=str(exc)
+            )
+        if str(exc) in self._warned:
+            return
+        # Each distinct refusal once: a run deleted on the server would otherwise warn every half second.
+        self._warned.add(str(exc))
+        level = logging.ERROR if len(self._warned) == 1 else logging.WARNING
+        log.log(
+            level,
+            "canary: run %s: the server refused %d point(s) for good: %s. They are set aside in %s and not sent "
+            "again; the run's other points go on. Once the cause is fixed, `canary sync %s` sends them.",
+            self.run_id,
+            len(refused),
+            exc,
+            path,
+            path,
+        )
+
     def close(self) -> None:
-        """Close spool files; whatever is undelivered stays on disk."""
+        """Close spool files; whatever is undelivered stays on disk, and so does what was set aside."""
         self._spill()
         self.spool.close()
+        if self.set_aside.points:
+            log.warning(
+                "canary: run %s: %d point(s) the server refused are set aside in %s",
+                self.run_id,
+                self.set_aside.points,
+                self.set_aside.path(),
+            )
+        self.set_aside.close()
         while self.orphans:
             self.orphans.popleft().close()
 
@@ -340,7 +493,6 @@ class OfflineWriter:
     def __init__(self, file: RecordFile) -> None:
         self.file = file
         self.delivered = 0
-        self.dropped = 0
         self.stalled: str | None = None
 
     def put(self, batch: Batch) -> None:
@@ -352,6 +504,9 @@ class OfflineWriter:
 
     def retry_now(self) -> None:
         pass
+
+    def keep_alive(self) -> None:
+        pass  # no server to tell
 
     def idle(self) -> bool:
         return True
@@ -445,9 +600,11 @@ class Run:
                 raise CanaryError(f"step must be an integer, got {step!r}") from None
             if step < 0:
                 raise CanaryError(f"step must be >= 0, got {step}")
+        if step > MAX_STEP:
+            raise CanaryError(f"step must be at most 2**53 (exact in a float64), got {step}")
         try:
             values = list(map(float, metrics.values()))
-        except (TypeError, ValueError, RuntimeError):
+        except (TypeError, ValueError, RuntimeError, OverflowError):
             raise CanaryError(self._bad_value(metrics)) from None
         try:
             idx = list(map(self._key_index.__getitem__, metrics))
@@ -471,12 +628,9 @@ class Run:
             for key in metrics:
                 if key in self._key_index:
                     continue
-                if not isinstance(key, str) or not key.strip():
-                    raise CanaryError(f"metric names must be non-empty strings, got {key!r}")
-                if len(key) > MAX_KEY_LENGTH:
-                    raise CanaryError(
-                        f"metric name {key[:40]!r}… is {len(key)} characters; at most {MAX_KEY_LENGTH}"
-                    )
+                problem = key_problem(key)
+                if problem is not None:
+                    raise CanaryError(problem)
                 self._key_index[key] = len(self._keys)
                 self._keys.append(key)
             return [self._key_index[k] for k in metrics]
@@ -486,7 +640,7 @@ class Run:
         for key, value in metrics.items():
             try:
                 float(value)
-            except (TypeError, ValueError, RuntimeError):
+            except (TypeError, ValueError, RuntimeError, OverflowError):
                 return f"metric {key!r} must be a number, got {type(value).__name__} {str(value)[:60]!r}"
         return "metrics must map names to numbers"
 
@@ -623,7 +777,9 @@ class Run:
             walls += [wall] * n
         size = self._batch_points
         return [
-            Batch(keys, idx[i : i + size], steps[i : i + size], val[i : i + size], walls[i : i + size])
+            Batch(
+                keys, idx[i : i + size], steps[i : i + size], val[i : i + size], walls[i : i + size]
+            ).compact()
             for i in range(0, len(idx), size)
         ]
 
@@ -644,6 +800,7 @@ class Run:
                     delivery.retry_now()
                     forced = requested
                 delay = delivery.pump()
+                delivery.keep_alive()
             except Exception:  # a bug here must not kill the thread silently and lose every later point
                 log.exception("canary: run %s: unexpected error while delivering metrics", self.id)
                 delay = self._flush_interval
@@ -678,6 +835,7 @@ def init(
     init_timeout: float = 30.0,
     finish_timeout: float = 60.0,
     timeout: float = 10.0,
+    keepalive: float = 60.0,
     transport: Any = None,
 ) -> Run:
     """Start (or, with run_id, attach to) a run and return it; see the module docstring for delivery.
@@ -692,6 +850,8 @@ def init(
         raise CanaryError(f"flush_interval must be positive, got {flush_interval}")
     if batch_points < 1:
         raise CanaryError(f"batch_points must be at least 1, got {batch_points}")
+    if keepalive <= 0:
+        raise CanaryError(f"keepalive must be positive, got {keepalive}")
     config_dict = _config_dict(config)
     tag_list = _tags(tags)
     directory = Path(spool_dir).expanduser() if spool_dir is not None else default_spool_dir()
@@ -750,7 +910,9 @@ def init(
     except BaseException:
         client.close()
         raise
-    delivery = Delivery(client, run_id=run_id, server=client.server, spool_dir=directory, policy=policy)
+    delivery = Delivery(
+        client, run_id=run_id, server=client.server, spool_dir=directory, policy=policy, keepalive=keepalive
+    )
     return Run(mode=mode, run_id=run_id, attached=attached, client=client, delivery=delivery, **options)
 
 

@@ -8,7 +8,12 @@ so that a record torn by a crash mid-write, or damaged on disk, is detected and 
 sent as garbage. Kinds: `H` header (JSON: what the file is for: which server and run, or the offline run's
 project and config), `M` one metric batch (the exact strict-JSON body of POST /api/runs/{id}/metrics),
 `F` the run's finish (JSON: status, summary), `S` a sync marker (JSON: the run id an offline log was
-uploaded into, so an interrupted `canary sync` resumes into the same run instead of creating another).
+uploaded into, so an interrupted `canary sync` resumes into the same run instead of creating another),
+`R` why the server refused the batch that follows it (JSON: status, reason, points).
+
+Batches the server refuses for good (a 4xx other than a bad token) are set aside in a `.rejected` file of
+the same format (`SetAside`): kept, never sent again on their own, and uploaded by `canary sync FILE` once
+whatever made the server refuse them is fixed.
 """
 
 from __future__ import annotations
@@ -34,7 +39,9 @@ KIND_HEADER = b"H"
 KIND_METRICS = b"M"
 KIND_FINISH = b"F"
 KIND_SYNCED = b"S"
-KINDS = {KIND_HEADER, KIND_METRICS, KIND_FINISH, KIND_SYNCED}
+KIND_REFUSED = b"R"
+KINDS = {KIND_HEADER, KIND_METRICS, KIND_FINISH, KIND_SYNCED, KIND_REFUSED}
+SET_ASIDE_SUFFIX = ".rejected"
 # A payload bigger than this is not something we wrote: treat the length field as damage.
 MAX_PAYLOAD = 256 * 1024 * 1024
 
@@ -259,6 +266,48 @@ class Spool:
 
     def close(self) -> None:
         """Close (keeping what is undelivered on disk for the next process or `canary sync`)."""
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+
+
+class SetAside:
+    """Batches of one run the server refused for good, kept on disk with the reason, in the order refused.
+
+    Created lazily, like the spool; the file is named after the run and server as a spool is, but ends in
+    `.rejected`, so neither a later process of the run nor a plain `canary sync` ever resends it by itself.
+    """
+
+    def __init__(self, directory: Path, *, server: str, run_id: int, fsync: bool = False) -> None:
+        self.directory = directory
+        self.server = server
+        self.run_id = run_id
+        self.fsync = fsync
+        self.file: RecordFile | None = None
+        self._path: Path | None = None
+        self.points = 0
+        self.batches = 0
+
+    def add(self, payload: bytes, *, points: int, status: int | None, reason: str) -> Path:
+        """Keep one refused batch body with why it was refused; returns the file it went into."""
+        if self.file is None:
+            name = f"run-{self.run_id}-{server_tag(self.server)}-{os.getpid()}-{os.urandom(3).hex()}"
+            self.file = RecordFile(self.directory / (name + SET_ASIDE_SUFFIX), fsync=self.fsync)
+            header = {"format": 1, "server": self.server, "run_id": self.run_id, "set_aside": True}
+            self.file.append_json(KIND_HEADER, header)
+            self._path = self.file.path
+        self.file.append_json(KIND_REFUSED, {"status": status, "reason": reason, "points": points})
+        self.file.append(KIND_METRICS, payload)
+        self.points += points
+        self.batches += 1
+        return self.file.path
+
+    def path(self) -> Path | None:
+        """The file, once anything was set aside (the latest one, if it was closed and reopened)."""
+        return self._path
+
+    def close(self) -> None:
+        """Close the file; it stays on disk (a later add starts another)."""
         if self.file is not None:
             self.file.close()
             self.file = None

@@ -143,9 +143,9 @@ def test_a_batch_with_one_bad_point_is_bisected_and_the_rest_delivered(tmp_path:
     with caplog.at_level(logging.WARNING, logger="canary"):
         assert d.pump() is None
     assert sorted(s for (_, _, s) in server.points) == [s for s in range(32) if s != 13]
-    assert d.dropped == 1 and d.idle()
+    assert d.set_aside.points == 1 and d.idle()
     assert server.calls <= 2 * 6 + 1  # halving, never retrying the refused batch as it was
-    assert "refused 1 point" in caplog.text
+    assert "refused 1 point(s) for good" in caplog.text
 
 
 def test_permanent_refusal_is_reported_not_retried_forever(tmp_path: Path, caplog: Any) -> None:
@@ -156,8 +156,10 @@ def test_permanent_refusal_is_reported_not_retried_forever(tmp_path: Path, caplo
         for start in range(0, 50, 10):
             d.put(batch(range(start, start + 10)))
             d.pump()
-    assert server.calls == 5 and d.dropped == 50 and d.idle()
+    assert server.calls == 5 and d.set_aside.points == 50 and d.idle()
     assert len(caplog.records) == 1  # the same refusal is reported once, not per batch
+    (kept,) = tmp_path.glob("run-1-*.rejected")  # kept, not dropped
+    assert sum(1 for r in scan(kept).records if r.kind == b"M") == 5
 
 
 def test_a_refused_token_stops_sending_and_keeps_points_for_sync(tmp_path: Path) -> None:
@@ -168,7 +170,7 @@ def test_a_refused_token_stops_sending_and_keeps_points_for_sync(tmp_path: Path)
     assert d.pump() is None and d.stalled and "token" in d.stalled
     d.put(batch(range(10, 20)))
     d.pump()
-    assert server.calls == 1 and d.dropped == 0
+    assert server.calls == 1 and d.set_aside.points == 0
     (path,) = tmp_path.glob("run-1-*.spool")
     d.close()
     # The right token later: `canary sync` uploads what was kept.

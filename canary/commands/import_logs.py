@@ -98,9 +98,9 @@ def discover(path: str | Path) -> list[Source]:
 def _load_config_file(path: Path) -> dict[str, Any]:
     text = path.read_text(encoding="utf-8")
     if path.suffix in (".yaml", ".yml"):
-        import yaml
+        from rl.yaml_load import load_yaml
 
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     else:
         data = json.loads(text)
     if not isinstance(data, dict):

@@ -1,4 +1,10 @@
-"""`canary sync [paths]`: upload offline runs, and spools of undelivered points left behind by a process."""
+"""`canary sync [paths]`: upload offline runs, and spools of undelivered points left behind by a process.
+
+A batch the server refuses for good (a 4xx other than a bad token or an unknown run) does not stop the
+upload: exactly the refused points are set aside in a `.rejected` file beside the one being synced (with the
+reason), the rest goes on, and the person running the command is told where they are. `canary sync FILE`
+on that `.rejected` file sends them again once whatever made the server refuse them is fixed.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +17,16 @@ from typing import Any
 
 from canary.client import CanaryClient
 from canary.errors import CanaryError, ServerError, ServerUnavailable
-from canary.sdk import Batch
+from canary.sdk import Batch, isolate_refused
 from canary.spool import (
     KIND_FINISH,
     KIND_HEADER,
     KIND_METRICS,
     KIND_SYNCED,
+    SET_ASIDE_SUFFIX,
     NotARecordFile,
     RecordFile,
+    SetAside,
     default_spool_dir,
     scan,
 )
@@ -32,7 +40,8 @@ class SyncResult:
     run_id: int
     server: str
     points: int
-    dropped: int
+    set_aside: int
+    set_aside_path: Path | None
     skipped_records: int
     torn_tail: bool
     finished: bool
@@ -42,8 +51,10 @@ class SyncResult:
         """One line for the person running `canary sync`."""
         verb = "created run" if self.created else "into run"
         notes = []
-        if self.dropped:
-            notes.append(f"{self.dropped} point(s) refused by the server")
+        if self.set_aside:
+            notes.append(
+                f"{self.set_aside} point(s) refused by the server, set aside in {self.set_aside_path}"
+            )
         if self.skipped_records:
             notes.append(f"{self.skipped_records} damaged record(s) skipped")
         if self.torn_tail:
@@ -62,24 +73,32 @@ def discover(directory: Path) -> list[Path]:
     return sorted(found, key=lambda p: (p.stat().st_mtime, p.name))
 
 
-def _send(client: CanaryClient, run_id: int, payload: bytes) -> tuple[int, int]:
-    """Upload one batch body; a refused batch is halved until the bad point is isolated. Returns (sent, dropped)."""
-    try:
-        return client.log_metrics_raw(run_id, payload), 0
-    except ServerUnavailable:
-        raise
-    except ServerError as exc:
-        if exc.status not in (413, 422):
-            raise
-        batch = Batch.decode(payload)
-        if len(batch) <= 1:
-            print(f"canary sync: dropped a point the server refuses: {exc}", file=sys.stderr)
-            return 0, len(batch)
-        sent = dropped = 0
-        for half in batch.split():
-            s, d = _send(client, run_id, half.encode())
-            sent, dropped = sent + s, dropped + d
-        return sent, dropped
+def _send(client: CanaryClient, run_id: int, payload: bytes, set_aside: SetAside) -> int:
+    """Upload one batch body; what the server refuses for good is set aside and the rest sent. Returns points sent.
+
+    A bad token (401/403) or an unknown run (404) refuses every batch alike, so they stop the file instead.
+    """
+    sent = 0
+    todo: list[bytes] = [payload]
+    while todo:
+        body = todo.pop()
+        try:
+            sent += client.log_metrics_raw(run_id, body)
+        except ServerError as exc:
+            if exc.status in (401, 403, 404):
+                raise
+            again, refused = isolate_refused(Batch.decode(body), exc)
+            todo.extend(piece.encode() for piece in reversed(again))
+            if refused is not None and len(refused):
+                path = set_aside.add(
+                    refused.encode(), points=len(refused), status=exc.status, reason=str(exc)
+                )
+                print(
+                    f"canary sync: the server refused {len(refused)} point(s) of run {run_id}: {exc}; "
+                    f"they are set aside in {path}",
+                    file=sys.stderr,
+                )
+    return sent
 
 
 def sync_file(
@@ -102,7 +121,8 @@ def sync_file(
     except NotARecordFile as exc:
         raise CanaryError(str(exc)) from None
     created = finished = False
-    points = dropped = 0
+    points = 0
+    set_aside: SetAside | None = None
     try:
         with CanaryClient(server, token, timeout=timeout, transport=transport) as client:
             records = list(file.records())
@@ -111,10 +131,10 @@ def sync_file(
                     run_id, created = _offline_run(client, file, header, records, server)
                 else:
                     run_id = int(header["run_id"])
+                set_aside = SetAside(path.parent, server=client.server, run_id=run_id)
                 for record in records:
                     if record.kind == KIND_METRICS:
-                        sent, lost = _send(client, run_id, record.payload)
-                        points, dropped = points + sent, dropped + lost
+                        points += _send(client, run_id, record.payload, set_aside)
                     elif record.kind == KIND_FINISH:
                         end = record.json()
                         client.finish_run(run_id, status=end.get("status"), summary=end.get("summary"))
@@ -127,6 +147,9 @@ def sync_file(
     except BaseException:
         file.close()
         raise
+    finally:
+        if set_aside is not None:
+            set_aside.close()
     if offline:
         file.close()
         path.rename(path.with_name(path.name + ".synced"))
@@ -137,7 +160,8 @@ def sync_file(
         run_id=run_id,
         server=server,
         points=points,
-        dropped=dropped,
+        set_aside=set_aside.points if set_aside is not None else 0,
+        set_aside_path=set_aside.path() if set_aside is not None else None,
         skipped_records=found.skipped,
         torn_tail=found.torn_tail,
         finished=finished,
@@ -183,6 +207,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         directory = default_spool_dir()
         paths = discover(directory)
+        rejected = sorted(directory.glob(f"run-*{SET_ASIDE_SUFFIX}")) if directory.is_dir() else []
+        if rejected:
+            # Never sent by default (the server refused them); said every time so they are not forgotten.
+            print(
+                f"canary sync: {len(rejected)} file(s) of points the server refused are set aside in {directory} "
+                f"(*{SET_ASIDE_SUFFIX}); name one to send it again once the cause is fixed",
+                file=sys.stderr,
+            )
         if not paths:
             print(f"canary sync: nothing to upload in {directory}")
             return 0
