@@ -2,7 +2,9 @@
 
 Torch-free on purpose: the server imports this module to validate jobs and serve the JSON Schema.
 Every section forbids unknown keys, so a typo (`batch_sise`) is an error that names the field instead of a
-setting that is silently ignored.
+setting that is silently ignored. Every number is finite and every size is one a machine could hold: a shared
+server refuses `batch_size: 1e12` at submission instead of letting a worker die on it (docs/internals.md,
+"Input limits", says why each bound is where it is).
 """
 
 from __future__ import annotations
@@ -10,20 +12,89 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from rl.yaml_load import read_yaml_file
+
+INT64_MAX = 2**63 - 1
+SEED_MAX = 2**31 - 1  # the seed column is a 32-bit integer on PostgreSQL; numpy seeds modulo 2**32 anyway
+MAX_TIMESTEPS = 10**12
+MAX_BATCH = 2**20
+MAX_BUFFER = 10**8
+MAX_WIDTH = 65536
+MAX_LAYERS = 16
+MAX_HIDDEN_WEIGHTS = 2**28  # 1 GiB of float32 per network, before the input and output layers
+MAX_ROLLOUT = 2**24  # PPO transitions per rollout (num_steps x num_envs)
+MAX_TAGS = 100
+MAX_TAG_CHARS = 100
+FREE_FORM_MAX_DEPTH = 32
+KWARGS_MAX_VALUES = 10_000
+
+
+def check_free_form(
+    value: Any, *, max_depth: int = FREE_FORM_MAX_DEPTH, max_values: int | None = None
+) -> Any:
+    """Refuse a free-form JSON value nested deeper than `max_depth` (or holding more than `max_values` values).
+
+    Walks with its own stack: the point is to refuse what would make a recursive walk (a deep copy, an
+    encoder) overflow Python's stack later.
+    """
+    count = 0
+    stack: list[tuple[Any, int, str]] = [(value, 0, "")]
+    while stack:
+        item, depth, path = stack.pop()
+        count += 1
+        if max_values is not None and count > max_values:
+            raise ValueError(f"holds more than {max_values:,} values")
+        if isinstance(item, dict | list):
+            if depth >= max_depth:
+                raise ValueError(f"nests deeper than {max_depth} levels (at '{path or '.'}')")
+            children = item.items() if isinstance(item, dict) else enumerate(item)
+            stack.extend((child, depth + 1, f"{path}.{key}" if path else str(key)) for key, child in children)
+    return value
+
+
+FreeFormDict = Annotated[dict[str, Any], AfterValidator(check_free_form)]
+"""A free-form JSON object (a logged config, a summary, metrics) that is not nested absurdly deep."""
+
+EnvKwargs = Annotated[
+    dict[str, Any], AfterValidator(lambda value: check_free_form(value, max_values=KWARGS_MAX_VALUES))
+]
+HiddenSizes = list[Annotated[int, Field(ge=1, le=MAX_WIDTH)]]
+Count = Annotated[int, Field(ge=1, le=MAX_TIMESTEPS)]
+LearningRate = Annotated[float, Field(gt=0, le=1)]
+
+
+def _check_hidden_weights(sizes: list[int]) -> list[int]:
+    weights = sum(a * b for a, b in zip(sizes, sizes[1:], strict=False))
+    if weights > MAX_HIDDEN_WEIGHTS:
+        raise ValueError(
+            f"{sizes} hold {weights:,} weights between hidden layers; the limit is {MAX_HIDDEN_WEIGHTS:,} "
+            "(1 GiB of float32 per network)"
+        )
+    return sizes
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class EnvConfig(_Section):
     """Which environment, how many copies, and the options that change what the agent sees."""
 
-    id: str = Field(min_length=1, description="Gymnasium id (Pendulum-v1) or ManiSkill id (PickCube-v1)")
+    id: str = Field(
+        min_length=1, max_length=256, description="Gymnasium id (Pendulum-v1) or ManiSkill id (PickCube-v1)"
+    )
     num_envs: int = Field(default=1, ge=1, le=65536, description="parallel training environments")
-    kwargs: dict[str, Any] = Field(default_factory=dict, description="passed to gymnasium.make")
+    kwargs: EnvKwargs = Field(default_factory=dict, description="passed to gymnasium.make")
     backend: Literal["auto", "gymnasium", "maniskill"] = Field(
         default="auto", description="auto: ManiSkill when the id is a ManiSkill task, else Gymnasium"
     )
@@ -35,7 +106,7 @@ class EnvConfig(_Section):
         default="auto",
         description="Gymnasium vectorization; auto = sync for cheap envs (IPC costs more than they do)",
     )
-    max_episode_steps: int | None = Field(default=None, ge=1, description="time limit override")
+    max_episode_steps: int | None = Field(default=None, ge=1, le=10**9, description="time limit override")
     staggered_reset: bool = Field(
         default=False,
         description="spread the first resets of the envs across the horizon (fast-SAC study, App. B)",
@@ -43,8 +114,10 @@ class EnvConfig(_Section):
     ignore_terminations: bool = Field(
         default=False, description="ManiSkill: run fixed-horizon episodes, counting success at any step"
     )
-    reward_scale: float = Field(default=1.0, gt=0, description="multiplies every reward the agent trains on")
-    reward_kwargs: dict[str, Any] = Field(
+    reward_scale: float = Field(
+        default=1.0, gt=0, le=1e6, description="multiplies every reward the agent trains on"
+    )
+    reward_kwargs: EnvKwargs = Field(
         default_factory=dict,
         description="reward settings passed to the env (e.g. ManiSkill reward_mode); a change on resume is flagged",
     )
@@ -58,27 +131,31 @@ class ReplayConfig(_Section):
     beta0: float = Field(
         default=0.4, ge=0, le=1, description="PER: initial importance-sampling exponent, annealed to 1"
     )
-    eps: float = Field(default=1e-6, gt=0, description="PER: added to |TD error|")
-    her_k: int = Field(default=4, ge=1, description="HER: relabelled goals per real one (future strategy)")
+    eps: float = Field(default=1e-6, gt=0, le=1, description="PER: added to |TD error|")
+    her_k: int = Field(
+        default=4, ge=1, le=64, description="HER: relabelled goals per real one (future strategy)"
+    )
     her_strategy: Literal["future", "final", "episode"] = "future"
 
 
 class SACConfig(_Section):
     """Soft Actor-Critic, with the fast-SAC study's knobs for massively parallel simulation."""
 
-    batch_size: int = Field(default=256, ge=1)
-    buffer_size: int = Field(default=1_000_000, ge=1)
+    batch_size: int = Field(default=256, ge=1, le=MAX_BATCH)
+    buffer_size: int = Field(
+        default=1_000_000, ge=1, le=MAX_BUFFER, description="transitions, all envs together"
+    )
     buffer_device: Literal["auto", "cpu", "cuda"] = "auto"
     learning_starts: int = Field(
-        default=5_000, ge=0, description="env steps of random actions before updates"
+        default=5_000, ge=0, le=MAX_TIMESTEPS, description="env steps of random actions before updates"
     )
     gamma: float = Field(default=0.99, gt=0, le=1)
     tau: float = Field(default=0.005, gt=0, le=1, description="Polyak factor for the target critics")
-    policy_lr: float = Field(default=3e-4, gt=0)
-    q_lr: float = Field(default=3e-4, gt=0)
-    alpha_lr: float | None = Field(default=None, gt=0, description="defaults to q_lr")
+    policy_lr: LearningRate = 3e-4
+    q_lr: LearningRate = 3e-4
+    alpha_lr: LearningRate | None = Field(default=None, description="defaults to q_lr")
     alpha: float = Field(
-        default=0.2, gt=0, description="fixed entropy coefficient, or the initial one when autotune"
+        default=0.2, gt=0, le=1e3, description="fixed entropy coefficient, or the initial one when autotune"
     )
     autotune: bool = True
     target_entropy: float | None = Field(
@@ -86,22 +163,26 @@ class SACConfig(_Section):
     )
     target_entropy_scale: float = Field(default=0.89, gt=0, le=1, description="discrete SAC only")
     alpha_floor: float | None = Field(
-        default=None, ge=0, description="alpha never goes below this (a collapse mitigation)"
+        default=None, ge=0, le=1e3, description="alpha never goes below this (a collapse mitigation)"
     )
     num_q: int = Field(default=2, ge=1, le=32, description="critic ensemble size")
     min_q: int = Field(
         default=2, ge=1, le=32, description="the target is the min over this many critics drawn at random"
     )
     q_layer_norm: bool = True
-    hidden_sizes: list[Annotated[int, Field(ge=1)]] = Field(default_factory=lambda: [256, 256])
+    hidden_sizes: HiddenSizes = Field(default_factory=lambda: [256, 256], max_length=MAX_LAYERS)
     log_std_min: float = -5.0
     log_std_max: float = 2.0
     steps_per_env_per_iteration: int = Field(
-        default=1, ge=1, description="env steps per env between update phases"
+        default=1, ge=1, le=10**6, description="env steps per env between update phases"
     )
-    grad_steps_per_iteration: int = Field(default=1, ge=1, description="Q updates per iteration")
-    policy_frequency: int = Field(default=1, ge=1, description="actor (and alpha) update every N Q updates")
-    target_network_frequency: int = Field(default=1, ge=1, description="target update every N Q updates")
+    grad_steps_per_iteration: int = Field(default=1, ge=1, le=10**4, description="Q updates per iteration")
+    policy_frequency: int = Field(
+        default=1, ge=1, le=10**6, description="actor (and alpha) update every N Q updates"
+    )
+    target_network_frequency: int = Field(
+        default=1, ge=1, le=10**6, description="target update every N Q updates"
+    )
     bootstrap_at_done: Literal["truncated", "always", "never"] = Field(
         default="truncated",
         description="truncated: bootstrap at time limits, not at terminations; always: never cut; never: cut at any done",
@@ -110,6 +191,8 @@ class SACConfig(_Section):
     max_grad_norm: float | None = Field(default=None, gt=0)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     compile: bool = Field(default=False, description="wrap the update steps in torch.compile")
+
+    _hidden_weights = field_validator("hidden_sizes")(_check_hidden_weights)
 
     @model_validator(mode="after")
     def _check_ensemble(self) -> SACConfig:
@@ -123,16 +206,18 @@ class SACConfig(_Section):
 class PPOConfig(_Section):
     """Proximal Policy Optimization with GAE, clipped surrogate and target-KL early stop."""
 
-    num_steps: int = Field(default=128, ge=1, description="rollout length per env per iteration")
-    learning_rate: float = Field(default=3e-4, gt=0)
+    num_steps: int = Field(
+        default=128, ge=1, le=MAX_ROLLOUT, description="rollout length per env per iteration"
+    )
+    learning_rate: LearningRate = 3e-4
     anneal_lr: bool = False
     anneal_clip: bool = Field(
         default=False, description="decay clip_coef linearly to 0 over training, like the lr"
     )
     gamma: float = Field(default=0.99, gt=0, le=1)
     gae_lambda: float = Field(default=0.95, ge=0, le=1)
-    num_minibatches: int = Field(default=4, ge=1)
-    update_epochs: int = Field(default=4, ge=1)
+    num_minibatches: int = Field(default=4, ge=1, le=MAX_ROLLOUT)
+    update_epochs: int = Field(default=4, ge=1, le=10**4)
     norm_adv: bool = True
     clip_coef: float = Field(default=0.2, gt=0)
     clip_vloss: bool = False
@@ -142,27 +227,29 @@ class PPOConfig(_Section):
     target_kl: float | None = Field(default=None, gt=0)
     obs_normalization: bool = False
     reward_normalization: bool = False
-    hidden_sizes: list[Annotated[int, Field(ge=1)]] = Field(default_factory=lambda: [64, 64])
+    hidden_sizes: HiddenSizes = Field(default_factory=lambda: [64, 64], max_length=MAX_LAYERS)
     activation: Literal["tanh", "relu"] = "tanh"
     log_std_init: float = 0.0
     bootstrap_at_done: Literal["truncated", "always", "never"] = "truncated"
     compile: bool = False
 
+    _hidden_weights = field_validator("hidden_sizes")(_check_hidden_weights)
+
 
 class EvalConfig(_Section):
     """Evaluation on separate envs with the deterministic policy (excluded from the training wall time)."""
 
-    every_steps: int = Field(default=5_000, ge=1)
-    episodes: int = Field(default=10, ge=1)
-    num_envs: int | None = Field(default=None, ge=1, description="default: min(episodes, 16)")
+    every_steps: Count = 5_000
+    episodes: int = Field(default=10, ge=1, le=10_000)
+    num_envs: int | None = Field(default=None, ge=1, le=65536, description="default: min(episodes, 16)")
     record: bool = Field(default=False, description="record evaluation episodes (Rerun .rrd)")
 
 
 class CheckpointConfig(_Section):
     """When checkpoints are written and how many are kept."""
 
-    every_steps: int | None = Field(default=None, ge=1, description="default: at every evaluation")
-    keep_last: int = Field(default=3, ge=1)
+    every_steps: Count | None = Field(default=None, description="default: at every evaluation")
+    keep_last: int = Field(default=3, ge=1, le=1000)
     save_replay: bool = Field(
         default=False, description="include the replay buffer (large) so resume is exact"
     )
@@ -171,7 +258,7 @@ class CheckpointConfig(_Section):
 class MitigationConfig(_Section):
     """What a rollback changes before it restarts from the last healthy checkpoint."""
 
-    alpha_floor: float | None = Field(default=None, ge=0)
+    alpha_floor: float | None = Field(default=None, ge=0, le=1e3)
     lr_scale: float | None = Field(default=None, gt=0, le=1)
     reset_critic: bool = Field(
         default=False,
@@ -184,23 +271,25 @@ class CollapseConfig(_Section):
     """What Canary does when a collapse detector fires on this run."""
 
     on_collapse: Literal["notify", "stop", "rollback"] = "notify"
-    max_rollbacks: int = Field(default=2, ge=0)
+    max_rollbacks: int = Field(default=2, ge=0, le=100)
     min_severity: Literal["warning", "critical"] = Field(
         default="critical", description="stop/rollback act only on alerts of at least this severity"
     )
     mitigation: MitigationConfig = Field(default_factory=MitigationConfig)
-    webhooks: list[str] = Field(default_factory=list, description="URLs notified of this run's alerts")
-    disabled: list[str] = Field(
-        default_factory=list, description="detector signatures to switch off for this run"
+    webhooks: list[Annotated[str, Field(max_length=2048)]] = Field(
+        default_factory=list, max_length=20, description="URLs notified of this run's alerts"
+    )
+    disabled: list[Annotated[str, Field(max_length=100)]] = Field(
+        default_factory=list, max_length=100, description="detector signatures to switch off for this run"
     )
 
 
 class ResourcesConfig(_Section):
     """What a job asks of the machine that runs it (used by the Ray executor)."""
 
-    cpus: float = Field(default=1, gt=0)
-    gpus: float = Field(default=0, ge=0)
-    memory_mb: int | None = Field(default=None, ge=1)
+    cpus: float = Field(default=1, gt=0, le=1024)
+    gpus: float = Field(default=0, ge=0, le=64)
+    memory_mb: int | None = Field(default=None, ge=1, le=2**24)
 
 
 class RunConfig(_Section):
@@ -208,17 +297,21 @@ class RunConfig(_Section):
 
     algo: Literal["sac", "ppo"]
     env: EnvConfig
-    total_timesteps: int = Field(gt=0, description="environment steps, summed over all parallel envs")
-    seed: int = Field(default=1, ge=0)
+    total_timesteps: int = Field(
+        gt=0, le=MAX_TIMESTEPS, description="environment steps, summed over all parallel envs"
+    )
+    seed: int = Field(default=1, ge=0, le=SEED_MAX)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     torch_threads: int = Field(
-        default=1, ge=1, description="torch intra-op threads (1 is fastest on shared cores)"
+        default=1, ge=1, le=256, description="torch intra-op threads (1 is fastest on shared cores)"
     )
     name: str | None = Field(default=None, max_length=200)
     group: str | None = Field(default=None, max_length=200)
-    tags: list[str] = Field(default_factory=list)
-    log_every_steps: int | None = Field(
-        default=None, ge=1, description="training-metric cadence; default by algo"
+    tags: list[Annotated[str, Field(min_length=1, max_length=MAX_TAG_CHARS)]] = Field(
+        default_factory=list, max_length=MAX_TAGS
+    )
+    log_every_steps: Count | None = Field(
+        default=None, description="training-metric cadence; default by algo"
     )
     sac: SACConfig | None = None
     ppo: PPOConfig | None = None
@@ -226,7 +319,32 @@ class RunConfig(_Section):
     checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
     collapse: CollapseConfig = Field(default_factory=CollapseConfig)
     resources: ResourcesConfig = Field(default_factory=ResourcesConfig)
-    resume_from: str | None = Field(default=None, description="a checkpoint (path or run id) to start from")
+    resume_from: str | None = Field(
+        default=None, max_length=4000, description="a checkpoint (path or run id) to start from"
+    )
+
+    @field_validator("resume_from")
+    @classmethod
+    def _resume_id_in_range(cls, spec: str | None) -> str | None:
+        if spec is None:
+            return None
+        text = spec.strip()
+        prefix, _, number = text.partition(":")
+        digits = text if text.isdigit() else number if prefix in ("checkpoint", "ckpt") else ""
+        if digits.isdigit() and int(digits) > INT64_MAX:
+            raise ValueError(f"'{spec}' names an id beyond 64 bits; no run or checkpoint has it")
+        return spec
+
+    @field_validator("ppo")
+    @classmethod
+    def _rollout_fits(cls, ppo: PPOConfig | None, info: ValidationInfo) -> PPOConfig | None:
+        env = info.data.get("env")
+        if ppo is not None and env is not None and ppo.num_steps * env.num_envs > MAX_ROLLOUT:
+            raise ValueError(
+                f"num_steps ({ppo.num_steps}) x env.num_envs ({env.num_envs}) is "
+                f"{ppo.num_steps * env.num_envs:,} transitions per rollout; the limit is {MAX_ROLLOUT:,}"
+            )
+        return ppo
 
     @model_validator(mode="after")
     def _one_algo_section(self) -> RunConfig:
@@ -256,9 +374,8 @@ class RunConfig(_Section):
 
 
 def load_config(path: str | Path) -> RunConfig:
-    """Read a YAML or JSON run config file into a validated RunConfig."""
-    text = Path(path).read_text()
-    data = yaml.safe_load(text)
+    """Read a YAML or JSON run config file into a validated RunConfig (within rl.yaml_load's budget)."""
+    data = read_yaml_file(path)
     if not isinstance(data, dict):
         raise ValueError(f"{path}: a run config must be a mapping, got {type(data).__name__}")
     return RunConfig.model_validate(data)

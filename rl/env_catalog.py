@@ -9,6 +9,8 @@ Importing mani_skill here would cost seconds and initialise SAPIEN, which the se
 from __future__ import annotations
 
 import difflib
+import os
+from pathlib import Path
 
 # Task id -> asset ids (as `python -m mani_skill.utils.download_asset <id>` names them) that must be present.
 MANISKILL_TASKS: dict[str, tuple[str, ...]] = {
@@ -162,3 +164,39 @@ def validate_env_id(env_id: str, backend: str = "auto") -> None:
     else:
         what = "not a Gymnasium id nor a ManiSkill task"
     raise ValueError(f"unknown env id '{env_id}': {what}{hint}")
+
+
+# Asset id -> the directory (under ManiSkill's data dir) whose presence mani_skill takes as "downloaded"
+# (mani_skill.utils.assets.data: `DataSource.target_path`). A group such as partnet_mobility_cabinet is many
+# models under one directory; the directory is what can be checked without importing mani_skill.
+MANISKILL_ASSET_PATHS: dict[str, str] = {
+    "AI2THOR": "scene_datasets/ai2thor",
+    "ReplicaCAD": "scene_datasets/replica_cad_dataset",
+    "ReplicaCADRearrange": "scene_datasets/replica_cad_dataset/rearrange",
+    "RoboCasa": "scene_datasets/robocasa_dataset",
+    "anymal_c": "robots/anymal_c",
+    "assembling_kits": "tasks/assembling_kits",
+    "bridge_v2_real2sim": "tasks/bridge_v2_real2sim_dataset",
+    "oakink-v2": "tasks/oakink-v2",
+    "partnet_mobility_cabinet": "partnet_mobility/dataset",
+    "partnet_mobility_faucet": "partnet_mobility/dataset",
+    "pick_clutter_ycb_configs": "tasks/pick_clutter",
+    "unitree_go2_simplified_locomotion": "robots/unitree_go2",
+    "unitree_h1_simplified": "robots/unitree_h1",
+    "widowxai": "robots/widowxai",
+    "ycb": "assets/mani_skill2_ycb",
+}
+
+
+def maniskill_data_dir() -> Path:
+    """Where mani_skill looks for downloaded assets on this machine: $MS_ASSET_DIR/data or ~/.maniskill/data."""
+    return Path(os.environ.get("MS_ASSET_DIR") or Path.home() / ".maniskill") / "data"
+
+
+def missing_maniskill_assets(env_id: str, data_dir: Path) -> list[str]:
+    """The asset ids a ManiSkill task needs that are not under `data_dir` (empty when all are, or none needed)."""
+    return [
+        asset
+        for asset in maniskill_assets(env_id)
+        if asset in MANISKILL_ASSET_PATHS and not (data_dir / MANISKILL_ASSET_PATHS[asset]).exists()
+    ]

@@ -15,9 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth import resolve_token
@@ -253,6 +256,18 @@ def _include_routers(app: FastAPI) -> None:
         app.include_router(importlib.import_module(f"server.routers.{name}").router)
 
 
+ECHO_CHARS = 200
+
+
+def _echo(value: Any) -> Any:
+    """What a 422 repeats of the bad input: a scalar, cut short; an object or list (maybe huge or deep) is not."""
+    if isinstance(value, str):
+        return value if len(value) <= ECHO_CHARS else value[:ECHO_CHARS] + "…"
+    if value is None or isinstance(value, bool | int | float):
+        return value
+    return f"<{type(value).__name__}>"
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def _service_error(_request: Request, exc: ServiceError) -> JSONResponse:
@@ -267,9 +282,43 @@ def _install_error_handlers(app: FastAPI) -> None:
         errors = []
         for err in exc.errors():
             # ctx may hold the exception object itself, which is not JSON.
-            clean = {k: v for k, v in err.items() if k in ("loc", "msg", "type", "input")}
+            clean = {k: v for k, v in err.items() if k in ("loc", "msg", "type")}
+            if "input" in err:
+                clean["input"] = _echo(err["input"])
             errors.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
         return CanaryJSONResponse(status_code=422, content={"detail": errors})
+
+    def _too_deep() -> JSONResponse:
+        message = (
+            "the request body nests too deeply to read (JSON is read to about 1,000 levels; "
+            "free-form objects may nest 32)"
+        )
+        return CanaryJSONResponse(
+            status_code=422, content={"detail": [{"loc": ["body"], "msg": message, "type": "value_error"}]}
+        )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        # FastAPI answers 400 "error parsing the body" when json.loads runs out of stack on a deeply nested
+        # document; that is bad input like any other invalid JSON, which FastAPI answers with 422.
+        if exc.status_code == 400 and isinstance(exc.__cause__, RecursionError):
+            return _too_deep()
+        return await http_exception_handler(request, exc)
+
+    @app.exception_handler(RecursionError)
+    async def _recursion_error(_request: Request, _exc: RecursionError) -> JSONResponse:
+        # Only input nests without bound (a route that parses its own body, a walk over a free-form value).
+        return _too_deep()
+
+    @app.exception_handler(Exception)
+    async def _server_error(_request: Request, _exc: Exception) -> JSONResponse:
+        # Starlette re-raises after this answer (uvicorn logs the traceback) and uvicorn then closes the
+        # socket; saying so lets a keep-alive client open a new connection instead of failing on a dead one.
+        return CanaryJSONResponse(
+            status_code=500,
+            content={"detail": "internal server error; the server's log has the details"},
+            headers={"Connection": "close"},
+        )
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

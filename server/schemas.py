@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import Response
+from fastapi import Path, Query, Response
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from rl.config import RunConfig
+from rl.config import INT64_MAX, MAX_TAG_CHARS, MAX_TAGS, SEED_MAX, FreeFormDict, RunConfig
 
 
 class APIModel(BaseModel):
@@ -25,6 +25,16 @@ class RequestModel(BaseModel):
 
 WorkerId = Field(min_length=1, max_length=200, description="stable id the worker chose (host:pid:uuid)")
 
+# Ids and steps are 64-bit in every table, so a larger number names nothing and is refused (422 naming the
+# field) before it reaches the database, whose driver cannot even bind it.
+RowId = Annotated[int, Field(strict=True, ge=1, le=INT64_MAX)]
+Step = Annotated[int, Field(strict=True, ge=0, le=INT64_MAX)]
+RunIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the run's id")]
+JobIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the job's id")]
+RunIdQuery = Annotated[int | None, Query(ge=1, le=INT64_MAX, description="only this run's")]
+Offset = Annotated[int, Query(ge=0, le=INT64_MAX)]
+PID_MAX = 2**31 - 1  # the pid column is 32-bit; Linux pids stay below 2**22
+
 
 # -- jobs ---------------------------------------------------------------------------------------------
 
@@ -33,7 +43,7 @@ class JobSubmit(RequestModel):
     """POST /api/jobs: one run and one queued job per seed."""
 
     config: RunConfig
-    seeds: list[int] | None = Field(
+    seeds: list[Annotated[int, Field(le=SEED_MAX)]] | None = Field(
         default=None,
         min_length=1,
         max_length=1000,
@@ -132,16 +142,16 @@ class RunCreate(RequestModel):
     project: str = Field(min_length=1, max_length=200)
     name: str | None = Field(default=None, max_length=200)
     group: str | None = Field(default=None, max_length=200)
-    config: dict[str, Any] = Field(default_factory=dict, description="free-form: whatever the script logs")
-    tags: list[str] = Field(default_factory=list, max_length=100)
+    config: FreeFormDict = Field(default_factory=dict, description="free-form: whatever the script logs")
+    tags: list[str] = Field(default_factory=list, max_length=MAX_TAGS)
     source: Literal["sdk", "import"] = "sdk"
 
     @field_validator("tags")
     @classmethod
     def _tags_short(cls, tags: list[str]) -> list[str]:
         for index, tag in enumerate(tags):
-            if not tag or len(tag) > 100:
-                raise ValueError(f"tag {index} must be 1 to 100 characters")
+            if not tag or len(tag) > MAX_TAG_CHARS:
+                raise ValueError(f"tag {index} must be 1 to {MAX_TAG_CHARS} characters")
         return tags
 
 
@@ -153,7 +163,7 @@ class RunFinish(RequestModel):
     """POST /api/runs/{id}/finish: the final status and summary of an SDK run."""
 
     status: Literal["succeeded", "failed", "cancelled"] = "succeeded"
-    summary: dict[str, Any] | None = None
+    summary: FreeFormDict | None = None
     error: str | None = Field(default=None, description="what went wrong, for a failed run")
 
 
@@ -199,7 +209,7 @@ class ClaimRequest(RequestModel):
     worker_id: str = WorkerId
     name: str | None = Field(default=None, max_length=200)
     host: str | None = Field(default=None, max_length=200)
-    pid: int | None = Field(default=None, ge=0)
+    pid: int | None = Field(default=None, strict=True, ge=0, le=PID_MAX)
     lease_seconds: float | None = Field(default=None, gt=0, le=3600, description="default: the server's")
 
 
@@ -226,8 +236,8 @@ class ClaimOut(APIModel):
 
 class HeartbeatRequest(RequestModel):
     worker_id: str = WorkerId
-    job_id: int
-    step: int | None = Field(default=None, ge=0)
+    job_id: RowId
+    step: Step | None = None
     lease_seconds: float | None = Field(
         default=None, gt=0, le=3600, description="the lease this renewal grants; default: the server's"
     )
@@ -244,7 +254,7 @@ class CompleteRequest(RequestModel):
     worker_id: str = WorkerId
     status: Literal["succeeded", "failed", "cancelled"]
     error: str | None = None
-    summary: dict[str, Any] | None = None
+    summary: FreeFormDict | None = None
 
 
 class ReleaseRequest(RequestModel):
@@ -267,9 +277,9 @@ class WorkerOut(APIModel):
 
 
 class CheckpointCreate(RequestModel):
-    step: int = Field(ge=0)
+    step: Step
     path: str = Field(min_length=1, max_length=4000)
-    metrics: dict[str, Any] = Field(default_factory=dict)
+    metrics: FreeFormDict = Field(default_factory=dict)
     healthy: bool = True
 
 

@@ -67,6 +67,23 @@ class Settings(BaseSettings):
         "crashed until it logs again; the SDK sends a keep-alive every 60 s while it has nothing to send",
     )
 
+    # -- what a submitted run config may ask of a worker (docs/internals.md: "Input limits") --
+    env_modules: list[str] = Field(
+        default_factory=list,
+        description="modules (each with its submodules) that a 'module:Env-v0' env id may import, beyond "
+        "gymnasium, mani_skill and the Gymnasium plug-ins installed as entry points; JSON list in the env",
+    )
+    maniskill_asset_check: bool = Field(
+        default=True,
+        description="refuse at submission a ManiSkill task whose assets are missing from maniskill_asset_dir; "
+        "turn off when the workers keep assets this machine cannot see",
+    )
+    maniskill_asset_dir: Path | None = Field(
+        default=None,
+        description="the workers' ManiSkill data dir ($MS_ASSET_DIR/data); default: this machine's, checked "
+        "only when ManiSkill is installed beside the server (the workers then share its machine)",
+    )
+
     @model_validator(mode="after")
     def _fill_defaults(self) -> Settings:
         self.data_dir = self.data_dir.expanduser()

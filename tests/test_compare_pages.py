@@ -46,7 +46,9 @@ def test_run_page_refuses_a_non_integer_id(client: TestClient) -> None:
 
 def test_parse_config_turns_yaml_into_the_mapping_the_jobs_api_validates(client: TestClient) -> None:
     r = client.post(
-        "/ui/parse-config", json={"text": "algo: sac\nenv: {id: Pendulum-v1}\ntotal_timesteps: 1000\n"}
+        "/ui/parse-config",
+        json={"text": "algo: sac\nenv: {id: Pendulum-v1}\ntotal_timesteps: 1000\n"},
+        headers=client.auth_headers,
     )
     assert r.status_code == 200
     assert r.json() == {"algo": "sac", "env": {"id": "Pendulum-v1"}, "total_timesteps": 1000}
@@ -57,6 +59,6 @@ def test_parse_config_turns_yaml_into_the_mapping_the_jobs_api_validates(client:
     [("algo: [sac\n", "line 2"), ("- a\n- b\n", "got list"), ("", "got nothing")],
 )
 def test_parse_config_names_what_is_wrong(client: TestClient, text: str, needle: str) -> None:
-    r = client.post("/ui/parse-config", json={"text": text})
+    r = client.post("/ui/parse-config", json={"text": text}, headers=client.auth_headers)
     assert r.status_code == 422
     assert needle in r.json()["detail"][0]["msg"]

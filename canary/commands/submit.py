@@ -16,14 +16,15 @@ from canary.client import CanaryClient
 from canary.commands.runs import format_table, print_json
 from canary.commands.token import connect
 from canary.errors import CanaryError, ServerUnavailable
-from rl.config import RunConfig, load_config
+from rl.config import SEED_MAX, RunConfig, load_config
+from rl.yaml_load import YAMLBudgetError
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 BAR_WIDTH = 30
 
 
 def parse_seeds(text: str | None) -> list[int] | None:
-    """`1,2,3` → [1, 2, 3]; each a distinct non-negative integer."""
+    """`1,2,3` → [1, 2, 3]; each a distinct integer from 0 to 2**31 - 1."""
     if text is None:
         return None
     seeds: list[int] = []
@@ -37,6 +38,8 @@ def parse_seeds(text: str | None) -> list[int] | None:
             raise CanaryError(f"--seeds: {part!r} is not an integer (expected e.g. --seeds 1,2,3)") from None
         if seed < 0:
             raise CanaryError(f"--seeds: {seed} is negative; seeds are 0 or more")
+        if seed > SEED_MAX:
+            raise CanaryError(f"--seeds: {seed} is too large; seeds are at most {SEED_MAX} (2**31 - 1)")
         if seed in seeds:
             raise CanaryError(f"--seeds: {seed} is given twice")
         seeds.append(seed)
@@ -51,6 +54,8 @@ def read_config(path: str) -> RunConfig:
         raise CanaryError(f"{path}: no such file")
     try:
         return load_config(path)
+    except YAMLBudgetError as exc:
+        raise CanaryError(f"{path}: too much YAML for a run config: {exc}") from exc
     except yaml.YAMLError as exc:
         raise CanaryError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from exc
     except ValidationError as exc:

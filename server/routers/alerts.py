@@ -13,7 +13,7 @@ from fastapi.responses import StreamingResponse
 
 from server.app import encode_non_finite
 from server.db import ReadSession, get_db
-from server.schemas import AlertOut, json_response
+from server.schemas import INT64_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, json_response
 from server.services import alerts as service
 
 router = APIRouter(prefix="/api", tags=["alerts"])
@@ -25,11 +25,11 @@ KEEPALIVE_S = 15.0
 @router.get("/alerts", response_model=list[AlertOut])
 def list_alerts(
     session: ReadSession,
-    run_id: int | None = None,
+    run_id: RunIdQuery = None,
     severity: str | None = None,
     signature: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """Alerts of every run, newest first, each with its run's name."""
     alerts = service.list_alerts(
@@ -46,9 +46,9 @@ def _sse(event: str, alert: dict[str, Any]) -> bytes:
 @router.get("/alerts/stream", response_class=StreamingResponse)
 async def stream_alerts(
     request: Request,
-    run_id: int | None = None,
+    run_id: RunIdQuery = None,
     after_id: Annotated[
-        int | None, Query(ge=0, description="first replay stored alerts with a larger id")
+        int | None, Query(ge=0, le=INT64_MAX, description="first replay stored alerts with a larger id")
     ] = None,
     max_events: Annotated[
         int | None, Query(ge=1, description="end the stream after this many events")
@@ -61,8 +61,9 @@ async def stream_alerts(
     id come first; then every alert as it is committed.
     """
     watch = request.app.state.collapse
-    if after_id is None and last_event_id and last_event_id.strip().isdigit():
-        after_id = int(last_event_id.strip())
+    resumed = (last_event_id or "").strip()
+    if after_id is None and resumed.isascii() and resumed.isdigit():
+        after_id = int(resumed) if len(resumed) <= 18 else INT64_MAX  # no stored id is larger
     db = get_db(request)
 
     def stored() -> list[dict[str, Any]]:
@@ -110,11 +111,11 @@ async def stream_alerts(
 
 @router.get("/runs/{run_id}/alerts", response_model=list[AlertOut])
 def list_run_alerts(
-    run_id: int,
+    run_id: RunIdPath,
     session: ReadSession,
     severity: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """One run's alerts, newest first."""
     alerts = service.list_alerts(session, run_id=run_id, severity=severity, limit=limit, offset=offset)

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Depends, Request, Response, status
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
-from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut, json_response
+from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut, RunIdPath, json_response
 from server.services import checkpoints as service
 
 router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
@@ -17,7 +17,7 @@ router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
     "/{run_id}/checkpoints", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)]
 )
 def register_checkpoint(
-    run_id: int, body: CheckpointCreate, request: Request, session: WriteSession
+    run_id: RunIdPath, body: CheckpointCreate, request: Request, session: WriteSession
 ) -> CheckpointCreated:
     """Record a checkpoint written to the artifact store, then apply the run's retention."""
     ckpt, deleted = service.register(
@@ -34,7 +34,7 @@ def register_checkpoint(
 
 
 @router.get("/{run_id}/checkpoints", response_model=list[CheckpointOut])
-def list_checkpoints(run_id: int, session: ReadSession, include_deleted: bool = False) -> Response:
+def list_checkpoints(run_id: RunIdPath, session: ReadSession, include_deleted: bool = False) -> Response:
     """A run's checkpoints, oldest first."""
     ckpts = service.list_checkpoints(session, run_id=run_id, include_deleted=include_deleted)
     return json_response([CheckpointOut.model_validate(c) for c in ckpts])

@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response
 
 from server.db import ReadSession
+from server.schemas import RunIdPath
 from server.services import export as service
 
 router = APIRouter(prefix="/api/runs", tags=["export"])
@@ -23,7 +24,7 @@ router = APIRouter(prefix="/api/runs", tags=["export"])
     },
 )
 def export_run(
-    run_id: int,
+    run_id: RunIdPath,
     session: ReadSession,
     format: Annotated[str, Query(description="csv | parquet")] = "csv",
     keys: Annotated[

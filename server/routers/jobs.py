@@ -14,11 +14,14 @@ from server.models import utcnow
 from server.schemas import (
     CompleteRequest,
     JobDetail,
+    JobIdPath,
     JobList,
     JobRef,
     JobsSubmitted,
     JobSubmit,
+    Offset,
     ReleaseRequest,
+    RunIdQuery,
     SubmitWarning,
     json_response,
 )
@@ -40,16 +43,21 @@ def split_csv(value: str | None) -> list[str] | None:
 def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> JobsSubmitted:
     """Queue one run and one job per seed, all or nothing; `warnings` names a reward change on resume."""
     warnings: list[dict[str, object]] = []
+    settings = request.app.state.settings
     jobs = service.submit(
         session,
         config=body.config,
         seeds=body.seeds,
         priority=body.priority,
         group=body.group,
-        max_attempts=request.app.state.settings.max_attempts,
+        max_attempts=settings.max_attempts,
         now=utcnow(),
         warnings=warnings,
         allow_private_webhooks=request.app.state.settings.webhook_allow_private,
+        allowed_env_modules=settings.env_modules,
+        maniskill_dir=service.maniskill_dir_to_check(
+            check=settings.maniskill_asset_check, configured=settings.maniskill_asset_dir
+        ),
     )
     return JobsSubmitted(
         jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs],
@@ -61,10 +69,10 @@ def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> Job
 def list_jobs(
     session: ReadSession,
     status: Annotated[str | None, Query(description="comma-separated statuses, e.g. queued,running")] = None,
-    run_id: int | None = None,
+    run_id: RunIdQuery = None,
     worker_id: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """Jobs, newest first."""
     rows, total = service.list_jobs(
@@ -74,7 +82,7 @@ def list_jobs(
 
 
 @router.get("/{job_id}", response_model=JobDetail)
-def get_job(job_id: int, session: ReadSession) -> Response:
+def get_job(job_id: JobIdPath, session: ReadSession) -> Response:
     """One job with its events and error tail."""
     return _detail(session, job_id)
 
@@ -84,28 +92,28 @@ def _detail(session: Session, job_id: int) -> Response:
 
 
 @router.post("/{job_id}/cancel", dependencies=Authorized, response_model=JobDetail)
-def cancel_job(job_id: int, session: WriteSession) -> Response:
+def cancel_job(job_id: JobIdPath, session: WriteSession) -> Response:
     """Cancel: a queued job at once; a running one stops at its next heartbeat, keeping what it logged."""
     queue.cancel(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 
 @router.post("/{job_id}/stop", dependencies=Authorized, response_model=JobDetail)
-def stop_job(job_id: int, session: WriteSession) -> Response:
+def stop_job(job_id: JobIdPath, session: WriteSession) -> Response:
     """Stop a running job cleanly: a final checkpoint, then it ends succeeded (stopped early); 409 otherwise."""
     service.stop(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 
 @router.post("/{job_id}/requeue", dependencies=Authorized, response_model=JobDetail)
-def requeue_job(job_id: int, session: WriteSession) -> Response:
+def requeue_job(job_id: JobIdPath, session: WriteSession) -> Response:
     """Put a failed or cancelled job back in the queue."""
     queue.requeue(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
 
 @router.post("/{job_id}/complete", dependencies=Authorized, response_model=JobDetail)
-def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> Response:
+def complete_job(job_id: JobIdPath, body: CompleteRequest, session: WriteSession) -> Response:
     """The worker's final report; 409 when the lease is not this worker's."""
     queue.complete(
         session,
@@ -120,7 +128,7 @@ def complete_job(job_id: int, body: CompleteRequest, session: WriteSession) -> R
 
 
 @router.post("/{job_id}/release", dependencies=Authorized, response_model=JobDetail)
-def release_job(job_id: int, body: ReleaseRequest, session: WriteSession) -> Response:
+def release_job(job_id: JobIdPath, body: ReleaseRequest, session: WriteSession) -> Response:
     """Give a held job back to the queue without counting an attempt (graceful shutdown)."""
     queue.release(session, job_id=job_id, worker_id=body.worker_id, reason=body.reason, now=utcnow())
     return _detail(session, job_id)

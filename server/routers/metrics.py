@@ -11,6 +11,7 @@ from starlette.concurrency import run_in_threadpool
 from server import ingest, series
 from server.auth import require_token
 from server.db import Database, ReadSession
+from server.schemas import RunIdPath
 
 router = APIRouter(tags=["metrics"])
 
@@ -77,7 +78,7 @@ def _store(db: Database, run_id: int, body: bytes, slice_points: int) -> int:
         422: {"description": "a bad point; the message names its index and field, and nothing was stored"},
     },
 )
-async def post_metrics(run_id: int, request: Request) -> dict[str, int]:
+async def post_metrics(run_id: RunIdPath, request: Request) -> dict[str, int]:
     """Store a columnar batch of points for a run; answers how many points it accepted."""
     settings = request.app.state.settings
     limit = settings.max_request_bytes
@@ -137,7 +138,7 @@ SERIES_EXAMPLE = {
     },
 )
 def get_metrics(
-    run_id: int,
+    run_id: RunIdPath,
     session: ReadSession,
     key: Annotated[str, Query(min_length=1, max_length=ingest.MAX_KEY_LENGTH, description="metric name")],
     x: Annotated[
@@ -159,7 +160,7 @@ def get_metrics(
     response_class=Response,
     responses={404: {"description": "unknown run"}},
 )
-def get_metric_keys(run_id: int, session: ReadSession) -> Response:
+def get_metric_keys(run_id: RunIdPath, session: ReadSession) -> Response:
     """Every series of a run: count, first and last step, last value, extremes."""
     keys = series.list_keys(session, run_id=run_id)
     for entry in keys:

@@ -13,11 +13,14 @@ from typing import Any
 
 import plotly
 import yaml
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
 from pydantic import BaseModel, Field
 
+from rl.yaml_load import YAMLBudgetError, load_yaml
+from server.auth import require_token
+from server.schemas import RunIdPath
 from server.services.errors import InvalidInputError, NotFoundError
 
 WEB_DIR = Path(__file__).resolve().parent.parent.parent / "web"
@@ -79,7 +82,7 @@ def runs_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, run_id: int) -> HTMLResponse:
+def run_page(request: Request, run_id: RunIdPath) -> HTMLResponse:
     """One run: live charts of every series, config, alerts, checkpoints, job events."""
     return _page(request, "run.html", f"Run {run_id}", run_id=run_id)
 
@@ -108,11 +111,15 @@ def submit_page(request: Request) -> HTMLResponse:
     return _page(request, "submit.html", "Submit")
 
 
-@router.post("/ui/parse-config")
+# Behind the write token like the submission it prepares: parsing costs CPU, and only a user who can submit
+# has a reason to ask. The YAML budget bounds what one call can cost.
+@router.post("/ui/parse-config", dependencies=[Depends(require_token)])
 def parse_config_text(body: ConfigText) -> dict[str, Any]:
     """Parse the Submit editor's YAML into the mapping POST /api/jobs validates (the browser has no YAML parser)."""
     try:
-        data = yaml.safe_load(body.text)
+        data = load_yaml(body.text)
+    except YAMLBudgetError as exc:
+        raise InvalidInputError(f"too much YAML for a run config: {exc}", loc=("body", "text")) from exc
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

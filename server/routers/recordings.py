@@ -11,6 +11,7 @@ from fastapi import APIRouter, FastAPI, Request, Response, status
 from fastapi.responses import FileResponse, RedirectResponse
 
 from server.db import ReadSession
+from server.schemas import RunIdPath
 from server.services import recordings as service
 from server.services.runs import get_run
 
@@ -39,7 +40,7 @@ router = APIRouter(prefix="/api/runs", tags=["recordings"], lifespan=_lifespan)
 
 
 @router.get("/{run_id}/recordings", summary="The run's evaluation recordings (Rerun .rrd files)")
-def list_recordings(run_id: int, request: Request, session: ReadSession) -> dict[str, Any]:
+def list_recordings(run_id: RunIdPath, request: Request, session: ReadSession) -> dict[str, Any]:
     """Each recording with its size, time, step, and the episode metrics the recorder noted."""
     get_run(session, run_id)
     items = service.list_recordings(request.app.state.settings.artifacts, run_id=run_id)
@@ -55,7 +56,9 @@ def list_recordings(run_id: int, request: Request, session: ReadSession) -> dict
     response_class=FileResponse,
     responses={404: {"description": "no such file inside the run's artifact directory"}},
 )
-def download_artifact(run_id: int, relpath: str, request: Request, session: ReadSession) -> FileResponse:
+def download_artifact(
+    run_id: RunIdPath, relpath: str, request: Request, session: ReadSession
+) -> FileResponse:
     """The file, as an attachment; paths that leave the artifact directory are refused."""
     get_run(session, run_id)
     path = service.artifact_file(request.app.state.settings.artifacts, run_id=run_id, relpath=relpath)
@@ -69,7 +72,7 @@ def download_artifact(run_id: int, relpath: str, request: Request, session: Read
     response_class=Response,
     responses={503: {"description": "the Rerun viewer is not available on the server"}},
 )
-def open_viewer(run_id: int, name: str, request: Request, session: ReadSession) -> RedirectResponse:
+def open_viewer(run_id: RunIdPath, name: str, request: Request, session: ReadSession) -> RedirectResponse:
     """Start (or reuse) a local `rerun --serve-web` for the file and send the browser to it."""
     get_run(session, run_id)
     path = service.recording_file(request.app.state.settings.artifacts, run_id=run_id, name=name)

@@ -10,7 +10,17 @@ from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
 from server.routers.jobs import split_csv
-from server.schemas import RunCreate, RunCreated, RunFinish, RunList, RunOut, json_response
+from server.schemas import (
+    INT64_MAX,
+    Offset,
+    RunCreate,
+    RunCreated,
+    RunFinish,
+    RunIdPath,
+    RunList,
+    RunOut,
+    json_response,
+)
 from server.services import runs as service
 from server.services.errors import InvalidInputError
 
@@ -22,11 +32,17 @@ def _int_list(value: str | None, name: str) -> list[int] | None:
     if parts is None:
         return None
     try:
-        return [int(p) for p in parts]
+        ids = [int(p) for p in parts]
     except ValueError as exc:
         raise InvalidInputError(
             f"{name} must be comma-separated integers, got {value!r}", loc=("query", name)
         ) from exc
+    for number in ids:
+        if not 1 <= number <= INT64_MAX:
+            raise InvalidInputError(
+                f"{name}: {number} is not an id (ids are 1 to 2**63 - 1)", loc=("query", name)
+            )
+    return ids
 
 
 def _liveness(request: Request) -> dict[str, Any]:
@@ -48,7 +64,7 @@ def list_runs(
     ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
     sort: Annotated[str, Query(description="field, '-' prefix for descending")] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """Runs matching every given filter."""
     rows, total = service.list_runs(
@@ -70,7 +86,7 @@ def list_runs(
 
 
 @router.get("/{run_id}", response_model=RunOut)
-def get_run(run_id: int, request: Request, session: ReadSession) -> Response:
+def get_run(run_id: RunIdPath, request: Request, session: ReadSession) -> Response:
     """One run with its config, status, summary and alert count."""
     return json_response(
         RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(request)))
@@ -94,7 +110,7 @@ def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
 
 
 @router.post("/{run_id}/finish", dependencies=[Depends(require_token)], response_model=RunOut)
-def finish_run(run_id: int, body: RunFinish, request: Request, session: WriteSession) -> Response:
+def finish_run(run_id: RunIdPath, body: RunFinish, request: Request, session: WriteSession) -> Response:
     """Mark an SDK run finished with its final status and summary."""
     service.finish_run(
         session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import importlib.util
+from collections.abc import Sequence
 from datetime import datetime
+from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from rl.config import RunConfig
-from rl.env_catalog import validate_env_id
+from rl.env_catalog import is_maniskill, maniskill_data_dir, missing_maniskill_assets, validate_env_id
 from server import queue
 from server.models import Job, JobEvent, Run
 from server.queue import JobStatus
@@ -18,14 +22,77 @@ from server.services.errors import InvalidInputError
 from server.webhooks import WebhookURLError, check_webhook_url
 
 REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kwargs": "env.reward_kwargs"}
+ENV_ID_LOC = ("body", "config", "env", "id")
+# Gymnasium imports the module a 'module:Env-v0' id names, on the worker; only these (and the settings') may be.
+TRUSTED_ENV_MODULES = ("gymnasium", "mani_skill")
 
 
-def check_env(config: RunConfig) -> None:
-    """Refuse an env id the registries do not know, naming config.env.id."""
+def env_plugin_modules() -> list[str]:
+    """The top-level packages of the Gymnasium plug-ins installed as entry points (group `gymnasium.envs`)."""
+    return sorted({ep.module.split(".")[0] for ep in entry_points(group="gymnasium.envs")})
+
+
+def env_id_module(env_id: str) -> str | None:
+    """The module a 'module:Env-v0' id makes Gymnasium import; None for a plain registered id."""
+    if ":" not in env_id:
+        return None
+    import gymnasium
+
+    if env_id in gymnasium.envs.registry:
+        return None
+    return env_id.split(":", 1)[0]
+
+
+def check_env_module(env_id: str, *, allowed: Sequence[str] = ()) -> None:
+    """Refuse an env id that would import a module outside Gymnasium, ManiSkill, the plug-ins and `allowed`."""
+    module = env_id_module(env_id)
+    if module is None:
+        return
+    trusted = [*TRUSTED_ENV_MODULES, *env_plugin_modules(), *allowed]
+    if any(module == name or module.startswith(name + ".") for name in trusted):
+        return
+    raise InvalidInputError(
+        f"env id '{env_id}' would make the worker import module '{module}', which this server does not allow: "
+        f"a 'module:Env-v0' id may name {', '.join(trusted)} (or their submodules); the server's env_modules "
+        "setting (CANARY_ENV_MODULES) allows more",
+        loc=ENV_ID_LOC,
+    )
+
+
+def maniskill_dir_to_check(*, check: bool, configured: Path | None) -> Path | None:
+    """The ManiSkill data dir submissions are checked against, or None where the server cannot know."""
+    if not check:
+        return None
+    if configured is not None:
+        return configured
+    # With ManiSkill installed beside the server, this machine is where the workers run (`canary up`).
+    return maniskill_data_dir() if importlib.util.find_spec("mani_skill") is not None else None
+
+
+def check_env_assets(config: RunConfig, *, data_dir: Path | None) -> None:
+    """Refuse a ManiSkill task whose downloadable assets are missing from `data_dir` (None: not checked)."""
+    if data_dir is None or config.env.backend == "gymnasium" or not is_maniskill(config.env.id):
+        return
+    missing = missing_maniskill_assets(config.env.id, data_dir)
+    if missing:
+        commands = "; ".join(f"python -m mani_skill.utils.download_asset {a}" for a in missing)
+        raise InvalidInputError(
+            f"ManiSkill task '{config.env.id}' needs asset(s) {', '.join(repr(a) for a in missing)}, not "
+            f"installed in {data_dir}; download with: {commands}",
+            loc=ENV_ID_LOC,
+        )
+
+
+def check_env(
+    config: RunConfig, *, allowed_modules: Sequence[str] = (), maniskill_dir: Path | None = None
+) -> None:
+    """Refuse (naming env.id) an unknown env id, one importing an untrusted module, or missing ManiSkill assets."""
+    check_env_module(config.env.id, allowed=allowed_modules)
     try:
         validate_env_id(config.env.id, config.env.backend)
     except ValueError as exc:
-        raise InvalidInputError(str(exc), loc=("body", "config", "env", "id")) from exc
+        raise InvalidInputError(str(exc), loc=ENV_ID_LOC) from exc
+    check_env_assets(config, data_dir=maniskill_dir)
 
 
 def check_webhooks(config: RunConfig, *, allow_private: bool) -> None:
@@ -104,12 +171,15 @@ def submit(
     now: datetime,
     warnings: list[dict[str, Any]] | None = None,
     allow_private_webhooks: bool = False,
+    allowed_env_modules: Sequence[str] = (),
+    maniskill_dir: Path | None = None,
 ) -> list[Job]:
     """Create one run and one queued job per seed (the caller's transaction makes it all or nothing).
 
     A reward change on resume is appended to `warnings` (when given) and recorded as a job event.
+    `allowed_env_modules` and `maniskill_dir` are the server's env checks (see `check_env`).
     """
-    check_env(config)
+    check_env(config, allowed_modules=allowed_env_modules, maniskill_dir=maniskill_dir)
     check_webhooks(config, allow_private=allow_private_webhooks)
     change = reward_change(session, config=config)
     if change is not None and warnings is not None:

@@ -189,7 +189,7 @@
       }
     }
     try {
-      return await request("/ui/parse-config", { method: "POST", body: { text } });
+      return await write("/ui/parse-config", { text });  // behind the write token, like the submission
     } catch (err) {
       throw new FieldError("_editor", err.message);
     }
