@@ -26,6 +26,7 @@ from server import compare, ingest
 from server.compare import CompareInputError, Curve
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError, ServiceError
+from server.services.export import spreadsheet_text
 
 XAxis = Literal["step", "train_time", "wall_time"]
 X_AXES: tuple[str, ...] = ("step", "train_time", "wall_time")
@@ -303,11 +304,11 @@ def to_csv(answer: dict[str, Any]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     key_names = list(dict.fromkeys(k for g in answer["groups"] for k in g["key"]))
     method = answer["method"]
-    writer.writerow(["label", *key_names, "x", "center", "low", "high", "n"])
+    writer.writerow(["label", *(_csv_value(k) for k in key_names), "x", "center", "low", "high", "n"])
     for g in answer["groups"]:
         keys = [_csv_value(g["key"].get(k)) for k in key_names]
         for row in zip(g["x"], g["center"], g["low"], g["high"], g["n"], strict=True):
-            writer.writerow([g["label"], *keys, *(_csv_value(v) for v in row)])
+            writer.writerow([_csv_value(g["label"]), *keys, *(_csv_value(v) for v in row)])
     if "threshold" in answer:
         writer.writerow([])
         writer.writerow(["label", "threshold", "direction", "reached", "n_runs", "mean", "low", "high"])
@@ -315,7 +316,7 @@ def to_csv(answer: dict[str, Any]) -> str:
             t = g["time_to_threshold"]
             writer.writerow(
                 [
-                    g["label"],
+                    _csv_value(g["label"]),
                     answer["threshold"]["value"],
                     answer["threshold"]["direction"],
                     t["reached"],
@@ -772,10 +773,6 @@ def _parse_ids(raw: str | None) -> tuple[int, ...]:
             raise InvalidInputError(
                 f"run_ids must be comma-separated integers; {part!r} is not one", loc=("query", "run_ids")
             )
-        if int(part) > 2**63 - 1:  # beyond any 64-bit id; the database driver could not even bind it
-            raise InvalidInputError(
-                f"run_ids: {part} is beyond 64 bits, no run has it", loc=("query", "run_ids")
-            )
         ids.append(int(part))
     return tuple(ids)
 
@@ -785,7 +782,10 @@ def _floats(arr: np.ndarray) -> list[float | None]:
 
 
 def _csv_value(v: Any) -> Any:
-    return "" if v is None else v
+    """A cell of the Compare CSV: text escaped as every CSV the server writes is (spreadsheet_text)."""
+    if v is None:
+        return ""
+    return spreadsheet_text(v) if isinstance(v, str) else v
 
 
 __all__ = ["CompareInputError", "CompareQuery", "compare_runs", "parse_query", "select_runs", "to_csv"]

@@ -16,6 +16,8 @@ from server.ingest import MAX_STEP, read_points
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError
 
+# A spreadsheet runs a cell that starts with one of these as a formula (OWASP, "CSV Injection").
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 FORMATS = ("csv", "parquet")
 MEDIA_TYPES = {"csv": "text/csv; charset=utf-8", "parquet": "application/vnd.apache.parquet"}
 COLUMNS = ("step", "wall_time", "key", "value")
@@ -64,6 +66,15 @@ def long_table(session: Session, *, run_id: int, keys: Sequence[str] | None = No
     return LongTable(np.concatenate(steps), np.concatenate(walls), names, np.concatenate(values))
 
 
+def spreadsheet_text(text: str) -> str:
+    """A text cell as a spreadsheet will show it, not run it: one starting like a formula gets a leading `'`.
+
+    Every CSV the server writes passes its text cells (metric names, labels, config values) through this;
+    numbers it wrote itself are left alone, so `-1.5` stays a number.
+    """
+    return "'" + text if text.startswith(FORMULA_STARTS) else text
+
+
 def _csv_number(x: float) -> str:
     if math.isfinite(x):
         return repr(x)
@@ -71,14 +82,19 @@ def _csv_number(x: float) -> str:
 
 
 def to_csv(table: LongTable) -> bytes:
-    """The table as CSV with a header; non-finite values spelled NaN, Infinity, -Infinity as in the API."""
+    """The table as CSV with a header; non-finite values spelled NaN, Infinity, -Infinity as in the API.
+
+    A key a spreadsheet would take for a formula (`=HYPERLINK(…)`) is written escaped (spreadsheet_text).
+    """
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(COLUMNS)
     for step, wall, key, value in zip(
         table.step.tolist(), table.wall_time.tolist(), table.key, table.value.tolist(), strict=True
     ):
-        writer.writerow((step, "" if math.isnan(wall) else repr(wall), key, _csv_number(value)))
+        writer.writerow(
+            (step, "" if math.isnan(wall) else repr(wall), spreadsheet_text(key), _csv_number(value))
+        )
     return out.getvalue().encode("utf-8")
 
 
