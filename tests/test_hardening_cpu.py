@@ -61,7 +61,7 @@ def test_a_compare_over_the_cost_budget_is_a_422_before_any_bootstrap(
 ) -> None:
     with app_client(tmp_path) as client:
         run_ids = seeded_runs(client)
-        query = {
+        query: dict[str, Any] = {
             "run_ids": run_ids,
             "metric": "eval/return",
             "center": "iqm",
@@ -85,7 +85,11 @@ def test_a_compare_over_the_cost_budget_is_a_422_before_any_bootstrap(
 
 def test_the_compare_budget_is_a_server_setting(tmp_path: Path) -> None:
     with app_client(tmp_path, compare_max_cost=1_000_000) as client:
-        query = {"run_ids": seeded_runs(client), "metric": "eval/return", "band": "bootstrap95"}
+        query: dict[str, Any] = {
+            "run_ids": seeded_runs(client),
+            "metric": "eval/return",
+            "band": "bootstrap95",
+        }
         answer = client.get("/api/compare", params=query)  # 2000 resamples × 3 runs × 200 points
         assert answer.status_code == 422 and "budget of 1,000,000" in answer.text
         assert client.get("/api/compare", params={**query, "points": 150}).status_code == 200
@@ -96,7 +100,12 @@ def test_a_repeated_compare_is_answered_from_the_cache_until_its_data_change(
 ) -> None:
     with app_client(tmp_path) as client:
         run_ids = seeded_runs(client)
-        query = {"run_ids": run_ids, "metric": "eval/return", "band": "bootstrap95", "resamples": 5000}
+        query: dict[str, Any] = {
+            "run_ids": run_ids,
+            "metric": "eval/return",
+            "band": "bootstrap95",
+            "resamples": 5000,
+        }
         first = client.get("/api/compare", params=query).json()
         assert counted_bootstraps == [5000]
         for _ in range(3):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import io
+from typing import Any
 
 from fastapi.testclient import TestClient
 from metric_series import columnar_body
@@ -44,7 +45,7 @@ def test_compare_csv_escapes_labels_and_config_values(client: TestClient) -> Non
         run_id = client.post("/api/runs", json=body, headers=headers).json()["id"]
         curve = {"eval/return": [(s * 10, float(s + seed)) for s in range(5)]}
         client.post(f"/api/runs/{run_id}/metrics", json=columnar_body(curve), headers=headers)
-    params = {"group": HOSTILE[0], "metric": "eval/return", "format": "csv", "threshold": 2.0}
+    params: dict[str, Any] = {"group": HOSTILE[0], "metric": "eval/return", "format": "csv", "threshold": 2.0}
     by_group = rows(client.get("/api/compare", params=params).text)
     assert by_group[1][0] == "'" + HOSTILE[0]
     by_note = rows(client.get("/api/compare", params={**params, "group_by": "note"}).text)
