@@ -4,6 +4,7 @@
     python bench/bench_collapse.py --runs     # plus every run's alerts
     python bench/bench_collapse.py --json     # the figures as JSON
     python bench/bench_collapse.py --speed    # Monitor.feed points per second over the set
+    python bench/bench_collapse.py --lofo     # plus the leave-one-family-out table (replays the set per grid point)
 
 Both are given only what `canary doctor` knows: the log itself, its last step as the run's length, no config.
 Figures, for each detector set:
@@ -16,6 +17,14 @@ Figures, for each detector set:
 - onset error: |estimated onset - labelled onset| as % of the run's length (median);
 - paired delay: the two delays over the collapsing runs both sets detect, the like-for-like comparison (each
   set's own median above is over the runs it found, and a set that finds the hard runs pays for them there).
+- lead time: over the collapses whose performance fell below half of its pre-onset progress, how often the
+  first true detection came before that fall, and by how much (% of the run, median over those flagged first):
+  the compute an alert can save;
+- leave one family out (--lofo): a family is env x algorithm x intervention kind. For every family, the
+  detectors' tunable settings (TUNABLE) are chosen on all the other families (the grid point with the best
+  recall - 2 x false-alarm rate, then the lowest median delay; the shipped settings win ties) and scored on
+  the family left out; the pooled left-out figures say how the detectors generalize to a family nobody
+  tuned them on, not how well they fit.
 Throughput (an infrastructure signal) is scored on its own and kept out of the learning false-alarm rate.
 Each run's `split` in the MANIFEST names its batch: "tuning" (looked at while the detectors were first
 adjusted) or "heldoutN" (specified and labelled before it was trained, scored once; MANIFEST.md keeps that
@@ -26,13 +35,15 @@ each batch and their union.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import statistics
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +53,10 @@ sys.path.insert(0, str(ROOT))
 from canary.logreaders import Point, read_points  # noqa: E402
 from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
+from rl.collapse.detectors import AlphaCollapse, DropFromBest, QDivergence  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4")
+SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5")
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
 LOOKED_AT = ("tuning", "heldout1", "heldout2")
@@ -132,6 +144,9 @@ class RunResult:
     total: int
     detections: list[Detection]
     split: str = "tuning"
+    family: str = ""
+    generator: str = ""
+    fall_step: int | None = None  # first step after the onset where performance kept < half its progress
 
     def learning(self) -> list[Detection]:
         return [d for d in self.detections if d.signature not in INFRASTRUCTURE]
@@ -153,14 +168,59 @@ class RunResult:
         return self.onset is not None and any(d.detected_step < self.onset for d in self.learning())
 
 
-def replay_all(manifest: dict[str, dict[str, Any]]) -> dict[str, list[RunResult]]:
-    """Both detector sets over every scored run of a MANIFEST's "runs" (those labelled "excluded" left out)."""
-    sets = {"canary": canary_detections, "baseline": baseline_detections}
-    results: dict[str, list[RunResult]] = {name: [] for name in sets}
-    for name, entry in manifest.items():
-        if entry["label"] == "excluded":
+def family_of(entry: dict[str, Any]) -> str:
+    """env x algorithm x intervention kind ("none" for a run left alone), as the MANIFEST names it or from its spec."""
+    if entry.get("family"):
+        return str(entry["family"])
+    kind = (entry.get("intervention") or {}).get("kind") or "none"
+    return f"{entry['env_id']}|{entry['algo']}|{kind}"
+
+
+def performance_fall(points: list[Point], onset: int | None) -> int | None:
+    """The first step after `onset` where performance (return, or success) keeps under half its pre-onset progress.
+
+    Progress as the labelling rule measures it: a 5-point running median above the median of the run's first
+    5% of points (its untrained level), against the best such median before the onset.
+    """
+    if onset is None:
+        return None
+    for signal in (signal_names.RETURN, signal_names.SUCCESS):
+        keys: dict[str, Any] = {}
+        for p in points:
+            sgl = signal_names.signal_for(p.key)
+            if sgl is not None and sgl.name == signal:
+                keys[p.key] = sgl
+        if not keys:
             continue
-        points, total = _load(entry)
+        key = sorted(keys, key=lambda k: keys[k].source != "eval")[0]
+        series = [
+            (p.step, p.value * keys[key].sign) for p in points if p.key == key and math.isfinite(p.value)
+        ]
+        if len(series) < 10:
+            continue
+        total = series[-1][0] or 1
+        base = statistics.median([v for s, v in series if s <= 0.05 * total] or [series[0][1]])
+        medians = [
+            (series[i][0], statistics.median(v for _, v in series[i - 4 : i + 1]))
+            for i in range(4, len(series))
+        ]
+        before = [m for s, m in medians if s <= onset]
+        if not before or max(before) <= base:
+            continue
+        half = base + 0.5 * (max(before) - base)
+        return next((s for s, m in medians if s > onset and m < half), None)
+    return None
+
+
+def replay_all(
+    manifest: dict[str, dict[str, Any]],
+    sets: dict[str, Callable[[list[Point], int], list[Detection]]] | None = None,
+) -> dict[str, list[RunResult]]:
+    """Detector sets (default: Canary's and the baseline) over every scored run of a MANIFEST's "runs"."""
+    sets = sets or {"canary": canary_detections, "baseline": baseline_detections}
+    results: dict[str, list[RunResult]] = {name: [] for name in sets}
+    for name, entry, points, total in _scored(manifest):
+        fall = performance_fall(points, entry["onset_step"]) if entry["label"] == "collapse" else None
         for set_name, fn in sets.items():
             results[set_name].append(
                 RunResult(
@@ -171,13 +231,34 @@ def replay_all(manifest: dict[str, dict[str, Any]]) -> dict[str, list[RunResult]
                     total,
                     fn(points, total),
                     entry.get("split", "tuning"),
+                    family_of(entry),
+                    entry.get("generator", ""),
+                    fall,
                 )
             )
     return results
 
 
+_LOADED: dict[str, tuple[list[Point], int]] = {}
+
+
+def _scored(manifest: dict[str, dict[str, Any]]) -> list[tuple[str, dict[str, Any], list[Point], int]]:
+    """The scored runs (those labelled "excluded" left out) with their points, read once per process."""
+    out = []
+    for name, entry in manifest.items():
+        if entry["label"] == "excluded":
+            continue
+        if entry["file"] not in _LOADED:
+            _LOADED[entry["file"]] = _load(entry)
+        out.append((name, entry, *_LOADED[entry["file"]]))
+    return out
+
+
 def _load(entry: dict[str, Any]) -> tuple[list[Point], int]:
-    points = sorted(read_points(LOG_DIR / entry["file"]), key=lambda p: p.step)
+    # the order `canary doctor` and ingest feed the detectors in
+    points = sorted(
+        read_points(LOG_DIR / entry["file"]), key=lambda p: (p.step, signal_names.feed_order(p.key))
+    )
     return points, max(p.step for p in points)
 
 
@@ -218,7 +299,23 @@ def score(results: list[RunResult]) -> dict[str, Any]:
     overall["healthy_runs_with_infrastructure_alerts"] = sum(
         1 for r in healthy if any(d.signature in INFRASTRUCTURE for d in r.detections)
     )
+    overall.update(lead_time(learning_collapse))
     return {"per_signature": per_signature, "overall": overall}
+
+
+def lead_time(collapses: list[RunResult]) -> dict[str, Any]:
+    """How often, and how far ahead, a collapse was flagged before its performance fell below half its progress."""
+    fell = [r for r in collapses if r.fall_step is not None]
+    leads = []
+    for r in fell:
+        h = r.hit()
+        if h is not None and r.fall_step is not None and h.detected_step <= r.fall_step:
+            leads.append(100.0 * (r.fall_step - h.detected_step) / r.total)
+    return {
+        "runs_whose_performance_fell": len(fell),
+        "flagged_before_fall": len(leads) / len(fell) if fell else None,
+        "median_lead_pct": statistics.median(leads) if leads else None,
+    }
 
 
 def delay_pct(result: RunResult) -> float | None:
@@ -243,6 +340,105 @@ def paired_delays(first: list[RunResult], second: list[RunResult]) -> dict[str, 
         "second_median_delay_pct": statistics.median(y for _, y in both) if both else None,
         "first_faster": sum(1 for x, y in both if x < y),
         "second_faster": sum(1 for x, y in both if y < x),
+    }
+
+
+# The detectors' settings the leave-one-family-out evaluation may choose among: (what it is, the class attributes
+# it sets, the values tried; the first is what ships).
+TUNABLE: list[tuple[str, list[tuple[type, str]], tuple[float, ...]]] = [
+    (
+        "return/length crash below this fraction of the progress",
+        [(DropFromBest, "WARN_BELOW"), (DropFromBest, "CRITICAL_BELOW")],
+        (0.1, 0.2),
+    ),
+    ("points a crash must hold", [(DropFromBest, "K")], (3, 2)),
+    ("Q above this many times the reward bound", [(QDivergence, "SOFT_FACTOR")], (2.0, 4.0)),
+    (
+        "entropy this many nats above its target while alpha falls",
+        [(AlphaCollapse, "GAP_NATS")],
+        (3.0, 2.0, 5.0),
+    ),
+]
+
+
+def grid(
+    tunable: list[tuple[str, list[tuple[type, str]], tuple[float, ...]]] = TUNABLE,
+) -> list[dict[str, float]]:
+    """Every combination of the tunable settings, the shipped one first, as {"Class.ATTR": value}."""
+    out = []
+    for values in itertools.product(*(t[2] for t in tunable)):
+        setting: dict[str, float] = {}
+        for (_, attrs, _), value in zip(tunable, values, strict=True):
+            for cls, attr in attrs:
+                setting[f"{cls.__name__}.{attr}"] = value
+        out.append(setting)
+    return out
+
+
+@contextmanager
+def patched(setting: dict[str, float]) -> Iterator[None]:
+    """The detectors with `setting`'s class attributes for the duration of the block."""
+    classes = {cls.__name__: cls for _, attrs, _ in TUNABLE for cls, _ in attrs}
+    saved = {}
+    for name, value in setting.items():
+        cls_name, attr = name.split(".")
+        saved[name] = getattr(classes[cls_name], attr)
+        setattr(classes[cls_name], attr, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            cls_name, attr = name.split(".")
+            setattr(classes[cls_name], attr, value)
+
+
+def _objective(figures: dict[str, Any]) -> tuple[float, float]:
+    """What the tuning maximizes: recall - 2 x false-alarm rate, then the lowest median delay."""
+    o = figures["overall"]
+    return ((o["recall"] or 0.0) - 2.0 * (o["false_alarm_rate"] or 0.0), -(o["median_delay_pct"] or 100.0))
+
+
+def leave_one_family_out(
+    manifest: dict[str, dict[str, Any]], settings: list[dict[str, float]] | None = None
+) -> dict[str, Any]:
+    """For each family: settings chosen on the other families, scored on it; and the left-out runs pooled."""
+    settings = settings if settings is not None else grid()
+    per_setting = []
+    for setting in settings:
+        with patched(setting):
+            per_setting.append(replay_all(manifest, {"canary": canary_detections})["canary"])
+    baseline = replay_all(manifest, {"baseline": baseline_detections})["baseline"]
+    families = sorted({r.family for r in per_setting[0]})
+    left_out: list[RunResult] = []
+    base_left_out: list[RunResult] = []
+    rows = []
+    for family in families:
+        best, best_key = 0, None
+        for i, results in enumerate(per_setting):
+            key = _objective(score([r for r in results if r.family != family]))
+            if best_key is None or key > best_key:
+                best, best_key = i, key
+        mine = [r for r in per_setting[best] if r.family == family]
+        theirs = [r for r in baseline if r.family == family]
+        left_out += mine
+        base_left_out += theirs
+        rows.append(
+            {
+                "family": family,
+                "collapses": sum(1 for r in mine if r.label == "collapse"),
+                "healthy": sum(1 for r in mine if r.label == "healthy"),
+                "setting": best,
+                "canary": score(mine)["overall"],
+                "baseline": score(theirs)["overall"],
+            }
+        )
+    return {
+        "settings": settings,
+        "families": rows,
+        "pooled": score(left_out),
+        "pooled_baseline": score(base_left_out),
+        "paired": paired_delays(left_out, base_left_out),
+        "left_out_runs": left_out,
     }
 
 
@@ -273,18 +469,7 @@ def quiet_signatures_only(results: list[RunResult]) -> list[RunResult]:
         for s in {d.signature for r in healthy for d in r.detections}
         if sum(1 for r in healthy if any(d.signature == s for d in r.detections)) > 0.1 * len(healthy)
     }
-    return [
-        RunResult(
-            r.name,
-            r.label,
-            r.signatures,
-            r.onset,
-            r.total,
-            [d for d in r.detections if d.signature not in noisy],
-            r.split,
-        )
-        for r in results
-    ]
+    return [replace(r, detections=[d for d in r.detections if d.signature not in noisy]) for r in results]
 
 
 def _fmt(x: Any, pct: bool = False) -> str:
@@ -293,12 +478,37 @@ def _fmt(x: Any, pct: bool = False) -> str:
     return f"{x:.1f}%" if pct else f"{x:.2f}"
 
 
+def _row(title: str, runs: int | str, c: dict[str, Any], b: dict[str, Any]) -> str:
+    """One line of the comparison: recall, false alarms, median delay and lead time for both sets."""
+
+    def cells(o: dict[str, Any]) -> str:
+        return (
+            f"{_fmt(o['recall']):>6s} {_fmt(o['false_alarm_rate']):>6s} {_fmt(o['median_delay_pct'], True):>6s} "
+            f"{_fmt(o['flagged_before_fall']):>6s} {_fmt(o['median_lead_pct'], True):>6s}"
+        )
+
+    return f"{title:52s} {runs!s:>7s} | {cells(c)} | {cells(b)}"
+
+
+HEADER = (
+    f"{'':52s} {'runs':>7s} | {'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s} | "
+    f"{'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s}\n"
+    f"{'':52s} {'c/h':>7s} | {'canary':^34s} | {'baseline':^34s}"
+)
+
+
+def _counts(results: list[RunResult]) -> str:
+    collapses = sum(1 for r in results if r.label == "collapse" and not set(r.signatures) <= INFRASTRUCTURE)
+    return f"{collapses}/{sum(1 for r in results if r.label == 'healthy')}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Score Canary's detectors and the baseline on the labelled set and print the comparison."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", action="store_true", help="print every run's alerts")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--speed", action="store_true", help="measure Monitor.feed points/s and exit")
+    parser.add_argument("--lofo", action="store_true", help="add the leave-one-family-out table")
     args = parser.parse_args(argv)
 
     manifest = json.loads((LOG_DIR / "MANIFEST.json").read_text())["runs"]
@@ -308,85 +518,132 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     excluded = [name for name, entry in manifest.items() if entry["label"] == "excluded"]
     results = replay_all(manifest)
+    canary, baseline = results["canary"], results["baseline"]
+    generators = sorted({r.generator for r in canary if r.generator})
     report: dict[str, Any] = {}
     for set_name, res in results.items():
         report[set_name] = score(res)
         for split in SPLITS:
             report[f"{set_name}_{split}"] = score([r for r in res if r.split == split])
+        for gen in generators:
+            report[f"{set_name}_generator_{gen}"] = score([r for r in res if r.generator == gen])
         report[f"{set_name}_quiet"] = score(quiet_signatures_only(res))
-    report["paired"] = paired_delays(results["canary"], results["baseline"])
+    report["paired"] = paired_delays(canary, baseline)
     for split in SPLITS:
         report[f"paired_{split}"] = paired_delays(
-            [r for r in results["canary"] if r.split == split],
-            [r for r in results["baseline"] if r.split == split],
+            [r for r in canary if r.split == split], [r for r in baseline if r.split == split]
         )
+    lofo = leave_one_family_out(manifest) if args.lofo else None
+    if lofo is not None:
+        report["lofo"] = {k: v for k, v in lofo.items() if k != "left_out_runs"}
     if args.json:
-        print(json.dumps(report, indent=1))
+        print(json.dumps(report, indent=1, default=str))
         return 0
 
-    scored = [e for e in manifest.values() if e["label"] != "excluded"]
-    labels = [e["label"] for e in scored]
-    splits = [e.get("split", "tuning") for e in scored]
+    unseen = [r for r in canary if r.split not in LOOKED_AT]
     print(
-        f"{len(scored)} runs: {labels.count('collapse')} collapsing, {labels.count('healthy')} healthy "
-        f"({sum(1 for s in splits if s in LOOKED_AT)} looked at while tuning the detectors as they stand, "
-        f"{sum(1 for s in splits if s not in LOOKED_AT)} held out from them)"
+        f"{len(canary)} runs: {_counts(canary)} learning collapses/healthy "
+        f"({len(canary) - len(unseen)} looked at while tuning the detectors as they stand, {len(unseen)} held out"
+        f" from them); {len({r.family for r in canary})} families (env x algorithm x intervention kind)"
     )
     print(f"left out: {', '.join(excluded)} (labelled 'excluded': see MANIFEST.md)\n" if excluded else "")
     print(
-        f"{'signature':24s} {'runs':>4s} | {'recall':>7s} {'delay':>7s} {'onset err':>9s} | "
-        f"{'recall':>7s} {'delay':>7s} {'onset err':>9s}"
+        "recall, false alarms (healthy runs with any learning alert), median delay (% of the run), early = share\n"
+        "of the collapses whose performance fell below half its progress that were flagged before that fall, lead =\n"
+        "median % of the run by which they were\n"
     )
-    print(f"{'':24s} {'':>4s} | {'canary':^25s} | {'baseline':^25s}")
-    sigs = sorted(report["canary"]["per_signature"])
-    for s in sigs:
-        c, b = report["canary"]["per_signature"][s], report["baseline"]["per_signature"][s]
+    print(HEADER)
+    print("per signature")
+    for sig_name in sorted(report["canary"]["per_signature"]):
+        c, b = report["canary"]["per_signature"][sig_name], report["baseline"]["per_signature"][sig_name]
         print(
-            f"{s:24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} {_fmt(c['median_delay_pct'], True):>7s} "
-            f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
-            f"{_fmt(b['median_delay_pct'], True):>7s} {_fmt(b['median_onset_error_pct'], True):>9s}"
+            f"  {sig_name:50s} {c['runs']:7d} | {_fmt(c['recall']):>6s} {'':>6s} "
+            f"{_fmt(c['median_delay_pct'], True):>6s} {'':>13s} | {_fmt(b['recall']):>6s} {'':>6s} "
+            f"{_fmt(b['median_delay_pct'], True):>6s}"
         )
-    for tag in ("", *(f"_{split}" for split in SPLITS)):
-        c, b = report[f"canary{tag}"]["overall"], report[f"baseline{tag}"]["overall"]
-        if not c["runs"]:
-            continue
-        title = f"{tag[1:]} split" if tag else "all (learning)"
+    print("per batch")
+    for split in SPLITS:
+        part = [r for r in canary if r.split == split]
+        if part:
+            seen = "seen" if split in LOOKED_AT else "unseen"
+            print(
+                _row(
+                    f"  {split} ({seen})",
+                    _counts(part),
+                    report[f"canary_{split}"]["overall"],
+                    report[f"baseline_{split}"]["overall"],
+                )
+            )
+    unseen_base = [r for r in baseline if r.split not in LOOKED_AT]
+    if unseen:
         print(
-            f"{title:24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} {_fmt(c['median_delay_pct'], True):>7s} "
-            f"{_fmt(c['median_onset_error_pct'], True):>9s} | {_fmt(b['recall']):>7s} "
-            f"{_fmt(b['median_delay_pct'], True):>7s} {_fmt(b['median_onset_error_pct'], True):>9s}"
+            _row(
+                "  all held out from the detectors",
+                _counts(unseen),
+                score(unseen)["overall"],
+                score(unseen_base)["overall"],
+            )
         )
-        print(
-            f"{'  false alarms (any/crit)':24s} {c['healthy_runs']:4d} | "
-            f"{_fmt(c['false_alarm_rate']):>7s} {_fmt(c['false_alarm_rate_critical']):>7s} {'':>9s} | "
-            f"{_fmt(b['false_alarm_rate']):>7s} {_fmt(b['false_alarm_rate_critical']):>7s}"
-        )
-        print(
-            f"{'  early alarms':24s} {'':4s} | {_fmt(c['early_alarm_rate']):>7s} {'':>17s} | "
-            f"{_fmt(b['early_alarm_rate']):>7s}"
-        )
+    if generators:
+        print("per generator")
+        for gen in generators:
+            part = [r for r in canary if r.generator == gen]
+            print(
+                _row(
+                    f"  {gen}",
+                    _counts(part),
+                    report[f"canary_generator_{gen}"]["overall"],
+                    report[f"baseline_generator_{gen}"]["overall"],
+                )
+            )
+    print(_row("whole set", _counts(canary), report["canary"]["overall"], report["baseline"]["overall"]))
     c, b = report["canary_quiet"]["overall"], report["baseline_quiet"]["overall"]
-    print(
-        f"{'quiet signatures only':24s} {c['runs']:4d} | {_fmt(c['recall']):>7s} "
-        f"{_fmt(c['median_delay_pct'], True):>7s} {_fmt(c['median_onset_error_pct'], True):>9s} | "
-        f"{_fmt(b['recall']):>7s} {_fmt(b['median_delay_pct'], True):>7s} "
-        f"{_fmt(b['median_onset_error_pct'], True):>9s}"
-    )
+    print(_row("whole set, quiet signatures only", _counts(canary), c, b))
     print(
         "  (only signatures that stay quiet on >= 90% of healthy runs count: the baseline's entropy and return"
         "\n   trip-wires fire on most healthy runs, so their 'delay' above says nothing about a collapse)"
     )
-    for tag in ("", *(f"_{split}" for split in SPLITS)):
-        pd = report[f"paired{tag}"]
-        if not pd["runs"]:
-            continue
-        title = f"paired, {tag[1:]}" if tag else "paired delay, all"
+    pd = report["paired"]
+    print(
+        f"paired delay over the {pd['runs']} collapses both found: canary {_fmt(pd['first_median_delay_pct'], True)}, "
+        f"baseline {_fmt(pd['second_median_delay_pct'], True)} (faster: canary {pd['first_faster']}, "
+        f"baseline {pd['second_faster']})"
+    )
+    if lofo is not None:
         print(
-            f"{title:24s} {pd['runs']:4d} | {'':>7s} {_fmt(pd['first_median_delay_pct'], True):>7s} "
-            f"{'':>9s} | {'':>7s} {_fmt(pd['second_median_delay_pct'], True):>7s}   "
-            f"(faster: canary {pd['first_faster']}, baseline {pd['second_faster']})"
+            f"\nleave one family out: settings chosen on the other families from {len(lofo['settings'])} grid points"
         )
-    print("  (median delays over the collapses both sets found)")
+        print(HEADER)
+        for row in lofo["families"]:
+            print(
+                _row(
+                    f"  {row['family']} [{row['setting']}]",
+                    f"{row['collapses']}/{row['healthy']}",
+                    row["canary"],
+                    row["baseline"],
+                )
+            )
+        print(
+            _row(
+                "every family, left out, pooled",
+                _counts(lofo["left_out_runs"]),
+                lofo["pooled"]["overall"],
+                lofo["pooled_baseline"]["overall"],
+            )
+        )
+        lp = lofo["paired"]
+        print(
+            f"  paired delay over the {lp['runs']} both found: canary {_fmt(lp['first_median_delay_pct'], True)}, "
+            f"baseline {_fmt(lp['second_median_delay_pct'], True)}"
+        )
+        print(
+            "  grid points: [0] is what ships; "
+            + "; ".join(
+                f"[{i}] " + ", ".join(f"{k}={v:g}" for k, v in setting.items() if v != lofo["settings"][0][k])
+                for i, setting in enumerate(lofo["settings"])
+                if i and any(row["setting"] == i for row in lofo["families"])
+            )
+        )
     c, b = report["canary"]["overall"], report["baseline"]["overall"]
     print(
         f"\nhealthy runs with an infrastructure (throughput) alert: canary {c['healthy_runs_with_infrastructure_alerts']}"

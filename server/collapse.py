@@ -4,7 +4,7 @@
 
 1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
    `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
-2. feeds it only the keys a detector reads, by step and then key name as `canary doctor` does (a key
+2. feeds it only the keys a detector reads, by step and `names.feed_order` as `canary doctor` does (a key
    watched only for NaN/Inf costs nothing per point unless the batch has a non-finite value or such an
    episode is open),
 3. stores the state and the alerts in the ingest transaction: one row per (run, signature) episode; a
@@ -301,9 +301,9 @@ class CollapseWatch:
         all_steps = np.concatenate(parts_steps)
         all_values = np.concatenate(parts_values)
         key_index = np.repeat(np.arange(len(fed)), sizes)
-        # by step, then by key name: the order `canary doctor` replays a log in, so both raise the same alerts
+        # by step, then names.feed_order: the order `canary doctor` replays a log in, so both raise the same alerts
         rank = np.empty(len(fed), dtype=np.int64)
-        rank[np.argsort(np.array(fed, dtype=object), kind="stable")] = np.arange(len(fed))
+        rank[sorted(range(len(fed)), key=lambda i: names.feed_order(fed[i]))] = np.arange(len(fed))
         order = np.lexsort((rank[key_index], all_steps))
         found: list[tuple[Finding, bool]] = []
         warnings_open = _open_warnings(monitor)

@@ -214,7 +214,7 @@ def test_the_stream_replays_stored_alerts_after_an_id_then_ends_at_max_events(ap
     assert data["run_id"] == run_id and data["signature"] == "non_finite" and data["detected_step"] == 10
 
 
-def test_job_runs_get_their_context_from_the_config_and_sdk_runs_none() -> None:
+def test_job_runs_get_their_context_from_the_config_and_sdk_runs_from_what_they_logged() -> None:
     config = RunConfig.model_validate(
         {
             "algo": "sac",
@@ -226,7 +226,13 @@ def test_job_runs_get_their_context_from_the_config_and_sdk_runs_none() -> None:
     run = Run(source="job", config=config.model_dump(mode="json"))
     ctx = collapse.context_for(run)
     assert (ctx.algo, ctx.action_dim, ctx.discrete, ctx.learning_starts) == ("sac", 1, False, 500)
-    assert collapse.context_for(Run(source="sdk", config={"algo": "sac"})) == RunContext()
+    # an SDK or imported run: what its logged config says (the SB3 callback writes algo, sections, total)
+    logged = {"algo": "SAC", "sac": {"gamma": 0.98}, "total_timesteps": 20_000}
+    assert collapse.context_for(Run(source="sdk", config=logged)) == RunContext(
+        algo="sac", gamma=0.98, total_timesteps=20_000
+    )
+    junk = {"algo": "dqn", "gamma": 7, "total_timesteps": "many", "hparams": [1]}
+    assert collapse.context_for(Run(source="import", config=junk)) == RunContext()
 
 
 def test_alert_rows_are_unique_per_generation(app_client: TestClient) -> None:

@@ -86,14 +86,16 @@ def test_import_a_folder(live_server: Any, tmp_path: Path, capsys: Any) -> None:
         ["import", str(root), "--group", "old", "--server", live_server.url, "--token", live_server.token]
     )
     out = capsys.readouterr().out
-    assert code == 1  # the broken file failed; the other three were imported
-    assert "broken.jsonl line 2: not valid JSON" in out
-    assert "3 run(s) imported" in out and "1 failed" in out
+    assert code == 0  # the broken file's bad line is skipped and counted; its good line is imported
+    assert "skipped 1 bad line(s); first: broken.jsonl line 2: not valid JSON" in out
+    assert "4 run(s) imported" in out and "0 failed" in out
     assert "non_finite in losses/qf_loss" in out
 
     with CanaryClient(live_server.url, live_server.token) as client:
         runs = {r["name"]: r for r in client.list_runs(group="old")}
-        assert set(runs) == {"cleanrl/run_a", "ppo_b/metrics.jsonl", "c/log.csv"}
+        assert set(runs) == {"cleanrl/run_a", "ppo_b/metrics.jsonl", "c/log.csv", "broken.jsonl"}
+        broken = client.get_run(runs["broken.jsonl"]["id"])
+        assert broken["status"] == "succeeded" and broken["summary"]["skipped_lines"] == 1
         tb = client.get_run(runs["cleanrl/run_a"]["id"])
         assert (
             tb["config"]["algo"] == "td3"
@@ -140,3 +142,33 @@ def test_import_of_a_missing_path_is_a_clear_error(capsys: Any, tmp_path: Path) 
     code = canary_main(["import", str(tmp_path / "nope"), "--token", "x"])
     assert code == 2
     assert "no such file or directory" in capsys.readouterr().err
+
+
+def test_import_of_a_log_with_no_good_line_creates_no_run(
+    live_server: Any, tmp_path: Path, capsys: Any
+) -> None:
+    log = tmp_path / "bad.jsonl"
+    log.write_text(
+        'not json\n{"step": -1, "key": "a", "value": 1}\n{"step": 1, "key": "a\\ud800", "value": 1}\n'
+    )
+    code = canary_main(
+        ["import", str(log), "--project", "nogood", "--server", live_server.url, "--token", live_server.token]
+    )
+    out = capsys.readouterr().out
+    assert code == 1 and "the log holds no scalar points (3 bad line(s)" in out
+    with CanaryClient(live_server.url, live_server.token) as client:
+        assert [r for r in client.list_runs() if r.get("project") == "nogood"] == []
+
+
+def test_import_reads_null_and_spelled_non_finite_values(
+    live_server: Any, tmp_path: Path, capsys: Any
+) -> None:
+    """pandas and JavaScript write NaN as null: a null is a non-finite point, and the detectors see it."""
+    lines = [json.dumps({"step": s, "key": "losses/qf_loss", "value": 1.0}) for s in range(0, 500, 50)]
+    lines.append(json.dumps({"step": 500, "key": "losses/qf_loss", "value": None}))
+    lines.append(json.dumps({"step": 550, "key": "losses/qf_loss", "value": "-INF"}))
+    log = tmp_path / "nulls.jsonl"
+    log.write_text("\n".join(lines) + "\n")
+    code = canary_main(["import", str(log), "--server", live_server.url, "--token", live_server.token])
+    out = capsys.readouterr().out
+    assert code == 0 and "12 points" in out and "non_finite in losses/qf_loss" in out

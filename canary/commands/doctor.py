@@ -23,7 +23,7 @@ from rl.collapse.alerts import SEVERITY_RANK
 
 
 def load_points(path: str | Path) -> list[Point]:
-    """Every point of the log in the order the server's detectors see them: by step, then by key name.
+    """Every point of the log in the order the server's detectors see them: by step, then `names.feed_order`.
 
     Ingest feeds each batch's points to the detectors in that order too, so a log diagnosed here and the same
     log streamed to the server raise the same alerts.
@@ -31,7 +31,7 @@ def load_points(path: str | Path) -> list[Point]:
     points = list(read_points(path))
     if not points:
         raise CanaryError(f"{path}: the log holds no metric points")
-    points.sort(key=lambda p: (p.step, p.key))
+    points.sort(key=lambda p: (p.step, signal_names.feed_order(p.key)))
     return points
 
 

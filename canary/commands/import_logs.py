@@ -31,6 +31,7 @@ from canary.logreaders import (
     read_tensorboard_hparams,
     read_tensorboard_run,
 )
+from rl.collapse import names
 
 BATCH_POINTS = 50_000
 DEFAULT_PROJECT = "import"
@@ -46,13 +47,13 @@ class Source:
     path: Path
     name: str
 
-    def points(self) -> Iterator[Point]:
-        """The source's points, in file order."""
+    def points(self, skipped: list[str] | None = None) -> Iterator[Point]:
+        """The source's points, in file order; bad lines are left out and named in `skipped` when it is given."""
         if self.kind == "tensorboard":
             return read_tensorboard_run(self.path)
         if self.kind == "csv":
-            return read_csv(self.path)
-        return read_jsonl(self.path)
+            return read_csv(self.path, skipped=skipped)
+        return read_jsonl(self.path, skipped=skipped)
 
 
 @dataclass
@@ -68,6 +69,7 @@ class Imported:
     alerts: list[dict[str, Any]] = field(default_factory=list)
     alerts_from: str = ""
     error: str | None = None
+    skipped: list[str] = field(default_factory=list)  # bad lines left out, each with its reason
 
 
 def discover(path: str | Path) -> list[Source]:
@@ -142,7 +144,8 @@ def columnar(points: list[Point]) -> tuple[list[str], list[dict[str, Any]]]:
     latest: dict[tuple[str, int], Point] = {}
     for p in points:
         latest[(p.key, p.step)] = p
-    ordered = sorted(latest.values(), key=lambda p: p.step)
+    # the order the detectors see a log in, here and on the server: a batch boundary then splits it the same way
+    ordered = sorted(latest.values(), key=lambda p: (p.step, names.feed_order(p.key)))
     keys = sorted({p.key for p in ordered})
     index = {k: i for i, k in enumerate(keys)}
     known = [p.wall_time for p in ordered if p.wall_time is not None]
@@ -170,11 +173,10 @@ def columnar(points: list[Point]) -> tuple[list[str], list[dict[str, Any]]]:
 def local_alerts(points: list[Point], config: dict[str, Any]) -> list[dict[str, Any]]:
     """The alerts the collapse detectors raise over the points, replayed here."""
     from canary.commands.doctor import diagnose
-    from rl.collapse import RunContext
+    from rl.collapse import RunContext, names
 
-    algo = config.get("algo") if config.get("algo") in ("sac", "ppo") else None
-    total = config.get("total_timesteps") if isinstance(config.get("total_timesteps"), int) else None
-    alerts = diagnose(sorted(points, key=lambda p: p.step), RunContext(algo=algo, total_timesteps=total))
+    ordered = sorted(points, key=lambda p: (p.step, names.feed_order(p.key)))
+    alerts = diagnose(ordered, RunContext.from_logged_config(config))
     return [a.to_dict() for a in alerts]
 
 
@@ -189,14 +191,21 @@ def import_source(
     """Read one source, create its run, upload its points, and collect its alerts."""
     result = Imported(source)
     try:
-        points = list(source.points())
+        # Everything is read and checked before the run is created: a log that cannot be read leaves no run.
+        points = list(source.points(result.skipped))
     except CanaryError as exc:
         result.error = str(exc)
         return result
     if not points:
-        result.error = "the log holds no scalar points"
+        result.error = "the log holds no scalar points" + (
+            f" ({len(result.skipped)} bad line(s), first: {result.skipped[0]})" if result.skipped else ""
+        )
         return result
     config = find_config(source)
+    if not isinstance(config.get("total_timesteps"), int):
+        # the log's length is the run's: the detectors on the server scale warm-up and cooldown by it, as
+        # `canary doctor` does with the same log
+        config["total_timesteps"] = max(p.step for p in points)
     keys, batches = columnar(points)
     result.points = sum(len(b["step"]) for b in batches)
     result.metrics = len(keys)
@@ -213,11 +222,24 @@ def import_source(
     response = client.request("POST", "/api/runs", body=body).json()
     result.run_id = int(response["id"])
     sent = 0
-    for batch in batches:
-        client.log_metrics(result.run_id, batch)
-        sent += len(batch["step"])
-        progress(f"  run {result.run_id}: {sent}/{result.points} points uploaded")
-    client.finish_run(result.run_id, status="succeeded", summary={"imported_points": result.points})
+    try:
+        for batch in batches:
+            client.log_metrics(result.run_id, batch)
+            sent += len(batch["step"])
+            progress(f"  run {result.run_id}: {sent}/{result.points} points uploaded")
+    except CanaryError as exc:
+        # the server refused a batch: the run keeps what was stored and says it is incomplete, never "running"
+        client.finish_run(
+            result.run_id,
+            status="failed",
+            summary={"imported_points": sent, "import_error": str(exc)[:500]},
+        )
+        result.error = f"upload stopped after {sent} of {result.points} points: {exc}"
+        return result
+    summary: dict[str, Any] = {"imported_points": result.points}
+    if result.skipped:
+        summary["skipped_lines"] = len(result.skipped)
+    client.finish_run(result.run_id, status="succeeded", summary=summary)
     server_alerts = client.list_alerts(result.run_id)
     if server_alerts:
         result.alerts, result.alerts_from = server_alerts, "server"
@@ -239,6 +261,8 @@ def _describe(result: Imported) -> list[str]:
         f"  run {result.run_id}: {result.points} points, {result.metrics} metrics, "
         f"steps {result.first_step}..{result.last_step}"
     ]
+    if result.skipped:
+        lines.append(f"  skipped {len(result.skipped)} bad line(s); first: {result.skipped[0]}")
     if not result.alerts:
         lines.append("  collapse detectors: nothing found")
     else:

@@ -111,6 +111,19 @@ NON_FINITE_WATCH = (
 NON_FINITE_SKIP_PREFIXES = ("time/",)
 
 
+# Among the points of one step, causes before their effects: the tuner's and the critic's signals (alpha and its
+# loss, Q, losses, KL, and every key no detector reads) first, the policy's state (entropy, saturation) next,
+# performance last, so a leading indicator's shift at that step is on the board when what it explains is judged.
+_FEED_RANK = {ENTROPY: 1, SATURATION: 1, RETURN: 2, SUCCESS: 2, EPISODE_LEN: 2}
+
+
+def feed_order(key: str) -> tuple[int, str]:
+    """Where a key's point goes among those of the same step (each rank by name); `canary doctor`, the
+    benchmark and ingest all feed the detectors in (step, feed_order) order, so they raise the same alerts."""
+    signal = SIGNALS.get(key)
+    return (_FEED_RANK.get(signal.name, 0) if signal is not None else 0, key)
+
+
 def signal_for(key: str) -> Signal | None:
     """The canonical signal a raw metric key feeds, or None when no detector reads it."""
     return SIGNALS.get(key)
