@@ -114,9 +114,7 @@ class EnvConfig(_Section):
     ignore_terminations: bool = Field(
         default=False, description="ManiSkill: run fixed-horizon episodes, counting success at any step"
     )
-    reward_scale: float = Field(
-        default=1.0, gt=0, le=1e6, description="multiplies every reward the agent trains on"
-    )
+    reward_scale: float = Field(default=1.0, gt=0, description="multiplies every reward the agent trains on")
     reward_kwargs: EnvKwargs = Field(
         default_factory=dict,
         description="reward settings passed to the env (e.g. ManiSkill reward_mode); a change on resume is flagged",
