@@ -59,7 +59,7 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
         assert all(v is not False for v in seen["labelled"].values()), (name, seen)
         if entry["label"] == "healthy":
             assert seen["return_retained"] is None or seen["return_retained"] >= 0.5, (name, seen)
-        assert entry["split"] in ("tuning", "heldout1", "heldout2", "heldout3", "heldout4"), name
+        assert entry["split"] in ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5"), name
 
 
 def test_the_set_is_small() -> None:

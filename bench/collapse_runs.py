@@ -1,0 +1,1099 @@
+"""The runs of the labelled collapse set: how each is trained and what it is labelled, written before training.
+
+A `RunSpec` is one run; `RUNS` is the whole set in batch order. Each held-out batch was specified and labelled
+here (and committed) before it was trained; a label the outcome rule later contradicted was changed by that
+outcome, with a note saying so. `family` and `generator` are computed from the spec, so the benchmark can group
+runs by env x algorithm x intervention kind and by what wrote the log.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Intervention:
+    """A change made to a live run at `at_step` environment steps (0: active from the first step)."""
+
+    # target_entropy | lr | tau | n_epochs | reward_scale | reward_alive_penalty | nan_reward | slowdown |
+    # resume_config (Canary runs)
+    kind: str
+    at_step: int
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the set: how to train it and what it is labelled."""
+
+    name: str
+    # sac | ppo (Stable-Baselines3) | cleanrl_sac (bench/cleanrl_style_sac.py) | canary_sac | canary_ppo
+    # (Canary's own trainers, `canary train`)
+    algo: str
+    env_id: str
+    total_timesteps: int
+    seed: int
+    hparams: dict[str, Any]
+    label: str  # healthy | collapse | excluded (the log shows neither: kept, not scored; the note says why)
+    signatures: tuple[str, ...] = ()
+    intervention: Intervention | None = None
+    n_envs: int = 1
+    log_every: int = 100  # SAC: env steps between logged points
+    stats_window: int = 5  # episodes averaged in rollout/ep_*_mean
+    tb: bool = False  # SB3's TensorBoard format (cleanrl_sac runs are always TensorBoard)
+    csv: bool = False  # CSV points (step, wall_time, key, value); non-finite values as "nan", "inf", "-inf"
+    encoding: str = (
+        "python"  # JSON Lines: "python" writes NaN/Infinity tokens, "null" writes null (as pandas)
+    )
+    # SAC: log only the keys SB3 logs itself; the harness's entropy, mean Q and saturation go to the truth file
+    default_keys: bool = False
+    # torch's distribution argument checks off, so training goes on through a NaN (always so for nan_reward)
+    nan_tolerant: bool = False
+    note: str = ""
+    # "tuning": looked at while the detectors were first adjusted; "heldoutN": a batch specified and labelled
+    # before it was trained and scored once with the detectors of that time (FIRST_SCORES)
+    split: str = "tuning"
+
+
+# Small networks keep each SAC run under a minute on one CPU thread; Pendulum still solves in ~5k steps.
+_SAC_PENDULUM = {
+    "learning_rate": 1e-3,
+    "learning_starts": 500,
+    "batch_size": 128,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+_SAC_INVPEND = _SAC_PENDULUM
+_PPO_CARTPOLE = {
+    "n_steps": 32,
+    "batch_size": 256,
+    "gae_lambda": 0.8,
+    "gamma": 0.98,
+    "n_epochs": 20,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
+    "clip_range": 0.2,
+}
+
+# Canary's own SAC (`canary train`); a collapse is a resume from the run's own checkpoint with a changed config.
+_CANARY_SAC = {
+    "learning_starts": 500,
+    "batch_size": 128,
+    "hidden_sizes": [64, 64],
+    "policy_lr": 1e-3,
+    "q_lr": 1e-3,
+    "q_layer_norm": False,
+}
+
+# Canary's own PPO on CartPole (configs/cartpole_ppo.yaml without the annealing, so a resume keeps its lr).
+_CANARY_PPO = {
+    "num_steps": 32,
+    "learning_rate": 2e-3,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "num_minibatches": 1,
+    "update_epochs": 4,
+    "vf_coef": 1.0,
+    "hidden_sizes": [64, 64],
+}
+_PPO_ACROBOT = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "gae_lambda": 0.94,
+    "gamma": 0.99,
+    "n_epochs": 4,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
+}
+
+RUNS: list[RunSpec] = [
+    # --- healthy ---
+    *[
+        RunSpec(
+            f"sb3_sac_pendulum_healthy_s{s}",
+            "sac",
+            "Pendulum-v1",
+            10_000,
+            s,
+            _SAC_PENDULUM,
+            "healthy",
+            tb=(s == 1),
+        )
+        for s in (1, 2, 3)
+    ],
+    RunSpec(
+        "sb3_sac_pendulum_noisy_batch16_s4",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        4,
+        {**_SAC_PENDULUM, "batch_size": 16},
+        "healthy",
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    *[
+        RunSpec(
+            f"sb3_sac_invpendulum_healthy_s{s}",
+            "sac",
+            "InvertedPendulum-v5",
+            8_000,
+            s,
+            _SAC_INVPEND,
+            "healthy",
+        )
+        for s in (1, 2)
+    ],
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_healthy_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "healthy",
+            n_envs=8,
+            stats_window=20,
+            tb=(s == 1),
+            note="zoo-style PPO; returns dip and recover",
+        )
+        for s in (1, 2, 3)
+    ],
+    # --- collapses by intervention ---
+    *[
+        RunSpec(
+            f"sb3_sac_pendulum_low_target_entropy_s{s}",
+            "sac",
+            "Pendulum-v1",
+            10_000,
+            s,
+            _SAC_PENDULUM,
+            "collapse",
+            ("sac_entropy_collapse",),
+            Intervention("target_entropy", 5000, {"value": -30.0}),
+            note="target entropy dropped from -1 to -30: the alpha loop drives alpha to zero",
+        )
+        for s in (1, 2)
+    ],
+    RunSpec(
+        "sb3_sac_pendulum_tau1_lr_s1",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_high_lr_s2",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 5000, {"value": 0.05}),
+        tb=True,
+        note="learning rate raised 50x for actor, critic and alpha: the policy collapsed; the critic did not diverge (|Q| 80 -> 190, inside the reward bound), so q_divergence is not among its labels",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
+        "healthy",
+        (),
+        Intervention("reward_scale", 5000, {"value": -1.0}),
+        note="trained reward negated mid-run, but the replay buffer full of old-reward transitions dilutes the "
+        "change: the return stayed near its best (-120 to -190) to the end, so it is labelled by that outcome",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_resume_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 5000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied at the onset, as a resume without the saved buffer "
+        "onto a changed reward does; the logged return is the original task reward",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_reward_change_s1",
+        "sac",
+        "InvertedPendulum-v5",
+        8_000,
+        1,
+        _SAC_INVPEND,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 4000, {"value": -1.0}),
+        note="reward changed to -1 per step (an alive penalty) mid-run: the agent learns to fall; logged return is the original",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_nan_reward_s1",
+        "sac",
+        "Pendulum-v1",
+        6_000,
+        1,
+        _SAC_PENDULUM,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 3000),
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer (distribution argument validation off, so training goes on with NaN losses instead of raising)",
+    ),
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_epochs_lr_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "collapse",
+            ("episode_length_crash", "return_crash"),
+            Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+            n_envs=8,
+            stats_window=20,
+            note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+        )
+        for s in (1, 2)
+    ],
+    RunSpec(
+        "sb3_ppo_cartpole_reward_change_s3",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        3,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 50_000, {"value": -1.0}),
+        n_envs=8,
+        stats_window=20,
+        tb=True,
+        note="reward changed to -1 per step mid-run; the logged return is the original +1 per step",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_healthy_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "healthy",
+        note="Canary's SAC trainer via canary train --log-jsonl",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_fixed_alpha_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "healthy",
+        (),
+        Intervention("resume_config", 5000, {"autotune": False, "alpha": 1e-6}),
+        note="resumed from its step-5000 checkpoint asking for autotune off and alpha 1e-6; the trainer kept the "
+        "checkpoint's alpha (0.185, now fixed), the return stayed near its best: labelled healthy by that outcome",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_tau1_s1",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        1,
+        _CANARY_SAC,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("resume_config", 5000, {"tau": 1.0, "q_lr": 1e-2, "policy_lr": 1e-2}),
+        note="resumed from its step-5000 checkpoint with tau = 1 and a 10x learning rate: |Q| 80 -> 2000, "
+        "return -150 -> -1500",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_slowdown_s4",
+        "ppo",
+        "CartPole-v1",
+        60_000,
+        4,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("throughput_drop",),
+        Intervention("slowdown", 30_000, {"sleep_s": 0.015}),
+        n_envs=8,
+        stats_window=20,
+        note="each vector step sleeps 15 ms after the onset (about 3x slower), as if the machine slowed down",
+    ),
+]
+
+# --- the first held-out batch: specified and labelled before they were trained, with seeds the first runs never
+# used, and scored with the detectors as they were (commit 74ae512). Its first scoring showed one label wrong by
+# the first outcome rule (sb3_sac_pendulum_tau1_s6, see `outcome`), so the rule gained its stretch test and every
+# label was rechecked. The detectors changed after the second batch, looking at this one too.
+HELDOUT_1: list[RunSpec] = [
+    RunSpec("sb3_sac_pendulum_healthy_s5", "sac", "Pendulum-v1", 10_000, 5, _SAC_PENDULUM, "healthy"),
+    RunSpec(
+        "sb3_sac_pendulum_noisy_batch16_s6",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        6,
+        {**_SAC_PENDULUM, "batch_size": 16},
+        "healthy",
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_noisy_lr3e3_s7",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        7,
+        {**_SAC_PENDULUM, "learning_rate": 3e-3, "batch_size": 32},
+        "healthy",
+        note="3x learning rate and a small batch: a noisy run that still learns",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_healthy_s3", "sac", "InvertedPendulum-v5", 8_000, 3, _SAC_INVPEND, "healthy"
+    ),
+    *[
+        RunSpec(
+            f"sb3_ppo_cartpole_healthy_s{s}",
+            "ppo",
+            "CartPole-v1",
+            100_000,
+            s,
+            _PPO_CARTPOLE,
+            "healthy",
+            n_envs=8,
+            stats_window=20,
+            note="zoo-style PPO; returns dip and recover",
+        )
+        for s in (5,)
+    ],
+    RunSpec(
+        "sb3_ppo_cartpole_noisy_nsteps8_s6",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        6,
+        {**_PPO_CARTPOLE, "n_steps": 8, "batch_size": 64},
+        "healthy",
+        n_envs=8,
+        stats_window=20,
+        note="4x shorter rollouts: noisier updates, returns that dip and recover",
+    ),
+    RunSpec(
+        "sb3_ppo_acrobot_healthy_s1",
+        "ppo",
+        "Acrobot-v1",
+        150_000,
+        1,
+        _PPO_ACROBOT,
+        "healthy",
+        n_envs=8,
+        stats_window=20,
+        note="an env where learning shortens episodes (they end on success)",
+    ),
+    RunSpec(
+        "canary_ppo_cartpole_healthy_s1",
+        "canary_ppo",
+        "CartPole-v1",
+        100_000,
+        1,
+        _CANARY_PPO,
+        "healthy",
+        n_envs=16,
+        note="Canary's PPO trainer via canary train --log-jsonl",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_low_target_entropy_s3",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        3,
+        _SAC_PENDULUM,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 5000, {"value": -30.0}),
+        note="target entropy dropped from -1 to -30: the alpha loop drives alpha to zero",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_lr_s2",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_s6",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        6,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("tau", 5000, {"value": 1.0}),
+        note="tau = 1 alone (no target smoothing): the return fell to the random policy's level for 30% of the "
+        "run and climbed back only at the end; |Q| grew 8x, under the 10x of a divergence, so q_divergence is "
+        "not among its labels (first labelled healthy by the final-10% rule alone: see `outcome`)",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_high_lr_s4",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        4,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence",),
+        Intervention("lr", 5000, {"value": 0.05}),
+        note="learning rate raised 50x for actor, critic and alpha, labelled return_crash before training; the "
+        "critic diverged (|Q| 10^6-fold), alpha ran away and SB3 stopped at step 5654 on a NaN policy before "
+        "the return had fallen: relabelled q_divergence by the outcome rule",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_reward_flip_resume_s5",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        5,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 5000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied at the onset; the logged return is the original",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_reward_change_s2",
+        "sac",
+        "InvertedPendulum-v5",
+        8_000,
+        2,
+        _SAC_INVPEND,
+        "healthy",
+        (),
+        Intervention("reward_alive_penalty", 4000, {"value": -1.0}),
+        note="reward changed to -1 per step (an alive penalty) mid-run, labelled collapse before training; by "
+        "the end the episodes kept 81% of their length (the buffer's old rewards dilute the change): healthy",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_epochs_s4",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        4,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 50_000, {"value": 200}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 20 -> 200 mid-run (too many epochs on each rollout), learning rate unchanged",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_epochs_lr_s5",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        5,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+    ),
+    RunSpec(
+        "sb3_ppo_cartpole_reward_change_s6",
+        "ppo",
+        "CartPole-v1",
+        100_000,
+        6,
+        _PPO_CARTPOLE,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 50_000, {"value": -1.0}),
+        n_envs=8,
+        stats_window=20,
+        note="reward changed to -1 per step mid-run; the logged return is the original +1 per step",
+    ),
+    RunSpec(
+        "sb3_ppo_acrobot_epochs_lr_s2",
+        "ppo",
+        "Acrobot-v1",
+        150_000,
+        2,
+        _PPO_ACROBOT,
+        "healthy",
+        (),
+        Intervention("n_epochs", 75_000, {"value": 100, "lr": 0.03}),
+        n_envs=8,
+        stats_window=20,
+        note="PPO epochs 4 -> 100 and learning rate 1e-3 -> 3e-2 mid-run, labelled collapse before training; "
+        "the return kept 99% of its progress (the clip range held the policy): healthy by outcome",
+    ),
+    RunSpec(
+        "canary_ppo_cartpole_resume_epochs_lr_s2",
+        "canary_ppo",
+        "CartPole-v1",
+        100_000,
+        2,
+        _CANARY_PPO,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("resume_config", 51_200, {"update_epochs": 100, "learning_rate": 0.05}),
+        n_envs=16,
+        note="resumed from its step-51200 checkpoint with 100 epochs per rollout and a 25x learning rate",
+    ),
+    RunSpec(
+        "canary_sac_pendulum_resume_low_target_entropy_s2",
+        "canary_sac",
+        "Pendulum-v1",
+        10_000,
+        2,
+        _CANARY_SAC,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("resume_config", 5000, {"target_entropy": -30.0}),
+        note="resumed from its step-5000 checkpoint with target entropy -30 (default -1)",
+    ),
+]
+RUNS += [replace(r, split="heldout1") for r in HELDOUT_1]
+
+
+def _like(name: str, seed: int, **changes: Any) -> RunSpec:
+    """A run made like an earlier one, with another seed (and the name that says so)."""
+    base = next(r for r in RUNS if r.name == name)
+    fields: dict[str, Any] = {"note": f"made as {name}, another seed", **changes}
+    return replace(base, name=f"{name.rsplit('_s', 1)[0]}_s{seed}", seed=seed, tb=False, **fields)
+
+
+# --- the second held-out batch: specified and labelled (checked by `outcome` as it stands) before they were
+# trained, seeds no earlier run of their kind used, scored once with the detectors of the first batch; the
+# detectors were then changed looking at it (commit 5219e6c).
+HELDOUT_2: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 8),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 9),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 10),
+    _like("sb3_sac_invpendulum_healthy_s1", 4),
+    _like("sb3_ppo_cartpole_healthy_s1", 7),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 8),
+    _like("sb3_ppo_acrobot_healthy_s1", 3),
+    _like("canary_sac_pendulum_healthy_s1", 3),
+    _like(
+        "canary_ppo_cartpole_healthy_s1",
+        4,
+        label="excluded",
+        note="made as canary_ppo_cartpole_healthy_s1, another seed, and labelled healthy; with no intervention "
+        "it collapsed on its own (the return ended at 22% of its progress: this PPO setting has no lr annealing), "
+        "so it is neither healthy nor a collapse with a known onset, and is left out of the scores",
+    ),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 7),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 9),
+    _like(
+        "sb3_sac_pendulum_tau1_s6",
+        10,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_sac_pendulum_tau1_s6, another seed, and labelled return_crash; by the outcome rule it "
+        "did not collapse (the return kept 97% of its progress, |Q| grew 9x): healthy",
+    ),
+    _like(
+        "sb3_sac_pendulum_high_lr_s2",
+        8,
+        signatures=("q_divergence",),
+        note="made as sb3_sac_pendulum_high_lr_s2, another seed, and labelled return_crash; the critic diverged "
+        "(|Q| 4x10^6-fold) and SB3 stopped at step 5647 on a NaN policy before the return had fallen: "
+        "relabelled q_divergence by the outcome rule",
+    ),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 8),
+    _like("sb3_sac_pendulum_nan_reward_s1", 2),
+    _like(
+        "sb3_ppo_cartpole_epochs_s4",
+        9,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_ppo_cartpole_epochs_s4, another seed, and labelled a collapse; 200 epochs did not "
+        "collapse this seed (the return ended above its pre-onset best): healthy by outcome",
+    ),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 10),
+    _like("sb3_ppo_cartpole_reward_change_s3", 9),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 6),
+    _like("canary_sac_pendulum_resume_tau1_s1", 4),
+    _like("canary_sac_pendulum_resume_low_target_entropy_s2", 5),
+]
+RUNS += [replace(r, split="heldout2") for r in HELDOUT_2]
+
+# --- the third held-out batch: specified and labelled before they were trained, after the detectors were
+# changed in the light of the second batch's first score; seeds no earlier run of their kind used, scored once.
+HELDOUT_3: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 11),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 12),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 11),
+    _like("sb3_sac_invpendulum_healthy_s1", 5),
+    _like("sb3_ppo_cartpole_healthy_s1", 11),
+    _like("sb3_ppo_cartpole_healthy_s1", 12),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 11),
+    _like("sb3_ppo_acrobot_healthy_s1", 4),
+    _like("canary_sac_pendulum_healthy_s1", 4),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 11),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 11),
+    _like(
+        "sb3_sac_pendulum_high_lr_s2",
+        11,
+        signatures=("q_divergence",),
+        note="made as sb3_sac_pendulum_high_lr_s2, another seed, and labelled return_crash; the critic diverged "
+        "(|Q| 3x10^6-fold) and SB3 stopped at step 5645 on a NaN policy before the return had fallen: "
+        "relabelled q_divergence by the outcome rule",
+    ),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 11),
+    _like("sb3_sac_pendulum_nan_reward_s1", 3),
+    _like("sb3_sac_invpendulum_reward_change_s1", 3),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 11),
+    _like(
+        "sb3_ppo_cartpole_reward_change_s3",
+        12,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_ppo_cartpole_reward_change_s3, another seed, and labelled a collapse; by the end the "
+        "episodes kept 73% of their length and never stayed low: healthy by outcome",
+    ),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 7),
+    _like("canary_sac_pendulum_resume_tau1_s1", 5),
+    _like("canary_sac_pendulum_resume_low_target_entropy_s2", 6),
+]
+RUNS += [replace(r, split="heldout3") for r in HELDOUT_3]
+
+# --- the fourth held-out batch: more evidence for the detectors of the third (no change in between), specified
+# and labelled before they were trained, seeds no earlier run of their kind used, scored once.
+HELDOUT_4: list[RunSpec] = [
+    _like("sb3_sac_pendulum_healthy_s1", 13),
+    _like("sb3_sac_pendulum_noisy_batch16_s4", 13),
+    _like("sb3_sac_pendulum_noisy_lr3e3_s7", 13),
+    _like("sb3_sac_invpendulum_healthy_s1", 6),
+    _like("sb3_ppo_cartpole_healthy_s1", 13),
+    _like("sb3_ppo_cartpole_noisy_nsteps8_s6", 13),
+    _like("sb3_ppo_acrobot_healthy_s1", 5),
+    _like("canary_sac_pendulum_healthy_s1", 5),
+    _like("canary_ppo_cartpole_healthy_s1", 5),
+    _like("sb3_sac_invpendulum_healthy_s1", 7),
+    _like("sb3_sac_pendulum_low_target_entropy_s1", 13),
+    _like("sb3_sac_pendulum_tau1_lr_s1", 13),
+    _like("sb3_sac_pendulum_reward_flip_resume_s3", 13),
+    _like("sb3_sac_pendulum_nan_reward_s1", 4),
+    _like(
+        "sb3_sac_invpendulum_reward_change_s1",
+        4,
+        label="healthy",
+        signatures=(),
+        note="made as sb3_sac_invpendulum_reward_change_s1, another seed, and labelled a collapse; by the end "
+        "the episodes kept 71% of their length and never stayed low: healthy by outcome",
+    ),
+    _like("sb3_ppo_cartpole_epochs_lr_s1", 14),
+    _like("sb3_ppo_cartpole_epochs_s4", 14),
+    _like("sb3_ppo_cartpole_reward_change_s3", 14),
+    _like("canary_ppo_cartpole_resume_epochs_lr_s2", 8),
+    _like("canary_sac_pendulum_resume_tau1_s1", 6),
+]
+RUNS += [replace(r, split="heldout4") for r in HELDOUT_4]
+
+
+# --- the fifth held-out batch: families the set lacked (env x algorithm x intervention kind), from generators
+# beside SB3-with-diagnostics: SB3 logs of its default keys only (entropy, Q and saturation in a truth file),
+# a CleanRL-style TensorBoard SAC, JSON Lines that write non-finite values as null, a CSV log. Interventions
+# mid-run and from step 0. Specified and labelled here before any was trained; every env, and seeds, new to
+# the set where the kind is (InvertedPendulum's SAC seeds 1-7 were used). Healthy settings were sized by one
+# seed-0 run each (not in the set) so that a run learns visibly before its onset within about two CPU minutes.
+_SAC_MUJOCO = {
+    "learning_rate": 1e-3,
+    "learning_starts": 1000,
+    "batch_size": 128,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+_PPO_LUNAR = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "n_epochs": 4,
+    "learning_rate": 1e-3,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.01,
+}
+_PPO_HOPPER = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+}
+_CLEANRL_SAC = {"hidden": 64, "batch_size": 128, "learning_starts": 1000, "policy_lr": 1e-3, "q_lr": 1e-3}
+
+
+def _sac5(
+    name: str,
+    env_id: str,
+    steps: int,
+    seed: int,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    hparams: dict[str, Any] | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 SAC run of the fifth batch (a point every 250 env steps)."""
+    return RunSpec(
+        name,
+        "sac",
+        env_id,
+        steps,
+        seed,
+        hparams or _SAC_MUJOCO,
+        label,
+        signatures,
+        intervention,
+        log_every=250,
+        **kw,
+    )
+
+
+def _ppo5(
+    name: str,
+    env_id: str,
+    hparams: dict[str, Any],
+    seed: int,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 PPO run of the fifth batch: 8 envs, 150k steps, returns averaged over 20 episodes."""
+    return RunSpec(
+        name,
+        "ppo",
+        env_id,
+        150_000,
+        seed,
+        hparams,
+        label,
+        signatures,
+        intervention,
+        n_envs=8,
+        stats_window=20,
+        **kw,
+    )
+
+
+def _cleanrl5(
+    name: str,
+    seed: int,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """A CleanRL-style SAC run on Hopper (bench/cleanrl_style_sac.py): a TensorBoard directory."""
+    return RunSpec(
+        name,
+        "cleanrl_sac",
+        "Hopper-v5",
+        12_000,
+        seed,
+        _CLEANRL_SAC,
+        label,
+        signatures,
+        intervention,
+        log_every=250,
+        tb=True,
+        **kw,
+    )
+
+
+HELDOUT_5: list[RunSpec] = [
+    # SB3 SAC on MuJoCo, healthy (the second seed of each logs SB3's default keys only)
+    _sac5("sb3_sac_halfcheetah_healthy_s1", "HalfCheetah-v5", 16_000, 1),
+    _sac5(
+        "sb3_sac_halfcheetah_healthy_s2",
+        "HalfCheetah-v5",
+        16_000,
+        2,
+        default_keys=True,
+        note="SB3's default keys only; entropy, mean Q and saturation in the truth file",
+    ),
+    _sac5("sb3_sac_hopper_healthy_s1", "Hopper-v5", 12_000, 1),
+    _sac5(
+        "sb3_sac_hopper_healthy_s2",
+        "Hopper-v5",
+        12_000,
+        2,
+        default_keys=True,
+        note="SB3's default keys only; entropy, mean Q and saturation in the truth file",
+    ),
+    _sac5(
+        "sb3_sac_hopper_noisy_batch16_s3",
+        "Hopper-v5",
+        12_000,
+        3,
+        hparams={**_SAC_MUJOCO, "batch_size": 16},
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    _sac5("sb3_sac_walker2d_healthy_s1", "Walker2d-v5", 15_000, 1, note="returns that dip and recover"),
+    _sac5("sb3_sac_lunarcont_healthy_s1", "LunarLanderContinuous-v3", 15_000, 1),
+    _sac5(
+        "sb3_sac_mountaincarcont_healthy_s1",
+        "MountainCarContinuous-v0",
+        12_000,
+        1,
+        note="a hard negative: SAC may never find the goal here, the return flat or drifting, no collapse",
+    ),
+    # SB3 SAC, collapses by intervention mid-run
+    _sac5(
+        "sb3_sac_halfcheetah_low_target_entropy_s3",
+        "HalfCheetah-v5",
+        16_000,
+        3,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 8000, {"value": -60.0}),
+        default_keys=True,
+        note="target entropy -6 -> -60 (-10 per action dimension); SB3's default keys only (train/ent_coef, "
+        "train/ent_coef_loss), the entropy in the truth file",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_high_lr_s4",
+        "HalfCheetah-v5",
+        16_000,
+        4,
+        "collapse",
+        ("q_divergence", "non_finite"),
+        Intervention("lr", 8000, {"value": 0.05}),
+        encoding="null",
+        nan_tolerant=True,
+        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha; distribution checks off so training goes "
+        "on through NaN; the JSON Lines writer writes non-finite values as null",
+    ),
+    _sac5(
+        "sb3_sac_hopper_tau1_lr_s4",
+        "Hopper-v5",
+        12_000,
+        4,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
+        default_keys=True,
+        note="tau = 1 (no target smoothing) with a 10x learning rate; SB3's default keys only (train/critic_loss, "
+        "no Q values), mean Q in the truth file",
+    ),
+    _sac5(
+        "sb3_sac_hopper_alive_penalty_s5",
+        "Hopper-v5",
+        12_000,
+        5,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 6000, {"value": -1.0}),
+        note="reward changed to -1 per step mid-run: falling ends the episode, so the agent learns to fall; the "
+        "logged return is the original task reward",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_reward_flip_resume_s2",
+        "Walker2d-v5",
+        15_000,
+        2,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 7500, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied at the onset (a resume without the saved buffer onto "
+        "a changed reward): the alive bonus becomes a penalty; the logged return is the original",
+    ),
+    _sac5(
+        "sb3_sac_lunarcont_nan_reward_s2",
+        "LunarLanderContinuous-v3",
+        10_000,
+        2,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 5000),
+        encoding="null",
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer; the "
+        "JSON Lines writer writes non-finite values as null",
+    ),
+    # SB3 SAC, interventions active from step 0: no healthy stretch to compare with
+    _sac5(
+        "sb3_sac_invpendulum_low_target_entropy_from0_s8",
+        "InvertedPendulum-v5",
+        8_000,
+        8,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 0, {"value": -30.0}),
+        default_keys=True,
+        note="target entropy -30 (default -1) from the first step: the entropy follows the bad target and alpha "
+        "falls by orders of magnitude; SB3's default keys only, the entropy in the truth file",
+    ),
+    _sac5(
+        "sb3_sac_invpendulum_tau1_lr_from0_s9",
+        "InvertedPendulum-v5",
+        8_000,
+        9,
+        "collapse",
+        ("q_divergence",),
+        Intervention("tau", 0, {"value": 1.0, "lr": 1e-2}),
+        encoding="null",
+        nan_tolerant=True,
+        note="tau = 1 with a 10x learning rate from the first step; the JSON Lines writer writes non-finite "
+        "values as null",
+    ),
+    # SB3 PPO on LunarLander (discrete) and Hopper
+    _ppo5(
+        "sb3_ppo_lunarlander_healthy_s1",
+        "LunarLander-v3",
+        _PPO_LUNAR,
+        1,
+        tb=True,
+        note="SB3's TensorBoard format",
+    ),
+    _ppo5("sb3_ppo_lunarlander_healthy_s2", "LunarLander-v3", _PPO_LUNAR, 2),
+    _ppo5(
+        "sb3_ppo_lunarlander_noisy_nsteps32_s3",
+        "LunarLander-v3",
+        {**_PPO_LUNAR, "n_steps": 32, "batch_size": 64, "learning_rate": 3e-3},
+        3,
+        note="8x shorter rollouts and a 3x learning rate: noisy updates, returns that dip and recover",
+    ),
+    _ppo5(
+        "sb3_ppo_lunarlander_epochs_lr_s4",
+        "LunarLander-v3",
+        _PPO_LUNAR,
+        4,
+        "collapse",
+        ("return_crash",),
+        Intervention("n_epochs", 75_000, {"value": 100, "lr": 0.03}),
+        note="PPO epochs 4 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+    ),
+    _ppo5(
+        "sb3_ppo_lunarlander_reward_flip_s5",
+        "LunarLander-v3",
+        _PPO_LUNAR,
+        5,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="the trained reward negated mid-run (crashing now pays); the logged return is the original",
+    ),
+    _ppo5("sb3_ppo_hopper_healthy_s1", "Hopper-v5", _PPO_HOPPER, 1),
+    _ppo5(
+        "sb3_ppo_hopper_epochs_lr_s2",
+        "Hopper-v5",
+        _PPO_HOPPER,
+        2,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 75_000, {"value": 100, "lr": 0.01}),
+        note="PPO epochs 10 -> 100 and learning rate 3e-4 -> 1e-2 mid-run",
+    ),
+    _ppo5(
+        "sb3_ppo_hopper_nan_reward_s3",
+        "Hopper-v5",
+        _PPO_HOPPER,
+        3,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 75_000),
+        csv=True,
+        note="the environment returns one NaN reward: the advantages and the losses of that update turn NaN; "
+        "a CSV log that writes them as nan",
+    ),
+    # CleanRL-style SAC (bench/cleanrl_style_sac.py): TensorBoard under CleanRL's names, no entropy logged
+    _cleanrl5(
+        "cleanrl_sac_hopper_healthy_s1", 1, note="CleanRL-style TensorBoard log; entropy in the truth file"
+    ),
+    _cleanrl5(
+        "cleanrl_sac_hopper_low_target_entropy_s2",
+        2,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -30.0}),
+        note="target entropy -3 -> -30 (-10 per action dimension); CleanRL logs alpha and alpha_loss, not the "
+        "entropy (in the truth file)",
+    ),
+    _cleanrl5(
+        "cleanrl_sac_hopper_tau1_lr_s3",
+        3,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate for actor, critics and alpha",
+    ),
+]
+RUNS += [replace(r, split="heldout5") for r in HELDOUT_5]
+
+# How the fifth batch was made, for MANIFEST.md.
+HELDOUT_5_ABOUT = [
+    "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
+    "and MountainCarContinuous-v0 (networks [64, 64], learning rate 1e-3, 1,000 random steps first, a point "
+    "every 250 steps), InvertedPendulum-v5 with an intervention active from step 0 (onset 0).",
+    "SB3 PPO (`sb3_default_keys`: SB3's PPO logs its own entropy) on LunarLander-v3 (discrete; Box2D, loaded "
+    "without gymnasium's CarRacing import, which needs pygame) and Hopper-v5, 8 envs, 150k steps.",
+    "CleanRL-style SAC (`cleanrl_style`, bench/cleanrl_style_sac.py, our own code): TensorBoard under CleanRL's "
+    "names (charts/episodic_return, charts/SPS, losses/qf1_values, losses/alpha, ...) with the hyperparameters "
+    "text table; it logs no entropy.",
+    "Default keys only: `sb3_default_keys` SAC runs and the CleanRL-style runs log no entropy, Q mean or "
+    "saturation; the harness measured them on a replay batch at the log's cadence into `truth_file` "
+    "(NAME.truth.jsonl.gz), which the labelling rule reads and the benchmark never gives the detectors.",
+    "Non-finite values: `encoding: null` runs write NaN/Inf as JSON null (as pandas' to_json and "
+    "JSON.stringify do); the `csv` run writes them as nan/inf. `nan_tolerant` runs turned torch's distribution "
+    "checks off so training went on through a NaN.",
+    "Interventions: far-too-low target entropy (-10 per action dimension; -30 on a 1-D task from step 0), tau = 1 "
+    "with a 10x learning rate (mid-run and from step 0), a 50x learning rate, an alive penalty, a negated reward "
+    "(with the buffer emptied), one NaN reward, 10-25x PPO epochs with a higher learning rate. Hard negatives: a "
+    "tiny batch, short PPO rollouts with a higher learning rate, Walker2d's dips, MountainCar's flat return.",
+]
+
+
+def family(spec: RunSpec) -> str:
+    """env|algorithm|intervention kind: the unit the benchmark leaves out, one family at a time."""
+    return f"{spec.env_id}|{spec.algo}|{spec.intervention.kind if spec.intervention else 'none'}"
+
+
+def generator(spec: RunSpec) -> str:
+    """What wrote the log: canary, cleanrl_style, sb3 (SB3 plus the SAC diagnostics callback) or sb3_default_keys."""
+    if spec.algo.startswith("canary"):
+        return "canary"
+    if spec.algo == "cleanrl_sac":
+        return "cleanrl_style"
+    # SB3's PPO logs its entropy itself and the harness adds nothing to a PPO log
+    return "sb3" if spec.algo == "sac" and not spec.default_keys else "sb3_default_keys"
+
+
+def truth_file(spec: RunSpec) -> str | None:
+    """The sidecar of measurements the log lacks (entropy, mean Q, saturation), for the labelling rule only."""
+    lacks_diagnostics = spec.algo == "cleanrl_sac" or (spec.algo == "sac" and spec.default_keys)
+    return f"{spec.name}.truth.jsonl.gz" if lacks_diagnostics else None
+
+
+# Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
+ACTION_DIMS = {
+    "Pendulum-v1": 1,
+    "InvertedPendulum-v5": 1,
+    "MountainCarContinuous-v0": 1,
+    "LunarLanderContinuous-v3": 2,
+    "Hopper-v5": 3,
+    "HalfCheetah-v5": 6,
+    "Walker2d-v5": 6,
+}
