@@ -172,3 +172,15 @@ def test_import_reads_null_and_spelled_non_finite_values(
     code = canary_main(["import", str(log), "--server", live_server.url, "--token", live_server.token])
     out = capsys.readouterr().out
     assert code == 0 and "12 points" in out and "non_finite in losses/qf_loss" in out
+
+
+def test_a_config_file_that_is_not_valid_yaml_is_noted_and_the_log_still_imported(
+    live_server: Any, tmp_path: Path, capsys: Any
+) -> None:
+    (tmp_path / "config.yaml").write_text("algo: [sac\n")  # an unclosed list
+    log = tmp_path / "run.jsonl"
+    log.write_text('{"step": 1, "key": "train/return", "value": 2.0}\n')
+    code = canary_main(["import", str(log), "--server", live_server.url, "--token", live_server.token])
+    captured = capsys.readouterr()
+    assert code == 0 and "1 run(s) imported" in captured.out
+    assert "config.yaml is not a readable config" in captured.err

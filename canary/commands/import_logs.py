@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from canary.client import CanaryClient
 from canary.commands.runs import format_table
 from canary.commands.token import connect
@@ -122,7 +124,7 @@ def find_config(source: Source) -> dict[str, Any]:
             if candidate.is_file():
                 try:
                     found = _load_config_file(candidate)
-                except (OSError, ValueError, CanaryError) as exc:
+                except (OSError, ValueError, CanaryError, yaml.YAMLError) as exc:
                     print(
                         f"  note: {candidate.name} is not a readable config ({exc}); ignored", file=sys.stderr
                     )
