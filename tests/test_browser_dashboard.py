@@ -305,3 +305,54 @@ def test_queue_page_groups_submitted_jobs_by_state_and_cancels_one(page: Any, li
     }
     assert sorted(states.values()) == ["cancelled", "queued"]
     assert not page.script_errors, page.script_errors
+
+
+def test_a_metric_key_with_markup_reads_as_typed_in_the_charts_hover_label(
+    page: Any, live_server: Any
+) -> None:
+    key = "losses/<b>bold</b><i>x</i>"
+    rid = make_run(live_server, name="markup", group=None, config={"algo": "sac"})
+    log_points(live_server, rid, {key: [(i * 100, float(i)) for i in range(10)]})
+    page.goto(f"{live_server.url}/runs/{rid}")
+    chart = f".chart[data-key={key!r}]"
+    page.wait_for_selector(f"{chart} .main-svg")
+    page.eval_on_selector(
+        chart, "c => Plotly.Fx.hover(c, [{curveNumber: c.data.length - 1, pointNumber: 4}])"
+    )
+    page.wait_for_selector(f"{chart} .hoverlayer .hovertext")
+    label = page.eval_on_selector(f"{chart} .hoverlayer", "h => h.textContent")
+    assert "losses/<b>bold</b><i>x</i>" in label, label
+    # Plotly turns its <b>/<i> markup into styled tspans: none may appear in the hover label or the title.
+    styled = page.eval_on_selector_all(
+        f"{chart} .hoverlayer tspan, {chart} .gtitle tspan",
+        "els => els.filter(e => /bold|italic/.test(e.getAttribute('style') || '')).length",
+    )
+    assert styled == 0
+    assert not page.script_errors, page.script_errors
+
+
+def test_open_in_viewer_starts_the_viewer_with_an_authorized_post(page: Any, live_server: Any) -> None:
+    rid = make_run(live_server, name="recorded", group=None, config={"algo": "sac"})
+    recordings = live_server.data_dir / "artifacts" / "runs" / str(rid) / "recordings"
+    recordings.mkdir(parents=True)
+    (recordings / "eval_step000000000100.rrd").write_bytes(b"RRF2")
+    asked: list[tuple[str, str | None]] = []
+    target = f"{live_server.url}/api/health"  # stands in for the viewer's own page
+
+    def viewer(route: Any) -> None:
+        asked.append((route.request.method, route.request.headers.get("authorization")))
+        route.fulfill(status=200, content_type="application/json", body=f'{{"url": "{target}"}}')
+
+    page.route("**/recordings/*/viewer", viewer)
+    page.goto(f"{live_server.url}/runs/{rid}")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+    page.reload()
+    page.wait_for_selector("button.open-viewer")
+    assert page.locator("a[href$='/viewer']").count() == 0  # no plain link a crawler or <img> could follow
+    with page.context.expect_page() as opened:
+        page.click("button.open-viewer")
+    window = opened.value
+    window.wait_for_url(target)
+    assert asked == [("POST", f"Bearer {live_server.token}")]
+    assert window.evaluate("() => window.opener") is None
+    assert not page.script_errors, page.script_errors

@@ -6,6 +6,9 @@ gone with the server.
 from __future__ import annotations
 
 import random
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -117,3 +120,145 @@ def test_a_repeated_compare_is_answered_from_the_cache_until_its_data_change(
         assert client.post(f"/api/runs/{run_id}/metrics", json=more, headers=AUTH).status_code == 200
         changed = client.get("/api/compare", params=query).json()
         assert counted_bootstraps == [5000, 5000] and changed != first
+
+
+# -- Rerun viewers -------------------------------------------------------------------------------------------
+
+FAKE_RERUN = """#!{python}
+import socket, sys, time
+args = sys.argv[1:]
+ports = [int(args[args.index(flag) + 1]) for flag in ("--web-viewer-port", "--port")]
+sockets = []
+for port in ports:
+    s = socket.socket()
+    s.bind(("127.0.0.1", port))
+    s.listen()
+    sockets.append(s)
+while True:
+    time.sleep(1)
+"""
+
+
+@pytest.fixture
+def fake_rerun(tmp_path: Path) -> str:
+    """A stand-in for `rerun --serve-web`: listens on the two ports it is given and idles."""
+    path = tmp_path / "rerun"
+    path.write_text(FAKE_RERUN.format(python=sys.executable))
+    path.chmod(0o755)
+    return str(path)
+
+
+def gone(pid: int) -> bool:
+    """True once `pid` has exited (a zombie nobody reaped yet counts as exited)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+class RecordingPool:
+    """Stands in for the app's ViewerPool and records what was opened."""
+
+    def __init__(self) -> None:
+        self.opened: list[Path] = []
+
+    def open(self, path: Path) -> str:
+        self.opened.append(path)
+        return "http://127.0.0.1:1/?url=x"
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_viewer_is_started_only_by_an_authorized_post(tmp_path: Path) -> None:
+    with app_client(tmp_path) as client:
+        run_id = client.post("/api/runs", json={"project": "p"}, headers=AUTH).json()["id"]
+        directory = Path(client.app.state.settings.artifacts) / "runs" / str(run_id) / "recordings"  # type: ignore[attr-defined]
+        directory.mkdir(parents=True)
+        (directory / "eval.rrd").write_bytes(b"RRF2")
+        pool = RecordingPool()
+        client.app.state.rerun_viewers = pool  # type: ignore[attr-defined]
+        viewer = client.get(f"/api/runs/{run_id}/recordings").json()["recordings"][0]["viewer"]
+        assert (
+            client.get(viewer, follow_redirects=False).status_code == 405
+        )  # a cross-site <img> does nothing
+        assert client.post(viewer).status_code == 401
+        assert pool.opened == []
+        answer = client.post(viewer, headers=AUTH)
+        assert answer.status_code == 200 and answer.json()["url"] == "http://127.0.0.1:1/?url=x"
+        assert pool.opened == [directory.resolve() / "eval.rrd"]
+
+
+def test_alternating_requests_reuse_viewers_instead_of_killing_and_restarting_them(
+    tmp_path: Path, fake_rerun: str
+) -> None:
+    from server.services.recordings import ViewerPool, ViewersBusy
+
+    files = [tmp_path / f"{name}.rrd" for name in "abc"]
+    pool = ViewerPool(max_viewers=2, idle_s=600, replace_after_s=60, binary=fake_rerun)
+    try:
+        url_a, url_b = pool.open(files[0], now=0), pool.open(files[1], now=1)
+        first = sorted(pool.pids())
+        for t in range(2, 12):
+            assert pool.open(files[t % 2], now=t) == (url_a, url_b)[t % 2]
+            with pytest.raises(ViewersBusy, match="try again in"):
+                pool.open(files[2], now=t + 0.5)
+        assert sorted(pool.pids()) == first and pool.running() == 2  # nothing killed, nothing restarted
+        # Once a viewer has sat unopened long enough, a new file may take its slot: the least recent goes.
+        pool.open(files[2], now=100)
+        assert pool.running() == 2 and pool.open(files[1], now=101) == url_b
+        assert gone(first[0]) or gone(first[1])
+    finally:
+        pool.close()
+    assert all(gone(pid) for pid in first)
+
+
+def test_an_idle_viewer_is_stopped_after_the_timeout(tmp_path: Path, fake_rerun: str) -> None:
+    from server.services.recordings import ViewerPool
+
+    pool = ViewerPool(max_viewers=2, idle_s=30, binary=fake_rerun)
+    try:
+        pool.open(tmp_path / "a.rrd", now=0)
+        [pid] = pool.pids()
+        pool.open(tmp_path / "a.rrd", now=20)  # opened again: the idle clock starts over
+        assert pool.expire(now=45) == 1 and not gone(pid)
+        assert pool.expire(now=51) == 0
+        deadline = time.monotonic() + 10
+        while not gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert gone(pid)
+    finally:
+        pool.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+def test_viewers_die_when_the_server_is_killed(tmp_path: Path, fake_rerun: str) -> None:
+    # The server's pool in a process of its own, opened from a short-lived request thread as the API does.
+    script = f"""
+import sys, threading, time
+from pathlib import Path
+from server.services.recordings import ViewerPool
+pool = ViewerPool(binary={fake_rerun!r})
+request = threading.Thread(target=pool.open, args=(Path({str(tmp_path / "a.rrd")!r}),))
+request.start(); request.join()
+print(pool.pids()[0], flush=True)
+time.sleep(600)
+"""
+    server = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, cwd=Path(__file__).parent.parent
+    )
+    try:
+        assert server.stdout is not None
+        pid = int(server.stdout.readline())
+        time.sleep(0.5)
+        assert not gone(pid), "the viewer must outlive the request thread that started it"
+        server.kill()  # kill -9: no atexit, no lifespan
+        server.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while not gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert gone(pid), "the viewer outlived the server"
+    finally:
+        if server.poll() is None:
+            server.kill()

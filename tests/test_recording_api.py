@@ -52,12 +52,16 @@ def test_path_traversal_is_refused(client: Any, settings: Any) -> None:
         f"{base}/%2F{str(secret).lstrip('/')}",
         f"{base}/recordings/link.rrd",
         f"{base}/recordings",
-        f"/api/runs/{run_id}/recordings/link.rrd/viewer",
-        f"/api/runs/{run_id}/recordings/..%2F..%2Fsecret.txt/viewer",
     ):
         answer = client.get(attempt, follow_redirects=False)
         assert answer.status_code in (404, 422), attempt
         assert b"do not serve" not in answer.content
+    for attempt in (
+        f"/api/runs/{run_id}/recordings/link.rrd/viewer",
+        f"/api/runs/{run_id}/recordings/..%2F..%2Fsecret.txt/viewer",
+    ):
+        answer = client.post(attempt, headers=client.auth_headers, follow_redirects=False)
+        assert answer.status_code in (404, 422), attempt
 
 
 @pytest.mark.skipif(rerun_binary() is None, reason="rerun-sdk is not installed")
@@ -72,7 +76,7 @@ def test_viewer_serves_on_loopback_and_stops(tmp_path: Path) -> None:
     rec.flush()
     rec.disconnect()
 
-    pool = ViewerPool(max_viewers=1, lifetime_s=60)
+    pool = ViewerPool(max_viewers=1, idle_s=60)
     try:
         url = pool.open(path)
         parsed = urlparse(url)

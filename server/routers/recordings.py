@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import atexit
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import APIRouter, FastAPI, Request, Response, status
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi import APIRouter, Depends, FastAPI, Request, status
+from fastapi.responses import FileResponse, JSONResponse
 
+from server.auth import require_token
 from server.db import ReadSession
 from server.schemas import RunIdPath
 from server.services import recordings as service
@@ -20,7 +22,8 @@ def _viewers(app: FastAPI) -> service.ViewerPool:
     """The app's viewer pool, made on first use (and stopped at shutdown, or at exit without a lifespan)."""
     pool = getattr(app.state, "rerun_viewers", None)
     if pool is None:
-        pool = service.ViewerPool()
+        settings = app.state.settings
+        pool = service.ViewerPool(max_viewers=settings.max_viewers, idle_s=settings.viewer_idle_s)
         app.state.rerun_viewers = pool
         atexit.register(pool.close)
     return pool
@@ -65,15 +68,25 @@ def download_artifact(
     return FileResponse(path, filename=path.name, media_type="application/octet-stream")
 
 
-@router.get(
+@router.post(
     "/{run_id}/recordings/{name}/viewer",
-    summary="Open a recording in Rerun's web viewer, served on 127.0.0.1 (redirects there)",
-    status_code=status.HTTP_303_SEE_OTHER,
-    response_class=Response,
-    responses={503: {"description": "the Rerun viewer is not available on the server"}},
+    summary="Start (or reuse) Rerun's web viewer for a recording, served on 127.0.0.1; answers its URL",
+    dependencies=[Depends(require_token)],
+    responses={
+        429: {"description": "every viewer slot holds a viewer opened too recently to replace"},
+        503: {"description": "the Rerun viewer is not available on the server"},
+    },
 )
-def open_viewer(run_id: RunIdPath, name: str, request: Request, session: ReadSession) -> RedirectResponse:
-    """Start (or reuse) a local `rerun --serve-web` for the file and send the browser to it."""
+def open_viewer(run_id: RunIdPath, name: str, request: Request, session: ReadSession) -> Any:
+    """A viewer costs a process and CPU while it runs, so only an authorized POST starts one (never a GET)."""
     get_run(session, run_id)
     path = service.recording_file(request.app.state.settings.artifacts, run_id=run_id, name=name)
-    return RedirectResponse(_viewers(request.app).open(path), status_code=status.HTTP_303_SEE_OTHER)
+    try:
+        url = _viewers(request.app).open(path)
+    except service.ViewersBusy as exc:
+        return JSONResponse(
+            status_code=status.HTTP_429_TOO_MANY_REQUESTS,
+            content={"detail": str(exc)},
+            headers={"Retry-After": str(max(1, math.ceil(exc.retry_after_s)))},
+        )
+    return {"run_id": run_id, "name": name, "url": url}

@@ -1,14 +1,21 @@
 """A run's artifacts on disk: the recordings list, safe file lookup, and local Rerun web viewers.
 
 Files are only ever served from inside the run's artifact directory: a requested path is resolved (symlinks
-too) and refused unless it stays inside. A viewer is `rerun --serve-web` on 127.0.0.1 for one file, started
-on demand, reused while it lives, stopped after `lifetime_s` without a new open, when more than
-`max_viewers` are asked for (the oldest goes), and when the server shuts down.
+too) and refused unless it stays inside. A viewer is `rerun --serve-web` on 127.0.0.1 for one file:
+
+- started only by an authorized POST (a page on another site cannot make a GET spend a core on it),
+- reused while it lives; stopped once nobody has opened it for `idle_s` (an idle viewer still burns CPU),
+- at most `max_viewers` at once: a new file replaces the least recently opened viewer only once that one
+  has been idle `replace_after_s`; before that the request is answered 429, so alternating requests never
+  kill and restart viewers,
+- and it dies with the server: stopped at shutdown, and on Linux its parent-death signal (PR_SET_PDEATHSIG,
+  set by the long-lived thread that starts every viewer) ends it when the server is killed outright.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib.util
 import json
 import logging
@@ -20,6 +27,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,10 +43,23 @@ RECORDINGS = "recordings"
 LOOPBACK = "127.0.0.1"
 
 
+_PR_SET_PDEATHSIG = 1
+
+
 class ViewerUnavailable(ServiceError):
     """The Rerun viewer cannot be started here (rerun-sdk missing, or it did not come up)."""
 
     status_code = 503
+
+
+class ViewersBusy(ServiceError):
+    """Every viewer slot holds a viewer opened too recently to be replaced; try again later."""
+
+    status_code = 429
+
+    def __init__(self, message: str, *, retry_after_s: float) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
 
 
 def recordings_dir(artifact_root: Path, run_id: int) -> Path:
@@ -155,33 +177,66 @@ class Viewer:
                 self.process.wait(timeout=5)
 
 
+def _dying_with(parent_pid: int) -> Callable[[], None]:
+    """A `preexec_fn`: the child gets SIGKILL when the thread that started it (and so the server) is gone."""
+    libc = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+    def setup() -> None:
+        if libc is not None:
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        if os.getppid() != parent_pid:  # the server died before prctl ran
+            os._exit(1)
+
+    return setup
+
+
 class ViewerPool:
-    """Local Rerun web viewers, at most `max_viewers`, each stopped `lifetime_s` after it was last opened."""
+    """Local Rerun web viewers: at most `max_viewers`, each stopped after `idle_s` without an open."""
 
     def __init__(
-        self, *, max_viewers: int = 2, lifetime_s: float = 1800.0, start_timeout_s: float = 20.0
+        self,
+        *,
+        max_viewers: int = 2,
+        idle_s: float = 600.0,
+        replace_after_s: float | None = None,
+        start_timeout_s: float = 20.0,
+        binary: str | None = None,
     ) -> None:
+        """`replace_after_s` defaults to a tenth of `idle_s`, at most a minute; `binary` to rerun_binary()."""
         self.max_viewers = max_viewers
-        self.lifetime_s = lifetime_s
+        self.idle_s = idle_s
+        self.replace_after_s = min(60.0, idle_s / 10) if replace_after_s is None else replace_after_s
         self.start_timeout_s = start_timeout_s
+        self.binary = binary
         self._viewers: dict[Path, Viewer] = {}
         self._lock = threading.Lock()
         self._closed = threading.Event()
         self._reaper: threading.Thread | None = None
+        # PR_SET_PDEATHSIG fires when the *thread* that forked the child ends, and request threads come and
+        # go: every viewer is started from this one thread, which lives as long as the pool.
+        self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="canary-rerun-spawn")
 
     def open(self, path: Path, *, now: float | None = None) -> str:
-        """The URL of a viewer showing `path`, starting one if none runs for it."""
+        """The URL of a viewer showing `path`, starting one if none runs for it (ViewersBusy when full)."""
         now = time.monotonic() if now is None else now
         with self._lock:
             if self._closed.is_set():
                 raise ViewerUnavailable("the server is shutting down")
-            self._expire(now)
+            self.expire(now, locked=True)
             viewer = self._viewers.get(path)
-            if viewer is not None and viewer.alive():
+            if viewer is not None:
                 viewer.opened = now
                 return viewer.url
-            while len(self._viewers) >= self.max_viewers:
+            if len(self._viewers) >= self.max_viewers:
                 oldest = min(self._viewers.values(), key=lambda v: v.opened)
+                idle = now - oldest.opened
+                if idle < self.replace_after_s:
+                    wait = self.replace_after_s - idle
+                    raise ViewersBusy(
+                        f"all {self.max_viewers} Rerun viewers are in use (the least recently opened "
+                        f"{idle:.0f} s ago); try again in {wait:.0f} s, or close one",
+                        retry_after_s=wait,
+                    )
                 oldest.stop()
                 del self._viewers[oldest.path]
             viewer = self._start(path, now)
@@ -190,7 +245,7 @@ class ViewerPool:
             return viewer.url
 
     def _start(self, path: Path, now: float) -> Viewer:
-        binary = rerun_binary()
+        binary = self.binary or rerun_binary()
         if binary is None:
             raise ViewerUnavailable("the Rerun viewer is not installed on the server (pip install rerun-sdk)")
         web_port, grpc_port = _free_port(), _free_port()
@@ -205,13 +260,15 @@ class ViewerPool:
             str(grpc_port),
             str(path),
         ]
-        process = subprocess.Popen(
+        process = self._spawner.submit(
+            subprocess.Popen,
             command,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             start_new_session=True,  # its own process group, so stop() ends it and all it spawns
-        )
+            preexec_fn=_dying_with(os.getpid()),
+        ).result()
         viewer = Viewer(path, process, web_port, grpc_port, now)
         deadline = time.monotonic() + self.start_timeout_s
         while time.monotonic() < deadline:
@@ -223,23 +280,25 @@ class ViewerPool:
         viewer.stop()
         raise ViewerUnavailable(f"the Rerun viewer did not start within {self.start_timeout_s:.0f} s")
 
-    def _expire(self, now: float) -> None:
-        for key, viewer in list(self._viewers.items()):
-            if not viewer.alive() or now - viewer.opened > self.lifetime_s:
-                viewer.stop()
-                del self._viewers[key]
+    def expire(self, now: float | None = None, *, locked: bool = False) -> int:
+        """Stop the viewers that exited or sat idle past `idle_s`; returns how many are left."""
+        now = time.monotonic() if now is None else now
+        with contextlib.nullcontext() if locked else self._lock:
+            for key, viewer in list(self._viewers.items()):
+                if not viewer.alive() or now - viewer.opened > self.idle_s:
+                    viewer.stop()
+                    del self._viewers[key]
+            return len(self._viewers)
 
     def _ensure_reaper(self) -> None:
         if self._reaper is not None and self._reaper.is_alive():
             return
 
         def loop() -> None:
-            interval = max(1.0, min(60.0, self.lifetime_s / 4))
+            interval = max(1.0, min(60.0, self.idle_s / 4))
             while not self._closed.wait(interval):
-                with self._lock:
-                    self._expire(time.monotonic())
-                    if not self._viewers:
-                        return
+                if self.expire() == 0:
+                    return
 
         self._reaper = threading.Thread(target=loop, name="canary-rerun-viewers", daemon=True)
         self._reaper.start()
@@ -249,6 +308,11 @@ class ViewerPool:
         with self._lock:
             return sum(1 for v in self._viewers.values() if v.alive())
 
+    def pids(self) -> list[int]:
+        """The process ids of the viewers up now."""
+        with self._lock:
+            return [v.process.pid for v in self._viewers.values() if v.alive()]
+
     def close(self) -> None:
         """Stop every viewer (server shutdown)."""
         self._closed.set()
@@ -256,3 +320,4 @@ class ViewerPool:
             for viewer in self._viewers.values():
                 viewer.stop()
             self._viewers.clear()
+        self._spawner.shutdown(wait=False)

@@ -220,6 +220,12 @@ const Canary = (() => {
 
   const plotlyConfig = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
 
+  // Plotly renders trace names, titles, annotations and hover labels as its own small markup language
+  // (<b>, <br>, <a href>…): every user-typed string handed to it goes through this first.
+  function plotlyText(text) {
+    return String(text).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
+  }
+
   function plotlyLayout(extra = {}) {
     return {
       margin: { l: 56, r: 16, t: 28, b: 44 },
@@ -294,6 +300,6 @@ const Canary = (() => {
   return {
     ApiError, request, write, el, clear, flash, poll, items, numeric, safeHref,
     fmtNumber, fmtSteps, fmtDuration, fmtAgo, fmtTime, parseTime, statusBadge, severityBadge,
-    plotlyConfig, plotlyLayout, PALETTE, rgba, getToken, setToken, askToken,
+    plotlyConfig, plotlyLayout, plotlyText, PALETTE, rgba, getToken, setToken, askToken,
   };
 })();

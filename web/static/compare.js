@@ -3,7 +3,8 @@
 "use strict";
 
 (() => {
-  const { el, clear, request, items, fmtNumber, fmtDuration, fmtSteps, flash, plotlyConfig, plotlyLayout, PALETTE, rgba, ApiError } = Canary;
+  const { el, clear, request, items, fmtNumber, fmtDuration, fmtSteps, flash, plotlyConfig, plotlyLayout, plotlyText, PALETTE, rgba,
+    ApiError } = Canary;
   const form = document.getElementById("compare-form");
   const chart = document.getElementById("compare-chart");
   const FIELDS = ["run_ids", "group", "tag", "status", "metric", "group_by", "x", "center", "band", "points", "threshold", "direction"];
@@ -11,10 +12,6 @@
     "sac.num_q", "sac.replay.kind", "ppo.num_steps", "ppo.learning_rate", "env.staggered_reset"];
   let answer = null;
 
-  // Plotly renders names and titles as its own small markup language; user text must not become markup.
-  function plotlyText(text) {
-    return String(text).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
-  }
 
   function readUrl() {
     const q = new URLSearchParams(location.search);

@@ -4,7 +4,7 @@
 
 (() => {
   const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtTime, fmtAgo,
-    statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, rgba } = Canary;
+    statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, plotlyText, rgba } = Canary;
   const runId = Number(document.body.dataset.runId);
   const MAX_POINTS = 1000;
   const PREFIX_ORDER = ["eval", "train", "losses", "time", "charts", "rollout"];
@@ -139,14 +139,10 @@
       if (concerned.size && !concerned.has(key)) continue;
       const color = alert.severity === "critical" ? "#c62828" : "#ef6c00";
       // The signature is user-visible text; Plotly renders annotation text as its own markup, so escape it.
-      add(alert.onset_step, color, escapeForPlotly(alert.signature), "dash");
+      add(alert.onset_step, color, plotlyText(alert.signature), "dash");
     }
     if (focus.step !== null && (!focus.key || focus.key === key)) add(focus.step, "#6a1b9a", "onset", "dot");
     return { shapes, annotations };
-  }
-
-  function escapeForPlotly(text) {
-    return String(text).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
   }
 
   function xValues(xs) {
@@ -166,10 +162,13 @@
     if (weight > 0) {
       traces.push({ x: xs, y: s.last, mode: "lines", line: { color: rgba(color, 0.3), width: 1 }, name: "raw", showlegend: false, hoverinfo: "skip" });
     }
-    traces.push({ x: xs, y: smooth(s.last, weight), mode: "lines", line: { color, width: 1.6 }, name: key, showlegend: false });
+    // The name shows in the hover label: a key like "<b>x" must read as typed, not as markup; shown whole,
+    // since Plotly's 15-character cut would count (and could split) the escapes.
+    traces.push({ x: xs, y: smooth(s.last, weight), mode: "lines", line: { color, width: 1.6 }, name: plotlyText(key),
+      hoverlabel: { namelength: -1 }, showlegend: false });
     const { shapes, annotations } = markers(key);
     const layout = plotlyLayout({
-      height: 240, title: { text: escapeForPlotly(key), font: { size: 13 }, x: 0.02 }, shapes, annotations,
+      height: 240, title: { text: plotlyText(key), font: { size: 13 }, x: 0.02 }, shapes, annotations,
       xaxis: { gridcolor: "#eee", type: xSelect.value === "wall_time" ? "date" : "linear",
         title: { text: { step: "env steps", train_time: "training seconds", wall_time: "" }[xSelect.value], font: { size: 11 } } },
       margin: { l: 56, r: 12, t: 30, b: 40 }, hovermode: "closest",
@@ -290,6 +289,21 @@
       el("tbody", {}, rows)));
   }
 
+  // Starting a viewer costs the server a process and CPU, so it is an authorized POST, never a plain link.
+  async function openViewer(recording) {
+    // Opened now, inside the click: a window opened after the request's await would be blocked as a popup.
+    const win = window.open("", "_blank");
+    try {
+      const answer = await write(recording.viewer, {});
+      if (!win) throw new Error(`the browser blocked the viewer's window; it is at ${answer.url}`);
+      win.opener = null;
+      win.location.href = answer.url;
+    } catch (err) {
+      if (win) win.close();
+      flash(`Cannot open the viewer: ${err.message}`);
+    }
+  }
+
   // Evaluation recordings (.rrd): open in Rerun's web viewer, served by the Canary machine on 127.0.0.1,
   // or download for the desktop viewer (`rerun FILE`).
   function renderRecordings(list) {
@@ -304,7 +318,7 @@
       el("td", { text: Object.entries(r.metrics || {}).slice(0, 2).map(([k, v]) => `${k}=${fmtNumber(numeric(v))}`).join("  ") }),
       el("td", { class: "num", text: `${(r.bytes / 1e6).toFixed(1)} MB` }),
       el("td", {},
-        el("a", { href: r.viewer, target: "_blank", rel: "noopener", text: "open in viewer" }), " · ",
+        el("button", { type: "button", class: "small open-viewer", text: "open in viewer", onclick: () => openViewer(r) }), " · ",
         el("a", { href: r.download, download: r.name, text: "download" })),
     ));
     root.append(el("table", { class: "data" },
