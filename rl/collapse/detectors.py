@@ -42,14 +42,6 @@ class RunContext:
         frac = int(0.05 * self.total_timesteps) if self.total_timesteps else 0
         return max(self.learning_starts or 0, frac)
 
-    def persist_steps(self) -> int:
-        """Environment steps a condition must hold besides its count of points: none, persistence is in points.
-
-        A fraction of the run made a 100k-step PPO run wait 4 log points where a 10k-step SAC run waited 1, for
-        the same evidence; each detector's K (consecutive log points) is the whole persistence rule now.
-        """
-        return 0
-
     def agreement_steps(self) -> int | None:
         """How far apart a leading indicator and a performance drop may be and still count as one event.
 
@@ -235,11 +227,9 @@ class Detector:
             self.run_since = None
 
     def _held(self, k: int, ctx: RunContext, step: int) -> bool:
-        return (
-            self.run_count >= k
-            and self.run_since is not None
-            and step - self.run_since >= ctx.persist_steps()
-        )
+        """Whether the condition has held for k consecutive log points (persistence is counted in points: a
+        fraction of the run made a 100k-step PPO run wait 4 log points where a 10k-step SAC run waited 1)."""
+        return self.run_count >= k and self.run_since is not None
 
     def _step_before_run(self) -> int:
         """The last point before the current run of the condition began."""
