@@ -134,7 +134,16 @@ class FairLock:
             turn = threading.Lock()
             turn.acquire()
             self._waiters.append(turn)
-        turn.acquire()  # released by the holder's release(), which hands the lock over still held
+        try:
+            turn.acquire()  # released by the holder's release(), which hands the lock over still held
+        except BaseException:
+            # Interrupted while waiting: leave the queue, or pass on a lock that was just handed over.
+            with self._guard:
+                if turn in self._waiters:
+                    self._waiters.remove(turn)
+                    raise
+            self.release()
+            raise
         return True
 
     def release(self) -> None:

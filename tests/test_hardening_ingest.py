@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from server import ingest
+from server.db import FairLock
 from server.models import Job
 
 # Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
@@ -204,3 +205,24 @@ def test_a_sliced_batch_keeps_last_write_wins_across_slices_and_validates_whole_
     response = post(client, run_id, bad)
     assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["body", "value", 6]
     assert "b" not in stored_keys(client, run_id)
+
+
+def test_the_write_lock_goes_to_the_longest_waiter_not_back_to_the_thread_that_released_it() -> None:
+    lock = FairLock()
+    order: list[str] = []
+
+    def waiter(name: str) -> None:
+        with lock:
+            order.append(name)
+
+    lock.acquire()
+    threads = [threading.Thread(target=waiter, args=(name,)) for name in ("heartbeat", "claim")]
+    for queued, thread in enumerate(threads, start=1):
+        thread.start()
+        _wait_for(lambda queued=queued: lock.waiting == queued, "the waiter to queue")
+    lock.release()
+    with lock:  # the next slice of a big ingest: it asks at once, and still comes after both
+        order.append("next slice")
+    for thread in threads:
+        thread.join(30)
+    assert order == ["heartbeat", "claim", "next slice"]
