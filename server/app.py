@@ -14,17 +14,19 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import APIRouter, FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth import resolve_token
 from server.db import Database, run_migrations
+from server.schemas import errors
 from server.services.errors import InvalidInputError, ServiceError
 from server.settings import Settings
 
@@ -252,8 +254,28 @@ class Reaper:
 
 
 def _include_routers(app: FastAPI) -> None:
-    for name in ROUTER_MODULES:
-        app.include_router(importlib.import_module(f"server.routers.{name}").router)
+    routers: list[APIRouter] = [
+        importlib.import_module(f"server.routers.{name}").router for name in ROUTER_MODULES
+    ]
+    for router in routers:
+        app.include_router(router)
+    app.state.routers = routers  # what allowed_methods reads
+
+
+def allowed_methods(routers: list[APIRouter], scope: Scope) -> list[str]:
+    """Every method a route answers at this request's path, for the Allow header of a 405.
+
+    Starlette's own 405 names the methods of the first route whose path matched, so GET and POST on one
+    path (two routes) would each be advertised alone.
+    """
+    methods: set[str] = set()
+    probe = {"type": "http", "path": scope["path"], "root_path": scope.get("root_path", ""), "method": ""}
+    for router in routers:
+        for route in router.routes:
+            route_methods = getattr(route, "methods", None)
+            if route_methods and route.matches(dict(probe))[0] != Match.NONE:
+                methods |= route_methods
+    return sorted(methods)
 
 
 ECHO_CHARS = 200
@@ -279,30 +301,43 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = []
+        found = []
         for err in exc.errors():
             # ctx may hold the exception object itself, which is not JSON.
             clean = {k: v for k, v in err.items() if k in ("loc", "msg", "type")}
+            if err.get("type") == "missing" and err.get("loc") and isinstance(err["loc"][-1], str):
+                clean["msg"] = f"{err['loc'][-1]} is required"  # pydantic's "Field required" names nothing
             if "input" in err:
                 clean["input"] = _echo(err["input"])
-            errors.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
-        return CanaryJSONResponse(status_code=422, content={"detail": errors})
+            found.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
+        return CanaryJSONResponse(status_code=422, content={"detail": found})
 
-    def _too_deep() -> JSONResponse:
-        message = (
-            "the request body nests too deeply to read (JSON is read to about 1,000 levels; "
-            "free-form objects may nest 32)"
-        )
+    def _bad_body(message: str) -> JSONResponse:
         return CanaryJSONResponse(
             status_code=422, content={"detail": [{"loc": ["body"], "msg": message, "type": "value_error"}]}
+        )
+
+    def _too_deep() -> JSONResponse:
+        return _bad_body(
+            "the request body nests too deeply to read (JSON is read to about 1,000 levels; "
+            "free-form objects may nest 32)"
         )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
         # FastAPI answers 400 "error parsing the body" when json.loads runs out of stack on a deeply nested
-        # document; that is bad input like any other invalid JSON, which FastAPI answers with 422.
+        # document, or meets bytes that are not UTF-8; that is bad input like any other invalid JSON, which
+        # FastAPI answers with 422.
         if exc.status_code == 400 and isinstance(exc.__cause__, RecursionError):
             return _too_deep()
+        if exc.status_code == 400 and isinstance(exc.__cause__, UnicodeDecodeError):
+            return _bad_body(
+                f"the request body is not UTF-8 text ({exc.__cause__.reason} at byte {exc.__cause__.start})"
+            )
+        if exc.status_code == 405:
+            allow = ", ".join(allowed_methods(request.app.state.routers, request.scope))
+            if allow:
+                exc.headers = {**(exc.headers or {}), "Allow": allow}
         return await http_exception_handler(request, exc)
 
     @app.exception_handler(RecursionError)
@@ -347,6 +382,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version="0.1.0",
         default_response_class=CanaryJSONResponse,
         lifespan=lifespan,
+        responses=errors(400),  # TrustedHostMiddleware answers it to any request
     )
     app.state.settings = settings
     app.state.db = db

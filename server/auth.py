@@ -6,8 +6,10 @@ import hmac
 import os
 import secrets
 from pathlib import Path
+from typing import Annotated
 
-from fastapi import HTTPException, Request, status
+from fastapi import HTTPException, Request, Security, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 TOKEN_FILE = "token"
 
@@ -42,7 +44,16 @@ def resolve_token(data_dir: Path, configured: str | None) -> str:
     return load_or_create_token(data_dir)
 
 
-def require_token(request: Request) -> None:
+# Declares the scheme in the OpenAPI document, so a client (or a fuzzer) knows which operations take the
+# token; require_token reads the header itself, to say whether it is missing, malformed or wrong.
+BEARER = HTTPBearer(
+    auto_error=False, scheme_name="token", description="the server's API token (`canary token` prints it)"
+)
+
+
+def require_token(
+    request: Request, _declared: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None
+) -> None:
     """FastAPI dependency for writes: `Authorization: Bearer <token>` must carry the server's token."""
     expected: str = request.app.state.token
     header = request.headers.get("authorization")

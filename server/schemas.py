@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterable, Mapping
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Path, Query, Response
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
 from rl.config import INT64_MAX, MAX_TAG_CHARS, MAX_TAGS, SEED_MAX, FreeFormDict, RunConfig
 
@@ -18,22 +20,137 @@ class APIModel(BaseModel):
 
 
 class RequestModel(BaseModel):
-    """Base of every request body: unknown fields are errors that name the field."""
+    """Base of every request body: unknown fields are errors that name the field; types are JSON's, exactly.
 
-    model_config = ConfigDict(extra="forbid")
+    Strict, so a body takes no value its schema does not allow: `false` is not a pid, nor "5" a priority
+    (pydantic's lax mode would take both). Integers take AS_JSON_INT, to count as JSON Schema does.
+    """
 
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+def _integral_to_int(value: Any) -> Any:
+    return int(value) if type(value) is float and value.is_integer() else value
+
+
+# JSON Schema's integer is any number without a fraction, 5.0 too, which strict pydantic alone would refuse.
+# It goes after the Field in an Annotated: before it, pydantic would write ge/le into the schema verbatim.
+AS_JSON_INT = BeforeValidator(_integral_to_int)
 
 WorkerId = Field(min_length=1, max_length=200, description="stable id the worker chose (host:pid:uuid)")
 
 # Ids and steps are 64-bit in every table, so a larger number names nothing and is refused (422 naming the
 # field) before it reaches the database, whose driver cannot even bind it.
-RowId = Annotated[int, Field(strict=True, ge=1, le=INT64_MAX)]
-Step = Annotated[int, Field(strict=True, ge=0, le=INT64_MAX)]
+RowId = Annotated[int, Field(ge=1, le=INT64_MAX), AS_JSON_INT]
+Step = Annotated[int, Field(ge=0, le=INT64_MAX), AS_JSON_INT]
 RunIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the run's id")]
 JobIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the job's id")]
 RunIdQuery = Annotated[int | None, Query(ge=1, le=INT64_MAX, description="only this run's")]
 Offset = Annotated[int, Query(ge=0, le=INT64_MAX)]
 PID_MAX = 2**31 - 1  # the pid column is 32-bit; Linux pids stay below 2**22
+
+
+# -- errors -------------------------------------------------------------------------------------------
+
+
+class ErrorItem(APIModel):
+    """One thing wrong with a request: where it is (`loc`, as pydantic names it), what, and its kind."""
+
+    loc: list[str | int]
+    msg: str
+    type: str
+    input: Any = Field(
+        default=None, description="the bad value, cut short (objects and lists are not echoed)"
+    )
+
+
+class ErrorOut(APIModel):
+    """The body of a refusal: a sentence that says what is wrong."""
+
+    detail: str
+
+
+class ValidationErrorOut(APIModel):
+    """The body of a 422: every bad parameter or field, each named by `loc`."""
+
+    detail: list[ErrorItem]
+
+
+# What each error status means on this API; a route names the ones it can answer (`errors(404, 422)`), so the
+# OpenAPI document lists every status a client can get, each with the body it comes with.
+ERROR_STATUSES: dict[int, str] = {
+    400: "the Host header names no host this server answers to (trusted_hosts)",
+    401: "no bearer token, or not the server's (`Authorization: Bearer <token>`)",
+    404: "an id or name that nothing stored has",
+    409: "the request does not fit the current state (a lost lease, a job that is not running)",
+    413: "the request body is over the server's limit (max_request_bytes)",
+    422: "a bad parameter or body field; `loc` names it and `msg` says what is wrong",
+    429: "too many at once; Retry-After says when to try again",
+    503: "a part of the server this request needs is not available",
+}
+
+
+def errors(*statuses: int, notes: Mapping[int, str] | None = None) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses` for these error statuses, each with the shared error body; `notes` words one for a route."""
+    notes = notes or {}
+    return {
+        status: {
+            "model": ValidationErrorOut if status == 422 else ErrorOut,
+            "description": notes.get(status, ERROR_STATUSES[status]),
+        }
+        for status in statuses
+    }
+
+
+# -- query parameter grammars -------------------------------------------------------------------------
+
+
+# The white space str.strip() removes, as a regex class in the dialect both Python and JSON Schema read: a
+# comma-separated parameter ignores it around each item, so its pattern must say exactly the same.
+def _char_class(codes: list[int]) -> str:
+    runs: list[list[int]] = []
+    for code in codes:
+        if runs and code == runs[-1][1] + 1:
+            runs[-1][1] = code
+        else:
+            runs.append([code, code])
+    return "[" + "".join(f"\\u{a:04x}" + (f"-\\u{b:04x}" if b > a else "") for a, b in runs) + "]"
+
+
+_BLANK = _char_class([c for c in range(sys.maxunicode + 1) if chr(c).isspace()])
+# Holds something besides white space (unanchored: a pattern is a search).
+NOT_BLANK = "[^" + _BLANK[1:]
+
+
+def decimal_at_most(high: int) -> str:
+    """A regex for the decimal numbers 1..high (leading zeros allowed), without lookahead or counting tricks."""
+    digits = str(high)
+    width = len(digits)
+    shorter = f"[1-9][0-9]{{0,{width - 2}}}" if width > 1 else ""
+    same_width = []
+    for i, d in enumerate(digits):
+        low = "1" if i == 0 else "0"
+        if d > low:
+            rest = f"[0-9]{{{width - i - 1}}}" if i < width - 1 else ""
+            same_width.append(f"{digits[:i]}[{low}-{int(d) - 1}]{rest}")
+        elif d < low:
+            break
+    same_width.append(digits)
+    return "0*(" + "|".join(filter(None, [shorter, *same_width])) + ")"
+
+
+def csv_pattern(item: str) -> str:
+    """The pattern of a comma-separated parameter: items matching `item`, blanks around them, empty ones skipped."""
+    part = f"{_BLANK}*(({item}){_BLANK}*)?"
+    return f"^{part}(,{part})*$"
+
+
+def csv_of(names: Iterable[str]) -> str:
+    """csv_pattern for items that are one of `names`."""
+    return csv_pattern("|".join(names))
+
+
+ID_LIST_PATTERN = csv_pattern(decimal_at_most(INT64_MAX))
 
 
 # -- jobs ---------------------------------------------------------------------------------------------
@@ -43,13 +160,16 @@ class JobSubmit(RequestModel):
     """POST /api/jobs: one run and one queued job per seed."""
 
     config: RunConfig
-    seeds: list[Annotated[int, Field(le=SEED_MAX)]] | None = Field(
+    seeds: list[Annotated[int, Field(ge=0, le=SEED_MAX), AS_JSON_INT]] | None = Field(
         default=None,
         min_length=1,
         max_length=1000,
         description="one run per seed (default: the config's seed)",
+        json_schema_extra={"uniqueItems": True},  # _distinct_seeds says which one repeats
     )
-    priority: int = Field(default=0, ge=-1000, le=1000, description="higher is claimed first")
+    priority: Annotated[int, Field(ge=-1000, le=1000), AS_JSON_INT] = Field(
+        default=0, description="higher is claimed first"
+    )
     group: str | None = Field(default=None, max_length=200, description="overrides config.group")
 
     @field_validator("seeds")
@@ -57,9 +177,6 @@ class JobSubmit(RequestModel):
     def _distinct_seeds(cls, seeds: list[int] | None) -> list[int] | None:
         if seeds is None:
             return None
-        negative = [s for s in seeds if s < 0]
-        if negative:
-            raise ValueError(f"seeds must be >= 0, got {negative[0]}")
         duplicates = sorted({s for s in seeds if seeds.count(s) > 1})
         if duplicates:
             raise ValueError(f"seeds must be distinct, {duplicates[0]} appears twice")
@@ -209,7 +326,7 @@ class ClaimRequest(RequestModel):
     worker_id: str = WorkerId
     name: str | None = Field(default=None, max_length=200)
     host: str | None = Field(default=None, max_length=200)
-    pid: int | None = Field(default=None, strict=True, ge=0, le=PID_MAX)
+    pid: Annotated[int, Field(ge=0, le=PID_MAX), AS_JSON_INT] | None = None
     lease_seconds: float | None = Field(default=None, gt=0, le=3600, description="default: the server's")
 
 

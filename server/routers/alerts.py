@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
@@ -11,12 +10,18 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
-from server.app import encode_non_finite
-from server.db import ReadSession, get_db
-from server.schemas import INT64_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, json_response
+from server.db import Database, ReadSession, get_db
+from server.schemas import INT64_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, errors, json_response
 from server.services import alerts as service
+from server.services.runs import get_run
 
-router = APIRouter(prefix="/api", tags=["alerts"])
+router = APIRouter(prefix="/api", tags=["alerts"], responses=errors(404, 422, notes={404: "unknown run"}))
+
+# Checked by the service (which words the 422); the schema says the same.
+Severity = Annotated[
+    str | None,
+    Query(description="only alerts of this severity", json_schema_extra={"enum": list(service.SEVERITIES)}),
+]
 
 STREAM_POLL_S = 0.25
 KEEPALIVE_S = 15.0
@@ -26,7 +31,7 @@ KEEPALIVE_S = 15.0
 def list_alerts(
     session: ReadSession,
     run_id: RunIdQuery = None,
-    severity: str | None = None,
+    severity: Severity = None,
     signature: str | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Offset = 0,
@@ -39,11 +44,37 @@ def list_alerts(
 
 
 def _sse(event: str, alert: dict[str, Any]) -> bytes:
-    data = json.dumps(encode_non_finite(alert), default=str, allow_nan=False)
+    # The JSON GET /api/alerts answers (AlertOut), so a replayed alert and a live one read alike.
+    data = AlertOut.model_validate(alert).model_dump_json()
     return f"id: {alert['id']}\nevent: {event}\ndata: {data}\n\n".encode()
 
 
-@router.get("/alerts/stream", response_class=StreamingResponse)
+# Each event of the stream, as OpenAPI 3.1 describes a text/event-stream body: its fields, and the JSON
+# its data holds.
+ALERT_EVENT_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "required": ["id", "event", "data"],
+    "properties": {
+        "id": {
+            "type": "string",
+            "pattern": "^[0-9]+$",
+            "description": "the alert's id (send it as Last-Event-ID)",
+        },
+        "event": {"enum": ["alert.raised", "alert.escalated"]},
+        "data": {
+            "type": "string",
+            "contentMediaType": "application/json",
+            "contentSchema": {"$ref": "#/components/schemas/AlertOut"},
+        },
+    },
+}
+
+
+@router.get(
+    "/alerts/stream",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/event-stream": {"schema": ALERT_EVENT_SCHEMA}}}},
+)
 async def stream_alerts(
     request: Request,
     run_id: RunIdQuery = None,
@@ -65,6 +96,9 @@ async def stream_alerts(
     if after_id is None and resumed.isascii() and resumed.isdigit():
         after_id = int(resumed) if len(resumed) <= 18 else INT64_MAX  # no stored id is larger
     db = get_db(request)
+    if run_id is not None:
+        # Checked before the stream starts: once it has, an error can no longer be a 404.
+        await run_in_threadpool(_check_run, db, run_id)
 
     def stored() -> list[dict[str, Any]]:
         with db.read() as session:
@@ -109,11 +143,16 @@ async def stream_alerts(
     return StreamingResponse(events(), media_type="text/event-stream", headers=headers)
 
 
+def _check_run(db: Database, run_id: int) -> None:
+    with db.read() as session:
+        get_run(session, run_id)
+
+
 @router.get("/runs/{run_id}/alerts", response_model=list[AlertOut])
 def list_run_alerts(
     run_id: RunIdPath,
     session: ReadSession,
-    severity: str | None = None,
+    severity: Severity = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 200,
     offset: Offset = 0,
 ) -> Response:

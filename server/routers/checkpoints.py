@@ -7,14 +7,26 @@ from fastapi import APIRouter, Depends, Request, Response, status
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
 from server.models import utcnow
-from server.schemas import CheckpointCreate, CheckpointCreated, CheckpointOut, RunIdPath, json_response
+from server.schemas import (
+    CheckpointCreate,
+    CheckpointCreated,
+    CheckpointOut,
+    RunIdPath,
+    errors,
+    json_response,
+)
 from server.services import checkpoints as service
 
-router = APIRouter(prefix="/api/runs", tags=["checkpoints"])
+router = APIRouter(
+    prefix="/api/runs", tags=["checkpoints"], responses=errors(404, 422, notes={404: "unknown run"})
+)
 
 
 @router.post(
-    "/{run_id}/checkpoints", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)]
+    "/{run_id}/checkpoints",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Depends(require_token)],
+    responses=errors(401, 413),
 )
 def register_checkpoint(
     run_id: RunIdPath, body: CheckpointCreate, request: Request, session: WriteSession

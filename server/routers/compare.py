@@ -9,18 +9,40 @@ from fastapi.responses import Response
 
 from server.compare import CompareInputError
 from server.db import ReadSession
+from server.schemas import INT64_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
 from server.services.errors import InvalidInputError
 
 router = APIRouter(tags=["compare"])
 
+# The values parse_query accepts, stated in the schema; parse_query still checks them, with messages that
+# say which values would do (FastAPI's own would not).
+RUN_IDS_PATTERN = csv_pattern(f"0+|{decimal_at_most(INT64_MAX)}")
 
-@router.get("/api/compare", response_model=None)
+
+def _one_of(*values: str) -> dict[str, Any]:
+    return {"enum": list(values)}
+
+
+@router.get(
+    "/api/compare",
+    response_model=None,
+    responses={
+        200: {"content": {"application/json": {}, "text/csv": {"schema": {"type": "string"}}}},
+        **errors(404, 422, notes={404: "an unknown run id, or no run matches the filters"}),
+    },
+)
 def get_compare(
     request: Request,
     session: ReadSession,
-    metric: str | None = Query(None, description="the metric to compare, e.g. eval/success_once"),
-    run_ids: str | None = Query(None, description="comma-separated run ids; or use the filters below"),
+    metric: str = Query(
+        description="the metric to compare, e.g. eval/success_once", json_schema_extra={"pattern": NOT_BLANK}
+    ),
+    run_ids: str | None = Query(
+        None,
+        description="comma-separated run ids; or use the filters below",
+        json_schema_extra={"pattern": RUN_IDS_PATTERN},
+    ),
     group: str | None = Query(None, description="filter: runs of this group"),
     tag: str | None = Query(None, description="filter: runs with this tag"),
     status: str | None = Query(None, description="filter: comma-separated run statuses"),
@@ -28,17 +50,37 @@ def get_compare(
         None,
         description="comma-separated config paths (algo, env.id, sac.batch_size); default: the run's group",
     ),
-    x: str = Query("step", description="step | train_time (rollout + update seconds) | wall_time"),
-    center: str = Query("mean", description="mean | iqm"),
-    band: str | None = Query(
-        None, description="t95 | bootstrap95 | none; default t95 for mean, bootstrap95 for iqm"
+    x: str = Query(
+        "step",
+        description="step | train_time (rollout + update seconds) | wall_time",
+        json_schema_extra=_one_of(*compare_service.X_AXES),
     ),
-    points: int = Query(200, description="grid points per group"),
+    center: str = Query(
+        "mean", description="mean | iqm", json_schema_extra=_one_of(*compare_service.CENTERS)
+    ),
+    band: str | None = Query(
+        None,
+        description="t95 | bootstrap95 | none; default (absent or empty) t95 for mean, bootstrap95 for iqm",
+        json_schema_extra=_one_of(*compare_service.BANDS, ""),
+    ),
+    points: int = Query(
+        200,
+        description="grid points per group",
+        json_schema_extra={"minimum": 2, "maximum": compare_service.MAX_POINTS},
+    ),
     threshold: float | None = Query(None, description="time-to-threshold: the value the metric must reach"),
-    direction: str = Query("above", description="above (>= threshold) | below (<= threshold)"),
+    direction: str = Query(
+        "above",
+        description="above (>= threshold) | below (<= threshold)",
+        json_schema_extra=_one_of("above", "below"),
+    ),
     traces: bool = Query(False, description="also return each run's curve on its group's grid"),
-    resamples: int = Query(2000, description="bootstrap resamples"),
-    format: str = Query("json", description="json | csv"),
+    resamples: int = Query(
+        2000,
+        description="bootstrap resamples",
+        json_schema_extra={"minimum": 200, "maximum": 50_000},  # the bounds parse_query holds it to
+    ),
+    format: str = Query("json", description="json | csv", json_schema_extra=_one_of("json", "csv")),
 ) -> dict[str, Any] | Response:
     """Groups of runs → per group the x grid, centre, 95% band, n per point and the method used.
 

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response
 
 from server.db import ReadSession
-from server.schemas import RunIdPath
+from server.schemas import RunIdPath, errors
 from server.services import export as service
 
 router = APIRouter(prefix="/api/runs", tags=["export"])
@@ -19,14 +19,15 @@ router = APIRouter(prefix="/api/runs", tags=["export"])
     response_class=Response,
     responses={
         200: {"content": {"text/csv": {}, "application/vnd.apache.parquet": {}}},
-        404: {"description": "unknown run or metric"},
-        422: {"description": "unknown format"},
+        **errors(404, 422, notes={404: "unknown run or metric"}),
     },
 )
 def export_run(
     run_id: RunIdPath,
     session: ReadSession,
-    format: Annotated[str, Query(description="csv | parquet")] = "csv",
+    format: Annotated[
+        str, Query(description="csv | parquet", json_schema_extra={"enum": list(service.FORMATS)})
+    ] = "csv",
     keys: Annotated[
         str | None, Query(description="comma-separated metric names (default: every series)")
     ] = None,

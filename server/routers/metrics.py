@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 from server import ingest, series
 from server.auth import require_token
 from server.db import Database, ReadSession
-from server.schemas import RunIdPath
+from server.schemas import RunIdPath, errors
 
 router = APIRouter(tags=["metrics"])
 
@@ -20,7 +20,7 @@ BATCH_SCHEMA: dict[str, Any] = {
     "description": (
         "A columnar batch: point i is (keys[key[i]], step[i], value[i], wall_time[i]). Values are numbers, "
         "null (NaN) or the strings 'NaN', 'inf', '-inf', 'Infinity', '-Infinity' in any case; wall_time "
-        "(seconds since the epoch) defaults to the server's clock. Key names are printable text (no control "
+        "(seconds since the epoch; absent or null) defaults to the server's clock. Key names are printable text (no control "
         "characters, no lone surrogates)."
     ),
     "required": ["keys", "key", "step", "value"],
@@ -28,6 +28,8 @@ BATCH_SCHEMA: dict[str, Any] = {
     "properties": {
         "keys": {
             "type": "array",
+            "maxItems": ingest.MAX_KEYS_PER_BATCH,
+            "uniqueItems": True,
             "items": {
                 "type": "string",
                 "minLength": 1,
@@ -36,7 +38,7 @@ BATCH_SCHEMA: dict[str, Any] = {
             },
         },
         "key": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-        "step": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+        "step": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": ingest.MAX_STEP}},
         "value": {
             "type": "array",
             "items": {
@@ -47,7 +49,7 @@ BATCH_SCHEMA: dict[str, Any] = {
                 ]
             },
         },
-        "wall_time": {"type": "array", "items": {"type": "number"}},
+        "wall_time": {"type": ["array", "null"], "items": {"type": "number"}},
     },
     "example": {
         "keys": ["losses/qf_loss", "eval/return"],
@@ -72,11 +74,16 @@ def _store(db: Database, run_id: int, body: bytes, slice_points: int) -> int:
     openapi_extra={
         "requestBody": {"required": True, "content": {"application/json": {"schema": BATCH_SCHEMA}}}
     },
-    responses={
-        404: {"description": "unknown run"},
-        413: {"description": "body over the server's limit"},
-        422: {"description": "a bad point; the message names its index and field, and nothing was stored"},
-    },
+    responses=errors(
+        401,
+        404,
+        413,
+        422,
+        notes={
+            404: "unknown run",
+            422: "a bad point; the message names its index and field, and nothing was stored",
+        },
+    ),
 )
 async def post_metrics(run_id: RunIdPath, request: Request) -> dict[str, int]:
     """Store a columnar batch of points for a run; answers how many points it accepted."""
@@ -134,7 +141,7 @@ SERIES_EXAMPLE = {
     response_class=Response,
     responses={
         200: {"content": {"application/json": {"example": SERIES_EXAMPLE}}},
-        404: {"description": "unknown run or metric"},
+        **errors(404, 422, notes={404: "unknown run or metric"}),
     },
 )
 def get_metrics(
@@ -158,7 +165,7 @@ def get_metrics(
     "/api/runs/{run_id}/metrics/keys",
     summary="The metric series of a run, with their summaries",
     response_class=Response,
-    responses={404: {"description": "unknown run"}},
+    responses=errors(404, 422, notes={404: "unknown run"}),
 )
 def get_metric_keys(run_id: RunIdPath, session: ReadSession) -> Response:
     """Every series of a run: count, first and last step, last value, extremes."""

@@ -6,14 +6,14 @@ import atexit
 import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Request, status
+from fastapi import APIRouter, Depends, FastAPI, Path, Request, status
 from fastapi.responses import FileResponse, JSONResponse
 
 from server.auth import require_token
 from server.db import ReadSession
-from server.schemas import RunIdPath
+from server.schemas import RunIdPath, errors
 from server.services import recordings as service
 from server.services.runs import get_run
 
@@ -39,7 +39,17 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
             pool.close()
 
 
-router = APIRouter(prefix="/api/runs", tags=["recordings"], lifespan=_lifespan)
+router = APIRouter(
+    prefix="/api/runs",
+    tags=["recordings"],
+    lifespan=_lifespan,
+    responses=errors(404, 422, notes={404: "unknown run, or no such file in the run's artifact directory"}),
+)
+# What recording_file accepts (it words the 422): a bare file name ending in .rrd.
+RecordingName = Annotated[
+    str,
+    Path(description="a recording's file name (NAME.rrd)", json_schema_extra={"pattern": r"^[^/\\]*\.rrd$"}),
+]
 
 
 @router.get("/{run_id}/recordings", summary="The run's evaluation recordings (Rerun .rrd files)")
@@ -57,7 +67,9 @@ def list_recordings(run_id: RunIdPath, request: Request, session: ReadSession) -
     "/{run_id}/artifacts/{relpath:path}",
     summary="Download one file from the run's artifact directory",
     response_class=FileResponse,
-    responses={404: {"description": "no such file inside the run's artifact directory"}},
+    responses={
+        200: {"content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}
+    },
 )
 def download_artifact(
     run_id: RunIdPath, relpath: str, request: Request, session: ReadSession
@@ -72,12 +84,17 @@ def download_artifact(
     "/{run_id}/recordings/{name}/viewer",
     summary="Start (or reuse) Rerun's web viewer for a recording, served on 127.0.0.1; answers its URL",
     dependencies=[Depends(require_token)],
-    responses={
-        429: {"description": "every viewer slot holds a viewer opened too recently to replace"},
-        503: {"description": "the Rerun viewer is not available on the server"},
-    },
+    responses=errors(
+        401,
+        429,
+        503,
+        notes={
+            429: "every viewer slot holds a viewer opened too recently to replace; Retry-After says when one frees",
+            503: "the Rerun viewer is not available on the server",
+        },
+    ),
 )
-def open_viewer(run_id: RunIdPath, name: str, request: Request, session: ReadSession) -> Any:
+def open_viewer(run_id: RunIdPath, name: RecordingName, request: Request, session: ReadSession) -> Any:
     """A viewer costs a process and CPU while it runs, so only an authorized POST starts one (never a GET)."""
     get_run(session, run_id)
     path = service.recording_file(request.app.state.settings.artifacts, run_id=run_id, name=name)

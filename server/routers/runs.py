@@ -11,6 +11,7 @@ from server.db import ReadSession, WriteSession
 from server.models import utcnow
 from server.routers.jobs import split_csv
 from server.schemas import (
+    ID_LIST_PATTERN,
     INT64_MAX,
     Offset,
     RunCreate,
@@ -19,24 +20,27 @@ from server.schemas import (
     RunIdPath,
     RunList,
     RunOut,
+    csv_of,
+    errors,
     json_response,
 )
 from server.services import runs as service
 from server.services.errors import InvalidInputError
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=errors(422))
+UNKNOWN_RUN = {404: "unknown run"}
 
 
 def _int_list(value: str | None, name: str) -> list[int] | None:
     parts = split_csv(value)
     if parts is None:
         return None
-    try:
-        ids = [int(p) for p in parts]
-    except ValueError as exc:
+    # Plain decimal digits only, as ID_LIST_PATTERN says: int() would also take "+1", "1_0" and other scripts' digits.
+    if not all(p.isascii() and p.isdigit() for p in parts):
         raise InvalidInputError(
             f"{name} must be comma-separated integers, got {value!r}", loc=("query", name)
-        ) from exc
+        )
+    ids = [int(p) for p in parts]
     for number in ids:
         if not 1 <= number <= INT64_MAX:
             raise InvalidInputError(
@@ -54,15 +58,30 @@ def _liveness(request: Request) -> dict[str, Any]:
 def list_runs(
     request: Request,
     session: ReadSession,
-    status: Annotated[str | None, Query(description="comma-separated statuses")] = None,
+    status: Annotated[
+        str | None,
+        Query(
+            description="comma-separated statuses",
+            json_schema_extra={"pattern": csv_of(service.RUN_STATUSES)},
+        ),
+    ] = None,
     group: str | None = None,
     tag: str | None = None,
     q: Annotated[str | None, Query(description="text searched in name, group, project, env and algo")] = None,
     algo: str | None = None,
     env: str | None = None,
     project: str | None = None,
-    ids: Annotated[str | None, Query(description="comma-separated run ids")] = None,
-    sort: Annotated[str, Query(description="field, '-' prefix for descending")] = "-created_at",
+    ids: Annotated[
+        str | None,
+        Query(description="comma-separated run ids", json_schema_extra={"pattern": ID_LIST_PATTERN}),
+    ] = None,
+    sort: Annotated[
+        str,
+        Query(
+            description="field, '-' prefix for descending",
+            json_schema_extra={"enum": [*service.SORTS, *(f"-{field}" for field in service.SORTS)]},
+        ),
+    ] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Offset = 0,
 ) -> Response:
@@ -85,7 +104,7 @@ def list_runs(
     return json_response(RunList.model_validate({"runs": rows, "total": total}))
 
 
-@router.get("/{run_id}", response_model=RunOut)
+@router.get("/{run_id}", response_model=RunOut, responses=errors(404, notes=UNKNOWN_RUN))
 def get_run(run_id: RunIdPath, request: Request, session: ReadSession) -> Response:
     """One run with its config, status, summary and alert count."""
     return json_response(
@@ -93,7 +112,9 @@ def get_run(run_id: RunIdPath, request: Request, session: ReadSession) -> Respon
     )
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)])
+@router.post(
+    "", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_token)], responses=errors(401, 413)
+)
 def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
     """Create a run logged from outside the queue."""
     run = service.create_run(
@@ -109,7 +130,12 @@ def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
     return RunCreated(id=run.id)
 
 
-@router.post("/{run_id}/finish", dependencies=[Depends(require_token)], response_model=RunOut)
+@router.post(
+    "/{run_id}/finish",
+    dependencies=[Depends(require_token)],
+    response_model=RunOut,
+    responses=errors(401, 404, 413, notes=UNKNOWN_RUN),
+)
 def finish_run(run_id: RunIdPath, body: RunFinish, request: Request, session: WriteSession) -> Response:
     """Mark an SDK run finished with its final status and summary."""
     service.finish_run(

@@ -15,6 +15,7 @@ from server.schemas import (
     HeartbeatRequest,
     ResumeOut,
     WorkerOut,
+    errors,
     json_response,
 )
 from server.services import workers as service
@@ -25,7 +26,7 @@ router = APIRouter(prefix="/api/workers", tags=["workers"])
 @router.post(
     "/claim",
     dependencies=[Depends(require_token)],
-    responses={204: {"description": "the queue is empty"}},
+    responses={204: {"description": "the queue is empty"}, **errors(401, 413, 422)},
     response_model=ClaimOut,
 )
 def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Response:
@@ -47,7 +48,13 @@ def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Respon
     return json_response(ClaimOut.model_validate({"job": job}))
 
 
-@router.post("/heartbeat", dependencies=[Depends(require_token)])
+@router.post(
+    "/heartbeat",
+    dependencies=[Depends(require_token)],
+    responses=errors(
+        401, 404, 409, 413, 422, notes={404: "unknown job", 409: "the lease is not this worker's any more"}
+    ),
+)
 def heartbeat(body: HeartbeatRequest, request: Request, session: WriteSession) -> HeartbeatOut:
     """Renew the lease and learn what is asked of the job; 409 when the lease was lost."""
     answer = queue.heartbeat(
