@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Mapping
+from typing import Protocol
 
 import numpy as np
 import torch
 
-from rl.envs import VecEnv
-
-if TYPE_CHECKING:
-    from rl.recording import EpisodeRecorder
+from rl.envs import StepResult, VecEnv
 
 PolicyFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+class Recorder(Protocol):
+    """What `evaluate` tells a recorder of its episodes (rl.recording.EpisodeRecorder writes them to Rerun)."""
+
+    def start(self, envs: VecEnv, obs: torch.Tensor) -> None:
+        """The eval envs were reset to `obs`; the recording begins."""
+
+    def on_step(self, actions: torch.Tensor, result: StepResult) -> None:
+        """One evaluation step: the actions taken and what the envs returned."""
+
+    def close(self, metrics: Mapping[str, float] | None = None) -> object:
+        """The evaluation ended (with these metrics, or None when it raised)."""
 
 
 def episode_quota(episodes: int, num_envs: int) -> np.ndarray:
@@ -33,14 +43,15 @@ def evaluate(
     *,
     seed: int | None = None,
     max_steps: int | None = None,
-    recorder: EpisodeRecorder | None = None,
+    recorder: Recorder | None = None,
 ) -> dict[str, float]:
     """Run `episodes` episodes with `policy_fn` (obs -> action, deterministic) and return the eval/* means.
 
     The eval envs are reset first (with `seed` when given, which makes an evaluation repeatable), so each
     evaluation starts from fresh episodes. eval/success_once and eval/success_at_end appear only where the env
     reports success. `max_steps` bounds the loop for envs that never end (default: 100 horizons). A
-    `recorder` (rl.recording) writes the episodes it covers to a Rerun file; the metrics are the same with it.
+    `recorder` (rl.recording.EpisodeRecorder) writes the episodes it covers to a Rerun file; the metrics are
+    the same with it.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
@@ -65,7 +76,7 @@ def _run_episodes(
     obs: torch.Tensor,
     quota: np.ndarray,
     limit: int,
-    recorder: EpisodeRecorder | None,
+    recorder: Recorder | None,
 ) -> dict[str, float]:
     """Step the eval envs until every env has finished its quota of episodes; the eval/* means."""
     taken = np.zeros_like(quota)

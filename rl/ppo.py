@@ -31,14 +31,15 @@ import torch
 from torch import nn
 
 from rl.config import PPOConfig, RunConfig
+from rl.device import resolve_device
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
 from rl.normalize import ObsNormalizer, RewardNormalizer
 from rl.recording import eval_recorder
+from rl.result import TrainResult
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import TrainingSink
 from rl.timing import TrainClock
-from rl.train import TrainResult, resolve_device
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -379,13 +380,23 @@ def _eval_seed(seed: int, eval_index: int) -> int:
     return seed * 100_003 + 7919 * (eval_index + 1)
 
 
-def train(config: RunConfig, sink: TrainingSink, *, resume: dict[str, Any] | None = None) -> TrainResult:
-    """Train PPO on `config` to config.total_timesteps, reporting to `sink` (see rl.train.train)."""
+def train(
+    config: RunConfig,
+    sink: TrainingSink,
+    *,
+    device: torch.device | None = None,
+    resume: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train PPO on `config` to config.total_timesteps on `device`, reporting to `sink` (see rl.train.train).
+
+    The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
+    sets its own threads, and without `device` trains on the config's.
+    """
     cfg = config.ppo
     assert cfg is not None
     started = time.perf_counter()
-    torch.set_num_threads(config.torch_threads)
-    device = resolve_device(config.device)
+    if device is None:
+        device = resolve_device(config.device)
     seed_everything(config.seed)
 
     num_envs = config.env.num_envs

@@ -29,6 +29,7 @@ import torch
 
 from rl.config import RunConfig
 from rl.envs import StepResult, VecEnv
+from rl.evaluation import PolicyFn, evaluate
 
 log = logging.getLogger("canary.rl")
 
@@ -64,7 +65,10 @@ def _frame_source(envs: VecEnv) -> FrameFn | None:
 
 
 class EpisodeRecorder:
-    """Records what `evaluate` sees for the first `max_envs` eval envs, `episodes` episodes each, to one .rrd."""
+    """Records what `evaluate` sees for the first `max_envs` eval envs, `episodes` episodes each, to one .rrd.
+
+    It is the rl.evaluation.Recorder that evaluate() calls: start, on_step per step, close.
+    """
 
     def __init__(
         self,
@@ -160,10 +164,6 @@ class EpisodeRecorder:
             else:
                 self._log_frame(i)
 
-    def done(self) -> bool:
-        """Every recorded env has finished its episodes (evaluate may stop calling on_step)."""
-        return self._rec is not None and all(e >= self.episodes for e in self._episode)
-
     def close(self, metrics: Mapping[str, float] | None = None) -> Path | None:
         """Finish the file, write the notes beside it, and return its path (None if nothing was recorded)."""
         if self._rec is None:
@@ -237,7 +237,7 @@ def eval_recorder(config: RunConfig, sink: Any, *, step: int) -> EpisodeRecorder
 
 
 def record_evaluation(
-    policy_fn: Callable[[torch.Tensor], torch.Tensor],
+    policy_fn: PolicyFn,
     eval_envs: VecEnv,
     directory: str | os.PathLike[str],
     *,
@@ -247,8 +247,6 @@ def record_evaluation(
     seed: int | None = None,
 ) -> Path | None:
     """Run and record one evaluation now (e.g. right after a collapse alert); returns the .rrd written."""
-    from rl.evaluation import evaluate
-
     recorder = EpisodeRecorder(
         recording_path(Path(directory), step=step, reason=reason), step=step, reason=reason, episodes=1
     )

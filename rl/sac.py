@@ -33,16 +33,17 @@ import torch
 from torch import nn
 
 from rl.config import RunConfig, SACConfig
+from rl.device import resolve_device
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
 from rl.networks import CategoricalActor, CriticEnsemble, SquashedGaussianActor
 from rl.normalize import ObsNormalizer
 from rl.recording import eval_recorder
 from rl.replay import Batch, HindsightReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer
+from rl.result import TrainResult
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import StopReason, TrainingSink
 from rl.timing import TrainClock
-from rl.train import TrainResult, resolve_device
 
 SATURATION_THRESHOLD = 0.99
 """An action component with |a| above this counts as saturated (train/action_saturation)."""
@@ -494,13 +495,23 @@ def default_log_every(config: RunConfig) -> int:
     return max(1000, 50 * per_iteration)
 
 
-def train(config: RunConfig, sink: TrainingSink, *, resume: dict[str, Any] | None = None) -> TrainResult:
-    """Train SAC per `config`, reporting through `sink`; `resume` is a checkpoint dict of an earlier run."""
+def train(
+    config: RunConfig,
+    sink: TrainingSink,
+    *,
+    device: torch.device | None = None,
+    resume: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train SAC per `config` on `device`, reporting through `sink`; `resume` is a checkpoint dict of an earlier run.
+
+    The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
+    (a benchmark, a test) sets its own threads, and without `device` trains on the config's.
+    """
     if config.algo != "sac" or config.sac is None:
         raise ValueError(f"rl.sac.train needs an algo 'sac' config, got algo '{config.algo}'")
     cfg = config.sac
-    torch.set_num_threads(config.torch_threads)
-    device = resolve_device(config.device)
+    if device is None:
+        device = resolve_device(config.device)
     seed_everything(config.seed)
 
     num_envs = config.env.num_envs

@@ -17,6 +17,8 @@ from rl.config import RunConfig, load_config
 from rl.sink import MemorySink
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+# rl.train.train sets torch's threads from the config; these tests call rl.sac.train directly.
+torch.set_num_threads(1)
 
 
 def _config(**overrides: Any) -> RunConfig:
