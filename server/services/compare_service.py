@@ -773,6 +773,10 @@ def _parse_ids(raw: str | None) -> tuple[int, ...]:
             raise InvalidInputError(
                 f"run_ids must be comma-separated integers; {part!r} is not one", loc=("query", "run_ids")
             )
+        if int(part) > 2**63 - 1:  # beyond any 64-bit id; the database driver could not even bind it
+            raise InvalidInputError(
+                f"run_ids: {part} is beyond 64 bits, no run has it", loc=("query", "run_ids")
+            )
         ids.append(int(part))
     return tuple(ids)
 
