@@ -502,7 +502,7 @@ def train(
     device: torch.device | None = None,
     resume: dict[str, Any] | None = None,
 ) -> TrainResult:
-    """Train SAC per `config` on `device`, reporting through `sink`; `resume` is a checkpoint dict of an earlier run.
+    """Train SAC per `config` on `device`, reporting through `sink`; `resume` is an earlier run's checkpoint.
 
     The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
     (a benchmark, a test) sets its own threads, and without `device` trains on the config's.

@@ -181,3 +181,36 @@ def test_unknown_env_id_fails_with_suggestion() -> None:
 def test_num_envs_must_be_positive() -> None:
     with pytest.raises(ValueError, match="num_envs"):
         make_envs(EnvConfig(id="Pendulum-v1"), num_envs=0, seed=0, device="cpu")
+
+
+def _as_written_before_the_envs_package(state: bytes) -> bytes:
+    """An env snapshot naming its classes the way one written when rl/envs.py was a single module does."""
+    import pickle
+
+    text = pickle.dumps(pickle.loads(state), protocol=0)  # protocol 0 spells each class "c<module>\n<name>"
+    for new, old in (
+        (b"crl.envs.gymnasium_backend\n_GymnasiumFactory\n", b"crl.envs\n_GymnasiumFactory\n"),
+        (b"crl.envs.gymnasium_backend\n_CartPoleSameStep\n", b"crl.envs\n_CartPoleSameStep\n"),
+        (b"crl.envs.stagger\nStaggeredFirstEpisode\n", b"crl.envs\n_StaggeredFirstEpisode\n"),
+    ):
+        text = text.replace(new, old)
+    assert b"crl.envs.gymnasium_backend" not in text and b"crl.envs.stagger" not in text
+    return text
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1"])
+def test_an_env_snapshot_from_before_the_envs_package_still_resumes(env_id: str) -> None:
+    """Checkpoints written before rl.envs became a package name its classes as `rl.envs._GymnasiumFactory`, …"""
+    cfg = EnvConfig(id=env_id, max_episode_steps=8, staggered_reset=env_id == "Pendulum-v1")
+    envs = make_envs(cfg, num_envs=2, seed=0, device="cpu")
+    envs.reset()
+    act = torch.zeros(2, 1) if env_id == "Pendulum-v1" else torch.zeros(2, dtype=torch.long)
+    envs.step(act)
+    state = envs.get_state()
+    assert state is not None
+    old = _as_written_before_the_envs_package(state)
+    after = [envs.step(act).obs for _ in range(5)]
+    envs.set_state(old)
+    again = [envs.step(act).obs for _ in range(5)]
+    assert all(torch.equal(a, b) for a, b in zip(after, again, strict=True))
+    envs.close()
