@@ -24,19 +24,6 @@ class TrainingSink(Protocol):
         """None to go on; otherwise the trainer writes a final checkpoint and returns."""
 
 
-class NullSink:
-    """A sink that keeps nothing: for benchmarks and quick experiments."""
-
-    def log(self, metrics: Mapping[str, float], *, step: int) -> None:
-        pass
-
-    def save_checkpoint(self, state: dict[str, Any], *, step: int, metrics: Mapping[str, float]) -> None:
-        pass
-
-    def should_stop(self) -> StopReason | None:
-        return None
-
-
 class MemorySink:
     """A sink that keeps every point and checkpoint in memory: for tests."""
 
