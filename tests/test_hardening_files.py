@@ -19,8 +19,8 @@ from fastapi.testclient import TestClient
 from rl.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from server.models import Checkpoint, utcnow
 from workers.child import describe_failure, run_training
+from workers.claimed import ClaimedJob, TrainingTask
 from workers.control import ControlFiles
-from workers.loop import with_artifact_root
 from workers.sink import StopFlag
 
 
@@ -139,7 +139,6 @@ def test_a_workers_own_shared_root_is_accepted_only_in_the_runs_layout(client: T
 
 def test_a_resume_reads_only_a_checkpoint_inside_the_artifact_store(tmp_path: Path) -> None:
     from rl.checkpoint import confined_checkpoint
-    from workers.child import artifact_stores
 
     store = tmp_path / "artifacts"
     inside = save_checkpoint({"step": 3}, store / "runs" / "7" / "ckpt_3.pt")
@@ -149,8 +148,11 @@ def test_a_resume_reads_only_a_checkpoint_inside_the_artifact_store(tmp_path: Pa
     for path in (outside, store / "runs" / "7" / "link.pt", store / "runs" / "7", store / "token"):
         with pytest.raises(CheckpointError, match="outside the artifact store"):
             confined_checkpoint(path, [store])
-    job = with_artifact_root({"run_id": 7, "artifact_dir": str(store / "runs" / "7")}, tmp_path / "shared")
-    assert artifact_stores(job) == [(tmp_path / "shared").resolve(), store]
+    job = ClaimedJob(id=1, run_id=7, config={}, artifact_dir=str(store / "runs" / "7"))
+    assert job.under_artifact_root(tmp_path / "shared").artifact_stores() == [
+        (tmp_path / "shared").resolve(),
+        store,
+    ]
 
 
 def test_a_job_resuming_from_a_path_outside_the_store_cannot_start(tmp_path: Path) -> None:
@@ -167,7 +169,7 @@ def test_a_job_resuming_from_a_path_outside_the_store_cannot_start(tmp_path: Pat
     files.directory.mkdir()
     payload = {"job": job, "server": "http://127.0.0.1:9", "token": "t", "control_dir": str(files.directory)}
     with pytest.raises(CheckpointError) as caught:
-        run_training(payload, files=files, stop=StopFlag(files))
+        run_training(TrainingTask.from_wire(payload), files=files, stop=StopFlag(files))
     code, text = describe_failure(caught.value)
     assert code == 2 and text.startswith("cannot start: checkpoint") and "outside the artifact store" in text
 

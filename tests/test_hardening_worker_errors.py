@@ -11,6 +11,7 @@ import stat
 import sys
 from pathlib import Path
 
+from workers.claimed import ClaimedJob
 from workers.executors.local import LocalExecutor
 from workers.loop import ChildExit, decide_report
 
@@ -34,7 +35,7 @@ def test_a_child_that_prints_noise_before_it_cannot_start_fails_with_its_own_one
         "config": {"algo": "nope"},
         "artifact_dir": str(tmp_path / "runs" / "1"),
     }
-    execution = executor.start(job)
+    execution = executor.start(ClaimedJob.from_claim(job))
     exit = execution.collect()
     assert exit.returncode == 2 and NOISE in exit.stderr_tail  # the noise did reach stderr
     report = decide_report(exit, requested=None, lease_lost=False, killed=False)

@@ -292,7 +292,9 @@ def test_the_worker_passes_a_recording_request_to_the_childs_sink_once(tmp_path:
         clock=lambda: float(next(clock)),
         sleep=lambda _s: None,
     )
-    worker._supervise(1, {"id": 1, "run_id": 1}, 1.0)
+    from workers.claimed import ClaimedJob
+
+    worker._supervise(1, ClaimedJob(id=1, run_id=1, config={}), 1.0)
     sink = WorkerSink(
         run=None,  # type: ignore[arg-type]
         registry=None,  # type: ignore[arg-type]

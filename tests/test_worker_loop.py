@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from canary.errors import LeaseLost, ServerError, ServerUnavailable
+from workers.claimed import ClaimedJob, ClaimError, Resume
 from workers.loop import ChildExit, Worker, decide_report, heartbeat_interval_for
 
 
@@ -94,10 +95,10 @@ class FakeExecutor:
     def __init__(self, clock: Clock, **child: Any) -> None:
         self.clock = clock
         self.child = child
-        self.started: list[Mapping[str, Any]] = []
+        self.started: list[ClaimedJob] = []
         self.executions: list[FakeExecution] = []
 
-    def start(self, job: Mapping[str, Any]) -> FakeExecution:
+    def start(self, job: ClaimedJob) -> FakeExecution:
         self.started.append(job)
         execution = FakeExecution(self.clock, **self.child)
         self.executions.append(execution)
@@ -314,8 +315,8 @@ def test_rollback_restarts_the_child_from_the_checkpoint_the_heartbeat_names() -
     worker.run()
     assert len(executor.started) == 2
     assert executor.executions[0].requests == ["rollback"]
-    assert executor.started[1]["resume"] == target
-    assert executor.started[1]["rollback"] == {"count": 1}
+    assert executor.started[1].resume == Resume(**target)
+    assert executor.started[1].rollbacks == 1
     assert [c["status"] for c in client.completed] == ["succeeded"]
     assert client.released == []
 
@@ -415,13 +416,15 @@ def test_decide_report_for_clean_outcomes_and_bad_ones() -> None:
 
 def test_heartbeat_interval_fits_three_beats_in_a_short_lease() -> None:
     now = datetime(2025, 1, 1, tzinfo=UTC)
-    assert heartbeat_interval_for({}, 5.0) == 5.0
-    assert heartbeat_interval_for({"heartbeat_seconds": 2}, 5.0) == 2.0
-    assert heartbeat_interval_for({"lease_seconds": 3}, 5.0) == 1.0
+    assert heartbeat_interval_for(ClaimedJob.from_claim(job(1)), 5.0) == 5.0
+    assert heartbeat_interval_for(ClaimedJob.from_claim(job(1, heartbeat_seconds=2)), 5.0) == 2.0
     expires = (now + timedelta(seconds=6)).isoformat()
-    assert heartbeat_interval_for({"lease_expires_at": expires}, 5.0, now=now) == 2.0
-    skewed = (now - timedelta(hours=5)).isoformat()
-    assert heartbeat_interval_for({"lease_expires_at": skewed}, 5.0, now=now) == 5.0
+    in_six = ClaimedJob.from_claim(job(1, lease_expires_at=expires))
+    assert heartbeat_interval_for(in_six, 5.0, now=now) == 2.0
+    naive = ClaimedJob.from_claim(job(1, lease_expires_at=expires.removesuffix("+00:00")))
+    assert heartbeat_interval_for(naive, 5.0, now=now) == 2.0  # a lease without a zone is UTC
+    skewed = ClaimedJob.from_claim(job(1, lease_expires_at=(now - timedelta(hours=5)).isoformat()))
+    assert heartbeat_interval_for(skewed, 5.0, now=now) == 5.0
 
 
 def test_bad_settings_are_refused_by_name() -> None:
@@ -430,3 +433,54 @@ def test_bad_settings_are_refused_by_name() -> None:
         Worker(FakeClient([]), FakeExecutor(clock), max_jobs=0)
     with pytest.raises(ValueError, match="heartbeat_interval"):
         Worker(FakeClient([]), FakeExecutor(clock), heartbeat_interval=0)
+
+
+def test_a_claim_answer_is_typed_once_and_a_malformed_one_is_refused_naming_the_field() -> None:
+    clock = Clock()
+    worker, executor = make(
+        FakeClient([job(1, lease_expires_at="2025-01-01T00:00:06Z", unknown="ignored")]), clock
+    )
+    worker.run()
+    claimed = executor.started[0]
+    assert isinstance(claimed, ClaimedJob) and claimed.id == 1 and claimed.run_id == 101
+    assert claimed.lease_expires_at == datetime(2025, 1, 1, 0, 0, 6, tzinfo=UTC)
+    broken, _ = make(FakeClient([{"id": "one", "run_id": 1, "config": {}}]), clock)
+    with pytest.raises(ClaimError, match=r"claim answer .*id: "):
+        broken.run()
+
+
+def test_the_training_task_reaches_the_child_as_one_json_object_and_back() -> None:
+    import json
+
+    from workers.claimed import TrainingTask
+
+    claimed = ClaimedJob.from_claim(
+        job(
+            3,
+            artifact_dir="/data/runs/103",
+            resume={"checkpoint_id": 2, "path": "/data/runs/103/c.pt", "step": 9},
+        )
+    ).under_artifact_root("/mnt/shared")
+    task = TrainingTask(
+        job=claimed, server="http://127.0.0.1:9", token="t", control_dir="/data/runs/103/attempts/a", parent_pid=7
+    )
+    wire = json.loads(json.dumps(task.to_wire()))
+    assert TrainingTask.from_wire(wire) == task
+    assert wire["job"]["artifact_dir"] == "/mnt/shared/runs/103"
+    assert wire["job"]["server_artifact_dir"] == "/data/runs/103"
+    with pytest.raises(ClaimError, match="control_dir"):
+        TrainingTask.from_wire({"job": wire["job"], "server": "http://127.0.0.1:9"})
+
+
+def test_a_rollback_naming_no_usable_checkpoint_restarts_from_the_start() -> None:
+    clock = Clock()
+    client = FakeClient(
+        [job(1)],
+        heartbeat=lambda n: (
+            {"action": "rollback", "rollback_to": {"step": 5}} if n == 2 else {"action": "continue"}
+        ),
+    )
+    worker, executor = make(client, clock, duration=12.0)
+    worker.run()
+    assert len(executor.started) == 2
+    assert executor.started[1].resume is None and executor.started[1].rollbacks == 1

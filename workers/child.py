@@ -1,4 +1,6 @@
-"""`python -m workers.child`: train one job (read as JSON on stdin) and exit; started by the worker.
+"""`python -m workers.child`: train one job and exit; started by the worker's local executor.
+
+The job comes on stdin as one JSON object, its TrainingTask (workers/claimed.py says what it holds).
 
 Exit codes the worker reads:
   0  training returned; `result.json` in the attempt directory says whether it finished or obeyed a stop
@@ -24,23 +26,24 @@ import signal
 import sys
 import traceback
 from collections.abc import Mapping
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import torch
 from pydantic import ValidationError
 
 import canary
 from canary.client import CanaryClient
+from canary.lifetime import set_parent_death_signal, watch_parent
 from rl.checkpoint import CheckpointError, confined_checkpoint, load_checkpoint
 from rl.config import RunConfig
 from rl.envs import EnvSetupError
+from rl.result import TrainResult
 from rl.sink import StopReason
 from rl.train import train
+from workers.claimed import ClaimError, TrainingTask
 from workers.control import ControlFiles, write_atomic
-from workers.lifetime import set_parent_death_signal, watch_parent
 from workers.sink import StopFlag, WorkerSink
 
 EXIT_OK = 0
@@ -63,10 +66,8 @@ def _validation_line(exc: ValidationError) -> str:
     return "invalid run config: " + "; ".join(parts)
 
 
-def parse_config(raw: Any) -> RunConfig:
+def parse_config(raw: Mapping[str, Any]) -> RunConfig:
     """The job's RunConfig, or CannotStart naming the bad field."""
-    if not isinstance(raw, Mapping):
-        raise CannotStart(f"the job has no run config (got {type(raw).__name__})")
     try:
         return RunConfig.model_validate(dict(raw))
     except ValidationError as exc:
@@ -74,19 +75,13 @@ def parse_config(raw: Any) -> RunConfig:
 
 
 # Exceptions that mean "this job cannot run here" rather than "training broke": one line, exit 2.
-START_ERRORS: tuple[type[BaseException], ...] = (CannotStart, CheckpointError, EnvSetupError)
+START_ERRORS: tuple[type[BaseException], ...] = (CannotStart, ClaimError, CheckpointError, EnvSetupError)
 
 
-def _summary(result: Any, sink: WorkerSink) -> dict[str, Any]:
+def _summary(result: TrainResult, sink: WorkerSink) -> dict[str, Any]:
     """A JSON-able summary of the training result for the run's summary column."""
     summary: dict[str, Any] = {}
-    if is_dataclass(result) and not isinstance(result, type):
-        raw = asdict(result)
-    elif isinstance(result, Mapping):
-        raw = dict(result)
-    else:
-        raw = {}
-    for key, value in raw.items():
+    for key, value in asdict(result).items():
         if isinstance(value, bool | int | float | str) or value is None:
             summary[key] = value
         elif isinstance(value, Mapping) and all(isinstance(v, int | float) for v in value.values()):
@@ -129,9 +124,9 @@ def wants_critic_reset(config: RunConfig, checkpoint: Mapping[str, Any], *, roll
     return previous.reward_signature() != config.reward_signature()
 
 
-def train_job(payload: Mapping[str, Any]) -> int:
-    """Train the job described by `payload` (what the local executor writes on stdin); returns the exit code."""
-    files = ControlFiles(payload["control_dir"])
+def train_job(task: TrainingTask) -> int:
+    """Train the task the local executor wrote on stdin, dying with the worker; returns the exit code."""
+    files = ControlFiles(task.control_dir)
     stop = StopFlag(files)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -144,40 +139,39 @@ def train_job(payload: Mapping[str, Any]) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     # Linux sends SIGTERM (handled above as "release") when the worker dies; the watchdog covers the rest.
-    set_parent_death_signal(signal.SIGTERM)
-    watch_parent(
-        int(payload["parent_pid"]), lambda: stop.force("release"), grace_seconds=ORPHAN_GRACE_SECONDS
-    )
-    return run_training(payload, files=files, stop=stop)
+    if task.parent_pid is not None:
+        set_parent_death_signal(signal.SIGTERM)
+        watch_parent(task.parent_pid, lambda: stop.force("release"), grace_seconds=ORPHAN_GRACE_SECONDS)
+    return run_training(task, files=files, stop=stop)
 
 
-def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopFlag) -> int:
-    """The training entry point every executor shares: train the payload's job, write result.json, return 0.
+def run_training(task: TrainingTask, *, files: ControlFiles, stop: StopFlag) -> int:
+    """The training entry point every executor shares: train the task's job, write result.json, return 0.
 
-    `payload` is `{job, server, token, control_dir}`; how the stop flag gets set (signals and a control
-    file, or the control file alone) is the caller's. Failures propagate; `describe_failure` maps them.
+    How the stop flag gets set (signals and a control file, or the control file alone) is the caller's.
+    Torch's threads and the device are set by rl.train.train. Failures propagate; `describe_failure` maps them.
     """
-    job = payload["job"]
-    config = parse_config(job.get("config"))
-    if job.get("rollback"):
+    job = task.job
+    if not job.artifact_dir:
+        raise CannotStart(f"job {job.id} came without an artifact_dir; is the server a Canary server?")
+    config = parse_config(job.config)
+    if job.rollbacks:
         config = apply_rollback_mitigation(config)
 
-    torch.set_num_threads(config.torch_threads)
     resume: dict[str, Any] | None = None
-    if job.get("resume"):
-        resume = load_checkpoint(confined_checkpoint(job["resume"]["path"], artifact_stores(job)))
-        if wants_critic_reset(config, resume, rollback=bool(job.get("rollback"))):
+    if job.resume is not None:
+        resume = load_checkpoint(confined_checkpoint(job.resume.path, job.artifact_stores()))
+        if wants_critic_reset(config, resume, rollback=job.rollbacks > 0):
             resume["reset_critic"] = True
 
-    server, token = payload["server"], payload.get("token")
-    run_id = int(job["run_id"])
-    run = canary.init(project=str(job.get("project") or "default"), run_id=run_id, server=server, token=token)
-    client = CanaryClient(server, token)
+    # Attaching to the job's run by id: the run already has its project, so the name given here is unused.
+    run = canary.init(project="default", run_id=job.run_id, server=task.server, token=task.token)
+    client = CanaryClient(task.server, task.token)
     sink = WorkerSink(
         run=run,
         registry=client,
-        run_id=run_id,
-        checkpoint_dir=job["artifact_dir"],
+        run_id=job.run_id,
+        checkpoint_dir=job.artifact_dir,
         files=files,
         stop=stop,
     )
@@ -191,13 +185,6 @@ def run_training(payload: Mapping[str, Any], *, files: ControlFiles, stop: StopF
     outcome: StopReason | str = result.stop_reason or sink.obeyed or "finished"
     files.write_result(outcome, step=sink.last_step, summary=_summary(result, sink))
     return EXIT_OK
-
-
-def artifact_stores(job: Mapping[str, Any]) -> list[Path]:
-    """The artifact stores a job may resume from: the root above its artifact_dir (`<root>/runs/<id>`), and
-    the server's when the worker writes under its own root."""
-    dirs = [job.get("artifact_dir"), job.get("server_artifact_dir")]
-    return [Path(d).parent.parent for d in dirs if d]
 
 
 def write_failure(files: ControlFiles, code: int, text: str) -> None:
@@ -222,23 +209,21 @@ def main() -> int:
     # One line per HTTP request would bury the traceback the worker reports.
     logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
-        payload = json.loads(sys.stdin.read())
-        if (
-            not isinstance(payload, dict)
-            or not {"job", "server", "parent_pid", "control_dir"} <= payload.keys()
-        ):
-            raise CannotStart(
-                "expected the job as a JSON object on stdin (this module is started by the worker)"
-            )
-        Path(payload["control_dir"]).mkdir(parents=True, exist_ok=True)
-    except (ValueError, CannotStart) as exc:
-        print(f"cannot start: {exc}", file=sys.stderr)
+        task = TrainingTask.from_wire(json.loads(sys.stdin.read()))
+        if task.parent_pid is None:
+            raise ClaimError("parent_pid: missing")
+        Path(task.control_dir).mkdir(parents=True, exist_ok=True)
+    except (ValueError, ClaimError) as exc:
+        print(
+            f"cannot start: expected the job as a JSON object on stdin (this module is started by the worker): {exc}",
+            file=sys.stderr,
+        )
         return EXIT_CANNOT_START
     try:
-        return train_job(payload)
+        return train_job(task)
     except Exception as exc:
         code, text = describe_failure(exc)
-        write_failure(ControlFiles(payload["control_dir"]), code, text)
+        write_failure(ControlFiles(task.control_dir), code, text)
         print(text, file=sys.stderr)
         return code
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, cast, get_args
 
 from canary.errors import CanaryError
 from rl.sink import StopReason
+from workers.claimed import ClaimedJob
 
 STOP_REASONS: tuple[str, ...] = get_args(StopReason)
 
@@ -32,17 +32,16 @@ def write_atomic(path: Path, text: str) -> None:
         raise
 
 
-def new_attempt_directory(job: Mapping[str, Any]) -> str:
+def new_attempt_directory(job: ClaimedJob) -> str:
     """Create a fresh directory for this attempt of `job` under its artifact_dir's `attempts/`; returns its path."""
-    artifact_dir = job.get("artifact_dir")
-    if not artifact_dir:
-        raise CanaryError(f"job {job.get('id')} came without an artifact_dir; is the server a Canary server?")
-    attempts = Path(artifact_dir) / "attempts"
+    if not job.artifact_dir:
+        raise CanaryError(f"job {job.id} came without an artifact_dir; is the server a Canary server?")
+    attempts = Path(job.artifact_dir) / "attempts"
     try:
         attempts.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CanaryError(f"cannot create the job's artifact directory {attempts}: {exc}") from exc
-    return tempfile.mkdtemp(prefix=f"job{job['id']}-attempt{job.get('attempt', 0)}-", dir=attempts)
+    return tempfile.mkdtemp(prefix=f"job{job.id}-attempt{job.attempt}-", dir=attempts)
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:

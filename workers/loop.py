@@ -33,8 +33,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Literal, Protocol
 
+from pydantic import ValidationError
+
 from canary.errors import LeaseLost, ServerError, ServerUnavailable
 from rl.sink import StopReason
+from workers.claimed import ClaimedJob, Resume
 from workers.control import ControlFiles
 
 log = logging.getLogger("canary.worker")
@@ -101,7 +104,7 @@ class Execution(Protocol):
 class Executor(Protocol):
     """Starts one training child per job."""
 
-    def start(self, job: Mapping[str, Any]) -> Execution: ...
+    def start(self, job: ClaimedJob) -> Execution: ...
 
 
 @dataclass(frozen=True)
@@ -201,7 +204,7 @@ class _Attempt:
     requested: StopReason | None = None
     lease_lost: bool = False
     killed: bool = False
-    rollback_to: dict[str, Any] | None = None
+    rollback_to: Resume | None = None
     exit: ChildExit = field(default_factory=lambda: ChildExit(returncode=0, result=None, stderr_tail=""))
 
     @property
@@ -221,42 +224,32 @@ def _request_recording(job_id: int, execution: Execution) -> None:
         files.request_recording("after-alert")
 
 
-def heartbeat_interval_for(job: Mapping[str, Any], default: float, *, now: datetime | None = None) -> float:
+def heartbeat_interval_for(job: ClaimedJob, default: float, *, now: datetime | None = None) -> float:
     """How often to heartbeat a job: the default, or faster so that three beats fit in its lease."""
     interval = default
-    hinted = job.get("heartbeat_seconds")
-    if isinstance(hinted, int | float) and hinted > 0:
-        interval = min(interval, float(hinted))
-    lease = job.get("lease_seconds")
-    if not isinstance(lease, int | float):
-        lease = None
-        expires = job.get("lease_expires_at")
-        if isinstance(expires, str):
-            try:
-                end = datetime.fromisoformat(expires.replace("Z", "+00:00"))
-            except ValueError:
-                end = None
-            if end is not None:
-                if end.tzinfo is None:
-                    end = end.replace(tzinfo=UTC)
-                lease = (end - (now or datetime.now(UTC))).total_seconds()
-    # A lease read off a skewed clock can be nonsense; only trust a plausible one.
-    if lease is not None and 0 < lease < 86_400:
-        interval = min(interval, max(lease / 3, 0.2))
+    if job.heartbeat_seconds is not None and job.heartbeat_seconds > 0:
+        interval = min(interval, job.heartbeat_seconds)
+    if job.lease_expires_at is not None:
+        end = job.lease_expires_at
+        if end.tzinfo is None:
+            end = end.replace(tzinfo=UTC)
+        lease = (end - (now or datetime.now(UTC))).total_seconds()
+        # A lease read off a skewed clock can be nonsense; only trust a plausible one.
+        if 0 < lease < 86_400:
+            interval = min(interval, max(lease / 3, 0.2))
     return interval
 
 
-def with_artifact_root(job: Mapping[str, Any], root: str | Path | None) -> Mapping[str, Any]:
-    """The job with its artifact_dir under `root` (a directory every worker mounts) instead of the server's.
-
-    Checkpoints are registered with the absolute paths the child writes, so any worker that mounts `root`
-    at the same path resumes from them; without `root` the server's artifact_dir is used as given.
-    """
-    if root is None:
-        return job
-    local = str(Path(root).expanduser().resolve() / "runs" / str(job["run_id"]))
-    # The server's directory stays known: a resume may still name a checkpoint written there.
-    return {**job, "artifact_dir": local, "server_artifact_dir": job.get("artifact_dir")}
+def _rollback_target(answer: Mapping[str, Any], job_id: int) -> Resume | None:
+    """The checkpoint a heartbeat's rollback names (None: back to the start, as when none was healthy)."""
+    target = answer.get("rollback_to") or answer.get("resume")
+    if not isinstance(target, Mapping):
+        return None
+    try:
+        return Resume.model_validate(dict(target))
+    except ValidationError as exc:
+        log.warning("job %d: the rollback names no usable checkpoint (%s); starting over", job_id, exc)
+        return None
 
 
 def default_worker_id() -> str:
@@ -353,7 +346,7 @@ class Worker:
                 log.info("done %d job(s), the most asked for; exiting", self.jobs_done)
                 break
             try:
-                job = self.client.claim(self.worker_id, name=self.name, lease_seconds=self.lease_seconds)
+                answer = self.client.claim(self.worker_id, name=self.name, lease_seconds=self.lease_seconds)
             except ServerUnavailable as exc:
                 if outage_since is None:
                     outage_since = self.clock()
@@ -364,29 +357,29 @@ class Worker:
             if outage_since is not None:
                 log.info("server reachable again after %.0f s", self.clock() - outage_since)
                 outage_since, backoff = None, self.poll_interval
-            if job is None:
+            if answer is None:
                 if self.burst:
                     log.info("queue is empty; exiting (burst)")
                     break
                 self.sleep(self.poll_interval)
                 continue
-            self.run_job(job)
+            self.run_job(ClaimedJob.from_claim(answer))
             self.jobs_done += 1
         return 0
 
-    def run_job(self, job: Mapping[str, Any]) -> Report:
+    def run_job(self, job: ClaimedJob) -> Report:
         """Supervise one claimed job from start to report."""
-        job = with_artifact_root(job, self.artifact_root)
-        job_id = int(job["id"])
+        job = job.under_artifact_root(self.artifact_root)
+        job_id = job.id
         log.info(
             "job %d (run %s, attempt %s) claimed%s",
             job_id,
-            job.get("run_id"),
-            job.get("attempt"),
-            f", resuming from step {job['resume']['step']}" if job.get("resume") else "",
+            job.run_id,
+            job.attempt,
+            f", resuming from step {job.resume.step}" if job.resume else "",
         )
         interval = heartbeat_interval_for(job, self.heartbeat_interval)
-        current: Mapping[str, Any] = job
+        current = job
         rollbacks = 0
         while True:
             attempt = self._supervise(job_id, current, interval)
@@ -397,11 +390,11 @@ class Worker:
                 log.info(
                     "job %d: rolling back to %s",
                     job_id,
-                    f"the checkpoint at step {target['step']}"
+                    f"the checkpoint at step {target.step}"
                     if target
                     else "the start (no healthy checkpoint)",
                 )
-                current = {**job, "resume": target, "rollback": {"count": rollbacks}}
+                current = job.rolled_back_to(target, rollbacks=rollbacks)
                 continue
             report = decide_report(
                 attempt.exit,
@@ -413,7 +406,7 @@ class Worker:
             self.reports.append((job_id, report))
             return report
 
-    def _supervise(self, job_id: int, job: Mapping[str, Any], interval: float) -> _Attempt:
+    def _supervise(self, job_id: int, job: ClaimedJob, interval: float) -> _Attempt:
         """Run one child for the job until it exits, heartbeating and passing on what the server asks."""
         execution = self.executor.start(job)
         attempt = _Attempt()
@@ -448,8 +441,7 @@ class Worker:
                         log.info("job %d: server asks to %s", job_id, action)
                         attempt.requested = action
                         if action == "rollback":
-                            target = answer.get("rollback_to") or answer.get("resume")
-                            attempt.rollback_to = dict(target) if isinstance(target, Mapping) else None
+                            attempt.rollback_to = _rollback_target(answer, job_id)
                         kill_at = now + self.stop_grace
                         execution.request_stop(action)
                 self.sleep(self.tick)

@@ -24,7 +24,7 @@ import httpx
 from canary.commands.server import check_port_free
 from canary.commands.token import data_dir, read_token
 from canary.errors import CanaryError
-from workers.lifetime import new_session_dying_with_parent
+from canary.lifetime import new_session_dying_with_parent
 
 HEALTH_TIMEOUT_SECONDS = 120.0
 WORKER_STOP_SECONDS = 150.0  # a worker waits up to 120 s for its child's final checkpoint

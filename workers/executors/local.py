@@ -9,9 +9,10 @@ import signal
 import subprocess
 import sys
 from collections.abc import Mapping
-from typing import IO, Any
+from typing import IO
 
 from rl.sink import StopReason
+from workers.claimed import ClaimedJob, TrainingTask
 from workers.control import ControlFiles, new_attempt_directory
 from workers.loop import ChildExit
 
@@ -55,7 +56,7 @@ class LocalExecution:
 
 
 class LocalExecutor:
-    """Starts each job's training child as a subprocess, handing it the job and the server on stdin."""
+    """Starts each job's training child as a subprocess, handing it its TrainingTask on stdin."""
 
     def __init__(
         self,
@@ -70,24 +71,19 @@ class LocalExecutor:
         self.python = python
         self.env = dict(env) if env is not None else None
 
-    def start(self, job: Mapping[str, Any]) -> LocalExecution:
+    def start(self, job: ClaimedJob) -> LocalExecution:
         """Start the child for `job` with a fresh attempt directory under the job's artifact_dir."""
         directory = new_attempt_directory(job)
         files = ControlFiles(directory)
 
         env = dict(os.environ if self.env is None else self.env)
         env["PYTHONUNBUFFERED"] = "1"
-        threads = str((job.get("config") or {}).get("torch_threads", 1))
-        # numpy/BLAS read these at import, before the child can set torch's thread count.
-        env.setdefault("OMP_NUM_THREADS", threads)
-        env.setdefault("MKL_NUM_THREADS", threads)
-        payload = {
-            "job": dict(job),
-            "server": self.server,
-            "token": self.token,
-            "parent_pid": os.getpid(),
-            "control_dir": directory,
-        }
+        # numpy/BLAS read these at import, before training sets torch's thread count.
+        env.setdefault("OMP_NUM_THREADS", job.thread_count)
+        env.setdefault("MKL_NUM_THREADS", job.thread_count)
+        task = TrainingTask(
+            job=job, server=self.server, token=self.token, control_dir=directory, parent_pid=os.getpid()
+        )
         stdout = files.stdout.open("wb")
         stderr = files.stderr.open("wb")
         process = subprocess.Popen(
@@ -101,7 +97,7 @@ class LocalExecutor:
         assert process.stdin is not None
         try:
             # The token goes on stdin, not argv, so `ps` never shows it.
-            process.stdin.write(json.dumps(payload).encode())
+            process.stdin.write(json.dumps(task.to_wire()).encode())
             process.stdin.close()
         except BrokenPipeError:
             pass  # the child died at once; poll() and its stderr say why

@@ -27,6 +27,7 @@ from pydantic import ValidationError
 
 from rl.config import RunConfig
 from rl.sink import StopReason
+from workers.claimed import ClaimedJob, TrainingTask
 from workers.control import ControlFiles, new_attempt_directory
 from workers.loop import ChildExit
 
@@ -36,19 +37,23 @@ STOP_POLL_SECONDS = 1.0
 PID_FILE = "pid"
 
 
-def _train_task(payload: dict[str, Any]) -> dict[str, Any]:
-    """Body of the Ray task: train one job in this Ray worker process; returns {returncode, stderr}."""
+def _train_task(wire: dict[str, Any]) -> dict[str, Any]:
+    """Body of the Ray task: train one job (its TrainingTask.to_wire()) in this Ray worker process.
+
+    Returns {returncode, stderr}, with the local child's exit codes (workers.child).
+    """
     from workers.child import EXIT_OK, describe_failure, run_training
     from workers.sink import StopFlag
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    files = ControlFiles(payload["control_dir"])
-    (files.directory / PID_FILE).write_text(str(os.getpid()))
-    # No parent to signal this process: the control file is read on a short timer instead.
-    stop = StopFlag(files, poll_every=STOP_POLL_SECONDS)
     try:
-        return {"returncode": run_training(payload, files=files, stop=stop) or EXIT_OK, "stderr": ""}
+        task = TrainingTask.from_wire(wire)
+        files = ControlFiles(task.control_dir)
+        (files.directory / PID_FILE).write_text(str(os.getpid()))
+        # No parent to signal this process: the control file is read on a short timer instead.
+        stop = StopFlag(files, poll_every=STOP_POLL_SECONDS)
+        return {"returncode": run_training(task, files=files, stop=stop) or EXIT_OK, "stderr": ""}
     except Exception as exc:
         code, text = describe_failure(exc)
         return {"returncode": code, "stderr": text}
@@ -150,18 +155,17 @@ class RayExecutor:
         if not ray.is_initialized():
             ray.init(address=self.address, **self.init_options)
 
-    def start(self, job: Mapping[str, Any]) -> RayExecution:
+    def start(self, job: ClaimedJob) -> RayExecution:
         """Submit the job's task with a fresh attempt directory under the job's artifact_dir."""
         directory = new_attempt_directory(job)
         os.chmod(directory, 0o755)
         self.connect()
-        config = job.get("config") or {}
-        threads = str(config.get("torch_threads", 1)) if isinstance(config, Mapping) else "1"
+        threads = job.thread_count
         env_vars = {"PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
         if os.environ.get("CANARY_SPOOL_DIR"):
             env_vars["CANARY_SPOOL_DIR"] = os.environ["CANARY_SPOOL_DIR"]
-        options = {**task_options(config), "runtime_env": {"env_vars": env_vars}}
-        payload = {"job": dict(job), "server": self.server, "token": self.token, "control_dir": directory}
-        ref = self._remote.options(**options).remote(payload)
-        log.info("job %s submitted to Ray with %s", job.get("id"), task_options(config))
+        options = {**task_options(job.config), "runtime_env": {"env_vars": env_vars}}
+        task = TrainingTask(job=job, server=self.server, token=self.token, control_dir=directory)
+        ref = self._remote.options(**options).remote(task.to_wire())
+        log.info("job %s submitted to Ray with %s", job.id, task_options(job.config))
         return RayExecution(ref, ControlFiles(directory))

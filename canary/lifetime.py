@@ -1,4 +1,8 @@
-"""Tie a process's life to its parent's, so killing a worker (or `canary up`) leaves nothing running."""
+"""Tie a process's life to its parent's, so killing a worker (or `canary up`) leaves nothing running.
+
+Both `canary up` (for the server and workers it starts) and the worker's training child use it, so it sits
+below both, beside the SDK.
+"""
 
 from __future__ import annotations
 
