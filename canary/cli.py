@@ -1,11 +1,15 @@
-"""`canary …`: one parser here; each command's work lives in canary/commands/<name>.py (imported lazily)."""
+"""`canary …`: one parser here; each command's work lives in canary/commands/<name>.py (imported lazily).
+
+`canary worker` and `canary up` start the worker program (`python -m workers`) as a process: the CLI never
+imports workers/, which itself imports the SDK that sits beside the CLI in this package.
+"""
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
+from collections.abc import Callable
 
 DEFAULT_SERVER = "http://127.0.0.1:8000"
 
@@ -122,12 +126,64 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def command(name: str) -> Callable[[argparse.Namespace], int]:
+    """The `run` function of a command, imported only when it runs (most pull in far more than the parser)."""
+    if name == "up":
+        from canary.commands import up
+
+        return up.run
+    if name == "server":
+        from canary.commands import server
+
+        return server.run
+    if name == "worker":
+        from canary.commands import worker
+
+        return worker.run
+    if name == "submit":
+        from canary.commands import submit
+
+        return submit.run
+    if name == "train":
+        from canary.commands import train
+
+        return train.run
+    if name == "doctor":
+        from canary.commands import doctor
+
+        return doctor.run
+    if name == "runs":
+        from canary.commands import runs
+
+        return runs.run
+    if name == "status":
+        from canary.commands import status
+
+        return status.run
+    if name == "cancel":
+        from canary.commands import cancel
+
+        return cancel.run
+    if name == "token":
+        from canary.commands import token
+
+        return token.run
+    if name == "sync":
+        from canary.commands import sync
+
+        return sync.run
+    if name == "import":
+        from canary.commands import import_logs
+
+        return import_logs.run
+    raise ValueError(f"unknown command {name!r}")  # pragma: no cover - the parser allows only the above
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    module_name = "import_logs" if args.command == "import" else args.command
-    module = importlib.import_module(f"canary.commands.{module_name}")
+    run = command(args.command)
     try:
-        return int(module.run(args) or 0)
+        return int(run(args) or 0)
     except KeyboardInterrupt:
         return 130
     except Exception as exc:  # every command reports its own failure as one readable line

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import argparse
+import os
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from canary.cli import main
+import workers.__main__ as worker_program
+from canary.cli import build_parser, main
 from canary.commands.runs import format_table
 from canary.commands.submit import parse_seeds, read_config
+from canary.commands.worker import worker_argv
 from canary.errors import CanaryError
 
 
@@ -145,3 +151,77 @@ def test_up_starts_a_worker_again_after_it_dies(tmp_path: Path) -> None:
     assert "worker local-1 exited with code -9; starting it again in 1 s" in text, text
     assert "worker local-1 started again" in text
     assert up.returncode == 0
+
+
+def _worker_subparser() -> argparse.ArgumentParser:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices["worker"]
+
+
+def _flags(parser: argparse.ArgumentParser) -> dict[str, tuple[object, ...]]:
+    return {
+        action.dest: (tuple(action.option_strings), action.default, action.choices, action.type, action.nargs)
+        for action in parser._actions
+        if action.dest != "help"
+    }
+
+
+def test_canary_worker_and_the_worker_program_take_the_same_flags() -> None:
+    """`canary worker` becomes `python -m workers`; both must accept exactly the same flags."""
+    assert _flags(_worker_subparser()) == _flags(worker_program.build_parser())
+
+
+def test_canary_worker_hands_every_flag_but_the_token_to_the_worker_program() -> None:
+    args = _worker_subparser().parse_args(
+        [
+            "--server",
+            "http://127.0.0.1:9",
+            "--token",
+            "t",
+            "--max-jobs",
+            "3",
+            "--burst",
+            "--name",
+            "n",
+            "--executor",
+            "ray",
+            "--ray-address",
+            "auto",
+            "--artifact-dir",
+            "/mnt/shared",
+            "--poll",
+            "0.25",
+        ]
+    )
+    argv = worker_argv(args)
+    assert argv[1:3] == ["-m", "workers"] and "t" not in argv
+    handed = worker_program.build_parser().parse_args(argv[3:])
+    assert {**vars(handed), "token": "t"} == vars(args)
+    plain = _worker_subparser().parse_args(["--server", "http://127.0.0.1:9"])
+    assert vars(worker_program.build_parser().parse_args(worker_argv(plain)[3:])) == {
+        **vars(plain),
+        "token": os.environ.get("CANARY_TOKEN"),
+    }
+
+
+def test_the_worker_program_says_in_one_line_why_it_cannot_start(tmp_path: Path) -> None:
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != "CANARY_TOKEN"}
+    for extra, message in (
+        ([], "canary worker: no API token"),
+        (["--token", "t"], f"canary worker: cannot reach the Canary server at http://127.0.0.1:{port}"),
+        (["--token", "t", "--max-jobs", "0"], "canary worker: --max-jobs must be at least 1, got 0"),
+    ):
+        done = subprocess.run(
+            [sys.executable, "-m", "workers", "--server", f"http://127.0.0.1:{port}", *extra],
+            env=env,
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 2 and done.stderr.startswith(message), done.stderr
+        assert done.stderr.count("\n") == 1

@@ -115,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
         }
 
         def start_worker(i: int) -> subprocess.Popen[bytes]:
-            argv = [sys.executable, "-m", "canary.cli", "worker", "--server", url, "--name", f"local-{i + 1}"]
+            # The worker program itself (what `canary worker` runs), as a process: the CLI never imports it.
+            argv = [sys.executable, "-m", "workers", "--server", url, "--name", f"local-{i + 1}"]
             return _spawn(argv, worker_env)
 
         started = [time.monotonic()] * args.workers
