@@ -854,6 +854,13 @@ def init(
         raise CanaryError(f"keepalive must be positive, got {keepalive}")
     config_dict = _config_dict(config)
     tag_list = _tags(tags)
+    for field, text in (
+        ("project", project),
+        ("name", name),
+        ("group", group),
+        *(("tag", t) for t in tag_list or ()),
+    ):
+        _check_text(field, text)
     directory = Path(spool_dir).expanduser() if spool_dir is not None else default_spool_dir()
     options: dict[str, Any] = {
         "flush_interval": flush_interval,
@@ -928,10 +935,22 @@ def _config_dict(config: Any) -> dict[str, Any] | None:
 
     config = encode_nonfinite(dict(config))
     try:
-        json.dumps(config, allow_nan=False)
+        # Encoded as UTF-8 too: a lone surrogate passes json.dumps as an escape but no server can store it.
+        json.dumps(config, allow_nan=False, ensure_ascii=False).encode()
     except (TypeError, ValueError) as exc:
-        raise CanaryError(f"config must be JSON-serializable: {exc}") from None
+        raise CanaryError(f"config must be JSON-serializable text: {exc}") from None
     return config
+
+
+def _check_text(field: str, text: object) -> None:
+    """Refuse a string no server can store (a lone UTF-16 surrogate) before it is sent, naming the field."""
+    if isinstance(text, str):
+        try:
+            text.encode()
+        except UnicodeEncodeError as exc:
+            raise CanaryError(
+                f"{field} {text!r} holds a lone UTF-16 surrogate at position {exc.start}; it is not text"
+            ) from None
 
 
 def _tags(tags: Sequence[str] | None) -> list[str] | None:

@@ -232,3 +232,23 @@ def test_canary_sync_sets_aside_what_the_server_refuses_and_uploads_and_finishes
             k["key"]: k["count"] for k in http.get(f"/api/runs/{result.run_id}/metrics/keys").json()["keys"]
         }
     assert run["status"] == "succeeded" and keys == {"eval/return": 400}
+
+
+def test_init_refuses_run_fields_no_server_can_store_before_sending_them(tmp_path: Path) -> None:
+    calls: list[str] = []
+
+    def handle(request: httpx.Request) -> httpx.Response:
+        calls.append(request.url.path)
+        return httpx.Response(201, json={"id": 1})
+
+    transport = httpx.MockTransport(handle)
+    cases: list[tuple[dict[str, Any], str]] = [
+        ({"project": "p\ud800"}, "project"),
+        ({"project": "p", "name": "\udc00run"}, "name"),
+        ({"project": "p", "tags": ["ok", "t\ud800"]}, "tag"),
+        ({"project": "p", "config": {"env": "x\ud800"}}, "config"),
+    ]
+    for kwargs, needle in cases:
+        with pytest.raises(CanaryError, match=needle):
+            canary.init(server="http://x.test", spool_dir=tmp_path, transport=transport, **kwargs)
+    assert calls == []  # refused here, not answered 500 by the server and retried for init_timeout
