@@ -933,6 +933,22 @@ HELDOUT_5: list[RunSpec] = [
         note="the environment returns one NaN reward; it poisons the critic through the replay buffer; the "
         "JSON Lines writer writes non-finite values as null",
     ),
+    # added after the first runs of this batch were trained and before this one was: none of the batch's
+    # null-encoded runs had diverged to a non-finite value yet, and a 50x learning rate turned Pendulum's
+    # policy to NaN in every earlier run of that kind
+    _sac5(
+        "sb3_sac_invpendulum_high_lr_s10",
+        "InvertedPendulum-v5",
+        8_000,
+        10,
+        "collapse",
+        ("q_divergence", "non_finite"),
+        Intervention("lr", 4000, {"value": 0.05}),
+        encoding="null",
+        nan_tolerant=True,
+        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha; distribution checks off so training goes "
+        "on through NaN; the JSON Lines writer writes non-finite values as null",
+    ),
     # SB3 SAC, interventions active from step 0: no healthy stretch to compare with
     _sac5(
         "sb3_sac_invpendulum_low_target_entropy_from0_s8",
