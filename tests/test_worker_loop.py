@@ -462,7 +462,11 @@ def test_the_training_task_reaches_the_child_as_one_json_object_and_back() -> No
         )
     ).under_artifact_root("/mnt/shared")
     task = TrainingTask(
-        job=claimed, server="http://127.0.0.1:9", token="t", control_dir="/data/runs/103/attempts/a", parent_pid=7
+        job=claimed,
+        server="http://127.0.0.1:9",
+        token="t",
+        control_dir="/data/runs/103/attempts/a",
+        parent_pid=7,
     )
     wire = json.loads(json.dumps(task.to_wire()))
     assert TrainingTask.from_wire(wire) == task
