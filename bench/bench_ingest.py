@@ -313,7 +313,7 @@ def main() -> None:
     from server import ingest
 
     def listener(_session: object, _run_id: int, points: ingest.SeriesBatch) -> None:
-        for steps, values in points.values():
+        for steps, values, _walls in points.values():
             float(values.sum()) + int(steps[-1])
 
     ingest.add_listener(listener)

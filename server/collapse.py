@@ -267,7 +267,7 @@ class CollapseWatch:
         """Whether a batch comes from the child restarted by a rollback: it logs steps the old one already did."""
         for key, _kind in watched:
             last = monitor.last_step.get(key)
-            steps = points[key][0]
+            steps = points[key][0]  # (steps, values, wall times)
             if last is not None and steps.size and int(steps[0]) <= last:
                 return True
         return False
@@ -282,8 +282,9 @@ class CollapseWatch:
         fed: list[str] = []
         parts_steps: list[np.ndarray] = []
         parts_values: list[np.ndarray] = []
+        parts_walls: list[np.ndarray] = []
         for key, kind in watched:
-            steps, values = points[key]
+            steps, values, walls = points[key]
             if steps.size == 0:
                 continue
             if kind == NON_FINITE_ONLY and key not in open_keys and bool(np.isfinite(values).all()):
@@ -295,11 +296,13 @@ class CollapseWatch:
             fed.append(key)
             parts_steps.append(steps)
             parts_values.append(values)
+            parts_walls.append(walls)
         if not fed:
             return []
         sizes = [s.size for s in parts_steps]
         all_steps = np.concatenate(parts_steps)
         all_values = np.concatenate(parts_values)
+        all_walls = np.concatenate(parts_walls)
         key_index = np.repeat(np.arange(len(fed)), sizes)
         # by step, then names.feed_order: the order `canary doctor` replays a log in, so both raise the same alerts
         rank = np.empty(len(fed), dtype=np.int64)
@@ -308,11 +311,15 @@ class CollapseWatch:
         found: list[tuple[Finding, bool]] = []
         warnings_open = _open_warnings(monitor)
         feed = monitor.feed
-        for i, step, value in zip(
-            key_index[order].tolist(), all_steps[order].tolist(), all_values[order].tolist(), strict=True
+        for i, step, value, wall in zip(
+            key_index[order].tolist(),
+            all_steps[order].tolist(),
+            all_values[order].tolist(),
+            all_walls[order].tolist(),
+            strict=True,
         ):
             was_open = {s for s in warnings_open if monitor.episodes[s]["open"]} if warnings_open else set()
-            alerts = feed(fed[i], step, value)
+            alerts = feed(fed[i], step, value, wall)
             if alerts:
                 for alert in alerts:
                     found.append((alert, alert.severity == "critical" and alert.signature in was_open))

@@ -77,7 +77,7 @@ ROLLUP_MIN_POINTS = 64
 # The finest chunk is sized to hold about this many points at the series' typical step spacing.
 POINTS_PER_CHUNK = 8
 
-SeriesBatch = Mapping[str, tuple[np.ndarray, np.ndarray]]
+SeriesBatch = Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]]  # per key: (steps, values, wall times)
 IngestListener = Callable[[Session, int, SeriesBatch], None]
 _listeners: list[IngestListener] = []
 
@@ -446,7 +446,7 @@ def store_batch(session: Session, *, run_id: int, batch: Batch, seen_at: datetim
         sql.q("UPDATE runs SET last_step = ? WHERE id = ? AND (last_step IS NULL OR last_step < ?)"),
         (top_step, run_id, top_step),
     )
-    _notify(session, run_id, {s.key: (s.steps, s.values) for s in series})
+    _notify(session, run_id, {s.key: (s.steps, s.values, s.walls) for s in series})
     return len(batch)
 
 

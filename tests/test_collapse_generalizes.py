@@ -206,13 +206,24 @@ def test_doctor_fail_on_gates_by_severity(tmp_path: Path) -> None:
 # -- one log, two paths ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["sb3_sac_pendulum_tau1_lr_s9", "sb3_ppo_cartpole_epochs_lr_s1"])
+@pytest.mark.parametrize(
+    ("name", "without_rate"),
+    [
+        ("sb3_sac_pendulum_tau1_lr_s9", False),
+        ("sb3_ppo_cartpole_epochs_lr_s1", False),
+        (
+            "sb3_sac_pendulum_healthy_s2",
+            True,
+        ),  # no time/fps: throughput drops from the wall times, both paths
+    ],
+)
 def test_doctor_and_live_ingest_raise_the_same_alerts_on_one_log(
-    name: str, live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    name: str, without_rate: bool, live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = tmp_path / f"{name}.jsonl"
     with gzip.open(LOG_DIR / f"{name}.jsonl.gz", "rt") as src:
-        log.write_text(src.read())
+        lines = [ln for ln in src if not (without_rate and '"time/fps"' in ln)]
+    log.write_text("".join(lines))
     assert canary_main(["doctor", str(log), "--json"]) in (0, 1)
     offline = json.loads(capsys.readouterr().out)["alerts"]
     assert offline

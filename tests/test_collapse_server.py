@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from rl.collapse import Monitor, RunContext
+from rl.collapse import Monitor, RunContext, names
 from rl.collapse.alerts import Alert as Finding
 from rl.config import RunConfig
 from server import collapse
@@ -116,10 +116,12 @@ def test_detector_state_persists_across_batches_and_a_restart_exactly_as_one_uni
         served = alerts_of(client, run_id)
 
     direct = Monitor(RunContext())
-    for step in rows:
-        for key, s, v in sorted(step):
+    for (
+        step
+    ) in rows:  # in the order ingest feeds: by step, then names.feed_order, with the batch's wall times
+        for key, s, v in sorted(step, key=lambda p: (p[1], names.feed_order(p[0]))):
             if key != "time/rollout_time":
-                direct.feed(key, s, v)
+                direct.feed(key, s, v, 1.7e9 + s)
     expected = json.loads(json.dumps(direct.state_dict()))
     assert stored_state(settings, run_id)["monitor"] == expected
     assert [(a["signature"], a["onset_step"]) for a in served] == [

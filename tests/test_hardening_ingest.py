@@ -87,7 +87,7 @@ def test_null_and_every_spelling_of_nan_and_infinity_are_points_not_a_rejected_b
     seen: list[np.ndarray] = []
 
     def watch(_session: Any, _rid: int, points: Any) -> None:
-        seen.append(points["q"][1].copy())
+        seen.append(points["q"][1].copy())  # (steps, values, wall times)
 
     spelled = [None, "nan", "NAN", "NaN", "inf", "-INF", "Infinity", "-infinity", "iNfInItY", 1.5]
     body = {"keys": ["q"], "key": [0] * len(spelled), "step": list(range(len(spelled))), "value": spelled}

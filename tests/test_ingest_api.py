@@ -243,7 +243,7 @@ def test_listeners_see_each_stored_batch_and_cannot_lose_it(client: TestClient) 
     seen: list[tuple[int, dict[str, tuple[list[int], list[float]]]]] = []
 
     def record(_session: Any, rid: int, points: Any) -> None:
-        seen.append((rid, {k: (s.tolist(), v.tolist()) for k, (s, v) in points.items()}))
+        seen.append((rid, {k: (s.tolist(), v.tolist()) for k, (s, v, _walls) in points.items()}))
 
     def explode(_session: Any, _rid: int, _points: Any) -> None:
         raise RuntimeError("a detector bug")

@@ -241,10 +241,16 @@ class Monitor:
             self.board.max_abs_return = abs(ret)
 
     def _clock(self, key: str, step: int, wall_time: float | None) -> list[Alert]:
-        """Throughput from wall times, for logs that carry no throughput metric of their own."""
+        """Throughput from wall times, for logs that carry no throughput metric of their own.
+
+        The clock is the first key with a signal to carry a wall time: ingest feeds the detectors only the keys
+        they read, so a key no detector reads never becomes the clock here either, and both paths agree.
+        """
         if wall_time is None or self._rate_logged:
             return []
         if self.clock_key is None:
+            if names.signal_for(key) is None:
+                return []
             self.clock_key = key
         if key != self.clock_key:
             return []
