@@ -7,6 +7,7 @@ import importlib.util
 import json
 import logging
 import math
+import re
 import socket
 import threading
 from collections.abc import AsyncIterator
@@ -75,7 +76,9 @@ class CanaryJSONResponse(JSONResponse):
             text = json.dumps(
                 encode_non_finite(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")
             )
-        return text.encode("utf-8")
+        # a lone UTF-16 surrogate (a "\\ud800" escape in the request, echoed by a 422) has no UTF-8 form: written
+        # as the JSON escape it came as, the answer is still valid JSON
+        return text.encode("utf-8", "backslashreplace")
 
 
 class BodyLimitMiddleware:
@@ -290,6 +293,9 @@ def _echo(value: Any) -> Any:
     return f"<{type(value).__name__}>"
 
 
+_SURROGATE = re.compile(r"[\ud800-\udfff]")
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def _service_error(_request: Request, exc: ServiceError) -> JSONResponse:
@@ -344,6 +350,17 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _recursion_error(_request: Request, _exc: RecursionError) -> JSONResponse:
         # Only input nests without bound (a route that parses its own body, a walk over a free-form value).
         return _too_deep()
+
+    @app.exception_handler(UnicodeEncodeError)
+    async def _unencodable(request: Request, exc: UnicodeEncodeError) -> JSONResponse:
+        # JSON may carry a lone UTF-16 surrogate ("\\ud800"), which no database text can hold: the request's
+        # fault, refused before anything is stored (the unit of work rolled back)
+        what = f"a lone UTF-16 surrogate (U+{ord(exc.object[exc.start]):04X}), which stored text cannot hold"
+        for where, params in (("path", request.path_params), ("query", request.query_params)):
+            for name, value in params.items():
+                if _SURROGATE.search(str(value)):
+                    return _invalid([where, name], f"{name} holds {what}")
+        return _invalid(["body"], f"the request body holds {what}")
 
     @app.exception_handler(Exception)
     async def _server_error(_request: Request, _exc: Exception) -> JSONResponse:

@@ -269,6 +269,8 @@ class RunCreate(RequestModel):
         for index, tag in enumerate(tags):
             if not tag or len(tag) > MAX_TAG_CHARS:
                 raise ValueError(f"tag {index} must be 1 to {MAX_TAG_CHARS} characters")
+            if any("\ud800" <= char <= "\udfff" for char in tag):
+                raise ValueError(f"tag {index} holds a lone UTF-16 surrogate, which is not text")
         return tags
 
 
