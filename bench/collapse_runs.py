@@ -716,9 +716,10 @@ RUNS += [replace(r, split="heldout4") for r in HELDOUT_4]
 # --- the fifth held-out batch: families the set lacked (env x algorithm x intervention kind), from generators
 # beside SB3-with-diagnostics: SB3 logs of its default keys only (entropy, Q and saturation in a truth file),
 # a CleanRL-style TensorBoard SAC, JSON Lines that write non-finite values as null, a CSV log. Interventions
-# mid-run and from step 0. Specified and labelled here before any was trained; every env, and seeds, new to
-# the set where the kind is (InvertedPendulum's SAC seeds 1-7 were used). Healthy settings were sized by one
-# seed-0 run each (not in the set) so that a run learns visibly before its onset within about two CPU minutes.
+# mid-run and from step 0. Specified and labelled here before any was trained, seeds no earlier run of its
+# kind used (InvertedPendulum's SAC seeds 1-7 were). The healthy settings of SAC on HalfCheetah, Hopper,
+# Walker2d and LunarLanderContinuous and of PPO on LunarLander and Hopper were sized by one seed-0 run each
+# (not in the set, no intervention) so that a run learns visibly before its onset in a few CPU minutes.
 _SAC_MUJOCO = {
     "learning_rate": 1e-3,
     "learning_starts": 1000,
@@ -880,12 +881,15 @@ HELDOUT_5: list[RunSpec] = [
         16_000,
         4,
         "collapse",
-        ("q_divergence", "non_finite"),
+        ("return_crash", "sac_entropy_collapse"),
         Intervention("lr", 8000, {"value": 0.05}),
         encoding="null",
         nan_tolerant=True,
-        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha; distribution checks off so training goes "
-        "on through NaN; the JSON Lines writer writes non-finite values as null",
+        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha (distribution checks off, the JSON Lines "
+        "writer writing non-finite values as null), labelled q_divergence and non_finite before training; the "
+        "critic did not diverge (|Q| grew 1.7x, at most 21) and no value turned non-finite, but the return fell "
+        "below where it started (-0.5 of its progress kept) and alpha fell 100-fold (to 1e-11 at its lowest) with "
+        "the entropy 2.6 nats lower: relabelled return_crash and sac_entropy_collapse by the outcome rule",
     ),
     _sac5(
         "sb3_sac_hopper_tau1_lr_s4",
@@ -942,12 +946,14 @@ HELDOUT_5: list[RunSpec] = [
         8_000,
         10,
         "collapse",
-        ("q_divergence", "non_finite"),
+        ("sac_entropy_collapse",),
         Intervention("lr", 4000, {"value": 0.05}),
         encoding="null",
         nan_tolerant=True,
-        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha; distribution checks off so training goes "
-        "on through NaN; the JSON Lines writer writes non-finite values as null",
+        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha (distribution checks off, the JSON Lines "
+        "writer writing non-finite values as null), labelled q_divergence and non_finite before training; |Q| "
+        "grew 1.1x, no value turned non-finite and the return kept its progress, but alpha fell 15-fold with the "
+        "entropy 1.05 nats lower: relabelled sac_entropy_collapse by the outcome rule",
     ),
     # SB3 SAC, interventions active from step 0: no healthy stretch to compare with
     _sac5(
@@ -955,25 +961,29 @@ HELDOUT_5: list[RunSpec] = [
         "InvertedPendulum-v5",
         8_000,
         8,
-        "collapse",
-        ("sac_entropy_collapse",),
+        "healthy",
+        (),
         Intervention("target_entropy", 0, {"value": -30.0}),
         default_keys=True,
-        note="target entropy -30 (default -1) from the first step: the entropy follows the bad target and alpha "
-        "falls by orders of magnitude; SB3's default keys only, the entropy in the truth file",
+        note="target entropy -30 (default -1) from the first step, labelled sac_entropy_collapse before training; "
+        "alpha fell 1000-fold, but the entropy ended at -2.5 nats, above the rule's -4 per action dimension, and "
+        "the return climbed from 3 to 94 and ended at 86 (91% of that progress kept): healthy by the outcome "
+        "rule. SB3's default keys only, the entropy in the truth file",
     ),
     _sac5(
         "sb3_sac_invpendulum_tau1_lr_from0_s9",
         "InvertedPendulum-v5",
         8_000,
         9,
-        "collapse",
-        ("q_divergence",),
+        "healthy",
+        (),
         Intervention("tau", 0, {"value": 1.0, "lr": 1e-2}),
         encoding="null",
         nan_tolerant=True,
-        note="tau = 1 with a 10x learning rate from the first step; the JSON Lines writer writes non-finite "
-        "values as null",
+        note="tau = 1 with a 10x learning rate from the first step (the JSON Lines writer writing non-finite values "
+        "as null), labelled q_divergence before training; |Q| stayed under 21, a tenth of the reward bound "
+        "(100), and no value turned non-finite; the return climbed from 4 to 98 and ended at 61 (60% of that "
+        "progress kept): healthy by the outcome rule",
     ),
     # SB3 PPO on LunarLander (discrete) and Hopper
     _ppo5(
@@ -990,7 +1000,10 @@ HELDOUT_5: list[RunSpec] = [
         "LunarLander-v3",
         {**_PPO_LUNAR, "n_steps": 32, "batch_size": 64, "learning_rate": 3e-3},
         3,
-        note="8x shorter rollouts and a 3x learning rate: noisy updates, returns that dip and recover",
+        label="excluded",
+        note="8x shorter rollouts and a 3x learning rate, labelled healthy (a hard negative); with no intervention "
+        "its return climbed from -172 to 60 and ended at 30% of that progress (-129), so it is neither healthy "
+        "nor a collapse with a known onset, and is left out of the scores",
     ),
     _ppo5(
         "sb3_ppo_lunarlander_epochs_lr_s4",
@@ -1051,10 +1064,12 @@ HELDOUT_5: list[RunSpec] = [
     _cleanrl5(
         "cleanrl_sac_hopper_tau1_lr_s3",
         3,
-        "collapse",
-        ("q_divergence", "return_crash"),
+        "healthy",
+        (),
         Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
-        note="tau = 1 (no target smoothing) with a 10x learning rate for actor, critics and alpha",
+        note="tau = 1 (no target smoothing) with a 10x learning rate for actor, critics and alpha, labelled "
+        "q_divergence and return_crash before training; |Q| grew 2.7x and the return ended above its pre-onset "
+        "best (127% of its progress kept): healthy by the outcome rule",
     ),
 ]
 RUNS += [replace(r, split="heldout5") for r in HELDOUT_5]
@@ -1078,7 +1093,13 @@ HELDOUT_5_ABOUT = [
     "Interventions: far-too-low target entropy (-10 per action dimension; -30 on a 1-D task from step 0), tau = 1 "
     "with a 10x learning rate (mid-run and from step 0), a 50x learning rate, an alive penalty, a negated reward "
     "(with the buffer emptied), one NaN reward, 10-25x PPO epochs with a higher learning rate. Hard negatives: a "
-    "tiny batch, short PPO rollouts with a higher learning rate, Walker2d's dips, MountainCar's flat return.",
+    "tiny batch, Walker2d's dips, MountainCar's flat return; the short-rollout PPO run fell on its own and is "
+    "excluded.",
+    "Relabels by the outcome rule (each run's note says why): five interventions did not cause their labelled "
+    "signature (both from step 0 and the CleanRL-style tau = 1 run: healthy; both 50x learning rates: to the "
+    "signatures that did happen); no 50x learning rate or tau = 1 run of this batch reached a non-finite value, so the "
+    "null-encoded logs that hold nulls are the NaN-reward run's (sb3_sac_lunarcont_nan_reward_s2). "
+    "sb3_sac_invpendulum_high_lr_s10 was specified after the others had trained, before it was.",
 ]
 
 
