@@ -20,6 +20,7 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import DataError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.routing import Match
@@ -27,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth import resolve_token
 from server.db import Database, run_migrations
-from server.schemas import errors
+from server.schemas import ID_MAX, errors
 from server.services.errors import InvalidInputError, ServiceError
 from server.settings import Settings
 
@@ -282,6 +283,16 @@ def allowed_methods(routers: list[APIRouter], scope: Scope) -> list[str]:
 
 
 ECHO_CHARS = 200
+NUMERIC_OUT_OF_RANGE = "22003"  # the SQLSTATE of PostgreSQL's "integer out of range"
+
+
+def _has_nul(value: str) -> bool:
+    return "\x00" in value
+
+
+def _is_huge_number(value: str) -> bool:
+    digits = value.strip().lstrip("+-")
+    return digits.isascii() and digits.isdigit() and int(digits) > ID_MAX
 
 
 def _echo(value: Any) -> Any:
@@ -318,10 +329,13 @@ def _install_error_handlers(app: FastAPI) -> None:
             found.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
         return CanaryJSONResponse(status_code=422, content={"detail": found})
 
-    def _bad_body(message: str) -> JSONResponse:
+    def _invalid(loc: list[str], message: str) -> JSONResponse:
         return CanaryJSONResponse(
-            status_code=422, content={"detail": [{"loc": ["body"], "msg": message, "type": "value_error"}]}
+            status_code=422, content={"detail": [{"loc": loc, "msg": message, "type": "value_error"}]}
         )
+
+    def _bad_body(message: str) -> JSONResponse:
+        return _invalid(["body"], message)
 
     def _too_deep() -> JSONResponse:
         return _bad_body(
@@ -350,6 +364,23 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _recursion_error(_request: Request, _exc: RecursionError) -> JSONResponse:
         # Only input nests without bound (a route that parses its own body, a walk over a free-form value).
         return _too_deep()
+
+    @app.exception_handler(DataError)
+    async def _unstorable(request: Request, exc: DataError) -> JSONResponse:
+        # PostgreSQL cannot hold every value SQLite does: text with a NUL character, an integer beyond its
+        # column. Both come from the request; anything else the database refuses is the server's fault.
+        orig = exc.orig
+        if getattr(orig, "sqlstate", None) == NUMERIC_OUT_OF_RANGE:
+            what, bad = "a number too large for the database's column", _is_huge_number
+        elif "NUL" in str(orig):
+            what, bad = "a NUL character (U+0000), which database text cannot hold", _has_nul
+        else:
+            raise exc
+        for where, params in (("path", request.path_params), ("query", request.query_params)):
+            for name, value in params.items():
+                if bad(str(value)):
+                    return _invalid([where, name], f"{name} holds {what}")
+        return _invalid(["body"], f"the request body holds {what}")
 
     @app.exception_handler(UnicodeEncodeError)
     async def _unencodable(request: Request, exc: UnicodeEncodeError) -> JSONResponse:

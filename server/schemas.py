@@ -39,15 +39,19 @@ AS_JSON_INT = BeforeValidator(_integral_to_int)
 
 WorkerId = Field(min_length=1, max_length=200, description="stable id the worker chose (host:pid:uuid)")
 
-# Ids and steps are 64-bit in every table, so a larger number names nothing and is refused (422 naming the
-# field) before it reaches the database, whose driver cannot even bind it.
-RowId = Annotated[int, Field(ge=1, le=INT64_MAX), AS_JSON_INT]
+# Row ids are Integer columns, 32-bit on PostgreSQL (which answers a larger one with an error, not "none"),
+# and steps are 64-bit; a larger number names nothing and is refused (422 naming the field) before it
+# reaches the database.
+ID_MAX = 2**31 - 1
+RowId = Annotated[int, Field(ge=1, le=ID_MAX), AS_JSON_INT]
 Step = Annotated[int, Field(ge=0, le=INT64_MAX), AS_JSON_INT]
-RunIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the run's id")]
-JobIdPath = Annotated[int, Path(ge=1, le=INT64_MAX, description="the job's id")]
-RunIdQuery = Annotated[int | None, Query(ge=1, le=INT64_MAX, description="only this run's")]
+RunIdPath = Annotated[int, Path(ge=1, le=ID_MAX, description="the run's id")]
+JobIdPath = Annotated[int, Path(ge=1, le=ID_MAX, description="the job's id")]
+RunIdQuery = Annotated[int | None, Query(ge=1, le=ID_MAX, description="only this run's")]
 Offset = Annotated[int, Query(ge=0, le=INT64_MAX)]
 PID_MAX = 2**31 - 1  # the pid column is 32-bit; Linux pids stay below 2**22
+# A lease a worker asks for: a shorter one (5e-324 s was taken) lapses before any heartbeat could renew it.
+MIN_LEASE_S = 1.0
 
 
 # -- errors -------------------------------------------------------------------------------------------
@@ -150,7 +154,7 @@ def csv_of(names: Iterable[str]) -> str:
     return csv_pattern("|".join(names))
 
 
-ID_LIST_PATTERN = csv_pattern(decimal_at_most(INT64_MAX))
+ID_LIST_PATTERN = csv_pattern(decimal_at_most(ID_MAX))
 
 
 # -- jobs ---------------------------------------------------------------------------------------------
@@ -329,7 +333,12 @@ class ClaimRequest(RequestModel):
     name: str | None = Field(default=None, max_length=200)
     host: str | None = Field(default=None, max_length=200)
     pid: Annotated[int, Field(ge=0, le=PID_MAX), AS_JSON_INT] | None = None
-    lease_seconds: float | None = Field(default=None, gt=0, le=3600, description="default: the server's")
+    lease_seconds: float | None = Field(
+        default=None,
+        ge=MIN_LEASE_S,
+        le=3600,
+        description="the lease this claim grants; default: the server's",
+    )
 
 
 class ResumeOut(APIModel):
@@ -358,7 +367,10 @@ class HeartbeatRequest(RequestModel):
     job_id: RowId
     step: Step | None = None
     lease_seconds: float | None = Field(
-        default=None, gt=0, le=3600, description="the lease this renewal grants; default: the server's"
+        default=None,
+        ge=MIN_LEASE_S,
+        le=3600,
+        description="the lease this renewal grants; default: the server's",
     )
 
 

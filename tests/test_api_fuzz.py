@@ -17,7 +17,6 @@ import sys
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -31,7 +30,7 @@ from schemathesis.python import asgi
 
 from server.app import create_app
 from server.routers.jobs import split_csv
-from server.schemas import ID_LIST_PATTERN, INT64_MAX, NOT_BLANK, csv_of
+from server.schemas import ID_LIST_PATTERN, ID_MAX, NOT_BLANK, csv_of
 from server.services.runs import RUN_STATUSES
 from server.settings import Settings
 
@@ -162,9 +161,10 @@ def run_fuzzer(app: FastAPI, *, max_examples: int) -> FuzzReport:
 
 
 @pytest.fixture
-def fuzz_app(tmp_path: Path) -> Iterator[FastAPI]:
+def fuzz_app(settings: Settings) -> Iterator[FastAPI]:
     """The app on a fresh database; its lifespan (started by Schemathesis) is stopped, viewers included, after."""
-    app = create_app(Settings(data_dir=tmp_path / "data", token=TOKEN, reaper_interval_s=3600))
+    assert settings.token == TOKEN
+    app = create_app(settings)
     yield app
     asgi.shutdown_lifespans()
 
@@ -184,11 +184,14 @@ def assert_clean(app: FastAPI, report: FuzzReport) -> None:
     assert documented_operations(app) <= report.operations, report.describe()
 
 
+# On PostgreSQL too: it refuses values SQLite stores (ids beyond 32 bits were 500s there only).
+@pytest.mark.backends
 def test_every_operation_answers_as_its_openapi_document_says(fuzz_app: FastAPI) -> None:
     assert_clean(fuzz_app, run_fuzzer(fuzz_app, max_examples=10))
 
 
 @pytest.mark.slow
+@pytest.mark.backends
 def test_every_operation_answers_as_its_openapi_document_says_at_length(fuzz_app: FastAPI) -> None:
     assert_clean(fuzz_app, run_fuzzer(fuzz_app, max_examples=100))
 
@@ -254,6 +257,10 @@ def test_request_bodies_take_only_the_json_types_their_schema_states(client: Tes
     assert answer.json()["detail"][0]["loc"] == ["body", "healthy"]
     claim = client.post("/api/workers/claim", json={"worker_id": "w", "pid": False}, headers=auth)
     assert claim.status_code == 422
+    # 5e-324 s is a positive number, and a lease that lapses before any heartbeat could renew it.
+    claim = client.post("/api/workers/claim", json={"worker_id": "w", "lease_seconds": 5e-324}, headers=auth)
+    assert claim.status_code == 422
+    assert claim.json()["detail"][0]["loc"] == ["body", "lease_seconds"]
     finish = client.post(f"/api/runs/{run_id}/finish", json={"status": "failed", "error": 5}, headers=auth)
     assert finish.status_code == 422
     # An integer is any number without a fraction, as JSON Schema counts: 1.0 names job 1 (none here).
@@ -267,7 +274,9 @@ def test_a_metric_batch_may_leave_wall_time_null_as_its_schema_says(client: Test
     batch = {"keys": ["a"], "key": [0], "step": [1], "value": [0.5], "wall_time": None}
     assert client.post(f"/api/runs/{run_id}/metrics", json=batch, headers=auth).json() == {"accepted": 1}
     document = client.get("/openapi.json").json()
-    body = document["paths"]["/api/runs/{run_id}/metrics"]["post"]["requestBody"]["content"]["application/json"]
+    body = document["paths"]["/api/runs/{run_id}/metrics"]["post"]["requestBody"]["content"][
+        "application/json"
+    ]
     assert body["schema"]["properties"]["wall_time"]["type"] == ["array", "null"]
     assert body["schema"]["properties"]["keys"]["uniqueItems"] is True
 
@@ -284,6 +293,43 @@ def test_the_alert_stream_sends_each_alert_as_the_list_does(client: TestClient) 
     # Replayed alerts used to carry the table's columns with str(datetime): "2024-05-17 12:00:00".
     assert sent == listed
     assert "T" in sent["created_at"]
+
+
+@pytest.mark.backends
+def test_an_id_beyond_the_id_columns_is_a_422_on_every_backend(client: TestClient) -> None:
+    # Row ids are 32-bit on PostgreSQL, which answered a larger one with an error (a 500), not "none".
+    beyond = ID_MAX + 1
+    requests: list[tuple[str, dict[str, str | int]]] = [
+        (f"/api/runs/{beyond}", {}),
+        (f"/api/jobs/{beyond}", {}),
+        ("/api/alerts", {"run_id": beyond}),
+        ("/api/runs", {"ids": f"1,{beyond}"}),
+        ("/api/alerts/stream", {"after_id": beyond}),
+    ]
+    for path, params in requests:
+        answer = client.get(path, params=params)
+        assert answer.status_code == 422, (path, answer.text)
+    assert client.get(f"/api/runs/{ID_MAX}").status_code == 404
+    assert client.get("/api/runs", params={"ids": str(ID_MAX)}).json()["total"] == 0
+
+
+@pytest.mark.backends
+def test_what_the_database_cannot_store_is_a_422_not_a_500(client: TestClient, backend: str) -> None:
+    auth = client.auth_headers  # type: ignore[attr-defined]
+    # PostgreSQL text holds no NUL character; its driver refused, and the server answered 500.
+    found = client.get("/api/runs", params={"group": "a\x00b"})
+    created = client.post("/api/runs", json={"project": "p\x00"}, headers=auth)
+    compared = client.get("/api/compare", params={"metric": "m", "run_ids": "3000000000"})
+    if backend == "sqlite":  # SQLite stores both, and its integers are 64-bit
+        assert (found.status_code, created.status_code, compared.status_code) == (200, 201, 404)
+        return
+    assert found.status_code == 422
+    assert found.json()["detail"][0]["loc"] == ["query", "group"]
+    assert "NUL" in found.json()["detail"][0]["msg"]
+    assert created.status_code == 422
+    assert created.json()["detail"][0]["loc"] == ["body"]
+    assert compared.status_code == 422
+    assert compared.json()["detail"][0]["loc"] == ["query", "run_ids"]
 
 
 def test_writes_declare_the_bearer_token_and_every_status_they_answer(client: TestClient) -> None:
@@ -323,7 +369,7 @@ def test_query_parameters_document_the_values_the_server_checks(client: TestClie
 def _server_reads_ids(value: str) -> bool:
     """Whether GET /api/runs would take `value` as its ids parameter (what _int_list accepts)."""
     parts = split_csv(value) or []
-    return all(p.isascii() and p.isdigit() and 1 <= int(p) <= INT64_MAX for p in parts)
+    return all(p.isascii() and p.isdigit() and 1 <= int(p) <= ID_MAX for p in parts)
 
 
 @settings(max_examples=300, derandomize=True, database=None)
@@ -333,6 +379,7 @@ def _server_reads_ids(value: str) -> bool:
         st.lists(st.integers(min_value=0, max_value=2**64), max_size=3).map(
             lambda ns: ",".join(map(str, ns))
         ),
+        st.integers(min_value=ID_MAX - 3, max_value=ID_MAX + 3).map(str),
         st.text(max_size=6),
     )
 )

@@ -11,7 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
 from server.db import Database, ReadSession, get_db
-from server.schemas import INT64_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, errors, json_response
+from server.schemas import ID_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, errors, json_response
 from server.services import alerts as service
 from server.services.runs import get_run
 
@@ -79,7 +79,7 @@ async def stream_alerts(
     request: Request,
     run_id: RunIdQuery = None,
     after_id: Annotated[
-        int | None, Query(ge=0, le=INT64_MAX, description="first replay stored alerts with a larger id")
+        int | None, Query(ge=0, le=ID_MAX, description="first replay stored alerts with a larger id")
     ] = None,
     max_events: Annotated[
         int | None, Query(ge=1, description="end the stream after this many events")
@@ -94,7 +94,7 @@ async def stream_alerts(
     watch = request.app.state.collapse
     resumed = (last_event_id or "").strip()
     if after_id is None and resumed.isascii() and resumed.isdigit():
-        after_id = int(resumed) if len(resumed) <= 18 else INT64_MAX  # no stored id is larger
+        after_id = min(int(resumed), ID_MAX) if len(resumed) <= 18 else ID_MAX  # no stored id is larger
     db = get_db(request)
     if run_id is not None:
         # Checked before the stream starts: once it has, an error can no longer be a 404.

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 
 from server.compare import CompareInputError
 from server.db import ReadSession
-from server.schemas import INT64_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
+from server.schemas import ID_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
 from server.services.errors import InvalidInputError
 
@@ -17,7 +17,7 @@ router = APIRouter(tags=["compare"])
 
 # The values parse_query accepts, stated in the schema; parse_query still checks them, with messages that
 # say which values would do (FastAPI's own would not).
-RUN_IDS_PATTERN = csv_pattern(f"0+|{decimal_at_most(INT64_MAX)}")
+RUN_IDS_PATTERN = csv_pattern(f"0+|{decimal_at_most(ID_MAX)}")
 
 
 def _one_of(*values: str) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from server.models import utcnow
 from server.routers.jobs import split_csv
 from server.schemas import (
     ID_LIST_PATTERN,
-    INT64_MAX,
+    ID_MAX,
     Offset,
     RunCreate,
     RunCreated,
@@ -42,9 +42,9 @@ def _int_list(value: str | None, name: str) -> list[int] | None:
         )
     ids = [int(p) for p in parts]
     for number in ids:
-        if not 1 <= number <= INT64_MAX:
+        if not 1 <= number <= ID_MAX:
             raise InvalidInputError(
-                f"{name}: {number} is not an id (ids are 1 to 2**63 - 1)", loc=("query", name)
+                f"{name}: {number} is not an id (ids are 1 to 2**31 - 1)", loc=("query", name)
             )
     return ids
 
