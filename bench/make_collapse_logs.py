@@ -80,6 +80,21 @@ FIRST_SCORES = [
     "4.0% over 6. Batches 3 and 4 together (19 collapses, 21 healthy): recall 0.95 (baseline 0.79), false "
     "alarms 2 of 21 (baseline 21 of 21), median delay 3.0% (baseline 4.0%), paired 3.0% vs 4.0% over 15 "
     "(Canary faster on 11, the baseline on 2).",
+    "heldout5 (28 runs, 1 excluded; 23 families none of the earlier batches has: SAC on HalfCheetah, Hopper, "
+    "Walker2d, LunarLanderContinuous, MountainCarContinuous, PPO on LunarLander and Hopper, a CleanRL-style SAC, "
+    "SB3 logs with only SB3's own keys, null- and CSV-written NaNs), detectors of commit 2497b03 (their learning "
+    "rules as of b835513, frozen before the batch was trained): recall 0.83 (10 of 12; baseline 0.75), false "
+    "alarms 2 of 15 healthy runs (baseline 4 of 15), median delay 8.1% (baseline 10.0%). Missed: an SB3 SAC "
+    "Hopper run given an alive penalty (episode length and return), and an InvertedPendulum run whose 50x "
+    "learning rate cut alpha 15-fold and the entropy 1.05 nats (just over the rule's 1 nat). False alarms: an "
+    "entropy alert on an InvertedPendulum run whose target entropy was -30 from step 0 (alpha fell 1000-fold; "
+    "the entropy stayed above the rule's -4 nats per dimension, so healthy by outcome), and a return crash on "
+    "the CleanRL-style tau = 1 run, which fell at the intervention and recovered. Slow detections: the "
+    "CleanRL-style entropy collapse (31% of the run: alpha had not settled before the target changed, so only "
+    "the alpha-below-1e-3 rule fired), PPO LunarLander collapses that begin well after their intervention "
+    "(10-18%), and HalfCheetah's 50x learning rate (23%). Whole set then (62 collapses, 68 healthy): recall "
+    "0.94, false alarms 0.10, median delay 4.0%; leave-one-family-out pooled over 41 families the same (the "
+    "shipped settings won on all but 3 families); baseline 0.79, 0.84, 4.3%.",
 ]
 
 
@@ -109,7 +124,8 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "detectors were first adjusted; each `heldoutN` batch was specified and labelled before it was trained",
         "and scored once with the detectors of that time (its first score is below). heldout1 and heldout2 were",
         "looked at when the detectors changed after them (commit 5219e6c); heldout3 and heldout4 have not been;",
-        "heldout5 had not been scored when it was added. `excluded` runs: kept, not scored.",
+        "heldout5 was scored once with the detectors of commit 2497b03 (first score below). `excluded` runs: kept,",
+        "not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
         "plus a callback logging entropy, mean Q and saturation under Canary's names), `sb3_default_keys` (only",
