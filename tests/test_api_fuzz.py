@@ -1,7 +1,8 @@
 """Schemathesis over the whole API with every check: no 5xx, and every answer is one the OpenAPI document states.
 
-The fuzzer runs in process against `create_app` on a fresh migrated SQLite file, through the ASGI app (no
-socket), with the write token for the operations that declare it. It runs the phases `st run` runs (the
+The fuzzer runs in process against `create_app` on a fresh migrated database (SQLite, and PostgreSQL too
+under `make test`), through the ASGI app (no socket), with the write token for the operations that declare
+it. It runs the phases `st run` runs (the
 schema's examples, coverage of each parameter's edges, random fuzzing, and stateful sequences that follow
 the links between operations) with a fixed seed, so a failure reproduces. The default run draws a modest
 number of examples per operation; `make test-slow` runs the long one.
@@ -23,7 +24,8 @@ import pytest
 import schemathesis
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from hypothesis import given, settings
+from hypothesis import given
+from hypothesis import settings as draws
 from hypothesis import strategies as st
 from schemathesis.engine import Status, events, from_schema
 from schemathesis.python import asgi
@@ -76,7 +78,7 @@ STREAM_TIMEOUT_S = 0.5
 
 
 def fuzz_config(max_examples: int) -> schemathesis.Config:
-    """Every check and phase, a fixed seed, the token for the operations that declare it, no files written."""
+    """Every check and phase, a fixed seed, the token for the operations that declare it, no run cache kept."""
     operations: list[dict[str, Any]] = [
         {
             "include-method": method,
@@ -372,7 +374,7 @@ def _server_reads_ids(value: str) -> bool:
     return all(p.isascii() and p.isdigit() and 1 <= int(p) <= ID_MAX for p in parts)
 
 
-@settings(max_examples=300, derandomize=True, database=None)
+@draws(max_examples=300, derandomize=True, database=None)
 @given(
     st.one_of(
         st.text(alphabet=st.sampled_from("0123456789, \t\n\x1c\u3000+-_a\u0663"), max_size=12),
@@ -387,7 +389,7 @@ def test_the_id_list_pattern_says_exactly_what_the_server_reads(value: str) -> N
     assert (re.fullmatch(ID_LIST_PATTERN, value) is not None) == _server_reads_ids(value)
 
 
-@settings(max_examples=300, derandomize=True, database=None)
+@draws(max_examples=300, derandomize=True, database=None)
 @given(
     st.one_of(
         st.lists(st.sampled_from([*"ab, \t\n\x1c\u3000", "running", "crashed", "queued"]), max_size=8).map(
@@ -402,7 +404,7 @@ def test_the_status_pattern_says_exactly_what_the_server_reads(value: str) -> No
 
 
 @given(st.text(max_size=4))
-@settings(max_examples=300, derandomize=True, database=None)
+@draws(max_examples=300, derandomize=True, database=None)
 def test_not_blank_is_what_strip_leaves_something_of(value: str) -> None:
     assert (re.search(NOT_BLANK, value) is not None) == bool(value.strip())
 
