@@ -334,6 +334,14 @@ def test_what_the_database_cannot_store_is_a_422_not_a_500(client: TestClient, b
     assert compared.json()["detail"][0]["loc"] == ["query", "run_ids"]
 
 
+@pytest.mark.parametrize("run_ids", ["\u00b2", "1,\u00b2", "\u0663"])
+def test_compare_run_ids_are_plain_decimal_digits(client: TestClient, run_ids: str) -> None:
+    # str.isdigit() takes "²", which int() cannot read (a 500), and Arabic-Indic digits, which it can.
+    answer = client.get("/api/compare", params={"metric": "m", "run_ids": run_ids})
+    assert answer.status_code == 422
+    assert answer.json()["detail"][0]["loc"] == ["query", "run_ids"]
+
+
 def test_writes_declare_the_bearer_token_and_every_status_they_answer(client: TestClient) -> None:
     document = client.get("/openapi.json").json()
     assert document["components"]["securitySchemes"]["token"] == {

@@ -769,7 +769,7 @@ def _parse_ids(raw: str | None) -> tuple[int, ...]:
         part = part.strip()
         if not part:
             continue
-        if not part.isdigit():
+        if not (part.isascii() and part.isdigit()):  # "²".isdigit() too, which int() cannot read
             raise InvalidInputError(
                 f"run_ids must be comma-separated integers; {part!r} is not one", loc=("query", "run_ids")
             )
