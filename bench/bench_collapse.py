@@ -59,7 +59,7 @@ LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
 SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5")
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
-LOOKED_AT = ("tuning", "heldout1", "heldout2")
+LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout5")
 
 
 @dataclass

@@ -249,3 +249,15 @@ def test_doctor_and_live_ingest_raise_the_same_alerts_on_one_log(
         return (a["signature"], a["severity"], a["onset_step"], a["detected_step"])
 
     assert sorted(map(key, live)) == sorted(map(key, offline))
+
+
+def test_a_target_changed_before_alpha_settled_is_caught_by_the_gap_jumping_open() -> None:
+    """CleanRL-style SAC (alpha loss = -alpha x (log pi + target)): the target drops at 6,000 while alpha is
+    still falling from 1; the gap between entropy and target jumps from about 1 nat to 28."""
+    collapsed = sorted(
+        read_points(LOG_DIR / "cleanrl_sac_hopper_low_target_entropy_s2"), key=lambda p: p.step
+    )
+    hits = found(collapsed, "sac_entropy_collapse")
+    assert hits and 6_000 <= hits[0].detected_step <= 7_000 and hits[0].onset_step == 6_000
+    healthy = sorted(read_points(LOG_DIR / "cleanrl_sac_hopper_healthy_s1"), key=lambda p: p.step)
+    assert found(healthy, "sac_entropy_collapse") == []

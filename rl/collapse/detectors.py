@@ -775,10 +775,12 @@ class AlphaCollapse(Detector):
     to its target. WARN when, for K points:
     - the smoothed alpha is below LOW and at most a tenth of its largest value over the last FALL_WINDOW points
       (far below any healthy level and still falling fast), or
-    - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is either below
-      GAP_ALPHA or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
-      opened): the tuner keeps pushing a settled alpha down, so the target moved away from the policy. Early in
-      training the entropy is far above its target too, but alpha is still falling from its initial value then.
+    - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is below
+      GAP_ALPHA, or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
+      opened), or the gap opened with a jump of GAP_JUMP_NATS over its median before: the tuner keeps pushing
+      alpha down because the target moved away from the policy. Early in training the entropy is far above
+      its target too, but alpha is still falling from its initial value then and the gap narrows as it falls,
+      never jumps open.
     CRITICAL below FLOOR, when both hold, or when the logged entropy is more than NATS_PER_DIM nats per action
     dimension below zero (a near-deterministic policy). No warm-up and no healthy stretch are needed: the first
     rule holds for any run, so a target mis-set from step 0 is caught too. Once alarmed, the episode lasts until
@@ -787,10 +789,13 @@ class AlphaCollapse(Detector):
 
     kind = "alpha_collapse"
     signature = sig.SAC_ENTROPY_COLLAPSE
+    gaps: list[float] | None = None  # defaults for states saved before the jump rule existed
+    jumped = False
     LOW = 1e-3
     FLOOR = 1e-4
     GAP_ALPHA = 1e-2
     GAP_NATS = 3.0
+    GAP_JUMP_NATS = 10.0
     SETTLED_DECADES = 0.3
     NATS_PER_DIM = -5.0
     FALL_WINDOW = 20
@@ -799,7 +804,9 @@ class AlphaCollapse(Detector):
     def __init__(self, key: str) -> None:
         super().__init__(key)
         self.gap: list[float] | None = None  # [step, target - entropy] from the latest alpha-loss point
+        self.gaps: list[float] = []  # the last FALL_WINDOW gaps, to tell a gap that jumped open
         self.gap_since: int | None = None  # index into pts where the current wide gap opened
+        self.jumped = False  # whether the current wide gap opened with a jump
         self.alarm_alpha: float | None = None  # the smoothed alpha when the current episode alarmed
 
     def feed_gap(self, step: int, alpha_loss: float, form: str) -> None:
@@ -817,6 +824,10 @@ class AlphaCollapse(Detector):
         else:
             gap = -alpha_loss / alpha
         self.gap = [step, gap]
+        if self.gaps is None:  # a state saved before gaps were kept
+            self.gaps = []
+        self.gaps.append(gap)
+        del self.gaps[: max(0, len(self.gaps) - self.FALL_WINDOW - 1)]
 
     def _settled_before(self, index: int) -> bool:
         """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before `index` (the point
@@ -840,16 +851,20 @@ class AlphaCollapse(Detector):
         gap = self.gap[1] if self.gap is not None and step - self.gap[0] <= 2 * self._spacing() else None
         wide = gap is not None and gap < -self.GAP_NATS
         if not wide:
-            self.gap_since = None
+            self.gap_since, self.jumped = None, False
         elif self.gap_since is None or self.gap_since >= len(self.pts):
             self.gap_since = len(self.pts) - 1
+            before = (self.gaps or [])[:-1]
+            self.jumped = (
+                len(before) >= self.K and gap is not None and gap <= _median(before) - self.GAP_JUMP_NATS
+            )
         recent = [p[1] for p in self.pts[-(self.K + 1) :]]
         still_falling = len(recent) > self.K and recent[-1] < recent[0]
         chasing = (
             wide
             and still_falling
             and self.gap_since is not None
-            and (a < self.GAP_ALPHA or self._settled_before(self.gap_since))
+            and (a < self.GAP_ALPHA or self.jumped or self._settled_before(self.gap_since))
         )
         entropy = board.latest.get(f"{names.ENTROPY}:train")
         dim = ctx.action_dim if ctx.discrete is False and ctx.action_dim else None
