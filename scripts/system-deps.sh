@@ -7,7 +7,7 @@
 # Vulkan: SAPIEN needs VK_KHR_external_semaphore_fd, which Mesa's lavapipe (a CPU Vulkan driver) has only
 # from Mesa 24.3. Debian bookworm ships 22.3.6, so we fetch mesa-vulkan-drivers from bookworm-backports into
 # a private apt state (the system's apt configuration is not touched), unpack it into .vulkan/ in the project
-# and write an ICD file with absolute paths. rl/envs.py points VK_ICD_FILENAMES at .vulkan/lvp_icd.json when
+# and write an ICD file with absolute paths. rl/envs/vulkan.py points VK_ICD_FILENAMES at .vulkan/lvp_icd.json when
 # that file exists and the variable is unset. The system libvulkan1 (the loader) and libllvm15 come from
 # bookworm itself.
 #
