@@ -198,8 +198,11 @@ class Monitor:
         elif signal.name == names.Q_VALUE:
             runs.append((f"q:{key}", lambda: QDivergence(key)))
         elif signal.name == names.ACTOR_LOSS:
-            # alpha log pi - Q: read as |Q| for SAC only (a PPO policy loss is another quantity)
-            if ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest):
+            # alpha log pi - Q: read as |Q| for SAC only (a PPO policy loss is another quantity), and only while
+            # Q itself is not logged (Q's own detector is the better reading, and one is enough per point)
+            if f"{names.Q_VALUE}:train" in self.board.latest or f"{names.Q_VALUE}:eval" in self.board.latest:
+                self.detectors.pop(f"q:{key}", None)
+            elif ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest):
                 runs.append((f"q:{key}", lambda: QDivergence(key)))
         elif signal.name == names.CRITIC_LOSS:
             runs.append((f"qloss:{key}", lambda: CriticLossExplosion(key)))
