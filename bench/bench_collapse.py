@@ -55,6 +55,9 @@ from rl.collapse import INFRASTRUCTURE, Monitor, RunContext  # noqa: E402
 from rl.collapse import names as signal_names  # noqa: E402
 from rl.collapse.detectors import AlphaCollapse, DropFromBest, QDivergence  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from collapse_outcome import signal_series  # noqa: E402
+
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
 SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5")
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
@@ -185,17 +188,7 @@ def performance_fall(points: list[Point], onset: int | None) -> int | None:
     if onset is None:
         return None
     for signal in (signal_names.RETURN, signal_names.SUCCESS):
-        keys: dict[str, Any] = {}
-        for p in points:
-            sgl = signal_names.signal_for(p.key)
-            if sgl is not None and sgl.name == signal:
-                keys[p.key] = sgl
-        if not keys:
-            continue
-        key = sorted(keys, key=lambda k: keys[k].source != "eval")[0]
-        series = [
-            (p.step, p.value * keys[key].sign) for p in points if p.key == key and math.isfinite(p.value)
-        ]
+        series = signal_series(points, signal)  # the labelling rule's reading of the signal
         if len(series) < 10:
             continue
         total = series[-1][0] or 1

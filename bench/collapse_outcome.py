@@ -51,7 +51,7 @@ def read_log(path: Path) -> list[Any]:
     return points
 
 
-def _series(points: list[Any], signal: str) -> list[tuple[int, float]]:
+def signal_series(points: list[Any], signal: str) -> list[tuple[int, float]]:
     """One canonical signal's finite points in step order, from its eval key where there is one."""
     from rl.collapse import names
 
@@ -104,7 +104,7 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"run": entry["name"], "label": entry["label"]}
 
     def retained(signal: str) -> tuple[float | None, float | None]:
-        series = _series(points, signal)
+        series = signal_series(points, signal)
         if len(series) < 10:
             return None, None
         early = [v for s, v in series if s <= 0.05 * total] or [series[0][1]]  # sparse evals: the first one
@@ -137,7 +137,7 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
         r, stretch = out[f"{kind}_retained"], out[f"{kind}_low_stretch"]
         return (r is not None and r < 0.5) or (stretch is not None and stretch >= 0.2)
 
-    entropy, alpha = _series(points, names.ENTROPY), _series(points, names.ALPHA)
+    entropy, alpha = signal_series(points, names.ENTROPY), signal_series(points, names.ALPHA)
     if [1 for s, _ in entropy if s <= onset] and [1 for s, _ in alpha if s <= onset]:
         h_before = statistics.median([v for s, v in entropy if s <= onset][-10:])
         h_after = statistics.median([v for _, v in entropy[-max(1, len(entropy) // 10) :]])
@@ -153,14 +153,17 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
         a_final = statistics.median(v for _, v in alpha[-max(1, len(alpha) // 10) :])
         a_max = max(v for _, v in alpha)
         out["alpha_fall"] = a_final / a_max if a_max > 0 else None
-    q = _series(points, names.Q_VALUE)
+    q = signal_series(points, names.Q_VALUE)
     if [1 for s, _ in q if s <= onset]:
         q_before = max(abs(v) for s, v in q if s <= onset)
         after = [abs(v) for s, v in q if s > onset]
         peaks = [statistics.median(after[i : i + 3]) for i in range(max(0, len(after) - 2))]
         out["q_growth"] = max(peaks) / q_before if peaks and q_before > 0 else None
     elif q:
-        returns, lengths = dict(_series(points, names.RETURN)), dict(_series(points, names.EPISODE_LEN))
+        returns, lengths = (
+            dict(signal_series(points, names.RETURN)),
+            dict(signal_series(points, names.EPISODE_LEN)),
+        )
         per_step = [abs(r / lengths[s]) for s, r in returns.items() if lengths.get(s)]
         gamma = entry["hparams"].get("gamma", DEFAULT_GAMMA)
         bound = max(per_step) / (1 - gamma) if per_step else None
