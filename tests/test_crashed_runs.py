@@ -190,10 +190,12 @@ def test_a_script_killed_with_sigkill_shows_crashed_and_a_process_that_attaches_
         proc.kill()
         proc.wait(30)
     with httpx.Client(base_url=server.url, timeout=30) as http:
-        deadline = time.monotonic() + 60
-        while http.get(f"/api/runs/{run_id}").json()["status"] != "crashed":
-            assert time.monotonic() < deadline, "the killed script's run never showed as crashed"
+        for _ in range(300):  # a readiness wait, polled a bounded number of times (no timing is asserted)
+            if http.get(f"/api/runs/{run_id}").json()["status"] == "crashed":
+                break
             time.sleep(0.2)
+        else:
+            pytest.fail("the killed script's run never showed as crashed")
         again = canary.init(
             "crash-test", server=server.url, token=server.token, run_id=run_id, spool_dir=spool
         )

@@ -123,10 +123,12 @@ def served_app(settings: Settings) -> Iterator[tuple[str, int]]:
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="critical"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline, "uvicorn did not start"
+    for _ in range(600):  # a readiness wait, polled a bounded number of times (no timing is asserted)
+        if server.started:
+            break
         time.sleep(0.05)
+    else:
+        pytest.fail("uvicorn did not start")
     yield "127.0.0.1", port
     server.should_exit = True
     thread.join(timeout=10)
