@@ -4,6 +4,15 @@ Each reader yields `Point(step, wall_time, key, value)` in file order; `read_poi
 from what the path is. They serve `canary doctor` and `canary import`. Values may be NaN or ±Inf: JSON Lines
 accepts the bare `NaN`/`Infinity` tokens Python writes, `null` (how pandas and JavaScript write them) and the
 strings "nan", "inf", "-inf", "infinity" in any case; CSV the same strings and an empty cell.
+
+Two layouts are read. Long: one point per line or row, {"step", "wall_time", "key", "value"}. Wide: one line or
+row per logging step, every metric a field, as Stable-Baselines3's own `progress.csv` and `progress.json`, W&B
+history exports and `DataFrame.to_csv`/`to_json` of a metrics table write them. The step of a wide row is its
+first field among `WIDE_STEP_FIELDS` (SB3's `time/total_timesteps`, W&B's `_step`, …), its wall time the first
+of `WIDE_WALL_FIELDS`. A wide row names only the metrics logged at that step, and the cells of the others are
+empty (CSV) or null (pandas, W&B): so in a wide row an empty cell or a null is "not logged here", never a NaN,
+while the spelled non-finite values ("nan", "inf", NaN tokens) are non-finite points as in the long layout.
+A TensorBoard CSV download ("Wall time", "Step", "Value") is one metric, named by its file.
 """
 
 from __future__ import annotations
@@ -39,6 +48,22 @@ _NON_FINITE_STRINGS = {
     "-inf": -math.inf,
 }
 
+
+# The step of a wide row: the first of these fields that it has. SB3 counts environment steps in
+# time/total_timesteps, CleanRL and many scripts write global_step, W&B exports _step.
+WIDE_STEP_FIELDS = (
+    "step",
+    "global_step",
+    "time/total_timesteps",
+    "total_timesteps",
+    "timesteps_total",
+    "_step",
+    "timestep",
+    "Step",
+)
+# Absolute wall-clock seconds of a wide row (elapsed-time fields such as SB3's time/time_elapsed stay metrics).
+WIDE_WALL_FIELDS = ("wall_time", "_timestamp", "timestamp", "Wall time")
+_TENSORBOARD_CSV = ("Wall time", "Step", "Value")
 
 MAX_STEP = 2**53  # the largest step the server stores (every integer up to it is exact as a float)
 # lone UTF-16 surrogates (a JSON "\\ud800" escape decodes to one) and control characters: no metric name holds them
@@ -128,16 +153,83 @@ def _point(record: dict[str, Any], where: str) -> Point:
     )
 
 
-def _jsonl_record(line: str, where: str) -> Point:
+def _wide_points(record: dict[str, Any], where: str) -> list[Point]:
+    """The points of one wide row: every field that holds a number (or a spelled non-finite value) at its step.
+
+    Empty cells and nulls are metrics not logged at this step; fields holding text that is not a number (a run
+    name, a path) and booleans are not metrics and are passed over.
+    """
+    step_field = next((f for f in WIDE_STEP_FIELDS if record.get(f) not in (None, "")), None)
+    if step_field is None:
+        raise CanaryError(
+            f"{where}: a wide row needs a step field (one of {', '.join(WIDE_STEP_FIELDS)}) "
+            f"or the long layout's step, key and value; has: {sorted(record)[:12]}"
+        )
+    step = _parse_step(record[step_field], where=f"{where} field {step_field!r}")
+    if not 0 <= step <= MAX_STEP:
+        raise CanaryError(f"{where}: step must be between 0 and 2**53, got {step}")
+    wall_field = next((f for f in WIDE_WALL_FIELDS if record.get(f) not in (None, "")), None)
+    wall = (
+        None
+        if wall_field is None
+        else _parse_wall_time(record[wall_field], where=f"{where} field {wall_field!r}")
+    )
+    points = []
+    for key, raw in record.items():
+        if key in (step_field, wall_field) or raw is None or isinstance(raw, bool | dict | list):
+            continue
+        if not isinstance(key, str) or not key.strip() or _UNPRINTABLE.search(key) is not None:
+            continue
+        if isinstance(raw, str):
+            text = raw.strip()
+            if not text:
+                continue
+            try:
+                value = parse_value(text, where=where)
+            except CanaryError:
+                continue  # text that is not a number: a label, not a metric
+        else:
+            value = parse_value(raw, where=f"{where} field {key!r}")
+        points.append(Point(step=step, wall_time=wall, key=key, value=value))
+    return points
+
+
+def _record_points(record: Any, where: str) -> list[Point]:
+    """The points of one decoded JSON record, long ({"step", "key", "value"}) or wide (a field per metric)."""
+    if not isinstance(record, dict):
+        raise CanaryError(f"{where}: expected a JSON object, got {type(record).__name__}")
+    if "key" in record or "value" in record:
+        return [_point(record, where)]
+    return _wide_points(record, where)
+
+
+def _jsonl_records(line: str, where: str) -> list[Point]:
     try:
         record = json.loads(line)
     except json.JSONDecodeError as exc:
         raise CanaryError(f"{where}: not valid JSON ({exc.msg})") from None
     except RecursionError:
         raise CanaryError(f"{where}: JSON nested too deeply") from None
-    if not isinstance(record, dict):
-        raise CanaryError(f"{where}: expected a JSON object, got {type(record).__name__}")
-    return _point(record, where)
+    return _record_points(record, where)
+
+
+def _json_array_points(text: str, name: str, skipped: list[str] | None) -> Iterator[Point]:
+    """A whole-file JSON array of records (`DataFrame.to_json(orient="records")`, a W&B history dump)."""
+    try:
+        records = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CanaryError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise CanaryError(f"{name}: JSON nested too deeply") from None
+    if not isinstance(records, list):
+        raise CanaryError(f"{name}: expected JSON Lines or a JSON array of records")
+    for index, record in enumerate(records):
+        try:
+            yield from _record_points(record, f"{name} record {index}")
+        except CanaryError as exc:
+            if skipped is None:
+                raise
+            skipped.append(str(exc))
 
 
 def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
@@ -151,8 +243,11 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
             for lineno, line in enumerate(fh, start=1):
                 if not line.strip():
                     continue
+                if lineno == 1 and line.lstrip().startswith("["):
+                    yield from _json_array_points(line + fh.read(), path.name, skipped)
+                    return
                 try:
-                    yield _jsonl_record(line, f"{path.name} line {lineno}")
+                    yield from _jsonl_records(line, f"{path.name} line {lineno}")
                 except CanaryError as exc:
                     if skipped is None:
                         raise
@@ -171,21 +266,53 @@ def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[
         with _open_text(path) as fh:
             reader = csv.DictReader(fh)
             header = [h.strip() for h in reader.fieldnames or []]
-            missing = [name for name in ("step", "key", "value") if name not in header]
-            if missing:
-                raise CanaryError(
-                    f"{path.name}: CSV header lacks column(s) {', '.join(missing)} (has: {header})"
-                )
             reader.fieldnames = header
+            layout = _csv_layout(header, path)
+            tensorboard_key = _tensorboard_csv_key(path) if layout == "tensorboard" else ""
             for rowno, row in enumerate(reader, start=2):
+                where = f"{path.name} row {rowno}"
                 try:
-                    yield _point(row, f"{path.name} row {rowno}")
+                    if layout == "long":
+                        yield _point(row, where)
+                    elif layout == "tensorboard":
+                        yield _point(
+                            {
+                                "step": row["Step"],
+                                "wall_time": row["Wall time"],
+                                "key": tensorboard_key,
+                                "value": row["Value"],
+                            },
+                            where,
+                        )
+                    else:
+                        # DictReader files cells beyond the header under None: a ragged row, not a metric
+                        yield from _wide_points({k: v for k, v in row.items() if k is not None}, where)
                 except CanaryError as exc:
                     if skipped is None:
                         raise
                     skipped.append(str(exc))
     except (OSError, UnicodeDecodeError, EOFError, csv.Error) as exc:
         raise CanaryError(f"{path}: cannot read as CSV ({exc})") from None
+
+
+def _csv_layout(header: list[str], path: Path) -> str:
+    """ "long" (step, key, value columns), "tensorboard" (TensorBoard's CSV download) or "wide" (a column per metric)."""
+    if all(name in header for name in ("step", "key", "value")):
+        return "long"
+    if header == list(_TENSORBOARD_CSV):
+        return "tensorboard"
+    if any(name in header for name in WIDE_STEP_FIELDS):
+        return "wide"
+    raise CanaryError(
+        f"{path.name}: CSV header needs step, key and value columns (one point a row), or a step column "
+        f"({', '.join(WIDE_STEP_FIELDS)}) and a column per metric (has: {header[:12]})"
+    )
+
+
+def _tensorboard_csv_key(path: Path) -> str:
+    """The metric of a TensorBoard CSV download, from its file name ("run-NAME-tag-train_loss.csv" -> "train_loss")."""
+    stem = path.name.removesuffix(".gz").removesuffix(".csv")
+    return stem.split("-tag-", 1)[1] if "-tag-" in stem else stem
 
 
 def _event_files(path: Path) -> list[Path]:

@@ -1,7 +1,9 @@
 """`canary import PATH [--group G]`: TensorBoard, CSV and JSON Lines logs become Canary runs.
 
 A directory is searched recursively: each directory holding TensorBoard event files is one run (named by its
-path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run. A run's config comes from the
+path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run, in the long layout or the wide one
+(Stable-Baselines3's `progress.json` / `progress.csv`, W&B and pandas exports: see canary.logreaders); SB3's
+`progress.csv` beside its `progress.json` is the same run and is passed over. A run's config comes from the
 hyperparameters in its event files and from a `config.yaml`, `args.json` or similar file beside the log (or
 one level up). Points keep their wall times and go up in columnar batches; then the collapse detectors look
 at every run. Where the server already runs them on ingest, the run's alerts are read back from the API;
@@ -39,6 +41,7 @@ BATCH_POINTS = 50_000
 DEFAULT_PROJECT = "import"
 CONFIG_FILES = ("config.yaml", "config.yml", "args.json", "config.json", "hparams.yaml", "params.json")
 POINT_SUFFIXES = (".csv", ".jsonl", ".ndjson")
+SB3_JSON_LOGS = ("progress.json", "progress.json.gz")  # Stable-Baselines3's JSON logger: JSON Lines, wide
 
 
 @dataclass
@@ -89,12 +92,15 @@ def discover(path: str | Path) -> list[Source]:
         sources.append(Source("tensorboard", directory, root.name if rel == "." else rel))
     for file in sorted(p for p in root.rglob("*") if p.is_file()):
         name = file.name.lower().removesuffix(".gz")
-        if name.endswith(POINT_SUFFIXES):
+        if name == "progress.csv" and any(file.with_name(n).is_file() for n in SB3_JSON_LOGS):
+            continue  # SB3 wrote the same run to both: its JSON copy keeps the values unrounded
+        if name.endswith(POINT_SUFFIXES) or name == "progress.json":
             kind = "csv" if name.endswith(".csv") else "jsonl"
             sources.append(Source(kind, file, file.relative_to(root).as_posix()))
     if not sources:
         raise CanaryError(
-            f"{root}: found no TensorBoard event files (events.out.tfevents.*), .csv or .jsonl logs in it"
+            f"{root}: found no TensorBoard event files (events.out.tfevents.*), .csv, .jsonl or SB3 progress.json "
+            "logs in it"
         )
     return sources
 
