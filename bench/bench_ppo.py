@@ -26,10 +26,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rl.config import EnvConfig, RunConfig, load_config  # noqa: E402
-from rl.envs import make_envs  # noqa: E402
-from rl.sink import MemorySink, StopReason  # noqa: E402
-from rl.train import train  # noqa: E402
+from rl.config import EnvConfig, RunConfig, load_config
+from rl.envs import make_envs
+from rl.sink import MemorySink, StopReason
+from rl.train import train
 
 THRESHOLD = 475.0
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "cartpole_ppo.yaml"

@@ -9,6 +9,7 @@ server refuses `batch_size: 1e12` at submission instead of letting a worker die 
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -74,7 +75,7 @@ LearningRate = Annotated[float, Field(gt=0, le=1)]
 
 
 def _check_hidden_weights(sizes: list[int]) -> list[int]:
-    weights = sum(a * b for a, b in zip(sizes, sizes[1:], strict=False))
+    weights = sum(a * b for a, b in pairwise(sizes))
     if weights > MAX_HIDDEN_WEIGHTS:
         raise ValueError(
             f"{sizes} hold {weights:,} weights between hidden layers; the limit is {MAX_HIDDEN_WEIGHTS:,} "

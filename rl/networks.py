@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Literal
 
 import torch
@@ -223,7 +224,7 @@ class CriticEnsemble(nn.Module):
         self.biases = nn.ParameterList()
         self.norm_weights = nn.ParameterList()
         self.norm_biases = nn.ParameterList()
-        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        for i, (fan_in, fan_out) in enumerate(pairwise(sizes)):
             weight = torch.empty(num_q, fan_in, fan_out)
             bias = torch.empty(num_q, 1, fan_out)
             for q in range(num_q):

@@ -150,7 +150,7 @@ _JSONLoader.add_constructor("tag:yaml.org,2002:set", _JSONLoader.construct_refus
 def load_yaml(text: str, *, budget: YAMLBudget = DEFAULT_BUDGET) -> Any:
     """The JSON-able value of one YAML (or JSON) document; YAMLBudgetError when it is over the budget."""
     check_budget(text, budget)
-    return yaml.load(text, Loader=_JSONLoader)  # noqa: S506  (a safe loader: only plain YAML types)
+    return yaml.load(text, Loader=_JSONLoader)  # a safe loader: only plain YAML types
 
 
 def read_yaml_file(path: str | Path, *, budget: YAMLBudget = DEFAULT_BUDGET) -> Any:

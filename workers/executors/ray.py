@@ -75,7 +75,7 @@ def task_options(config: Any) -> dict[str, Any]:
 class RayExecution:
     """One job's Ray task, seen through the same interface as a local child process."""
 
-    def __init__(self, ref: ray.ObjectRef, files: ControlFiles) -> None:
+    def __init__(self, ref: ray.ObjectRef[dict[str, Any]], files: ControlFiles) -> None:
         self.ref = ref
         self.files = files
         self._exit: ChildExit | None = None
