@@ -8,8 +8,6 @@ never given the truth file; the rule is never given anything a detector produced
 
 from __future__ import annotations
 
-import gzip
-import json
 import math
 import statistics
 from pathlib import Path
@@ -30,25 +28,10 @@ DEFAULT_GAMMA = 0.99  # SB3's and CleanRL's SAC default, where the spec names no
 
 
 def read_log(path: Path) -> list[Any]:
-    """Every point of a log; in JSON Lines a `null` value is a non-finite point (read as NaN), never an error."""
-    from canary.logreaders import Point, detect_format, parse_value, read_points
+    """Every point of a log, read as `canary doctor` reads it (a JSON `null` in a long log is a non-finite point)."""
+    from canary.logreaders import read_points
 
-    if detect_format(path) != "jsonl":
-        return list(
-            read_points(path)
-        )  # CSV ("nan", "inf") and TensorBoard: the readers take them as they are
-    with path.open("rb") as probe:
-        gzipped = probe.read(2) == b"\x1f\x8b"
-    points = []
-    with gzip.open(path, "rt") if gzipped else path.open() as fh:
-        for lineno, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            record = json.loads(line)
-            raw = record["value"]
-            value = math.nan if raw is None else parse_value(raw, where=f"{path.name} line {lineno}")
-            points.append(Point(int(record["step"]), record.get("wall_time"), record["key"], value))
-    return points
+    return list(read_points(path))
 
 
 def signal_series(points: list[Any], signal: str) -> list[tuple[int, float]]:

@@ -48,6 +48,9 @@ class RunSpec:
     )
     # SAC: log only the keys SB3 logs itself; the harness's entropy, mean Q and saturation go to the truth file
     default_keys: bool = False
+    # SB3's own output format instead of the harness's points: "csv" (progress.csv) or "json" (progress.json),
+    # dumped when SB3 itself dumps (SAC: every 4 episodes; PPO: every rollout), as a user's SB3 run logs
+    native: str = ""
     # torch's distribution argument checks off, so training goes on through a NaN (always so for nan_reward)
     nan_tolerant: bool = False
     note: str = ""
@@ -1074,6 +1077,178 @@ HELDOUT_5: list[RunSpec] = [
 ]
 RUNS += [replace(r, split="heldout5") for r in HELDOUT_5]
 
+
+# --- the sixth held-out batch: SB3 runs logged the way an SB3 user's run logs, by SB3's own CSV and JSON output
+# formats at SB3's own cadence (SAC every 4 episodes, PPO every rollout) with SB3's default 100-episode averages
+# in rollout/ep_*_mean, and nothing else in the log (the SAC diagnostics go to the truth file). Specified and
+# labelled before training, with seeds no earlier run used; the detectors were frozen at the commit that added
+# this batch, and it is scored once with them.
+def _sac6(
+    name: str,
+    seed: int,
+    native: str,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    hparams: dict[str, Any] | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 SAC Pendulum run of the sixth batch: 24k steps, logged natively (truth every 250 steps)."""
+    return RunSpec(
+        name,
+        "sac",
+        "Pendulum-v1",
+        24_000,
+        seed,
+        hparams or _SAC_PENDULUM,
+        label,
+        signatures,
+        intervention,
+        log_every=250,
+        stats_window=100,
+        default_keys=True,
+        native=native,
+        **kw,
+    )
+
+
+def _ppo6(
+    name: str,
+    env_id: str,
+    steps: int,
+    hparams: dict[str, Any],
+    seed: int,
+    native: str,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 PPO run of the sixth batch: 8 envs, logged natively after every rollout."""
+    return RunSpec(
+        name,
+        "ppo",
+        env_id,
+        steps,
+        seed,
+        hparams,
+        label,
+        signatures,
+        intervention,
+        n_envs=8,
+        stats_window=100,
+        native=native,
+        **kw,
+    )
+
+
+HELDOUT_6: list[RunSpec] = [
+    _sac6("sb3_sac_pendulum_native_healthy_s31", 31, "csv"),
+    _sac6("sb3_sac_pendulum_native_healthy_s32", 32, "json"),
+    _sac6(
+        "sb3_sac_pendulum_native_noisy_batch16_s37",
+        37,
+        "csv",
+        hparams={**_SAC_PENDULUM, "batch_size": 16},
+        note="tiny batch: noisy losses and returns that dip and recover",
+    ),
+    _sac6(
+        "sb3_sac_pendulum_native_tau1_lr_s33",
+        33,
+        "csv",
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 8000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 with a 10x learning rate for actor, critic and alpha mid-run",
+    ),
+    _sac6(
+        "sb3_sac_pendulum_native_low_target_entropy_s34",
+        34,
+        "json",
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 8000, {"value": -10.0}),
+        note="target entropy -1 -> -10 mid-run; the log has train/ent_coef and train/ent_coef_loss only",
+    ),
+    _sac6(
+        "sb3_sac_pendulum_native_reward_flip_s35",
+        35,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 8000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated and the replay buffer emptied mid-run; the logged return is the original",
+    ),
+    _sac6(
+        "sb3_sac_pendulum_native_nan_reward_s36",
+        36,
+        "json",
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 8000),
+        note="one NaN reward at the onset; SB3's JSON writer spells it NaN",
+    ),
+    _ppo6("sb3_ppo_cartpole_native_healthy_s31", "CartPole-v1", 100_000, _PPO_CARTPOLE, 31, "csv"),
+    _ppo6(
+        "sb3_ppo_cartpole_native_noisy_nsteps8_s32",
+        "CartPole-v1",
+        100_000,
+        {**_PPO_CARTPOLE, "n_steps": 8, "batch_size": 64},
+        32,
+        "json",
+        note="short rollouts: returns that dip and recover",
+    ),
+    _ppo6(
+        "sb3_ppo_cartpole_native_epochs_lr_s33",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        33,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+        note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+    ),
+    _ppo6("sb3_ppo_acrobot_native_healthy_s31", "Acrobot-v1", 150_000, _PPO_ACROBOT, 31, "csv"),
+    _ppo6(
+        "sb3_ppo_acrobot_native_reward_flip_s32",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        32,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="the trained reward negated mid-run (every step now pays, so swinging up is avoided); the logged "
+        "return is the original",
+    ),
+    _ppo6("sb3_ppo_lunarlander_native_healthy_s31", "LunarLander-v3", 150_000, _PPO_LUNAR, 31, "csv"),
+    _ppo6(
+        "sb3_ppo_lunarlander_native_lr_s32",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        32,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.05}),
+        note="learning rate 1e-3 -> 5e-2 mid-run",
+    ),
+]
+RUNS += [replace(r, split="heldout6") for r in HELDOUT_6]
+
+HELDOUT_6_ABOUT = [
+    "SB3 logged as an SB3 user's run logs (`sb3_native`): SB3's own CSV (progress.csv) and JSON (progress.json) "
+    "output formats, wide (a column per metric), dumped when SB3 dumps (SAC every 4 episodes, PPO every "
+    "rollout), rollout/ep_*_mean over SB3's default 100 episodes, and only SB3's own keys.",
+    "SAC on Pendulum-v1 (24k steps, interventions at 8k); PPO on CartPole-v1, Acrobot-v1 and LunarLander-v3 "
+    "(8 envs, interventions at half the run).",
+]
+
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
@@ -1109,11 +1284,14 @@ def family(spec: RunSpec) -> str:
 
 
 def generator(spec: RunSpec) -> str:
-    """What wrote the log: canary, cleanrl_style, sb3 (SB3 plus the SAC diagnostics callback) or sb3_default_keys."""
+    """What wrote the log: canary, cleanrl_style, sb3 (SB3 plus the SAC diagnostics callback), sb3_default_keys,
+    or sb3_native (SB3's own progress.csv / progress.json at SB3's own cadence and 100-episode averages)."""
     if spec.algo.startswith("canary"):
         return "canary"
     if spec.algo == "cleanrl_sac":
         return "cleanrl_style"
+    if spec.native:
+        return "sb3_native"
     # SB3's PPO logs its entropy itself and the harness adds nothing to a PPO log
     return "sb3" if spec.algo == "sac" and not spec.default_keys else "sb3_default_keys"
 

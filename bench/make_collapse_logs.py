@@ -34,8 +34,16 @@ from typing import Any
 # bench/ is not a package; its modules import one another by name, also when a test loads this file by path.
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from collapse_outcome import outcome  # noqa: E402
-from collapse_runs import HELDOUT_5_ABOUT, RUNS, RunSpec, family, generator, truth_file  # noqa: E402
+from collapse_outcome import outcome
+from collapse_runs import (
+    HELDOUT_5_ABOUT,
+    HELDOUT_6_ABOUT,
+    RUNS,
+    RunSpec,
+    family,
+    generator,
+    truth_file,
+)
 
 __all__ = ["OUT_DIR", "RUNS", "main", "outcome"]
 
@@ -100,7 +108,9 @@ FIRST_SCORES = [
 
 def _log_format(entry: dict[str, Any]) -> str:
     """How a run's log is stored, as MANIFEST.md names it."""
-    if entry.get("tb"):
+    if entry.get("native"):
+        what = f"SB3's own progress.{entry['native']} (wide)"
+    elif entry.get("tb"):
         what = "TensorBoard"
     elif entry.get("csv"):
         what = "CSV (non-finite as nan/inf)"
@@ -139,6 +149,10 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "The fifth held-out batch (heldout5): families the set lacked, made by other generators:",
         "",
         *[f"- {line}" for line in HELDOUT_5_ABOUT],
+        "",
+        "The sixth held-out batch (heldout6): SB3 runs logged by SB3's own writers, as its users' runs are:",
+        "",
+        *[f"- {line}" for line in HELDOUT_6_ABOUT],
         "",
         "| run | split | label | signatures | onset | steps | family | generator | format | intervention | note "
         "| command |",

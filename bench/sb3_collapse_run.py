@@ -11,6 +11,7 @@ are never given.
 from __future__ import annotations
 
 import functools
+import gzip
 import importlib.util
 import shutil
 import tempfile
@@ -55,7 +56,8 @@ def _lunar_lander_class() -> Any:
 
     path = Path(gym.__file__).parent / "envs" / "box2d" / "lunar_lander.py"
     spec = importlib.util.spec_from_file_location("gymnasium_lunar_lander", path)
-    assert spec is not None and spec.loader is not None
+    assert spec is not None
+    assert spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.LunarLander
@@ -122,7 +124,12 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     import torch as th
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+    from stable_baselines3.common.logger import (
+        CSVOutputFormat,
+        JSONOutputFormat,
+        Logger,
+        TensorBoardOutputFormat,
+    )
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     th.set_num_threads(1)
@@ -143,8 +150,12 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
 
     tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
     log_name = f"{spec.name}.csv.gz" if spec.csv else f"{spec.name}.jsonl.gz"
-    if spec.tb:
-        fmt: Any = TensorBoardOutputFormat(str(tmp))
+    if spec.native:
+        log_name = f"{spec.name}.progress.{spec.native}.gz"
+        native_file = tmp / f"progress.{spec.native}"
+        fmt: Any = (CSVOutputFormat if spec.native == "csv" else JSONOutputFormat)(str(native_file))
+    elif spec.tb:
+        fmt = TensorBoardOutputFormat(str(tmp))
     else:
         fmt = _Points(PointsWriter(tmp / log_name, "csv" if spec.csv else spec.encoding))
     model.set_logger(Logger(str(tmp), [fmt]))
@@ -206,7 +217,8 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
                     now = time.time()
                     for key, value in diagnostics.items():
                         truth.write(self.num_timesteps, now, key, value)
-                    model.dump_logs()  # SB3's own dump: time/*, rollout/* and the train/* it recorded
+                    if not spec.native:  # a native log dumps when SB3 does
+                        model.dump_logs()  # SB3's own dump: time/*, rollout/* and the train/* it recorded
                     return True
                 for key, value in diagnostics.items():
                     self.logger.record(key, value)
@@ -223,6 +235,8 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
 
     # SAC: the callback dumps every log_every steps; PPO: SB3 dumps after every rollout.
     log_interval = 10**9 if spec.algo == "sac" else 1
+    if spec.native:
+        log_interval = 4 if spec.algo == "sac" else 1  # SB3's own defaults
     ended: str | None = None
     try:
         model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
@@ -242,6 +256,10 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         target.mkdir()
         for f in tmp.glob("events.out.tfevents.*"):
             shutil.copy(f, target / f.name)
+    elif spec.native:
+        target = out_dir / log_name
+        with native_file.open("rb") as src, gzip.open(target, "wb") as dst:
+            shutil.copyfileobj(src, dst)
     else:
         target = out_dir / log_name
         shutil.copy(tmp / log_name, target)
