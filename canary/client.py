@@ -18,8 +18,8 @@ from typing import Any
 
 import httpx
 
-from canary import __version__
 from canary.errors import CanaryError, LeaseLost, ServerError, ServerUnavailable
+from canary.version import __version__
 
 _NONFINITE_OUT = {math.inf: "Infinity", -math.inf: "-Infinity"}
 _NONFINITE_IN = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}

@@ -13,9 +13,10 @@ import httpx
 import pytest
 
 import canary
+from canary.batch import EMPTY_BATCH, KEY_PATTERN, Batch
 from canary.commands.sync import sync_file
+from canary.delivery import Delivery, RetryPolicy
 from canary.errors import CanaryError, ServerError
-from canary.sdk import EMPTY_BATCH, KEY_PATTERN, Batch, Delivery, RetryPolicy
 from canary.spool import KIND_FINISH, KIND_HEADER, KIND_METRICS, KIND_REFUSED, RecordFile, Spool, scan
 from server import ingest
 from server.services.errors import InvalidInputError

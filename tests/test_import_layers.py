@@ -34,10 +34,6 @@ ALLOWED: dict[tuple[str, str], str] = {
     # checkpoint service for a resume target, which the services (above the queue) import it back for.
     # Broken when resume/checkpoint selection moves into one module below both.
     ("server.queue", "server.services.checkpoints"): "loop: queue -> services -> queue",
-    # canary/__init__ imports canary.sdk, which imports canary.client, which reads canary.__version__ from
-    # the package being initialized (it works only because __init__ sets __version__ first). Broken when
-    # the version moves to a leaf module, with the SDK's split into wire batch, delivery and Run.
-    ("canary.client", "canary"): "loop: canary -> canary.sdk -> canary.client -> canary",
 }
 
 

@@ -12,10 +12,11 @@ import httpx
 import pytest
 
 import canary
+from canary.batch import Batch
 from canary.client import CanaryClient
 from canary.commands.sync import discover, sync_file
+from canary.delivery import Delivery, RetryPolicy
 from canary.errors import CanaryError
-from canary.sdk import Batch, Delivery, RetryPolicy
 from canary.spool import scan
 
 SERVER = "http://canary.test"
@@ -381,3 +382,20 @@ def test_canary_sync_cli_names_a_missing_path_and_reports_nothing_to_do(
     monkeypatch.setenv("CANARY_SPOOL_DIR", str(tmp_path))
     assert main(["sync"]) == 0
     assert "nothing to upload" in capsys.readouterr().out
+
+
+def test_names_that_lived_in_canary_sdk_still_import_from_it() -> None:
+    """The batch and delivery moved to canary.batch and canary.delivery; scripts importing them from
+    canary.sdk, and `canary.init`/`canary.Run`, keep working and name the same objects."""
+    from canary import batch, delivery, sdk
+
+    for name in ("EMPTY_BATCH", "KEY_PATTERN", "MAX_KEY_LENGTH", "MAX_STEP", "Batch", "isolate_refused"):
+        assert getattr(sdk, name) is getattr(batch, name), name
+    for name in ("Delivery", "MetricsTransport", "OfflineWriter", "RetryPolicy"):
+        assert getattr(sdk, name) is getattr(delivery, name), name
+    assert set(sdk.__all__) >= {"DEFAULT_SERVER", "Run", "init", "key_problem"}
+    assert all(hasattr(sdk, name) for name in sdk.__all__)
+    assert canary.init is sdk.init and canary.Run is sdk.Run
+    from canary.version import __version__
+
+    assert canary.__version__ == __version__

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from canary.batch import Batch, isolate_refused
 from canary.client import CanaryClient
 from canary.errors import CanaryError, ServerError, ServerUnavailable
-from canary.sdk import Batch, isolate_refused
 from canary.spool import (
     KIND_FINISH,
     KIND_HEADER,
