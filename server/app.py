@@ -1,8 +1,13 @@
-"""The FastAPI application: `create_app(settings)` wires database, auth, routers and the lease reaper."""
+"""The FastAPI application: `create_app(settings)` wires database, auth, routers, hooks and background threads.
+
+Everything the app runs is built in `create_app` and named there: the routers it serves, the collapse watch
+handed to metric ingest as an after-store hook (and to the heartbeat as its rollback hook), and one lifespan
+that starts and stops the lease reaper, the webhook dispatcher and the Rerun viewer pool. Routes reach these
+objects through the dependencies of `server.deps`.
+"""
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 import json
 import logging
@@ -26,27 +31,47 @@ from starlette.responses import Response
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from server import queue
 from server.auth import resolve_token
+from server.collapse import AlertHub, CollapseWatch
 from server.db import Database, run_migrations
+from server.models import utcnow
+from server.routers import (
+    alerts,
+    checkpoints,
+    compare,
+    export,
+    health,
+    jobs,
+    metrics,
+    pages,
+    recordings,
+    runs,
+    schema,
+    workers,
+)
 from server.schemas import ID_MAX, errors
 from server.services.errors import InvalidInputError, ServiceError
+from server.services.recordings import ViewerPool
 from server.settings import Settings
+from server.webhooks import WebhookDispatcher
 
 log = logging.getLogger("canary.server")
 
-ROUTER_MODULES = (
-    "health",
-    "jobs",
-    "runs",
-    "workers",
-    "checkpoints",
-    "schema",
-    "alerts",
-    "metrics",
-    "compare",
-    "export",
-    "recordings",
-    "pages",
+# In the order their routes are matched.
+ROUTERS: tuple[APIRouter, ...] = (
+    health.router,
+    jobs.router,
+    runs.router,
+    workers.router,
+    checkpoints.router,
+    schema.router,
+    alerts.router,
+    metrics.router,
+    compare.router,
+    export.router,
+    recordings.router,
+    pages.router,
 )
 STATIC_DIR = Path(__file__).resolve().parent.parent / "web" / "static"
 
@@ -243,9 +268,6 @@ class Reaper:
 
     def run_once(self) -> int:
         """Reap once; returns how many jobs were requeued or failed."""
-        from server import queue
-        from server.models import utcnow
-
         with self.db.write() as session:
             return len(queue.reap_expired(session, now=utcnow()))
 
@@ -258,12 +280,9 @@ class Reaper:
 
 
 def _include_routers(app: FastAPI) -> None:
-    routers: list[APIRouter] = [
-        importlib.import_module(f"server.routers.{name}").router for name in ROUTER_MODULES
-    ]
-    for router in routers:
+    for router in ROUTERS:
         app.include_router(router)
-    app.state.routers = routers  # what allowed_methods reads
+    app.state.routers = list(ROUTERS)  # what allowed_methods reads
 
 
 def allowed_methods(routers: list[APIRouter], scope: Scope) -> list[str]:
@@ -412,16 +431,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     run_migrations(settings.db_url)
     db = Database.from_settings(settings)
     token = resolve_token(settings.data_dir, settings.token)
+    # Detectors on ingest, alerts, webhooks, policies: the watch sees every stored batch and every rollback.
+    dispatcher = WebhookDispatcher(db, allow_private=settings.webhook_allow_private)
+    watch = CollapseWatch(db, settings, dispatcher, AlertHub())
+    viewers = ViewerPool(max_viewers=settings.max_viewers, idle_s=settings.viewer_idle_s)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # A thread starts only once, so each start of the app gets its own reaper.
         reaper = Reaper(db, settings)
         app.state.reaper = reaper
         reaper.start()
+        dispatcher.start()
         try:
             yield
         finally:
+            dispatcher.stop()
             reaper.stop()
+            app.state.rerun_viewers.close()  # the pool in use, which a test may have replaced
             db.dispose()
 
     app = FastAPI(
@@ -435,11 +462,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.db = db
     app.state.token = token
+    app.state.collapse = watch
+    app.state.after_store = [watch.on_ingest]  # what ingest calls after storing a batch (server.deps)
+    app.state.on_rollback = [watch.note_rollback]  # what a heartbeat calls when it delivers a rollback
+    app.state.rerun_viewers = viewers
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_request_bytes)
     app.add_middleware(TrustedHostMiddleware, hosts=trusted_hosts(settings))  # outermost: checked first
     _install_error_handlers(app)
     _include_routers(app)
-    importlib.import_module("server.collapse").install(app)  # detectors on ingest, alerts, webhooks, policies
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

@@ -1,6 +1,7 @@
 """Collapse detection on ingest: every stored batch feeds its run's detectors, and what they find is acted on.
 
-`install(app)` registers one ingest listener. For each batch it
+`create_app` builds one `CollapseWatch` and hands `on_ingest` to metric ingest as an after-store hook and
+`note_rollback` to the heartbeat as its rollback hook. For each stored batch the watch
 
 1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
    `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
@@ -26,13 +27,12 @@ import logging
 import math
 import threading
 from collections.abc import Iterator
-from contextlib import asynccontextmanager, contextmanager
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
 import numpy as np
-from fastapi import FastAPI
 from sqlalchemy import event as orm_event
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
@@ -165,7 +165,7 @@ class AlertHub:
         return taken
 
 
-# -- the listener ----------------------------------------------------------------------------------------
+# -- the watch ----------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -239,7 +239,7 @@ class CollapseWatch:
     # -- ingest ---------------------------------------------------------------------------------------
 
     def on_ingest(self, session: Session, run_id: int, points: ingest.SeriesBatch) -> None:
-        """The ingest listener: feed the batch's watched keys to the run's Monitor and act on what it finds."""
+        """The after-store hook: feed the batch's watched keys to the run's Monitor and act on what it finds."""
         watched = [(key, kind) for key in points if (kind := watch_kind(key)) != IGNORED]
         if not watched:
             return
@@ -510,49 +510,3 @@ def apply_policy(session: Session, *, job: Job, config: RunConfig, alert: Alert,
         reason = f"collapse policy: {alert.signature}; stopping with a final checkpoint"
     queue.request_action(session, job_id=job.id, action=action, now=now, reason=reason, detail=detail)
     return action
-
-
-# -- wiring ----------------------------------------------------------------------------------------------
-
-_watches: dict[str, CollapseWatch] = {}
-
-
-def _watch_of(session: Session) -> CollapseWatch | None:
-    return _watches.get(str(session.get_bind().engine.url))
-
-
-def _dispatch(session: Session, run_id: int, points: ingest.SeriesBatch) -> None:
-    watch = _watch_of(session)
-    if watch is not None:
-        watch.on_ingest(session, run_id, points)
-
-
-def _rollback_delivered(session: Session, run_id: int, step: int) -> None:
-    watch = _watch_of(session)
-    if watch is not None:
-        watch.note_rollback(session, run_id, step)
-
-
-def install(app: FastAPI) -> CollapseWatch:
-    """Watch every ingested run of this app's database; webhooks are sent while the app runs."""
-    db: Database = app.state.db
-    settings: Settings = app.state.settings
-    dispatcher = WebhookDispatcher(db, allow_private=settings.webhook_allow_private)
-    watch = CollapseWatch(db, settings, dispatcher, AlertHub())
-    _watches[str(db.engine.url)] = watch
-    ingest.add_listener(_dispatch)
-    queue.add_rollback_listener(_rollback_delivered)
-    app.state.collapse = watch
-    inner = app.router.lifespan_context
-
-    @asynccontextmanager
-    async def lifespan(app_: FastAPI) -> Any:
-        watch.dispatcher.start()
-        try:
-            async with inner(app_) as state:
-                yield state
-        finally:
-            watch.dispatcher.stop()
-
-    app.router.lifespan_context = lifespan
-    return watch

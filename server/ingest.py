@@ -9,8 +9,8 @@ write waits long behind it.
 
 Every stored batch also updates each touched series' summary row (count, extremes, last point) and its
 rollups (chunk summaries at several resolutions, in `metric_rollups`), which is what makes a downsampled read
-of a million-point series cost a few thousand rows instead of a million. Listeners registered with
-`add_listener` see each stored batch inside the same transaction (the collapse detectors feed on this).
+of a million-point series cost a few thousand rows instead of a million. The caller names the after-store
+hooks that see each stored batch inside the same transaction (the app hands in the collapse detectors' feed).
 """
 
 from __future__ import annotations
@@ -78,20 +78,8 @@ ROLLUP_MIN_POINTS = 64
 POINTS_PER_CHUNK = 8
 
 SeriesBatch = Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]]  # per key: (steps, values, wall times)
-IngestListener = Callable[[Session, int, SeriesBatch], None]
-_listeners: list[IngestListener] = []
-
-
-def add_listener(listener: IngestListener) -> None:
-    """Call `listener(session, run_id, {key: (steps, values)})` after every stored batch, in its transaction."""
-    if listener not in _listeners:
-        _listeners.append(listener)
-
-
-def remove_listener(listener: IngestListener) -> None:
-    """Stop calling a listener added with `add_listener` (a no-op if it was never added)."""
-    if listener in _listeners:
-        _listeners.remove(listener)
+# Called as hook(session, run_id, {key: (steps, values, wall times)}) after a batch is stored, in its transaction.
+AfterStore = Callable[[Session, int, SeriesBatch], None]
 
 
 # -- decoding and validation --------------------------------------------------------------------------
@@ -376,6 +364,7 @@ def store_in_slices(
     batch: Batch,
     slice_points: int,
     now: Callable[[], datetime] = utcnow,
+    after_store: Sequence[AfterStore] = (),
 ) -> int:
     """Store a validated batch as consecutive slices of at most `slice_points` points, one write each.
 
@@ -384,7 +373,8 @@ def store_in_slices(
     points were sent, as smaller batches would have: per point the outcome is the same (upsert on series and
     step, the later write wins). What changes is that a big batch is no longer all-or-nothing if the server
     dies midway; the client, unanswered, sends it again whole, and the upsert makes that harmless. The batch
-    was validated whole before this is called, so a bad point still stores nothing.
+    was validated whole before this is called, so a bad point still stores nothing. Each slice is handed to
+    the `after_store` hooks as a batch of its own.
     """
     if slice_points < 1:
         raise ValueError(f"slice_points must be at least 1, got {slice_points}")
@@ -393,15 +383,25 @@ def store_in_slices(
     for start in range(0, max(len(batch), 1), slice_points):
         with write() as session:
             part = batch.slice(start, start + slice_points)
-            accepted += store_batch(session, run_id=run_id, batch=part, seen_at=now())
+            accepted += store_batch(
+                session, run_id=run_id, batch=part, seen_at=now(), after_store=after_store
+            )
     return accepted
 
 
-def store_batch(session: Session, *, run_id: int, batch: Batch, seen_at: datetime | None = None) -> int:
+def store_batch(
+    session: Session,
+    *,
+    run_id: int,
+    batch: Batch,
+    seen_at: datetime | None = None,
+    after_store: Sequence[AfterStore] = (),
+) -> int:
     """Store a validated batch for a run (upsert on series and step), update summaries; returns points accepted.
 
     Runs inside the caller's write transaction: either all of the batch is stored or, on error, none of it.
     The run's last_seen_at becomes `seen_at` (default now), even for an empty batch: the SDK's keep-alive.
+    Then each `after_store` hook sees the stored points, in the same transaction (see `_notify`).
     """
     conn = session.connection()
     sql = _Sql(conn)
@@ -446,7 +446,8 @@ def store_batch(session: Session, *, run_id: int, batch: Batch, seen_at: datetim
         sql.q("UPDATE runs SET last_step = ? WHERE id = ? AND (last_step IS NULL OR last_step < ?)"),
         (top_step, run_id, top_step),
     )
-    _notify(session, run_id, {s.key: (s.steps, s.values, s.walls) for s in series})
+    if after_store:
+        _notify(session, run_id, {s.key: (s.steps, s.values, s.walls) for s in series}, after_store)
     return len(batch)
 
 
@@ -573,14 +574,14 @@ def _select_series(conn: Connection, sql: _Sql, run_id: int, names: list[str]) -
     return found
 
 
-def _notify(session: Session, run_id: int, points: SeriesBatch) -> None:
-    """Hand a stored batch to every listener; a failing listener loses its own writes, never the points."""
-    for listener in list(_listeners):
+def _notify(session: Session, run_id: int, points: SeriesBatch, after_store: Sequence[AfterStore]) -> None:
+    """Hand a stored batch to every hook, each in a savepoint: a failing hook loses its own writes, never the points."""
+    for hook in after_store:
         try:
             with session.begin_nested():
-                listener(session, run_id, points)
-        except Exception:  # the batch is stored either way; a listener's failure is logged, not the client's
-            log.exception("ingest listener %r failed on run %s", listener, run_id)
+                hook(session, run_id, points)
+        except Exception:  # the batch is stored either way; a hook's failure is logged, not the client's
+            log.exception("after-store hook %r failed on run %s", hook, run_id)
 
 
 # -- rollups ------------------------------------------------------------------------------------------

@@ -23,7 +23,7 @@ States and the only transitions allowed (everything else raises IllegalTransitio
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
@@ -39,14 +39,8 @@ ERROR_TAIL_CHARS = 8000
 # Signatures about the machine, not learning: they never choose where a rollback returns to.
 INFRASTRUCTURE_SIGNATURES = ("throughput_drop",)
 
-RollbackListener = Callable[[Session, int, int], None]
-_rollback_listeners: list[RollbackListener] = []
-
-
-def add_rollback_listener(listener: RollbackListener) -> None:
-    """Call `listener(session, run_id, checkpoint_step)` when a rollback is delivered, in its transaction."""
-    if listener not in _rollback_listeners:
-        _rollback_listeners.append(listener)
+# Called as hook(session, run_id, checkpoint_step) when a rollback is delivered, in the heartbeat's transaction.
+OnRollback = Callable[[Session, int, int], None]
 
 
 class JobStatus(StrEnum):
@@ -320,8 +314,12 @@ def heartbeat(
     now: datetime,
     lease_seconds: float,
     step: int | None = None,
+    on_rollback: Sequence[OnRollback] = (),
 ) -> HeartbeatAnswer:
-    """Renew a worker's lease on its job and tell it what is asked of the job; LeaseLost if it is not its."""
+    """Renew a worker's lease on its job and tell it what is asked of the job; LeaseLost if it is not its.
+
+    A rollback is delivered here; each `on_rollback` hook hears of it in the same transaction.
+    """
     job = _leased_job(session, job_id=job_id, worker_id=worker_id)
     job.lease_expires_at = now + timedelta(seconds=lease_seconds)
     upsert_worker(session, worker_id=worker_id, now=now, current_job_id=job.id)
@@ -344,8 +342,8 @@ def heartbeat(
             now=now,
             detail={"rollbacks": job.rollbacks, "checkpoint": rollback_to.as_dict() if rollback_to else None},
         )
-        for listener in list(_rollback_listeners):
-            listener(session, job.run_id, rollback_to.step if rollback_to else 0)
+        for hook in on_rollback:
+            hook(session, job.run_id, rollback_to.step if rollback_to else 0)
     session.flush()
     return HeartbeatAnswer(
         action=action,

@@ -139,7 +139,8 @@ def test_replayed_and_duplicated_points_never_duplicate_an_alert(
     send(app_client, run_id, broken)
     first = alerts_of(app_client, run_id)
     assert [a["signature"] for a in first] == ["non_finite"]
-    assert first[0]["severity"] == "critical" and first[0]["onset_step"] == 2100
+    assert first[0]["severity"] == "critical"
+    assert first[0]["onset_step"] == 2100
     assert first[0]["run_name"] == "watched"
     # the SDK retries the same batch, then a spool replays everything since the start
     send(app_client, run_id, broken)
@@ -194,13 +195,16 @@ def test_a_warning_that_escalates_updates_its_row(app_client: TestClient) -> Non
         first = watch._save_alert(session, run_id, warning, False)
         second = watch._save_alert(session, run_id, critical, True)
         again = watch._save_alert(session, run_id, critical, True)
-        assert first is not None and second is not None and again is None
-        assert second.event == "alert.escalated" and second.row.id == first.row.id
+        assert first is not None
+        assert second is not None
+        assert again is None
+        assert second.event == "alert.escalated"
+        assert second.row.id == first.row.id
     rows = alerts_of(app_client, run_id)
     assert len(rows) == 1
-    assert (
-        rows[0]["severity"] == "critical" and rows[0]["onset_step"] == 500 and rows[0]["detected_step"] == 900
-    )
+    assert rows[0]["severity"] == "critical"
+    assert rows[0]["onset_step"] == 500
+    assert rows[0]["detected_step"] == 900
     assert rows[0]["updated_at"] is not None
 
 
@@ -211,9 +215,12 @@ def test_the_stream_replays_stored_alerts_after_an_id_then_ends_at_max_events(ap
     with app_client.stream("GET", "/api/alerts/stream", params={"after_id": 0, "max_events": 1}) as response:
         assert response.headers["content-type"].startswith("text/event-stream")
         text = "".join(response.iter_text())
-    assert text.startswith("id: ") and "event: alert.raised" in text
+    assert text.startswith("id: ")
+    assert "event: alert.raised" in text
     data = json.loads(text.split("data: ", 1)[1].split("\n", 1)[0])
-    assert data["run_id"] == run_id and data["signature"] == "non_finite" and data["detected_step"] == 10
+    assert data["run_id"] == run_id
+    assert data["signature"] == "non_finite"
+    assert data["detected_step"] == 10
 
 
 def test_job_runs_get_their_context_from_the_config_and_sdk_runs_from_what_they_logged() -> None:
@@ -247,3 +254,22 @@ def test_alert_rows_are_unique_per_generation(app_client: TestClient) -> None:
         assert watch._save_alert(session, run_id, nan, False, generation=1) is not None
         count = len(session.scalars(select(Alert).where(Alert.run_id == run_id)).all())
     assert count == 2
+
+
+def test_two_apps_on_one_database_each_feed_their_own_watch(settings: Settings) -> None:
+    """Each app's ingest feeds its own collapse watch: nothing is shared through a process-wide registry."""
+    first, second = create_app(settings), create_app(settings)
+    with TestClient(first) as one, TestClient(second) as two:
+        one.headers.update({"Authorization": f"Bearer {settings.token}"})
+        two.headers.update({"Authorization": f"Bearer {settings.token}"})
+        watch_one: collapse.CollapseWatch = first.state.collapse
+        watch_two: collapse.CollapseWatch = second.state.collapse
+        assert watch_one is not watch_two
+        with watch_one.hub.subscribe() as inbox_one, watch_two.hub.subscribe() as inbox_two:
+            send(one, new_run(one), [("losses/qf_loss", 10, math.nan)])
+            raised_one = watch_one.hub.drain(inbox_one)
+            assert [e["event"] for e in raised_one] == ["alert.raised"]
+            assert watch_two.hub.drain(inbox_two) == []
+            send(two, new_run(two), [("losses/qf_loss", 10, math.nan)])
+            assert [e["event"] for e in watch_two.hub.drain(inbox_two)] == ["alert.raised"]
+            assert watch_one.hub.drain(inbox_one) == []

@@ -16,7 +16,6 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server import ingest
 from server.db import FairLock
 from server.models import Job
 
@@ -91,11 +90,11 @@ def test_null_and_every_spelling_of_nan_and_infinity_are_points_not_a_rejected_b
 
     spelled = [None, "nan", "NAN", "NaN", "inf", "-INF", "Infinity", "-infinity", "iNfInItY", 1.5]
     body = {"keys": ["q"], "key": [0] * len(spelled), "step": list(range(len(spelled))), "value": spelled}
-    ingest.add_listener(watch)
+    client.app.state.after_store.append(watch)  # type: ignore[attr-defined]
     try:
         response = post(client, run_id, body)
     finally:
-        ingest.remove_listener(watch)
+        client.app.state.after_store.remove(watch)  # type: ignore[attr-defined]
     assert response.status_code == 200, response.text
     assert response.json() == {"accepted": len(spelled)}
     stored = client.get(f"/api/runs/{run_id}/metrics", params={"key": "q"}).json()["buckets"]["last"]
@@ -164,13 +163,13 @@ def test_a_heartbeat_waits_for_one_slice_of_a_big_ingest_never_for_the_whole_bat
             headers=client.auth_headers,  # type: ignore[attr-defined]
         )
 
-    ingest.add_listener(each_slice)
+    app.state.after_store.append(each_slice)
     beater = threading.Thread(target=heartbeat)
     beater.start()
     try:
         response = post(client, run_id, body)
     finally:
-        ingest.remove_listener(each_slice)
+        app.state.after_store.remove(each_slice)
         beater.join(60)
     assert response.status_code == 200 and response.json() == {"accepted": n}
     assert beat["response"].status_code == 200

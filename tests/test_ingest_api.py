@@ -9,8 +9,6 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from server import ingest
-
 # Each database test runs on SQLite and on PostgreSQL (see tests/conftest.py).
 pytestmark = pytest.mark.backends
 
@@ -248,13 +246,13 @@ def test_listeners_see_each_stored_batch_and_cannot_lose_it(client: TestClient) 
     def explode(_session: Any, _rid: int, _points: Any) -> None:
         raise RuntimeError("a detector bug")
 
-    ingest.add_listener(explode)
-    ingest.add_listener(record)
+    hooks = client.app.state.after_store  # type: ignore[attr-defined]
+    hooks.extend([explode, record])
     try:
         body = {"keys": ["b", "a"], "key": [1, 0, 1], "step": [20, 10, 10], "value": [2.0, 5.0, 1.0]}
         assert post(client, run_id, body).status_code == 200
     finally:
-        ingest.remove_listener(explode)
-        ingest.remove_listener(record)
+        hooks.remove(explode)
+        hooks.remove(record)
     assert seen == [(run_id, {"a": ([10, 20], [1.0, 2.0]), "b": ([10], [5.0])})]
     assert keys_of(client, run_id)["a"]["count"] == 2

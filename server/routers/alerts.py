@@ -11,6 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
 from server.db import Database, ReadSession, get_db
+from server.deps import CollapseDep
 from server.schemas import ID_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, errors, json_response
 from server.services import alerts as service
 from server.services.runs import get_run
@@ -77,6 +78,7 @@ ALERT_EVENT_SCHEMA: dict[str, Any] = {
 )
 async def stream_alerts(
     request: Request,
+    watch: CollapseDep,
     run_id: RunIdQuery = None,
     after_id: Annotated[
         int | None, Query(ge=0, le=ID_MAX, description="first replay stored alerts with a larger id")
@@ -91,7 +93,6 @@ async def stream_alerts(
     With `after_id` (or the Last-Event-ID header a reconnecting client sends) the stored alerts after that
     id come first; then every alert as it is committed.
     """
-    watch = request.app.state.collapse
     resumed = (last_event_id or "").strip()
     if after_id is None and resumed.isascii() and resumed.isdigit():
         after_id = min(int(resumed), ID_MAX) if len(resumed) <= 18 else ID_MAX  # no stored id is larger

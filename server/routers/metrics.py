@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
@@ -11,6 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from server import ingest, series
 from server.auth import require_token
 from server.db import Database, ReadSession
+from server.deps import AfterStoreDep
 from server.schemas import RunIdPath, errors
 
 router = APIRouter(tags=["metrics"])
@@ -61,10 +63,14 @@ BATCH_SCHEMA: dict[str, Any] = {
 }
 
 
-def _store(db: Database, run_id: int, body: bytes, slice_points: int) -> int:
+def _store(
+    db: Database, run_id: int, body: bytes, slice_points: int, after_store: Sequence[ingest.AfterStore]
+) -> int:
     """Parse outside the write lock (so writers parse in parallel), then store under it, a slice at a time."""
     batch = ingest.parse_batch(body)
-    return ingest.store_in_slices(db.write, run_id=run_id, batch=batch, slice_points=slice_points)
+    return ingest.store_in_slices(
+        db.write, run_id=run_id, batch=batch, slice_points=slice_points, after_store=after_store
+    )
 
 
 @router.post(
@@ -85,7 +91,7 @@ def _store(db: Database, run_id: int, body: bytes, slice_points: int) -> int:
         },
     ),
 )
-async def post_metrics(run_id: RunIdPath, request: Request) -> dict[str, int]:
+async def post_metrics(run_id: RunIdPath, request: Request, after_store: AfterStoreDep) -> dict[str, int]:
     """Store a columnar batch of points for a run; answers how many points it accepted."""
     settings = request.app.state.settings
     limit = settings.max_request_bytes
@@ -103,7 +109,7 @@ async def post_metrics(run_id: RunIdPath, request: Request) -> dict[str, int]:
                 status.HTTP_413_CONTENT_TOO_LARGE, f"request body exceeds the limit of {limit} bytes"
             )
     accepted = await run_in_threadpool(
-        _store, request.app.state.db, run_id, bytes(body), settings.ingest_slice_points
+        _store, request.app.state.db, run_id, bytes(body), settings.ingest_slice_points, after_store
     )
     return {"accepted": accepted}
 

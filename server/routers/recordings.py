@@ -2,47 +2,23 @@
 
 from __future__ import annotations
 
-import atexit
 import math
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Path, Request, status
+from fastapi import APIRouter, Depends, Path, Request, status
 from fastapi.responses import FileResponse, JSONResponse
 
 from server.auth import require_token
 from server.db import ReadSession
+from server.deps import ViewersDep
 from server.schemas import RunIdPath, errors
 from server.services import recordings as service
 from server.services.runs import get_run
 
-
-def _viewers(app: FastAPI) -> service.ViewerPool:
-    """The app's viewer pool, made on first use (and stopped at shutdown, or at exit without a lifespan)."""
-    pool = getattr(app.state, "rerun_viewers", None)
-    if pool is None:
-        settings = app.state.settings
-        pool = service.ViewerPool(max_viewers=settings.max_viewers, idle_s=settings.viewer_idle_s)
-        app.state.rerun_viewers = pool
-        atexit.register(pool.close)
-    return pool
-
-
-@asynccontextmanager
-async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    try:
-        yield
-    finally:
-        pool = getattr(app.state, "rerun_viewers", None)
-        if pool is not None:
-            pool.close()
-
-
+# The viewer pool is the app's (server.deps), stopped by the app's lifespan.
 router = APIRouter(
     prefix="/api/runs",
     tags=["recordings"],
-    lifespan=_lifespan,
     responses=errors(404, 422, notes={404: "unknown run, or no such file in the run's artifact directory"}),
 )
 # What recording_file accepts (it words the 422): a bare file name ending in .rrd.
@@ -94,12 +70,14 @@ def download_artifact(
         },
     ),
 )
-def open_viewer(run_id: RunIdPath, name: RecordingName, request: Request, session: ReadSession) -> Any:
+def open_viewer(
+    run_id: RunIdPath, name: RecordingName, request: Request, session: ReadSession, viewers: ViewersDep
+) -> Any:
     """A viewer costs a process and CPU while it runs, so only an authorized POST starts one (never a GET)."""
     get_run(session, run_id)
     path = service.recording_file(request.app.state.settings.artifacts, run_id=run_id, name=name)
     try:
-        url = _viewers(request.app).open(path)
+        url = viewers.open(path)
     except service.ViewersBusy as exc:
         return JSONResponse(
             status_code=status.HTTP_429_TOO_MANY_REQUESTS,

@@ -7,6 +7,7 @@ from fastapi import APIRouter, Depends, Request, Response, status
 from server import queue
 from server.auth import require_token
 from server.db import ReadSession, WriteSession
+from server.deps import OnRollbackDep
 from server.models import utcnow
 from server.schemas import (
     ClaimOut,
@@ -55,7 +56,9 @@ def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Respon
         401, 404, 409, 413, 422, notes={404: "unknown job", 409: "the lease is not this worker's any more"}
     ),
 )
-def heartbeat(body: HeartbeatRequest, request: Request, session: WriteSession) -> HeartbeatOut:
+def heartbeat(
+    body: HeartbeatRequest, request: Request, session: WriteSession, on_rollback: OnRollbackDep
+) -> HeartbeatOut:
     """Renew the lease and learn what is asked of the job; 409 when the lease was lost."""
     answer = queue.heartbeat(
         session,
@@ -64,6 +67,7 @@ def heartbeat(body: HeartbeatRequest, request: Request, session: WriteSession) -
         step=body.step,
         now=utcnow(),
         lease_seconds=body.lease_seconds or request.app.state.settings.lease_seconds,
+        on_rollback=on_rollback,
     )
     rollback_to = ResumeOut.model_validate(answer.rollback_to.as_dict()) if answer.rollback_to else None
     return HeartbeatOut.model_validate(

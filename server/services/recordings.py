@@ -14,6 +14,7 @@ too) and refused unless it stays inside. A viewer is `rerun --serve-web` on 127.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import importlib.util
@@ -212,6 +213,7 @@ class ViewerPool:
         self._lock = threading.Lock()
         self._closed = threading.Event()
         self._reaper: threading.Thread | None = None
+        self._exit_hook = False
         # PR_SET_PDEATHSIG fires when the *thread* that forked the child ends, and request threads come and
         # go: every viewer is started from this one thread, which lives as long as the pool.
         self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="canary-rerun-spawn")
@@ -242,6 +244,10 @@ class ViewerPool:
             viewer = self._start(path, now)
             self._viewers[path] = viewer
             self._ensure_reaper()
+            if not self._exit_hook:
+                # An app served without its lifespan never closes the pool: its viewers still end at exit.
+                atexit.register(self.close)
+                self._exit_hook = True
             return viewer.url
 
     def _start(self, path: Path, now: float) -> Viewer:

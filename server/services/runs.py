@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Sequence
 from datetime import datetime, timedelta
 from typing import Any, Literal
@@ -14,6 +13,7 @@ from sqlalchemy.orm import Session
 from server import queue
 from server.models import Alert, Job, Run
 from server.queue import JobStatus
+from server.series import latest_values
 from server.services.errors import InvalidInputError, NotFoundError
 
 SORTS: dict[str, Any] = {
@@ -78,18 +78,6 @@ def _has_tag(session: Session, tag: str) -> ColumnElement[bool]:
     return exists(select(literal_column("1")).select_from(each).where(each.c.value == tag))
 
 
-def _latest_values(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, Any]]:
-    # Metric storage belongs to server.series; before it exists runs simply carry no latest values.
-    try:
-        series = importlib.import_module("server.series")
-    except ModuleNotFoundError as exc:
-        if exc.name != "server.series":
-            raise
-        return {}
-    latest = getattr(series, "latest_values", None)
-    return dict(latest(session, list(run_ids))) if latest is not None and run_ids else {}
-
-
 def _describe(
     session: Session, runs: Sequence[Run], *, now: datetime | None, crashed_after: float | None
 ) -> list[dict[str, Any]]:
@@ -107,7 +95,7 @@ def _describe(
                 select(Job.run_id, func.max(Job.id)).where(Job.run_id.in_(ids)).group_by(Job.run_id)
             ).all()
         )
-    latest = _latest_values(session, ids)
+    latest: dict[int, dict[str, float]] = latest_values(session, ids) if ids else {}
     out = []
     for run in runs:
         progress = None
