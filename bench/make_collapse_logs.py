@@ -66,44 +66,47 @@ def _manifest_entry(spec: RunSpec, path: Path, seconds: float) -> dict[str, Any]
 
 
 # Each held-out batch's first score (`python bench/bench_collapse.py` at the commit named), kept because later
-# detector changes looked at the batch: the figures the detectors earned before anyone tuned them on it.
-FIRST_SCORES = [
-    "heldout1 (20 runs), detectors of commit 74ae512, labels by the final-10% rule: recall 0.89 (8 of 9), "
-    "false alarms 3 of 11 healthy runs (2 critical), median delay 4.9% (baseline 5.0%); paired delay 4.9% vs "
-    "5.2% over the 6 collapses both found. With the stretch rule's one relabel (sb3_sac_pendulum_tau1_s6): recall "
-    "0.90, false alarms 2 of 10, median delay 6.3% (baseline 5.0%).",
-    "heldout2 (21 runs, 1 excluded), the same detectors: recall 0.80 (8 of 10), false alarms 4 of 10 healthy runs "
-    "(2 critical), median delay 2.9% (baseline 4.0%); paired delay 2.7% vs 4.0% over 7. The false alarms were "
-    "return/length warnings on PPO CartPole runs with deep dips that recovered, and a tau = 1 SAC run whose "
-    "return fell and climbed back; the detectors were then changed (commit 5219e6c).",
-    "heldout3 (20 runs), detectors of commit 5219e6c (since then only made faster, with the same output on the "
-    "whole set): recall 1.00 (10 of 10; baseline 0.90), "
-    "false alarms 1 of 10 healthy runs (baseline 10 of 10): a noisy SAC run whose return fell back in early "
-    "learning (steps 1,400-1,700 of 10,000); median delay 3.0% (baseline 4.0%); paired delay 3.0% vs 4.0% over "
-    "the 9 collapses both found (Canary faster on 7, the baseline on 1).",
-    "heldout4 (20 runs), the same detectors: recall 0.89 (8 of 9; baseline 0.67; the miss is a PPO run given 200 "
-    "epochs that ended at 42% of its progress without ever staying low), false alarms 1 of 11 healthy runs, a "
-    "warning (baseline 11 of 11): an SAC entropy warning on an InvertedPendulum run whose reward change lowered "
-    "its entropy 0.7 nats, under the outcome rule's 1 nat; median delay 3.3% (baseline 4.0%); paired 3.3% vs "
-    "4.0% over 6. Batches 3 and 4 together (19 collapses, 21 healthy): recall 0.95 (baseline 0.79), false "
-    "alarms 2 of 21 (baseline 21 of 21), median delay 3.0% (baseline 4.0%), paired 3.0% vs 4.0% over 15 "
-    "(Canary faster on 11, the baseline on 2).",
-    "heldout5 (28 runs, 1 excluded; 23 families none of the earlier batches has: SAC on HalfCheetah, Hopper, "
-    "Walker2d, LunarLanderContinuous, MountainCarContinuous, PPO on LunarLander and Hopper, a CleanRL-style SAC, "
-    "SB3 logs with only SB3's own keys, null- and CSV-written NaNs), detectors of commit 2497b03 (their learning "
-    "rules as of b835513, frozen before the batch was trained): recall 0.83 (10 of 12; baseline 0.75), false "
-    "alarms 2 of 15 healthy runs (baseline 4 of 15), median delay 8.1% (baseline 10.0%). Missed: an SB3 SAC "
-    "Hopper run given an alive penalty (episode length and return), and an InvertedPendulum run whose 50x "
-    "learning rate cut alpha 15-fold and the entropy 1.05 nats (just over the rule's 1 nat). False alarms: an "
-    "entropy alert on an InvertedPendulum run whose target entropy was -30 from step 0 (alpha fell 1000-fold; "
-    "the entropy stayed above the rule's -4 nats per dimension, so healthy by outcome), and a return crash on "
-    "the CleanRL-style tau = 1 run, which fell at the intervention and recovered. Slow detections: the "
-    "CleanRL-style entropy collapse (31% of the run: alpha had not settled before the target changed, so only "
-    "the alpha-below-1e-3 rule fired), PPO LunarLander collapses that begin well after their intervention "
-    "(10-18%), and HalfCheetah's 50x learning rate (23%). Whole set then (62 collapses, 68 healthy): recall "
-    "0.94, false alarms 0.10, median delay 4.0%; leave-one-family-out pooled over 41 families the same (the "
-    "shipped settings won on all but 3 families); baseline 0.79, 0.84, 4.3%.",
-]
+# detector changes looked at the batch: the figures the detectors earned before anyone tuned them on it. Data,
+# in FIRST_SCORES.json beside the logs; a new batch's first score is appended there when it is scored.
+FIRST_SCORES_FILE = OUT_DIR / "FIRST_SCORES.json"
+
+
+def first_scores() -> list[dict[str, Any]]:
+    """The held-out batches' first scores, oldest first."""
+    scores: list[dict[str, Any]] = json.loads(FIRST_SCORES_FILE.read_text())
+    return scores
+
+
+def _fraction(pair: list[int] | None) -> str:
+    return "-" if pair is None else f"{pair[0]}/{pair[1]} ({pair[0] / pair[1]:.2f})"
+
+
+def first_scores_md(scores: list[dict[str, Any]]) -> list[str]:
+    """The first scores as a markdown table, each batch's note under it."""
+    lines = [
+        "| batch | runs | detectors | recall | false alarms | median delay | baseline recall | baseline false "
+        "alarms | baseline delay | paired delay (both found) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for s in scores:
+        canary, base, paired = s["canary"], s["baseline"], s.get("paired_delay_pct")
+        base_recall = base.get("recall")
+        lines.append(
+            f"| {s['batch']} | {s['runs']}"
+            + (f" ({s['excluded']} excluded)" if s.get("excluded") else "")
+            + f" | {s['detectors']} | {_fraction(canary['recall'])} | {_fraction(canary['false_alarms'])} "
+            f"| {canary['median_delay_pct']}% | {'-' if base_recall is None else base_recall} "
+            f"| {_fraction(base.get('false_alarms'))} | {base['median_delay_pct']}% | "
+            + (
+                "-"
+                if paired is None
+                else f"{paired['canary']}% vs {paired['baseline']}% over {paired['collapses']}"
+            )
+            + " |"
+        )
+    lines.append("")
+    lines += [f"- {s['batch']}: {s.get('about', '')} {s['note']}".replace(":  ", ": ") for s in scores]
+    return lines
 
 
 def _log_format(entry: dict[str, Any]) -> str:
@@ -144,7 +147,7 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "",
         "First scores of the held-out batches:",
         "",
-        *[f"- {line}" for line in FIRST_SCORES],
+        *first_scores_md(first_scores()),
         "",
         "The fifth held-out batch (heldout5): families the set lacked, made by other generators:",
         "",

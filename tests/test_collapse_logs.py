@@ -21,7 +21,8 @@ MANIFEST = (
 
 def _load(name: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
+    assert spec is not None
+    assert spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module  # dataclasses look their module up while the class is built
     spec.loader.exec_module(module)
@@ -41,11 +42,13 @@ def test_manifest_describes_every_file_with_its_label_and_command() -> None:
         assert entry["label"] in ("healthy", "collapse", "excluded")
         assert entry["command"].endswith(f"--only {name}")
         if entry["label"] == "collapse":
-            assert entry["signatures"] and entry["onset_step"] is not None
+            assert entry["signatures"]
+            assert entry["onset_step"] is not None
         elif entry["label"] == "excluded":
             assert entry["note"], name  # why it is left out
         else:
-            assert entry["onset_step"] is None and not entry["signatures"]
+            assert entry["onset_step"] is None
+            assert not entry["signatures"]
 
 
 def test_every_label_agrees_with_what_its_log_shows() -> None:
@@ -59,7 +62,32 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
         assert all(v is not False for v in seen["labelled"].values()), (name, seen)
         if entry["label"] == "healthy":
             assert seen["return_retained"] is None or seen["return_retained"] >= 0.5, (name, seen)
-        assert entry["split"] in ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5"), name
+        assert entry["split"] in (
+            "tuning",
+            "heldout1",
+            "heldout2",
+            "heldout3",
+            "heldout4",
+            "heldout5",
+            "heldout6",
+        ), name
+
+
+def test_first_scores_are_data_about_batches_of_the_set() -> None:
+    """Each held-out batch's first score is kept as figures (FIRST_SCORES.json), not prose, and adds up."""
+    scores = _load("make_collapse_logs").first_scores()
+    batches = {entry["split"] for entry in MANIFEST.values()}
+    for s in scores:
+        assert s["batch"] in batches
+        found, collapses = s["canary"]["recall"]
+        alarms, healthy = s["canary"]["false_alarms"]
+        assert 0 <= found <= collapses
+        assert 0 <= alarms <= healthy
+        in_batch = [e for e in MANIFEST.values() if e["split"] == s["batch"]]
+        scored = [e for e in in_batch if e["label"] != "excluded"]
+        # a batch's first score counted every run it had then; runs are never dropped from the set afterwards
+        assert collapses + healthy <= len(scored), s["batch"]
+        assert s["runs"] <= len(in_batch), s["batch"]
 
 
 def test_the_set_is_small() -> None:
