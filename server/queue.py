@@ -32,12 +32,11 @@ from typing import Any
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from server.models import Alert, Checkpoint, Job, JobEvent, Run, Worker
+from server.models import Job, JobEvent, Run, Worker
+from server.resume import Resume, latest_checkpoint, resume_of_new_run, rollback_target
 from server.services.errors import ConflictError, NotFoundError
 
 ERROR_TAIL_CHARS = 8000
-# Signatures about the machine, not learning: they never choose where a rollback returns to.
-INFRASTRUCTURE_SIGNATURES = ("throughput_drop",)
 
 # Called as hook(session, run_id, checkpoint_step) when a rollback is delivered, in the heartbeat's transaction.
 OnRollback = Callable[[Session, int, int], None]
@@ -135,18 +134,6 @@ def error_tail(error: str | None) -> str | None:
 
 
 @dataclass(frozen=True)
-class Resume:
-    """Where a claimed job picks up: a stored checkpoint."""
-
-    checkpoint_id: int
-    path: str
-    step: int
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"checkpoint_id": self.checkpoint_id, "path": self.path, "step": self.step}
-
-
-@dataclass(frozen=True)
 class Claim:
     """A job handed to a worker, with everything it needs to start or resume."""
 
@@ -171,31 +158,6 @@ def get_job(session: Session, job_id: int) -> Job:
     if job is None:
         raise NotFoundError("job", job_id)
     return job
-
-
-def latest_checkpoint(
-    session: Session, run_id: int, *, healthy_only: bool = False, before_step: int | None = None
-) -> Resume | None:
-    """The run's newest checkpoint still on disk (optionally healthy, optionally before a step)."""
-    stmt = select(Checkpoint).where(Checkpoint.run_id == run_id, Checkpoint.deleted_at.is_(None))
-    if healthy_only:
-        stmt = stmt.where(Checkpoint.healthy.is_(True))
-    if before_step is not None:
-        stmt = stmt.where(Checkpoint.step < before_step)
-    ckpt = session.scalars(stmt.order_by(Checkpoint.step.desc(), Checkpoint.id.desc()).limit(1)).first()
-    return None if ckpt is None else Resume(ckpt.id, ckpt.path, ckpt.step)
-
-
-def rollback_target(session: Session, run_id: int) -> Resume | None:
-    """The last healthy checkpoint before the run's latest alert onset (or the last healthy one)."""
-    onset = session.scalar(
-        select(Alert.onset_step)
-        .where(Alert.run_id == run_id, Alert.signature.not_in(INFRASTRUCTURE_SIGNATURES))
-        .order_by(Alert.id.desc())
-        .limit(1)
-    )
-    target = latest_checkpoint(session, run_id, healthy_only=True, before_step=onset)
-    return target or latest_checkpoint(session, run_id, healthy_only=True)
 
 
 def upsert_worker(
@@ -284,18 +246,9 @@ def claim(
     run.finished_at = None
     upsert_worker(session, worker_id=worker_id, now=now, name=name, host=host, pid=pid, current_job_id=job.id)
     session.flush()
-    return Claim(job=job, run=run, resume=latest_checkpoint(session, run.id) or _resume_from(session, run))
-
-
-def _resume_from(session: Session, run: Run) -> Resume | None:
-    """Where a run with no checkpoint of its own starts: the checkpoint its config's resume_from names."""
-    spec = (run.config or {}).get("resume_from")
-    if not spec:
-        return None
-    from server.services.checkpoints import resolve_resume_from  # services import the queue
-
-    ckpt, _source = resolve_resume_from(session, str(spec))
-    return None if ckpt is None else Resume(ckpt.id, ckpt.path, ckpt.step)
+    return Claim(
+        job=job, run=run, resume=latest_checkpoint(session, run.id) or resume_of_new_run(session, run)
+    )
 
 
 def _leased_job(session: Session, *, job_id: int, worker_id: str) -> Job:

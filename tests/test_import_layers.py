@@ -30,10 +30,6 @@ FLOORS = {"rl": 0, "web": 1, "server": 2, "sdk": 3, "workers": 4, "cli": 5}
 
 # (importer, imported): each a known violation, to be removed by the change that fixes it.
 ALLOWED: dict[tuple[str, str], str] = {
-    # The queue -> services.checkpoints -> services.runs / services.workers -> queue loop: the queue asks the
-    # checkpoint service for a resume target, which the services (above the queue) import it back for.
-    # Broken when resume/checkpoint selection moves into one module below both.
-    ("server.queue", "server.services.checkpoints"): "loop: queue -> services -> queue",
 }
 
 

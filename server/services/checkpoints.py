@@ -208,33 +208,3 @@ def list_checkpoints(session: Session, *, run_id: int, include_deleted: bool = F
     if not include_deleted:
         stmt = stmt.where(Checkpoint.deleted_at.is_(None))
     return list(session.scalars(stmt.order_by(Checkpoint.step, Checkpoint.id)).all())
-
-
-def resolve_resume_from(session: Session, spec: str) -> tuple[Checkpoint | None, Run | None]:
-    """The checkpoint a `resume_from` names, and the run that wrote it.
-
-    `spec` is a run id (`12`: that run's newest healthy checkpoint), `checkpoint:<id>`, or a checkpoint path
-    the server registered. A run with no checkpoint gives (None, run); an unknown path gives (None, None).
-    """
-    text = spec.strip()
-    if text.isdigit():
-        run = session.get(Run, int(text))
-        if run is None:
-            return None, None
-        ckpt = session.scalars(
-            select(Checkpoint)
-            .where(Checkpoint.run_id == run.id, Checkpoint.deleted_at.is_(None), Checkpoint.healthy.is_(True))
-            .order_by(Checkpoint.step.desc(), Checkpoint.id.desc())
-            .limit(1)
-        ).first()
-        return ckpt, run
-    prefix, _, number = text.partition(":")
-    if prefix in ("checkpoint", "ckpt") and number.isdigit():
-        found = session.get(Checkpoint, int(number))
-    else:
-        found = session.scalars(
-            select(Checkpoint).where(Checkpoint.path == text).order_by(Checkpoint.id.desc()).limit(1)
-        ).first()
-    if found is None or found.deleted_at is not None:
-        return None, None
-    return found, session.get(Run, found.run_id)

@@ -17,7 +17,7 @@ from rl.env_catalog import is_maniskill, maniskill_data_dir, missing_maniskill_a
 from server import queue
 from server.models import Job, JobEvent, Run
 from server.queue import JobStatus
-from server.services.checkpoints import resolve_resume_from
+from server.resume import resolve_resume_from
 from server.services.errors import InvalidInputError
 from server.webhooks import WebhookURLError, check_webhook_url
 
