@@ -179,7 +179,7 @@ def documented_operations(app: FastAPI) -> set[str]:
 
 
 def assert_clean(app: FastAPI, report: FuzzReport) -> None:
-    print(report.describe())  # the counts, in the test's output when run with -s
+    print(report.describe())  # noqa: T201 (the counts, in the test's output when run with -s)
     assert not report.errors, report.describe()
     assert not report.failures, report.describe()
     # Every operation was exercised (a skipped one would pass silently).

@@ -158,7 +158,8 @@ def test_run_page_shows_charts_grouped_by_prefix(page: Any, live_server: Any, tw
     # The line holds the run's 21 logged points (the last value per bucket).
     assert page.eval_on_selector(chart, "c => c.data[c.data.length - 1].y.length") == 21
     prefixes = page.eval_on_selector_all("section.chart-group", "els => els.map(e => e.dataset.prefix)")
-    assert prefixes[:2] == ["eval", "losses"] and "time" in prefixes
+    assert prefixes[:2] == ["eval", "losses"]
+    assert "time" in prefixes
     assert page.locator("#run-name").text_content() == "sac-s1"
     # Switching to training wall time redraws the charts on that axis.
     page.select_option("#x-axis", "train_time")
@@ -167,7 +168,8 @@ def test_run_page_shows_charts_grouped_by_prefix(page: Any, live_server: Any, tw
         " return c && c.layout && c.layout.xaxis.title.text === 'training seconds'; }"
     )
     xs = page.eval_on_selector(chart, "c => c.data[c.data.length - 1].x")
-    assert xs[0] == 0 and xs[-1] == pytest.approx(20 * (0.5 + 0.35))
+    assert xs[0] == 0
+    assert xs[-1] == pytest.approx(20 * (0.5 + 0.35))
     assert page.locator(f"{chart} .scatterlayer .trace").count() >= 3
     shot(page, "run")
     assert not page.script_errors, page.script_errors
@@ -190,7 +192,8 @@ def test_compare_two_groups_draws_two_means_two_bands_and_the_small_n_warning(
     assert page.locator("#compare-chart .scatterlayer .trace .fills path").count() >= 2
     assert page.locator("#groups-table .n-runs").all_text_contents() == ["3", "3"]
     warnings = page.locator("#compare-warnings .small-n").all_text_contents()
-    assert len(warnings) == 2 and all("n = 3" in w for w in warnings)
+    assert len(warnings) == 2
+    assert all("n = 3" in w for w in warnings)
     assert page.locator("#threshold-table .reached").count() == 2
     shot(page, "compare")
     # Per-seed traces on demand: three per group.
@@ -227,7 +230,8 @@ def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_
     runs = httpx.get(f"{live_server.url}/api/runs", params={"group": "from-the-form"}, timeout=10).json()[
         "runs"
     ]
-    assert len(runs) == 3 and {r["status"] for r in runs} == {"queued"}
+    assert len(runs) == 3
+    assert {r["status"] for r in runs} == {"queued"}
     page.click("text=See them in Runs")
     page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
     assert not page.script_errors, page.script_errors
@@ -271,7 +275,8 @@ def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(page: Any, li
     assert shown == signatures
     assert page.locator("#alerts-table tbody tr a", has_text="ppo-epochs-collapse").count() == len(api)
     onset = page.locator(".onset-link").first.get_attribute("href")
-    assert onset is not None and onset.startswith(f"/runs/{rid}?at=")
+    assert onset is not None
+    assert onset.startswith(f"/runs/{rid}?at=")
     page.select_option("[name='severity']", "critical")
     page.wait_for_function(
         "n => document.querySelectorAll('#alerts-table tbody tr').length === n",

@@ -68,7 +68,8 @@ def test_worker_with_no_server_says_so_in_one_line_before_starting_any_executor(
     server = f"http://127.0.0.1:{port}"
     assert main(["worker", "--executor", "ray", "--server", server, "--token", "t"]) == 2
     err = capsys.readouterr().err
-    assert f"cannot reach the Canary server at {server}" in err and err.count("\n") == 1
+    assert f"cannot reach the Canary server at {server}" in err
+    assert err.count("\n") == 1
 
 
 def test_up_says_clearly_when_the_port_is_taken(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -195,7 +196,8 @@ def test_canary_worker_hands_every_flag_but_the_token_to_the_worker_program() ->
         ]
     )
     argv = worker_argv(args)
-    assert argv[1:3] == ["-m", "workers"] and "t" not in argv
+    assert argv[1:3] == ["-m", "workers"]
+    assert "t" not in argv
     handed = worker_program.build_parser().parse_args(argv[3:])
     assert {**vars(handed), "token": "t"} == vars(args)
     plain = _worker_subparser().parse_args(["--server", "http://127.0.0.1:9"])
@@ -223,5 +225,6 @@ def test_the_worker_program_says_in_one_line_why_it_cannot_start(tmp_path: Path)
             text=True,
             timeout=60,
         )
-        assert done.returncode == 2 and done.stderr.startswith(message), done.stderr
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.startswith(message), done.stderr
         assert done.stderr.count("\n") == 1

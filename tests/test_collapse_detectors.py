@@ -104,7 +104,8 @@ def test_success_crash_fires_after_a_real_success_level() -> None:
     success = np.clip(learning_curve(rng, 0.0, 0.9, 0.05), 0, 1)
     crashed = crash_at(success, 150, 0.02, over=2)
     found = of(run({"eval/success_once": crashed}), "success_crash")
-    assert found and 148 * STEP <= found[0].onset_step <= 151 * STEP
+    assert found
+    assert 148 * STEP <= found[0].onset_step <= 151 * STEP
 
 
 def test_success_crash_ignores_a_run_that_never_succeeded() -> None:
@@ -118,7 +119,8 @@ def test_episode_length_crash_on_a_task_that_terminates_on_failure() -> None:
     lengths = np.clip(learning_curve(rng, 20, 500, 15), 1, 500)
     crashed = crash_at(lengths, 100, 18)
     found = of(run({"rollout/ep_len_mean": crashed}), "episode_length_crash")
-    assert found and 98 * STEP <= found[0].onset_step <= 101 * STEP
+    assert found
+    assert 98 * STEP <= found[0].onset_step <= 101 * STEP
     assert found[0].detected_step - 100 * STEP <= 10 * STEP
 
 
@@ -187,7 +189,8 @@ def test_sac_entropy_collapse_fires_with_onset_near_the_start(context: RunContex
     assert found, "entropy collapse not detected"
     assert 95 * STEP <= found[0].onset_step <= 104 * STEP
     assert found[0].detected_step <= 125 * STEP
-    assert "alpha" in found[0].advice and "target entropy" in found[0].advice
+    assert "alpha" in found[0].advice
+    assert "target entropy" in found[0].advice
 
 
 def test_sac_entropy_dip_that_alpha_pulls_back_is_healthy() -> None:
@@ -216,7 +219,8 @@ def test_alpha_runaway() -> None:
     alpha = 0.1 * np.exp(rng.normal(0, 0.05, N))
     alpha[120:] = 0.1 * np.exp(0.2 * np.arange(N - 120))
     found = of(run({"train/ent_coef": alpha}), "alpha_runaway")
-    assert found and 118 * STEP <= found[0].onset_step <= 135 * STEP
+    assert found
+    assert 118 * STEP <= found[0].onset_step <= 135 * STEP
     assert found[-1].severity == "critical"
 
 
@@ -250,7 +254,8 @@ def test_action_saturation_warns_when_performance_lags() -> None:
     ret = learning_curve(rng, -1000, -200, 20)
     ret[110:] = -900 + rng.normal(0, 20, N - 110)
     found = of(run({"train/action_saturation": sat, "eval/return": ret}), "action_saturation")
-    assert found and found[0].severity == "warning"
+    assert found
+    assert found[0].severity == "warning"
     assert 105 * STEP <= found[0].onset_step <= 111 * STEP
     healthy = np.clip(0.3 + rng.normal(0, 0.05, N), 0, 1)  # bang-bang control on a solved task
     assert (
@@ -267,7 +272,8 @@ def test_q_divergence_from_growth_and_from_the_reward_bound() -> None:
     q = learning_curve(rng, -1, -80, 3, rise=40)
     q[120:] = -80 * np.exp(0.4 * np.arange(N - 120))  # ten-fold within six points
     found = of(run({"losses/qf1_values": q}), "q_divergence")
-    assert found and 118 * STEP <= found[0].onset_step <= 135 * STEP
+    assert found
+    assert 118 * STEP <= found[0].onset_step <= 135 * STEP
     assert found[-1].severity == "critical"
     # with returns and lengths known, |Q| beyond the bound is divergence even when it grew slowly; the bound is
     # max(r / (1 - gamma), max |return|) = max(5 / 0.01, 1000)
@@ -276,7 +282,8 @@ def test_q_divergence_from_growth_and_from_the_reward_bound() -> None:
     found = of(
         run({"losses/qf_mean_values": slow, "train/return": ret, "train/episode_len": length}), "q_divergence"
     )
-    assert found and found[0].evidence["bound"] == pytest.approx(1000.0)
+    assert found
+    assert found[0].evidence["bound"] == pytest.approx(1000.0)
 
 
 def test_q_growing_to_its_level_early_is_healthy() -> None:
@@ -291,7 +298,9 @@ def test_critic_loss_explosion_is_a_q_divergence_warning() -> None:
     loss = np.abs(1.0 + rng.normal(0, 0.2, N))
     loss[150:] = 1e4
     found = of(run({"train/critic_loss": loss}), "q_divergence")
-    assert found and found[0].severity == "warning" and 149 * STEP <= found[0].onset_step <= 151 * STEP
+    assert found
+    assert found[0].severity == "warning"
+    assert 149 * STEP <= found[0].onset_step <= 151 * STEP
 
 
 def test_a_larger_critic_loss_explosion_is_believed_sooner_but_never_on_one_point() -> None:
@@ -300,12 +309,15 @@ def test_a_larger_critic_loss_explosion_is_believed_sooner_but_never_on_one_poin
     huge = base.copy()
     huge[150:] = 1e5  # 10^5 x the reference: two points carry the evidence of three at 100x
     found = of(run({"train/critic_loss": huge}), "q_divergence")
-    assert found and found[0].detected_step == 152 * STEP and found[0].onset_step == 150 * STEP
+    assert found
+    assert found[0].detected_step == 152 * STEP
+    assert found[0].onset_step == 150 * STEP
     assert found[0].evidence["evidence_log10"] >= 6
     bare = base.copy()
     bare[150:] = 150.0  # just above 100x: it takes the full three points
     found = of(run({"train/critic_loss": bare}), "q_divergence")
-    assert found and found[0].detected_step == 153 * STEP
+    assert found
+    assert found[0].detected_step == 153 * STEP
     spikes = base.copy()
     spikes[[60, 100, 140]] = 1e8  # single enormous spikes, each followed by a normal point
     assert of(run({"train/critic_loss": spikes}), "q_divergence") == []
@@ -329,7 +341,8 @@ def test_throughput_from_a_since_the_start_average() -> None:
     elapsed = np.cumsum(STEP / rate)
     fps = np.array(steps()) / elapsed  # SB3's time/fps: steps since start / seconds since start
     found = of(run({"time/fps": fps}), "throughput_drop")
-    assert found and found[0].onset_step == 140 * STEP
+    assert found
+    assert found[0].onset_step == 140 * STEP
 
 
 def test_throughput_from_wall_times_when_no_rate_is_logged() -> None:
@@ -374,8 +387,10 @@ def test_a_sudden_critic_loss_jump_is_a_leading_shift_with_onset_at_the_jump() -
     loss = np.exp(rng.normal(0, 0.1, N))
     loss[120:] *= 20.0
     lead = _lead_board({"losses/qf_loss": loss})["losses/qf_loss"]
-    assert lead[0] == "critic_loss" and lead[3] == 1
-    assert lead[1] == 120 * STEP and lead[2] <= 123 * STEP
+    assert lead[0] == "critic_loss"
+    assert lead[3] == 1
+    assert lead[1] == 120 * STEP
+    assert lead[2] <= 123 * STEP
 
 
 def test_a_slow_drift_is_not_a_leading_shift() -> None:
@@ -399,7 +414,8 @@ def test_a_drop_to_a_third_with_a_critic_shock_is_a_return_crash_placed_at_the_s
     loss = np.exp(rng.normal(0, 0.1, N))
     loss[116:] *= 30.0  # the critic jumps a few points before the return falls (a reward change)
     found = of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash")
-    assert found and found[0].severity == "warning"
+    assert found
+    assert found[0].severity == "warning"
     assert found[0].onset_step == 116 * STEP
     assert found[0].detected_step <= 124 * STEP
     assert found[0].evidence["agreeing_shift"]["signal"] == "critic_loss"
@@ -428,7 +444,8 @@ def test_sac_alpha_falling_suddenly_with_the_entropy_is_an_early_entropy_collaps
     log_alpha[100:] = np.log(0.2) - 0.4 - 0.2 * k  # the target entropy dropped: the tuner cuts alpha at once
     entropy[100:] -= np.minimum(4.0, 0.15 * (k + 1))  # ... and the entropy follows
     found = of(run({"losses/entropy": entropy, "losses/alpha": np.exp(log_alpha)}), "sac_entropy_collapse")
-    assert found and found[0].severity == "warning"
+    assert found
+    assert found[0].severity == "warning"
     assert 99 * STEP <= found[0].onset_step <= 100 * STEP
     assert found[0].detected_step <= 106 * STEP
     assert "alpha_shift" in found[0].evidence
@@ -459,7 +476,8 @@ def _target_entropy_drop(seed: int, *, alpha_rises: bool) -> list[Alert]:
 
 def test_an_alpha_loss_shock_with_the_entropy_falling_is_an_early_entropy_collapse() -> None:
     found = of(_target_entropy_drop(36, alpha_rises=False), "sac_entropy_collapse")
-    assert found and found[0].severity == "warning"
+    assert found
+    assert found[0].severity == "warning"
     assert 99 * STEP <= found[0].onset_step <= 100 * STEP
     assert found[0].detected_step <= 104 * STEP
     assert "alpha_shift" in found[0].evidence

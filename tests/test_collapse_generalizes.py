@@ -113,14 +113,16 @@ def test_entropy_collapse_is_found_from_sb3s_default_keys_alone() -> None:
     assert 5000 <= first.detected_step <= 5500  # within 5% of the run after the target changed at 5000
     assert first.onset_step == 5000
     assert first.evidence["entropy_minus_target"] > 3  # read back from (alpha, alpha loss)
-    assert first.evidence["metric"] == "train/ent_coef" and "logged_value" in first.evidence
+    assert first.evidence["metric"] == "train/ent_coef"
+    assert "logged_value" in first.evidence
 
 
 def test_a_target_entropy_mis_set_from_the_first_logged_point_is_caught_by_alpha_alone() -> None:
     """Only the stretch after the target changed: no settled alpha to compare with, the bounds still hold."""
     points = real_log("sb3_sac_pendulum_low_target_entropy_s1", default_keys_only=True, after=5000)
     hits = found(points, "sac_entropy_collapse")
-    assert hits and hits[0].evidence["alpha"] < 1e-2
+    assert hits
+    assert hits[0].evidence["alpha"] < 1e-2
 
 
 @pytest.mark.parametrize(
@@ -139,7 +141,8 @@ def test_a_critic_diverging_from_the_first_logged_point_is_caught_by_the_reward_
     """No healthy stretch to compare with and no Q logged: the critic loss and the actor loss pass the bound."""
     points = real_log(name, default_keys_only=True, after=5000)
     hits = found(points, "q_divergence")
-    assert hits and hits[0].severity == "critical"
+    assert hits
+    assert hits[0].severity == "critical"
     assert hits[0].detected_step <= 5300  # within three log points of the first one
     assert hits[0].evidence["q_bound"] > 0
 
@@ -159,7 +162,8 @@ def test_sb3s_actor_loss_stands_in_for_q_in_a_sac_run() -> None:
         if p.key != "train/critic_loss"
     ]
     hits = found(points, "q_divergence")
-    assert hits and hits[0].key == "train/actor_loss"
+    assert hits
+    assert hits[0].key == "train/actor_loss"
 
 
 # -- throughput read from the logged rate ------------------------------------------------------------------
@@ -181,7 +185,8 @@ def test_a_real_drop_in_a_cumulative_rate_is_still_found() -> None:
         elapsed += 1_000 / (1_000.0 if step <= 120_000 else 200.0)
         mon.feed("charts/SPS", step, float(int(step / elapsed)))
     drops = [a for a in episodes_of(mon.alerts) if a.signature == "throughput_drop"]
-    assert len(drops) == 1 and 110_000 <= drops[0].onset_step <= 121_000
+    assert len(drops) == 1
+    assert 110_000 <= drops[0].onset_step <= 121_000
 
 
 # -- doctor as a CI gate --------------------------------------------------------------------------------
@@ -197,7 +202,8 @@ def test_doctor_fail_on_gates_by_severity(tmp_path: Path) -> None:
     log = tmp_path / "warn.jsonl"
     log.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
     alerts = diagnose(load_points(log))
-    assert alerts and {a.severity for a in alerts} == {"warning"}
+    assert alerts
+    assert {a.severity for a in alerts} == {"warning"}
     assert canary_main(["doctor", str(log), "--fail-on", "critical"]) == 0
     assert canary_main(["doctor", str(log), "--fail-on", "warning"]) == 1
     assert canary_main(["doctor", str(log)]) == 1
@@ -258,6 +264,8 @@ def test_a_target_changed_before_alpha_settled_is_caught_by_the_gap_jumping_open
         read_points(LOG_DIR / "cleanrl_sac_hopper_low_target_entropy_s2"), key=lambda p: p.step
     )
     hits = found(collapsed, "sac_entropy_collapse")
-    assert hits and 6_000 <= hits[0].detected_step <= 7_000 and hits[0].onset_step == 6_000
+    assert hits
+    assert 6_000 <= hits[0].detected_step <= 7_000
+    assert hits[0].onset_step == 6_000
     healthy = sorted(read_points(LOG_DIR / "cleanrl_sac_hopper_healthy_s1"), key=lambda p: p.step)
     assert found(healthy, "sac_entropy_collapse") == []

@@ -148,7 +148,8 @@ def test_sb3_ppo_entropy_loss_is_read_as_entropy() -> None:
         h = 1.4 if i < 100 else -4.0
         mon.feed("train/entropy_loss", STEP * (i + 1), -h)
     found = [a for a in mon.alerts if a.signature == "ppo_entropy_collapse"]
-    assert found and found[0].evidence["entropy"] == pytest.approx(-4.0)
+    assert found
+    assert found[0].evidence["entropy"] == pytest.approx(-4.0)
 
 
 def test_context_from_a_run_config() -> None:
@@ -165,7 +166,8 @@ def test_context_from_a_run_config() -> None:
     )
     ctx = RunContext.from_run_config(cfg, action_dim=4, discrete=False)
     assert (ctx.algo, ctx.action_dim, ctx.target_entropy, ctx.gamma) == ("sac", 4, -4.0, 0.8)
-    assert ctx.warmup_step() == 2500 and ctx.terminates_on_failure is False
+    assert ctx.warmup_step() == 2500
+    assert ctx.terminates_on_failure is False
     mon = Monitor(ctx)
     assert mon.context.disabled == ["throughput_drop"]
     assert Monitor.from_state(json.loads(json.dumps(mon.state_dict()))).context == ctx

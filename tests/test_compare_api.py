@@ -72,9 +72,12 @@ def test_mean_and_t_interval_per_grid_point_with_n_falling_where_runs_end(
     r = get(client, run_ids=ids, metric="eval/return", points=11)
     assert r.status_code == 200, r.text
     body = r.json()
-    assert body["method"]["center"] == "mean" and body["method"]["band"] == "t95"
+    assert body["method"]["center"] == "mean"
+    assert body["method"]["band"] == "t95"
     (g,) = body["groups"]
-    assert g["label"] == "g-sac" and g["run_ids"] == runs["sac"] and g["n_runs"] == 3
+    assert g["label"] == "g-sac"
+    assert g["run_ids"] == runs["sac"]
+    assert g["n_runs"] == 3
     assert g["x"] == pytest.approx(list(np.linspace(0, 100, 11)))
     assert g["n"] == [3] * 6 + [2] * 5
     x = 40.0
@@ -95,7 +98,8 @@ def test_group_by_config_path_and_group_statistics_do_not_depend_on_other_groups
     both = get(client, run_ids=every, metric="eval/return", group_by="algo", center="iqm", points=21).json()
     assert [g["label"] for g in both["groups"]] == ["algo=ppo", "algo=sac"]
     assert both["groups"][1]["key"] == {"algo": "sac"}
-    assert both["method"]["band"] == "bootstrap95" and both["method"]["resamples"] == 2000
+    assert both["method"]["band"] == "bootstrap95"
+    assert both["method"]["resamples"] == 2000
     alone = get(
         client,
         run_ids=",".join(map(str, runs["sac"])),
@@ -112,7 +116,8 @@ def test_train_time_axis_and_time_to_threshold(client: TestClient, runs: dict) -
     body = get(client, run_ids=ids, metric="eval/return", x="train_time", threshold=60, points=5).json()
     (g,) = body["groups"]
     # train_time = rollout + update = step / 5 seconds.
-    assert g["x"][0] == 0 and g["x"][-1] == pytest.approx(20.0)
+    assert g["x"][0] == 0
+    assert g["x"][-1] == pytest.approx(20.0)
     t = g["time_to_threshold"]
     # First logged point with value >= 60: step 60, 30, 20 -> 12, 6, 4 seconds.
     assert [p["x"] for p in t["per_run"]] == pytest.approx([12.0, 6.0, 4.0])
@@ -127,26 +132,32 @@ def test_runs_without_timing_are_left_out_of_train_time_with_a_reason(client: Te
     ids = ",".join(map(str, runs["sac"][:1] + runs["ppo"]))
     body = get(client, run_ids=ids, metric="eval/return", x="train_time").json()
     ppo = next(g for g in body["groups"] if g["label"] == "g-ppo")
-    assert ppo["n_runs"] == 0 and len(ppo["excluded"]) == 2
+    assert ppo["n_runs"] == 0
+    assert len(ppo["excluded"]) == 2
     assert "time/rollout_time" in ppo["excluded"][0]["reason"]
     only_ppo = get(client, run_ids=",".join(map(str, runs["ppo"])), metric="eval/return", x="train_time")
-    assert only_ppo.status_code == 422 and "time/rollout_time" in only_ppo.text
+    assert only_ppo.status_code == 422
+    assert "time/rollout_time" in only_ppo.text
 
 
 def test_filters_single_run_groups_and_traces(client: TestClient, runs: dict) -> None:
     by_tag = get(client, tag="baseline", metric="eval/return", traces="true", points=6).json()
     (g,) = by_tag["groups"]
-    assert g["run_ids"] == runs["ppo"] and len(g["traces"]) == 2
+    assert g["run_ids"] == runs["ppo"]
+    assert len(g["traces"]) == 2
     assert g["traces"][0]["y"] == pytest.approx([1.0 + 0.5 * x for x in g["x"]])
     lone = get(client, run_ids=str(runs["lone"][0]), metric="eval/return").json()["groups"][0]
-    assert lone["label"] == "lone" and lone["low"][0] is None and "single run" in lone["warning"]
+    assert lone["label"] == "lone"
+    assert lone["low"][0] is None
+    assert "single run" in lone["warning"]
 
 
 def test_csv_has_the_same_numbers(client: TestClient, runs: dict) -> None:
     ids = ",".join(map(str, runs["sac"]))
     as_json = get(client, run_ids=ids, metric="eval/return", points=5, threshold=60).json()["groups"][0]
     r = get(client, run_ids=ids, metric="eval/return", points=5, threshold=60, format="csv")
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/csv")
     rows = list(csv.reader(io.StringIO(r.text)))
     assert rows[0] == ["label", "group", "x", "center", "low", "high", "n"]
     curve = rows[1:6]

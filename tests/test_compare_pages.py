@@ -21,7 +21,8 @@ from server.routers.pages import PLOTLY_URL
 )
 def test_pages_render_with_their_script_and_a_strict_csp(client: TestClient, path: str, script: str) -> None:
     r = client.get(path)
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/html")
     assert f'src="/static/{script}"' in r.text
     assert "script-src 'self'" in r.headers["content-security-policy"]
     assert "localStorage" in r.text  # the token dialog says where the token is kept
@@ -35,8 +36,10 @@ def test_static_assets_are_served(client: TestClient) -> None:
 def test_plotly_bundle_comes_from_the_installed_package_with_long_caching(client: TestClient) -> None:
     r = client.get(PLOTLY_URL)
     assert r.status_code == 200
-    assert "immutable" in r.headers["cache-control"] and "max-age=31536000" in r.headers["cache-control"]
-    assert len(r.content) > 1_000_000 and b"plotly" in r.content[:2000].lower()
+    assert "immutable" in r.headers["cache-control"]
+    assert "max-age=31536000" in r.headers["cache-control"]
+    assert len(r.content) > 1_000_000
+    assert b"plotly" in r.content[:2000].lower()
     assert client.get("/vendor/plotly-0.0.1.min.js").status_code == 404
 
 

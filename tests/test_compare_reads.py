@@ -39,7 +39,8 @@ def test_long_series_are_read_compactly_but_span_each_run_exactly(client: TestCl
     (g,) = body["groups"]
     runs = {r["id"]: r for r in g["runs"]}
     # Fewer points read than logged, at least twice the grid, and each run's own first and last x kept.
-    assert 400 <= runs[a]["points"] < 30_000 and 400 <= runs[b]["points"] < 20_000
+    assert 400 <= runs[a]["points"] < 30_000
+    assert 400 <= runs[b]["points"] < 20_000
     scale = {"step": 1.0, "train_time": 0.03, "wall_time": 1.0}[x]
     if x != "wall_time":
         assert runs[a]["x_first"] == pytest.approx(5 * scale)
@@ -55,4 +56,5 @@ def test_long_series_are_read_compactly_but_span_each_run_exactly(client: TestCl
             assert y[present] == pytest.approx(2.0 * grid[present])
         assert np.all(grid[present] >= runs[trace["run_id"]]["x_first"] - 1e-9)
         assert np.all(grid[present] <= runs[trace["run_id"]]["x_last"] + 1e-9)
-    assert g["n"][-1] == 1 and max(g["n"]) == 2
+    assert g["n"][-1] == 1
+    assert max(g["n"]) == 2

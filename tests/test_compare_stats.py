@@ -31,7 +31,8 @@ def test_t_interval_uses_only_present_runs() -> None:
     assert (band.low[1], band.high[1]) == pytest.approx((lo, hi))
     # n = 1: the run's value, no band.
     assert band.center[2] == 5.0
-    assert np.isnan(band.low[2]) and np.isnan(band.high[2])
+    assert np.isnan(band.low[2])
+    assert np.isnan(band.high[2])
 
 
 def test_t_interval_of_three_seeds_is_wider_than_z() -> None:
@@ -89,7 +90,8 @@ def test_bootstrap_with_one_run_present_has_no_band() -> None:
     band = compare.bootstrap_band(values, center="iqm", seed=0)
     assert band.n.tolist() == [2, 1]
     assert band.center[1] == 2.0
-    assert np.isnan(band.low[1]) and np.isnan(band.high[1])
+    assert np.isnan(band.low[1])
+    assert np.isnan(band.high[1])
     assert band.low[0] <= band.center[0] <= band.high[0]
 
 
@@ -150,10 +152,14 @@ def test_time_to_threshold_per_run_and_group_interval() -> None:
 def test_time_to_threshold_below_and_edge_cases() -> None:
     curves = [Curve.from_points([0, 5, 9], [3.0, 1.0, 0.5])]
     res = compare.time_to_threshold(curves, 1.0, direction="below")
-    assert res.per_run == [5.0] and res.mean == 5.0 and res.low is None
+    assert res.per_run == [5.0]
+    assert res.mean == 5.0
+    assert res.low is None
     assert "only one run" in res.notes[0]
     none = compare.time_to_threshold(curves, 100.0)
-    assert none.reached == 0 and none.mean is None and none.notes == ["no run reached the threshold"]
+    assert none.reached == 0
+    assert none.mean is None
+    assert none.notes == ["no run reached the threshold"]
     with pytest.raises(CompareInputError, match="finite"):
         compare.time_to_threshold(curves, float("nan"))
 
@@ -172,7 +178,9 @@ def test_summarize_methods_and_errors() -> None:
 def test_small_n_warning() -> None:
     assert "single run" in (compare.small_n_warning(1, np.array([1, 1])) or "")
     three = compare.small_n_warning(3, np.array([3, 3, 2, 1, 0])) or ""
-    assert "n = 3 seeds" in three and "falls to 1" in three and "no interval" in three
+    assert "n = 3 seeds" in three
+    assert "falls to 1" in three
+    assert "no interval" in three
     assert compare.small_n_warning(3, np.array([3, 3])) == (
         "n = 3 seeds (< 5): the 95% interval is wide and fragile; add seeds before concluding"
     )

@@ -102,7 +102,8 @@ def test_the_api_and_the_runs_filter_show_crashed_and_the_next_batch_brings_it_b
     headers = client.auth_headers  # type: ignore[attr-defined]
     run_id = client.post("/api/runs", json={"project": "p"}, headers=headers).json()["id"]
     run = client.get(f"/api/runs/{run_id}").json()
-    assert run["status"] == "running" and run["last_seen_at"] is not None
+    assert run["status"] == "running"
+    assert run["last_seen_at"] is not None
     # Its process died an hour ago: nothing has been heard since.
     db: Database = client.app.state.db  # type: ignore[attr-defined]
     with db.write() as session:

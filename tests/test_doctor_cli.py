@@ -102,7 +102,10 @@ def test_doctor_plain_report_says_what_when_why_and_what_to_do(
 ) -> None:
     main(["doctor", str(write_jsonl(tmp_path / "run.jsonl", crash_series()))])
     out = capsys.readouterr().out
-    assert "return crash" in out and "began near step" in out and "why:" in out and "what to do:" in out
+    assert "return crash" in out
+    assert "began near step" in out
+    assert "why:" in out
+    assert "what to do:" in out
 
 
 def test_doctor_on_a_healthy_log_says_what_it_checked(
@@ -111,16 +114,44 @@ def test_doctor_on_a_healthy_log_says_what_it_checked(
     rc = main(["doctor", str(write_jsonl(tmp_path / "ok.jsonl", healthy_series()))])
     out = capsys.readouterr().out
     assert rc == 0
-    assert "No collapse found" in out and "return (rollout/ep_rew_mean)" in out
+    assert "No collapse found" in out
+    assert "return (rollout/ep_rew_mean)" in out
 
 
 def test_doctor_reports_nan_written_by_python_json(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    series = healthy_series() + [("train/critic_loss", 101 * STEP, math.nan)]
-    rc, body = doctor_json(write_jsonl(tmp_path / "nan.jsonl", series), capsys)
+    series = [*healthy_series(), ("train/critic_loss", 101 * STEP, math.nan)]
+    _, body = doctor_json(write_jsonl(tmp_path / "nan.jsonl", series), capsys)
     assert [a["signature"] for a in body["alerts"]] == ["non_finite"]
     assert body["alerts"][0]["evidence"]["value"] == "NaN"  # spelled as the API spells it
+
+
+def _refuse_bare_tokens(token: str) -> float:
+    raise AssertionError(f"bare {token} in the output: not strict JSON, and not how the API spells it")
+
+
+def test_doctor_json_spells_nonfinite_evidence_as_the_api_does(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Whatever floats a detector leaves in its evidence, --json writes "NaN"/"Infinity"/"-Infinity"."""
+    from canary.commands import doctor
+    from rl.collapse import Alert
+
+    alert = Alert(
+        signature="q_divergence",
+        severity="critical",
+        onset_step=100,
+        detected_step=200,
+        key="train/critic_loss",
+        evidence={"value": math.inf, "floor": -math.inf, "slope": math.nan, "band": [1.5, math.inf]},
+    )
+    monkeypatch.setattr(doctor, "diagnose", lambda points, context=None: [alert])
+    rc = main(["doctor", str(write_jsonl(tmp_path / "run.jsonl", healthy_series())), "--json"])
+    out = capsys.readouterr().out
+    evidence = json.loads(out, parse_constant=_refuse_bare_tokens)["alerts"][0]["evidence"]
+    assert rc == 1
+    assert evidence == {"value": "Infinity", "floor": "-Infinity", "slope": "NaN", "band": [1.5, "Infinity"]}
 
 
 @pytest.mark.parametrize(
@@ -141,7 +172,9 @@ def test_unreadable_jsonl_is_one_clear_line(
     path.write_text(content)
     assert main(["doctor", str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("canary doctor:") and message in err and "\n" not in err
+    assert err.startswith("canary doctor:")
+    assert message in err
+    assert "\n" not in err
 
 
 def test_missing_paths_bad_csv_and_empty_tensorboard_dirs(
@@ -164,6 +197,7 @@ def test_readers_accept_non_finite_spellings_and_detect_formats(tmp_path: Path) 
     path.write_text('{"step": 1, "key": "a", "value": "Infinity"}\n{"step": 2, "key": "a", "value": NaN}\n')
     assert detect_format(path) == "jsonl"
     points = list(read_points(path))
-    assert points[0] == Point(1, None, "a", math.inf) and math.isnan(points[1].value)
+    assert points[0] == Point(1, None, "a", math.inf)
+    assert math.isnan(points[1].value)
     with pytest.raises(CanaryError, match="no such file"):
         detect_format(tmp_path / "missing.csv")

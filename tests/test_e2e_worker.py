@@ -50,7 +50,9 @@ def test_two_seeds_of_a_small_ppo_job_train_to_success_and_their_series_are_read
         run = client.get_run(int(j["run_id"]))
         assert run["status"] == "succeeded"
         steps = series_steps(client, int(j["run_id"]), "losses/policy_loss")
-        assert steps and steps[-1] == 1024 and len(steps) == len(set(steps))
+        assert steps
+        assert steps[-1] == 1024
+        assert len(steps) == len(set(steps))
         assert series_steps(client, int(j["run_id"]), "eval/return")
 
 
@@ -109,7 +111,8 @@ def test_training_error_fails_the_job_with_the_traceback_tail(
     start_worker(live_server, "--burst")
     final = wait_jobs(client, [int(job["id"])])[int(job["id"])]
     assert final["status"] == "failed"
-    assert "Traceback" in final["error"] and "checkpoint is of algo 'sac'" in final["error"]
+    assert "Traceback" in final["error"]
+    assert "checkpoint is of algo 'sac'" in final["error"]
     assert "checkpoint is of algo 'sac'" in (
         client.get_run(int(job["run_id"])).get("error_tail") or final["error"]
     )
@@ -127,5 +130,7 @@ def test_an_env_that_cannot_be_made_fails_the_job_with_one_clear_line(
     start_worker(live_server, "--burst")
     final = wait_jobs(client, [int(job["id"])])[int(job["id"])]
     assert final["status"] == "failed"
-    assert final["error"].startswith("cannot start: ") and "CUDA" in final["error"]
-    assert "Traceback" not in final["error"] and "\n" not in final["error"].strip()
+    assert final["error"].startswith("cannot start: ")
+    assert "CUDA" in final["error"]
+    assert "Traceback" not in final["error"]
+    assert "\n" not in final["error"].strip()

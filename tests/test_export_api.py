@@ -48,8 +48,11 @@ def test_parquet_round_trip_and_key_filter(client: Any) -> None:
     table = pq.read_table(io.BytesIO(answer.content))
     assert table.column_names == ["step", "wall_time", "key", "value"]
     data = table.to_pydict()
-    assert data["step"] == [10, 20, 30] and set(data["key"]) == {"losses/qf_loss"}
-    assert data["value"][0] == 0.5 and math.isnan(data["value"][1]) and data["value"][2] == math.inf
+    assert data["step"] == [10, 20, 30]
+    assert set(data["key"]) == {"losses/qf_loss"}
+    assert data["value"][0] == 0.5
+    assert math.isnan(data["value"][1])
+    assert data["value"][2] == math.inf
     assert data["wall_time"] == [1.7e9, 1.7e9 + 1, 1.7e9 + 2]
 
 
@@ -57,7 +60,8 @@ def test_export_errors(client: Any) -> None:
     run_id = _run_with_points(client)
     assert client.get(f"/api/runs/{run_id}/export", params={"format": "xlsx"}).status_code == 422
     missing = client.get(f"/api/runs/{run_id}/export", params={"keys": "nope"})
-    assert missing.status_code == 404 and "nope" in missing.json()["detail"]
+    assert missing.status_code == 404
+    assert "nope" in missing.json()["detail"]
     assert client.get("/api/runs/999/export").status_code == 404
     empty = client.post("/api/runs", json={"project": "p"}, headers=client.auth_headers).json()["id"]
     assert client.get(f"/api/runs/{empty}/export").text == "step,wall_time,key,value\n"
@@ -68,4 +72,5 @@ def test_comparison_csv_exists(client: Any) -> None:
     answer = client.get(
         "/api/compare", params={"run_ids": str(run_id), "metric": "losses/qf_loss", "format": "csv"}
     )
-    assert answer.status_code == 200 and answer.headers["content-type"].startswith("text/csv")
+    assert answer.status_code == 200
+    assert answer.headers["content-type"].startswith("text/csv")

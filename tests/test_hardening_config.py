@@ -68,7 +68,8 @@ def test_every_example_config_validates() -> None:
     for path in paths:
         load_config(path)
     gpu = load_config(CONFIGS / "pushcube_ppo.yaml")
-    assert gpu.env.num_envs == 4096 and gpu.algo_config.hidden_sizes == [256, 256, 256]
+    assert gpu.env.num_envs == 4096
+    assert gpu.algo_config.hidden_sizes == [256, 256, 256]
 
 
 def test_large_but_real_settings_still_validate() -> None:
@@ -137,7 +138,8 @@ def test_unbounded_configs_are_a_422_naming_the_field(
 def test_a_literal_infinity_token_is_a_422(client: TestClient) -> None:
     body = '{"config": {"algo": "sac", "env": {"id": "Pendulum-v1"}, "total_timesteps": 2000, "sac": {"q_lr": Infinity}}}'
     r = client.post("/api/jobs", content=body, headers={**AUTH, "Content-Type": "application/json"})
-    assert r.status_code == 422 and ["body", "config", "sac", "q_lr"] in locs(r), r.text
+    assert r.status_code == 422, r.text
+    assert ["body", "config", "sac", "q_lr"] in locs(r), r.text
     assert stored(client) == (0, 0)
 
 
@@ -181,7 +183,8 @@ def test_an_env_id_importing_an_unlisted_module_is_refused(client: TestClient, e
     r = submit(client, {**CONFIG, "env": {"id": env_id}})
     assert r.status_code == 422, r.text
     assert ["body", "config", "env", "id"] in locs(r)
-    assert "does not allow" in r.text and "CANARY_ENV_MODULES" in r.text
+    assert "does not allow" in r.text
+    assert "CANARY_ENV_MODULES" in r.text
     assert stored(client) == (0, 0)
 
 
@@ -214,8 +217,10 @@ def test_a_maniskill_task_without_its_assets_is_refused_at_submission(
     client = make_client(maniskill_asset_dir=data)
     config = {**CONFIG, "env": {"id": "PickSingleYCB-v1"}}
     r = submit(client, config)
-    assert r.status_code == 422 and ["body", "config", "env", "id"] in locs(r), r.text
-    assert "'ycb'" in r.text and "download_asset ycb" in r.text
+    assert r.status_code == 422, r.text
+    assert ["body", "config", "env", "id"] in locs(r), r.text
+    assert "'ycb'" in r.text
+    assert "download_asset ycb" in r.text
     assert stored(client) == (0, 0)
     assert submit(client, {**CONFIG, "env": {"id": "PickCube-v1"}}).status_code == 201  # bundles its assets
     (data / MANISKILL_ASSET_PATHS["ycb"]).mkdir(parents=True)

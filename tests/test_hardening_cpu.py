@@ -75,7 +75,8 @@ def test_a_compare_over_the_cost_budget_is_a_422_before_any_bootstrap(
         assert answer.status_code == 422, answer.text
         [detail] = answer.json()["detail"]
         assert detail["loc"] == ["query", "resamples"]
-        assert "750,000,000 bootstrap draws" in detail["msg"] and "budget of 100,000,000" in detail["msg"]
+        assert "750,000,000 bootstrap draws" in detail["msg"]
+        assert "budget of 100,000,000" in detail["msg"]
         assert counted_bootstraps == []
         # The same numbers without a bootstrap cost nothing to resample, and are answered.
         assert (
@@ -94,7 +95,8 @@ def test_the_compare_budget_is_a_server_setting(tmp_path: Path) -> None:
             "band": "bootstrap95",
         }
         answer = client.get("/api/compare", params=query)  # 2000 resamples × 3 runs × 200 points
-        assert answer.status_code == 422 and "budget of 1,000,000" in answer.text
+        assert answer.status_code == 422
+        assert "budget of 1,000,000" in answer.text
         assert client.get("/api/compare", params={**query, "points": 150}).status_code == 200
 
 
@@ -119,7 +121,8 @@ def test_a_repeated_compare_is_answered_from_the_cache_until_its_data_change(
         more = columnar_body({"eval/return": [(5000, 100.0)]})
         assert client.post(f"/api/runs/{run_id}/metrics", json=more, headers=AUTH).status_code == 200
         changed = client.get("/api/compare", params=query).json()
-        assert counted_bootstraps == [5000, 5000] and changed != first
+        assert counted_bootstraps == [5000, 5000]
+        assert changed != first
 
 
 # -- Rerun viewers -------------------------------------------------------------------------------------------
@@ -186,7 +189,8 @@ def test_a_viewer_is_started_only_by_an_authorized_post(tmp_path: Path) -> None:
         assert client.post(viewer).status_code == 401
         assert pool.opened == []
         answer = client.post(viewer, headers=AUTH)
-        assert answer.status_code == 200 and answer.json()["url"] == "http://127.0.0.1:1/?url=x"
+        assert answer.status_code == 200
+        assert answer.json()["url"] == "http://127.0.0.1:1/?url=x"
         assert pool.opened == [directory.resolve() / "eval.rrd"]
 
 
@@ -204,10 +208,12 @@ def test_alternating_requests_reuse_viewers_instead_of_killing_and_restarting_th
             assert pool.open(files[t % 2], now=t) == (url_a, url_b)[t % 2]
             with pytest.raises(ViewersBusy, match="try again in"):
                 pool.open(files[2], now=t + 0.5)
-        assert sorted(pool.pids()) == first and pool.running() == 2  # nothing killed, nothing restarted
+        assert sorted(pool.pids()) == first  # nothing killed, nothing restarted
+        assert pool.running() == 2
         # Once a viewer has sat unopened long enough, a new file may take its slot: the least recent goes.
         pool.open(files[2], now=100)
-        assert pool.running() == 2 and pool.open(files[1], now=101) == url_b
+        assert pool.running() == 2
+        assert pool.open(files[1], now=101) == url_b
         assert gone(first[0]) or gone(first[1])
     finally:
         pool.close()
@@ -222,7 +228,8 @@ def test_an_idle_viewer_is_stopped_after_the_timeout(tmp_path: Path, fake_rerun:
         pool.open(tmp_path / "a.rrd", now=0)
         [pid] = pool.pids()
         pool.open(tmp_path / "a.rrd", now=20)  # opened again: the idle clock starts over
-        assert pool.expire(now=45) == 1 and not gone(pid)
+        assert pool.expire(now=45) == 1
+        assert not gone(pid)
         assert pool.expire(now=51) == 0
         deadline = time.monotonic() + 10
         while not gone(pid) and time.monotonic() < deadline:

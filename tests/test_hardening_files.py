@@ -61,7 +61,8 @@ def test_a_checkpoint_path_outside_its_run_is_refused_with_422(client: TestClien
         answer = register(client, mine, 1, path)
         assert answer.status_code == 422, (path, answer.text)
         detail = answer.json()["detail"][0]
-        assert detail["loc"] == ["body", "path"] and "outside run" in detail["msg"], detail
+        assert detail["loc"] == ["body", "path"], detail
+        assert "outside run" in detail["msg"], detail
     assert client.get(f"/api/runs/{mine}/checkpoints").json() == []
 
 
@@ -77,7 +78,8 @@ def test_retention_never_deletes_another_runs_files(client: TestClient, settings
         (run_dir(settings, mine) / f"ckpt_{step}.pt").write_bytes(b"mine")
         assert register(client, mine, step, f"ckpt_{step}.pt").status_code == 201
     assert [c["step"] for c in client.get(f"/api/runs/{mine}/checkpoints").json()] == [4]
-    assert (theirs / "ckpt_1.pt").read_bytes() == b"theirs" and (theirs / "recordings").is_dir()
+    assert (theirs / "ckpt_1.pt").read_bytes() == b"theirs"
+    assert (theirs / "recordings").is_dir()
     assert not (run_dir(settings, mine) / "ckpt_3.pt").exists()  # its own dropped file does go
     assert (run_dir(settings, mine) / "ckpt_4.pt").exists()
 
@@ -110,7 +112,8 @@ def test_a_link_made_after_registration_is_not_followed_by_retention(
 def test_a_nul_byte_is_a_422_and_later_registrations_still_work(client: TestClient, settings: Any) -> None:
     run_id = make_run(client, keep_last=1)
     answer = register(client, run_id, 1, "ckpt\x00.pt")
-    assert answer.status_code == 422 and "NUL" in answer.json()["detail"][0]["msg"]
+    assert answer.status_code == 422
+    assert "NUL" in answer.json()["detail"][0]["msg"]
     assert register(client, run_id, 2, "ckpt_2.pt").status_code == 201
     assert register(client, run_id, 3, "ckpt_3.pt").status_code == 201
 
@@ -127,7 +130,8 @@ def test_rows_stored_before_paths_were_checked_do_not_break_retention(
     assert register(client, run_id, 4, "ckpt_4.pt").status_code == 201
     assert register(client, run_id, 5, "ckpt_5.pt").status_code == 201
     assert [c["step"] for c in client.get(f"/api/runs/{run_id}/checkpoints").json()] == [5]
-    assert outside.read_bytes() == b"keep me" and tmp_path.is_dir()
+    assert outside.read_bytes() == b"keep me"
+    assert tmp_path.is_dir()
 
 
 def test_a_workers_own_shared_root_is_accepted_only_in_the_runs_layout(client: TestClient) -> None:
@@ -171,7 +175,9 @@ def test_a_job_resuming_from_a_path_outside_the_store_cannot_start(tmp_path: Pat
     with pytest.raises(CheckpointError) as caught:
         run_training(TrainingTask.from_wire(payload), files=files, stop=StopFlag(files))
     code, text = describe_failure(caught.value)
-    assert code == 2 and text.startswith("cannot start: checkpoint") and "outside the artifact store" in text
+    assert code == 2
+    assert text.startswith("cannot start: checkpoint")
+    assert "outside the artifact store" in text
 
 
 class _Payload:
@@ -205,5 +211,7 @@ def test_a_real_checkpoint_with_numpy_rng_state_loads_with_the_safe_unpickler(tm
     rng = get_rng_state()
     state = {"step": 2, "rng": rng, "env_state": b"opaque", "clock": {"rollout": 1.5}}
     loaded = load_checkpoint(save_checkpoint(state, tmp_path / "ckpt.pt"))
-    assert loaded["rng"]["numpy"][0] == "MT19937" and (loaded["rng"]["numpy"][1] == rng["numpy"][1]).all()
-    assert loaded["env_state"] == b"opaque" and torch.equal(loaded["rng"]["torch"], rng["torch"])
+    assert loaded["rng"]["numpy"][0] == "MT19937"
+    assert (loaded["rng"]["numpy"][1] == rng["numpy"][1]).all()
+    assert loaded["env_state"] == b"opaque"
+    assert torch.equal(loaded["rng"]["torch"], rng["torch"])

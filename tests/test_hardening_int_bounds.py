@@ -140,7 +140,8 @@ def test_a_500_says_connection_close_and_the_next_request_succeeds(served_app: t
     conn.request("GET", "/api/health")
     first = conn.getresponse()
     first.read()
-    assert first.status == 200 and first.getheader("connection", "").lower() != "close"
+    assert first.status == 200
+    assert first.getheader("connection", "").lower() != "close"
     conn.request("GET", "/api/test-broken")
     broken = conn.getresponse()
     body = broken.read()

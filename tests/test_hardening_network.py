@@ -53,7 +53,7 @@ class Receiver:
         receiver = self
 
         class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 (the http.server API)
+            def do_POST(self) -> None:  # named by the http.server API
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 receiver.seen.append((self.path, self.headers["Host"], body))
                 self.send_response(200)
@@ -105,7 +105,8 @@ def test_a_job_webhook_to_an_internal_address_is_refused_at_submission(tmp_path:
             assert answer.status_code == 422, (url, answer.text)
             [detail] = answer.json()["detail"]
             assert detail["loc"] == ["body", "config", "collapse", "webhooks", 1], detail
-            assert "private address" in detail["msg"] and "CANARY_WEBHOOK_ALLOW_PRIVATE" in detail["msg"]
+            assert "private address" in detail["msg"]
+            assert "CANARY_WEBHOOK_ALLOW_PRIVATE" in detail["msg"]
         for url in NOT_HTTP:
             answer = submit(client, [url])
             assert answer.status_code == 422, (url, answer.text)
@@ -141,7 +142,8 @@ def test_a_name_that_resolves_to_an_internal_address_at_send_time_is_not_posted_
             return rows if rows and all(r.status == "failed" for r in rows) else None
 
         [row] = wait_for(settled)
-    assert "resolves to 127.0.0.1" in (row.last_error or "") and "private address" in (row.last_error or "")
+    assert "resolves to 127.0.0.1" in (row.last_error or "")
+    assert "private address" in (row.last_error or "")
     assert receiver.seen == []
 
 
@@ -171,10 +173,8 @@ def test_a_host_header_the_server_does_not_know_is_refused(tmp_path: Path) -> No
         for host in REBOUND:
             answer = client.get("/api/runs", headers={"Host": host})
             assert answer.status_code == 400, host
-            assert (
-                "trusted_hosts" in answer.json()["detail"]
-                and "CANARY_TRUSTED_HOSTS" in answer.json()["detail"]
-            )
+            assert "trusted_hosts" in answer.json()["detail"]
+            assert "CANARY_TRUSTED_HOSTS" in answer.json()["detail"]
         assert client.get("/api/health", headers={"Host": "evil.example"}).status_code == 400
         for host in (
             "localhost",

@@ -37,18 +37,22 @@ def test_a_child_that_prints_noise_before_it_cannot_start_fails_with_its_own_one
     }
     execution = executor.start(ClaimedJob.from_claim(job))
     exit = execution.collect()
-    assert exit.returncode == 2 and NOISE in exit.stderr_tail  # the noise did reach stderr
+    assert exit.returncode == 2
+    assert NOISE in exit.stderr_tail  # the noise did reach stderr
     report = decide_report(exit, requested=None, lease_lost=False, killed=False)
     assert report.status == "failed"
-    assert report.error is not None and report.error.startswith("cannot start: invalid run config: algo")
-    assert NOISE not in report.error and "\n" not in report.error
+    assert report.error is not None
+    assert report.error.startswith("cannot start: invalid run config: algo")
+    assert NOISE not in report.error
+    assert "\n" not in report.error
 
 
 def test_a_training_error_is_reported_from_the_childs_result_not_the_stderr_tail() -> None:
     traceback = 'Traceback (most recent call last):\n  File "ppo.py", line 9\nRuntimeError: loss is NaN'
     noisy = ChildExit(1, {"outcome": "failed", "exit_code": 1, "error": traceback}, f"{NOISE}\n{traceback}")
     report = decide_report(noisy, requested=None, lease_lost=False, killed=False)
-    assert report.status == "failed" and report.error == traceback
+    assert report.status == "failed"
+    assert report.error == traceback
 
 
 def test_a_child_that_died_without_reporting_still_fails_with_its_stderr_tail() -> None:

@@ -36,7 +36,8 @@ def test_an_alias_bomb_is_refused_before_it_is_built() -> None:
     assert len(bomb) < 600
     with pytest.raises(YAMLBudgetError) as info:
         load_yaml(bomb)
-    assert info.value.limit == "nodes" and "through its aliases" in str(info.value)
+    assert info.value.limit == "nodes"
+    assert "through its aliases" in str(info.value)
     assert info.value.line is not None
 
 
@@ -97,7 +98,8 @@ def test_parse_config_refuses_an_alias_bomb_naming_the_text(
     r = client.post("/ui/parse-config", json={"text": alias_bomb()}, headers=auth_headers)
     assert r.status_code == 422, r.text[:300]
     (err,) = r.json()["detail"]
-    assert err["loc"] == ["body", "text"] and "too much YAML" in err["msg"]
+    assert err["loc"] == ["body", "text"]
+    assert "too much YAML" in err["msg"]
     assert len(r.content) < 2000
 
 
@@ -113,9 +115,11 @@ def test_parse_config_answers_json_or_a_422_never_a_500(
 ) -> None:
     r = client.post("/ui/parse-config", json={"text": text}, headers=auth_headers)
     if expected is None:
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "text"], r.text
+        assert r.status_code == 422, r.text
+        assert r.json()["detail"][0]["loc"] == ["body", "text"], r.text
     else:
-        assert r.status_code == 200 and r.json() == expected
+        assert r.status_code == 200
+        assert r.json() == expected
 
 
 def test_the_cli_refuses_an_alias_bomb_config(tmp_path: Path) -> None:

@@ -71,11 +71,8 @@ def test_columnar_dedupes_and_fills_wall_times() -> None:
     keys, batches = columnar(points)
     assert keys == ["a", "b"]
     (batch,) = batches
-    assert batch["step"] == [1, 2, 3] and batch["value"] == [
-        2.0,
-        3.0,
-        4.0,
-    ]  # (a, 2) kept once, its last value
+    assert batch["step"] == [1, 2, 3]
+    assert batch["value"] == [2.0, 3.0, 4.0]  # (a, 2) kept once, its last value
     assert batch["wall_time"] == [10.0, 11.0, 11.0]
 
 
@@ -88,31 +85,33 @@ def test_import_a_folder(live_server: Any, tmp_path: Path, capsys: Any) -> None:
     out = capsys.readouterr().out
     assert code == 0  # the broken file's bad line is skipped and counted; its good line is imported
     assert "skipped 1 bad line(s); first: broken.jsonl line 2: not valid JSON" in out
-    assert "4 run(s) imported" in out and "0 failed" in out
+    assert "4 run(s) imported" in out
+    assert "0 failed" in out
     assert "non_finite in losses/qf_loss" in out
 
     with CanaryClient(live_server.url, live_server.token) as client:
         runs = {r["name"]: r for r in client.list_runs(group="old")}
         assert set(runs) == {"cleanrl/run_a", "ppo_b/metrics.jsonl", "c/log.csv", "broken.jsonl"}
         broken = client.get_run(runs["broken.jsonl"]["id"])
-        assert broken["status"] == "succeeded" and broken["summary"]["skipped_lines"] == 1
+        assert broken["status"] == "succeeded"
+        assert broken["summary"]["skipped_lines"] == 1
         tb = client.get_run(runs["cleanrl/run_a"]["id"])
-        assert (
-            tb["config"]["algo"] == "td3"
-            and tb["config"]["env"]["id"] == "Hopper-v4"
-            and tb["config"]["seed"] == 7
-        )
+        assert tb["config"]["algo"] == "td3"
+        assert tb["config"]["env"]["id"] == "Hopper-v4"
+        assert tb["config"]["seed"] == 7
         tb_series = client.get_series(tb["id"], "charts/episodic_return")["buckets"]
         assert tb_series["step"] == list(range(0, 1000, 100))
         assert tb_series["wall_time"] == [1_700_000_000 + s for s in range(0, 1000, 100)]
         ppo = client.get_run(runs["ppo_b/metrics.jsonl"]["id"])
-        assert ppo["config"]["algo"] == "ppo" and ppo["config"]["env"]["id"] == "CartPole-v1"
+        assert ppo["config"]["algo"] == "ppo"
+        assert ppo["config"]["env"]["id"] == "CartPole-v1"
         assert ppo["status"] == "succeeded"
         loss = client.get_series(ppo["id"], "losses/qf_loss")["buckets"]
         assert loss["wall_time"][:2] == [1_600_000_000.5, 1_600_000_001.5]
         assert loss["last"][-1] != loss["last"][-1]  # NaN kept
         csv_run = client.get_run(runs["c/log.csv"]["id"])
-        assert csv_run["config"]["env"]["id"] == "Ant-v4" and csv_run["config"]["algo"] == "sac"
+        assert csv_run["config"]["env"]["id"] == "Ant-v4"
+        assert csv_run["config"]["algo"] == "sac"
         assert client.get_series(csv_run["id"], "train/return")["buckets"]["last"] == [1.5, 2.5]
 
 
@@ -155,7 +154,8 @@ def test_import_of_a_log_with_no_good_line_creates_no_run(
         ["import", str(log), "--project", "nogood", "--server", live_server.url, "--token", live_server.token]
     )
     out = capsys.readouterr().out
-    assert code == 1 and "the log holds no scalar points (3 bad line(s)" in out
+    assert code == 1
+    assert "the log holds no scalar points (3 bad line(s)" in out
     with CanaryClient(live_server.url, live_server.token) as client:
         assert [r for r in client.list_runs() if r.get("project") == "nogood"] == []
 
@@ -171,7 +171,9 @@ def test_import_reads_null_and_spelled_non_finite_values(
     log.write_text("\n".join(lines) + "\n")
     code = canary_main(["import", str(log), "--server", live_server.url, "--token", live_server.token])
     out = capsys.readouterr().out
-    assert code == 0 and "12 points" in out and "non_finite in losses/qf_loss" in out
+    assert code == 0
+    assert "12 points" in out
+    assert "non_finite in losses/qf_loss" in out
 
 
 def test_a_config_file_that_is_not_valid_yaml_is_noted_and_the_log_still_imported(
@@ -182,5 +184,6 @@ def test_a_config_file_that_is_not_valid_yaml_is_noted_and_the_log_still_importe
     log.write_text('{"step": 1, "key": "train/return", "value": 2.0}\n')
     code = canary_main(["import", str(log), "--server", live_server.url, "--token", live_server.token])
     captured = capsys.readouterr()
-    assert code == 0 and "1 run(s) imported" in captured.out
+    assert code == 0
+    assert "1 run(s) imported" in captured.out
     assert "config.yaml is not a readable config" in captured.err

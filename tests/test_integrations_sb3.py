@@ -15,7 +15,7 @@ from canary.client import CanaryClient
 from canary.integrations.sb3 import CanaryCallback, scalar_value
 
 pytest.importorskip("stable_baselines3")
-from stable_baselines3 import SAC  # noqa: E402
+from stable_baselines3 import SAC
 
 SB3_KEYS = {
     "train/actor_loss",
@@ -66,7 +66,8 @@ def test_sac_run_logs_sb3_series_and_its_tensorboard_import_matches(live_server:
         project="sb3-test", name="sac-pendulum", server=live_server.url, token=live_server.token
     )
     model.learn(total_timesteps=1600, callback=callback, log_interval=2)
-    assert callback.run is not None and callback.run.finished
+    assert callback.run is not None
+    assert callback.run.finished
     run_id = callback.run.id
     assert run_id is not None
 
@@ -168,9 +169,11 @@ def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, 
     fake = _FakeAlerts(quiet=20, real=CanaryClient(live_server.url, live_server.token))
     callback._client = fake  # type: ignore[assignment]
     model.learn(total_timesteps=5000, callback=callback)
-    assert callback.stopped_by is not None and callback.stopped_by["signature"] == "q_divergence"
+    assert callback.stopped_by is not None
+    assert callback.stopped_by["signature"] == "q_divergence"
     assert model.num_timesteps == 21  # the throughput alert alone never stops it
-    assert callback.run is not None and callback.run.finished
+    assert callback.run is not None
+    assert callback.run.finished
     with CanaryClient(live_server.url, live_server.token) as client:
         stopped = client.get_run(callback.run.id)
     assert stopped["config"]["collapse"]["on_collapse"] == "stop"
@@ -188,7 +191,8 @@ def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, 
     fake = _FakeAlerts(quiet=0, real=CanaryClient(live_server.url, live_server.token))
     callback._client = fake  # type: ignore[assignment]
     model.learn(total_timesteps=300, callback=callback)
-    assert model.num_timesteps == 300 and fake.polls == 0
+    assert model.num_timesteps == 300
+    assert fake.polls == 0
     assert not run.finished  # a run the script started is the script's to finish
     run.finish()
 
@@ -205,14 +209,16 @@ def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, 
         poll_every_s=0,
     )
     model.learn(total_timesteps=800, callback=callback, log_interval=1)
-    assert callback.run is not None and callback.run.id is not None
+    assert callback.run is not None
+    assert callback.run.id is not None
     with CanaryClient(live_server.url, live_server.token) as client:
         live_alerts = client.list_alerts(callback.run.id)
     # The server ran the detectors on the live run's points as they arrived: the collapse raised its alert.
     assert any(a["signature"] == "q_divergence" for a in live_alerts), live_alerts
     acted_on = [a for a in live_alerts if a["severity"] == "critical" and not a.get("infrastructure")]
     if acted_on:  # the callback stops only on critical learning alerts
-        assert callback.stopped_by is not None and model.num_timesteps < 800
+        assert callback.stopped_by is not None
+        assert model.num_timesteps < 800
     capsys.readouterr()
     code = canary_main(
         [

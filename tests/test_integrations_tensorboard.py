@@ -60,8 +60,11 @@ def test_markdown_table_and_config() -> None:
     )
     assert table == {"env_id": "Hopper-v4", "seed": 1, "lr": 0.0003, "cuda": True}
     config = canary_config({**table, "exp_name": "ppo_continuous_action", "total_timesteps": 1000})
-    assert config["algo"] == "ppo" and config["env"] == {"id": "Hopper-v4"}
-    assert config["seed"] == 1 and config["total_timesteps"] == 1000 and config["hparams"]["cuda"] is True
+    assert config["algo"] == "ppo"
+    assert config["env"] == {"id": "Hopper-v4"}
+    assert config["seed"] == 1
+    assert config["total_timesteps"] == 1000
+    assert config["hparams"]["cuda"] is True
 
 
 def test_cleanrl_style_script_logs_its_series(live_server: Any, tmp_path: Path) -> None:
@@ -88,8 +91,10 @@ def test_cleanrl_style_script_logs_its_series(live_server: Any, tmp_path: Path) 
         assert run["status"] == "succeeded"
         assert run["name"].startswith("Pendulum-v1__sac_continuous_action__3__")
         config = run["config"]
-        assert config["algo"] == "sac" and config["env"]["id"] == "Pendulum-v1"
-        assert config["seed"] == 3 and config["total_timesteps"] == 600
+        assert config["algo"] == "sac"
+        assert config["env"]["id"] == "Pendulum-v1"
+        assert config["seed"] == 3
+        assert config["total_timesteps"] == 600
         assert config["hparams"]["learning_rate"] == 3e-4
         keys = {k["key"] for k in client.request("GET", f"/api/runs/{run['id']}/metrics/keys").json()["keys"]}
         assert keys == {
@@ -100,7 +105,8 @@ def test_cleanrl_style_script_logs_its_series(live_server: Any, tmp_path: Path) 
             "charts/debug/b",
         }
         lengths = client.get_series(run["id"], "charts/episodic_length")["buckets"]
-        assert lengths["step"] == [199, 399, 599] and lengths["last"] == [200.0, 200.0, 200.0]
+        assert lengths["step"] == [199, 399, 599]
+        assert lengths["last"] == [200.0, 200.0, 200.0]
         losses = client.get_series(run["id"], "losses/qf1_loss")["buckets"]
         assert losses["step"] == [0, 100, 200, 300, 400, 500]
         assert abs(losses["last"][1] - 1 / 101) < 1e-7

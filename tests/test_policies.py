@@ -85,9 +85,11 @@ def test_stop_policy_asks_the_job_to_stop_and_the_next_eval_to_be_recorded(clien
     job = client.get(f"/api/jobs/{job_id}").json()
     assert job["status"] == "stopping"
     stop_event = job["events"][-1]
-    assert stop_event["detail"]["signature"] == "non_finite" and stop_event["detail"]["policy"] == "stop"
+    assert stop_event["detail"]["signature"] == "non_finite"
+    assert stop_event["detail"]["policy"] == "stop"
     answer = beat(client, job_id)
-    assert answer["action"] == "stop" and answer["record_next_eval"] is True
+    assert answer["action"] == "stop"
+    assert answer["record_next_eval"] is True
     assert beat(client, job_id)["record_next_eval"] is False  # asked once
 
 
@@ -99,9 +101,11 @@ def test_rollback_goes_to_the_last_healthy_checkpoint_before_the_onset_at_most_m
     checkpoint(client, run_id, 800, -1100.0)
     ingest(client, run_id, "losses/qf_loss", [(600, 1.0), (700, "NaN")])
     ckpts = checkpoints(client, run_id)
-    assert ckpts[800]["healthy"] is False and ckpts[400]["healthy"] is True
+    assert ckpts[800]["healthy"] is False
+    assert ckpts[400]["healthy"] is True
     answer = beat(client, job_id)
-    assert answer["action"] == "rollback" and answer["rollback_to"]["step"] == 400
+    assert answer["action"] == "rollback"
+    assert answer["rollback_to"]["step"] == 400
     # the restarted child logs the same steps again and collapses again: a new alert, and now a stop
     ingest(client, run_id, "losses/qf_loss", [(500, 1.0), (600, 1.0)])
     assert len(client.get(f"/api/runs/{run_id}/alerts").json()) == 1
@@ -109,7 +113,8 @@ def test_rollback_goes_to_the_last_healthy_checkpoint_before_the_onset_at_most_m
     alerts = client.get(f"/api/runs/{run_id}/alerts").json()
     assert [a["onset_step"] for a in alerts] == [700, 700]
     job = client.get(f"/api/jobs/{job_id}").json()
-    assert job["status"] == "stopping" and job["rollbacks"] == 1
+    assert job["status"] == "stopping"
+    assert job["rollbacks"] == 1
     assert any("max_rollbacks (1) reached" in r for r in reasons(client, job_id))
     assert beat(client, job_id)["action"] == "stop"
 
@@ -123,7 +128,7 @@ def test_notify_only_records_the_alert_as_a_job_event(client: TestClient) -> Non
 
 def test_retention_keeps_the_best_and_the_last_healthy_checkpoint_before_an_onset(client: TestClient) -> None:
     config = sac_config("notify") | {"checkpoint": {"keep_last": 1}}
-    job_id, run_id = submit_and_claim(client, config)
+    _, run_id = submit_and_claim(client, config)
     checkpoint(client, run_id, 400, -300.0)  # the best
     checkpoint(client, run_id, 800, -900.0)
     checkpoint(client, run_id, 1200, -950.0)  # last healthy before the onset
@@ -132,7 +137,8 @@ def test_retention_keeps_the_best_and_the_last_healthy_checkpoint_before_an_onse
         checkpoint(client, run_id, step, -1500.0)
     kept = checkpoints(client, run_id)
     assert set(kept) == {400, 1200, 2400}
-    assert "best" in kept[400]["kept_reason"] and "before_collapse" in kept[1200]["kept_reason"]
+    assert "best" in kept[400]["kept_reason"]
+    assert "before_collapse" in kept[1200]["kept_reason"]
 
 
 def test_the_stop_endpoint_asks_a_running_job_to_stop_and_refuses_a_queued_one(client: TestClient) -> None:
@@ -158,7 +164,8 @@ def test_a_reward_change_on_resume_is_flagged_at_submission_and_the_job_resumes_
     [warning] = answer["warnings"]
     assert warning["code"] == "reward_change"
     assert warning["changed"] == {"env.reward_scale": {"checkpoint": 1.0, "config": 5.0}}
-    assert "env.reward_scale" in warning["message"] and "reset_critic" in warning["message"]
+    assert "env.reward_scale" in warning["message"]
+    assert "reset_critic" in warning["message"]
     new_job = answer["jobs"][0]["id"]
     assert "reward change" in reasons(client, new_job)
     missing = sac_config("notify") | {"resume_from": "999999"}
@@ -202,11 +209,14 @@ def test_a_real_sac_run_whose_critic_diverges_is_stopped_with_a_final_checkpoint
     final = wait_job(client, int(job["id"]))
     assert worker.wait(timeout=60) == 0
     run = client.get_run(int(job["run_id"]))
-    assert final["status"] == "succeeded" and run["summary"].get("stopped_early") is True, (final, run)
+    assert final["status"] == "succeeded", (final, run)
+    assert run["summary"].get("stopped_early") is True, (final, run)
     [alert] = client.list_alerts(int(job["run_id"]))
-    assert alert["signature"] == "non_finite" and alert["onset_step"] == 600
+    assert alert["signature"] == "non_finite"
+    assert alert["onset_step"] == 600
     steps = sorted(int(c["step"]) for c in client.list_checkpoints(int(job["run_id"])))
-    assert steps[0] == 400 and 600 < steps[-1] < 40_000  # the final checkpoint, written on the stop
+    assert steps[0] == 400
+    assert 600 < steps[-1] < 40_000  # the final checkpoint, written on the stop
     assert any("collapse policy: non_finite; stopping" in e["reason"] for e in final["events"])
 
 
@@ -222,10 +232,12 @@ def test_a_real_sac_run_that_keeps_diverging_is_rolled_back_at_most_max_rollback
     final = wait_job(client, job_id)
     assert worker.wait(timeout=60) == 0
     run = client.get_run(run_id)
-    assert final["status"] == "succeeded" and run["summary"].get("stopped_early") is True, (final, run)
+    assert final["status"] == "succeeded", (final, run)
+    assert run["summary"].get("stopped_early") is True, (final, run)
     assert final["rollbacks"] == 1
     why = [e["reason"] for e in final["events"]]
-    assert sum("rolling back" in r for r in why) == 1 and "rollback delivered" in why
+    assert sum("rolling back" in r for r in why) == 1
+    assert "rollback delivered" in why
     assert any("max_rollbacks (1) reached, stopping" in r for r in why)
     delivered = next(e for e in final["events"] if e["reason"] == "rollback delivered")
     assert delivered["detail"]["checkpoint"]["step"] == 400
@@ -233,7 +245,8 @@ def test_a_real_sac_run_that_keeps_diverging_is_rolled_back_at_most_max_rollback
     alerts = client.list_alerts(run_id)
     assert [a["onset_step"] for a in alerts] == [600, 600]
     kept = {int(c["step"]): c for c in client.list_checkpoints(run_id)}
-    assert kept[400]["healthy"] is True and "before_collapse" in (kept[400]["kept_reason"] or "")
+    assert kept[400]["healthy"] is True
+    assert "before_collapse" in (kept[400]["kept_reason"] or "")
 
 
 # -- the after-alert recording request, worker side ----------------------------------------------------------

@@ -99,7 +99,9 @@ def test_a_job_run_on_ray_finishes_and_its_metrics_arrive(
     final = wait_for(lambda: (j := client.get_job(job["id"]))["status"] in TERMINAL and j, 180, "the job")
     assert final["status"] == "succeeded", final
     steps = client.get_series(int(job["run_id"]), "losses/policy_loss")["buckets"]["step"]
-    assert steps and steps[-1] == 1024 and len(steps) == len(set(steps))
+    assert steps
+    assert steps[-1] == 1024
+    assert len(steps) == len(set(steps))
     assert client.get_series(int(job["run_id"]), "eval/return")["points"] > 0
     client.close()
 
@@ -144,5 +146,6 @@ def test_killing_the_ray_tasks_process_requeues_the_job_and_it_resumes_from_its_
     checkpoints = client.list_checkpoints(run_id)
     assert all(Path(c["path"]).is_relative_to(shared.resolve()) for c in checkpoints), checkpoints
     steps = client.get_series(run_id, "losses/policy_loss")["buckets"]["step"]
-    assert steps[-1] == 6144 and len(steps) == len(set(steps))
+    assert steps[-1] == 6144
+    assert len(steps) == len(set(steps))
     client.close()

@@ -29,9 +29,12 @@ def test_recordings_list_and_download(client: Any, settings: Any) -> None:
     listing = client.get(f"/api/runs/{run_id}/recordings").json()["recordings"]
     assert [r["name"] for r in listing] == ["eval_step000000000500.rrd"]
     item = listing[0]
-    assert item["step"] == 500 and item["frames"] == 3 and item["bytes"] == path.stat().st_size
+    assert item["step"] == 500
+    assert item["frames"] == 3
+    assert item["bytes"] == path.stat().st_size
     download = client.get(item["download"])
-    assert download.status_code == 200 and download.content == path.read_bytes()
+    assert download.status_code == 200
+    assert download.content == path.read_bytes()
     assert "attachment" in download.headers["content-disposition"]
     assert client.get("/api/runs/999/recordings").status_code == 404
     other = client.post("/api/runs", json={"project": "p"}, headers=client.auth_headers).json()["id"]
@@ -80,7 +83,8 @@ def test_viewer_serves_on_loopback_and_stops(tmp_path: Path) -> None:
     try:
         url = pool.open(path)
         parsed = urlparse(url)
-        assert parsed.hostname == "127.0.0.1" and "rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in parsed.query
+        assert parsed.hostname == "127.0.0.1"
+        assert "rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in parsed.query
         assert pool.open(path) == url  # reused, not started twice
         with socket.create_connection(("127.0.0.1", parsed.port), timeout=5):
             pass
@@ -88,5 +92,8 @@ def test_viewer_serves_on_loopback_and_stops(tmp_path: Path) -> None:
     finally:
         pool.close()
     assert pool.running() == 0
-    with pytest.raises(OSError), socket.create_connection(("127.0.0.1", parsed.port), timeout=2):
+    with (
+        pytest.raises(ConnectionRefusedError),
+        socket.create_connection(("127.0.0.1", parsed.port), timeout=2),
+    ):
         pass

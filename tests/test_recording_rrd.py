@@ -30,7 +30,8 @@ ENV_ID = "CanaryBlink-v0"
 class Blink(gym.Env):  # type: ignore[type-arg]
     """A tiny env that renders rgb_array frames (a square whose brightness follows the step) and reports success."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    # A class attribute: gymnasium reads it off the class, before any instance exists.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}  # noqa: RUF012
 
     def __init__(self, render_mode: str | None = None) -> None:
         self.render_mode = render_mode
@@ -91,10 +92,13 @@ def test_an_evaluation_recording_verifies_and_holds_the_episode(tmp_path: Path) 
         envs.close()
     assert recorded == plain  # recording changes nothing about the evaluation
     path = tmp_path / "runs" / "1" / "recordings" / "eval_step000000000500.rrd"
-    assert recorder.path == path and path.is_file()
+    assert recorder.path == path
+    assert path.is_file()
 
     notes = json.loads(path.with_suffix(".json").read_text())
-    assert notes["step"] == 500 and notes["episodes"] == 1 and notes["steps"] == EPISODE
+    assert notes["step"] == 500
+    assert notes["episodes"] == 1
+    assert notes["steps"] == EPISODE
     assert notes["frames"] == EPISODE  # the first observation's frame, then one per step but the last
     assert notes["metrics"]["eval/return"] == float(EPISODE)
     assert notes["finished"][0]["success_once"] == 1.0
@@ -137,7 +141,8 @@ def test_recording_is_asked_for_by_the_config_or_the_sink(tmp_path: Path) -> Non
         checkpoint_dir=tmp_path, take_recording_request=lambda: requests.pop() if requests else None
     )
     recorder = eval_recorder(_config(False), asking, step=7)
-    assert recorder is not None and recorder.reason == "after-alert"
+    assert recorder is not None
+    assert recorder.reason == "after-alert"
     assert recorder.path.name == "eval_step000000000007_after-alert.rrd"
     assert eval_recorder(_config(False), asking, step=8) is None  # one request, one recording
 
@@ -146,5 +151,6 @@ def test_recording_is_asked_for_by_the_config_or_the_sink(tmp_path: Path) -> Non
         path = record_evaluation(_policy, envs, tmp_path / "now", step=9, reason="after-alert")
     finally:
         envs.close()
-    assert path is not None and path.name == "eval_step000000000009_after-alert.rrd"
+    assert path is not None
+    assert path.name == "eval_step000000000009_after-alert.rrd"
     assert json.loads(path.with_suffix(".json").read_text())["reason"] == "after-alert"

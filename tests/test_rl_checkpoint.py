@@ -20,7 +20,8 @@ def test_save_is_atomic_and_round_trips(tmp_path: Path) -> None:
     save_checkpoint(state, path)
     assert [p.name for p in path.parent.iterdir()] == ["ckpt.pt"]  # no temp file left behind
     loaded = load_checkpoint(path)
-    assert loaded["step"] == 5 and torch.equal(loaded["weights"], torch.arange(3.0))
+    assert loaded["step"] == 5
+    assert torch.equal(loaded["weights"], torch.arange(3.0))
 
 
 def test_load_errors_name_the_file(tmp_path: Path) -> None:

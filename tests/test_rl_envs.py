@@ -17,8 +17,6 @@ from rl.envs import EnvSetupError, make_envs
 class _Recorder(gym.Env):  # type: ignore[type-arg]
     """Box(-3, 5) actions; the observation is the action the env received; success after 2 steps."""
 
-    last_actions: list[np.ndarray] = []
-
     def __init__(self) -> None:
         self.action_space = spaces.Box(low=np.array([-3.0, 0.0]), high=np.array([5.0, 1.0]), dtype=np.float32)
         self.observation_space = spaces.Box(-10, 10, shape=(2,), dtype=np.float32)
@@ -72,10 +70,13 @@ gym.register("CanaryTestGoal-v0", entry_point=_Goal, max_episode_steps=5)
 def test_discrete_env_gives_float_tensors_and_takes_integer_actions() -> None:
     envs = make_envs(EnvConfig(id="CartPole-v1"), num_envs=4, seed=0, device="cpu")
     obs = envs.reset()
-    assert obs.shape == (4, 4) and obs.dtype == torch.float32
-    assert envs.is_discrete and envs.action_dim == 2
+    assert obs.shape == (4, 4)
+    assert obs.dtype == torch.float32
+    assert envs.is_discrete
+    assert envs.action_dim == 2
     result = envs.step(torch.tensor([0, 1, 0, 1]))
-    assert result.reward.shape == (4,) and result.terminated.dtype == torch.bool
+    assert result.reward.shape == (4,)
+    assert result.terminated.dtype == torch.bool
     envs.close()
 
 
@@ -100,7 +101,8 @@ def test_final_obs_at_truncation_is_the_true_last_observation(vectorization: str
             assert not result.truncated.any()
             assert torch.equal(result.final_obs, result.obs)
             obs = result.obs
-    assert result.truncated.all() and not result.terminated.any()
+    assert result.truncated.all()
+    assert not result.terminated.any()
     # The final observation continues the trajectory; the returned obs is a fresh reset (near zero).
     assert not torch.equal(result.final_obs, result.obs)
     assert (result.obs.abs() <= 0.05).all()
@@ -115,7 +117,8 @@ def test_box_actions_are_rescaled_from_unit_interval_and_records_carry_success()
         EnvConfig(id="CanaryTestRecorder-v0", reward_scale=0.5), num_envs=1, seed=0, device="cpu"
     )
     envs.reset()
-    assert envs.action_dim == 2 and not envs.is_discrete
+    assert envs.action_dim == 2
+    assert not envs.is_discrete
     r1 = envs.step(torch.tensor([[-1.0, 1.0]]))
     assert r1.obs.tolist() == [[-3.0, 1.0]]
     assert r1.reward.tolist() == [0.5]  # reward_scale applied to what the agent trains on
@@ -132,7 +135,8 @@ def test_goal_env_is_flattened_with_a_layout_and_computes_rewards() -> None:
     envs = make_envs(EnvConfig(id="CanaryTestGoal-v0"), num_envs=2, seed=0, device="cpu")
     obs = envs.reset()
     layout = envs.goal_layout
-    assert layout is not None and obs.shape == (2, 7)
+    assert layout is not None
+    assert obs.shape == (2, 7)
     assert obs[0, layout.observation].tolist() == [1.0, 2.0, 3.0]
     assert obs[0, layout.desired_goal].tolist() == [4.0, 4.0]
     result = envs.step(torch.ones(2, 2))  # actions in [-1, 1] rescaled to the Box(-10, 10) bounds
@@ -156,7 +160,8 @@ def test_staggered_resets_spread_first_episode_ends_and_are_not_reported() -> No
         reported.extend(result.episodes)
     assert first_end == {0: 2, 1: 4, 2: 6, 3: 8}
     # Only full-length episodes appear: env 3's first (8 steps, a real time limit) and later ones.
-    assert reported and all(e["length"] == 8.0 for e in reported)
+    assert reported
+    assert all(e["length"] == 8.0 for e in reported)
     envs.close()
 
 
@@ -194,7 +199,8 @@ def _as_written_before_the_envs_package(state: bytes) -> bytes:
         (b"crl.envs.stagger\nStaggeredFirstEpisode\n", b"crl.envs\n_StaggeredFirstEpisode\n"),
     ):
         text = text.replace(new, old)
-    assert b"crl.envs.gymnasium_backend" not in text and b"crl.envs.stagger" not in text
+    assert b"crl.envs.gymnasium_backend" not in text
+    assert b"crl.envs.stagger" not in text
     return text
 
 

@@ -18,7 +18,7 @@ def test_known_ids_pass() -> None:
 
 
 def test_unknown_id_names_it_and_suggests() -> None:
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(ValueError, match="unknown env id 'CartPol-v1'") as info:
         validate_env_id("CartPol-v1")
     message = str(info.value)
     assert message.startswith("unknown env id 'CartPol-v1': not a Gymnasium id nor a ManiSkill task")
@@ -35,7 +35,8 @@ def test_wrong_backend_says_which_backend_has_it() -> None:
 
 
 def test_maniskill_table() -> None:
-    assert is_maniskill("PickCube-v1") and not is_maniskill("CartPole-v1")
+    assert is_maniskill("PickCube-v1")
+    assert not is_maniskill("CartPole-v1")
     assert maniskill_assets("PickSingleYCB-v1") == ("ycb",)
     assert maniskill_assets("PickCube-v1") == ()
 

@@ -64,7 +64,7 @@ def test_log_std_is_bounded_and_deterministic_action_is_tanh_mean() -> None:
     assert isinstance(head, nn.Linear)
     with torch.no_grad():
         head.bias.fill_(100.0)  # saturate the raw log_std
-    mean, log_std = actor(torch.randn(4, 2))
+    _, log_std = actor(torch.randn(4, 2))
     assert log_std.max().item() == pytest.approx(1.0)
     with torch.no_grad():
         head.bias.fill_(-100.0)
@@ -83,7 +83,8 @@ def test_categorical_actor() -> None:
     torch.testing.assert_close(probs.sum(-1), torch.ones(10))
     torch.testing.assert_close(log_probs.exp(), probs)
     sampled = actor.explore(obs)
-    assert sampled.dtype == torch.long and sampled.shape == (10,)
+    assert sampled.dtype == torch.long
+    assert sampled.shape == (10,)
     assert ((sampled >= 0) & (sampled < 3)).all()
     torch.testing.assert_close(actor.deterministic(obs), probs.argmax(-1))
     with pytest.raises(ValueError, match="at least 2 actions"):

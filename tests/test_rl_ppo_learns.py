@@ -80,5 +80,6 @@ def test_ppo_continuous_logs_action_saturation() -> None:
     sink = MemorySink()
     train(config, sink)
     saturation = sink.series("train/action_saturation")
-    assert len(saturation) == 2 and all(0.0 <= v <= 1.0 for _, v in saturation)
+    assert len(saturation) == 2
+    assert all(0.0 <= v <= 1.0 for _, v in saturation)
     assert sink.series("eval/return")[-1][0] == 256  # the final evaluation at the end of the budget

@@ -118,7 +118,8 @@ def test_policy_gradient_is_zero_for_clipped_samples() -> None:
         ent_coef=0.0,
     )
     terms.loss.backward()
-    assert new_logprob.grad is not None and new_logprob.grad.item() == 0.0
+    assert new_logprob.grad is not None
+    assert new_logprob.grad.item() == 0.0
 
 
 def test_explained_variance() -> None:

@@ -19,7 +19,8 @@ def _fill(buffer: ReplayBuffer, steps: int, num_envs: int, obs_dim: int = 2) -> 
 
 def test_uniform_ring_keeps_the_latest_and_samples_consistent_rows() -> None:
     buffer = ReplayBuffer(obs_dim=2, action_shape=(1,), capacity=10, num_envs=3)
-    assert buffer.capacity == 9 and buffer.steps_per_env == 3
+    assert buffer.capacity == 9
+    assert buffer.steps_per_env == 3
     _fill(buffer, 5, 3)
     assert len(buffer) == 9
     batch = buffer.sample(500, generator=torch.Generator().manual_seed(0))
@@ -118,7 +119,7 @@ def test_prioritized_new_transitions_get_max_priority_and_state_round_trips() ->
     copy = PrioritizedReplayBuffer(obs_dim=2, action_shape=(1,), capacity=6, num_envs=2)
     copy.load_state_dict(buffer.state_dict())
     torch.testing.assert_close(copy.tree.sums, buffer.tree.sums)
-    with pytest.raises(ValueError, match="same shape|differ"):
+    with pytest.raises(ValueError, match=r"same shape|differ"):
         buffer.update_priorities(torch.tensor([0, 1]), torch.tensor([1.0]))
 
 
@@ -195,7 +196,8 @@ def test_her_future_goals_come_from_the_same_episode_future_and_rewards_are_reco
     # Rewards follow the new goal: 0 exactly where the goal is this step's achieved goal.
     expected = _reach_reward(batch.next_obs[:, 1:2], batch.next_obs[:, 2:3])
     torch.testing.assert_close(batch.rewards, expected)
-    assert (batch.rewards[relabelled] == 0).any() and (batch.rewards[relabelled] == -1).any()
+    assert (batch.rewards[relabelled] == 0).any()
+    assert (batch.rewards[relabelled] == -1).any()
     assert (batch.rewards[~relabelled] == -1).all()
     # The inclusive future draws the transition's own goal about 1/len of the time, never one from before.
     own = (g == achieved_next[relabelled]).float().mean().item()

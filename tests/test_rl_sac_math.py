@@ -69,7 +69,8 @@ def test_draw_critics_is_a_uniform_subset_without_repeats() -> None:
     counts = torch.zeros(5)
     for _ in range(2000):
         members = draw_critics(5, 2, generator)
-        assert members is not None and members.numel() == 2
+        assert members is not None
+        assert members.numel() == 2
         assert members[0] != members[1]
         counts[members] += 1
     # Each of the 5 critics is in the subset 2/5 of the time.

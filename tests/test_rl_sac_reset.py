@@ -27,7 +27,8 @@ def test_reset_critic_restores_the_initial_weights_and_clears_the_optimizer() ->
     q.backward()
     agent.critic_optimizer.step()
     moved = any(not torch.equal(initial[k], v) for k, v in agent.critic.state_dict().items())
-    assert moved and agent.critic_optimizer.state
+    assert moved
+    assert agent.critic_optimizer.state
 
     agent.reset_critic()
     for k, v in agent.critic.state_dict().items():

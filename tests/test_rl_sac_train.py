@@ -92,12 +92,14 @@ def test_resume_is_bit_for_bit(replay: str) -> None:
     full = MemorySink()
     sac.train(config, full)
     step, state, _ = full.checkpoints[0]
-    assert step == 800 and state["replay"] is not None
+    assert step == 800
+    assert state["replay"] is not None
     resumed = MemorySink()
     result = sac.train(config, resumed, resume=state)
     assert result.final_step == 1600
     expected = _after(full.points, step)
-    assert expected and _after(resumed.points, step) == expected
+    assert expected
+    assert _after(resumed.points, step) == expected
     # Both runs end with identical weights.
     final_full, final_resumed = full.checkpoints[-1][1], resumed.checkpoints[-1][1]
     for name, tensor in final_full["models"]["actor"].items():
@@ -110,7 +112,9 @@ def test_should_stop_writes_a_final_checkpoint_and_returns() -> None:
     assert result.stop_reason == "stop"
     assert result.final_step == 600
     step, state, _ = sink.checkpoints[-1]
-    assert step == 600 and state["step"] == 600 and state["algo"] == "sac"
+    assert step == 600
+    assert state["step"] == 600
+    assert state["algo"] == "sac"
     assert {"actor", "critic", "critic_target", "log_alpha"} <= set(state["models"])
     assert state["replay"] is None  # save_replay is off by default
 
@@ -130,7 +134,8 @@ def test_her_needs_a_goal_env() -> None:
 class PointReach(gym.Env):  # type: ignore[type-arg]
     """A 2-D point that moves by its action toward a random goal; sparse reward 0 within 0.1, else -1."""
 
-    metadata: dict[str, Any] = {}
+    # A class attribute: gymnasium reads it off the class, before any instance exists.
+    metadata: dict[str, Any] = {}  # noqa: RUF012
 
     def __init__(self) -> None:
         box = spaces.Box(-2.0, 2.0, shape=(2,), dtype=np.float32)
@@ -185,14 +190,16 @@ def test_her_trains_on_a_goal_env() -> None:
     sac.train(config, sink)
     success = [value for _, value in sink.series("eval/success_once")]
     # A random walk of 20 steps rarely lands within 0.1 of the goal; relabelled goals teach reaching.
-    assert success and max(success) >= 0.5, success
+    assert success
+    assert max(success) >= 0.5, success
     assert sink.series("train/success_once")
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*_sac*.yaml")), ids=lambda p: p.name)
 def test_example_configs_validate(path: Path) -> None:
     config = load_config(path)
-    assert config.algo == "sac" and config.sac is not None
+    assert config.algo == "sac"
+    assert config.sac is not None
     assert config.sac.min_q <= config.sac.num_q
 
 
@@ -211,5 +218,6 @@ def test_sac_on_maniskill_pickcube_cpu_logs_success() -> None:
     sink = MemorySink()
     result = sac.train(config, sink)
     assert result.final_step == 2000
-    assert sink.series("eval/success_once") and sink.series("train/success_once")
+    assert sink.series("eval/success_once")
+    assert sink.series("train/success_once")
     assert all(np.isfinite(v) for _, v in sink.series("losses/qf_loss"))

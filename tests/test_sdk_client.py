@@ -11,8 +11,10 @@ from typing import Any
 import httpx
 import pytest
 
-from canary.client import CanaryClient, decode_nonfinite, dumps, encode_nonfinite
+from canary import client, nonfinite
+from canary.client import CanaryClient
 from canary.errors import CanaryError, LeaseLost, ServerError, ServerUnavailable
+from canary.nonfinite import decode_nonfinite, dumps, encode_nonfinite, spell
 
 
 def make_client(handler: Any, token: str | None = "tok") -> CanaryClient:
@@ -24,9 +26,18 @@ def test_nonfinite_round_trip() -> None:
     wire = json.loads(dumps(body))
     assert wire == {"value": [1.0, "NaN", "Infinity", "-Infinity"], "nested": {"x": ["NaN"]}}
     back = decode_nonfinite(wire)
-    assert back["value"][0] == 1.0 and math.isnan(back["value"][1])
-    assert back["value"][2] == math.inf and back["value"][3] == -math.inf
+    assert back["value"][0] == 1.0
+    assert math.isnan(back["value"][1])
+    assert back["value"][2] == math.inf
+    assert back["value"][3] == -math.inf
     assert encode_nonfinite("NaN") == "NaN"  # strings are left as they are
+    assert [spell(v) for v in (0.25, math.nan, math.inf, -math.inf)] == [0.25, "NaN", "Infinity", "-Infinity"]
+
+
+def test_the_client_uses_the_one_nonfinite_codec() -> None:
+    """canary.client's codec names (where scripts first imported them) are canary.nonfinite's, not copies."""
+    for name in ("encode_nonfinite", "decode_nonfinite", "dumps"):
+        assert getattr(client, name) is getattr(nonfinite, name), name
 
 
 def test_log_metrics_sends_columnar_body_with_token() -> None:
@@ -46,7 +57,8 @@ def test_log_metrics_sends_columnar_body_with_token() -> None:
     }
     assert client.log_metrics(7, batch) == 3
     request = seen[0]
-    assert request.method == "POST" and request.url.path == "/api/runs/7/metrics"
+    assert request.method == "POST"
+    assert request.url.path == "/api/runs/7/metrics"
     assert request.headers["Authorization"] == "Bearer tok"
     assert json.loads(request.content)["value"] == [0.5, "NaN", 2.0]
 
@@ -59,7 +71,8 @@ def test_4xx_raises_server_error_with_detail() -> None:
     with pytest.raises(ServerError) as info:
         make_client(handler).submit_jobs({"algo": "dqn"})
     assert info.value.status == 422
-    assert "config.algo" in str(info.value) and "'sac' or 'ppo'" in str(info.value)
+    assert "config.algo" in str(info.value)
+    assert "'sac' or 'ppo'" in str(info.value)
     assert not isinstance(info.value, ServerUnavailable)
 
 
@@ -78,7 +91,8 @@ def test_5xx_and_429_are_retryable(status: int) -> None:
 
     with pytest.raises(ServerUnavailable) as info:
         make_client(handler).health()
-    assert info.value.status == status and info.value.retry_after == 3.0
+    assert info.value.status == status
+    assert info.value.retry_after == 3.0
 
 
 def test_connection_failure_and_timeout_are_retryable() -> None:
@@ -117,21 +131,26 @@ def test_heartbeat_409_is_lease_lost() -> None:
 
     with pytest.raises(LeaseLost) as info:
         make_client(handler).heartbeat("w1", 3, step=100)
-    assert info.value.status == 409 and isinstance(info.value, ServerError)
+    assert info.value.status == 409
+    assert isinstance(info.value, ServerError)
 
 
 def test_series_and_summary_decode_nonfinite() -> None:
     def handler(request: httpx.Request) -> httpx.Response:
         if request.url.path == "/api/runs/2/metrics":
-            assert request.url.params["key"] == "NaN" and "max_points" not in request.url.params
+            assert request.url.params["key"] == "NaN"
+            assert "max_points" not in request.url.params
             return httpx.Response(200, json={"key": "NaN", "x": [1, 2], "value": ["NaN", 1.5]})
         return httpx.Response(200, json={"id": 2, "name": "NaN", "summary": {"loss": "Infinity"}})
 
     client = make_client(handler)
     series = client.get_series(2, "NaN")
-    assert series["key"] == "NaN" and math.isnan(series["value"][0]) and series["value"][1] == 1.5
+    assert series["key"] == "NaN"
+    assert math.isnan(series["value"][0])
+    assert series["value"][1] == 1.5
     run = client.get_run(2)
-    assert run["name"] == "NaN" and run["summary"]["loss"] == math.inf
+    assert run["name"] == "NaN"
+    assert run["summary"]["loss"] == math.inf
 
 
 def test_list_answers_bare_or_wrapped() -> None:

@@ -25,7 +25,8 @@ def series_points(client: CanaryClient, run_id: int, key: str) -> list[tuple[int
     # Without max_points every bucket holds one point, so its `last` is that point's value.
     buckets = answer["buckets"]
     steps, values = buckets["step"], buckets["last"]
-    assert not answer["downsampled"] and set(buckets["count"]) <= {1}
+    assert not answer["downsampled"]
+    assert set(buckets["count"]) <= {1}
     assert answer["points"] == len(steps)
     return list(zip(steps, values, strict=True))
 
@@ -55,9 +56,11 @@ def test_thousands_of_points_round_trip(live_server: Any, tmp_path: Path) -> Non
         returns = series_points(client, run.id, "eval/return")
         assert returns == [(s, float(s)) for s in range(1500)]
         qf = series_points(client, run.id, "losses/qf_loss")
-        assert [s for s, _ in qf] == list(range(1500)) and qf[9][1] == pytest.approx(0.1)
+        assert [s for s, _ in qf] == list(range(1500))
+        assert qf[9][1] == pytest.approx(0.1)
         alpha = dict(series_points(client, run.id, "losses/alpha"))
-        assert math.isnan(alpha[700]) and alpha[699] == 0.2
+        assert math.isnan(alpha[700])
+        assert alpha[699] == 0.2
         info = client.get_run(run.id)
         assert info["status"] == "succeeded"
     assert not list((tmp_path / "spool").glob("*"))  # nothing was left behind

@@ -33,7 +33,9 @@ def test_records_read_back_in_order(tmp_path: Path) -> None:
     found = scan(path)
     assert [r.kind for r in found.records] == [KIND_HEADER, KIND_METRICS, KIND_METRICS, KIND_METRICS]
     assert [r.payload for r in found.records[1:]] == [b'{"n":1}', b'{"n":2}', b'{"n":3}']
-    assert not found.torn_tail and found.skipped == 0 and found.valid_end == path.stat().st_size
+    assert not found.torn_tail
+    assert found.skipped == 0
+    assert found.valid_end == path.stat().st_size
 
 
 @pytest.mark.parametrize("cut", [1, HEADER.size - 1, HEADER.size + 2])
@@ -47,7 +49,8 @@ def test_torn_tail_is_detected_skipped_and_cut_before_appending(tmp_path: Path, 
     with open(path, "ab") as f:
         f.write(encode_record(KIND_METRICS, b'{"n":3}')[:cut])
     found = scan(path)
-    assert found.torn_tail and found.valid_end == intact
+    assert found.torn_tail
+    assert found.valid_end == intact
     assert [r.payload for r in found.records[1:]] == [b'{"n":1}', b'{"n":2}']
     # Reopening for append cuts the torn bytes, so a record appended now is readable.
     f = RecordFile(path)
@@ -67,7 +70,8 @@ def test_flipped_byte_fails_the_crc_and_only_that_record_is_skipped(tmp_path: Pa
     data[records[2].end - 2] ^= 0xFF  # inside the payload of {"n":2}
     path.write_bytes(bytes(data))
     found = scan(path)
-    assert found.skipped == 1 and not found.torn_tail
+    assert found.skipped == 1
+    assert not found.torn_tail
     assert [r.payload for r in found.records[1:]] == [b'{"n":1}', b'{"n":3}']
 
 
@@ -91,12 +95,15 @@ def test_a_locked_file_cannot_be_opened_twice(tmp_path: Path) -> None:
 
 def test_spool_replays_in_order_and_removes_itself_when_delivered(tmp_path: Path) -> None:
     spool = Spool(tmp_path, server="http://s:1", run_id=7)
-    assert not spool.has_pending() and spool.path() is None  # no file until something is kept
+    assert not spool.has_pending()
+    assert spool.path() is None  # no file until something is kept
     for n in range(3):
         spool.append(f'{{"n":{n}}}'.encode())
     spool.append(b'{"status":"succeeded"}', kind=KIND_FINISH)
     path = spool.path()
-    assert path is not None and path.exists() and path.name.startswith("run-7-")
+    assert path is not None
+    assert path.exists()
+    assert path.name.startswith("run-7-")
     seen = []
     while (record := spool.peek()) is not None:
         seen.append(record.payload)

@@ -89,7 +89,8 @@ def test_short_series_reads_raw_and_fits_in_buckets(db: Database) -> None:
     run_id = make_run(db)
     log(db, run_id, "a", range(0, 50, 10), [1, 2, 3, 4, 5])
     answer = view(db, run_id, "a", max_points=100)
-    assert answer["points"] == 5 and answer["downsampled"] is False
+    assert answer["points"] == 5
+    assert answer["downsampled"] is False
     assert answer["buckets"]["step"] == [0, 10, 20, 30, 40]
     assert (
         answer["buckets"]["min"] == answer["buckets"]["max"] == answer["buckets"]["last"] == [1, 2, 3, 4, 5]
@@ -108,10 +109,13 @@ def test_a_single_spike_and_the_last_point_survive_downsampling(db: Database, n:
         log(db, run_id, "q", steps[start : start + 10_000], values[start : start + 10_000])
     answer = view(db, run_id, "q", max_points=1000)
     b = answer["buckets"]
-    assert answer["points"] == n and answer["downsampled"] is True
+    assert answer["points"] == n
+    assert answer["downsampled"] is True
     assert 800 <= len(b["x"]) <= 1000
-    assert max(b["max"]) == 1e6 and min(b["min"]) == -1e6
-    assert b["step"][-1] == int(steps[-1]) and b["last"][-1] == pytest.approx(values[-1])
+    assert max(b["max"]) == 1e6
+    assert min(b["min"]) == -1e6
+    assert b["step"][-1] == int(steps[-1])
+    assert b["last"][-1] == pytest.approx(values[-1])
     assert sum(b["count"]) == n
     assert b["x"] == sorted(b["x"])
 
@@ -184,13 +188,13 @@ def test_rollups_stay_exact_through_rewrites_retries_and_late_points(db: Databas
     assert row.chunk_shift is not None
     assert stored_rollups(db, row.id) == rollups_from_scratch(db, row.id, row.chunk_shift)
     with db.read() as session:
-        s, v, w = ingest.read_points(session.connection(), row.id, 0, ingest.MAX_STEP)
+        s, v, _ = ingest.read_points(session.connection(), row.id, 0, ingest.MAX_STEP)
     assert row.count == s.size == steps.size + 3 + 100
     assert row.nan_count == int(np.isnan(v).sum()) == 1
-    assert row.first_step == 0 and row.last_step == int(s[-1])
-    assert row.min_value == pytest.approx(float(np.nanmin(v))) and row.max_value == pytest.approx(
-        float(np.nanmax(v))
-    )
+    assert row.first_step == 0
+    assert row.last_step == int(s[-1])
+    assert row.min_value == pytest.approx(float(np.nanmin(v)))
+    assert row.max_value == pytest.approx(float(np.nanmax(v)))
     assert row.last_value == pytest.approx(float(v[-1]))
 
 
@@ -226,14 +230,16 @@ def test_wall_time_axis_buckets_by_wall_time(db: Database, n: int) -> None:
     answer = view(db, run_id, "w", x="wall_time", max_points=200)
     b = answer["buckets"]
     assert answer["x"] == "wall_time"
-    assert b["x"] == sorted(b["x"]) and b["x"] == b["wall_time"]
+    assert b["x"] == sorted(b["x"])
+    assert b["x"] == b["wall_time"]
     assert b["x"][-1] == pytest.approx(float(walls[-1]))
     assert b["last"][-1] == float(n - 1)
     assert sum(b["count"]) == n
     span = walls[-1] - walls[0]
     # The hour-long gap leaves empty buckets: no bucket straddles it.
     gaps = np.diff(b["x"])
-    assert gaps.max() >= 3600.0 * 0.9 and gaps.max() < span
+    assert gaps.max() >= 3600.0 * 0.9
+    assert gaps.max() < span
 
 
 def test_read_series_and_read_series_on(db: Database) -> None:
@@ -243,14 +249,16 @@ def test_read_series_and_read_series_on(db: Database) -> None:
     log(db, run_id, "time/update_time", [0, 200, 400], [0.0, 30.0, 60.0])
     with db.read() as session:
         xs, ys = series.read_series(session, run_id, "eval/return")
-        assert xs.tolist() == [100, 200, 300, 400] and ys.tolist() == [1.0, 2.0, 3.0, 4.0]
+        assert xs.tolist() == [100, 200, 300, 400]
+        assert ys.tolist() == [1.0, 2.0, 3.0, 4.0]
         xs, ys = series.read_series_on(
             session, run_id, "eval/return", ["time/rollout_time", "time/update_time"]
         )
         assert xs.tolist() == [20.0, 40.0, 60.0, 80.0]
         assert series.read_series(session, run_id, "eval/return", x="train_time")[0].tolist() == xs.tolist()
         missing = series.read_series(session, run_id, "nope")
-        assert missing[0].size == 0 and missing[1].size == 0
+        assert missing[0].size == 0
+        assert missing[1].size == 0
         assert series.read_series_on(session, run_id, "eval/return", "nope")[0].size == 0
 
 
@@ -261,7 +269,9 @@ def test_latest_values(db: Database) -> None:
     log(db, b, "x", [7], [-3.0])
     with db.read() as session:
         latest = series.latest_values(session, [a, b, 999])
-        assert latest[a]["x"] == 5.0 and math.isnan(latest[a]["y"]) and latest[b] == {"x": -3.0}
+        assert latest[a]["x"] == 5.0
+        assert math.isnan(latest[a]["y"])
+        assert latest[b] == {"x": -3.0}
         assert latest[999] == {}
         assert series.latest_values(session, [a], keys=["y"])[a].keys() == {"y"}
 
@@ -274,7 +284,8 @@ def test_get_series_over_http(client: TestClient) -> None:
     body["value"][1234] = "Infinity"
     assert client.post(f"/api/runs/{run_id}/metrics", json=body, headers=headers).status_code == 200
     answer = client.get(f"/api/runs/{run_id}/metrics", params={"key": "v", "max_points": 100}).json()
-    assert answer["points"] == n and len(answer["buckets"]["x"]) == 100
+    assert answer["points"] == n
+    assert len(answer["buckets"]["x"]) == 100
     assert "Infinity" in answer["buckets"]["max"]
 
     assert client.get(f"/api/runs/{run_id}/metrics", params={"key": "nope"}).status_code == 404
@@ -282,6 +293,8 @@ def test_get_series_over_http(client: TestClient) -> None:
     assert client.get("/api/runs/424242/metrics", params={"key": "v"}).status_code == 404
     assert client.get("/api/runs/424242/metrics/keys").status_code == 404
     bad = client.get(f"/api/runs/{run_id}/metrics", params={"key": "v", "max_points": 0})
-    assert bad.status_code == 422 and "max_points" in str(bad.json()["detail"])
+    assert bad.status_code == 422
+    assert "max_points" in str(bad.json()["detail"])
     bad = client.get(f"/api/runs/{run_id}/metrics", params={"key": "v", "x": "epoch"})
-    assert bad.status_code == 422 and "x" in str(bad.json()["detail"])
+    assert bad.status_code == 422
+    assert "x" in str(bad.json()["detail"])

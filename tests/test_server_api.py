@@ -33,7 +33,8 @@ def claim(client: TestClient, worker_id: str = "w1") -> dict[str, Any]:
 def test_health_and_schema(client: TestClient) -> None:
     assert client.get("/api/health").json()["status"] == "ok"
     schema = client.get("/api/schema/run-config").json()
-    assert "algo" in schema["properties"] and "total_timesteps" in schema["required"]
+    assert "algo" in schema["properties"]
+    assert "total_timesteps" in schema["required"]
     assert client.get("/openapi.json").status_code == 200
 
 
@@ -52,7 +53,8 @@ def test_two_seeds_make_two_runs_and_two_jobs(client: TestClient) -> None:
         )
         assert run["job_id"] == job["id"]
         detail = client.get(f"/api/jobs/{job['id']}").json()
-        assert detail["priority"] == 2 and detail["events"][0]["reason"] == "submitted"
+        assert detail["priority"] == 2
+        assert detail["events"][0]["reason"] == "submitted"
 
 
 @pytest.mark.parametrize(
@@ -79,9 +81,11 @@ def test_bad_config_is_422_naming_the_field_and_stores_nothing(
 
 def test_duplicate_seeds_and_unknown_body_fields_are_refused(client: TestClient) -> None:
     response = client.post("/api/jobs", json={"config": CONFIG, "seeds": [1, 1]}, headers=client.auth_headers)
-    assert response.status_code == 422 and "distinct" in response.text
+    assert response.status_code == 422
+    assert "distinct" in response.text
     response = client.post("/api/jobs", json={"config": CONFIG, "seed": 1}, headers=client.auth_headers)
-    assert response.status_code == 422 and ["body", "seed"] in [e["loc"] for e in response.json()["detail"]]
+    assert response.status_code == 422
+    assert ["body", "seed"] in [e["loc"] for e in response.json()["detail"]]
     assert stored_counts(client) == (0, 0)
 
 
@@ -126,7 +130,8 @@ def test_claim_heartbeat_complete_over_rest(client: TestClient, settings: Any) -
         == 200
     )
     claimed = client.get(f"/api/jobs/{job['id']}").json()
-    assert claimed["status"] == "running" and claimed["worker_id"] == "w2"
+    assert claimed["status"] == "running"
+    assert claimed["worker_id"] == "w2"
     assert (
         client.post("/api/workers/claim", json={"worker_id": "w3"}, headers=client.auth_headers).status_code
         == 204
@@ -137,7 +142,8 @@ def test_claim_heartbeat_complete_over_rest(client: TestClient, settings: Any) -
         json={"worker_id": "w2", "job_id": job["id"], "step": 700},
         headers=client.auth_headers,
     )
-    assert beat.status_code == 200 and beat.json()["action"] == "continue"
+    assert beat.status_code == 200
+    assert beat.json()["action"] == "continue"
     lost = client.post(
         "/api/workers/heartbeat", json={"worker_id": "w3", "job_id": job["id"]}, headers=client.auth_headers
     )
@@ -150,16 +156,20 @@ def test_claim_heartbeat_complete_over_rest(client: TestClient, settings: Any) -
         headers=client.auth_headers,
     )
     assert done.status_code == 200
-    assert done.json()["status"] == "failed" and done.json()["error_tail"].endswith("ValueError: bad obs")
+    assert done.json()["status"] == "failed"
+    assert done.json()["error_tail"].endswith("ValueError: bad obs")
     assert client.get(f"/api/runs/{job['run_id']}").json()["error_tail"].endswith("bad obs")
     workers = {w["id"]: w for w in client.get("/api/workers").json()}
-    assert workers["w2"]["alive"] and workers["w2"]["current_job_id"] is None
+    assert workers["w2"]["alive"]
+    assert workers["w2"]["current_job_id"] is None
 
     requeued = client.post(f"/api/jobs/{job['id']}/requeue", headers=client.auth_headers).json()
     assert requeued["status"] == "queued"
     again = claim(client, "w4")
-    assert again["id"] == job["id"] and again["attempt"] == 1
-    assert again["artifact_dir"].endswith(f"runs/{job['run_id']}") and Path(again["artifact_dir"]).is_dir()
+    assert again["id"] == job["id"]
+    assert again["attempt"] == 1
+    assert again["artifact_dir"].endswith(f"runs/{job['run_id']}")
+    assert Path(again["artifact_dir"]).is_dir()
 
 
 def test_cancel_over_rest(client: TestClient) -> None:
@@ -220,9 +230,11 @@ def test_sdk_run_lifecycle_and_non_finite_summary(client: TestClient) -> None:
         content=b'{"summary": {"loss": NaN}}',
         headers={**client.auth_headers, "Content-Type": "application/json"},
     )
-    assert raw.status_code == 200 and raw.json()["summary"]["loss"] == "NaN"
+    assert raw.status_code == 200
+    assert raw.json()["summary"]["loss"] == "NaN"
     bad = client.post("/api/runs", json={"project": ""}, headers=client.auth_headers)
-    assert bad.status_code == 422 and ["body", "project"] in [e["loc"] for e in bad.json()["detail"]]
+    assert bad.status_code == 422
+    assert ["body", "project"] in [e["loc"] for e in bad.json()["detail"]]
 
 
 def test_run_filters_search_and_sort(client: TestClient) -> None:
@@ -293,8 +305,10 @@ def test_checkpoint_retention_keeps_last_best_and_pre_collapse(client: TestClien
     assert listed[ids[1]]["kept_reason"] == "best"
     assert listed[ids[2]]["kept_reason"] == "before_collapse"
     assert listed[ids[5]]["kept_reason"] == "latest"
-    assert not (artifact_dir / "step0.pt").exists() and not (artifact_dir / "step3.pt").exists()
-    assert (artifact_dir / "step1.pt").exists() and (artifact_dir / "step5.pt").exists()
+    assert not (artifact_dir / "step0.pt").exists()
+    assert not (artifact_dir / "step3.pt").exists()
+    assert (artifact_dir / "step1.pt").exists()
+    assert (artifact_dir / "step5.pt").exists()
     everything = client.get(f"/api/runs/{run_id}/checkpoints", params={"include_deleted": True}).json()
     assert sum(c["deleted_at"] is not None for c in everything) == 2
 
@@ -331,7 +345,8 @@ def test_body_over_the_limit_is_413_and_stores_nothing(tmp_path: Path) -> None:
         headers = {"Authorization": "Bearer t"}
         big = {"project": "p", "config": {"blob": "x" * 2000}}
         response = small.post("/api/runs", json=big, headers=headers)
-        assert response.status_code == 413 and "1000 bytes" in response.json()["detail"]
+        assert response.status_code == 413
+        assert "1000 bytes" in response.json()["detail"]
         # Without a Content-Length (chunked upload) the limit still holds.
         chunks = (b'{"project": "p", "config": {"blob": "' + b"x" * 600, b"x" * 600 + b'"}}')
         response = small.post(
@@ -349,7 +364,8 @@ def test_token_is_generated_once_and_owner_only(tmp_path: Path) -> None:
     data = tmp_path / "fresh"
     first = create_app(Settings(data_dir=data)).state.token
     second = create_app(Settings(data_dir=data)).state.token
-    assert first == second and len(first) >= 32
+    assert first == second
+    assert len(first) >= 32
     assert (data / "token").stat().st_mode & 0o777 == 0o600
     assert create_app(Settings(data_dir=data, token="override")).state.token == "override"
 
@@ -377,4 +393,5 @@ def test_a_heartbeat_renews_for_the_lease_the_worker_asks_for(client: TestClient
     too_long = client.post(
         "/api/workers/heartbeat", json={**beat, "lease_seconds": 1e6}, headers=client.auth_headers
     )
-    assert too_long.status_code == 422 and "lease_seconds" in too_long.text
+    assert too_long.status_code == 422
+    assert "lease_seconds" in too_long.text

@@ -78,7 +78,8 @@ def test_claims_by_8_workers_on_separate_connections_never_double_claim(db_url: 
         for database in databases.values():
             database.dispose()
     claimed = [job_id for ids in got.values() for job_id in ids]
-    assert len(claimed) == n and len(set(claimed)) == n
+    assert len(claimed) == n
+    assert len(set(claimed)) == n
     assert sum(1 for ids in got.values() if ids) > 1, "the race did not interleave at all"
     with setup.read() as session:
         owners = dict(session.execute(select(Job.id, Job.worker_id)).all())
@@ -123,7 +124,8 @@ def test_2000_claims_over_rest_on_a_live_server_never_double_claim(live_server_f
         for client in clients.values():
             client.close()
     counts = Counter(job_id for ids in got.values() for job_id in ids)
-    assert len(counts) == n and max(counts.values()) == 1
+    assert len(counts) == n
+    assert max(counts.values()) == 1
     running = httpx.get(f"{live_server.url}/api/jobs", params={"status": "running", "limit": 1}).json()[
         "total"
     ]

@@ -77,10 +77,15 @@ def test_transition_table_matches_the_documented_machine() -> None:
 
 def test_illegal_transition_raises_and_records_nothing(db: Database) -> None:
     (job_id,) = submit(db)
-    with pytest.raises(IllegalTransition, match="cannot go from queued to succeeded"), db.write() as session:
-        job = session.get(Job, job_id)
-        assert job is not None
-        queue.transition(session, job, JobStatus.SUCCEEDED, reason="test", now=T0)
+
+    def attempt() -> None:
+        with db.write() as session:
+            job = session.get(Job, job_id)
+            assert job is not None
+            queue.transition(session, job, JobStatus.SUCCEEDED, reason="test", now=T0)
+
+    with pytest.raises(IllegalTransition, match="cannot go from queued to succeeded"):
+        attempt()
     assert job_state(db, job_id).status == "queued"
     assert events(db, job_id) == [(None, "queued", "submitted")]
 
@@ -106,12 +111,16 @@ def test_claim_sets_lease_run_and_worker_and_resumes_from_latest_checkpoint(db: 
     with db.write() as session:
         got = queue.claim(session, worker_id="w1", now=T0, lease_seconds=30, name="box")
         assert got is not None
-        assert got.resume is not None and (got.resume.path, got.resume.step) == ("b.pt", 200)
+        assert got.resume is not None
+        assert (got.resume.path, got.resume.step) == ("b.pt", 200)
         assert got.job.lease_expires_at == T0 + timedelta(seconds=30)
-        assert got.run.status == "running" and got.run.started_at == T0
+        assert got.run.status == "running"
+        assert got.run.started_at == T0
     with db.read() as session:
         worker = session.get(Worker, "w1")
-        assert worker is not None and worker.current_job_id == job_id and worker.name == "box"
+        assert worker is not None
+        assert worker.current_job_id == job_id
+        assert worker.name == "box"
     assert events(db, job_id)[-1] == ("queued", "running", "claimed")
 
 
@@ -128,7 +137,8 @@ def test_heartbeat_renews_and_rejects_other_workers(db: Database) -> None:
         queue.heartbeat(session, worker_id="w2", job_id=job_id, now=T0, lease_seconds=30)
     with db.read() as session:
         run = session.get(Run, job_state(db, job_id).run_id)
-        assert run is not None and run.last_step == 42
+        assert run is not None
+        assert run.last_step == 42
 
 
 def test_reaper_requeues_expired_lease_then_fails_after_max_attempts(db: Database) -> None:
@@ -152,10 +162,14 @@ def test_reaper_requeues_expired_lease_then_fails_after_max_attempts(db: Databas
         queue.reap_expired(session, now=now + timedelta(seconds=11))
     job = job_state(db, job_id)
     assert (job.status, job.attempts) == ("failed", 2)
-    assert job.error is not None and "max_attempts=2" in job.error and "w2" in job.error
+    assert job.error is not None
+    assert "max_attempts=2" in job.error
+    assert "w2" in job.error
     with db.read() as session:
         run = session.get(Run, job.run_id)
-        assert run is not None and run.status == "failed" and run.error_tail == job.error
+        assert run is not None
+        assert run.status == "failed"
+        assert run.error_tail == job.error
     assert [e[:2] for e in events(db, job_id)] == [
         (None, "queued"),
         ("queued", "running"),
@@ -180,16 +194,19 @@ def test_complete_failed_stores_error_tail_on_job_and_run(db: Database) -> None:
             summary={"steps": 10},
         )
     job = job_state(db, job_id)
-    assert job.status == "failed" and job.error is not None
-    assert (
-        job.error.endswith("RuntimeError: NaN in actor loss") and len(job.error) <= queue.ERROR_TAIL_CHARS + 1
-    )
+    assert job.status == "failed"
+    assert job.error is not None
+    assert job.error.endswith("RuntimeError: NaN in actor loss")
+    assert len(job.error) <= queue.ERROR_TAIL_CHARS + 1
     with db.read() as session:
         run = session.get(Run, job.run_id)
         assert run is not None
-        assert run.status == "failed" and run.error_tail == job.error and run.summary == {"steps": 10}
+        assert run.status == "failed"
+        assert run.error_tail == job.error
+        assert run.summary == {"steps": 10}
         worker = session.get(Worker, "w1")
-        assert worker is not None and worker.current_job_id is None
+        assert worker is not None
+        assert worker.current_job_id is None
 
 
 def test_cancel_queued_is_immediate_and_running_is_cooperative(db: Database) -> None:
@@ -263,7 +280,9 @@ def test_rollback_is_delivered_once_with_the_last_healthy_checkpoint(db: Databas
         first = queue.heartbeat(session, worker_id="w1", job_id=job_id, now=T0, lease_seconds=30)
     with db.write() as session:
         second = queue.heartbeat(session, worker_id="w1", job_id=job_id, now=T0, lease_seconds=30)
-    assert first.action == "rollback" and first.rollback_to is not None and first.rollback_to.path == "a.pt"
+    assert first.action == "rollback"
+    assert first.rollback_to is not None
+    assert first.rollback_to.path == "a.pt"
     assert second.action == "continue"
     job = job_state(db, job_id)
     assert (job.status, job.rollbacks) == ("running", 1)
@@ -286,5 +305,6 @@ def test_timestamps_are_timezone_aware_utc(db: Database) -> None:
     (job_id,) = submit(db)
     claim(db, "w1", now=datetime(2025, 1, 1, 14, 0, tzinfo=UTC).astimezone())
     job = job_state(db, job_id)
-    assert job.started_at is not None and job.started_at.tzinfo is not None
+    assert job.started_at is not None
+    assert job.started_at.tzinfo is not None
     assert job.started_at == datetime(2025, 1, 1, 14, 0, tzinfo=UTC)

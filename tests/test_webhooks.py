@@ -31,7 +31,7 @@ class Receiver:
         receiver = self
 
         class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 (the http.server API)
+            def do_POST(self) -> None:  # named by the http.server API
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 with receiver.lock:
                     receiver.bodies.append((self.path, body))
@@ -121,9 +121,12 @@ def test_a_failing_webhook_is_retried_with_backoff_and_its_attempts_are_logged(
     sent = dict(receiver.bodies[-2:]) | dict(receiver.bodies)
     generic, slack = sent["/generic"], sent["/slack"]
     assert generic["event"] == "alert.raised"
-    assert generic["alert"]["signature"] == "non_finite" and generic["alert"]["detected_step"] == 100
+    assert generic["alert"]["signature"] == "non_finite"
+    assert generic["alert"]["detected_step"] == 100
     assert generic["run"]["name"] == "hooked"
-    assert set(slack) == {"text"} and "non-finite" in slack["text"] and "hooked" in slack["text"]
+    assert set(slack) == {"text"}
+    assert "non-finite" in slack["text"]
+    assert "hooked" in slack["text"]
 
 
 def test_a_job_configures_its_own_webhooks(
@@ -148,7 +151,8 @@ def test_a_job_configures_its_own_webhooks(
     client.post(f"/api/runs/{job['run_id']}/metrics", json=body, headers=client.auth_headers)  # type: ignore[attr-defined]
     wait_for(lambda: any(path == "/job" for path, _ in receiver.bodies))
     rows = wait_for(lambda: [r for r in deliveries(settings.db_url) if r.status == "delivered"])
-    assert rows[0].url == f"{receiver.url}/job" and rows[0].attempts == 1
+    assert rows[0].url == f"{receiver.url}/job"
+    assert rows[0].attempts == 1
 
 
 def test_slack_targets_are_chosen_by_prefix() -> None:
@@ -167,5 +171,7 @@ def test_slack_targets_are_chosen_by_prefix() -> None:
         "run": None,
     }
     text = body_for("slack", payload)["text"]
-    assert "escalated to critical" in text and "run 3" in text and "onset 700" in text
+    assert "escalated to critical" in text
+    assert "run 3" in text
+    assert "onset 700" in text
     assert body_for("json", payload) is payload

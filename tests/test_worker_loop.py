@@ -188,7 +188,9 @@ def test_job_that_finishes_is_completed_succeeded_with_heartbeats_carrying_the_s
     assert [c["status"] for c in client.completed] == ["succeeded"]
     assert client.completed[0]["summary"]["final_step"] == 700
     steps = [step for _, step in client.beats]
-    assert len(steps) == 3 and steps == sorted(steps) and steps[0] == 200
+    assert len(steps) == 3
+    assert steps == sorted(steps)
+    assert steps[0] == 200
     assert client.claims == 2  # the second claim found the queue empty, and burst exited
     assert executor.executions[0].requests == []
 
@@ -198,7 +200,8 @@ def test_heartbeats_renew_for_the_lease_the_worker_claimed_with() -> None:
     client = FakeClient([job(1)])
     worker, _ = make(client, clock, duration=7.0, lease_seconds=120.0)
     assert worker.run() == 0
-    assert len(client.beats) == 3 and client.leases == [120.0] * 5  # 2 claims, 3 heartbeats
+    assert len(client.beats) == 3
+    assert client.leases == [120.0] * 5  # 2 claims, 3 heartbeats
 
 
 def test_training_error_fails_the_job_with_the_stderr_tail() -> None:
@@ -250,7 +253,8 @@ def test_lease_lost_kills_the_child_and_reports_nothing() -> None:
     worker, executor = make(client, clock, duration=100.0)
     worker.run()
     assert executor.executions[0].killed
-    assert client.completed == [] and client.released == []
+    assert client.completed == []
+    assert client.released == []
     assert worker.reports[0][1].kind == "none"
 
 
@@ -348,7 +352,8 @@ def test_without_burst_an_empty_queue_is_polled_until_a_job_arrives() -> None:
     worker.burst, worker.max_jobs = False, 1
     clock.on_sleep.append(lambda now: client.jobs.append(job(5)) if now == 3.0 else None)
     worker.run()
-    assert client.claims == 4 and [c["id"] for c in client.completed] == [5]
+    assert client.claims == 4
+    assert [c["id"] for c in client.completed] == [5]
 
 
 def test_claim_outage_backs_off_and_retries() -> None:
@@ -357,7 +362,8 @@ def test_claim_outage_backs_off_and_retries() -> None:
     client.claim_errors = [ServerUnavailable("down"), ServerUnavailable("down")]
     worker, _ = make(client, clock, duration=1.0)
     worker.run()
-    assert client.claims == 4 and client.completed[0]["status"] == "succeeded"
+    assert client.claims == 4
+    assert client.completed[0]["status"] == "succeeded"
 
 
 def test_report_is_retried_while_the_server_is_unreachable() -> None:
@@ -403,15 +409,18 @@ def test_decide_report_for_clean_outcomes_and_bad_ones() -> None:
         == "succeeded"
     )
     weird = decide_report(clean("exploded"), requested=None, lease_lost=False, killed=False)
-    assert weird.status == "failed" and "exploded" in (weird.error or "")
+    assert weird.status == "failed"
+    assert "exploded" in (weird.error or "")
     silent = decide_report(ChildExit(0, None, ""), requested=None, lease_lost=False, killed=False)
-    assert silent.status == "failed" and "without reporting" in (silent.error or "")
+    assert silent.status == "failed"
+    assert "without reporting" in (silent.error or "")
     bare = decide_report(ChildExit(3, None, ""), requested=None, lease_lost=False, killed=False)
     assert bare.error == "training process exited with code 3"
     long_tail = decide_report(
         ChildExit(1, None, "x" * 10_000), requested=None, lease_lost=False, killed=False
     )
-    assert len(long_tail.error or "") == 4000 and (long_tail.error or "").startswith("…")
+    assert len(long_tail.error or "") == 4000
+    assert (long_tail.error or "").startswith("…")
 
 
 def test_heartbeat_interval_fits_three_beats_in_a_short_lease() -> None:
@@ -442,7 +451,9 @@ def test_a_claim_answer_is_typed_once_and_a_malformed_one_is_refused_naming_the_
     )
     worker.run()
     claimed = executor.started[0]
-    assert isinstance(claimed, ClaimedJob) and claimed.id == 1 and claimed.run_id == 101
+    assert isinstance(claimed, ClaimedJob)
+    assert claimed.id == 1
+    assert claimed.run_id == 101
     assert claimed.lease_expires_at == datetime(2025, 1, 1, 0, 0, 6, tzinfo=UTC)
     broken, _ = make(FakeClient([{"id": "one", "run_id": 1, "config": {}}]), clock)
     with pytest.raises(ClaimError, match=r"claim answer .*id: "):
@@ -487,4 +498,5 @@ def test_a_rollback_naming_no_usable_checkpoint_restarts_from_the_start() -> Non
     worker, executor = make(client, clock, duration=12.0)
     worker.run()
     assert len(executor.started) == 2
-    assert executor.started[1].resume is None and executor.started[1].rollbacks == 1
+    assert executor.started[1].resume is None
+    assert executor.started[1].rollbacks == 1
