@@ -61,7 +61,8 @@ def test_a_key_that_is_not_printable_text_is_422_naming_its_index_not_500(
     assert response.status_code == 422, response.text
     detail = response.json()["detail"][0]
     assert detail["loc"] == ["body", "keys", 1]
-    assert "keys[1]" in detail["msg"] and needle in detail["msg"]
+    assert "keys[1]" in detail["msg"]
+    assert needle in detail["msg"]
     assert stored_keys(client, run_id) == {}
     # The server is fine afterwards: the same batch without the bad key goes in.
     good = {"keys": ["ok"], "key": [0, 0], "step": [1, 2], "value": [1.0, 3.0]}
@@ -100,10 +101,13 @@ def test_null_and_every_spelling_of_nan_and_infinity_are_points_not_a_rejected_b
     stored = client.get(f"/api/runs/{run_id}/metrics", params={"key": "q"}).json()["buckets"]["last"]
     assert stored == ["NaN"] * 4 + ["Infinity", "-Infinity", "Infinity", "-Infinity", "Infinity", 1.5]
     summary = stored_keys(client, run_id)["q"]
-    assert summary["count"] == len(spelled) and summary["nan_count"] == 4
+    assert summary["count"] == len(spelled)
+    assert summary["nan_count"] == 4
     # What the collapse detectors are fed: null is a NaN like any other.
     (values,) = seen
-    assert np.isnan(values[:4]).all() and math.isinf(values[4]) and values[-1] == 1.5
+    assert np.isnan(values[:4]).all()
+    assert math.isinf(values[4])
+    assert values[-1] == 1.5
 
 
 def test_only_the_spellings_of_nan_and_infinity_may_be_strings(client: TestClient) -> None:
@@ -171,7 +175,8 @@ def test_a_heartbeat_waits_for_one_slice_of_a_big_ingest_never_for_the_whole_bat
     finally:
         app.state.after_store.remove(each_slice)
         beater.join(60)
-    assert response.status_code == 200 and response.json() == {"accepted": n}
+    assert response.status_code == 200
+    assert response.json() == {"accepted": n}
     assert beat["response"].status_code == 200
     renewed = client.get(f"/api/jobs/{job['id']}").json()["lease_expires_at"]
 
@@ -183,7 +188,8 @@ def test_a_heartbeat_waits_for_one_slice_of_a_big_ingest_never_for_the_whole_bat
     assert leases[1] == datetime.fromisoformat(renewed.replace("Z", "+00:00"))
     # Slicing changed nothing about what is stored.
     summary = stored_keys(client, run_id)
-    assert summary["losses/a"]["count"] == n // 2 and summary["losses/b"]["count"] == n // 2
+    assert summary["losses/a"]["count"] == n // 2
+    assert summary["losses/b"]["count"] == n // 2
     assert summary["losses/b"]["last_value"] == float(n - 1)
 
 
@@ -197,12 +203,14 @@ def test_a_sliced_batch_keeps_last_write_wins_across_slices_and_validates_whole_
     body = {"keys": ["a"], "key": [0] * 7, "step": [1, 2, 3, 4, 5, 1, 6], "value": [1, 2, 3, 4, 5, 9, 6]}
     assert post(client, run_id, body).json() == {"accepted": 7}
     a = client.get(f"/api/runs/{run_id}/metrics", params={"key": "a"}).json()
-    assert a["buckets"]["step"] == [1, 2, 3, 4, 5, 6] and a["buckets"]["last"] == [9, 2, 3, 4, 5, 6]
+    assert a["buckets"]["step"] == [1, 2, 3, 4, 5, 6]
+    assert a["buckets"]["last"] == [9, 2, 3, 4, 5, 6]
     assert stored_keys(client, run_id)["a"]["count"] == 6
     # A bad point in the last slice: nothing of the batch is stored, not even the first slices.
     bad = {"keys": ["b"], "key": [0] * 7, "step": list(range(7)), "value": [1, 2, 3, 4, 5, 6, "x"]}
     response = post(client, run_id, bad)
-    assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["body", "value", 6]
+    assert response.status_code == 422
+    assert response.json()["detail"][0]["loc"] == ["body", "value", 6]
     assert "b" not in stored_keys(client, run_id)
 
 

@@ -62,7 +62,8 @@ def test_a_bad_metric_name_is_the_scripts_error_when_logged_and_the_run_goes_on(
         series = http.get(f"/api/runs/{run.id}/metrics", params={"key": "train/return"}).json()
         assert series["buckets"]["step"] == [0, 10]
         assert http.get(f"/api/runs/{run.id}").json()["status"] == "succeeded"
-    assert not list(tmp_path.glob("*.spool")) and not list(tmp_path.glob("*.rejected"))
+    assert not list(tmp_path.glob("*.spool"))
+    assert not list(tmp_path.glob("*.rejected"))
 
 
 def test_a_spool_with_a_bad_key_is_set_aside_and_the_runs_other_points_go_on(
@@ -98,14 +99,17 @@ def test_a_spool_with_a_bad_key_is_set_aside_and_the_runs_other_points_go_on(
     assert not list(tmp_path.glob("*.spool"))
     (kept,) = tmp_path.glob(f"run-{run.id}-*.rejected")
     records = scan(kept).records
-    assert records[0].kind == KIND_HEADER and records[0].json()["run_id"] == run.id
+    assert records[0].kind == KIND_HEADER
+    assert records[0].json()["run_id"] == run.id
     refusals = [r.json() for r in records if r.kind == KIND_REFUSED]
     batches = [Batch.decode(r.payload) for r in records if r.kind == KIND_METRICS]
-    assert sum(len(b) for b in batches) == 1000 and all(b.keys == [BAD] for b in batches)
+    assert sum(len(b) for b in batches) == 1000
+    assert all(b.keys == [BAD] for b in batches)
     assert all(r["status"] == 422 and "keys[1]" in r["reason"] for r in refusals)
     # Reported loudly, once (and summed up at the end), not per batch.
     errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
-    assert len(errors) == 1 and "set aside in" in errors[0].getMessage()
+    assert len(errors) == 1
+    assert "set aside in" in errors[0].getMessage()
     assert "1000 point(s) the server refused are set aside" in caplog.text
 
 
@@ -131,10 +135,12 @@ def test_a_refused_key_costs_one_more_request_not_a_bisection_of_its_batch(tmp_p
     transport = IngestTransport()
     d = Delivery(transport, run_id=1, server="http://x.test", spool_dir=tmp_path, policy=RetryPolicy())
     d.put(old_sdk_batch(0, 5000, ["a", BAD, "b"]))
-    assert d.pump() is None and d.idle()
+    assert d.pump() is None
+    assert d.idle()
     bad = sum(1 for i in range(5000) if i % 3 == 1)
     assert transport.calls == 2
-    assert len(transport.stored) == 5000 - bad and {k for k, _ in transport.stored} == {"a", "b"}
+    assert len(transport.stored) == 5000 - bad
+    assert {k for k, _ in transport.stored} == {"a", "b"}
     assert d.set_aside.points == bad
     d.close()
 
@@ -146,7 +152,9 @@ def test_a_refused_point_is_cut_out_by_the_index_the_server_names(tmp_path: Path
     bad.step[37] = 2**60  # beyond what ingest takes
     d.put(bad)
     assert d.pump() is None
-    assert transport.calls == 2 and len(transport.stored) == 99 and d.set_aside.points == 1
+    assert transport.calls == 2
+    assert len(transport.stored) == 99
+    assert d.set_aside.points == 1
     d.close()
 
 
@@ -221,18 +229,23 @@ def test_canary_sync_sets_aside_what_the_server_refuses_and_uploads_and_finishes
     log.close()
 
     result = sync_file(path, server=live_server.url, token=live_server.token)
-    assert result.points == 400 and result.set_aside == 400 and result.finished
-    assert result.set_aside_path is not None and result.set_aside_path.suffix == ".rejected"
+    assert result.points == 400
+    assert result.set_aside == 400
+    assert result.finished
+    assert result.set_aside_path is not None
+    assert result.set_aside_path.suffix == ".rejected"
     assert "set aside in" in result.line()
     assert "refused 100 point(s)" in capsys.readouterr().err
     kept = [Batch.decode(r.payload) for r in scan(result.set_aside_path).records if r.kind == KIND_METRICS]
-    assert sum(len(b) for b in kept) == 400 and all(b.keys == [BAD] for b in kept)
+    assert sum(len(b) for b in kept) == 400
+    assert all(b.keys == [BAD] for b in kept)
     with httpx.Client(base_url=live_server.url) as http:
         run = http.get(f"/api/runs/{result.run_id}").json()
         keys = {
             k["key"]: k["count"] for k in http.get(f"/api/runs/{result.run_id}/metrics/keys").json()["keys"]
         }
-    assert run["status"] == "succeeded" and keys == {"eval/return": 400}
+    assert run["status"] == "succeeded"
+    assert keys == {"eval/return": 400}
 
 
 def test_init_refuses_run_fields_no_server_can_store_before_sending_them(tmp_path: Path) -> None:

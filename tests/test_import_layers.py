@@ -29,8 +29,7 @@ CLI = ("canary.cli", "canary.commands")
 FLOORS = {"rl": 0, "web": 1, "server": 2, "sdk": 3, "workers": 4, "cli": 5}
 
 # (importer, imported): each a known violation, to be removed by the change that fixes it.
-ALLOWED: dict[tuple[str, str], str] = {
-}
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 def module_files() -> dict[str, Path]:
@@ -245,4 +244,5 @@ def later():
     assert {"rl.envs.sibling", "rl.sink", "canary.errors", "workers.loop.Worker", "server.series"} <= names
     assert "server.app.create_app" not in names
     assert _resolve("rl.envs.make_envs", module_files()) == "rl.envs"
-    assert floor_of("canary.commands.up") == "cli" and floor_of("canary.client") == "sdk"
+    assert floor_of("canary.commands.up") == "cli"
+    assert floor_of("canary.client") == "sdk"

@@ -57,7 +57,9 @@ def test_round_trip_and_summaries(client: TestClient) -> None:
     assert response.json() == {"accepted": 3}
 
     qf = series(client, run_id, "losses/qf_loss")
-    assert qf["points"] == 2 and qf["x"] == "step" and qf["downsampled"] is False
+    assert qf["points"] == 2
+    assert qf["x"] == "step"
+    assert qf["downsampled"] is False
     assert qf["buckets"]["step"] == [10, 20]
     assert qf["buckets"]["last"] == [0.5, 0.25]
     assert qf["buckets"]["wall_time"] == [1.7e9, 1.7e9 + 2]
@@ -67,7 +69,8 @@ def test_round_trip_and_summaries(client: TestClient) -> None:
     assert summary["losses/qf_loss"]["count"] == 2
     assert summary["losses/qf_loss"]["last_step"] == 20
     assert summary["losses/qf_loss"]["last_value"] == 0.25
-    assert summary["losses/qf_loss"]["min"] == 0.25 and summary["losses/qf_loss"]["max"] == 0.5
+    assert summary["losses/qf_loss"]["min"] == 0.25
+    assert summary["losses/qf_loss"]["max"] == 0.5
     assert summary["eval/return"]["last_value"] == -150.2
 
     run = client.get(f"/api/runs/{run_id}").json()
@@ -87,7 +90,9 @@ def test_same_batch_twice_is_counted_once_and_last_write_wins(client: TestClient
     assert qf["buckets"]["last"] == [0.5, 9.0]
     assert qf["buckets"]["wall_time"][-1] == 1.8e9
     summary = keys_of(client, run_id)["losses/qf_loss"]
-    assert summary["count"] == 2 and summary["max"] == 9.0 and summary["last_value"] == 9.0
+    assert summary["count"] == 2
+    assert summary["max"] == 9.0
+    assert summary["last_value"] == 9.0
 
 
 def test_repeated_step_inside_one_batch_keeps_the_later_point(client: TestClient) -> None:
@@ -95,7 +100,8 @@ def test_repeated_step_inside_one_batch_keeps_the_later_point(client: TestClient
     body = {"keys": ["a"], "key": [0, 0, 0], "step": [5, 5, 6], "value": [1.0, 2.0, 3.0]}
     assert post(client, run_id, body).json() == {"accepted": 3}
     a = series(client, run_id, "a")
-    assert a["points"] == 2 and a["buckets"]["last"] == [2.0, 3.0]
+    assert a["points"] == 2
+    assert a["buckets"]["last"] == [2.0, 3.0]
 
 
 def test_nan_and_infinities_are_stored_and_read_back(client: TestClient) -> None:
@@ -115,9 +121,11 @@ def test_nan_and_infinities_are_stored_and_read_back(client: TestClient) -> None
     q = series(client, run_id, "q")
     assert q["buckets"]["last"] == [1.0, "NaN", "Infinity", "-Infinity", "NaN", "Infinity"]
     summary = keys_of(client, run_id)["q"]
-    assert summary["nan_count"] == 2 and summary["count"] == 6
+    assert summary["nan_count"] == 2
+    assert summary["count"] == 6
     assert summary["last_value"] == "Infinity"
-    assert summary["min"] == "-Infinity" and summary["max"] == "Infinity"
+    assert summary["min"] == "-Infinity"
+    assert summary["max"] == "Infinity"
 
 
 def test_wall_time_defaults_to_the_server_clock(client: TestClient) -> None:
@@ -130,7 +138,8 @@ def test_wall_time_defaults_to_the_server_clock(client: TestClient) -> None:
 def test_an_empty_batch_is_accepted(client: TestClient) -> None:
     run_id = new_run(client)
     response = post(client, run_id, {"keys": [], "key": [], "step": [], "value": [], "wall_time": []})
-    assert response.status_code == 200 and response.json() == {"accepted": 0}
+    assert response.status_code == 200
+    assert response.json() == {"accepted": 0}
 
 
 BAD_BATCHES = [
@@ -201,7 +210,8 @@ def test_a_rejected_batch_leaves_earlier_points_untouched(client: TestClient) ->
     bad = {"keys": ["losses/qf_loss"], "key": [0, 0], "step": [10, 30], "value": [123.0, "bad"]}
     assert post(client, run_id, bad).status_code == 422
     qf = series(client, run_id, "losses/qf_loss")
-    assert qf["buckets"]["step"] == [10, 20] and qf["buckets"]["last"] == [0.5, 0.25]
+    assert qf["buckets"]["step"] == [10, 20]
+    assert qf["buckets"]["last"] == [0.5, 0.25]
 
 
 def test_unknown_run_is_404_and_stores_nothing(client: TestClient) -> None:
