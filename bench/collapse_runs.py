@@ -1082,7 +1082,10 @@ RUNS += [replace(r, split="heldout5") for r in HELDOUT_5]
 # formats at SB3's own cadence (SAC every 4 episodes, PPO every rollout) with SB3's default 100-episode averages
 # in rollout/ep_*_mean, and nothing else in the log (the SAC diagnostics go to the truth file). Specified and
 # labelled before training, with seeds no earlier run used; the detectors were frozen at the commit that added
-# this batch, and it is scored once with them.
+# this batch, and it is scored once with them. Eight runs: the batch was specified with fourteen, and the six
+# not yet trained when the shared machine turned out to train them at a sixth of its idle pace were dropped
+# unseen (a second SAC Pendulum healthy seed, a tiny-batch one, a NaN reward, a short-rollout CartPole PPO, and
+# LunarLander PPO healthy and with a 50x learning rate).
 def _sac6(
     name: str,
     seed: int,
@@ -1144,14 +1147,6 @@ def _ppo6(
 
 HELDOUT_6: list[RunSpec] = [
     _sac6("sb3_sac_pendulum_native_healthy_s31", 31, "csv"),
-    _sac6("sb3_sac_pendulum_native_healthy_s32", 32, "json"),
-    _sac6(
-        "sb3_sac_pendulum_native_noisy_batch16_s37",
-        37,
-        "csv",
-        hparams={**_SAC_PENDULUM, "batch_size": 16},
-        note="tiny batch: noisy losses and returns that dip and recover",
-    ),
     _sac6(
         "sb3_sac_pendulum_native_tau1_lr_s33",
         33,
@@ -1179,25 +1174,7 @@ HELDOUT_6: list[RunSpec] = [
         Intervention("reward_scale", 8000, {"value": -1.0, "reset_buffer": 1.0}),
         note="reward negated and the replay buffer emptied mid-run; the logged return is the original",
     ),
-    _sac6(
-        "sb3_sac_pendulum_native_nan_reward_s36",
-        36,
-        "json",
-        "collapse",
-        ("non_finite",),
-        Intervention("nan_reward", 8000),
-        note="one NaN reward at the onset; SB3's JSON writer spells it NaN",
-    ),
     _ppo6("sb3_ppo_cartpole_native_healthy_s31", "CartPole-v1", 100_000, _PPO_CARTPOLE, 31, "csv"),
-    _ppo6(
-        "sb3_ppo_cartpole_native_noisy_nsteps8_s32",
-        "CartPole-v1",
-        100_000,
-        {**_PPO_CARTPOLE, "n_steps": 8, "batch_size": 64},
-        32,
-        "json",
-        note="short rollouts: returns that dip and recover",
-    ),
     _ppo6(
         "sb3_ppo_cartpole_native_epochs_lr_s33",
         "CartPole-v1",
@@ -1224,19 +1201,6 @@ HELDOUT_6: list[RunSpec] = [
         note="the trained reward negated mid-run (every step now pays, so swinging up is avoided); the logged "
         "return is the original",
     ),
-    _ppo6("sb3_ppo_lunarlander_native_healthy_s31", "LunarLander-v3", 150_000, _PPO_LUNAR, 31, "csv"),
-    _ppo6(
-        "sb3_ppo_lunarlander_native_lr_s32",
-        "LunarLander-v3",
-        150_000,
-        _PPO_LUNAR,
-        32,
-        "json",
-        "collapse",
-        ("return_crash",),
-        Intervention("lr", 75_000, {"value": 0.05}),
-        note="learning rate 1e-3 -> 5e-2 mid-run",
-    ),
 ]
 RUNS += [replace(r, split="heldout6") for r in HELDOUT_6]
 
@@ -1244,8 +1208,8 @@ HELDOUT_6_ABOUT = [
     "SB3 logged as an SB3 user's run logs (`sb3_native`): SB3's own CSV (progress.csv) and JSON (progress.json) "
     "output formats, wide (a column per metric), dumped when SB3 dumps (SAC every 4 episodes, PPO every "
     "rollout), rollout/ep_*_mean over SB3's default 100 episodes, and only SB3's own keys.",
-    "SAC on Pendulum-v1 (24k steps, interventions at 8k); PPO on CartPole-v1, Acrobot-v1 and LunarLander-v3 "
-    "(8 envs, interventions at half the run).",
+    "SAC on Pendulum-v1 (24k steps, interventions at 8k); PPO on CartPole-v1 and Acrobot-v1 (8 envs, "
+    "interventions at half the run).",
 ]
 
 
