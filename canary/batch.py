@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from canary.errors import ServerError
+from canary.nonfinite import dumps
 
 MAX_KEY_LENGTH = 256  # what the server's ingest accepts
 MAX_STEP = 2**53  # likewise: steps stay exact in a float64 (and in the browser that draws them)
@@ -54,7 +55,7 @@ def key_problem(key: object) -> str | None:
 class Batch:
     """A columnar batch of points, exactly the body of POST /api/runs/{id}/metrics."""
 
-    __slots__ = ("keys", "key", "step", "value", "wall_time")
+    __slots__ = ("key", "keys", "step", "value", "wall_time")
 
     def __init__(
         self, keys: list[str], key: list[int], step: list[int], value: list[float], wall_time: list[float]
@@ -80,8 +81,6 @@ class Batch:
 
     def encode(self) -> bytes:
         """Strict JSON bytes, non-finite values spelled as strings."""
-        from canary.client import dumps
-
         return dumps(self.body())
 
     @classmethod

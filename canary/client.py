@@ -4,13 +4,12 @@ One `CanaryClient` holds one keep-alive connection pool. Errors come in two kind
 what to do without parsing messages: `ServerError` (the server refused the request; retrying the same
 request will not help) and `ServerUnavailable` (no answer, a timeout, 429 or 5xx; retry later).
 Plain JSON has no NaN or infinity, so non-finite floats travel as the strings "NaN", "Infinity" and
-"-Infinity" and are turned back into floats where the API returns numbers.
+"-Infinity" (canary/nonfinite.py) and are turned back into floats where the API returns numbers.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import socket
 from collections.abc import Mapping, Sequence
@@ -19,45 +18,14 @@ from typing import Any
 import httpx
 
 from canary.errors import CanaryError, LeaseLost, ServerError, ServerUnavailable
+
+# encode_nonfinite is re-exported: it was first defined here, and callers import it from here.
+from canary.nonfinite import decode_nonfinite, dumps
+from canary.nonfinite import encode_nonfinite as encode_nonfinite
 from canary.version import __version__
 
-_NONFINITE_OUT = {math.inf: "Infinity", -math.inf: "-Infinity"}
-_NONFINITE_IN = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 # Statuses worth trying again: the request was fine, the server was not ready for it.
 _RETRYABLE_STATUS = {408, 425, 429, 500, 502, 503, 504}
-
-
-def encode_nonfinite(obj: Any) -> Any:
-    """Return `obj` with every NaN/±Inf float replaced by its string spelling (for plain JSON)."""
-    if isinstance(obj, float):
-        if math.isfinite(obj):
-            return obj
-        return "NaN" if obj != obj else _NONFINITE_OUT[obj]
-    if isinstance(obj, Mapping):
-        return {k: encode_nonfinite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [encode_nonfinite(v) for v in obj]
-    return obj
-
-
-def decode_nonfinite(obj: Any) -> Any:
-    """Return `obj` with the strings "NaN", "Infinity", "-Infinity" turned back into floats."""
-    if isinstance(obj, str):
-        return _NONFINITE_IN.get(obj, obj)
-    if isinstance(obj, dict):
-        return {k: decode_nonfinite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [decode_nonfinite(v) for v in obj]
-    return obj
-
-
-def dumps(body: Any) -> bytes:
-    """Serialize a request body as strict JSON, spelling non-finite floats as strings."""
-    try:
-        return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
-    except ValueError:
-        # Rare path: only batches that actually hold a NaN or an infinity pay for the walk.
-        return json.dumps(encode_nonfinite(body), allow_nan=False, separators=(",", ":")).encode()
 
 
 def _detail(response: httpx.Response) -> str:

@@ -34,6 +34,7 @@ from canary.batch import (
 )
 from canary.delivery import Delivery, MetricsTransport, OfflineWriter, RetryPolicy
 from canary.errors import CanaryError, ServerError, ServerUnavailable
+from canary.nonfinite import encode_nonfinite
 from canary.spool import KIND_FINISH, KIND_HEADER, RecordFile, default_spool_dir
 
 if TYPE_CHECKING:
@@ -256,8 +257,6 @@ class Run:
         if status is not None:
             end["status"] = status
         if summary is not None:
-            from canary.client import encode_nonfinite
-
             end["summary"] = encode_nonfinite(dict(summary))
         try:
             if self.mode == "offline":
@@ -479,8 +478,6 @@ def _config_dict(config: Any) -> dict[str, Any] | None:
         config = config.model_dump(mode="json")
     if not isinstance(config, Mapping):
         raise CanaryError(f"config must be a mapping (or a pydantic model), got {type(config).__name__}")
-    from canary.client import encode_nonfinite
-
     config = encode_nonfinite(dict(config))
     try:
         # Encoded as UTF-8 too: a lone surrogate passes json.dumps as an escape but no server can store it.

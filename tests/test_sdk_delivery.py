@@ -395,7 +395,8 @@ def test_names_that_lived_in_canary_sdk_still_import_from_it() -> None:
         assert getattr(sdk, name) is getattr(delivery, name), name
     assert set(sdk.__all__) >= {"DEFAULT_SERVER", "Run", "init", "key_problem"}
     assert all(hasattr(sdk, name) for name in sdk.__all__)
-    assert canary.init is sdk.init and canary.Run is sdk.Run
+    assert canary.init is sdk.init
+    assert canary.Run is sdk.Run
     from canary.version import __version__
 
     assert canary.__version__ == __version__

@@ -8,15 +8,14 @@ with `--fail-on critical` only a critical one), 2 when the log cannot be read.
 from __future__ import annotations
 
 import argparse
-import json
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from canary.client import encode_nonfinite
 from canary.errors import CanaryError
 from canary.integrations.tensorboard import canary_config
 from canary.logreaders import Point, detect_format, read_points, read_tensorboard_hparams
+from canary.nonfinite import to_text
 from rl.collapse import Alert, Monitor, RunContext, episodes_of
 from rl.collapse import names as signal_names
 from rl.collapse.alerts import SEVERITY_RANK
@@ -127,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
             ]
         }
         # non-finite numbers as the API writes them ("NaN", "Infinity", "-Infinity"): plain JSON has none
-        print(json.dumps(encode_nonfinite(body), indent=2, allow_nan=False))
+        print(to_text(body, indent=2))
     else:
         print(report(args.log, points, alerts))
     return 1 if should_fail(alerts, getattr(args, "fail_on", None)) else 0

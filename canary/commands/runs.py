@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from canary.commands.token import connect
 from canary.errors import CanaryError
+from canary.nonfinite import to_text
 
 
 def _cell(value: Any) -> str:
@@ -44,9 +44,7 @@ def progress_text(run: Mapping[str, Any]) -> str:
 
 def print_json(value: Any) -> None:
     """Machine-readable output for --json (non-finite floats spelled as the API spells them)."""
-    from canary.client import encode_nonfinite
-
-    print(json.dumps(encode_nonfinite(value), indent=2, default=str))
+    print(to_text(value, indent=2, default=str))
 
 
 RUN_COLUMNS = [

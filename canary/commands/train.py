@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import time
 from collections.abc import Mapping
@@ -12,6 +10,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from canary.errors import CanaryError
+from canary.nonfinite import to_text
 
 
 def _format_validation_error(exc: Any) -> str:
@@ -45,14 +44,6 @@ def _load(path: str, seed: int | None) -> Any:
     return config
 
 
-def _json_value(value: float) -> float | str:
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "Infinity" if value > 0 else "-Infinity"
-    return value
-
-
 class ForegroundSink:
     """Writes points to a JSON Lines file, checkpoints to a directory, and draws a progress line."""
 
@@ -81,8 +72,8 @@ class ForegroundSink:
         self.step = step
         if self.jsonl is not None:
             for key, value in metrics.items():
-                point = {"step": step, "wall_time": now, "key": key, "value": _json_value(float(value))}
-                self.jsonl.write(json.dumps(point) + "\n")
+                point = {"step": step, "wall_time": now, "key": key, "value": float(value)}
+                self.jsonl.write(to_text(point) + "\n")
             self.jsonl.flush()
         if "time/sps" in metrics:
             self.sps = float(metrics["time/sps"])
