@@ -11,6 +11,8 @@ from typing import Annotated
 from fastapi import HTTPException, Request, Security, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from server.deps import TokenDep
+
 TOKEN_FILE = "token"
 
 
@@ -52,10 +54,11 @@ BEARER = HTTPBearer(
 
 
 def require_token(
-    request: Request, _declared: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None
+    request: Request,
+    expected: TokenDep,
+    _declared: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None,
 ) -> None:
     """FastAPI dependency for writes: `Authorization: Bearer <token>` must carry the server's token."""
-    expected: str = request.app.state.token
     header = request.headers.get("authorization")
     if not header:
         raise HTTPException(

@@ -122,7 +122,7 @@ def align(curves: Sequence[Curve], grid: FloatArray) -> FloatArray:
 
 def count_present(values: FloatArray) -> NDArray[np.int64]:
     """How many runs have a value at each grid point of a [runs, grid] array."""
-    return np.sum(np.isfinite(values), axis=0).astype(np.int64)
+    return np.asarray(np.sum(np.isfinite(values), axis=0), dtype=np.int64)
 
 
 def t_interval(values: FloatArray, confidence: float = CONFIDENCE) -> Summary:
@@ -232,7 +232,7 @@ def _resampled_trimmed_means(data: FloatArray, counts: NDArray[np.int64]) -> Flo
         np.clip(running, cut, m - cut, out=running)
         inner = np.matmul(gaps[span, None, :], running.astype(np.float64))[:, 0, :]
         out[span] = ends[span, None] - inner
-    return out / (m - 2 * cut)
+    return np.asarray(out / (m - 2 * cut), dtype=np.float64)
 
 
 def _row_quantiles(values: FloatArray, qs: Sequence[float]) -> list[FloatArray]:

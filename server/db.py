@@ -18,11 +18,10 @@ from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 from alembic import command
 from alembic.config import Config
-from fastapi import Depends, Request
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
@@ -223,29 +222,3 @@ def run_migrations(database_url: str) -> None:
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
     command.upgrade(alembic_config(database_url), "head")
-
-
-def get_db(request: Request) -> Database:
-    """FastAPI dependency: the app's Database."""
-    db: Database = request.app.state.db
-    return db
-
-
-def get_session(request: Request) -> Iterator[Session]:
-    """FastAPI dependency for reads: a session on a deferred transaction."""
-    with get_db(request).read() as session:
-        yield session
-
-
-def write_session(request: Request) -> Iterator[Session]:
-    """FastAPI dependency for writes: the single writer path; commits on success, rolls back on error.
-
-    Declare it through `WriteSession` (scope="function") so the commit happens before the response is sent:
-    with FastAPI's default request scope a client could read before the write it was answered about commits.
-    """
-    with get_db(request).write() as session:
-        yield session
-
-
-ReadSession = Annotated[Session, Depends(get_session, scope="function")]
-WriteSession = Annotated[Session, Depends(write_session, scope="function")]

@@ -60,7 +60,7 @@ class Base(DeclarativeBase):
     """The one declarative base; its metadata is what the migrations describe."""
 
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
-    type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON, list[str]: JSON}
+    type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON, list[str]: JSON}  # noqa: RUF012 (read once by SQLAlchemy)
 
 
 class Run(Base):

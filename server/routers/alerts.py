@@ -10,8 +10,8 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 
-from server.db import Database, ReadSession, get_db
-from server.deps import CollapseDep
+from server.db import Database
+from server.deps import CollapseDep, DbDep, ReadSession
 from server.schemas import ID_MAX, AlertOut, Offset, RunIdPath, RunIdQuery, errors, json_response
 from server.services import alerts as service
 from server.services.runs import get_run
@@ -79,6 +79,7 @@ ALERT_EVENT_SCHEMA: dict[str, Any] = {
 async def stream_alerts(
     request: Request,
     watch: CollapseDep,
+    db: DbDep,
     run_id: RunIdQuery = None,
     after_id: Annotated[
         int | None, Query(ge=0, le=ID_MAX, description="first replay stored alerts with a larger id")
@@ -96,7 +97,6 @@ async def stream_alerts(
     resumed = (last_event_id or "").strip()
     if after_id is None and resumed.isascii() and resumed.isdigit():
         after_id = min(int(resumed), ID_MAX) if len(resumed) <= 18 else ID_MAX  # no stored id is larger
-    db = get_db(request)
     if run_id is not None:
         # Checked before the stream starts: once it has, an error can no longer be a 404.
         await run_in_threadpool(_check_run, db, run_id)

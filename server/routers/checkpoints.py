@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, Response, status
+from fastapi import APIRouter, Depends, Response, status
 
 from server.auth import require_token
-from server.db import ReadSession, WriteSession
+from server.deps import ReadSession, SettingsDep, WriteSession
 from server.models import utcnow
 from server.schemas import (
     CheckpointCreate,
@@ -29,7 +29,7 @@ router = APIRouter(
     responses=errors(401, 413),
 )
 def register_checkpoint(
-    run_id: RunIdPath, body: CheckpointCreate, request: Request, session: WriteSession
+    run_id: RunIdPath, body: CheckpointCreate, settings: SettingsDep, session: WriteSession
 ) -> CheckpointCreated:
     """Record a checkpoint written to the artifact store, then apply the run's retention."""
     ckpt, deleted = service.register(
@@ -40,7 +40,7 @@ def register_checkpoint(
         metrics=body.metrics,
         healthy=body.healthy,
         now=utcnow(),
-        artifact_root=request.app.state.settings.artifacts,
+        artifact_root=settings.artifacts,
     )
     return CheckpointCreated(id=ckpt.id, deleted=deleted)
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from server.compare import CompareInputError
-from server.db import ReadSession
+from server.deps import ReadSession, SettingsDep
 from server.schemas import ID_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
 from server.services.errors import InvalidInputError
@@ -33,7 +33,7 @@ def _one_of(*values: str) -> dict[str, Any]:
     },
 )
 def get_compare(
-    request: Request,
+    settings: SettingsDep,
     session: ReadSession,
     metric: str = Query(
         description="the metric to compare, e.g. eval/success_once", json_schema_extra={"pattern": NOT_BLANK}
@@ -105,9 +105,7 @@ def get_compare(
         resamples=resamples,
     )
     try:
-        answer = compare_service.compare_runs(
-            session, query=query, max_cost=request.app.state.settings.compare_max_cost
-        )
+        answer = compare_service.compare_runs(session, query=query, max_cost=settings.compare_max_cost)
     except CompareInputError as exc:
         raise InvalidInputError(str(exc), loc=("query",)) from exc
     if format == "csv":

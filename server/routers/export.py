@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 
-from server.db import ReadSession
+from server.deps import ReadSession
 from server.schemas import RunIdPath, errors
 from server.services import export as service
 

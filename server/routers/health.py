@@ -7,16 +7,15 @@ from typing import Any
 from fastapi import APIRouter, Request
 from sqlalchemy import text
 
-from server.db import ReadSession
+from server.deps import DbDep, ReadSession
 
 router = APIRouter(prefix="/api", tags=["health"])
 
 
 @router.get("/health")
-def health(request: Request, session: ReadSession) -> dict[str, Any]:
+def health(request: Request, session: ReadSession, db: DbDep) -> dict[str, Any]:
     """Whether the server is up and its database answers."""
     session.execute(text("SELECT 1")).scalar_one()
-    db = request.app.state.db
     return {
         "status": "ok",
         "database": "sqlite" if db.sqlite else db.engine.dialect.name,

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Query, Response, status
 from sqlalchemy.orm import Session
 
 from server import queue
 from server.auth import require_token
-from server.db import ReadSession, WriteSession
+from server.deps import ReadSession, SettingsDep, WriteSession
 from server.models import utcnow
 from server.schemas import (
     CompleteRequest,
@@ -43,10 +43,9 @@ def split_csv(value: str | None) -> list[str] | None:
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, dependencies=Authorized, responses=errors(401, 413))
-def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> JobsSubmitted:
+def submit_jobs(body: JobSubmit, settings: SettingsDep, session: WriteSession) -> JobsSubmitted:
     """Queue one run and one job per seed, all or nothing; `warnings` names a reward change on resume."""
     warnings: list[dict[str, object]] = []
-    settings = request.app.state.settings
     jobs = service.submit(
         session,
         config=body.config,
@@ -56,7 +55,7 @@ def submit_jobs(body: JobSubmit, request: Request, session: WriteSession) -> Job
         max_attempts=settings.max_attempts,
         now=utcnow(),
         warnings=warnings,
-        allow_private_webhooks=request.app.state.settings.webhook_allow_private,
+        allow_private_webhooks=settings.webhook_allow_private,
         allowed_env_modules=settings.env_modules,
         maniskill_dir=service.maniskill_dir_to_check(
             check=settings.maniskill_asset_check, configured=settings.maniskill_asset_dir

@@ -11,8 +11,8 @@ from starlette.concurrency import run_in_threadpool
 
 from server import ingest, series
 from server.auth import require_token
-from server.db import Database, ReadSession
-from server.deps import AfterStoreDep
+from server.db import Database
+from server.deps import AfterStoreDep, DbDep, ReadSession, SettingsDep
 from server.schemas import RunIdPath, errors
 
 router = APIRouter(tags=["metrics"])
@@ -91,9 +91,10 @@ def _store(
         },
     ),
 )
-async def post_metrics(run_id: RunIdPath, request: Request, after_store: AfterStoreDep) -> dict[str, int]:
+async def post_metrics(
+    run_id: RunIdPath, request: Request, db: DbDep, settings: SettingsDep, after_store: AfterStoreDep
+) -> dict[str, int]:
     """Store a columnar batch of points for a run; answers how many points it accepted."""
-    settings = request.app.state.settings
     limit = settings.max_request_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
@@ -109,7 +110,7 @@ async def post_metrics(run_id: RunIdPath, request: Request, after_store: AfterSt
                 status.HTTP_413_CONTENT_TOO_LARGE, f"request body exceeds the limit of {limit} bytes"
             )
     accepted = await run_in_threadpool(
-        _store, request.app.state.db, run_id, bytes(body), settings.ingest_slice_points, after_store
+        _store, db, run_id, bytes(body), settings.ingest_slice_points, after_store
     )
     return {"accepted": accepted}
 

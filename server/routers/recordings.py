@@ -5,12 +5,11 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Path, Request, status
+from fastapi import APIRouter, Depends, Path, status
 from fastapi.responses import FileResponse, JSONResponse
 
 from server.auth import require_token
-from server.db import ReadSession
-from server.deps import ViewersDep
+from server.deps import ReadSession, SettingsDep, ViewersDep
 from server.schemas import RunIdPath, errors
 from server.services import recordings as service
 from server.services.runs import get_run
@@ -29,10 +28,10 @@ RecordingName = Annotated[
 
 
 @router.get("/{run_id}/recordings", summary="The run's evaluation recordings (Rerun .rrd files)")
-def list_recordings(run_id: RunIdPath, request: Request, session: ReadSession) -> dict[str, Any]:
+def list_recordings(run_id: RunIdPath, settings: SettingsDep, session: ReadSession) -> dict[str, Any]:
     """Each recording with its size, time, step, and the episode metrics the recorder noted."""
     get_run(session, run_id)
-    items = service.list_recordings(request.app.state.settings.artifacts, run_id=run_id)
+    items = service.list_recordings(settings.artifacts, run_id=run_id)
     for item in items:
         item["download"] = f"/api/runs/{run_id}/artifacts/{item['path']}"
         item["viewer"] = f"/api/runs/{run_id}/recordings/{item['name']}/viewer"
@@ -48,11 +47,11 @@ def list_recordings(run_id: RunIdPath, request: Request, session: ReadSession) -
     },
 )
 def download_artifact(
-    run_id: RunIdPath, relpath: str, request: Request, session: ReadSession
+    run_id: RunIdPath, relpath: str, settings: SettingsDep, session: ReadSession
 ) -> FileResponse:
     """The file, as an attachment; paths that leave the artifact directory are refused."""
     get_run(session, run_id)
-    path = service.artifact_file(request.app.state.settings.artifacts, run_id=run_id, relpath=relpath)
+    path = service.artifact_file(settings.artifacts, run_id=run_id, relpath=relpath)
     return FileResponse(path, filename=path.name, media_type="application/octet-stream")
 
 
@@ -71,11 +70,15 @@ def download_artifact(
     ),
 )
 def open_viewer(
-    run_id: RunIdPath, name: RecordingName, request: Request, session: ReadSession, viewers: ViewersDep
+    run_id: RunIdPath,
+    name: RecordingName,
+    settings: SettingsDep,
+    session: ReadSession,
+    viewers: ViewersDep,
 ) -> Any:
     """A viewer costs a process and CPU while it runs, so only an authorized POST starts one (never a GET)."""
     get_run(session, run_id)
-    path = service.recording_file(request.app.state.settings.artifacts, run_id=run_id, name=name)
+    path = service.recording_file(settings.artifacts, run_id=run_id, name=name)
     try:
         url = viewers.open(path)
     except service.ViewersBusy as exc:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Query, Response, status
 
 from server.auth import require_token
-from server.db import ReadSession, WriteSession
+from server.deps import ReadSession, SettingsDep, WriteSession
 from server.models import utcnow
 from server.routers.jobs import split_csv
 from server.schemas import (
@@ -26,6 +26,7 @@ from server.schemas import (
 )
 from server.services import runs as service
 from server.services.errors import InvalidInputError
+from server.settings import Settings
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=errors(422))
 UNKNOWN_RUN = {404: "unknown run"}
@@ -49,14 +50,14 @@ def _int_list(value: str | None, name: str) -> list[int] | None:
     return ids
 
 
-def _liveness(request: Request) -> dict[str, Any]:
+def _liveness(settings: Settings) -> dict[str, Any]:
     """What shows a silent script's run as crashed: the time now and the server's timeout."""
-    return {"now": utcnow(), "crashed_after": request.app.state.settings.crashed_after_s}
+    return {"now": utcnow(), "crashed_after": settings.crashed_after_s}
 
 
 @router.get("", response_model=RunList)
 def list_runs(
-    request: Request,
+    settings: SettingsDep,
     session: ReadSession,
     status: Annotated[
         str | None,
@@ -99,16 +100,16 @@ def list_runs(
         sort=sort,
         limit=limit,
         offset=offset,
-        **_liveness(request),
+        **_liveness(settings),
     )
     return json_response(RunList.model_validate({"runs": rows, "total": total}))
 
 
 @router.get("/{run_id}", response_model=RunOut, responses=errors(404, notes=UNKNOWN_RUN))
-def get_run(run_id: RunIdPath, request: Request, session: ReadSession) -> Response:
+def get_run(run_id: RunIdPath, settings: SettingsDep, session: ReadSession) -> Response:
     """One run with its config, status, summary and alert count."""
     return json_response(
-        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(request)))
+        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(settings)))
     )
 
 
@@ -136,11 +137,11 @@ def create_run(body: RunCreate, session: WriteSession) -> RunCreated:
     response_model=RunOut,
     responses=errors(401, 404, 413, notes=UNKNOWN_RUN),
 )
-def finish_run(run_id: RunIdPath, body: RunFinish, request: Request, session: WriteSession) -> Response:
+def finish_run(run_id: RunIdPath, body: RunFinish, settings: SettingsDep, session: WriteSession) -> Response:
     """Mark an SDK run finished with its final status and summary."""
     service.finish_run(
         session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()
     )
     return json_response(
-        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(request)))
+        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(settings)))
     )

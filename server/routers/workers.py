@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, Response, status
+from fastapi import APIRouter, Depends, Response, status
 
 from server import queue
 from server.auth import require_token
-from server.db import ReadSession, WriteSession
-from server.deps import OnRollbackDep
+from server.deps import OnRollbackDep, ReadSession, SettingsDep, WriteSession
 from server.models import utcnow
 from server.schemas import (
     ClaimOut,
@@ -30,9 +29,8 @@ router = APIRouter(prefix="/api/workers", tags=["workers"])
     responses={204: {"description": "the queue is empty"}, **errors(401, 413, 422)},
     response_model=ClaimOut,
 )
-def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Response:
+def claim(body: ClaimRequest, settings: SettingsDep, session: WriteSession) -> Response:
     """Atomically take the next queued job; 204 when there is none."""
-    settings = request.app.state.settings
     job = service.claim(
         session,
         worker_id=body.worker_id,
@@ -57,7 +55,7 @@ def claim(body: ClaimRequest, request: Request, session: WriteSession) -> Respon
     ),
 )
 def heartbeat(
-    body: HeartbeatRequest, request: Request, session: WriteSession, on_rollback: OnRollbackDep
+    body: HeartbeatRequest, settings: SettingsDep, session: WriteSession, on_rollback: OnRollbackDep
 ) -> HeartbeatOut:
     """Renew the lease and learn what is asked of the job; 409 when the lease was lost."""
     answer = queue.heartbeat(
@@ -66,7 +64,7 @@ def heartbeat(
         job_id=body.job_id,
         step=body.step,
         now=utcnow(),
-        lease_seconds=body.lease_seconds or request.app.state.settings.lease_seconds,
+        lease_seconds=body.lease_seconds or settings.lease_seconds,
         on_rollback=on_rollback,
     )
     rollback_to = ResumeOut.model_validate(answer.rollback_to.as_dict()) if answer.rollback_to else None
@@ -81,7 +79,7 @@ def heartbeat(
 
 
 @router.get("")
-def list_workers(request: Request, session: ReadSession) -> list[WorkerOut]:
+def list_workers(settings: SettingsDep, session: ReadSession) -> list[WorkerOut]:
     """Every worker the server has heard from."""
-    rows = service.list_workers(session, now=utcnow(), lease_seconds=request.app.state.settings.lease_seconds)
+    rows = service.list_workers(session, now=utcnow(), lease_seconds=settings.lease_seconds)
     return [WorkerOut.model_validate(row) for row in rows]

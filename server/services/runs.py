@@ -73,7 +73,8 @@ def get_run(session: Session, run_id: int) -> Run:
 
 def _has_tag(session: Session, tag: str) -> ColumnElement[bool]:
     if session.get_bind().dialect.name == "postgresql":
-        return cast(Run.tags, JSONB).has_key(tag)
+        has: ColumnElement[bool] = cast(Run.tags, JSONB).has_key(tag)
+        return has
     each = func.json_each(Run.tags).table_valued("value")
     return exists(select(literal_column("1")).select_from(each).where(each.c.value == tag))
 
