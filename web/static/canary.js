@@ -163,6 +163,16 @@ const Canary = (() => {
     return String(value);
   }
 
+  // Labels for a set of steps that can be told apart: the compact form ("4.0k") while no two steps share
+  // one, every step written in full ("4,000", "4,024") as soon as two would read the same.
+  function fmtStepsDistinct(values) {
+    const compact = values.map(fmtSteps);
+    const steps = new Set(values.filter((v) => v !== null && v !== undefined));
+    const labels = new Set(compact.filter((v) => v !== ""));
+    if (labels.size === steps.size) return compact;
+    return values.map((v) => (v === null || v === undefined ? "" : Number(v).toLocaleString("en-US")));
+  }
+
   function fmtDuration(seconds) {
     if (seconds === null || seconds === undefined || !Number.isFinite(seconds)) return "";
     if (seconds < 60) return `${seconds.toFixed(seconds < 10 ? 1 : 0)} s`;
@@ -299,7 +309,7 @@ const Canary = (() => {
 
   return {
     ApiError, request, write, el, clear, flash, poll, items, numeric, safeHref,
-    fmtNumber, fmtSteps, fmtDuration, fmtAgo, fmtTime, parseTime, statusBadge, severityBadge,
+    fmtNumber, fmtSteps, fmtStepsDistinct, fmtDuration, fmtAgo, fmtTime, parseTime, statusBadge, severityBadge,
     plotlyConfig, plotlyLayout, plotlyText, PALETTE, rgba, getToken, setToken, askToken,
   };
 })();

@@ -3,7 +3,7 @@
 "use strict";
 
 (() => {
-  const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtTime, fmtAgo,
+  const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtStepsDistinct, fmtTime, fmtAgo,
     statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, plotlyText, rgba } = Canary;
   const runId = Number(document.body.dataset.runId);
   const MAX_POINTS = 1000;
@@ -23,6 +23,7 @@
   let keys = [];
   let series = {};
   let alerts = [];
+  let checkpoints = [];
   let focused = false;
   let stopPolling = null;
 
@@ -71,17 +72,39 @@
     return ys[lo] + ((ys[hi] - ys[lo]) * (t - xs[lo])) / (xs[hi] - xs[lo]);
   }
 
-  // TensorBoard-style debiased exponential moving average over the points in order.
+  // TensorBoard-style debiased exponential moving average over the points in order, written as a running
+  // weighted mean (m += (v - m)·(1 - w)/(1 - wⁿ)). It is the same curve as acc/(1 - wⁿ), but a constant comes
+  // out as that constant exactly, where the division left floating error (200 drawn as 199.99999999999997).
   function smooth(values, weight) {
     if (!weight) return values;
-    let acc = 0;
+    let mean = 0;
     let count = 0;
     return values.map((v) => {
       if (v === null || !Number.isFinite(v)) return v;
-      acc = acc * weight + (1 - weight) * v;
       count += 1;
-      return acc / (1 - weight ** count);
+      mean += (v - mean) * ((1 - weight) / (1 - weight ** count));
+      return mean;
     });
+  }
+
+  // The value of a series that never changes, or null. Plotly draws a flat line on an axis of ±1 around it,
+  // where 0.001 reads as 0, so a constant gets a range of its own.
+  function constantValue(s) {
+    let lo = Infinity;
+    let hi = -Infinity;
+    for (const column of [s.min, s.max]) {
+      for (const v of column) {
+        if (!Number.isFinite(v)) continue;
+        if (v < lo) lo = v;
+        if (v > hi) hi = v;
+      }
+    }
+    return lo === hi ? lo : null;
+  }
+
+  function constantRange(value) {
+    const pad = value === 0 ? 1 : Math.abs(value) * 0.1;
+    return [value - pad, value + pad];
   }
 
   async function fetchSeries(key, x) {
@@ -123,33 +146,107 @@
     return found;
   }
 
-  function markers(key) {
+  // Marker labels: at most this many rows at the top of a chart, each label cut to this many characters
+  // (the whole text is in its hover). Labels that find no free row fold into their left neighbour as "+N".
+  const LABEL_ROWS = 3;
+  const LABEL_CHARS = 18;
+  const LABEL_PX_PER_CHAR = 6; // 10 px system-ui, a little generous so estimates err towards a gap
+  const LABEL_ROW_PX = 16;
+
+  function shortLabel(text) {
+    return text.length > LABEL_CHARS ? `${text.slice(0, LABEL_CHARS - 1)}…` : text;
+  }
+
+  // Places the labels of markers along the top of a plot `width` px wide whose x axis spans lo..hi: each in the
+  // first row where it overlaps no other label, else folded into the label placed just before it.
+  function layoutLabels(labels, lo, hi, width) {
+    const span = hi > lo ? hi - lo : 1;
+    const rowEnds = Array(LABEL_ROWS).fill(-Infinity);
+    const placed = [];
+    const widthOf = (p) => (p.text.length + (p.folded.length ? ` +${p.folded.length}`.length : 0)) * LABEL_PX_PER_CHAR + 6;
+    for (const label of [...labels].sort((a, b) => a.x - b.x)) {
+      const px = ((label.x - lo) / span) * width;
+      const entry = { ...label, text: shortLabel(label.text), folded: [], px, row: 0, right: false };
+      const w = widthOf(entry);
+      entry.right = px + w > width && px - w >= 0;
+      const start = entry.right ? px - w : px;
+      const row = rowEnds.findIndex((end) => end + 4 <= start);
+      if (row >= 0 || !placed.length) {
+        entry.row = Math.max(row, 0);
+        rowEnds[entry.row] = start + w;
+        placed.push(entry);
+        continue;
+      }
+      const host = placed[placed.length - 1];
+      host.folded.push(label);
+      rowEnds[host.row] = (host.right ? host.px - widthOf(host) : host.px) + widthOf(host);
+    }
+    return placed;
+  }
+
+  function markers(key, width) {
     const shapes = [];
-    const annotations = [];
-    const add = (step, color, label, dash) => {
+    const labels = [];
+    const add = (step, color, text, hover, dash, name) => {
       const x = stepToX(key, step);
       if (x === null || !Number.isFinite(x)) return;
       const xv = xSelect.value === "wall_time" ? new Date(x * 1000).toISOString() : x;
-      shapes.push({ type: "line", xref: "x", yref: "paper", x0: xv, x1: xv, y0: 0, y1: 1, line: { color, width: 1.5, dash } });
-      annotations.push({ x: xv, y: 1, xref: "x", yref: "paper", text: label, showarrow: false, xanchor: "left",
-        yanchor: "top", font: { size: 10, color } });
+      shapes.push({ type: "line", name, xref: "x", yref: "paper", x0: xv, x1: xv, y0: 0, y1: 1,
+        line: { color, width: 1.5, dash } });
+      labels.push({ x, xv, color, text, hover });
     };
     for (const alert of alerts) {
       const concerned = alertKeys(alert);
       if (concerned.size && !concerned.has(key)) continue;
       const color = alert.severity === "critical" ? "#c62828" : "#ef6c00";
-      // The signature is user-visible text; Plotly renders annotation text as its own markup, so escape it.
-      add(alert.onset_step, color, plotlyText(alert.signature), "dash");
+      const onset = Number(alert.onset_step);
+      add(onset, color, String(alert.signature), `${alert.signature} · ${alert.severity} · onset at step ${onset.toLocaleString("en-US")}`, "dash", "alert");
     }
-    if (focus.step !== null && (!focus.key || focus.key === key)) add(focus.step, "#6a1b9a", "onset", "dot");
+    if (focus.step !== null && (!focus.key || focus.key === key)) {
+      add(focus.step, "#6a1b9a", "onset", `onset at step ${focus.step.toLocaleString("en-US")}`, "dot", "focus");
+    }
+    let lo = Infinity;
+    let hi = -Infinity;
+    for (const x of [...series[key].x, ...labels.map((l) => l.x)]) {
+      if (!Number.isFinite(x)) continue;
+      if (x < lo) lo = x;
+      if (x > hi) hi = x;
+    }
+    // Signatures and hovers are user-visible text that Plotly reads as its own markup: escaped.
+    const annotations = layoutLabels(labels, lo, hi, width).map((p) => ({
+      x: p.xv, y: 1, xref: "x", yref: "paper", yanchor: "top", xanchor: p.right ? "right" : "left",
+      yshift: -p.row * LABEL_ROW_PX, showarrow: false, font: { size: 10, color: p.color },
+      bgcolor: "rgba(255,255,255,0.85)",
+      text: plotlyText(p.folded.length ? `${p.text} +${p.folded.length}` : p.text),
+      hovertext: [p, ...p.folded].map((l) => plotlyText(l.hover)).join("<br>"),
+      hoverlabel: { bgcolor: "#fff", bordercolor: p.color, font: { color: "#1d2330", size: 11 } },
+    }));
     return { shapes, annotations };
+  }
+
+  // One trace of markers on the line, at each checkpoint's step, naming that step in full on hover.
+  function checkpointTrace(key) {
+    const s = series[key];
+    const out = { x: [], y: [], text: [] };
+    for (const c of checkpoints) {
+      const x = stepToX(key, c.step);
+      const y = interp(s.x, s.last, x);
+      if (!Number.isFinite(x) || !Number.isFinite(y)) continue;
+      out.x.push(x);
+      out.y.push(y);
+      out.text.push(`checkpoint at step ${Number(c.step).toLocaleString("en-US")}${c.healthy === false ? " (unhealthy)" : ""}`);
+    }
+    if (!out.x.length) return null;
+    return { x: xValues(out.x), y: out.y, text: out.text, mode: "markers", name: "checkpoints", showlegend: false,
+      marker: { symbol: "diamond", size: 7, color: "#fff", line: { color: "#374151", width: 1.2 } },
+      hovertemplate: "%{text}<extra></extra>", meta: { kind: "checkpoints" } };
   }
 
   function xValues(xs) {
     return xSelect.value === "wall_time" ? xs.map((x) => (Number.isFinite(x) ? new Date(x * 1000).toISOString() : null)) : xs;
   }
 
-  function chartFor(key) {
+  function chartFor(key, width) {
     const s = series[key];
     const color = "#1f77b4";
     const xs = xValues(s.x);
@@ -164,14 +261,20 @@
     }
     // The name shows in the hover label: a key like "<b>x" must read as typed, not as markup; shown whole,
     // since Plotly's 15-character cut would count (and could split) the escapes.
+    const marks = checkpointTrace(key);
+    if (marks) traces.push(marks);
     traces.push({ x: xs, y: smooth(s.last, weight), mode: "lines", line: { color, width: 1.6 }, name: plotlyText(key),
       hoverlabel: { namelength: -1 }, showlegend: false });
-    const { shapes, annotations } = markers(key);
+    const margin = { l: 56, r: 12, t: 30, b: 40 };
+    const { shapes, annotations } = markers(key, Math.max(100, width - margin.l - margin.r));
+    const constant = constantValue(s);
+    const yaxis = { gridcolor: "#eee", zeroline: false };
+    if (constant !== null) Object.assign(yaxis, { range: constantRange(constant), autorange: false });
     const layout = plotlyLayout({
       height: 240, title: { text: plotlyText(key), font: { size: 13 }, x: 0.02 }, shapes, annotations,
       xaxis: { gridcolor: "#eee", type: xSelect.value === "wall_time" ? "date" : "linear",
         title: { text: { step: "env steps", train_time: "training seconds", wall_time: "" }[xSelect.value], font: { size: 11 } } },
-      margin: { l: 56, r: 12, t: 30, b: 40 }, hovermode: "closest",
+      yaxis, margin, hovermode: "closest",
     });
     return { traces, layout };
   }
@@ -212,7 +315,7 @@
           node = el("div", { class: "chart", dataset: { key } });
           grid.append(el("div", { class: "chart-cell" }, node));
         }
-        const { traces, layout } = chartFor(key);
+        const { traces, layout } = chartFor(key, node.clientWidth);
         Plotly.react(node, traces, layout, plotlyConfig);
       }
     }
@@ -258,11 +361,13 @@
       root.append(el("p", { class: "muted", text: "No collapse alerts on this run." }));
       return;
     }
-    const rows = alerts.map((a) => el("tr", {},
+    const onsets = fmtStepsDistinct(alerts.map((a) => a.onset_step));
+    const detected = fmtStepsDistinct(alerts.map((a) => a.detected_step));
+    const rows = alerts.map((a, i) => el("tr", {},
       el("td", {}, severityBadge(a.severity)),
       el("td", { text: a.signature }),
-      el("td", { class: "num" }, el("a", { href: `?at=${a.onset_step}&x=${xSelect.value}`, text: fmtSteps(a.onset_step), title: `onset at step ${a.onset_step}` })),
-      el("td", { class: "num", text: fmtSteps(a.detected_step) }),
+      el("td", { class: "num" }, el("a", { href: `?at=${a.onset_step}&x=${xSelect.value}`, text: onsets[i], title: `onset at step ${a.onset_step}` })),
+      el("td", { class: "num", text: detected[i], title: `detected at step ${a.detected_step}` }),
       el("td", { class: "advice", text: a.advice || "" }),
       el("td", {}, el("details", {}, el("summary", { text: "evidence" }), el("pre", { text: JSON.stringify(a.evidence || {}, null, 2) }))),
     ));
@@ -277,8 +382,9 @@
       root.append(el("p", { class: "muted", text: "No checkpoints." }));
       return;
     }
-    const rows = list.map((c) => el("tr", { class: c.deleted_at ? "muted" : "" },
-      el("td", { class: "num", text: fmtSteps(c.step) }),
+    const steps = fmtStepsDistinct(list.map((c) => c.step));
+    const rows = list.map((c, i) => el("tr", { class: c.deleted_at ? "muted" : "" },
+      el("td", { class: "num step", text: steps[i], title: `step ${c.step}` }),
       el("td", { text: c.healthy === false ? "unhealthy" : "healthy" }),
       el("td", { text: c.kept_reason || (c.deleted_at ? "deleted" : "") }),
       el("td", { text: Object.entries(c.metrics || {}).slice(0, 3).map(([k, v]) => `${k}=${fmtNumber(numeric(v))}`).join("  ") }),
@@ -359,10 +465,12 @@
     ]);
     keys = items(keyPayload, "keys");
     alerts = items(alertPayload, "alerts");
+    const checkpointList = items(ckptPayload, "checkpoints");
+    checkpoints = checkpointList.filter((c) => !c.deleted_at);
     await loadSeries();
     renderCharts();
     renderAlerts();
-    renderCheckpoints(items(ckptPayload, "checkpoints"));
+    renderCheckpoints(checkpointList);
     renderRecordings(items(recPayload, "recordings"));
     renderJob(run.job_id ? await request(`/api/jobs/${run.job_id}`) : null);
     if (!ACTIVE.has(run.status) && stopPolling) {
