@@ -275,7 +275,8 @@ class Run:
                 self._client.close()
 
     def _end_online(self, delivered: bool, deadline: float, *, finish: bool, end: dict[str, Any]) -> None:
-        assert isinstance(self._delivery, Delivery) and self._client is not None
+        assert isinstance(self._delivery, Delivery)
+        assert self._client is not None
         spool_path = self._delivery.spool.path()
         if not delivered or not self._delivery.idle():
             if finish:

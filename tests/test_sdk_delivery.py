@@ -100,7 +100,8 @@ def test_backoff_schedule_is_exponential_capped_and_jittered_down() -> None:
     policy = RetryPolicy(base=0.5, factor=2, cap=30, jitter=0)
     assert [policy.delay(n) for n in range(1, 10)] == [0.5, 1, 2, 4, 8, 16, 30, 30, 30]
     jittered = RetryPolicy(base=1, cap=8, jitter=0.5)
-    assert jittered.delay(3, rng=lambda: 1.0) == 2.0 and jittered.delay(3, rng=lambda: 0.0) == 4.0
+    assert jittered.delay(3, rng=lambda: 1.0) == 2.0
+    assert jittered.delay(3, rng=lambda: 0.0) == 4.0
     with pytest.raises(CanaryError, match="jitter"):
         RetryPolicy(jitter=1.5)
 
@@ -109,7 +110,8 @@ def test_outage_spools_backs_off_then_replays_in_order(tmp_path: Path) -> None:
     server, clock = MemoryServer(), Clock()
     d = delivery(server, tmp_path, clock)
     d.put(batch(range(0, 10)))
-    assert d.pump() is None and len(server.batches) == 1
+    assert d.pump() is None
+    assert len(server.batches) == 1
 
     server.down = True
     d.put(batch(range(10, 20)))
@@ -125,10 +127,12 @@ def test_outage_spools_backs_off_then_replays_in_order(tmp_path: Path) -> None:
     # Everything undelivered is on disk, not only in memory.
     assert d.pending_points() == 0
     spool_files = list(tmp_path.glob("run-1-*.spool"))
-    assert len(spool_files) == 1 and len(scan(spool_files[0]).records) >= 5
+    assert len(spool_files) == 1
+    assert len(scan(spool_files[0]).records) >= 5
 
     server.down = False
-    assert d.pump() is None and d.idle()
+    assert d.pump() is None
+    assert d.idle()
     arrival = [steps[0] for _, steps in server.batches]
     assert arrival == sorted(arrival)  # replayed in the order they were logged
     assert sorted(s for (_, _, s) in server.points) == list(range(0, 20)) + list(range(30, 70))
@@ -144,7 +148,8 @@ def test_a_batch_with_one_bad_point_is_bisected_and_the_rest_delivered(tmp_path:
     with caplog.at_level(logging.WARNING, logger="canary"):
         assert d.pump() is None
     assert sorted(s for (_, _, s) in server.points) == [s for s in range(32) if s != 13]
-    assert d.set_aside.points == 1 and d.idle()
+    assert d.set_aside.points == 1
+    assert d.idle()
     assert server.calls <= 2 * 6 + 1  # halving, never retrying the refused batch as it was
     assert "refused 1 point(s) for good" in caplog.text
 
@@ -157,7 +162,9 @@ def test_permanent_refusal_is_reported_not_retried_forever(tmp_path: Path, caplo
         for start in range(0, 50, 10):
             d.put(batch(range(start, start + 10)))
             d.pump()
-    assert server.calls == 5 and d.set_aside.points == 50 and d.idle()
+    assert server.calls == 5
+    assert d.set_aside.points == 50
+    assert d.idle()
     assert len(caplog.records) == 1  # the same refusal is reported once, not per batch
     (kept,) = tmp_path.glob("run-1-*.rejected")  # kept, not dropped
     assert sum(1 for r in scan(kept).records if r.kind == b"M") == 5
@@ -168,16 +175,20 @@ def test_a_refused_token_stops_sending_and_keeps_points_for_sync(tmp_path: Path)
     server.refuse = 401
     d = delivery(server, tmp_path, clock)
     d.put(batch(range(0, 10)))
-    assert d.pump() is None and d.stalled and "token" in d.stalled
+    assert d.pump() is None
+    assert d.stalled
+    assert "token" in d.stalled
     d.put(batch(range(10, 20)))
     d.pump()
-    assert server.calls == 1 and d.set_aside.points == 0
+    assert server.calls == 1
+    assert d.set_aside.points == 0
     (path,) = tmp_path.glob("run-1-*.spool")
     d.close()
     # The right token later: `canary sync` uploads what was kept.
     server.refuse = None
     result = sync_file(path, server=SERVER, token="tok", transport=server.transport())
-    assert result.points == 20 and sorted(s for (_, _, s) in server.points) == list(range(20))
+    assert result.points == 20
+    assert sorted(s for (_, _, s) in server.points) == list(range(20))
     assert not path.exists()
 
 
@@ -188,13 +199,16 @@ def test_retrying_gives_up_after_the_configured_time_but_keeps_the_spool(tmp_pat
     d.put(batch(range(0, 10)))
     while (delay := d.pump()) is not None:
         clock.now += delay
-    assert d.stalled and "gave up" in d.stalled
+    assert d.stalled
+    assert "gave up" in d.stalled
     assert 60 <= clock.now - 1000.0 < 60 + 30
     assert list(tmp_path.glob("run-1-*.spool"))
     # A finish asks for one more try, which now succeeds.
     server.down = False
     d.retry_now()
-    assert d.pump() is None and d.idle() and len(server.points) == 10
+    assert d.pump() is None
+    assert d.idle()
+    assert len(server.points) == 10
 
 
 def test_a_new_process_replays_the_spool_a_crashed_one_left(tmp_path: Path) -> None:
@@ -207,7 +221,8 @@ def test_a_new_process_replays_the_spool_a_crashed_one_left(tmp_path: Path) -> N
     server.down = False
     resumed = delivery(server, tmp_path, clock)
     resumed.put(batch(range(10, 20)))
-    assert resumed.pump() is None and resumed.idle()
+    assert resumed.pump() is None
+    assert resumed.idle()
     assert [steps[0] for _, steps in server.batches] == [0, 10]  # the dead process's points first
     assert not list(tmp_path.glob("*.spool"))
 
@@ -224,15 +239,19 @@ def test_run_log_batches_by_size_and_finish_delivers_everything(tmp_path: Path) 
         flush_interval=30,  # only size (and finish) trigger sends here
         transport=server.transport(),
     )
-    assert run.id == 1 and server.runs[1]["config"] == {"lr": 3e-4, "inf": "Infinity"}
+    assert run.id == 1
+    assert server.runs[1]["config"] == {"lr": 3e-4, "inf": "Infinity"}
     for step in range(105):
         run.log({"a": step, "b": -step, "nan": math.nan}, step=step)
     run.finish(status="succeeded", summary={"best": 1.5})
     assert len(server.points) == 315
-    assert server.points[(1, "nan", 7)] == "NaN" and server.points[(1, "b", 104)] == -104
+    assert server.points[(1, "nan", 7)] == "NaN"
+    assert server.points[(1, "b", 104)] == -104
     assert all(len(steps) <= 100 for _, steps in server.batches)
-    assert server.runs[1]["status"] == "succeeded" and server.runs[1]["summary"] == {"best": 1.5}
-    assert run.finished and not list(tmp_path.iterdir())
+    assert server.runs[1]["status"] == "succeeded"
+    assert server.runs[1]["summary"] == {"best": 1.5}
+    assert run.finished
+    assert not list(tmp_path.iterdir())
 
 
 def test_default_steps_count_up_from_the_last_one(tmp_path: Path) -> None:
@@ -289,7 +308,9 @@ def test_attach_with_the_server_away_spools_and_finish_keeps_the_rest(tmp_path: 
     (path,) = tmp_path.glob("run-5-*.spool")
     server.down = False
     result = sync_file(path, server=SERVER, token="tok", transport=server.transport())
-    assert result.points == 20 and result.finished and server.runs[5]["status"] == "succeeded"
+    assert result.points == 20
+    assert result.finished
+    assert server.runs[5]["status"] == "succeeded"
 
 
 def test_offline_log_and_sync_round_trip(tmp_path: Path) -> None:
@@ -302,7 +323,8 @@ def test_offline_log_and_sync_round_trip(tmp_path: Path) -> None:
         mode="offline",
         spool_dir=tmp_path,
     )
-    assert run.id is None and run.path is not None
+    assert run.id is None
+    assert run.path is not None
     for step in range(50):
         run.log({"eval/return": step * 0.5, "losses/qf_loss": math.inf if step == 7 else 1.0}, step=step)
     run.finish(status="succeeded")
@@ -316,7 +338,9 @@ def test_offline_log_and_sync_round_trip(tmp_path: Path) -> None:
     assert path.exists()
     server.down = False
     result = sync_file(path, server=SERVER, token="tok", transport=server.transport())
-    assert result.created and result.finished and result.points == 100
+    assert result.created
+    assert result.finished
+    assert result.points == 100
     meta = server.runs[result.run_id]
     assert (meta["project"], meta["name"], meta["group"], meta["config"], meta["tags"]) == (
         "proj",
@@ -327,7 +351,8 @@ def test_offline_log_and_sync_round_trip(tmp_path: Path) -> None:
     )
     assert meta["status"] == "succeeded"
     assert server.points[(result.run_id, "losses/qf_loss", 7)] == "Infinity"
-    assert not path.exists() and discover(tmp_path) == []  # retired as .synced, not synced twice
+    assert not path.exists()
+    assert discover(tmp_path) == []  # retired as .synced, not synced twice
 
 
 def test_an_interrupted_sync_resumes_into_the_same_run(tmp_path: Path) -> None:
@@ -341,7 +366,10 @@ def test_an_interrupted_sync_resumes_into_the_same_run(tmp_path: Path) -> None:
         sync_file(run.path, server=SERVER, token="tok", transport=server.transport())  # type: ignore[arg-type]
     server.refuse = None
     result = sync_file(run.path, server=SERVER, token="tok", transport=server.transport())  # type: ignore[arg-type]
-    assert not result.created and result.run_id == 1 and len(server.runs) == 1 and result.points == 10
+    assert not result.created
+    assert result.run_id == 1
+    assert len(server.runs) == 1
+    assert result.points == 10
 
 
 def test_sync_refuses_a_file_that_is_not_a_canary_log(tmp_path: Path) -> None:
@@ -367,7 +395,8 @@ def test_an_unfinished_run_is_flushed_and_finished_at_exit(tmp_path: Path) -> No
     (path,) = discover(tmp_path)
     found = scan(path)
     kinds = [r.kind for r in found.records]
-    assert kinds[0] == b"H" and kinds[-1] == b"F"
+    assert kinds[0] == b"H"
+    assert kinds[-1] == b"F"
     steps = [s for r in found.records if r.kind == b"M" for s in r.json()["step"]]
     assert steps == list(range(100))
 

@@ -79,7 +79,7 @@ def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, 
 def bar_line(job: Mapping[str, Any], run: Mapping[str, Any]) -> str:
     """One progress line: run id, seed, a bar of last_step/total_timesteps, and the status."""
     step, total, fraction, status = progress(job, run)
-    filled = int(round(fraction * BAR_WIDTH))
+    filled = round(fraction * BAR_WIDTH)
     seed = run.get("seed")
     label = f"run {run.get('id', job.get('run_id'))}" + (f" seed {seed}" if seed is not None else "")
     counts = f"{step:,}/{total:,}" if total else f"{step:,}"

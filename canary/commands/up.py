@@ -36,7 +36,7 @@ RESTART_GIVE_UP = 5  # quick deaths in a row after which a worker is left down
 
 
 def _spawn(argv: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(argv, env=env, preexec_fn=new_session_dying_with_parent)  # noqa: PLW1509
+    return subprocess.Popen(argv, env=env, preexec_fn=new_session_dying_with_parent)
 
 
 def wait_for_health(url: str, server: subprocess.Popen[bytes], timeout: float) -> None:

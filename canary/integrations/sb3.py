@@ -281,7 +281,8 @@ class CanaryCallback(BaseCallback):
         if now < self._next_poll:
             return False
         self._next_poll = now + self.poll_every_s
-        assert self.run is not None and self.run.id is not None
+        assert self.run is not None
+        assert self.run.id is not None
         try:
             alerts = self._alerts_client().list_alerts(self.run.id)
         except CanaryError as exc:
