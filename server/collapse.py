@@ -42,9 +42,11 @@ from rl.collapse import alerts as sig
 from rl.collapse.alerts import SEVERITY_RANK
 from rl.collapse.alerts import Alert as Finding
 from rl.config import RunConfig
-from server import ingest, queue
+from server import queue
 from server.db import Database
-from server.models import Alert, DetectorState, Job, MetricKey, MetricPoint, Run, utcnow
+from server.metrics.points import points_by_step
+from server.metrics.store import SeriesBatch
+from server.models import Alert, DetectorState, Job, MetricKey, Run, utcnow
 from server.services import checkpoints as checkpoint_service
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher
@@ -238,7 +240,7 @@ class CollapseWatch:
 
     # -- ingest ---------------------------------------------------------------------------------------
 
-    def on_ingest(self, session: Session, run_id: int, points: ingest.SeriesBatch) -> None:
+    def on_ingest(self, session: Session, run_id: int, points: SeriesBatch) -> None:
         """The after-store hook: feed the batch's watched keys to the run's Monitor and act on what it finds."""
         watched = [(key, kind) for key in points if (kind := watch_kind(key)) != IGNORED]
         if not watched:
@@ -263,7 +265,7 @@ class CollapseWatch:
             raise
 
     @staticmethod
-    def _new_child(monitor: Monitor, points: ingest.SeriesBatch, watched: list[tuple[str, int]]) -> bool:
+    def _new_child(monitor: Monitor, points: SeriesBatch, watched: list[tuple[str, int]]) -> bool:
         """Whether a batch comes from the child restarted by a rollback: it logs steps the old one already did."""
         for key, _kind in watched:
             last = monitor.last_step.get(key)
@@ -274,7 +276,7 @@ class CollapseWatch:
 
     @staticmethod
     def _feed(
-        monitor: Monitor, points: ingest.SeriesBatch, watched: list[tuple[str, int]]
+        monitor: Monitor, points: SeriesBatch, watched: list[tuple[str, int]]
     ) -> list[tuple[Finding, bool]]:
         """Feed the watched points in step order; returns each alert and whether it escalates an open warning."""
         nonfinite_open = monitor.episodes.get(sig.NON_FINITE, {})
@@ -333,12 +335,7 @@ class CollapseWatch:
         keys = session.execute(select(MetricKey.id, MetricKey.key).where(MetricKey.run_id == run_id)).all()
         wanted = {kid: key for kid, key in keys if watch_kind(key) != IGNORED}
         if wanted and up_to > 0:
-            rows = session.execute(
-                select(MetricPoint.key_id, MetricPoint.step, MetricPoint.value)
-                .where(MetricPoint.key_id.in_(list(wanted)), MetricPoint.step <= up_to)
-                .order_by(MetricPoint.step)
-            )
-            for kid, step, value in rows:
+            for kid, step, value in points_by_step(session, list(wanted), up_to):
                 monitor.feed(wanted[kid], int(step), math.nan if value is None else float(value))
         log.info("run %d: detectors rebuilt from stored points up to step %d after a rollback", run_id, up_to)
         return monitor

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from server.collapse import CollapseWatch
 from server.db import Database
-from server.ingest import AfterStore
+from server.metrics.store import AfterStore
 from server.queue import OnRollback
 from server.services.recordings import ViewerPool
 from server.settings import Settings

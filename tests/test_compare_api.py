@@ -207,3 +207,22 @@ def test_bad_input_gets_a_clear_4xx(
     r = get(client, **params)
     assert r.status_code == status, r.text
     assert needle in r.text
+
+
+def test_the_tag_and_group_filters_select_exactly_the_runs_the_runs_list_does(client: TestClient) -> None:
+    """Compare applies the Runs page's own filters: a tag matches whole tags only, never a substring."""
+    tagged = {
+        "a": (["seed", "sac"], "g"),
+        "b": (["seed1"], "g"),
+        "c": ([], "g"),
+        "d": (["seed"], "h"),
+    }
+    ids = {}
+    for name, (tags, group) in tagged.items():
+        ids[name] = make_run(client, name, group, {"algo": "sac"}, tags=tags)
+        log(client, ids[name], {"eval/return": [(0, 1.0), (10, 2.0)]})
+    for params in ({"tag": "seed"}, {"tag": "seed", "group": "g"}, {"tag": "seed1"}, {"group": "g"}):
+        listed = client.get("/api/runs", params=params).json()["runs"]
+        compared = get(client, metric="eval/return", group_by="name", **params).json()["groups"]
+        assert sorted(r["id"] for r in listed) == sorted(i for g in compared for i in g["run_ids"]), params
+    assert get(client, metric="eval/return", tag="see").status_code == 404

@@ -9,8 +9,12 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from server import ingest, series
 from server.db import Database
+from server.metrics import series
+from server.metrics.batch import MAX_STEP, validate_batch
+from server.metrics.points import read_points
+from server.metrics.rollups import ROLLUP_LEVELS, ROLLUP_MIN_POINTS, choose_chunk_shift, level_shift
+from server.metrics.store import store_batch
 from server.models import MetricKey, Run
 
 
@@ -30,9 +34,9 @@ def log(db: Database, run_id: int, key: str, steps: Any, values: Any, walls: Any
     body: dict[str, Any] = {"keys": [key], "key": [0] * len(steps), "step": steps, "value": values}
     if walls is not None:
         body["wall_time"] = [float(w) for w in walls]
-    batch = ingest.validate_batch(body)
+    batch = validate_batch(body)
     with db.write() as session:
-        ingest.store_batch(session, run_id=run_id, batch=batch)
+        store_batch(session, run_id=run_id, batch=batch)
 
 
 def key_row(db: Database, run_id: int, key: str) -> MetricKey:
@@ -63,10 +67,10 @@ def stored_rollups(db: Database, key_id: int) -> dict[tuple[int, int], tuple[Any
 def rollups_from_scratch(db: Database, key_id: int, shift: int) -> dict[tuple[int, int], tuple[Any, ...]]:
     """The rollups a series' stored points should have, computed in numpy directly from every point."""
     with db.read() as session:
-        steps, values, walls = ingest.read_points(session.connection(), key_id, 0, ingest.MAX_STEP)
+        steps, values, walls = read_points(session.connection(), key_id, 0, MAX_STEP)
     out: dict[tuple[int, int], tuple[Any, ...]] = {}
-    for level in range(ingest.ROLLUP_LEVELS):
-        chunk = steps >> ingest.level_shift(shift, level)
+    for level in range(ROLLUP_LEVELS):
+        chunk = steps >> level_shift(shift, level)
         for c in np.unique(chunk):
             m = chunk == c
             v, w, s = values[m], walls[m], steps[m]
@@ -134,7 +138,7 @@ def test_rollup_reads_are_exact_on_the_step_axis(db: Database) -> None:
     max_points = 500
     level = series._read_level(row.chunk_shift, int(steps[0]), int(steps[-1]), max_points)
     assert level is not None  # long enough that the rollups answer
-    width = 1 << ingest.level_shift(row.chunk_shift, level)
+    width = 1 << level_shift(row.chunk_shift, level)
     origin, bucket_width = series._step_buckets(int(steps[0]), int(steps[-1]), max_points, align=width)
     bucket = (steps - origin) // bucket_width
 
@@ -188,7 +192,7 @@ def test_rollups_stay_exact_through_rewrites_retries_and_late_points(db: Databas
     assert row.chunk_shift is not None
     assert stored_rollups(db, row.id) == rollups_from_scratch(db, row.id, row.chunk_shift)
     with db.read() as session:
-        s, v, _ = ingest.read_points(session.connection(), row.id, 0, ingest.MAX_STEP)
+        s, v, _ = read_points(session.connection(), row.id, 0, MAX_STEP)
     assert row.count == s.size == steps.size + 3 + 100
     assert row.nan_count == int(np.isnan(v).sum()) == 1
     assert row.first_step == 0
@@ -200,15 +204,15 @@ def test_rollups_stay_exact_through_rewrites_retries_and_late_points(db: Databas
 
 def test_a_series_gets_rollups_once_it_is_long_enough(db: Database) -> None:
     run_id = make_run(db)
-    for step in range(ingest.ROLLUP_MIN_POINTS - 1):
+    for step in range(ROLLUP_MIN_POINTS - 1):
         log(db, run_id, "slow", [step * 1000], [float(step)])
     assert key_row(db, run_id, "slow").chunk_shift is None
     log(db, run_id, "slow", [10**6, 10**6 + 1000], [1.0, 2.0])
     row = key_row(db, run_id, "slow")
     # Sized from the spacing the series really has (1000 steps), not from the last batch's.
-    assert row.chunk_shift == ingest.choose_chunk_shift(np.arange(0, 64_000, 1000))
+    assert row.chunk_shift == choose_chunk_shift(np.arange(0, 64_000, 1000))
     assert stored_rollups(db, row.id) == rollups_from_scratch(db, row.id, row.chunk_shift)
-    assert row.count == ingest.ROLLUP_MIN_POINTS + 1
+    assert row.count == ROLLUP_MIN_POINTS + 1
 
 
 @pytest.mark.parametrize("n", [3_000, 60_000])

@@ -9,6 +9,7 @@ from fastapi.responses import Response
 
 from server.compare import CompareInputError
 from server.deps import ReadSession, SettingsDep
+from server.metrics.series import X_AXES
 from server.schemas import ID_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
 from server.services.errors import InvalidInputError
@@ -53,7 +54,7 @@ def get_compare(
     x: str = Query(
         "step",
         description="step | train_time (rollout + update seconds) | wall_time",
-        json_schema_extra=_one_of(*compare_service.X_AXES),
+        json_schema_extra=_one_of(*X_AXES),
     ),
     center: str = Query(
         "mean", description="mean | iqm", json_schema_extra=_one_of(*compare_service.CENTERS)

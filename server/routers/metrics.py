@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
-from server import ingest, series
 from server.auth import require_token
 from server.db import Database
 from server.deps import AfterStoreDep, DbDep, ReadSession, SettingsDep
+from server.metrics import batch as batches
+from server.metrics import series
+from server.metrics.store import AfterStore, store_in_slices
 from server.schemas import RunIdPath, errors
 
 router = APIRouter(tags=["metrics"])
@@ -30,24 +32,24 @@ BATCH_SCHEMA: dict[str, Any] = {
     "properties": {
         "keys": {
             "type": "array",
-            "maxItems": ingest.MAX_KEYS_PER_BATCH,
+            "maxItems": batches.MAX_KEYS_PER_BATCH,
             "uniqueItems": True,
             "items": {
                 "type": "string",
                 "minLength": 1,
-                "maxLength": ingest.MAX_KEY_LENGTH,
-                "pattern": ingest.KEY_PATTERN,
+                "maxLength": batches.MAX_KEY_LENGTH,
+                "pattern": batches.KEY_PATTERN,
             },
         },
         "key": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-        "step": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": ingest.MAX_STEP}},
+        "step": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": batches.MAX_STEP}},
         "value": {
             "type": "array",
             "items": {
                 "anyOf": [
                     {"type": "number"},
                     {"type": "null"},
-                    {"type": "string", "pattern": ingest.NONFINITE_PATTERN},
+                    {"type": "string", "pattern": batches.NONFINITE_PATTERN},
                 ]
             },
         },
@@ -64,11 +66,11 @@ BATCH_SCHEMA: dict[str, Any] = {
 
 
 def _store(
-    db: Database, run_id: int, body: bytes, slice_points: int, after_store: Sequence[ingest.AfterStore]
+    db: Database, run_id: int, body: bytes, slice_points: int, after_store: Sequence[AfterStore]
 ) -> int:
     """Parse outside the write lock (so writers parse in parallel), then store under it, a slice at a time."""
-    batch = ingest.parse_batch(body)
-    return ingest.store_in_slices(
+    batch = batches.parse_batch(body)
+    return store_in_slices(
         db.write, run_id=run_id, batch=batch, slice_points=slice_points, after_store=after_store
     )
 
@@ -154,9 +156,9 @@ SERIES_EXAMPLE = {
 def get_metrics(
     run_id: RunIdPath,
     session: ReadSession,
-    key: Annotated[str, Query(min_length=1, max_length=ingest.MAX_KEY_LENGTH, description="metric name")],
+    key: Annotated[str, Query(min_length=1, max_length=batches.MAX_KEY_LENGTH, description="metric name")],
     x: Annotated[
-        Literal["step", "wall_time", "train_time"],
+        series.XAxis,
         Query(description="x axis; train_time is cumulative time/rollout_time + time/update_time"),
     ] = "step",
     max_points: Annotated[

@@ -22,14 +22,16 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server import compare, ingest
+from server import compare
 from server.compare import CompareInputError, Curve
-from server.models import MetricKey, Run
+from server.metrics import compare_reads
+from server.metrics.compare_reads import SeriesSummary, known_keys, prefetch, series_summaries
+from server.metrics.series import X_AXES, XAxis
+from server.models import Run
+from server.services import runs as runs_service
 from server.services.errors import InvalidInputError, NotFoundError, ServiceError
 from server.services.export import spreadsheet_text
 
-XAxis = Literal["step", "train_time", "wall_time"]
-X_AXES: tuple[str, ...] = ("step", "train_time", "wall_time")
 CENTERS: tuple[str, ...] = ("mean", "iqm")
 BANDS: tuple[str, ...] = ("t95", "bootstrap95", "none")
 ROLLOUT_TIME = "time/rollout_time"
@@ -41,14 +43,8 @@ X_LABELS = {
 }
 MAX_POINTS = 5_000
 MAX_RUNS = 500
-# A series longer than max(MIN_READ_BUCKETS, READ_FACTOR × the grid) points is read as about that many of its
-# own points, taken from the store's rollups (the last point of each chunk), so each grid interval spans
-# several of them and interpolation stays within a fraction of a grid interval of the full-resolution curve.
-READ_FACTOR = 2
-MIN_READ_BUCKETS = 2_000
-# Series reads are cached by their summary (count, last step, last wall time), which every ingest changes:
+# Series are read through server.metrics.compare_reads, cached by their summary, which every ingest changes:
 # a cached read is never stale, and re-asking with another centre, band or threshold reads nothing.
-CACHE_SIZE = 256
 # The bootstrap is the one cost that grows with the query (resamples × runs × grid points): the settings'
 # compare_max_cost caps it; its results are cached by a digest of the very numbers they summarize, so a
 # repeated comparison is never resampled again and a cached band can never belong to other data.
@@ -201,15 +197,15 @@ def compare_runs(
     runs = select_runs(session, run_ids=query.run_ids, group=query.group, tag=query.tag, status=query.status)
     check_cost(query, len(runs), max_cost=max_cost)
     groups = group_runs(runs, query.group_by)
-    counts = _series_counts(session, [r.id for r in runs], [query.metric, ROLLOUT_TIME, UPDATE_TIME])
+    counts = series_summaries(session, [r.id for r in runs], [query.metric, ROLLOUT_TIME, UPDATE_TIME])
     if not any(key == query.metric for _, key in counts):
-        known = _known_keys(session, [r.id for r in runs])
+        known = known_keys(session, [r.id for r in runs])
         raise InvalidInputError(
             f"metric {query.metric!r} is not logged by any of the {len(runs)} selected runs"
             + (_suggest(query.metric, known) if known else "; they have logged no metric yet"),
             loc=("query", "metric"),
         )
-    read = _prefetch(session, _wanted(runs, query, counts), query.points)
+    read = prefetch(session, _wanted(runs, query, counts), query.points)
     curves = {rc.run.id: rc for rc in (_read_curve(run, query, counts, read) for run in runs)}
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
@@ -257,12 +253,9 @@ def select_runs(
                 "choose runs: give run_ids=1,2,3 or a filter (group=, tag=, status=)",
                 loc=("query", "run_ids"),
             )
-        stmt = select(Run).order_by(Run.id)
-        if group:
-            stmt = stmt.where(Run.group == group)
-        if status:
-            stmt = stmt.where(Run.status.in_(status))
-        chosen = [r for r in session.scalars(stmt) if not tag or tag in (r.tags or [])]
+        # The Runs page's own filters (tags matched in SQL), on the statuses as stored.
+        where = runs_service.run_filters(session, group=group or None, tag=tag or None, status=list(status))
+        chosen = list(session.scalars(select(Run).where(*where).order_by(Run.id)))
         if not chosen:
             raise NoRunsMatchError(f"no runs match {_describe_filters(group=group, tag=tag, status=status)}")
         if len(chosen) > MAX_RUNS:
@@ -421,49 +414,9 @@ def _method(query: CompareQuery) -> dict[str, Any]:
     }
 
 
-@dataclass(frozen=True)
-class _Summary:
-    """A series as metric_keys describes it: enough to pick what to read, and a cache key every ingest changes."""
-
-    count: int
-    last_step: int | None
-    last_wall_time: float | None
-    key_id: int = 0
-    first_step: int | None = None
-    chunk_shift: int | None = None
-
-
-def _series_counts(
-    session: Session, run_ids: Sequence[int], keys: Sequence[str]
-) -> dict[tuple[int, str], _Summary]:
-    """Each (run, key) series' size and last point, from the store's per-series summary."""
-    if not run_ids:
-        return {}
-    rows = session.execute(
-        select(
-            MetricKey.run_id,
-            MetricKey.key,
-            MetricKey.count,
-            MetricKey.last_step,
-            MetricKey.last_wall_time,
-            MetricKey.id,
-            MetricKey.first_step,
-            MetricKey.chunk_shift,
-        ).where(MetricKey.run_id.in_(run_ids), MetricKey.key.in_(keys))
-    ).all()
-    return {
-        (rid, key): _Summary(int(count), last, wall, key_id, first, shift)
-        for rid, key, count, last, wall, key_id, first, shift in rows
-        if count
-    }
-
-
-def _known_keys(session: Session, run_ids: Sequence[int]) -> set[str]:
-    return set(session.scalars(select(MetricKey.key).where(MetricKey.run_id.in_(run_ids)).distinct()))
-
-
-_cache: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = OrderedDict()
-_cache_lock = threading.Lock()
+# The series read cache, by the name the benchmark clears it under for its cold requests.
+_cache = compare_reads.READS
+_summaries_lock = threading.Lock()
 _summaries: OrderedDict[tuple[Any, ...], compare.Summary] = OrderedDict()
 
 
@@ -473,166 +426,22 @@ def summarize_cached(
     """compare.summarize, remembered by a digest of `aligned` and the method: the same numbers, the same band."""
     digest = hashlib.blake2b(np.ascontiguousarray(aligned, dtype=np.float64).tobytes(), digest_size=16)
     ident = (digest.hexdigest(), aligned.shape, center, band, resamples if band == "bootstrap95" else 0, seed)
-    with _cache_lock:
+    with _summaries_lock:
         hit = _summaries.get(ident)
         if hit is not None:
             _summaries.move_to_end(ident)
             return hit
     summary = compare.summarize(aligned, center=center, band=band, resamples=resamples, seed=seed)
-    with _cache_lock:
+    with _summaries_lock:
         _summaries[ident] = summary
         while len(_summaries) > SUMMARY_CACHE_SIZE:
             _summaries.popitem(last=False)
     return summary
 
 
-def _read_budget(points: int) -> int:
-    """How many points of a series a comparison on a grid of `points` reads at least (when it has them)."""
-    return max(MIN_READ_BUCKETS, READ_FACTOR * points)
-
-
-def _prefetch(
-    session: Session, wanted: Iterable[tuple[int, str, str, _Summary]], points: int
-) -> dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]]:
-    """Every (run, key, x) series a comparison needs as (xs, values), read compactly, through the cache.
-
-    A series no longer than the budget is read whole, all such series in one query. A longer one is read
-    from the rollups: the last point of every chunk of the coarsest level with at least the budget of
-    chunks, strided down towards the budget, plus the series' own first and last points. Every point read
-    is a real logged point, so interpolating between them never leaves the series' own x range.
-    """
-    budget = _read_budget(points)
-    url = session.get_bind().engine.url
-    out: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]] = {}
-    missing: dict[tuple[int, str, str], _Summary] = {}
-    with _cache_lock:
-        for run_id, key, x, summary in wanted:
-            ident = (url, run_id, key, x, budget, summary)
-            hit = _cache.get(ident)
-            if hit is not None:
-                _cache.move_to_end(ident)
-                out[(run_id, key, x)] = hit
-            else:
-                missing[(run_id, key, x)] = summary
-    if not missing:
-        return out
-    conn = session.connection()
-    cursor = _Cursor(conn.connection.dbapi_connection.cursor(), conn.dialect.paramstyle)  # type: ignore[union-attr]
-    try:
-        whole = {s.key_id for s in missing.values() if _plan(s, budget) is None}
-        raw = _read_whole(cursor, sorted(whole))
-        for (run_id, key, x), summary in missing.items():
-            plan = _plan(summary, budget)
-            if plan is None:
-                steps, values, walls = raw.get(summary.key_id, _NO_POINTS)
-            else:
-                steps, values, walls = _read_strided(cursor, summary, *plan)
-            if x == "step":
-                got = (steps.astype(np.float64), values)
-            else:
-                order = np.argsort(walls, kind="stable")
-                got = (walls[order], values[order])
-            out[(run_id, key, x)] = got
-            with _cache_lock:
-                _cache[(url, run_id, key, x, budget, summary)] = got
-                while len(_cache) > CACHE_SIZE:
-                    _cache.popitem(last=False)
-    finally:
-        cursor.close()
-    return out
-
-
-_NO_POINTS = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
-
-
-class _Cursor:
-    """A DBAPI cursor that takes SQL written with `?` placeholders whatever the driver's paramstyle."""
-
-    def __init__(self, cursor: Any, paramstyle: str) -> None:
-        self._cursor = cursor
-        self._format = paramstyle != "qmark"
-
-    def execute(self, sql: str, params: Sequence[Any]) -> None:
-        """Run one statement."""
-        if self._format:
-            sql = sql.replace("%", "%%").replace("?", "%s")
-        self._cursor.execute(sql, tuple(params))
-
-    def fetchall(self) -> list[Any]:
-        """Every row of the last statement."""
-        return list(self._cursor.fetchall())
-
-    def close(self) -> None:
-        """Close the cursor."""
-        self._cursor.close()
-
-
-def _plan(summary: _Summary, budget: int) -> tuple[int, int] | None:
-    """(rollup level, stride in chunks) that gives a series at least `budget` points, or None to read it whole."""
-    first, last, shift = summary.first_step, summary.last_step, summary.chunk_shift
-    if summary.count <= budget or shift is None or first is None or last is None:
-        return None
-    for level in range(ingest.ROLLUP_LEVELS - 1, -1, -1):
-        width_shift = ingest.level_shift(shift, level)
-        chunks = min(summary.count, (last >> width_shift) - (first >> width_shift) + 1)
-        if chunks >= budget:
-            return level, max(1, chunks // budget)
-    return None
-
-
-def _read_whole(cursor: Any, key_ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Every point of these series, in one query: {key_id: (steps, values with NaN, wall times)}."""
-    out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for start in range(0, len(key_ids), 500):
-        part = key_ids[start : start + 500]
-        cursor.execute(
-            "SELECT key_id, step, value, wall_time FROM metric_points "
-            f"WHERE key_id IN ({', '.join('?' * len(part))}) ORDER BY key_id, step",
-            part,
-        )
-        rows = cursor.fetchall()
-        if not rows:
-            continue
-        table = np.array(rows, dtype=np.float64).reshape(len(rows), 4)
-        ids = table[:, 0].astype(np.int64)
-        bounds = np.flatnonzero(np.diff(ids)) + 1
-        for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), ids.size], strict=True):
-            out[int(ids[lo])] = (table[lo:hi, 1].astype(np.int64), table[lo:hi, 2], table[lo:hi, 3])
-    return out
-
-
-def _read_strided(
-    cursor: Any, summary: _Summary, level: int, stride: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A long series as the last points of every `stride`-th chunk of a rollup level, with its first and last."""
-    assert summary.chunk_shift is not None and summary.last_step is not None
-    last_chunk = summary.last_step >> ingest.level_shift(summary.chunk_shift, level)
-    # The residue of the last chunk, so the series' last point is always among those read.
-    cursor.execute(
-        "SELECT step_hi, last_value, last_wall FROM metric_rollups WHERE key_id = ? AND level = ? "
-        "AND chunk % ? = ?",
-        (summary.key_id, level, stride, last_chunk % stride),
-    )
-    rows = cursor.fetchall()
-    cursor.execute(
-        "SELECT step, value, wall_time FROM metric_points WHERE key_id = ? AND step = ?",
-        (summary.key_id, summary.first_step),
-    )
-    rows += cursor.fetchall()
-    if not rows:
-        return _NO_POINTS
-    table = np.array(rows, dtype=np.float64).reshape(len(rows), 3)
-    steps = table[:, 0].astype(np.int64)
-    # The first point comes last and may also end the first chunk: sort by step and drop the repeat.
-    order = np.argsort(steps, kind="stable")
-    steps, table = steps[order], table[order]
-    keep = np.append(steps[1:] != steps[:-1], True)
-    return steps[keep], table[keep, 1], table[keep, 2]
-
-
 def _wanted(
-    runs: Sequence[Run], query: CompareQuery, counts: dict[tuple[int, str], _Summary]
-) -> list[tuple[int, str, str, _Summary]]:
+    runs: Sequence[Run], query: CompareQuery, counts: dict[tuple[int, str], SeriesSummary]
+) -> list[tuple[int, str, str, SeriesSummary]]:
     """The (run, key, x, summary) series a comparison reads: the metric, and the time keys for train_time."""
     x = "wall_time" if query.x == "wall_time" else "step"
     keys = [query.metric, ROLLOUT_TIME, UPDATE_TIME] if query.x == "train_time" else [query.metric]
@@ -642,7 +451,7 @@ def _wanted(
 def _read_curve(
     run: Run,
     query: CompareQuery,
-    counts: dict[tuple[int, str], _Summary],
+    counts: dict[tuple[int, str], SeriesSummary],
     read: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]],
 ) -> _RunCurve:
     """One run's metric against the chosen x axis (from the prefetched series), or why it cannot be drawn."""

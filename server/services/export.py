@@ -12,7 +12,8 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.ingest import MAX_STEP, read_points
+from server.metrics.batch import MAX_STEP
+from server.metrics.points import read_points
 from server.models import MetricKey, Run
 from server.services.errors import InvalidInputError, NotFoundError
 

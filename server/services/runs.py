@@ -11,9 +11,9 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Session
 
 from server import queue
+from server.metrics.series import latest_values
 from server.models import Alert, Job, Run
 from server.queue import JobStatus
-from server.series import latest_values
 from server.services.errors import InvalidInputError, NotFoundError
 
 SORTS: dict[str, Any] = {
@@ -118,35 +118,27 @@ def _describe(
     return out
 
 
-def list_runs(
+def run_filters(
     session: Session,
     *,
-    status: list[str] | None = None,
+    status: Sequence[str] | None = None,
     group: str | None = None,
     tag: str | None = None,
     q: str | None = None,
     algo: str | None = None,
     env: str | None = None,
     project: str | None = None,
-    ids: list[int] | None = None,
-    sort: str = "-created_at",
-    limit: int = 100,
-    offset: int = 0,
+    ids: Sequence[int] | None = None,
     now: datetime | None = None,
     crashed_after: float | None = None,
-) -> tuple[list[dict[str, Any]], int]:
-    """Runs matching every given filter, sorted (a leading '-' is descending), and the total count.
+) -> list[ColumnElement[bool]]:
+    """The WHERE terms of the Runs filters, every given one to hold (the Runs list and Compare share them).
 
-    With `now` and `crashed_after` (seconds) a silent script's run is shown, and filtered, as crashed.
+    Statuses are matched as shown (see shown_status) with `now` and `crashed_after`, else as stored;
+    they are not checked here (list_runs refuses an unknown one).
     """
     where: list[ColumnElement[bool]] = []
     if status:
-        unknown = [s for s in status if s not in RUN_STATUSES]
-        if unknown:
-            raise InvalidInputError(
-                f"unknown run status '{unknown[0]}': expected one of {', '.join(RUN_STATUSES)}",
-                loc=("query", "status"),
-            )
         where.append(or_(*(_status_is(s, now=now, crashed_after=crashed_after) for s in status)))
     if group is not None:
         where.append(Run.group == group)
@@ -172,6 +164,50 @@ def list_runs(
                 Run.algo.ilike(pattern, escape="\\"),
             )
         )
+    return where
+
+
+def list_runs(
+    session: Session,
+    *,
+    status: list[str] | None = None,
+    group: str | None = None,
+    tag: str | None = None,
+    q: str | None = None,
+    algo: str | None = None,
+    env: str | None = None,
+    project: str | None = None,
+    ids: list[int] | None = None,
+    sort: str = "-created_at",
+    limit: int = 100,
+    offset: int = 0,
+    now: datetime | None = None,
+    crashed_after: float | None = None,
+) -> tuple[list[dict[str, Any]], int]:
+    """Runs matching every given filter, sorted (a leading '-' is descending), and the total count.
+
+    With `now` and `crashed_after` (seconds) a silent script's run is shown, and filtered, as crashed.
+    """
+    if status:
+        unknown = [s for s in status if s not in RUN_STATUSES]
+        if unknown:
+            raise InvalidInputError(
+                f"unknown run status '{unknown[0]}': expected one of {', '.join(RUN_STATUSES)}",
+                loc=("query", "status"),
+            )
+    where = run_filters(
+        session,
+        status=status,
+        group=group,
+        tag=tag,
+        q=q,
+        algo=algo,
+        env=env,
+        project=project,
+        ids=ids,
+        now=now,
+        crashed_after=crashed_after,
+    )
     descending = sort.startswith("-")
     column = SORTS.get(sort.lstrip("-"))
     if column is None:
