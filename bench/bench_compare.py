@@ -34,7 +34,7 @@ from server.app import create_app  # noqa: E402
 from server.services import compare_service  # noqa: E402
 from server.services import runs as runs_service  # noqa: E402
 from server.settings import Settings  # noqa: E402
-from web.headless import CHROMIUM, LAUNCH_ARGS  # noqa: E402
+from tests.headless import CHROMIUM, LAUNCH_ARGS  # noqa: E402
 
 TOKEN = "bench-token-0123456789"
 

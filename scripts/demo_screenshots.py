@@ -20,9 +20,11 @@ from pathlib import Path
 
 import httpx
 
-from web.headless import CHROMIUM, LAUNCH_ARGS
-
 ROOT = Path(__file__).resolve().parent.parent
+# The headless-browser settings live with the tests, not in an installed package.
+sys.path.insert(0, str(ROOT))
+
+from tests.headless import CHROMIUM, LAUNCH_ARGS  # noqa: E402
 
 
 def free_port() -> int:

@@ -10,9 +10,8 @@ from typing import Any
 
 import httpx
 import pytest
+from headless import CHROMIUM, LAUNCH_ARGS
 from metric_series import columnar_body
-
-from web.headless import CHROMIUM, LAUNCH_ARGS
 
 SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"
 XSS_NAME = "<img src=x onerror=alert(1)>"
