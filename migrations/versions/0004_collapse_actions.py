@@ -4,7 +4,7 @@ An alert is unique per (run, signature, onset step, generation): replays never d
 rollback the steps are trained again, and a collapse there is a new alert even at the same onset step.
 
 Revision ID: 0004_collapse_actions
-Revises: 0002_metrics
+Revises: 0003_no_schema_change (written against 0002_metrics; 0003 changes nothing)
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0004_collapse_actions"
-down_revision: str | None = "0002_metrics"
+down_revision: str | None = "0003_no_schema_change"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
