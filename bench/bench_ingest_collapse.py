@@ -21,11 +21,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from server import collapse, ingest  # noqa: E402
-from server.db import Database, run_migrations  # noqa: E402
-from server.models import DetectorState, Run, utcnow  # noqa: E402
-from server.settings import Settings  # noqa: E402
-from server.webhooks import WebhookDispatcher  # noqa: E402
+from server import collapse, ingest
+from server.db import Database, run_migrations
+from server.models import DetectorState, Run, utcnow
+from server.settings import Settings
+from server.webhooks import WebhookDispatcher
 
 WATCHED = [
     "eval/return",

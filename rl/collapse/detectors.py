@@ -10,6 +10,7 @@ can persist it between ingest batches.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
@@ -354,7 +355,7 @@ class DropFromBest(Detector):
             # The noise scale over the whole history moves slowly: refreshing it every few points is enough.
             values = self._values()
             # A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise.
-            diffs = [b - a for a, b in zip(values, values[1:], strict=False) if b != a]
+            diffs = [b - a for a, b in itertools.pairwise(values) if b != a]
             self.noise = _mad_scale(diffs) / math.sqrt(2)
         noise = self.noise
         gain = self.best - self.base
@@ -491,7 +492,7 @@ class ThroughputDrop(Detector):
         self._hold(low, step)
         self.crit_count = self.crit_count + 1 if rate < self.CRITICAL_BELOW * ref else 0
         if not low:
-            self.healthy = (self.healthy + [rate])[-self.WINDOW :]
+            self.healthy = ([*self.healthy, rate])[-self.WINDOW :]
         if not self._held(self.K, ctx, step):
             return None
         severity: sig.Severity = "critical" if self.crit_count >= self.K else "warning"
@@ -516,8 +517,7 @@ class ThroughputDrop(Detector):
         readings (3-point median, against rounding) was last at or above WARN_BELOW x the reference there."""
         hist = self.elapsed_at or []
         rates = [
-            (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else math.inf
-            for a, b in zip(hist, hist[1:], strict=False)
+            (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else math.inf for a, b in itertools.pairwise(hist)
         ]
         for i in range(len(rates) - 1, 1, -1):
             if _median(rates[i - 2 : i + 1]) >= self.WARN_BELOW * ref:
