@@ -41,8 +41,8 @@ def chart(key: str) -> str:
 def open_chart(pg: Any, key: str) -> None:
     """Wait for a chart to be drawn, opening the fold of constant series first if it sits in there."""
     pg.wait_for_selector(".chart .main-svg")
-    folded = pg.locator(f"details.constant-series:has({chart(key)})")
-    if folded.count():
+    folded = pg.locator(f"details.constant-series:has([data-key={key!r}])")
+    if folded.count() and not folded.evaluate("d => d.open"):
         folded.locator("summary").click()
     pg.wait_for_selector(f"{chart(key)} .main-svg")
 

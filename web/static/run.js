@@ -1,13 +1,15 @@
-// Run page: every logged series as a live chart (grouped by prefix), alerts as markers at their onset,
-// checkpoints, the job's events and error tail, and the config. All numbers come from the API.
+// Run page: a header led by the run's return or success, every logged series as a live chart (grouped by
+// prefix, returns and success first, constant series folded away), alerts and checkpoints as markers, the
+// job's events and error tail, and the config as a table. All numbers come from the API.
 "use strict";
 
 (() => {
   const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtStepsDistinct, fmtTime, fmtAgo,
-    statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, plotlyText, rgba } = Canary;
+    fmtDuration, parseTime, statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, plotlyText, rgba } = Canary;
+  const { smooth, constantValue, constantRange, layoutLabels, LABEL_ROW_PX, byRank, orderPrefixes, headlineKeys,
+    unitOf, isFraction, fmtValue, hoverValue, flatten, fmtExact, fmtPlain } = RunCharts;
   const runId = Number(document.body.dataset.runId);
   const MAX_POINTS = 1000;
-  const PREFIX_ORDER = ["eval", "train", "losses", "time", "charts", "rollout"];
   const ROLLOUT = "time/rollout_time";
   const UPDATE = "time/update_time";
   // A crashed run (a silent script) is watched too: it is running again as soon as it logs.
@@ -24,6 +26,9 @@
   let series = {};
   let alerts = [];
   let checkpoints = [];
+  let keyMeta = new Map(); // key -> its summary from /metrics/keys (count, min, max, last value…)
+  const chartOptions = new Map(); // key -> {log, min, max}: what the user set on that chart
+  let otherConfig = null; // {id, name, config} of the run the config is diffed against
   let focused = false;
   let stopPolling = null;
 
@@ -72,41 +77,6 @@
     return ys[lo] + ((ys[hi] - ys[lo]) * (t - xs[lo])) / (xs[hi] - xs[lo]);
   }
 
-  // TensorBoard-style debiased exponential moving average over the points in order, written as a running
-  // weighted mean (m += (v - m)·(1 - w)/(1 - wⁿ)). It is the same curve as acc/(1 - wⁿ), but a constant comes
-  // out as that constant exactly, where the division left floating error (200 drawn as 199.99999999999997).
-  function smooth(values, weight) {
-    if (!weight) return values;
-    let mean = 0;
-    let count = 0;
-    return values.map((v) => {
-      if (v === null || !Number.isFinite(v)) return v;
-      count += 1;
-      mean += (v - mean) * ((1 - weight) / (1 - weight ** count));
-      return mean;
-    });
-  }
-
-  // The value of a series that never changes, or null. Plotly draws a flat line on an axis of ±1 around it,
-  // where 0.001 reads as 0, so a constant gets a range of its own.
-  function constantValue(s) {
-    let lo = Infinity;
-    let hi = -Infinity;
-    for (const column of [s.min, s.max]) {
-      for (const v of column) {
-        if (!Number.isFinite(v)) continue;
-        if (v < lo) lo = v;
-        if (v > hi) hi = v;
-      }
-    }
-    return lo === hi ? lo : null;
-  }
-
-  function constantRange(value) {
-    const pad = value === 0 ? 1 : Math.abs(value) * 0.1;
-    return [value - pad, value + pad];
-  }
-
   async function fetchSeries(key, x) {
     const q = new URLSearchParams({ key, x, max_points: String(MAX_POINTS) });
     return normalize(await request(`/api/runs/${runId}/metrics?${q}`));
@@ -119,11 +89,26 @@
       flash("This run logs no time/rollout_time and time/update_time, so it has no training-time axis; showing env steps.", "info");
       xSelect.value = "step";
     }
-    const loaded = await Promise.all(names.map((k) => fetchSeries(k, xSelect.value)));
+    // A folded constant is not fetched until its fold is opened.
+    const wanted = names.filter((k) => !isConstant(k) || foldIsOpen());
+    const loaded = await Promise.all(wanted.map((k) => fetchSeries(k, xSelect.value)));
     const next = {};
-    names.forEach((k, i) => (next[k] = loaded[i]));
+    wanted.forEach((k, i) => (next[k] = loaded[i]));
     // Alert onsets are steps; each chart maps them onto its x axis through the steps the API sent with it.
     series = next;
+  }
+
+  // A series that never changed (at least two points, no NaN, min = max): folded away with its value shown.
+  function isConstant(key) {
+    const m = keyMeta.get(key);
+    if (!m || m.count < 2 || m.nan_count) return false;
+    const lo = numeric(m.min);
+    return Number.isFinite(lo) && lo === numeric(m.max);
+  }
+
+  function foldIsOpen() {
+    const fold = document.querySelector("#charts details.constant-series");
+    return Boolean(fold && fold.open);
   }
 
   function stepToX(key, step) {
@@ -144,44 +129,6 @@
       if (typeof v === "string" && series[v]) found.add(v);
     }
     return found;
-  }
-
-  // Marker labels: at most this many rows at the top of a chart, each label cut to this many characters
-  // (the whole text is in its hover). Labels that find no free row fold into their left neighbour as "+N".
-  const LABEL_ROWS = 3;
-  const LABEL_CHARS = 18;
-  const LABEL_PX_PER_CHAR = 6; // 10 px system-ui, a little generous so estimates err towards a gap
-  const LABEL_ROW_PX = 16;
-
-  function shortLabel(text) {
-    return text.length > LABEL_CHARS ? `${text.slice(0, LABEL_CHARS - 1)}…` : text;
-  }
-
-  // Places the labels of markers along the top of a plot `width` px wide whose x axis spans lo..hi: each in the
-  // first row where it overlaps no other label, else folded into the label placed just before it.
-  function layoutLabels(labels, lo, hi, width) {
-    const span = hi > lo ? hi - lo : 1;
-    const rowEnds = Array(LABEL_ROWS).fill(-Infinity);
-    const placed = [];
-    const widthOf = (p) => (p.text.length + (p.folded.length ? ` +${p.folded.length}`.length : 0)) * LABEL_PX_PER_CHAR + 6;
-    for (const label of [...labels].sort((a, b) => a.x - b.x)) {
-      const px = ((label.x - lo) / span) * width;
-      const entry = { ...label, text: shortLabel(label.text), folded: [], px, row: 0, right: false };
-      const w = widthOf(entry);
-      entry.right = px + w > width && px - w >= 0;
-      const start = entry.right ? px - w : px;
-      const row = rowEnds.findIndex((end) => end + 4 <= start);
-      if (row >= 0 || !placed.length) {
-        entry.row = Math.max(row, 0);
-        rowEnds[entry.row] = start + w;
-        placed.push(entry);
-        continue;
-      }
-      const host = placed[placed.length - 1];
-      host.folded.push(label);
-      rowEnds[host.row] = (host.right ? host.px - widthOf(host) : host.px) + widthOf(host);
-    }
-    return placed;
   }
 
   function markers(key, width) {
@@ -246,6 +193,29 @@
     return xSelect.value === "wall_time" ? xs.map((x) => (Number.isFinite(x) ? new Date(x * 1000).toISOString() : null)) : xs;
   }
 
+  const X_HOVER = { step: "step %{x:,}", train_time: "%{x:.1f} s of training", wall_time: "%{x}" };
+
+  // The y axis a chart's options ask for: log or linear, and a range from the user (either end may be left to
+  // the data) or, for a constant series, one around its value.
+  function yAxisFor(key, s) {
+    const opts = chartOptions.get(key) || {};
+    const log = Boolean(opts.log);
+    const unit = isFraction(key) ? "" : unitOf(key);
+    const axis = { gridcolor: "#eee", zeroline: false, type: log ? "log" : "linear",
+      title: unit ? { text: unit, font: { size: 11 } } : undefined };
+    const toAxis = (v) => (v === null || v === undefined ? null : log ? (v > 0 ? Math.log10(v) : null) : v);
+    let lo = opts.min ?? null;
+    let hi = opts.max ?? null;
+    const constant = constantValue(s);
+    if (lo === null && hi === null && constant !== null) [lo, hi] = constantRange(constant);
+    lo = toAxis(lo);
+    hi = toAxis(hi);
+    if (lo !== null && hi !== null && lo < hi) Object.assign(axis, { range: [lo, hi], autorange: false });
+    else if (lo !== null && hi === null) Object.assign(axis, { range: [lo, null], autorange: "max" });
+    else if (lo === null && hi !== null) Object.assign(axis, { range: [null, hi], autorange: "min" });
+    return axis;
+  }
+
   function chartFor(key, width) {
     const s = series[key];
     const color = "#1f77b4";
@@ -259,69 +229,138 @@
     if (weight > 0) {
       traces.push({ x: xs, y: s.last, mode: "lines", line: { color: rgba(color, 0.3), width: 1 }, name: "raw", showlegend: false, hoverinfo: "skip" });
     }
-    // The name shows in the hover label: a key like "<b>x" must read as typed, not as markup; shown whole,
-    // since Plotly's 15-character cut would count (and could split) the escapes.
     const marks = checkpointTrace(key);
     if (marks) traces.push(marks);
+    // The hover names the series whole, then x and the value with their units. The name is the escaped key
+    // (a key like "<b>x" reads as typed), put in through %{fullData.name} so that a "%{" in a key stays text.
+    const value = hoverValue(key);
+    const raw = isFraction(key) ? "%{customdata:.3~%}" : "%{customdata}";
     traces.push({ x: xs, y: smooth(s.last, weight), mode: "lines", line: { color, width: 1.6 }, name: plotlyText(key),
-      hoverlabel: { namelength: -1 }, showlegend: false });
+      customdata: weight > 0 ? s.last : undefined, showlegend: false,
+      hovertemplate: `%{fullData.name}<br>${X_HOVER[xSelect.value]}<br>${weight > 0 ? `smoothed ${value} (raw ${raw})` : value}<extra></extra>` });
     const margin = { l: 56, r: 12, t: 30, b: 40 };
     const { shapes, annotations } = markers(key, Math.max(100, width - margin.l - margin.r));
-    const constant = constantValue(s);
-    const yaxis = { gridcolor: "#eee", zeroline: false };
-    if (constant !== null) Object.assign(yaxis, { range: constantRange(constant), autorange: false });
     const layout = plotlyLayout({
       height: 240, title: { text: plotlyText(key), font: { size: 13 }, x: 0.02 }, shapes, annotations,
       xaxis: { gridcolor: "#eee", type: xSelect.value === "wall_time" ? "date" : "linear",
         title: { text: { step: "env steps", train_time: "training seconds", wall_time: "" }[xSelect.value], font: { size: 11 } } },
-      yaxis, margin, hovermode: "closest",
+      yaxis: yAxisFor(key, s), margin, hovermode: "closest",
+      // A poll redraws the chart: the user's zoom survives it, and changes with the x axis.
+      uirevision: `${key} ${xSelect.value}`,
     });
     return { traces, layout };
+  }
+
+  function drawChart(node) {
+    const { traces, layout } = chartFor(node.dataset.key, node.clientWidth);
+    Plotly.react(node, traces, layout, plotlyConfig);
+  }
+
+  // Log scale and y range for one chart; the log switch is off for a series that reaches 0 or below.
+  function chartTools(key, node) {
+    const opts = chartOptions.get(key) || {};
+    chartOptions.set(key, opts);
+    const bound = (name) => el("input", { type: "number", step: "any", class: `y-${name}`, placeholder: name, "aria-label": `y ${name}`,
+      oninput: (event) => {
+        const v = event.target.value === "" ? null : Number(event.target.value);
+        opts[name] = Number.isFinite(v) ? v : null;
+        drawChart(node);
+      } });
+    const log = el("input", { type: "checkbox", class: "log-y", onchange: (event) => {
+      opts.log = event.target.checked;
+      drawChart(node);
+    } });
+    return el("div", { class: "chart-tools" }, el("label", { class: "log-label" }, log, " log y"),
+      el("span", { class: "y-range" }, "y ", bound("min"), " – ", bound("max")));
+  }
+
+  function updateTools(key, cell) {
+    const m = keyMeta.get(key);
+    const lowest = m ? numeric(m.min) : NaN;
+    const positive = Number.isFinite(lowest) && lowest > 0;
+    const box = cell.querySelector("input.log-y");
+    const opts = chartOptions.get(key);
+    box.disabled = !positive;
+    if (!positive && opts.log) {
+      opts.log = false;
+      box.checked = false;
+    }
+    box.parentElement.title = positive ? "logarithmic y axis" : `a log scale needs values above 0; the lowest is ${fmtNumber(lowest)}`;
+  }
+
+  // Draws the charts of `names` into `grid` in that order, making the cells that are missing.
+  function drawInto(grid, names) {
+    for (const key of names) {
+      let node = grid.querySelector(`.chart[data-key="${CSS.escape(key)}"]`);
+      if (!node) {
+        node = el("div", { class: "chart", dataset: { key } });
+        grid.append(el("div", { class: "chart-cell" }, node, chartTools(key, node)));
+      } else {
+        grid.append(node.parentElement); // keeps the order when a series moves rank
+      }
+      updateTools(key, node.parentElement);
+      drawChart(node);
+    }
+  }
+
+  function constantFold(root, constants) {
+    let fold = root.querySelector("details.constant-series");
+    if (!constants.length) {
+      if (fold) {
+        for (const node of fold.querySelectorAll(".chart")) Plotly.purge(node);
+        fold.remove();
+      }
+      return null;
+    }
+    if (!fold) {
+      fold = el("details", { class: "constant-series" }, el("summary", {}), el("ul", { class: "constant-list" }), el("div", { class: "chart-grid" }));
+      fold.addEventListener("toggle", async () => {
+        if (!fold.open) return;
+        await loadSeries();
+        renderCharts();
+      });
+    }
+    root.append(fold); // always last, after the groups of series that move
+    fold.querySelector("summary").textContent = `${constants.length} constant series (drawn when opened)`;
+    clear(fold.querySelector("ul")).append(...constants.map((k) => el("li", { dataset: { key: k } },
+      el("span", { class: "constant-key", text: k }), " = ", el("span", { class: "constant-value", text: fmtValue(k, numeric(keyMeta.get(k).min)) }))));
+    return fold;
   }
 
   function renderCharts() {
     const root = document.getElementById("charts");
     const filter = keyFilter.value.trim();
-    const names = keys.map(keyName).filter((k) => series[k] && (!filter || k.includes(filter)));
+    const all = keys.map(keyName).filter((k) => !filter || k.includes(filter));
     document.getElementById("charts-empty").hidden = keys.length > 0;
+    const constants = all.filter(isConstant).sort(byRank);
+    const names = all.filter((k) => !isConstant(k) && series[k]);
     const byPrefix = new Map();
     for (const k of names) {
       const p = prefixOf(k);
       if (!byPrefix.has(p)) byPrefix.set(p, []);
       byPrefix.get(p).push(k);
     }
-    const order = [...byPrefix.keys()].sort((a, b) => {
-      const ia = PREFIX_ORDER.indexOf(a);
-      const ib = PREFIX_ORDER.indexOf(b);
-      return (ia < 0 ? 99 : ia) - (ib < 0 ? 99 : ib) || a.localeCompare(b);
-    });
     const wanted = new Set(names);
+    const fold = constantFold(root, constants);
+    const drawnConstants = fold && fold.open ? constants.filter((k) => series[k]) : [];
+    for (const k of drawnConstants) wanted.add(k);
     for (const node of root.querySelectorAll(".chart[data-key]")) {
-      if (!wanted.has(node.dataset.key)) {
+      const inFold = Boolean(node.closest("details.constant-series"));
+      if (!wanted.has(node.dataset.key) || inFold !== isConstant(node.dataset.key)) {
         Plotly.purge(node);
         node.parentElement.remove();
       }
     }
-    for (const prefix of order) {
+    for (const prefix of orderPrefixes(byPrefix)) {
       let section = root.querySelector(`section[data-prefix="${CSS.escape(prefix)}"]`);
-      if (!section) {
-        section = el("section", { class: "chart-group", dataset: { prefix } }, el("h2", { text: `${prefix}/` }), el("div", { class: "chart-grid" }));
-        root.append(section);
-      }
-      const grid = section.querySelector(".chart-grid");
-      for (const key of byPrefix.get(prefix).sort()) {
-        let node = grid.querySelector(`.chart[data-key="${CSS.escape(key)}"]`);
-        if (!node) {
-          node = el("div", { class: "chart", dataset: { key } });
-          grid.append(el("div", { class: "chart-cell" }, node));
-        }
-        const { traces, layout } = chartFor(key, node.clientWidth);
-        Plotly.react(node, traces, layout, plotlyConfig);
-      }
+      if (!section) section = el("section", { class: "chart-group", dataset: { prefix } }, el("h2", { text: `${prefix}/` }), el("div", { class: "chart-grid" }));
+      root.insertBefore(section, fold); // in rank order, before the fold (appended when there is none)
+      drawInto(section.querySelector(".chart-grid"), byPrefix.get(prefix).sort(byRank));
     }
     for (const section of root.querySelectorAll("section.chart-group")) {
       if (!section.querySelector(".chart")) section.remove();
     }
+    if (fold) drawInto(fold.querySelector(".chart-grid"), drawnConstants);
     if (!focused && focus.step !== null) {
       focused = true;
       const target = (focus.key && root.querySelector(`.chart[data-key="${CSS.escape(focus.key)}"]`)) || document.getElementById("alerts");
@@ -329,30 +368,113 @@
     }
   }
 
+  // The run's return or success first, large, with the step it was logged at and its best; then a few others.
+  function renderHeadline() {
+    const root = clear(document.getElementById("run-headline"));
+    const picks = headlineKeys(keys.map(keyName)).filter((k) => keyMeta.has(k));
+    root.hidden = !picks.length;
+    picks.forEach((key, i) => {
+      const m = keyMeta.get(key);
+      const last = numeric(m.last_value);
+      const best = numeric(m.max);
+      const sub = [`at step ${Number(m.last_step).toLocaleString("en-US")}`];
+      // "best" is the highest: true of returns and success rates, the only series that are ranked first.
+      if (!isConstant(key) && /success|return|ep_rew/.test(key) && Number.isFinite(best)) sub.push(`best ${fmtValue(key, best)}`);
+      root.append(el("div", { class: i === 0 ? "metric lead" : "metric", dataset: { key } },
+        el("span", { class: "metric-name", text: key }),
+        el("span", { class: "metric-value", text: fmtValue(key, last) }),
+        el("span", { class: "metric-sub", text: sub.join(" · ") })));
+    });
+  }
+
+  function progressText() {
+    const done = Number(run.last_step || 0);
+    if (!run.total_timesteps) return run.last_step === null || run.last_step === undefined ? "" : `${done.toLocaleString("en-US")} env steps`;
+    const total = Number(run.total_timesteps);
+    return `${done.toLocaleString("en-US")} of ${total.toLocaleString("en-US")} env steps (${Math.round((100 * done) / total)}%)`;
+  }
+
+  function durationText() {
+    const start = parseTime(run.started_at);
+    const end = parseTime(run.finished_at) ?? parseTime(run.last_seen_at);
+    if (start === null || end === null || end < start) return "";
+    return fmtDuration((end - start) / 1000);
+  }
+
   function renderHeader() {
     document.title = `${run.name || `Run ${run.id}`} · Canary`;
     document.getElementById("run-name").textContent = run.name || `Run ${run.id}`;
     clear(document.getElementById("run-status")).append(statusBadge(run.status));
     const facts = [
-      ["id", run.id], ["project", run.project], ["group", run.group], ["algo", run.algo], ["env", run.env_id],
-      ["seed", run.seed], ["tags", (run.tags || []).join(", ")],
-      ["progress", run.total_timesteps ? `${fmtSteps(run.last_step || 0)} / ${fmtSteps(run.total_timesteps)} steps` : fmtSteps(run.last_step)],
-      ["created", fmtTime(run.created_at)], ["started", fmtTime(run.started_at)], ["finished", fmtTime(run.finished_at)],
-      ["source", run.source],
+      ["algo", run.algo], ["env", run.env_id], ["seed", run.seed], ["progress", progressText()],
+      [run.finished_at ? "ran for" : "running for", durationText()],
+      ["group", run.group], ["project", run.project], ["tags", (run.tags || []).join(", ")],
+      ["started", fmtTime(run.started_at)], ["finished", fmtTime(run.finished_at)], ["source", run.source], ["id", run.id],
     ];
     const dl = clear(document.getElementById("run-facts"));
     for (const [name, value] of facts) {
       if (value === null || value === undefined || value === "") continue;
       dl.append(el("div", {}, el("dt", { text: name }), el("dd", { text: String(value) })));
     }
-    const summary = run.summary || {};
-    for (const [k, v] of Object.entries(summary).slice(0, 12)) {
-      dl.append(el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "object" ? JSON.stringify(v) : fmtNumber(numeric(v)) })));
+    // The summary as rows (a nested value is a dotted path), strings as written: "stopped", not NaN.
+    const rows = flatten(run.summary || {});
+    const summary = clear(document.getElementById("run-summary"));
+    summary.hidden = !rows.length;
+    for (const [k, v] of rows.slice(0, 24)) {
+      summary.append(el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? fmtValue(k, v) : fmtPlain(v) })));
     }
-    document.getElementById("run-config").textContent = JSON.stringify(run.config || {}, null, 2);
+    renderConfig();
     const active = ACTIVE.has(run.status) && run.job_id;
     document.getElementById("run-cancel").hidden = !active;
     document.getElementById("run-stop").hidden = !(active && run.status === "running");
+  }
+
+  // The config as rows of path and value, exactly as given; beside another run's when one is picked, with the
+  // rows that differ marked (and, on request, alone).
+  function renderConfig() {
+    const root = clear(document.getElementById("run-config"));
+    const mine = new Map(flatten(run.config || {}));
+    const theirs = otherConfig ? new Map(flatten(otherConfig.config || {})) : null;
+    const paths = [...mine.keys(), ...(theirs ? [...theirs.keys()].filter((p) => !mine.has(p)) : [])];
+    if (!paths.length) {
+      root.append(el("p", { class: "muted", text: "No config recorded." }));
+      return;
+    }
+    const cell = (map, path) => (map.has(path) ? fmtExact(map.get(path)) : "—");
+    const rows = paths.map((path) => {
+      const differs = theirs !== null && cell(mine, path) !== cell(theirs, path);
+      return el("tr", { class: differs ? "differs" : "" },
+        el("td", { class: "path", text: path }),
+        el("td", { class: "value", text: cell(mine, path) }),
+        theirs ? el("td", { class: "other", text: cell(theirs, path) }) : null);
+    });
+    const head = ["field", "this run", ...(theirs ? [`run ${otherConfig.id}${otherConfig.name ? ` (${otherConfig.name})` : ""}`] : [])];
+    const onlyDiff = document.getElementById("config-only-diff");
+    root.append(el("table", { class: `data compact config-table${onlyDiff.checked && theirs ? " only-diff" : ""}`, id: "config-table" },
+      el("thead", {}, el("tr", {}, ...head.map((h) => el("th", { text: h })))),
+      el("tbody", {}, rows)));
+    const count = theirs ? rows.filter((r) => r.classList.contains("differs")).length : null;
+    document.getElementById("config-diff-note").textContent = count === null ? "" : `${count} field${count === 1 ? "" : "s"} differ`;
+  }
+
+  async function diffWith(value) {
+    const id = Number(value);
+    if (!value) {
+      otherConfig = null;
+    } else if (!Number.isInteger(id) || id < 1) {
+      flash(`"${value}" is not a run id: give a whole number, e.g. ${runId === 1 ? 2 : 1}`);
+      return;
+    } else {
+      try {
+        const other = await request(`/api/runs/${id}`);
+        otherConfig = { id, name: other.name, config: other.config || {} };
+      } catch (err) {
+        flash(`Cannot diff with run ${id}: ${err.message}`);
+        return;
+      }
+    }
+    flash("");
+    renderConfig();
   }
 
   function renderAlerts() {
@@ -464,6 +586,8 @@
       request(`/api/runs/${runId}/recordings`).catch(() => ({ recordings: [] })),
     ]);
     keys = items(keyPayload, "keys");
+    keyMeta = new Map(keys.filter((k) => typeof k === "object").map((k) => [keyName(k), k]));
+    renderHeadline();
     alerts = items(alertPayload, "alerts");
     const checkpointList = items(ckptPayload, "checkpoints");
     checkpoints = checkpointList.filter((c) => !c.deleted_at);
@@ -507,6 +631,11 @@
     renderCharts();
   });
   keyFilter.addEventListener("input", renderCharts);
+  document.getElementById("config-diff-form").addEventListener("submit", (event) => {
+    event.preventDefault();
+    diffWith(document.getElementById("config-diff-run").value.trim());
+  });
+  document.getElementById("config-only-diff").addEventListener("change", renderConfig);
 
   stopPolling = poll(load, 4000);
 })();
