@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import logging
-import math
 import re
 import socket
 import threading
@@ -31,7 +30,7 @@ from starlette.responses import Response
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server import queue
+from server import nonfinite, queue
 from server.auth import resolve_token
 from server.collapse import AlertHub, CollapseWatch
 from server.db import Database, run_migrations
@@ -76,32 +75,11 @@ ROUTERS: tuple[APIRouter, ...] = (
 STATIC_DIR = Path(__file__).resolve().parent.parent / "web" / "static"
 
 
-def encode_non_finite(value: Any) -> Any:
-    """Replace NaN and ±Infinity floats (anywhere in a JSON-able value) by the strings the API uses."""
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "NaN"
-        if math.isinf(value):
-            return "Infinity" if value > 0 else "-Infinity"
-        return value
-    if isinstance(value, dict):
-        return {k: encode_non_finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [encode_non_finite(v) for v in value]
-    return value
-
-
 class CanaryJSONResponse(JSONResponse):
     """JSON whose non-finite numbers are the strings "NaN", "Infinity", "-Infinity" (plain JSON has none)."""
 
     def render(self, content: Any) -> bytes:
-        try:
-            text = json.dumps(content, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
-        except ValueError:
-            # Only payloads that really carry a non-finite value pay for the walk.
-            text = json.dumps(
-                encode_non_finite(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")
-            )
+        text = nonfinite.dumps(content, ensure_ascii=False, separators=(",", ":"))
         # a lone UTF-16 surrogate (a "\\ud800" escape in the request, echoed by a 422) has no UTF-8 form: written
         # as the JSON escape it came as, the answer is still valid JSON
         return text.encode("utf-8", "backslashreplace")
@@ -345,7 +323,7 @@ def _install_error_handlers(app: FastAPI) -> None:
                 clean["msg"] = f"{err['loc'][-1]} is required"  # pydantic's "Field required" names nothing
             if "input" in err:
                 clean["input"] = _echo(err["input"])
-            found.append(encode_non_finite(json.loads(json.dumps(clean, default=str))))
+            found.append(nonfinite.encode_nonfinite(json.loads(json.dumps(clean, default=str))))
         return CanaryJSONResponse(status_code=422, content={"detail": found})
 
     def _invalid(loc: list[str], message: str) -> JSONResponse:

@@ -11,8 +11,6 @@ lock stays: one write at a time per server process keeps both backends behaving 
 
 from __future__ import annotations
 
-import json
-import math
 import threading
 from collections import deque
 from collections.abc import Iterator
@@ -26,6 +24,7 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from server import nonfinite
 from server.settings import Settings
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -67,28 +66,6 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
 
 
-NONFINITE_JSON = {math.inf: "Infinity", -math.inf: "-Infinity"}
-
-
-def _json_safe(value: Any) -> Any:
-    """`value` with NaN and the infinities spelled as the strings the API answers with."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else NONFINITE_JSON[value]
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
-
-
-def dumps_strict_json(value: Any) -> str:
-    """JSON that PostgreSQL accepts: its json type refuses the bare NaN/Infinity tokens Python writes."""
-    try:
-        return json.dumps(value, allow_nan=False)
-    except ValueError:
-        return json.dumps(_json_safe(value), allow_nan=False)
-
-
 def make_engine(database_url: str) -> Engine:
     """An engine for a database URL, with the SQLite settings Canary depends on."""
     if is_sqlite(database_url):
@@ -108,7 +85,8 @@ def make_engine(database_url: str) -> Engine:
         pool_pre_ping=True,
         pool_size=16,
         max_overflow=16,
-        json_serializer=dumps_strict_json,
+        # PostgreSQL's json type refuses the bare NaN/Infinity tokens Python writes.
+        json_serializer=nonfinite.dumps,
     )
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from server.nonfinite import READ_SPELLINGS
 from server.services.errors import InvalidInputError
 
 try:
@@ -24,18 +25,6 @@ try:
 except ImportError:  # an optional speed-up: the stdlib decoder gives the same answers, slower
     orjson = None  # type: ignore[assignment]
 
-# The strings a value may be instead of a number, matched without regard to case ("NaN", "inf", "-Infinity",
-# ...): trackers and loggers spell the non-finite floats every which way, and a spelling is never a reason to
-# lose a batch. JSON null is NaN too (what JavaScript's JSON.stringify writes for NaN and the infinities).
-NONFINITE = {
-    "nan": math.nan,
-    "inf": math.inf,
-    "-inf": -math.inf,
-    "infinity": math.inf,
-    "-infinity": -math.inf,
-}
-# The same set as a JSON Schema pattern (ECMA regexes have no case-insensitive flag, hence the classes).
-NONFINITE_PATTERN = "^([Nn][Aa][Nn]|-?[Ii][Nn][Ff]([Ii][Nn][Ii][Tt][Yy])?)$"
 COLUMNS = ("keys", "key", "step", "value", "wall_time")
 VALUE_TYPES = {int, float, str, type(None)}
 MAX_KEY_LENGTH = 256
@@ -242,13 +231,13 @@ def _value_column(col: list[Any]) -> np.ndarray:
         )
     if str in types:
         for i, v in enumerate(col):
-            if type(v) is str and v.lower() not in NONFINITE:
+            if type(v) is str and v.lower() not in READ_SPELLINGS:
                 raise InvalidInputError(
                     f"value[{i}] is the string {_show(v)}: the only strings a value may be are 'NaN', 'inf', "
                     "'-inf', 'Infinity' and '-Infinity' (in any case)",
                     loc=("body", "value", i),
                 )
-        col = [NONFINITE[v.lower()] if type(v) is str else v for v in col]
+        col = [READ_SPELLINGS[v.lower()] if type(v) is str else v for v in col]
     # numpy turns None into NaN in a float64 array, so null needs no pass of its own.
     try:
         return np.array(col, dtype=np.float64)

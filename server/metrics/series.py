@@ -23,6 +23,7 @@ from server.metrics.batch import MAX_STEP
 from server.metrics.points import read_points
 from server.metrics.rollups import ROLLUP_LEVELS, Chunks, level_shift, read_level, wall_range
 from server.models import MetricKey, Run
+from server.nonfinite import spell_column
 from server.services.errors import InvalidInputError, NotFoundError
 
 # The x axes a series is read on, here and in Compare: steps, training time (below) or clock time.
@@ -54,12 +55,12 @@ class Buckets:
     def columns(self) -> dict[str, list[Any]]:
         """JSON-ready columns; NaN and the infinities as the strings the API uses."""
         return {
-            "x": _json_numbers(self.x),
+            "x": spell_column(self.x),
             "step": self.step.astype(np.int64).tolist(),
-            "wall_time": _json_numbers(self.wall_time),
-            "min": _json_numbers(self.min),
-            "max": _json_numbers(self.max),
-            "last": _json_numbers(self.last),
+            "wall_time": spell_column(self.wall_time),
+            "min": spell_column(self.min),
+            "max": spell_column(self.max),
+            "last": spell_column(self.last),
             "count": self.count.astype(np.int64).tolist(),
             "nan": self.nan.astype(np.int64).tolist(),
         }
@@ -77,22 +78,6 @@ class Buckets:
             count=chunks.n,
             nan=chunks.nan_n,
         )
-
-
-def json_number(value: float | None) -> float | str | None:
-    """One float for plain JSON: NaN and the infinities as the strings the API uses."""
-    if value is None or math.isfinite(value):
-        return value
-    return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-
-
-def _json_numbers(values: np.ndarray) -> list[Any]:
-    """A float column as a JSON list, non-finite values spelled "NaN", "Infinity", "-Infinity"."""
-    out: list[Any] = values.tolist()
-    for i in np.flatnonzero(~np.isfinite(values)).tolist():
-        v = out[i]
-        out[i] = "NaN" if math.isnan(v) else ("Infinity" if v > 0 else "-Infinity")
-    return out
 
 
 # -- lookups ------------------------------------------------------------------------------------------

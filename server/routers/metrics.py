@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
+from server import nonfinite
 from server.auth import require_token
 from server.db import Database
 from server.deps import AfterStoreDep, DbDep, ReadSession, SettingsDep
@@ -49,7 +49,7 @@ BATCH_SCHEMA: dict[str, Any] = {
                 "anyOf": [
                     {"type": "number"},
                     {"type": "null"},
-                    {"type": "string", "pattern": batches.NONFINITE_PATTERN},
+                    {"type": "string", "pattern": nonfinite.READ_PATTERN},
                 ]
             },
         },
@@ -118,10 +118,8 @@ async def post_metrics(
 
 
 def _json(content: Any) -> Response:
-    """A JSON response for content whose non-finite numbers are already strings (no second encoding pass)."""
-    return Response(
-        json.dumps(content, allow_nan=False, separators=(",", ":")), media_type="application/json"
-    )
+    """A JSON response for content whose non-finite numbers are already strings (so no walk is needed)."""
+    return Response(nonfinite.dumps(content, separators=(",", ":")), media_type="application/json")
 
 
 SERIES_EXAMPLE = {
@@ -181,5 +179,5 @@ def get_metric_keys(run_id: RunIdPath, session: ReadSession) -> Response:
     keys = series.list_keys(session, run_id=run_id)
     for entry in keys:
         for field in ("last_value", "min", "max"):
-            entry[field] = series.json_number(entry[field])
+            entry[field] = nonfinite.spell_optional(entry[field])
     return _json({"run_id": run_id, "keys": keys})

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from server.metrics.batch import MAX_STEP
 from server.metrics.points import read_points
 from server.models import MetricKey, Run
+from server.nonfinite import spell
 from server.services.errors import InvalidInputError, NotFoundError
 
 # A spreadsheet runs a cell that starts with one of these as a formula (OWASP, "CSV Injection").
@@ -77,9 +78,8 @@ def spreadsheet_text(text: str) -> str:
 
 
 def _csv_number(x: float) -> str:
-    if math.isfinite(x):
-        return repr(x)
-    return "NaN" if math.isnan(x) else ("Infinity" if x > 0 else "-Infinity")
+    spelled = spell(x)
+    return spelled if isinstance(spelled, str) else repr(spelled)
 
 
 def to_csv(table: LongTable) -> bytes:
