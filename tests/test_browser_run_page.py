@@ -14,7 +14,7 @@ page = dashboard.page
 pytestmark = dashboard.pytestmark
 
 LONG_KEY = "losses/qf1_values_mean_over_the_whole_batch_of_critics"
-CONFIG = {
+CONFIG: dict[str, Any] = {
     "algo": "sac",
     "env": {"id": "Pendulum-v1", "num_envs": 8},
     "seed": 3,

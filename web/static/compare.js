@@ -1,16 +1,20 @@
 // Compare page: draws exactly what GET /api/compare computed — per group the centre line, the 95% band,
-// n per grid point — plus per-seed traces on demand and the time-to-threshold table.
+// n per grid point — plus per-seed traces on demand, the threshold as a line with each group's time to reach
+// it, and the time-to-threshold table. The y range fits the means and the seeds' data; a band reaching beyond
+// it (a t interval at n = 2 is wide) is clipped at the plot's edge and marked there.
 "use strict";
 
 (() => {
   const { el, clear, request, items, fmtNumber, fmtDuration, fmtSteps, flash, plotlyConfig, plotlyLayout, plotlyText, PALETTE, rgba,
     ApiError } = Canary;
+  const { unitOf, isFraction } = MetricNames;
   const form = document.getElementById("compare-form");
   const chart = document.getElementById("compare-chart");
   const FIELDS = ["run_ids", "group", "tag", "status", "metric", "group_by", "x", "center", "band", "points", "threshold", "direction"];
   const GROUP_BY_HINTS = ["group", "algo", "env.id", "env.num_envs", "seed", "sac.batch_size", "sac.policy_lr", "sac.q_lr",
     "sac.num_q", "sac.replay.kind", "ppo.num_steps", "ppo.learning_rate", "env.staggered_reset"];
   let answer = null;
+  let clipped = []; // groups whose band runs past the plot's y range: {label, count, points}
 
 
   function readUrl() {
@@ -45,6 +49,17 @@
     return fmtDuration(value);
   }
 
+  // One unit for a row of x values, chosen by the largest, so an interval never reads "−709.5 s – 19.8 min".
+  function xScale(values) {
+    const largest = Math.max(0, ...values.filter((v) => v !== null && v !== undefined && Number.isFinite(v)).map(Math.abs));
+    if (answer.x_axis === "step") {
+      const [div, suffix] = largest >= 1e6 ? [1e6, "M"] : largest >= 1e4 ? [1e3, "k"] : [1, ""];
+      return { num: (v) => (div === 1 ? Math.round(v).toLocaleString("en-US") : `${Number((v / div).toPrecision(3))}${suffix}`), unit: "" };
+    }
+    const [div, unit] = largest >= 7200 ? [3600, " h"] : largest >= 120 ? [60, " min"] : [1, " s"];
+    return { num: (v) => String(Number((v / div).toPrecision(3))), unit };
+  }
+
   // Contiguous index ranges where the band exists (low and high both present).
   function segments(low, high) {
     const out = [];
@@ -60,51 +75,147 @@
     return out;
   }
 
-  function traces() {
+  // The y range the means and the seeds' values span (and the threshold), padded by 5%: a band is drawn
+  // inside it, clipped at its edge, so that an interval wider than the data cannot squash the means.
+  function yRange() {
+    let lo = Infinity;
+    let hi = -Infinity;
+    const take = (v) => {
+      if (v === null || !Number.isFinite(v)) return;
+      if (v < lo) lo = v;
+      if (v > hi) hi = v;
+    };
+    for (const g of answer.groups) {
+      g.center.forEach(take);
+      for (const t of g.traces || []) t.y.forEach(take);
+    }
+    if (answer.threshold) take(answer.threshold.value);
+    if (lo > hi) return null;
+    const pad = hi > lo ? (hi - lo) * 0.05 : lo === 0 ? 1 : Math.abs(lo) * 0.1;
+    return [lo - pad, hi + pad];
+  }
+
+  // The band's points clipped into [lo, hi], and the clipped stretches as edge lines (null between them).
+  function clipBand(g, range) {
+    const [lo, hi] = range;
+    const low = g.low.map((v) => (v === null ? null : Math.max(lo, Math.min(hi, v))));
+    const high = g.high.map((v) => (v === null ? null : Math.max(lo, Math.min(hi, v))));
+    const edge = (values, bound, beyond) => values.map((v) => (v !== null && beyond(v) ? bound : null));
+    const top = edge(g.high, hi, (v) => v > hi);
+    const bottom = edge(g.low, lo, (v) => v < lo);
+    const count = g.x.filter((_, i) => top[i] !== null || bottom[i] !== null).length;
+    return { low, high, top, bottom, count };
+  }
+
+  const BAND_NAMES = { t95: "95% CI", bootstrap95: "95% bootstrap CI", none: "" };
+
+  function yFormat() {
+    return isFraction(answer.metric) ? ":.3~%" : ":.4~g";
+  }
+
+  function traces(range) {
     const out = [];
+    const showSeeds = form.elements.traces.checked;
+    const unit = isFraction(answer.metric) ? "" : unitOf(answer.metric);
+    const suffix = unit ? ` ${unit}` : "";
+    const bandName = BAND_NAMES[answer.method.band] ?? "95% CI";
+    const centre = answer.method.center === "iqm" ? "IQM" : "mean";
+    const fmt = yFormat();
+    clipped = [];
     answer.groups.forEach((g, gi) => {
       const color = PALETTE[gi % PALETTE.length];
       const name = plotlyText(`${g.label} (n=${g.n_runs})`);
-      for (const [a, b] of segments(g.low, g.high)) {
+      const band = range ? clipBand(g, range) : { low: g.low, high: g.high, top: [], bottom: [], count: 0 };
+      for (const [a, b] of segments(band.low, band.high)) {
         const xs = g.x.slice(a, b);
         out.push({
           x: [...xs, ...xs.slice().reverse()],
-          y: [...g.high.slice(a, b), ...g.low.slice(a, b).reverse()],
+          y: [...band.high.slice(a, b), ...band.low.slice(a, b).reverse()],
           fill: "toself", fillcolor: rgba(color, 0.18), line: { width: 0 }, mode: "lines",
           hoverinfo: "skip", showlegend: false, legendgroup: `g${gi}`, name: `${name} band`,
           meta: { kind: "band", group: g.label },
         });
       }
-      (g.traces || []).forEach((t) => {
+      if (band.count) {
+        clipped.push({ label: g.label, count: band.count, points: g.x.length });
+        // The clipped stretches as a dotted line on the edge they run past: the band goes on beyond the plot.
         out.push({
-          x: g.x, y: t.y, mode: "lines", line: { color: rgba(color, 0.45), width: 1 }, legendgroup: `g${gi}`,
-          showlegend: false, name: plotlyText(t.name || `run ${t.run_id}`), meta: { kind: "trace", group: g.label, run_id: t.run_id },
-          hovertemplate: "%{y:.4g}",
+          x: [...g.x, null, ...g.x], y: [...band.top, null, ...band.bottom], customdata: [...g.high, null, ...g.low],
+          mode: "lines", line: { color, width: 3, dash: "dot" }, connectgaps: false, legendgroup: `g${gi}`, showlegend: false,
+          name: `${name} band clipped`, hoverinfo: "skip", // the centre's hover gives the whole interval
+          meta: { kind: "clipped", group: g.label },
         });
-      });
+      }
+      if (showSeeds) {
+        (g.traces || []).forEach((t) => {
+          out.push({
+            x: g.x, y: t.y, mode: "lines", line: { color: rgba(color, 0.45), width: 1 }, legendgroup: `g${gi}`,
+            showlegend: false, name: plotlyText(t.name || `run ${t.run_id}`), meta: { kind: "trace", group: g.label, run_id: t.run_id },
+            hovertemplate: `%{y${fmt}}${suffix}`,
+          });
+        });
+      }
+      const interval = bandName ? ` (${bandName} %{customdata[0]${fmt}} to %{customdata[1]${fmt}})` : "";
       out.push({
         x: g.x, y: g.center, mode: "lines", line: { color, width: 2.2 }, name, legendgroup: `g${gi}`,
-        customdata: g.n, hovertemplate: "%{y:.4g} · n=%{customdata}", meta: { kind: "center", group: g.label },
+        customdata: g.x.map((_, i) => [g.low[i], g.high[i], g.n[i]]),
+        hovertemplate: `${centre} %{y${fmt}}${suffix}${interval} · n = %{customdata[2]}`, meta: { kind: "center", group: g.label },
       });
       out.push({
         x: g.x, y: g.n, mode: "lines", line: { color, width: 1.2, shape: "hv" }, yaxis: "y2", legendgroup: `g${gi}`,
         showlegend: false, name: `${name} n`, hovertemplate: "n=%{y}", meta: { kind: "n", group: g.label },
       });
+      out.push(...reachTrace(g, color, gi, name));
     });
     return out;
   }
 
+  // Where a group's mean first reaches the threshold, on the threshold line, with its interval as an error bar
+  // (drawn from 0 at the least: a time or a step count is never negative).
+  function reachTrace(g, color, gi, name) {
+    const r = g.time_to_threshold;
+    if (!answer.threshold || !r || r.mean === null || r.mean === undefined) return [];
+    const hasCi = r.low !== null && r.high !== null;
+    const low = hasCi ? Math.max(0, r.low) : r.mean;
+    const label = hasCi ? `${fmtX(r.mean)} (95% CI ${fmtX(low)} – ${fmtX(r.high)})` : fmtX(r.mean);
+    return [{
+      x: [r.mean], y: [answer.threshold.value], mode: "markers", legendgroup: `g${gi}`, showlegend: false,
+      marker: { color, size: 9, symbol: "diamond", line: { color: "#fff", width: 1 } },
+      error_x: hasCi ? { type: "data", symmetric: false, array: [r.high - r.mean], arrayminus: [r.mean - low], color, thickness: 1.5, width: 4 } : undefined,
+      name: `${name} reaches`, text: [plotlyText(`${g.label} reaches it at ${label}; ${r.reached} of ${r.n_runs} runs`)],
+      hovertemplate: "%{text}<extra></extra>", meta: { kind: "reach", group: g.label },
+    }];
+  }
+
   function drawChart() {
     const maxN = Math.max(1, ...answer.groups.map((g) => g.n_runs));
+    const range = yRange();
+    const shapes = [];
+    const annotations = [];
+    if (answer.threshold) {
+      const t = answer.threshold;
+      shapes.push({ type: "line", name: "threshold", xref: "paper", x0: 0, x1: 1, yref: "y", y0: t.value, y1: t.value,
+        line: { color: "#111827", width: 1.2, dash: "dash" } });
+      annotations.push({ xref: "paper", x: 1, yref: "y", y: t.value, xanchor: "right", yanchor: "bottom", showarrow: false,
+        text: `threshold ${t.direction === "above" ? "≥" : "≤"} ${fmtNumber(t.value)}`, font: { size: 11, color: "#111827" },
+        bgcolor: "rgba(255,255,255,0.8)" });
+    }
+    const seconds = answer.x_axis !== "step";
+    // x spans the groups' grids: an interval of the time to threshold may reach past them (it is cut there).
+    const xs = answer.groups.filter((g) => g.x.length).flatMap((g) => [g.x[0], g.x[g.x.length - 1]]);
+    const xRange = xs.length && Math.max(...xs) > Math.min(...xs) ? { range: [Math.min(...xs), Math.max(...xs)], autorange: false } : {};
     const layout = plotlyLayout({
       height: 520,
-      xaxis: { title: { text: plotlyText(xTitle()) }, gridcolor: "#eee", zeroline: false, anchor: "y2" },
-      yaxis: { title: { text: plotlyText(answer.metric) }, domain: [0.27, 1], gridcolor: "#eee", zeroline: false },
+      xaxis: { title: { text: plotlyText(xTitle()) }, gridcolor: "#eee", zeroline: false, anchor: "y2",
+        ticksuffix: seconds ? " s" : "", hoverformat: seconds ? ".1f" : ",d", ...xRange },
+      yaxis: { title: { text: plotlyText(answer.metric) }, domain: [0.27, 1], gridcolor: "#eee", zeroline: false,
+        ...(range ? { range, autorange: false } : {}) },
       yaxis2: { title: { text: "n" }, domain: [0, 0.2], range: [0, maxN + 0.5], dtick: Math.max(1, Math.ceil(maxN / 4)), gridcolor: "#eee" },
       legend: { orientation: "h", y: 1.08, x: 0 },
       margin: { l: 64, r: 16, t: 36, b: 48 },
+      shapes, annotations,
     });
-    Plotly.react(chart, traces(), layout, plotlyConfig);
+    Plotly.react(chart, traces(range), layout, plotlyConfig);
   }
 
   function warnings() {
@@ -114,6 +225,10 @@
       for (const ex of g.excluded || []) {
         root.append(el("div", { class: "warning excluded" }, el("strong", { text: g.label }), `: left out — ${ex.reason}`));
       }
+    }
+    for (const c of clipped) {
+      root.append(el("div", { class: "warning clipped" }, el("strong", { text: c.label }),
+        `: the band goes beyond the means and data at ${c.count} of ${c.points} points and is clipped at the plot's edge (dotted there); the y range fits the means and the seeds' values.`));
     }
   }
 
@@ -147,18 +262,31 @@
     }
     const t = answer.threshold;
     root.append(el("p", { class: "muted", text: `first ${answer.x_label} at which ${answer.metric} ${t.direction === "above" ? "≥" : "≤"} ${t.value}; mean over the seeds that got there, Student-t 95% interval` }));
+    const what = answer.x_axis === "step" ? "a step count" : "a time";
     const rows = answer.groups.map((g) => {
       const r = g.time_to_threshold;
+      const perRun = r.per_run || [];
+      const { num, unit } = xScale([r.mean, r.low, r.high, ...perRun.map((p) => p.x)]);
+      const names = new Map((g.runs || []).map((run) => [run.id, run.name || `run ${run.id}`]));
+      let ci = "—";
+      if (r.low !== null && r.high !== null) {
+        // The t interval can reach below 0 at small n; the time itself cannot, so the interval is cut at 0.
+        const low = r.low < 0
+          ? el("span", { class: "clipped-bound", text: "0", title: `the interval's lower end is ${num(r.low)}${unit}; ${what} is never negative, so it is cut at 0` })
+          : num(r.low);
+        ci = [low, ` – ${num(r.high)}${unit}`];
+      }
       return el("tr", {},
         el("td", { text: g.label }),
         el("td", { class: "num reached", text: `${r.reached} of ${r.n_runs}` }),
-        el("td", { class: "num", text: fmtX(r.mean) }),
-        el("td", { class: "num", text: r.low === null ? "—" : `${fmtX(r.low)} – ${fmtX(r.high)}` }),
+        el("td", { class: "num mean", text: r.mean === null ? "—" : `${num(r.mean)}${unit}` }),
+        el("td", { class: "num ci" }, ci),
+        el("td", { class: "per-seed", text: perRun.map((p) => `${names.get(p.run_id) || `run ${p.run_id}`}: ${p.x === null ? "not reached" : `${num(p.x)}${unit}`}`).join(", ") }),
         el("td", { class: "notes", text: (r.notes || []).join("; ") }),
       );
     });
     root.append(el("table", { class: "data", id: "threshold-table" },
-      el("thead", {}, el("tr", {}, ...["group", "reached", "mean", "95% CI", "notes"].map((h) => el("th", { text: h })))),
+      el("thead", {}, el("tr", {}, ...["group", "reached", "mean", "95% CI", "per seed", "notes"].map((h) => el("th", { text: h })))),
       el("tbody", {}, rows)));
   }
 
@@ -202,8 +330,11 @@
       return;
     }
     loadSuggestions(q).catch(() => {});
+    // The seeds' curves come along always: the y range fits them; they are drawn only when asked for.
+    const asked = new URLSearchParams(q);
+    asked.set("traces", "true");
     try {
-      answer = await request(`/api/compare?${q}`);
+      answer = await request(`/api/compare?${asked}`);
     } catch (err) {
       // Runs logged by the SDK often have no rollout/update timing: fall back to env steps and say so.
       if (err instanceof ApiError && q.get("x") === "train_time" && /time\/rollout_time/.test(err.message)) {
@@ -222,7 +353,7 @@
     document.getElementById("compare-empty").hidden = true;
     document.getElementById("compare-method").textContent = `${answer.method.description} · x: ${answer.x_label}`;
     drawChart();
-    warnings();
+    warnings(); // after drawChart, which finds the clipped bands
     groupsTable();
     thresholdTable();
   }
@@ -230,6 +361,10 @@
   form.addEventListener("submit", (event) => {
     event.preventDefault();
     run(true);
+  });
+  // The seeds' curves are in every answer: showing or hiding them is a redraw, not a new request.
+  form.elements.traces.addEventListener("change", () => {
+    if (answer) drawChart();
   });
   form.elements.center.addEventListener("change", () => {
     // The t interval belongs to the mean: switching to IQM picks its bootstrap band.

@@ -6,8 +6,8 @@
 (() => {
   const { el, clear, request, write, poll, items, numeric, fmtNumber, fmtSteps, fmtStepsDistinct, fmtTime, fmtAgo,
     fmtDuration, parseTime, statusBadge, severityBadge, flash, plotlyConfig, plotlyLayout, plotlyText, rgba } = Canary;
-  const { smooth, constantValue, constantRange, layoutLabels, LABEL_ROW_PX, byRank, orderPrefixes, headlineKeys,
-    unitOf, isFraction, fmtValue, hoverValue, flatten, fmtExact, fmtPlain } = RunCharts;
+  const { smooth, constantValue, constantRange, layoutLabels, LABEL_ROW_PX, flatten, fmtExact, fmtPlain } = RunCharts;
+  const { byRank, orderPrefixes, headlineKeys, unitOf, isFraction, fmtValue, hoverValue } = MetricNames;
   const runId = Number(document.body.dataset.runId);
   const MAX_POINTS = 1000;
   const ROLLOUT = "time/rollout_time";
