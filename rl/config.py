@@ -2,26 +2,33 @@
 
 Torch-free on purpose: the server imports this module to validate jobs and serve the JSON Schema.
 Every section forbids unknown keys, so a typo (`batch_sise`) is an error that names the field instead of a
-setting that is silently ignored. Every number is finite and every size is one a machine could hold: a shared
-server refuses `batch_size: 1e12` at submission instead of letting a worker die on it (docs/internals.md,
-"Input limits", says why each bound is where it is).
+setting that is silently ignored, and says which valid key it probably meant (`sac.batch_size`; SB3's
+`learning_rate` for SAC is `sac.policy_lr` or `sac.q_lr`). Every number is finite and every size is one a
+machine could hold: a shared server refuses `batch_size: 1e12` at submission instead of letting a worker
+die on it (docs/internals.md, "Input limits", says why each bound is where it is).
 """
 
 from __future__ import annotations
 
+import difflib
+import types
+from collections.abc import Sequence
 from itertools import pairwise
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import (
     AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
+    ModelWrapValidatorHandler,
+    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
+from pydantic_core import InitErrorDetails, PydanticCustomError, PydanticKnownError
 
 from rl.yaml_load import read_yaml_file
 
@@ -38,6 +45,7 @@ MAX_TAGS = 100
 MAX_TAG_CHARS = 100
 FREE_FORM_MAX_DEPTH = 32
 KWARGS_MAX_VALUES = 10_000
+MAX_SUGGESTED_KEYS = 20  # unknown keys per config that get a "did you mean"
 
 
 def check_free_form(
@@ -84,8 +92,105 @@ def _check_hidden_weights(sizes: list[int]) -> list[int]:
     return sizes
 
 
+def _section_model(annotation: Any) -> type[BaseModel] | None:
+    """The config section a field holds (`SACConfig` for `SACConfig | None`), or None for a plain value."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    if get_origin(annotation) in (Union, types.UnionType):
+        for arg in get_args(annotation):
+            if isinstance(arg, type) and issubclass(arg, BaseModel):
+                return arg
+    return None
+
+
+def suggest_fields(model: type[BaseModel], key: str) -> list[str]:
+    """The valid names at `model`'s level a user who wrote `key` most likely meant, best first.
+
+    The alias table wins when it knows the key: it holds what other libraries call a setting (SB3's
+    `n_steps`, `learning_rate` for SAC), where spelling similarity finds nothing or the wrong field
+    (`learning_starts`).
+    """
+    aliases = KEY_ALIASES.get(model.__name__, {}).get(key.lower())
+    if aliases:
+        return list(aliases)
+    found = []
+    # CleanRL's flat arguments at the top level (`gamma`, `num_envs`) belong one section down.
+    for name, field in model.model_fields.items():
+        section = _section_model(field.annotation)
+        if section is not None and key in section.model_fields:
+            found.append(f"{name}.{key}")
+    found += difflib.get_close_matches(key, list(model.model_fields), n=3, cutoff=0.6)
+    return list(dict.fromkeys(found))
+
+
+def unknown_key_message(model: type[BaseModel], loc: Sequence[int | str], *, suggest: bool = True) -> str:
+    """What to say about the unknown key at `loc` (relative to `model`): its path and what it may have meant."""
+    path = ".".join(str(part) for part in loc)
+    section: type[BaseModel] | None = model
+    for part in loc[:-1]:
+        field = section.model_fields.get(str(part)) if section is not None else None
+        section = _section_model(field.annotation) if field is not None else None
+    prefix = "".join(f"{part}." for part in loc[:-1])
+    where = f"the '{prefix[:-1]}' section" if prefix else "the top level"
+    if section is None or not suggest:
+        return f"unknown key '{path}'"
+    suggestions = suggest_fields(section, str(loc[-1]))
+    if not suggestions:
+        return f"unknown key '{path}': {where} has no field like it"
+    return f"unknown key '{path}'; did you mean {' or '.join(repr(prefix + name) for name in suggestions)}?"
+
+
+def _rebuilt(error: Any) -> InitErrorDetails:
+    """One reported error as pydantic can raise it again, with its type, message and location unchanged."""
+    ctx = error.get("ctx")
+    try:
+        kind: str | PydanticCustomError = PydanticKnownError(error["type"], ctx).type
+    except (KeyError, TypeError, ValueError):
+        # A validator's own error type: keep its message as it was written.
+        kind = PydanticCustomError(error["type"], error["msg"])  # no context, so the message is not formatted
+        ctx = None
+    details = InitErrorDetails(type=kind, loc=tuple(error["loc"]), input=error.get("input"))
+    if ctx is not None:
+        details["ctx"] = ctx
+    return details
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _name_unknown_keys(cls, data: Any, handler: ModelWrapValidatorHandler[Any]) -> Any:
+        """Say which valid key an unknown one probably meant, where pydantic only says "Extra inputs".
+
+        Each section rewrites the unknown-key errors below it from its own place, so the outermost one (the
+        RunConfig a user submits) leaves the message naming the whole path (`sac.bach_size`). The error's type
+        and location stay pydantic's, so the API's 422 and the CLI still point at the key itself.
+        """
+        try:
+            return handler(data)
+        except ValidationError as exc:
+            errors = exc.errors(include_url=False)
+            if not any(error["type"] == "extra_forbidden" for error in errors):
+                raise
+            rebuilt: list[InitErrorDetails] = []
+            unknown = 0
+            for error in errors:
+                if error["type"] == "extra_forbidden" and error["loc"]:
+                    unknown += 1
+                    # A body of thousands of stray keys is not a typo; suggestions for the first few say enough.
+                    message = unknown_key_message(cls, error["loc"], suggest=unknown <= MAX_SUGGESTED_KEYS)
+                    # Given no context, pydantic takes the message literally (a key may hold braces).
+                    rebuilt.append(
+                        InitErrorDetails(
+                            type=PydanticCustomError("extra_forbidden", message),
+                            loc=tuple(error["loc"]),
+                            input=error.get("input"),
+                        )
+                    )
+                else:
+                    rebuilt.append(_rebuilt(error))
+            raise ValidationError.from_exception_data(exc.title, rebuilt) from None
 
 
 class EnvConfig(_Section):
@@ -370,6 +475,38 @@ class RunConfig(_Section):
             "reward_scale": self.env.reward_scale,
             "reward_kwargs": self.env.reward_kwargs,
         }
+
+
+KEY_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
+    "RunConfig": {"env_id": ("env.id",), "exp_name": ("name",), "cuda": ("device",)},
+    "EnvConfig": {"env_id": ("id",), "n_envs": ("num_envs",)},
+    "SACConfig": {
+        "learning_rate": ("policy_lr", "q_lr"),
+        "lr": ("policy_lr", "q_lr"),
+        "ent_coef": ("alpha", "autotune"),
+        "target_update_interval": ("target_network_frequency",),
+        "train_freq": ("steps_per_env_per_iteration",),
+        "gradient_steps": ("grad_steps_per_iteration",),
+        "policy_delay": ("policy_frequency",),
+        "n_critics": ("num_q",),
+        "net_arch": ("hidden_sizes",),
+    },
+    "PPOConfig": {
+        "lr": ("learning_rate",),
+        "n_steps": ("num_steps",),
+        "n_epochs": ("update_epochs",),
+        "num_epochs": ("update_epochs",),
+        "batch_size": ("num_minibatches",),  # SB3's minibatch size; here the rollout is cut into this many
+        "clip_range": ("clip_coef",),
+        "clip_range_vf": ("clip_vloss",),
+        "normalize_advantage": ("norm_adv",),
+        "net_arch": ("hidden_sizes",),
+        "activation_fn": ("activation",),
+    },
+    "EvalConfig": {"eval_freq": ("every_steps",), "n_eval_episodes": ("episodes",)},
+    "CheckpointConfig": {"save_freq": ("every_steps",)},
+}
+"""What SB3 and CleanRL call a setting, by section, where the name is not close in spelling to ours."""
 
 
 def load_config(path: str | Path) -> RunConfig:
