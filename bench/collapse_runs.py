@@ -1152,9 +1152,11 @@ HELDOUT_6: list[RunSpec] = [
         33,
         "csv",
         "collapse",
-        ("q_divergence", "return_crash"),
+        ("q_divergence",),
         Intervention("tau", 8000, {"value": 1.0, "lr": 1e-2}),
-        note="tau = 1 with a 10x learning rate for actor, critic and alpha mid-run",
+        note="tau = 1 with a 10x learning rate for actor, critic and alpha mid-run, labelled q_divergence and "
+        "return_crash before training; |Q| grew 675x but the 100-episode mean return kept 73% of its progress: "
+        "relabelled q_divergence by the outcome rule",
     ),
     _sac6(
         "sb3_sac_pendulum_native_low_target_entropy_s34",
@@ -1169,10 +1171,11 @@ HELDOUT_6: list[RunSpec] = [
         "sb3_sac_pendulum_native_reward_flip_s35",
         35,
         "csv",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("reward_scale", 8000, {"value": -1.0, "reset_buffer": 1.0}),
-        note="reward negated and the replay buffer emptied mid-run; the logged return is the original",
+        note="reward negated and the replay buffer emptied mid-run, labelled return_crash before training; the "
+        "100-episode mean return ended at 103% of its progress: healthy by the outcome rule",
     ),
     _ppo6("sb3_ppo_cartpole_native_healthy_s31", "CartPole-v1", 100_000, _PPO_CARTPOLE, 31, "csv"),
     _ppo6(
@@ -1182,10 +1185,12 @@ HELDOUT_6: list[RunSpec] = [
         _PPO_CARTPOLE,
         33,
         "csv",
-        "collapse",
-        ("episode_length_crash", "return_crash"),
+        "healthy",
+        (),
         Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
-        note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+        note="PPO epochs 20 -> 100 and learning rate 1e-3 -> 3e-2 mid-run, labelled episode_length_crash and "
+        "return_crash before training; the 100-episode mean return ended at 67% of its progress and stayed "
+        "below a quarter of it for 11% of the run (the rule asks 20%): healthy by the outcome rule",
     ),
     _ppo6("sb3_ppo_acrobot_native_healthy_s31", "Acrobot-v1", 150_000, _PPO_ACROBOT, 31, "csv"),
     _ppo6(
