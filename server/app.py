@@ -34,6 +34,7 @@ from server import nonfinite, queue
 from server.auth import resolve_token
 from server.collapse import AlertHub, CollapseWatch
 from server.db import Database, run_migrations
+from server.errors import InvalidInputError, ServiceError
 from server.models import utcnow
 from server.routers import (
     alerts,
@@ -50,7 +51,6 @@ from server.routers import (
     workers,
 )
 from server.schemas import ID_MAX, errors
-from server.services.errors import InvalidInputError, ServiceError
 from server.services.recordings import ViewerPool
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher

@@ -44,6 +44,7 @@ from rl.collapse.alerts import Alert as Finding
 from rl.config import RunConfig
 from server import queue
 from server.db import Database
+from server.job_states import LEASED, JobStatus
 from server.metrics.points import points_by_step
 from server.metrics.store import SeriesBatch
 from server.models import Alert, DetectorState, Job, MetricKey, Run, utcnow
@@ -466,9 +467,9 @@ def apply_policy(session: Session, *, job: Job, config: RunConfig, alert: Alert,
         "policy": policy.on_collapse,
         "escalation": event == "alert.escalated",
     }
-    if job.status not in queue.LEASED:
+    if job.status not in LEASED:
         return "none"
-    if job.status == queue.JobStatus.RUNNING:
+    if job.status == JobStatus.RUNNING:
         job.record_next_eval = True
     below = SEVERITY_RANK[alert.severity] < SEVERITY_RANK[policy.min_severity]
     if policy.on_collapse == "notify" or below:
@@ -481,7 +482,7 @@ def apply_policy(session: Session, *, job: Job, config: RunConfig, alert: Alert,
             session, job, reason=f"collapse alert: {alert.signature} ({why})", now=now, detail=detail
         )
         return "notify"
-    if job.requested_action is not None or job.status != queue.JobStatus.RUNNING:
+    if job.requested_action is not None or job.status != JobStatus.RUNNING:
         queue.record_event(
             session,
             job,

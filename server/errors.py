@@ -1,4 +1,8 @@
-"""The errors services raise; the app maps each to one HTTP status, so routers stay thin."""
+"""The errors the server raises for a request it refuses; the app maps each to one HTTP status.
+
+At the bottom of the server (it imports nothing), so metric storage, the queue and the services all raise
+the same errors, and routers stay thin.
+"""
 
 from __future__ import annotations
 

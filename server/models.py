@@ -94,7 +94,7 @@ class Run(Base):
 
 
 class Job(Base):
-    """A queued unit of work that trains one run; its status follows server.queue.JobStatus."""
+    """A queued unit of work that trains one run; its status follows server.job_states.JobStatus."""
 
     __tablename__ = "jobs"
     __table_args__ = (Index("ix_jobs_claim_order", "status", "priority", "id"),)

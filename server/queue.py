@@ -4,21 +4,9 @@ Plain functions over a Session with the clock passed in (`now=`), so tests drive
 Callers own the transaction: these functions only flush, and claims must run inside a write transaction
 (`Database.write()`; on SQLite that is BEGIN IMMEDIATE, so two claimers can never read the same queued row).
 
-States and the only transitions allowed (everything else raises IllegalTransition):
-
-    queued   -> running      claimed by a worker (lease starts)
-    queued   -> cancelled    cancelled before any worker took it
-    running  -> succeeded    the worker reports success
-    running  -> failed       the trainer raised (error tail stored), or the lease expired max_attempts times
-    running  -> cancelled    the worker reports it stopped on a cancel
-    running  -> queued       the lease expired (attempts + 1), or the worker released it (graceful shutdown)
-    running  -> stopping     a cancel or stop was asked; the worker learns it on its next heartbeat
-    stopping -> succeeded    stopped early on request, what was trained is kept
-    stopping -> cancelled    cancelled on request, what was logged is kept
-    stopping -> failed       the trainer raised while stopping
-    stopping -> queued       released while a stop (not a cancel) was pending: the next worker stops it
-    failed   -> queued       requeued by a user (a fresh attempt budget)
-    cancelled -> queued      requeued by a user
+The states and the only transitions allowed between them are `server.job_states` (the table is there);
+every change goes through `transition`, which raises IllegalTransition for any other and appends the
+job_events row that records it.
 """
 
 from __future__ import annotations
@@ -26,15 +14,20 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
+from server.errors import ConflictError, NotFoundError
+from server.job_states import LEASED as LEASED
+from server.job_states import TERMINAL as TERMINAL
+from server.job_states import TRANSITIONS as TRANSITIONS
+from server.job_states import IllegalTransition as IllegalTransition
+from server.job_states import JobStatus as JobStatus
+from server.job_states import can_transition as can_transition
 from server.models import Job, JobEvent, Run, Worker
 from server.resume import Resume, latest_checkpoint, resume_of_new_run, rollback_target
-from server.services.errors import ConflictError, NotFoundError
 
 ERROR_TAIL_CHARS = 8000
 
@@ -42,51 +35,8 @@ ERROR_TAIL_CHARS = 8000
 OnRollback = Callable[[Session, int, int], None]
 
 
-class JobStatus(StrEnum):
-    """Where a job is in its life; see the module docstring for the allowed transitions."""
-
-    QUEUED = "queued"
-    RUNNING = "running"
-    STOPPING = "stopping"
-    SUCCEEDED = "succeeded"
-    FAILED = "failed"
-    CANCELLED = "cancelled"
-
-
-TRANSITIONS: dict[JobStatus, frozenset[JobStatus]] = {
-    JobStatus.QUEUED: frozenset({JobStatus.RUNNING, JobStatus.CANCELLED}),
-    JobStatus.RUNNING: frozenset(
-        {JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED, JobStatus.QUEUED, JobStatus.STOPPING}
-    ),
-    JobStatus.STOPPING: frozenset(
-        {JobStatus.SUCCEEDED, JobStatus.CANCELLED, JobStatus.FAILED, JobStatus.QUEUED}
-    ),
-    JobStatus.SUCCEEDED: frozenset(),
-    JobStatus.FAILED: frozenset({JobStatus.QUEUED}),
-    JobStatus.CANCELLED: frozenset({JobStatus.QUEUED}),
-}
-TERMINAL = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED})
-LEASED = frozenset({JobStatus.RUNNING, JobStatus.STOPPING})
-ACTIONS = ("cancel", "stop", "rollback")
-
-
-class IllegalTransition(ConflictError):
-    """A status change the state machine does not allow."""
-
-    def __init__(self, job_id: int, current: str, target: str) -> None:
-        super().__init__(f"job {job_id}: cannot go from {current} to {target}")
-        self.job_id = job_id
-        self.current = current
-        self.target = target
-
-
 class LeaseLost(ConflictError):
     """The worker no longer holds the job's lease (it expired and the job was requeued or reclaimed)."""
-
-
-def can_transition(current: str, target: str) -> bool:
-    """Whether the state machine allows current -> target."""
-    return JobStatus(target) in TRANSITIONS[JobStatus(current)]
 
 
 def transition(

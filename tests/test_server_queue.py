@@ -8,7 +8,7 @@ import pytest
 from sqlalchemy import select
 
 from rl.config import RunConfig
-from server import queue
+from server import job_states, queue
 from server.db import Database
 from server.models import Checkpoint, Job, JobEvent, Run, Worker
 from server.queue import TRANSITIONS, IllegalTransition, JobStatus, LeaseLost
@@ -67,7 +67,7 @@ def test_transition_table_matches_the_documented_machine() -> None:
     assert not queue.can_transition("cancelled", "running")
     # Every state is in the table and the docstring names every allowed transition.
     assert set(TRANSITIONS) == set(JobStatus)
-    doc = queue.__doc__ or ""
+    doc = job_states.__doc__ or ""
     for source, targets in TRANSITIONS.items():
         for target in targets:
             assert any(line.split()[:3] == [source.value, "->", target.value] for line in doc.splitlines()), (

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from server.errors import InvalidInputError
 from server.nonfinite import READ_SPELLINGS
-from server.services.errors import InvalidInputError
 
 try:
     import orjson

@@ -19,12 +19,12 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from server.errors import InvalidInputError, NotFoundError
 from server.metrics.batch import MAX_STEP
 from server.metrics.points import read_points
 from server.metrics.rollups import ROLLUP_LEVELS, Chunks, level_shift, read_level, wall_range
 from server.models import MetricKey, Run
 from server.nonfinite import spell_column
-from server.services.errors import InvalidInputError, NotFoundError
 
 # The x axes a series is read on, here and in Compare: steps, training time (below) or clock time.
 XAxis = Literal["step", "train_time", "wall_time"]

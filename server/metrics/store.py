@@ -20,6 +20,7 @@ import numpy as np
 from sqlalchemy import Connection, update
 from sqlalchemy.orm import Session
 
+from server.errors import NotFoundError
 from server.metrics import rollups, summaries
 from server.metrics.batch import MAX_STEP, Batch
 from server.metrics.dialect import Sql, nulls, raw_cursor
@@ -27,7 +28,6 @@ from server.metrics.points import count_points, read_points, upsert_points
 from server.metrics.rollups import ROLLUP_MIN_POINTS, group_starts
 from server.metrics.summaries import SUMMARY_UPDATE, SeriesUpdate
 from server.models import Run, utcnow
-from server.services.errors import NotFoundError
 
 log = logging.getLogger("canary.ingest")
 

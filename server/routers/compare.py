@@ -9,10 +9,10 @@ from fastapi.responses import Response
 
 from server.compare import CompareInputError
 from server.deps import ReadSession, SettingsDep
+from server.errors import InvalidInputError
 from server.metrics.series import X_AXES
 from server.schemas import ID_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
-from server.services.errors import InvalidInputError
 
 router = APIRouter(tags=["compare"])
 

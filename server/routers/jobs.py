@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 from server import queue
 from server.auth import require_token
 from server.deps import ReadSession, SettingsDep, WriteSession
+from server.job_states import JobStatus
 from server.models import utcnow
 from server.schemas import (
     CompleteRequest,
@@ -74,7 +75,7 @@ def list_jobs(
         str | None,
         Query(
             description="comma-separated statuses, e.g. queued,running",
-            json_schema_extra={"pattern": csv_of(queue.JobStatus)},
+            json_schema_extra={"pattern": csv_of(JobStatus)},
         ),
     ] = None,
     run_id: RunIdQuery = None,

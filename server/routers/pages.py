@@ -20,8 +20,8 @@ from pydantic import BaseModel, Field
 
 from rl.yaml_load import YAMLBudgetError, load_yaml
 from server.auth import require_token
+from server.errors import InvalidInputError, NotFoundError
 from server.schemas import RunIdPath
-from server.services.errors import InvalidInputError, NotFoundError
 
 WEB_DIR = Path(__file__).resolve().parent.parent.parent / "web"
 TEMPLATES = Jinja2Templates(directory=str(WEB_DIR / "templates"))

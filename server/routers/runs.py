@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, Query, Response, status
 
 from server.auth import require_token
 from server.deps import ReadSession, SettingsDep, WriteSession
+from server.errors import InvalidInputError
 from server.models import utcnow
 from server.routers.jobs import split_csv
 from server.schemas import (
@@ -25,7 +26,6 @@ from server.schemas import (
     json_response,
 )
 from server.services import runs as service
-from server.services.errors import InvalidInputError
 from server.settings import Settings
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=errors(422))

@@ -8,8 +8,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from rl.collapse import INFRASTRUCTURE
+from server.errors import InvalidInputError
 from server.models import Alert, Run
-from server.services.errors import InvalidInputError
 from server.services.runs import get_run
 
 SEVERITIES = ("info", "warning", "critical")

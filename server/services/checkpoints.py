@@ -11,8 +11,8 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from server.errors import InvalidInputError
 from server.models import Alert, Checkpoint, Run
-from server.services.errors import InvalidInputError
 from server.services.runs import get_run
 from server.services.workers import run_artifact_dir
 

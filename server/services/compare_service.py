@@ -24,12 +24,12 @@ from sqlalchemy.orm import Session
 
 from server import compare
 from server.compare import CompareInputError, Curve
+from server.errors import InvalidInputError, NotFoundError, ServiceError
 from server.metrics import compare_reads
 from server.metrics.compare_reads import SeriesSummary, known_keys, prefetch, series_summaries
 from server.metrics.series import X_AXES, XAxis
 from server.models import Run
 from server.services import runs as runs_service
-from server.services.errors import InvalidInputError, NotFoundError, ServiceError
 from server.services.export import spreadsheet_text
 
 CENTERS: tuple[str, ...] = ("mean", "iqm")

@@ -12,11 +12,11 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from server.errors import InvalidInputError, NotFoundError
 from server.metrics.batch import MAX_STEP
 from server.metrics.points import read_points
 from server.models import MetricKey, Run
 from server.nonfinite import spell
-from server.services.errors import InvalidInputError, NotFoundError
 
 # A spreadsheet runs a cell that starts with one of these as a formula (OWASP, "CSV Injection").
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")

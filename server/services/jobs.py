@@ -15,10 +15,10 @@ from sqlalchemy.orm import Session
 from rl.config import RunConfig
 from rl.env_catalog import is_maniskill, maniskill_data_dir, missing_maniskill_assets, validate_env_id
 from server import queue
+from server.errors import InvalidInputError
+from server.job_states import JobStatus
 from server.models import Job, JobEvent, Run
-from server.queue import JobStatus
 from server.resume import resolve_resume_from
-from server.services.errors import InvalidInputError
 from server.webhooks import WebhookURLError, check_webhook_url
 
 REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kwargs": "env.reward_kwargs"}

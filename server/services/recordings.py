@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
-from server.services.errors import InvalidInputError, NotFoundError, ServiceError
+from server.errors import InvalidInputError, NotFoundError, ServiceError
 from server.services.workers import run_artifact_dir
 
 log = logging.getLogger("canary.server")

@@ -11,10 +11,10 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Session
 
 from server import queue
+from server.errors import InvalidInputError, NotFoundError
+from server.job_states import JobStatus
 from server.metrics.series import latest_values
 from server.models import Alert, Job, Run
-from server.queue import JobStatus
-from server.services.errors import InvalidInputError, NotFoundError
 
 SORTS: dict[str, Any] = {
     "created_at": Run.created_at,
