@@ -26,7 +26,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import httpx
 import psutil
@@ -233,8 +235,9 @@ def bench_mlflow(points: int, threads: int, repeats: int) -> list[float]:
     return rates
 
 
-def breakdown(batch: int, batches: int) -> dict[str, float]:
-    """Milliseconds per batch spent decoding+validating, storing, and committing, in-process on a temp file."""
+def breakdown(batch: int, batches: int, *, after_store: Sequence[Any] = ()) -> dict[str, float]:
+    """Milliseconds per batch spent decoding+validating, storing, and committing, in-process on a temp file
+    (with `after_store` hooks run inside the store's transaction, as the app runs the collapse watch)."""
     from server import ingest
     from server.db import Database, run_migrations
     from server.models import Run
@@ -256,7 +259,7 @@ def breakdown(batch: int, batches: int) -> dict[str, float]:
             parsed = ingest.parse_batch(body)
             t1 = time.perf_counter()
             with db.write_lock, db.write_sessionmaker() as session:
-                ingest.store_batch(session, run_id=run_id, batch=parsed)
+                ingest.store_batch(session, run_id=run_id, batch=parsed, after_store=after_store)
                 t2 = time.perf_counter()
                 session.commit()
             t3 = time.perf_counter()
@@ -316,11 +319,7 @@ def main() -> None:
         for steps, values, _walls in points.values():
             float(values.sum()) + int(steps[-1])
 
-    ingest.add_listener(listener)
-    try:
-        breakdown(args.batch, 20 if not args.quick else 5)
-    finally:
-        ingest.remove_listener(listener)
+    breakdown(args.batch, 20 if not args.quick else 5, after_store=[listener])
     if args.breakdown_only:
         return
     print(f"== canary: {args.points:,} points in {args.batch:,}-point batches")

@@ -1,4 +1,4 @@
-"""What collapse detection adds to metric ingest: store_batch with and without the detectors' listener.
+"""What collapse detection adds to metric ingest: store_batch with and without the collapse watch as its after-store hook.
 
 Each batch is what a SAC trainer sends: every detector-watched key (losses, alpha, entropy, Q, saturation,
 returns, episode lengths, throughput) at each logged step, plus a few keys no detector reads. Prints the
@@ -87,7 +87,7 @@ def _value(key: str, step: int, rng: random.Random) -> float:
     return 1.0 + rng.random()
 
 
-def run(db: Database, batches: list[ingest.Batch], *, watch: bool) -> list[float]:
+def run(db: Database, batches: list[ingest.Batch], *, watch: collapse.CollapseWatch | None) -> list[float]:
     """Seconds per store_batch call (each in its own write transaction, as the endpoint does)."""
     with db.write() as session:
         run_row = Run(project="bench", name="bench", source="sdk", config={}, created_at=utcnow())
@@ -98,9 +98,11 @@ def run(db: Database, batches: list[ingest.Batch], *, watch: bool) -> list[float
     for b in batches:
         t0 = time.perf_counter()
         with db.write() as session:
-            ingest.store_batch(session, run_id=run_id, batch=b)
+            ingest.store_batch(
+                session, run_id=run_id, batch=b, after_store=[watch.on_ingest] if watch is not None else []
+            )
         timings.append(time.perf_counter() - t0)
-    if watch:
+    if watch is not None:
         with db.read() as session:
             row = session.get(DetectorState, run_id)
             size = len(str(row.state)) if row is not None else 0
@@ -121,7 +123,6 @@ def main() -> int:
         db = Database(url)
         settings = Settings(data_dir=Path(tmp), token="bench-token-0123456789")
         watcher = collapse.CollapseWatch(db, settings, WebhookDispatcher(db), collapse.AlertHub())
-        collapse._watches[str(db.engine.url)] = watcher
         print(
             f"{len(batches)} batches of {points} points ({len(WATCHED)} watched + {len(UNWATCHED)} other keys)"
         )
@@ -131,11 +132,7 @@ def main() -> int:
             ("ingest + detectors", True),
             ("ingest only (again)", False),
         ):
-            if watch:
-                ingest.add_listener(collapse._dispatch)
-            else:
-                ingest.remove_listener(collapse._dispatch)
-            timings = run(db, batches, watch=watch)
+            timings = run(db, batches, watch=watcher if watch else None)
             med = statistics.median(timings)
             results[label] = med
             print(f"  {label:22s} median {med * 1e6:8.0f} us/batch  {med * 1e6 / points:6.2f} us/point")
@@ -144,7 +141,6 @@ def main() -> int:
         print(
             f"detectors add {extra * 1e6:.0f} us/batch = {extra * 1e6 / points:.2f} us/point ({extra / base:+.0%})"
         )
-        ingest.remove_listener(collapse._dispatch)
         db.dispose()
     return 0
 
