@@ -312,14 +312,16 @@ def main() -> None:
 
     print("== where the time goes")
     breakdown(args.batch, 20 if not args.quick else 5)
-    print("== the same with an ingest listener registered (a savepoint per batch, as the collapse feed has)")
+    print(
+        "== the same with an after-store hook (run inside the store's transaction, as the collapse watch is)"
+    )
     from server import ingest
 
-    def listener(_session: object, _run_id: int, points: ingest.SeriesBatch) -> None:
+    def hook(_session: object, _run_id: int, points: ingest.SeriesBatch) -> None:
         for steps, values, _walls in points.values():
             float(values.sum()) + int(steps[-1])
 
-    breakdown(args.batch, 20 if not args.quick else 5, after_store=[listener])
+    breakdown(args.batch, 20 if not args.quick else 5, after_store=[hook])
     if args.breakdown_only:
         return
     print(f"== canary: {args.points:,} points in {args.batch:,}-point batches")

@@ -203,24 +203,24 @@ def _record_points(record: Any, where: str) -> list[Point]:
     return _wide_points(record, where)
 
 
-def _jsonl_records(line: str, where: str) -> list[Point]:
+def _decode_json(text: str, where: str, *, say_line: bool = False) -> Any:
+    """`text` decoded, or a CanaryError naming `where` (and, for a whole file, the line of the fault)."""
     try:
-        record = json.loads(line)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CanaryError(f"{where}: not valid JSON ({exc.msg})") from None
+        at = f" at line {exc.lineno}" if say_line else ""
+        raise CanaryError(f"{where}: not valid JSON ({exc.msg}{at})") from None
     except RecursionError:
         raise CanaryError(f"{where}: JSON nested too deeply") from None
-    return _record_points(record, where)
+
+
+def _jsonl_records(line: str, where: str) -> list[Point]:
+    return _record_points(_decode_json(line, where), where)
 
 
 def _json_array_points(text: str, name: str, skipped: list[str] | None) -> Iterator[Point]:
     """A whole-file JSON array of records (`DataFrame.to_json(orient="records")`, a W&B history dump)."""
-    try:
-        records = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CanaryError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    except RecursionError:
-        raise CanaryError(f"{name}: JSON nested too deeply") from None
+    records = _decode_json(text, name, say_line=True)
     if not isinstance(records, list):
         raise CanaryError(f"{name}: expected JSON Lines or a JSON array of records")
     for index, record in enumerate(records):

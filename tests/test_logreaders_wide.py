@@ -120,7 +120,8 @@ def test_wide_rows_spell_non_finite_values_and_leave_out_empty_cells(tmp_path: P
     assert by[3, "loss"].value == -math.inf
     assert by[3, "q"].value == math.inf
     assert by[1, "loss"].wall_time == 1700000000.5  # W&B's _timestamp is the wall time
-    assert "_runtime" in {p.key for p in points}  # elapsed seconds stay a metric
+    # W&B's _runtime column is neither the step nor the wall time: it is read as an ordinary metric key
+    assert "_runtime" in {p.key for p in points}
     assert "run_name" not in {p.key for p in points}  # text is a label, not a metric
 
 
