@@ -89,6 +89,8 @@ class Run(Base):
     # When the run last sent anything (created, a metric batch, a finish). A run logged from a script has no
     # lease, so this is how a dead script's run is told apart from a quiet one (shown as crashed).
     last_seen_at: Mapped[datetime | None] = mapped_column()
+    # What a person wrote about the run on its page (free text); the run's name and tags are edited alike.
+    notes: Mapped[str | None] = mapped_column(Text)
 
     jobs: Mapped[list[Job]] = relationship(back_populates="run", lazy="raise")
 

@@ -49,6 +49,13 @@ def _insert_run(url: str) -> None:
         engine.dispose()
 
 
+def _head(url: str) -> str:
+    """The newest revision (later ones than those named here only add to the chain)."""
+    head = ScriptDirectory.from_config(alembic_config(url)).get_current_head()
+    assert head is not None
+    return head
+
+
 def _script(tmp_path: Path) -> ScriptDirectory:
     return ScriptDirectory.from_config(alembic_config(_url(tmp_path)))
 
@@ -73,9 +80,10 @@ def test_stored_revision_ids_stay_valid_and_0004_does_not_rerun_0003(tmp_path: P
     for stored in ("0001_core", "0002_metrics", "0004_collapse_actions", "0005_run_last_seen"):
         assert script.get_revision(stored) is not None
     after_0004 = [r.revision for r in script.iterate_revisions("heads", "0004_collapse_actions")]
-    assert after_0004 == ["0005_run_last_seen"]
+    assert after_0004[-1] == "0005_run_last_seen"
+    assert "0003_no_schema_change" not in after_0004
     after_0002 = [r.revision for r in script.iterate_revisions("heads", "0002_metrics")]
-    assert after_0002 == ["0005_run_last_seen", "0004_collapse_actions", "0003_no_schema_change"]
+    assert after_0002[-3:] == ["0005_run_last_seen", "0004_collapse_actions", "0003_no_schema_change"]
 
 
 def test_a_database_at_0002_upgrades_to_head_keeping_its_rows(tmp_path: Path) -> None:
@@ -84,7 +92,7 @@ def test_a_database_at_0002_upgrades_to_head_keeping_its_rows(tmp_path: Path) ->
     command.upgrade(cfg, "0002_metrics")
     _insert_run(url)
     command.upgrade(cfg, "head")
-    assert _stored_revision(url) == "0005_run_last_seen"
+    assert _stored_revision(url) == _head(url)
     assert {"record_next_eval"} <= _columns(url, "jobs")  # 0004 ran, after 0003
     assert {"generation", "updated_at"} <= _columns(url, "alerts")
     engine = sa.create_engine(url)
@@ -103,10 +111,10 @@ def test_a_database_at_0004_or_head_upgrades_unaffected(tmp_path: Path) -> None:
     assert _stored_revision(url) == "0004_collapse_actions"
     _insert_run(url)
     command.upgrade(cfg, "head")
-    assert _stored_revision(url) == "0005_run_last_seen"
+    assert _stored_revision(url) == _head(url)
     assert "last_seen_at" in _columns(url, "runs")
     command.upgrade(cfg, "head")  # already at head: nothing to do, nothing lost
-    assert _stored_revision(url) == "0005_run_last_seen"
+    assert _stored_revision(url) == _head(url)
     engine = sa.create_engine(url)
     try:
         with engine.connect() as conn:
@@ -123,4 +131,4 @@ def test_the_chain_downgrades_through_0003_and_back(tmp_path: Path) -> None:
     assert _stored_revision(url) == "0002_metrics"
     assert "generation" not in _columns(url, "alerts")
     command.upgrade(cfg, "head")
-    assert _stored_revision(url) == "0005_run_last_seen"
+    assert _stored_revision(url) == _head(url)
