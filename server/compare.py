@@ -1,4 +1,4 @@
-"""Statistics for comparing groups of seeds: alignment on a grid, t-intervals, IQM bootstrap, time-to-threshold.
+"""Statistics for comparing groups of seeds: alignment, t-intervals, IQM bootstrap, time-to-threshold, P(A > B).
 
 Pure numpy/scipy, no database and no web, so every number the Compare page draws is tested here.
 
@@ -11,6 +11,12 @@ Conventions:
   mean do not (about 81% and 75% at n = 3).
 - The interquartile mean is scipy's `trim_mean(x, 0.25)`, and its band is a percentile bootstrap over seeds
   (whole curves are resampled, as rliable does), seeded so that the same runs always give the same band.
+- A time or a step count is never negative: the t interval of the time to threshold is cut at 0 where it
+  reaches below (the mean cannot be there, so the cut interval covers it exactly as often). A run that never
+  reaches the threshold is censored at the end of its data: it is not in that mean, and it counts as the
+  slowest run in the probability of improvement.
+- The probability of improvement is rliable's: P(X > Y) + ½·P(X = Y) over every pair of runs (one of A, one of
+  B), with a percentile interval from a stratified bootstrap (A's and B's runs resampled each within its group).
 - Every statistic of a group is a function of that group's runs alone.
 """
 
@@ -83,7 +89,11 @@ class Summary:
 
 @dataclass
 class ThresholdResult:
-    """Time-to-threshold of one group: per-run first crossing, and the mean with its t-interval."""
+    """Time-to-threshold of one group: per-run first crossing, and the mean with its t-interval (cut at 0).
+
+    `low_unbounded` is the t interval's own lower end when it reached below 0 (then `low` is 0), else None;
+    `censored_at` is, per run, the last x of a run that never reached the threshold (None for one that did).
+    """
 
     per_run: list[float | None]
     reached: int
@@ -92,6 +102,29 @@ class ThresholdResult:
     low: float | None
     high: float | None
     notes: list[str] = field(default_factory=list)
+    low_unbounded: float | None = None
+    censored_at: list[float | None] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Improvement:
+    """The probability that a run of A beats a run of B, with its bootstrap interval and the runs behind it."""
+
+    probability: float
+    low: float
+    high: float
+    n_a: int
+    n_b: int
+
+
+@dataclass(frozen=True)
+class Extent:
+    """The x a group has data for: from its earliest first x to its latest last x, and where all its runs are."""
+
+    x_first: float
+    x_last: float
+    all_from: float
+    all_until: float
 
 
 def make_grid(curves: Sequence[Curve], points: int) -> FloatArray:
@@ -195,10 +228,8 @@ def bootstrap_band(
         if m < 2:
             continue
         rng = np.random.default_rng(_pattern_seed(seed, rows))
-        idx = rng.integers(0, m, size=(resamples, m))
         # A resample is how many times it drew each run: every statistic below is a weighted sum over runs.
-        counts = np.bincount((idx + m * np.arange(resamples)[:, None]).ravel(), minlength=resamples * m)
-        counts = counts.reshape(resamples, m)
+        counts = draw_counts(rng, m, resamples)
         # The statistic of every resample at every column, column-major: [columns, resamples].
         stats_b = _resampled_trimmed_means(data, counts) if center == "iqm" else (data.T @ counts.T) / m
         low[cols], high[cols] = _row_quantiles(stats_b, (alpha, 1 - alpha))
@@ -289,27 +320,42 @@ def time_to_threshold(
     direction: Literal["above", "below"] = "above",
     confidence: float = CONFIDENCE,
 ) -> ThresholdResult:
-    """Per run the first x reaching the threshold; over the runs that reached it, the mean and its t-interval."""
+    """Per run the first x reaching the threshold; over the runs that reached it, the mean and its t-interval.
+
+    x (a step count or seconds) is never negative, so the interval is cut at 0 where it reaches below; runs
+    that never reach the threshold are censored at their last x and said to be, never averaged in.
+    """
     _check_confidence(confidence)
     if not np.isfinite(threshold):
         raise CompareInputError(f"threshold must be a finite number, got {threshold}")
     per_run = [first_crossing(c, threshold, direction=direction) for c in curves]
+    censored_at = [
+        (float(c.x[-1]) if not c.empty else None) if hit is None else None
+        for c, hit in zip(curves, per_run, strict=True)
+    ]
     reached = np.array([v for v in per_run if v is not None], dtype=np.float64)
     notes: list[str] = []
-    mean = low = high = None
+    mean = low = high = low_unbounded = None
     if reached.size:
         band = t_interval(reached.reshape(-1, 1), confidence)
         mean = float(band.center[0])
         if reached.size > 1:
             low, high = float(band.low[0]), float(band.high[0])
+            if low < 0:
+                low_unbounded, low = low, 0.0
+                notes.append(
+                    "the t interval reaches below 0, where no time or step count can be: it is cut at 0"
+                )
         else:
             notes.append("only one run reached the threshold: no interval")
     else:
         notes.append("no run reached the threshold")
-    if 0 < reached.size < len(curves):
+    missed = len(curves) - int(reached.size)
+    if reached.size and missed:
         notes.append(
-            f"{len(curves) - reached.size} of {len(curves)} runs never reached it; the mean is over those that did "
-            "and so is optimistic"
+            f"{missed} of {len(curves)} runs never reached it before their data end (censored there): the mean "
+            f"and its interval are over the {reached.size} that did, so they understate the group's time; the "
+            "probability of improvement counts the censored runs as the slowest"
         )
     return ThresholdResult(
         per_run=per_run,
@@ -319,7 +365,80 @@ def time_to_threshold(
         low=low,
         high=high,
         notes=notes,
+        low_unbounded=low_unbounded,
+        censored_at=censored_at,
     )
+
+
+def final_value(curve: Curve) -> float | None:
+    """A run's final performance: its last logged value (None for an empty curve)."""
+    return None if curve.empty else float(curve.y[-1])
+
+
+def extent(curves: Sequence[Curve]) -> Extent | None:
+    """The x range a group has data for (None when no curve has a point)."""
+    present = [c for c in curves if not c.empty]
+    if not present:
+        return None
+    firsts = [float(c.x[0]) for c in present]
+    lasts = [float(c.x[-1]) for c in present]
+    return Extent(x_first=min(firsts), x_last=max(lasts), all_from=max(firsts), all_until=min(lasts))
+
+
+def probability_of_improvement(
+    a: Sequence[float] | FloatArray,
+    b: Sequence[float] | FloatArray,
+    *,
+    lower_is_better: bool = False,
+    resamples: int = DEFAULT_RESAMPLES,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> Improvement:
+    """P(A > B) + ½·P(A = B) over all pairs of one run of A and one of B, with a stratified-bootstrap interval.
+
+    With `lower_is_better` (a time to threshold) "A > B" means A's value is lower; +inf (a run that never
+    reached) is then the slowest, and two such runs tie. Each resample draws A's runs from A and B's from B
+    with replacement (`rng.integers` seeded by `seed`, A's draws first); the interval is the percentile one.
+    """
+    _check_confidence(confidence)
+    if resamples < 1:
+        raise CompareInputError(f"resamples must be positive, got {resamples}")
+    xa = np.asarray(a, dtype=np.float64).reshape(-1)
+    xb = np.asarray(b, dtype=np.float64).reshape(-1)
+    if xa.size == 0 or xb.size == 0:
+        raise CompareInputError("the probability of improvement needs at least one run on each side")
+    if np.isnan(xa).any() or np.isnan(xb).any():
+        raise CompareInputError("the probability of improvement needs values, not NaN")
+    if lower_is_better:
+        xa, xb = -xa, -xb
+    # score[i, j]: how much run i of A beats run j of B (1 better, ½ a tie, 0 worse); -inf == -inf is a tie.
+    score = (xa[:, None] > xb[None, :]) + 0.5 * (xa[:, None] == xb[None, :])
+    n, m = xa.size, xb.size
+    rng = np.random.default_rng(seed)
+    count_a = draw_counts(rng, n, resamples)
+    count_b = draw_counts(rng, m, resamples)
+    # A resample's statistic is the draw-weighted mean of the score matrix: sum_ij ca_i score_ij cb_j / (n m).
+    per_resample = np.sum((count_a @ score) * count_b, axis=1) / (n * m)
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(per_resample, [alpha, 1 - alpha])
+    return Improvement(
+        probability=float(score.mean()), low=float(low), high=float(high), n_a=int(n), n_b=int(m)
+    )
+
+
+def draw_counts(rng: np.random.Generator, m: int, resamples: int) -> NDArray[np.int64]:
+    """[resamples, m]: how often each of m runs is drawn in each resample of m draws with replacement."""
+    idx = rng.integers(0, m, size=(resamples, m))
+    counts = np.bincount((idx + m * np.arange(resamples)[:, None]).ravel(), minlength=resamples * m)
+    return counts.reshape(resamples, m)
+
+
+def pair_seed(a_ids: Sequence[int], b_ids: Sequence[int], what: str) -> int:
+    """A bootstrap seed for one comparison of two groups that depends only on their runs and what is compared."""
+    text = (
+        ",".join(str(r) for r in sorted(a_ids)) + "|" + ",".join(str(r) for r in sorted(b_ids)) + "|" + what
+    )
+    return zlib.crc32(text.encode())
 
 
 def small_n_warning(n_runs: int, n: NDArray[np.int64]) -> str | None:

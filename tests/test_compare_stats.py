@@ -145,8 +145,11 @@ def test_time_to_threshold_per_run_and_group_interval() -> None:
     reached = np.array([20.0, 10.0, 40.0])
     lo, hi = stats.t.interval(0.95, df=2, loc=reached.mean(), scale=stats.sem(reached))
     assert res.mean == pytest.approx(reached.mean())
-    assert (res.low, res.high) == pytest.approx((lo, hi))
+    # The t interval reaches below 0 here; a time cannot, so it is cut there (its own end kept beside it).
+    assert (res.low, res.high) == pytest.approx((0.0, hi))
+    assert res.low_unbounded == pytest.approx(lo)
     assert any("never reached" in note for note in res.notes)
+    assert res.censored_at == [None, None, None, 10.0]
 
 
 def test_time_to_threshold_below_and_edge_cases() -> None:
