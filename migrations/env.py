@@ -32,6 +32,12 @@ def run_migrations_online() -> None:
     engine = make_engine(url)
     try:
         with engine.execution_options(**{WRITE_OPTION: True}).connect() as connection:
+            raw = connection.connection.dbapi_connection
+            if is_sqlite(url) and raw is not None:
+                # A batch migration rebuilds a table (copy, drop, rename); with foreign keys on, dropping the
+                # old `jobs` would cascade-delete every job_events row. SQLite ignores this pragma inside a
+                # transaction, so it is set on the raw connection before the migration's BEGIN.
+                raw.execute("PRAGMA foreign_keys = OFF")
             context.configure(
                 connection=connection,
                 target_metadata=target_metadata,
@@ -39,6 +45,8 @@ def run_migrations_online() -> None:
             )
             with context.begin_transaction():
                 context.run_migrations()
+            if is_sqlite(url) and raw is not None:
+                raw.execute("PRAGMA foreign_keys = ON")
     finally:
         engine.dispose()
 
