@@ -80,6 +80,16 @@ def _decode_fields(record: dict[str, Any], fields: Sequence[str]) -> dict[str, A
     return record
 
 
+class _Unset:
+    """The type of UNSET: an argument left out, told apart from None (which clears a field)."""
+
+    def __repr__(self) -> str:
+        return "UNSET"
+
+
+UNSET = _Unset()
+
+
 class CanaryClient:
     """A typed wrapper over every Canary REST endpoint, with keep-alive and classified errors."""
 
@@ -229,6 +239,26 @@ class CanaryClient:
             body["tags"] = list(tags)
         answer = self._json("POST", "/api/runs", body=body)
         return int(answer["id"])
+
+    def update_run(
+        self,
+        run_id: int,
+        *,
+        name: str | _Unset | None = UNSET,
+        tags: Sequence[str] | _Unset = UNSET,
+        notes: str | _Unset | None = UNSET,
+    ) -> dict[str, Any]:
+        """Rename a run, replace its tags or write its notes (None clears a name or notes); returns the run."""
+        body: dict[str, Any] = {}
+        if not isinstance(name, _Unset):
+            body["name"] = name
+        if not isinstance(tags, _Unset):
+            if isinstance(tags, str):
+                raise CanaryError(f"tags must be a list of strings, got the string {tags!r}")
+            body["tags"] = list(tags)
+        if not isinstance(notes, _Unset):
+            body["notes"] = notes
+        return _decode_fields(self._json("PATCH", f"/api/runs/{int(run_id)}", body=body), ("summary",))
 
     def log_metrics(self, run_id: int, batch: Mapping[str, Any]) -> int:
         """Send one columnar batch `{keys, key, step, value, wall_time}`; returns how many points were accepted."""

@@ -8,7 +8,17 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Path, Query, Response
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ModelWrapValidatorHandler,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from rl.config import INT64_MAX, MAX_TAG_CHARS, MAX_TAGS, SEED_MAX, FreeFormDict, RunConfig
 
@@ -282,6 +292,95 @@ class RunCreated(APIModel):
     id: int
 
 
+MAX_NOTES_CHARS = 20_000
+# A tag holds no comma (the pages edit tags as one comma-separated line) and something besides white space.
+TAG_PATTERN = "^[^,]*[^," + _BLANK[1:] + "[^,]*$"
+
+
+def _no_surrogate(field: str, text: str) -> None:
+    if any("\ud800" <= char <= "\udfff" for char in text):
+        raise ValueError(f"{field} holds a lone UTF-16 surrogate, which is not text")
+
+
+class RunPatch(RequestModel):
+    """PATCH /api/runs/{id}: rename a run, set its tags, write its notes; a field left out stays as it is."""
+
+    name: str | None = Field(
+        default=None,
+        max_length=200,
+        description="the run's name (surrounding blanks are trimmed); null clears it",
+        json_schema_extra={"pattern": NOT_BLANK},
+    )
+    tags: list[
+        Annotated[str, Field(max_length=MAX_TAG_CHARS, json_schema_extra={"pattern": TAG_PATTERN})]
+    ] = Field(
+        default_factory=list,
+        max_length=MAX_TAGS,
+        description="the whole new list (surrounding blanks trimmed, repeats dropped); [] clears it",
+    )
+    notes: str | None = Field(
+        default=None, max_length=MAX_NOTES_CHARS, description="free text; null or empty clears it"
+    )
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _name_unknown_fields(cls, data: Any, handler: ModelWrapValidatorHandler[RunPatch]) -> RunPatch:
+        """An unknown field is named with the fields that can be edited (pydantic says only "Extra inputs")."""
+        try:
+            return handler(data)
+        except ValidationError as exc:
+            unknown = [e for e in exc.errors(include_url=False) if e["type"] == "extra_forbidden"]
+            if not unknown:
+                raise
+            *others, last = cls.model_fields
+            editable = f"{', '.join(others)} and {last}"
+            raise ValidationError.from_exception_data(
+                exc.title,
+                [
+                    InitErrorDetails(
+                        type=PydanticCustomError(
+                            "extra_forbidden",
+                            f"unknown field '{e['loc'][-1]}': a run's {editable} can be edited",
+                        ),
+                        loc=tuple(e["loc"]),
+                        input=e.get("input"),
+                    )
+                    for e in unknown
+                ],
+            ) from None
+
+    @field_validator("name")
+    @classmethod
+    def _name_not_blank(cls, name: str | None) -> str | None:
+        if name is None:
+            return None
+        _no_surrogate("name", name)
+        if not name.strip():
+            raise ValueError("name must not be empty (send null to clear it)")
+        return name.strip()
+
+    @field_validator("tags")
+    @classmethod
+    def _tags_are_labels(cls, tags: list[str]) -> list[str]:
+        kept: list[str] = []
+        for index, tag in enumerate(tags):
+            _no_surrogate(f"tag {index}", tag)
+            if "," in tag:
+                raise ValueError(f"tag {index} ({tag[:40]!r}) holds a comma; give each tag as its own item")
+            if not tag.strip():
+                raise ValueError(f"tag {index} is empty or only white space")
+            if tag.strip() not in kept:
+                kept.append(tag.strip())
+        return kept
+
+    @field_validator("notes")
+    @classmethod
+    def _notes_text(cls, notes: str | None) -> str | None:
+        if notes is not None:
+            _no_surrogate("notes", notes)
+        return notes or None
+
+
 class RunFinish(RequestModel):
     """POST /api/runs/{id}/finish: the final status and summary of an SDK run."""
 
@@ -315,6 +414,7 @@ class RunOut(APIModel):
         default=None, description="when the run last sent anything; a silent script's run shows as crashed"
     )
     error_tail: str | None
+    notes: str | None = Field(default=None, description="what a person wrote about the run")
     alerts_count: int
     latest: dict[str, Any]
     job_id: int | None
@@ -323,6 +423,38 @@ class RunOut(APIModel):
 class RunList(APIModel):
     runs: list[RunOut]
     total: int
+
+
+class ProjectOut(APIModel):
+    name: str
+    runs: int = Field(description="how many runs the project holds")
+
+
+class ProjectList(APIModel):
+    projects: list[ProjectOut]
+
+
+# -- configs ------------------------------------------------------------------------------------------
+
+
+class ConfigSummary(APIModel):
+    """A config file as the Submit page lists it."""
+
+    name: str
+    algo: str | None
+    env_id: str | None
+    description: str = Field(description="the comment the file opens with")
+
+
+class ConfigList(APIModel):
+    configs: list[ConfigSummary]
+
+
+class ConfigFile(ConfigSummary):
+    """One config file: its text as written and the mapping it holds."""
+
+    text: str
+    config: dict[str, Any]
 
 
 # -- workers ------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""/api/runs: list and inspect runs; create and finish runs logged from outside the queue (the SDK)."""
+"""/api/runs: list and inspect runs; edit their name, tags and notes; create and finish SDK runs."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from server.schemas import (
     RunIdPath,
     RunList,
     RunOut,
+    RunPatch,
     csv_of,
     errors,
     json_response,
@@ -142,6 +143,20 @@ def finish_run(run_id: RunIdPath, body: RunFinish, settings: SettingsDep, sessio
     service.finish_run(
         session, run_id=run_id, status=body.status, summary=body.summary, error=body.error, now=utcnow()
     )
+    return json_response(
+        RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(settings)))
+    )
+
+
+@router.patch(
+    "/{run_id}",
+    dependencies=[Depends(require_token)],
+    response_model=RunOut,
+    responses=errors(401, 404, 413, notes=UNKNOWN_RUN),
+)
+def edit_run(run_id: RunIdPath, body: RunPatch, settings: SettingsDep, session: WriteSession) -> Response:
+    """Rename a run, set its tags or write its notes; only the fields sent change."""
+    service.edit_run(session, run_id=run_id, changes=body.model_dump(include=body.model_fields_set))
     return json_response(
         RunOut.model_validate(service.run_detail(session, run_id=run_id, **_liveness(settings)))
     )

@@ -278,6 +278,24 @@ def create_run(
     return run
 
 
+def edit_run(session: Session, *, run_id: int, changes: dict[str, Any]) -> Run:
+    """Set a run's name, tags or notes (the keys of `changes`, already validated); nothing else is touched."""
+    run = get_run(session, run_id)
+    for field in ("name", "tags", "notes"):
+        if field in changes:
+            setattr(run, field, changes[field])
+    session.flush()
+    return run
+
+
+def projects(session: Session) -> list[dict[str, Any]]:
+    """Every project that holds a run, with how many, by name."""
+    rows = session.execute(
+        select(Run.project, func.count()).group_by(Run.project).order_by(Run.project)
+    ).all()
+    return [{"name": name, "runs": count} for name, count in rows]
+
+
 def finish_run(
     session: Session,
     *,
