@@ -16,6 +16,7 @@ import json
 import logging
 import operator
 import os
+import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -362,6 +363,48 @@ class Run:
             timeout = self._flush_interval if delay is None else min(self._flush_interval, delay)
 
 
+# -- where to look ---------------------------------------------------------------------------------------
+
+QUIET_ENV = "CANARY_QUIET"
+# The runs this process has said where to find: a script that attaches to the same run twice hears it once.
+_announced: set[tuple[str, int | str]] = set()
+
+
+def quiet_from_env() -> bool:
+    """Whether CANARY_QUIET asks the SDK to say nothing about where a run is (1, true, yes, on)."""
+    return os.environ.get(QUIET_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def dashboard_url(server: str, run_id: int) -> str:
+    """The run's page on the dashboard of `server`."""
+    return f"{server.rstrip('/')}/runs/{run_id}"
+
+
+def announce(run: Run, *, server: str | None, name: str | None, quiet: bool | None) -> None:
+    """Say once, on stderr as W&B does, which run the script logs to and where its page is.
+
+    `quiet=None` leaves it to CANARY_QUIET. A run in mode "disabled" is never announced, nor one attached to
+    (a worker's training child, a resumed script): whoever created it was told already.
+    """
+    if (quiet_from_env() if quiet is None else quiet) or run.mode == "disabled" or run.attached:
+        return
+    if run.mode == "offline":
+        assert run.path is not None
+        key: tuple[str, int | str] = ("offline", str(run.path))
+        line = f"canary: offline run, written to {run.path}; upload it with `canary sync {run.path}`"
+    else:
+        assert server is not None
+        assert run.id is not None
+        key = (server, run.id)
+        label = f" ({name})" if name else ""
+        line = f"canary: logging to run {run.id}{label}; view it at {dashboard_url(server, run.id)}"
+    if key in _announced:
+        return
+    _announced.add(key)
+    sys.stderr.write(f"{line}  (set {QUIET_ENV}=1 to hide this)\n")
+    sys.stderr.flush()
+
+
 # -- init -----------------------------------------------------------------------------------------------
 
 
@@ -385,9 +428,11 @@ def init(
     timeout: float = 10.0,
     keepalive: float = 60.0,
     transport: Any = None,
+    quiet: bool | None = None,
 ) -> Run:
     """Start (or, with run_id, attach to) a run and return it; see the module docstring for delivery.
 
+    The run's id and dashboard URL are written to stderr once (`quiet=True`, or CANARY_QUIET=1, says nothing).
     `transport` (an httpx transport) is for tests and custom networking; everything after `tags` is tuning.
     """
     if mode not in ("online", "offline", "disabled"):
@@ -439,7 +484,7 @@ def init(
                 "created": time.time(),
             },
         )
-        return Run(
+        run = Run(
             mode=mode,
             run_id=None,
             attached=False,
@@ -448,6 +493,8 @@ def init(
             offline_file=offline,
             **options,
         )
+        announce(run, server=None, name=name, quiet=quiet)
+        return run
 
     from canary.client import CanaryClient
 
@@ -468,7 +515,9 @@ def init(
     delivery = Delivery(
         client, run_id=run_id, server=client.server, spool_dir=directory, policy=policy, keepalive=keepalive
     )
-    return Run(mode=mode, run_id=run_id, attached=attached, client=client, delivery=delivery, **options)
+    run = Run(mode=mode, run_id=run_id, attached=attached, client=client, delivery=delivery, **options)
+    announce(run, server=client.server, name=name, quiet=quiet)
+    return run
 
 
 def _config_dict(config: Any) -> dict[str, Any] | None:

@@ -137,7 +137,8 @@ class CanaryCallback(BaseCallback):
 
     `run` is a run you started yourself with `canary.init(...)`; without it the callback starts one in
     `project` when training starts (with the model's algo, env and hyperparameters as config, merged with
-    `config`) and finishes it when training ends.
+    `config`) and finishes it when training ends. A run it starts is announced once on stderr (its id and
+    dashboard URL); `quiet=True` or CANARY_QUIET=1 says nothing.
     """
 
     def __init__(
@@ -157,6 +158,7 @@ class CanaryCallback(BaseCallback):
         log_episodes: bool = True,
         finish: bool | None = None,
         verbose: int = 0,
+        quiet: bool | None = None,
         **init_kwargs: Any,
     ) -> None:
         super().__init__(verbose)
@@ -179,7 +181,7 @@ class CanaryCallback(BaseCallback):
         self.poll_every_s = poll_every_s
         self.log_episodes = log_episodes
         self.finish = run is None if finish is None else finish
-        self.init_kwargs = init_kwargs
+        self.init_kwargs = {"quiet": quiet, **init_kwargs}
         self.writer: CanaryWriter | None = None
         self.stopped_by: dict[str, Any] | None = None  # the alert that ended training, if one did
         self._client: CanaryClient | None = None

@@ -11,7 +11,8 @@ The run is created at the first scalar, so the hyperparameters a script writes f
 table, or `add_hparams`) become its config; `env_id`, `seed`, `total_timesteps` and the algorithm named in
 `exp_name` are lifted to Canary's own config fields. When TensorBoard's writer is importable the event file is
 written as well (pass `tensorboard=False` to skip it); anything else the script calls (`add_histogram`,
-`add_image`, …) goes to that writer only. Set the project with `project=` or `CANARY_PROJECT`.
+`add_image`, …) goes to that writer only. Set the project with `project=` or `CANARY_PROJECT`. The run's id
+and dashboard URL are written to stderr once, when it is created (`quiet=True` or CANARY_QUIET=1: nothing).
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ class SummaryWriter:
         server: str | None = None,
         token: str | None = None,
         mode: str = "online",
+        quiet: bool | None = None,
         **writer_kwargs: Any,
     ) -> None:
         self.log_dir = str(log_dir) if log_dir is not None else None
@@ -102,6 +104,7 @@ class SummaryWriter:
         self.server = server
         self.token = token
         self.mode = mode
+        self.quiet = quiet
         self.hparams: dict[str, Any] = {}
         self.extra_config = dict(config or {})
         self.run = run
@@ -126,6 +129,7 @@ class SummaryWriter:
                 server=self.server,
                 token=self.token,
                 mode=self.mode,  # type: ignore[arg-type]
+                quiet=self.quiet,
             )
         return self.run
 
