@@ -267,6 +267,27 @@ def _finish_run(
         run.summary = {**(run.summary or {}), **summary}
 
 
+def asked_reason(session: Session, job: Job, action: str) -> str | None:
+    """Why the job was last asked to `action` (stop or cancel), as its job event says; None if it never was."""
+    events = session.scalars(
+        select(JobEvent).where(JobEvent.job_id == job.id).order_by(JobEvent.id.desc())
+    ).all()
+    for event in events:
+        if (event.detail or {}).get("action") == action:
+            return event.reason
+    return None
+
+
+def _ended_early(session: Session, job: Job, run: Run, status: JobStatus, *, fallback: str) -> None:
+    """Record in the run's summary why a stopped or cancelled run ended before its end, as text."""
+    action = "stop" if status == JobStatus.STOPPED else "cancel"
+    reason = asked_reason(session, job, action) or fallback
+    extra: dict[str, Any] = {"stop_reason": reason}
+    if status == JobStatus.STOPPED:
+        extra["stopped_early"] = True
+    run.summary = {**(run.summary or {}), **extra}
+
+
 def complete(
     session: Session,
     *,
@@ -277,10 +298,18 @@ def complete(
     error: str | None = None,
     summary: dict[str, Any] | None = None,
 ) -> Job:
-    """The worker's final report on a job it holds: succeeded, failed (with the error) or cancelled."""
+    """The worker's final report on a job it holds: succeeded, stopped, failed (with the error) or cancelled.
+
+    The run's summary says, as text, why a stopped or cancelled run ended early (`stop_reason`).
+    """
     target = JobStatus(status)
     if target not in TERMINAL:
-        raise ConflictError(f"complete takes succeeded, failed or cancelled, not {status}")
+        raise ConflictError(
+            f"complete takes {', '.join(s.value for s in JobStatus if s in TERMINAL)}, not {status}"
+        )
+    if target == JobStatus.SUCCEEDED and (summary or {}).get("stopped_early") is True:
+        # A worker from before `stopped` existed reports a stop as a success marked stopped_early.
+        target = JobStatus.STOPPED
     job = _leased_job(session, job_id=job_id, worker_id=worker_id)
     transition(
         session,
@@ -298,6 +327,8 @@ def complete(
     run = session.get(Run, job.run_id)
     assert run is not None
     _finish_run(run, status=target.value, now=now, error=error, summary=summary)
+    if target in (JobStatus.STOPPED, JobStatus.CANCELLED):
+        _ended_early(session, job, run, target, fallback=f"{target.value} on request")
     worker = session.get(Worker, worker_id)
     if worker is not None and worker.current_job_id == job.id:
         worker.current_job_id = None
@@ -317,6 +348,7 @@ def release(session: Session, *, job_id: int, worker_id: str, reason: str, now: 
         job.finished_at = now
         job.requested_action = None
         _finish_run(run, status=JobStatus.CANCELLED.value, now=now, error=None, summary=None)
+        _ended_early(session, job, run, JobStatus.CANCELLED, fallback="cancelled on request")
     else:
         transition(
             session,
@@ -366,6 +398,7 @@ def reap_expired(session: Session, *, now: datetime) -> list[Job]:
             job.finished_at = now
             job.requested_action = None
             _finish_run(run, status=JobStatus.CANCELLED.value, now=now, error=None, summary=None)
+            _ended_early(session, job, run, JobStatus.CANCELLED, fallback="cancelled on request")
         elif job.attempts >= job.max_attempts:
             message = (
                 f"lease lost {job.attempts} times (max_attempts={job.max_attempts}); "
@@ -410,7 +443,9 @@ def cancel(session: Session, *, job_id: int, now: datetime, reason: str = "cance
     if job.status == JobStatus.QUEUED:
         transition(session, job, JobStatus.CANCELLED, reason=reason, now=now)
         job.finished_at = now
-        _finish_run(run, status=JobStatus.CANCELLED.value, now=now, error=None, summary=None)
+        _finish_run(
+            run, status=JobStatus.CANCELLED.value, now=now, error=None, summary={"stop_reason": reason}
+        )
     elif job.status == JobStatus.RUNNING:
         transition(session, job, JobStatus.STOPPING, reason=reason, now=now, detail={"action": "cancel"})
         job.requested_action = "cancel"

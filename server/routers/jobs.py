@@ -119,7 +119,7 @@ def cancel_job(job_id: JobIdPath, session: WriteSession) -> Response:
     responses=errors(401, 404, 409, notes={**UNKNOWN_JOB, 409: "the job is not running"}),
 )
 def stop_job(job_id: JobIdPath, session: WriteSession) -> Response:
-    """Stop a running job cleanly: a final checkpoint, then it ends succeeded (stopped early); 409 otherwise."""
+    """Stop a running job cleanly: a final checkpoint, then it ends stopped (what it trained is kept); 409 otherwise."""
     service.stop(session, job_id=job_id, now=utcnow())
     return _detail(session, job_id)
 
