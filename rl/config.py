@@ -468,6 +468,21 @@ class RunConfig(_Section):
     def with_seed(self, seed: int) -> RunConfig:
         return self.model_copy(update={"seed": seed}, deep=True)
 
+    def steps_to_run(self) -> int:
+        """The env steps training really takes: total_timesteps rounded up to whole iterations.
+
+        The trainers step in whole iterations (PPO: a rollout of env.num_envs x ppo.num_steps; SAC:
+        env.num_envs x sac.steps_per_env_per_iteration) until they reach total_timesteps: configs/pendulum_ppo.yaml
+        asks for 100,000 with rollouts of 4 x 1,024 and runs 25 of them, 102,400 steps.
+        """
+        if self.algo == "ppo":
+            assert self.ppo is not None
+            per_iteration = self.env.num_envs * self.ppo.num_steps
+        else:
+            assert self.sac is not None
+            per_iteration = self.env.num_envs * self.sac.steps_per_env_per_iteration
+        return -(-self.total_timesteps // per_iteration) * per_iteration
+
     def reward_signature(self) -> dict[str, Any]:
         """The settings that define the reward; a resume whose signature differs is a reward change."""
         return {

@@ -148,7 +148,8 @@ def test_claim_heartbeat_complete_over_rest(client: TestClient, settings: Any) -
         "/api/workers/heartbeat", json={"worker_id": "w3", "job_id": job["id"]}, headers=client.auth_headers
     )
     assert lost.status_code == 409
-    assert client.get(f"/api/runs/{job['run_id']}").json()["progress"] == pytest.approx(0.35)
+    # 2,000 steps asked are 16 whole rollouts of 128: the run's total is the 2,048 it will really take.
+    assert client.get(f"/api/runs/{job['run_id']}").json()["progress"] == pytest.approx(700 / 2048)
 
     done = client.post(
         f"/api/jobs/{job['id']}/complete",
@@ -255,7 +256,7 @@ def test_run_filters_search_and_sort(client: TestClient) -> None:
     assert names(group="g1", sort="-name") == ["beta_1", "alpha"]
     assert names(q="ET", sort="name") == ["beta_1"]
     assert names(q="_") == ["beta_1"]  # underscore is literal, not a wildcard
-    assert names(algo="ppo") == [None]
+    assert names(algo="ppo") == ["ppo-CartPole-v1-s1"]  # a submitted run's default name
     assert names(status="queued,running", limit=2, sort="id") == ["alpha", "beta_1"]
     assert client.get("/api/runs", params={"limit": 2}).json()["total"] == 4
     assert client.get("/api/runs", params={"sort": "colour"}).status_code == 422

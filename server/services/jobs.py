@@ -25,6 +25,7 @@ REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kw
 ENV_ID_LOC = ("body", "config", "env", "id")
 # Gymnasium imports the module a 'module:Env-v0' id names, on the worker; only these (and the settings') may be.
 TRUSTED_ENV_MODULES = ("gymnasium", "mani_skill")
+NAME_MAX = 200  # runs.name
 
 
 def env_plugin_modules() -> list[str]:
@@ -160,6 +161,11 @@ def reward_change(session: Session, *, config: RunConfig) -> dict[str, Any] | No
     }
 
 
+def default_run_name(config: RunConfig) -> str:
+    """The name a submitted run gets when its config names none: `sac-Pendulum-v1-s1` (algo, env id, seed)."""
+    return f"{config.algo}-{config.env.id}-s{config.seed}"[:NAME_MAX]
+
+
 def submit(
     session: Session,
     *,
@@ -176,6 +182,8 @@ def submit(
 ) -> list[Job]:
     """Create one run and one queued job per seed (the caller's transaction makes it all or nothing).
 
+    A run the config names nothing gets default_run_name; its total_timesteps is what the trainer will
+    really run (RunConfig.steps_to_run: whole rollouts), so its progress ends at 100%, not past it.
     A reward change on resume is appended to `warnings` (when given) and recorded as a job event.
     `allowed_env_modules` and `maniskill_dir` are the server's env checks (see `check_env`).
     """
@@ -191,7 +199,7 @@ def submit(
             seeded = seeded.model_copy(update={"group": group})
         run = Run(
             project="default",
-            name=seeded.name,
+            name=seeded.name or default_run_name(seeded),
             group=seeded.group,
             tags=list(seeded.tags),
             config=seeded.model_dump(mode="json"),
@@ -200,7 +208,7 @@ def submit(
             seed=seed,
             status=JobStatus.QUEUED.value,
             source="job",
-            total_timesteps=seeded.total_timesteps,
+            total_timesteps=seeded.steps_to_run(),
             summary={},
             created_at=now,
         )
@@ -233,13 +241,25 @@ def submit(
 
 
 def stop(session: Session, *, job_id: int, now: datetime) -> Job:
-    """Ask a running job to stop cleanly: its trainer writes a final checkpoint and the job succeeds early."""
+    """Ask a running job to stop cleanly: its trainer writes a final checkpoint and the job ends stopped."""
     return queue.request_action(session, job_id=job_id, action="stop", now=now, reason="stop asked by user")
+
+
+def attempt_number(job: Job) -> int:
+    """The attempt a job is on (queued: will be on next; ended: ended on), from 1 as the worker logs it.
+
+    `attempts` counts lost leases, not tries: the stored 0 of a job on its first try is attempt 1.
+
+    Each lost lease adds one to `attempts` and the next claim is attempt attempts + 1; a job failed for
+    losing its lease max_attempts times ended on attempt max_attempts.
+    """
+    return max(1, min(job.attempts + 1, job.max_attempts))
 
 
 def _with_run(job: Job, run: Run) -> dict[str, Any]:
     return {
         **{c.key: getattr(job, c.key) for c in Job.__table__.columns},
+        "attempt": attempt_number(job),
         "run_name": run.name,
         "algo": run.algo,
         "env_id": run.env_id,
