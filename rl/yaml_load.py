@@ -147,6 +147,17 @@ _JSONLoader.add_constructor("tag:yaml.org,2002:binary", _JSONLoader.construct_re
 _JSONLoader.add_constructor("tag:yaml.org,2002:set", _JSONLoader.construct_refused)
 
 
+def syntax_error_text(exc: yaml.YAMLError) -> str:
+    """A YAML syntax error as a person reads it, naming where: `not valid YAML at line 3, column 7: …`.
+
+    The Submit page (through /ui/parse-config) and the CLI both say it this way.
+    """
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = getattr(exc, "problem", None) or str(exc)
+    return f"not valid YAML{where}: {problem}"
+
+
 def load_yaml(text: str, *, budget: YAMLBudget = DEFAULT_BUDGET) -> Any:
     """The JSON-able value of one YAML (or JSON) document; YAMLBudgetError when it is over the budget."""
     check_budget(text, budget)

@@ -18,7 +18,7 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
 from pydantic import BaseModel, Field
 
-from rl.yaml_load import YAMLBudgetError, load_yaml
+from rl.yaml_load import YAMLBudgetError, load_yaml, syntax_error_text
 from server.auth import require_token
 from server.errors import InvalidInputError, NotFoundError
 from server.schemas import RunIdPath
@@ -121,10 +121,7 @@ def parse_config_text(body: ConfigText) -> dict[str, Any]:
     except YAMLBudgetError as exc:
         raise InvalidInputError(f"too much YAML for a run config: {exc}", loc=("body", "text")) from exc
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise InvalidInputError(f"not valid YAML{where}: {problem}", loc=("body", "text")) from exc
+        raise InvalidInputError(syntax_error_text(exc), loc=("body", "text")) from exc
     if not isinstance(data, dict):
         kind = "nothing" if data is None else type(data).__name__
         raise InvalidInputError(
