@@ -234,11 +234,12 @@ def test_a_body_that_is_not_utf8_is_a_422_naming_the_body(client: TestClient) ->
 
 
 def test_a_missing_required_parameter_is_named(client: TestClient) -> None:
-    answer = client.get("/api/compare", params={"run_ids": "1"})
+    # Compare's metric is optional (it picks one the runs log); a series read still needs its key.
+    answer = client.get("/api/runs/1/metrics")
     assert answer.status_code == 422
     (error,) = answer.json()["detail"]
-    assert error["loc"] == ["query", "metric"]
-    assert error["msg"] == "metric is required"
+    assert error["loc"] == ["query", "key"]
+    assert error["msg"] == "key is required"
 
 
 @pytest.mark.parametrize("ids", ["\u0663", "+1", "1_0", "\u00b2"])

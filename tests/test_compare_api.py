@@ -124,7 +124,10 @@ def test_train_time_axis_and_time_to_threshold(client: TestClient, runs: dict) -
     reached = np.array([12.0, 6.0, 4.0])
     lo, hi = stats.t.interval(0.95, df=2, loc=reached.mean(), scale=stats.sem(reached))
     assert (t["reached"], t["n_runs"]) == (3, 3)
-    assert (t["mean"], t["low"], t["high"]) == pytest.approx((reached.mean(), lo, hi))
+    # The t interval's lower end is below 0 here; a time is not, so it is cut at 0 and says so.
+    assert lo < 0
+    assert (t["mean"], t["low"], t["high"]) == pytest.approx((reached.mean(), 0.0, hi))
+    assert (t["low_clipped"], t["low_unbounded"]) == (True, pytest.approx(lo))
     assert body["threshold"] == {"value": 60.0, "direction": "above", "x": "train_time"}
 
 
@@ -172,7 +175,7 @@ def test_csv_has_the_same_numbers(client: TestClient, runs: dict) -> None:
 @pytest.mark.parametrize(
     ("params", "status", "needle"),
     [
-        ({"run_ids": "1"}, 422, "metric is required"),
+        ({"run_ids": "1", "metric": " "}, 422, "metric is blank"),
         ({"metric": "eval/return"}, 422, "choose runs"),
         ({"metric": "eval/return", "run_ids": "1,x"}, 422, "'x' is not one"),
         ({"metric": "eval/return", "run_ids": "999,998"}, 404, "runs 999, 998 not found"),

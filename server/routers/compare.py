@@ -11,6 +11,7 @@ from server.compare import CompareInputError
 from server.deps import ReadSession, SettingsDep
 from server.errors import InvalidInputError
 from server.metrics.series import X_AXES
+from server.models import utcnow
 from server.schemas import ID_MAX, NOT_BLANK, csv_pattern, decimal_at_most, errors
 from server.services import compare_service
 
@@ -36,8 +37,13 @@ def _one_of(*values: str) -> dict[str, Any]:
 def get_compare(
     settings: SettingsDep,
     session: ReadSession,
-    metric: str = Query(
-        description="the metric to compare, e.g. eval/success_once", json_schema_extra={"pattern": NOT_BLANK}
+    metric: str | None = Query(
+        None,
+        description=(
+            "the metric to compare, e.g. eval/return; default: one every compared run logs, returns first "
+            "(eval/return, rollout/ep_rew_mean, charts/episodic_return, …)"
+        ),
+        json_schema_extra={"pattern": NOT_BLANK},
     ),
     run_ids: str | None = Query(
         None,
@@ -47,9 +53,19 @@ def get_compare(
     group: str | None = Query(None, description="filter: runs of this group"),
     tag: str | None = Query(None, description="filter: runs with this tag"),
     status: str | None = Query(None, description="filter: comma-separated run statuses"),
+    include: str | None = Query(
+        None,
+        description=(
+            "comma-separated statuses compared beside succeeded (stopped, running, …), or all; "
+            "by default only succeeded runs are compared and the others are listed as left out"
+        ),
+    ),
     group_by: str | None = Query(
         None,
-        description="comma-separated config paths (algo, env.id, sac.batch_size); default: the run's group",
+        description=(
+            "comma-separated config paths (algo, env.id, sac.batch_size); default: the config fields that "
+            "differ between the compared runs (seed aside), or the run groups where each holds one config"
+        ),
     ),
     x: str = Query(
         "step",
@@ -104,9 +120,16 @@ def get_compare(
         direction=direction,
         traces=traces,
         resamples=resamples,
+        include=include,
     )
     try:
-        answer = compare_service.compare_runs(session, query=query, max_cost=settings.compare_max_cost)
+        answer = compare_service.compare_runs(
+            session,
+            query=query,
+            max_cost=settings.compare_max_cost,
+            now=utcnow(),
+            crashed_after=settings.crashed_after_s,
+        )
     except CompareInputError as exc:
         raise InvalidInputError(str(exc), loc=("query",)) from exc
     if format == "csv":

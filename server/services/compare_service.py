@@ -3,16 +3,28 @@
 The statistics live in `server.compare`; this module only decides which numbers go in. Each group is computed
 from its own runs alone (its own grid, its own bootstrap seed), so showing or hiding other runs never moves
 a group's curve or band.
+
+What a comparison is over when the user does not say, and why (each choice is stated in the answer):
+- runs: only those whose status is succeeded; the others are listed with their status and left out unless
+  `include=` names their status (or `all`), or a `status=` filter asked for them. When none of the selected
+  runs has succeeded, all are compared as they are (a comparison of runs still training), and said to be.
+- metric: one every compared run logs, returns first (Canary's, Stable-Baselines3's, CleanRL's names, from
+  rl.collapse.names), then success, then episode length, then any other.
+- groups: the config fields that differ between the compared runs, seed and per-run fields aside; fields that
+  split the runs exactly as another does (a `sac.*` field beside `algo`) fold into it. Run groups are kept
+  when every run has one and each holds a single configuration (the user's own names for the same split).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
+import itertools
 import math
 import threading
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -22,9 +34,11 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from rl.collapse import names
 from server import compare
 from server.compare import CompareInputError, Curve
 from server.errors import InvalidInputError, NotFoundError, ServiceError
+from server.job_states import JobStatus
 from server.metrics import compare_reads
 from server.metrics.compare_reads import SeriesSummary, known_keys, prefetch, series_summaries
 from server.metrics.series import X_AXES, XAxis
@@ -59,13 +73,56 @@ RUN_FIELDS = {
     "seed": "seed",
     "status": "status",
 }
+SUCCEEDED = JobStatus.SUCCEEDED.value
+# Config fields that name, place or seed one run rather than say what was trained: never a reason to split
+# runs into groups, nor a parallel-coordinates axis. Matched on a path's last part (`seed`, `env.seed`).
+IDENTITY_FIELDS = frozenset(
+    {
+        "seed",
+        "seeds",
+        "name",
+        "run_name",
+        "run_id",
+        "group",
+        "tags",
+        "notes",
+        "run_dir",
+        "log_dir",
+        "logdir",
+        "output_dir",
+        "out_dir",
+        "save_dir",
+        "save_path",
+        "checkpoint_dir",
+        "tensorboard_log",
+        "resume_from",
+        "wandb_run_id",
+        "timestamp",
+    }
+)
+# Among config fields that split the runs the same way, the one a group is named by.
+PREFERRED_PATHS = ("algo", "env.id")
+_MISSING = ("missing",)
+
+
+def _keys_of(signal: str) -> tuple[str, ...]:
+    """The metric names that feed a canonical signal, evaluation series first (they are the honest ones)."""
+    keys = [k for k, s in names.SIGNALS.items() if s.name == signal]
+    return tuple(sorted(keys, key=lambda k: names.SIGNALS[k].source != "eval"))
+
+
+# The default metric's order of preference: returns, then success, then episode length (Canary's, SB3's and
+# CleanRL's names alike); any other metric after them, the time/ bookkeeping last.
+RETURN_KEYS = _keys_of(names.RETURN)
+PREFERRED_METRICS = (*RETURN_KEYS, *_keys_of(names.SUCCESS), *_keys_of(names.EPISODE_LEN))
+MAX_PARALLEL_FIELDS = 12
 
 
 @dataclass(frozen=True)
 class CompareQuery:
     """What to compare and how: the parsed query of GET /api/compare."""
 
-    metric: str
+    metric: str | None = None
     run_ids: tuple[int, ...] = ()
     group: str | None = None
     tag: str | None = None
@@ -79,6 +136,14 @@ class CompareQuery:
     direction: Literal["above", "below"] = "above"
     traces: bool = False
     resamples: int = compare.DEFAULT_RESAMPLES
+    include: tuple[str, ...] = ()
+
+    @property
+    def metric_name(self) -> str:
+        """The metric compared, once compare_runs has chosen it for a query that named none."""
+        if self.metric is None:
+            raise ValueError("no metric chosen yet")
+        return self.metric
 
 
 @dataclass
@@ -117,10 +182,18 @@ def parse_query(
     direction: str = "above",
     traces: bool = False,
     resamples: int = compare.DEFAULT_RESAMPLES,
+    include: str | None = None,
 ) -> CompareQuery:
-    """Check the raw query parameters and build a CompareQuery; each bad value raises naming its parameter."""
-    if not metric or not metric.strip():
-        raise InvalidInputError("metric is required (e.g. metric=eval/success_once)", loc=("query", "metric"))
+    """Check the raw query parameters and build a CompareQuery; each bad value raises naming its parameter.
+
+    No metric and no group_by mean "choose for me" (see the module docstring); a blank metric is an error.
+    """
+    if metric is not None and not metric.strip():
+        raise InvalidInputError(
+            "metric is blank: name one (e.g. metric=eval/return), or leave it out and Compare picks a "
+            "metric every selected run logs",
+            loc=("query", "metric"),
+        )
     ids = _parse_ids(run_ids)
     if x not in X_AXES:
         raise InvalidInputError(f"x={x!r} is not an axis; use one of {', '.join(X_AXES)}", loc=("query", "x"))
@@ -152,8 +225,16 @@ def parse_query(
         )
     paths = tuple(p.strip() for p in (group_by or "").split(",") if p.strip())
     statuses = tuple(s.strip() for s in (status or "").split(",") if s.strip())
+    included = tuple(s.strip() for s in (include or "").split(",") if s.strip())
+    unknown = [s for s in included if s != "all" and s not in runs_service.RUN_STATUSES]
+    if unknown:
+        raise InvalidInputError(
+            f"include: {', '.join(repr(s) for s in unknown)} is not a run status; use all or any of "
+            + ", ".join(runs_service.RUN_STATUSES),
+            loc=("query", "include"),
+        )
     return CompareQuery(
-        metric=metric.strip(),
+        metric=metric.strip() if metric is not None else None,
         run_ids=ids,
         group=group or None,
         tag=tag or None,
@@ -167,6 +248,7 @@ def parse_query(
         direction=direction,  # type: ignore[arg-type]
         traces=traces,
         resamples=resamples,
+        include=included,
     )
 
 
@@ -188,21 +270,42 @@ def check_cost(query: CompareQuery, n_runs: int, *, max_cost: int) -> None:
 
 
 def compare_runs(
-    session: Session, *, query: CompareQuery, max_cost: int = DEFAULT_MAX_COST
+    session: Session,
+    *,
+    query: CompareQuery,
+    max_cost: int = DEFAULT_MAX_COST,
+    now: datetime | None = None,
+    crashed_after: float | None = None,
 ) -> dict[str, Any]:
     """The Compare answer: per group the grid, centre, band, n per point, warnings, and time-to-threshold.
 
-    A bootstrap costing more than `max_cost` (compare_cost) is an InvalidInputError naming resamples.
+    Also which runs were left out and why, the metric and grouping chosen when the query leaves them open,
+    the probability of improvement between groups and the parallel-coordinates table. `now` and
+    `crashed_after` show a silent script's run as crashed (runs_service.shown_status). A bootstrap costing
+    more than `max_cost` (compare_cost) is an InvalidInputError naming resamples.
     """
-    runs = select_runs(session, run_ids=query.run_ids, group=query.group, tag=query.tag, status=query.status)
+    selected = select_runs(
+        session, run_ids=query.run_ids, group=query.group, tag=query.tag, status=query.status
+    )
+    runs, selection = choose_finished(selected, query=query, now=now, crashed_after=crashed_after)
     check_cost(query, len(runs), max_cost=max_cost)
-    groups = group_runs(runs, query.group_by)
-    counts = series_summaries(session, [r.id for r in runs], [query.metric, ROLLOUT_TIME, UPDATE_TIME])
-    if not any(key == query.metric for _, key in counts):
+    if query.metric is None:
+        metric, metric_choice = default_metric(session, runs)
+        query = dataclasses.replace(query, metric=metric)
+    else:
+        metric_choice = {"metric": query.metric, "default": False, "reason": "asked for"}
+    if query.group_by:
+        paths, grouping = query.group_by, {"default": False, "reason": "asked for"}
+    else:
+        paths, grouping = default_group_by(runs)
+    groups = group_runs(runs, paths)
+    metric = query.metric_name
+    counts = series_summaries(session, [r.id for r in runs], [metric, ROLLOUT_TIME, UPDATE_TIME])
+    if not any(key == metric for _, key in counts):
         known = known_keys(session, [r.id for r in runs])
         raise InvalidInputError(
-            f"metric {query.metric!r} is not logged by any of the {len(runs)} selected runs"
-            + (_suggest(query.metric, known) if known else "; they have logged no metric yet"),
+            f"metric {metric!r} is not logged by any of the {len(runs)} selected runs"
+            + (_suggest(metric, known) if known else "; they have logged no metric yet"),
             loc=("query", "metric"),
         )
     read = prefetch(session, _wanted(runs, query, counts), query.points)
@@ -210,22 +313,143 @@ def compare_runs(
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
         raise InvalidInputError(
-            f"none of the {len(runs)} selected runs has data for metric {query.metric!r} on x={query.x}: "
+            f"none of the {len(runs)} selected runs has data for metric {metric!r} on x={query.x}: "
             + "; ".join(reasons),
             loc=("query", "metric"),
         )
     out_groups = [_group_answer(g, curves, query) for g in groups]
     answer: dict[str, Any] = {
         "method": _method(query),
-        "metric": query.metric,
+        "metric": metric,
+        "metric_choice": metric_choice,
         "x_axis": query.x,
         "x_label": X_LABELS[query.x],
-        "group_by": list(query.group_by) or ["group"],
+        "group_by": list(paths) or ["group"],
+        "grouping": {"group_by": list(paths) or ["group"], **grouping},
+        "selection": selection,
         "groups": out_groups,
     }
     if query.threshold is not None:
         answer["threshold"] = {"value": query.threshold, "direction": query.direction, "x": query.x}
+    improvement = _improvement(groups, curves, query)
+    if improvement is not None:
+        answer["improvement"] = improvement
+    answer["parallel"] = _parallel(groups, curves, query, by_config=bool(paths))
     return answer
+
+
+def choose_finished(
+    runs: Sequence[Run], *, query: CompareQuery, now: datetime | None, crashed_after: float | None
+) -> tuple[list[Run], dict[str, Any]]:
+    """The runs compared (succeeded, or a status the query names) and the selection's account of the rest.
+
+    A run is compared when its shown status is succeeded, is in `include` (`all` takes every status) or in
+    the query's own status filter. When no run is left by that default (no include given), every run is
+    compared as it is, and the answer says so.
+    """
+    shown = {r.id: runs_service.shown_status(r, now=now, crashed_after=crashed_after) for r in runs}
+    allowed = {SUCCEEDED, *query.include, *query.status}
+    every = "all" in query.include
+    kept = [r for r in runs if every or shown[r.id] in allowed]
+    left = [r for r in runs if not (every or shown[r.id] in allowed)]
+    by_status = dict(sorted(Counter(shown[r.id] for r in left).items()))
+    fallback = None
+    if not kept and not query.include:
+        fallback = (
+            f"none of the {len(runs)} selected runs has succeeded ({_count_text(by_status)}), so all are "
+            "compared as they are: unfinished runs, not results"
+        )
+        kept, left = list(runs), []
+    elif not kept:
+        raise InvalidInputError(
+            f"include={','.join(query.include)} leaves none of the {len(runs)} selected runs: they are "
+            f"{_count_text(by_status)}; add those statuses to include, or include=all",
+            loc=("query", "include"),
+        )
+    return kept, {
+        "selected": len(runs),
+        "compared": len(kept),
+        "rule": (
+            "only runs whose status is succeeded are compared by default; include= brings others in "
+            "(include=stopped,running, or include=all)"
+        ),
+        "include": list(query.include),
+        "excluded": [_left_out(r, shown[r.id]) for r in left],
+        "excluded_by_status": by_status if not fallback else {},
+        "unfinished_compared": [
+            {"run_id": r.id, "status": shown[r.id]} for r in kept if shown[r.id] != SUCCEEDED
+        ],
+        "fallback": fallback,
+    }
+
+
+def default_metric(session: Session, runs: Sequence[Run]) -> tuple[str, dict[str, Any]]:
+    """The metric compared when none is asked for: one every run logs, returns first; and why it was chosen."""
+    ids = [r.id for r in runs]
+    known = known_keys(session, ids)
+    if not known:
+        raise InvalidInputError(
+            f"none of the {len(runs)} selected runs has logged a metric yet: nothing to compare",
+            loc=("query", "metric"),
+        )
+    coverage = Counter(key for _, key in series_summaries(session, ids, sorted(known)))
+    if not coverage:
+        raise InvalidInputError(
+            f"none of the {len(runs)} selected runs has logged a point yet: nothing to compare",
+            loc=("query", "metric"),
+        )
+    metric = min(coverage, key=lambda k: (-coverage[k], _metric_rank(k), k))
+    signal = names.signal_for(metric)
+    what = {names.RETURN: "the return", names.SUCCESS: "the success rate"}.get(
+        signal.name if signal else "", "a metric"
+    )
+    if coverage[metric] == len(runs):
+        every = f"all {len(runs)} compared runs log" if len(runs) > 1 else "the one compared run logs"
+        reason = f"no metric was asked for: {metric} is {what} that {every}"
+        if metric not in RETURN_KEYS:
+            reason += " (they share no return key)"
+    else:
+        reason = (
+            f"no metric was asked for, and none is logged by all {len(runs)} compared runs: {metric} is "
+            f"logged by {coverage[metric]} of them"
+        )
+    return metric, {"metric": metric, "default": True, "reason": reason}
+
+
+def default_group_by(runs: Sequence[Run]) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """The config paths to group by when none are asked for (() for the run groups), and why."""
+    varying, ignored = _varying_paths(runs)
+    kept, folded = _fold_same_split(runs, varying)
+    info: dict[str, Any] = {"default": True, "differing": list(varying), "ignored": ignored}
+    if ignored:
+        aside = f"; {', '.join(ignored)} differ too but name or seed single runs, so they are not groups"
+    else:
+        aside = ""
+    if not kept:
+        info["reason"] = (
+            "no group_by was asked for and the compared runs' configs do not differ (seed and per-run "
+            f"fields aside): runs are grouped by their run group{aside}"
+        )
+        return (), info
+    homogeneous = all(r.group for r in runs) and all(
+        len({_value_key(_lookup(r, p)) for r in members}) == 1
+        for members in _by_run_group(runs).values()
+        for p in kept
+    )
+    if homogeneous:
+        info["reason"] = (
+            f"no group_by was asked for: the configs differ in {', '.join(kept)} and each run group holds "
+            f"one configuration, so runs are grouped by their run group{aside}"
+        )
+        return (), info
+    along = [p for p in varying if p not in kept]
+    info["reason"] = (
+        f"no group_by was asked for: grouped by {', '.join(kept)}, where the compared runs' configs differ"
+        + (f" ({_short_list(along)} differ along with it)" if along else "")
+        + aside
+    )
+    info["folded"] = folded
+    return tuple(kept), info
 
 
 def select_runs(
@@ -324,6 +548,100 @@ def to_csv(answer: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
+def _left_out(run: Run, status: str) -> dict[str, Any]:
+    """One run left out of the comparison, with its status and how far it got."""
+    progress = ""
+    if run.last_step is not None and run.total_timesteps:
+        progress = f" at step {run.last_step:,} of {run.total_timesteps:,}"
+    elif run.last_step is not None:
+        progress = f" at step {run.last_step:,}"
+    return {
+        "run_id": run.id,
+        "name": run.name,
+        "group": run.group,
+        "status": status,
+        "reason": f"{status}{progress}, not succeeded",
+    }
+
+
+def _count_text(by_status: dict[str, int]) -> str:
+    return ", ".join(f"{n} {status}" for status, n in by_status.items()) or "none"
+
+
+def _short_list(paths: Sequence[str], most: int = 4) -> str:
+    shown = ", ".join(paths[:most])
+    return shown + (f" and {len(paths) - most} more" if len(paths) > most else "")
+
+
+def _metric_rank(key: str) -> int:
+    if key in PREFERRED_METRICS:
+        return PREFERRED_METRICS.index(key)
+    return len(PREFERRED_METRICS) + (1 if key.startswith("time/") else 0)
+
+
+def _value_key(found_value: tuple[bool, Any]) -> Any:
+    """A config value as a dict key that keeps True apart from 1 and a missing field apart from null."""
+    found, value = found_value
+    if not found:
+        return _MISSING
+    return (type(value).__name__, value) if isinstance(value, bool) else value
+
+
+def _leaf_paths(runs: Iterable[Run]) -> set[str]:
+    paths: set[str] = {"algo", "env.id"}
+
+    def walk(node: Any, prefix: str) -> None:
+        for k, v in node.items():
+            name = f"{prefix}{k}"
+            if isinstance(v, dict) and v:
+                walk(v, name + ".")
+            else:
+                paths.add(name)
+
+    for run in runs:
+        walk(run.config or {}, "")
+    return paths
+
+
+def _varying_paths(runs: Sequence[Run]) -> tuple[list[str], list[str]]:
+    """Config leaf paths whose values differ between runs (preferred paths first), and the identity ones."""
+    varying: list[str] = []
+    ignored: list[str] = []
+    for path in sorted(_leaf_paths(runs), key=_path_order):
+        if len({_value_key(_lookup(r, path)) for r in runs}) > 1:
+            (ignored if path.rsplit(".", 1)[-1] in IDENTITY_FIELDS else varying).append(path)
+    return varying, ignored
+
+
+def _path_order(path: str) -> tuple[int, int, str]:
+    return (0 if path in PREFERRED_PATHS else 1, path.count("."), path)
+
+
+def _fold_same_split(runs: Sequence[Run], paths: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """Paths that split the runs differently from each other: of those splitting alike, the first is kept.
+
+    `sac.batch_size` (present for SAC, absent for PPO) splits a SAC-vs-PPO selection exactly as `algo` does,
+    so it adds no group; the folded paths are returned under the path kept.
+    """
+    kept: dict[tuple[int, ...], str] = {}
+    folded: dict[str, list[str]] = {}
+    for path in paths:
+        seen: dict[Any, int] = {}
+        split = tuple(seen.setdefault(_value_key(_lookup(r, path)), len(seen)) for r in runs)
+        if split in kept:
+            folded.setdefault(kept[split], []).append(path)
+        else:
+            kept[split] = path
+    return list(kept.values()), folded
+
+
+def _by_run_group(runs: Iterable[Run]) -> dict[str | None, list[Run]]:
+    out: dict[str | None, list[Run]] = {}
+    for run in runs:
+        out.setdefault(run.group, []).append(run)
+    return out
+
+
 def _group_answer(group: _Group, curves: dict[int, _RunCurve], query: CompareQuery) -> dict[str, Any]:
     used = [curves[r.id] for r in group.runs if curves[r.id].curve is not None]
     excluded = [
@@ -358,12 +676,21 @@ def _group_answer(group: _Group, curves: dict[int, _RunCurve], query: CompareQue
         resamples=query.resamples,
         seed=compare.group_seed([rc.run.id for rc in used]),
     )
+    span = compare.extent(run_curves)
+    assert span is not None  # every used run has a point
     base.update(
         x=_floats(grid),
         center=_floats(summary.center),
         low=_floats(summary.low),
         high=_floats(summary.high),
         n=summary.n.tolist(),
+        # Where this group has data: its curve is drawn over [x_first, x_last] and no further.
+        extent={
+            "x_first": span.x_first,
+            "x_last": span.x_last,
+            "all_runs_from": span.all_from,
+            "all_runs_until": span.all_until,
+        },
     )
     warning = compare.small_n_warning(len(used), summary.n)
     if warning:
@@ -379,6 +706,15 @@ def _group_answer(group: _Group, curves: dict[int, _RunCurve], query: CompareQue
     return base
 
 
+THRESHOLD_METHOD = (
+    "per run, the first logged x at which the metric reaches the threshold; the mean over the runs that "
+    "reached it with its Student-t 95% interval, cut at 0 where it reaches below (a time or a step count is "
+    "never negative, and cutting at a bound the mean cannot cross keeps the interval's coverage); runs that "
+    "never reach it are censored at their last x: not in the mean (which is then optimistic), counted as "
+    "the slowest in the probability of improvement"
+)
+
+
 def _threshold_answer(result: compare.ThresholdResult, run_ids: Sequence[int] = ()) -> dict[str, Any]:
     return {
         "reached": result.reached,
@@ -386,10 +722,190 @@ def _threshold_answer(result: compare.ThresholdResult, run_ids: Sequence[int] = 
         "mean": result.mean,
         "low": result.low,
         "high": result.high,
+        "low_clipped": result.low_unbounded is not None,
+        "low_unbounded": result.low_unbounded,
         "per_run": [{"run_id": rid, "x": v} for rid, v in zip(run_ids, result.per_run, strict=True)],
-        "method": "first logged x at which the metric reaches the threshold; Student-t 95% interval over the runs that reached it",
+        "censored": [
+            {"run_id": rid, "at": at}
+            for rid, at, hit in zip(run_ids, result.censored_at, result.per_run, strict=True)
+            if hit is None
+        ],
+        "method": THRESHOLD_METHOD,
         "notes": result.notes,
     }
+
+
+IMPROVEMENT_METHOD = (
+    "rliable's probability of improvement: P(A > B) + ½·P(A = B) over every pair of one run of A and one of "
+    "B; its 95% interval is the percentile interval of a stratified bootstrap (A's runs and B's runs each "
+    "resampled with replacement within their group, seeded by the two groups' runs)"
+)
+
+
+def _improvement(
+    groups: Sequence[_Group], curves: dict[int, _RunCurve], query: CompareQuery
+) -> dict[str, Any] | None:
+    """P(A > B) on the final value (and on the time to threshold) for pairs of groups with data, or None.
+
+    All pairs when there are at most 4 such groups, else each group against the first.
+    """
+    used = [(g, [curves[r.id] for r in g.runs if curves[r.id].curve is not None]) for g in groups]
+    used = [(g, rcs) for g, rcs in used if rcs]
+    if len(used) < 2:
+        return None
+    pairs = (
+        list(itertools.combinations(used, 2)) if len(used) <= 4 else [(used[0], other) for other in used[1:]]
+    )
+    higher = query.direction != "below"
+    metric = query.metric_name
+    out = []
+    for (ga, ra), (gb, rb) in pairs:
+        ids_a, ids_b = [rc.run.id for rc in ra], [rc.run.id for rc in rb]
+        name_a, name_b = _short_name(ga), _short_name(gb)
+        final = compare.probability_of_improvement(
+            [_final(rc) for rc in ra],
+            [_final(rc) for rc in rb],
+            lower_is_better=not higher,
+            resamples=query.resamples,
+            seed=compare.pair_seed(ids_a, ids_b, "final"),
+        )
+        entry: dict[str, Any] = {
+            "a": ga.label,
+            "b": gb.label,
+            "final": _improvement_answer(
+                final,
+                f"{name_a}'s final {metric} is {'higher' if higher else 'lower'} than {name_b}'s",
+            ),
+        }
+        if query.threshold is not None:
+            times_a, times_b = _times(ra, query), _times(rb, query)
+            if np.isfinite(times_a).any() or np.isfinite(times_b).any():
+                fast = compare.probability_of_improvement(
+                    times_a,
+                    times_b,
+                    lower_is_better=True,
+                    resamples=query.resamples,
+                    seed=compare.pair_seed(ids_a, ids_b, f"threshold {query.threshold!r}"),
+                )
+                verb = "reaches" if query.direction == "above" else "falls to"
+                entry["time_to_threshold"] = _improvement_answer(
+                    fast, f"{name_a} {verb} {_number(query.threshold)} before {name_b}"
+                )
+            else:
+                entry["time_to_threshold"] = {"note": "no run of either group reaches the threshold"}
+        out.append(entry)
+    return {
+        "method": IMPROVEMENT_METHOD,
+        "final": (
+            f"each run's last logged value of {metric}; {'higher' if higher else 'lower'} is better"
+            + (" (the threshold is approached from above)" if not higher else "")
+        ),
+        "time_to_threshold": (
+            "each run's first x reaching the threshold; lower is better, and a run that never reaches it "
+            "counts as the slowest (two such runs tie)"
+        ),
+        "pairs_of": "every pair of groups" if len(used) <= 4 else f"each group against {used[0][0].label}",
+        "resamples": query.resamples,
+        "pairs": out,
+    }
+
+
+def _improvement_answer(result: compare.Improvement, claim: str) -> dict[str, Any]:
+    return {
+        "probability": result.probability,
+        "low": result.low,
+        "high": result.high,
+        "n_a": result.n_a,
+        "n_b": result.n_b,
+        "text": (
+            f"{claim} with probability {result.probability:.2f} [{result.low:.2f}, {result.high:.2f}], "
+            f"n = {result.n_a} vs {result.n_b}"
+        ),
+    }
+
+
+def _final(rc: _RunCurve) -> float:
+    assert rc.curve is not None
+    value = compare.final_value(rc.curve)
+    assert value is not None
+    return value
+
+
+def _times(runs: Sequence[_RunCurve], query: CompareQuery) -> np.ndarray:
+    """Each run's first x at the threshold, +inf for one that never gets there (the slowest)."""
+    assert query.threshold is not None
+    hits = [
+        compare.first_crossing(rc.curve, query.threshold, direction=query.direction)
+        for rc in runs
+        if rc.curve is not None
+    ]
+    return np.array([math.inf if h is None else h for h in hits], dtype=np.float64)
+
+
+def _short_name(group: _Group) -> str:
+    """A group's name in a sentence: the value alone when it is grouped by one config field."""
+    if len(group.key) == 1 and "group" not in group.key:
+        (value,) = group.key.values()
+        return "—" if value is None else str(value)
+    return group.label
+
+
+def _number(value: float) -> str:
+    return f"{value:g}".replace("-", "\u2212")
+
+
+def _parallel(
+    groups: Sequence[_Group], curves: dict[int, _RunCurve], query: CompareQuery, *, by_config: bool
+) -> dict[str, Any]:
+    """Parallel coordinates: one line per compared run, the config fields that vary, and its final metric."""
+    rows = [(g, curves[r.id]) for g in groups for r in g.runs if curves[r.id].curve is not None]
+    runs = [rc.run for _, rc in rows]
+    varying, _ = _varying_paths(runs)
+    kept, folded = _fold_same_split(runs, varying)
+    fields: list[dict[str, Any]] = []
+    if not by_config and len(groups) > 1:
+        fields.append(_category_field("group", [g.label for g, _ in rows]))
+    for path in kept[:MAX_PARALLEL_FIELDS]:
+        looked = [_lookup(r, path) for r in runs]
+        numeric = all(
+            found and isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            for found, v in looked
+        )
+        if numeric:
+            field_: dict[str, Any] = {
+                "path": path,
+                "kind": "numeric",
+                "values": [float(v) for _, v in looked],
+            }
+        else:
+            field_ = _category_field(path, ["—" if not f or v is None else str(v) for f, v in looked])
+        field_["same_split"] = folded.get(path, [])
+        fields.append(field_)
+    higher = query.direction != "below"
+    out: dict[str, Any] = {
+        "runs": [{"run_id": rc.run.id, "name": rc.run.name, "group": g.label} for g, rc in rows],
+        "fields": fields,
+        "metric": {
+            "key": query.metric_name,
+            "label": f"final {query.metric_name}",
+            "values": [_final(rc) for _, rc in rows],
+            "higher_is_better": higher,
+        },
+    }
+    if len(kept) > MAX_PARALLEL_FIELDS:
+        out["note"] = (
+            f"{len(kept)} config fields vary; the first {MAX_PARALLEL_FIELDS} are drawn "
+            f"(left out: {_short_list(kept[MAX_PARALLEL_FIELDS:])})"
+        )
+    elif not kept:
+        out["note"] = "no config field varies across these runs (seed and per-run fields aside)"
+    return out
+
+
+def _category_field(path: str, labels: Sequence[str]) -> dict[str, Any]:
+    categories = sorted(set(labels))
+    index = {c: i for i, c in enumerate(categories)}
+    return {"path": path, "kind": "category", "categories": categories, "values": [index[v] for v in labels]}
 
 
 def _method(query: CompareQuery) -> dict[str, Any]:
@@ -411,6 +927,8 @@ def _method(query: CompareQuery) -> dict[str, Any]:
             "n counts the runs present at each point and the band uses only them"
         ),
         "small_n": compare.SMALL_N,
+        **({"time_to_threshold": THRESHOLD_METHOD} if query.threshold is not None else {}),
+        "improvement": IMPROVEMENT_METHOD,
     }
 
 
@@ -444,7 +962,7 @@ def _wanted(
 ) -> list[tuple[int, str, str, SeriesSummary]]:
     """The (run, key, x, summary) series a comparison reads: the metric, and the time keys for train_time."""
     x = "wall_time" if query.x == "wall_time" else "step"
-    keys = [query.metric, ROLLOUT_TIME, UPDATE_TIME] if query.x == "train_time" else [query.metric]
+    keys = [query.metric_name, ROLLOUT_TIME, UPDATE_TIME] if query.x == "train_time" else [query.metric_name]
     return [(r.id, k, x, counts[(r.id, k)]) for r in runs for k in keys if (r.id, k) in counts]
 
 
@@ -455,24 +973,24 @@ def _read_curve(
     read: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]],
 ) -> _RunCurve:
     """One run's metric against the chosen x axis (from the prefetched series), or why it cannot be drawn."""
-    summary = counts.get((run.id, query.metric))
+    summary = counts.get((run.id, query.metric_name))
     if summary is None:
-        return _RunCurve(run, None, f"run {run.id} has no metric {query.metric!r}")
+        return _RunCurve(run, None, f"run {run.id} has no metric {query.metric_name!r}")
     if query.x == "step":
-        xs, values = read[(run.id, query.metric, "step")]
+        xs, values = read[(run.id, query.metric_name, "step")]
     elif query.x == "train_time":
         if (run.id, ROLLOUT_TIME) not in counts or (run.id, UPDATE_TIME) not in counts:
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
-        steps, values = read[(run.id, query.metric, "step")]
+        steps, values = read[(run.id, query.metric_name, "step")]
         rs, rv = read[(run.id, ROLLOUT_TIME, "step")]
         us, uv = read[(run.id, UPDATE_TIME, "step")]
         xs = _train_time_at(steps, Curve.from_points(rs, rv), Curve.from_points(us, uv))
     else:
-        wall, values = read[(run.id, query.metric, "wall_time")]
+        wall, values = read[(run.id, query.metric_name, "wall_time")]
         xs = wall - _origin(run, wall)
     curve = Curve.from_points(xs, values)
     if curve.empty:
-        return _RunCurve(run, None, f"run {run.id} has no finite {query.metric!r} point on x={query.x}")
+        return _RunCurve(run, None, f"run {run.id} has no finite {query.metric_name!r} point on x={query.x}")
     return _RunCurve(run, curve)
 
 
@@ -510,6 +1028,7 @@ def _run_brief(rc: _RunCurve) -> dict[str, Any]:
         "points": int(rc.curve.x.size),
         "x_first": float(rc.curve.x[0]),
         "x_last": float(rc.curve.x[-1]),
+        "final": compare.final_value(rc.curve),
     }
 
 
