@@ -116,16 +116,61 @@ class PPOAgent(nn.Module):
 
         def fresh_moments(param: torch.Tensor, part: int | None) -> None:
             """Zero Adam's moments of a parameter (of its critic slice `part` for the stacked towers)."""
+            state = optimizer.state.get(param, {})
             for name in ("exp_avg", "exp_avg_sq"):
-                moment = optimizer.state.get(param, {}).get(name)
+                moment = state.get(name)
                 if moment is not None:
                     (moment if part is None else moment[part]).zero_()
+            if part is None and isinstance(state.get("step"), torch.Tensor):
+                state["step"].zero_()  # the head is a parameter of its own: a fresh Adam from its first step
 
         for weight, bias in self._hidden:
             fresh_moments(weight, 1)
             fresh_moments(bias, 1)
         for param in self.critic_head.parameters():
             fresh_moments(param, None)
+        # The stacked towers share one Adam step count with the actor, so the critic's zeroed moments would be
+        # bias-corrected as if they were old: its first update ~3x the learning rate and above 1x for
+        # thousands of steps. `correct_fresh_critic` redoes those slices' updates with their own count.
+        self.critic_fresh_steps = 0
+
+    critic_fresh_steps: int | None = (
+        None  # optimizer steps since the critic's moments were zeroed, while counted
+    )
+
+    @torch.no_grad()
+    def correct_fresh_critic(self, optimizer: torch.optim.Optimizer) -> None:
+        """After an optimizer step: give the critic's slices of the stacked towers the update a fresh Adam
+        would have made (bias-corrected by the steps since `reset_critic`, not by the shared count).
+
+        Adam moves a parameter by lr * m / (1 - b1^t) / (sqrt(v / (1 - b2^t)) + eps). The critic slices' moments
+        were zeroed at the reset, so their t is the steps since; the update just made with the shared t is
+        recomputed from the stored moments and swapped for the right one. Counting stops once the two
+        corrections agree to 1e-4 (a few thousand steps after the reset).
+        """
+        if self.critic_fresh_steps is None:
+            return
+        self.critic_fresh_steps += 1
+        s = self.critic_fresh_steps
+        done = True
+        for group in optimizer.param_groups:
+            beta1, beta2 = group["betas"]
+            lr, eps = float(group["lr"]), float(group["eps"])
+            own1, own2 = 1.0 - beta1**s, 1.0 - beta2**s
+            for weight, bias in self._hidden:
+                for param in (weight, bias):
+                    state = optimizer.state.get(param)
+                    if not state or "exp_avg" not in state:
+                        continue
+                    t = float(state["step"])
+                    shared1, shared2 = 1.0 - beta1**t, 1.0 - beta2**t
+                    m, v = state["exp_avg"][1], state["exp_avg_sq"][1]
+                    made = m / shared1 / (v.sqrt() / math.sqrt(shared2) + eps)
+                    right = m / own1 / (v.sqrt() / math.sqrt(own2) + eps)
+                    param[1].add_(made - right, alpha=lr)
+                    done = done and abs(own1 / shared1 - 1) < 1e-4 and abs(own2 / shared2 - 1) < 1e-4
+        if done:
+            self.critic_fresh_steps = None
 
     def _tower(self, obs: torch.Tensor, tower: int) -> torch.Tensor:
         """The hidden features of one tower alone (0 actor, 1 critic), for passes that need only one."""
@@ -461,10 +506,21 @@ def _train_loop(
         # mitigation) or a resume that changes it must take effect (annealing rescales it below).
         for group in optimizer.param_groups:
             group["lr"] = cfg.learning_rate
-        if obs_norm is not None and state["normalizers"].get("obs") is not None:
-            obs_norm.load_state_dict(state["normalizers"]["obs"])
-        if rew_norm is not None and state["normalizers"].get("reward") is not None:
-            rew_norm.load_state_dict(state["normalizers"]["reward"])
+        # A resumed policy was trained on normalised inputs: fresh statistics would feed it other observations
+        # (and the critic other reward scales) without a word, so a checkpoint without them is refused.
+        saved = state.get("normalizers") or {}
+        for name, norm, field in (
+            ("obs", obs_norm, "obs_normalization"),
+            ("reward", rew_norm, "reward_normalization"),
+        ):
+            if norm is None:
+                continue
+            if saved.get(name) is None:
+                raise ValueError(
+                    f"config enables ppo.{field} but the checkpoint has no {name} normaliser statistics "
+                    f"(it was trained without it); set ppo.{field}: false to resume from it"
+                )
+            norm.load_state_dict(saved[name])
         clock.load_state_dict(state["clock"])
         iteration, global_step, eval_index = state["iteration"], state["step"], state["eval_index"]
         last_eval = dict(state.get("eval_metrics", {}))
@@ -473,6 +529,7 @@ def _train_loop(
             envs.set_state(state["env_state"])
             next_obs = state["next_obs"].to(device)
         policy_hold_until = int(state.get("policy_hold_until", 0))
+        agent.critic_fresh_steps = state.get("critic_fresh_steps")
         if state.get("reset_critic"):
             agent.reset_critic(optimizer)
             policy_hold_until = iteration + REWARM_ITERATIONS
@@ -490,6 +547,7 @@ def _train_loop(
                 "step": global_step,
                 "iteration": iteration,
                 "policy_hold_until": policy_hold_until,
+                "critic_fresh_steps": agent.critic_fresh_steps,
                 "eval_index": eval_index,
                 "eval_metrics": dict(last_eval),
                 "models": {"agent": agent.state_dict()},
@@ -602,6 +660,7 @@ def _train_loop(
                         cfg,
                         clip_coef,
                     )
+                    agent.correct_fresh_critic(optimizer)
                     stats.append(terms.stats(grad_norm))
                     if cfg.target_kl is not None and terms.approx_kl.item() > cfg.target_kl:
                         break

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import pytest
 import torch
 
 from rl.config import PPOConfig, RunConfig
@@ -86,3 +87,48 @@ def test_a_critic_reset_holds_the_policy_while_the_value_function_relearns() -> 
     # the next checkpoint carries where the hold ends, so a resume inside it keeps holding
     later = [s for s, st, _ in resumed.checkpoints if st["policy_hold_until"] > 0]
     assert later
+
+
+def test_a_reset_critic_learns_at_a_fresh_adams_pace_not_the_shared_step_counts() -> None:
+    """The critic's slices share an Adam step count with the actor; after a reset they must move exactly as a
+    brand-new Adam would move a separate critic (before the fix the first update was ~3x the learning rate)."""
+    torch.manual_seed(1)
+    agent = PPOAgent(3, 2, discrete=False, cfg=PPOConfig(hidden_sizes=[8, 8]))
+    optimizer = torch.optim.Adam(agent.parameters(), lr=1e-3, eps=1e-5)
+    obs = torch.randn(32, 3)
+    for _ in range(200):  # an old shared step count, as a mid-run reset has
+        mean, value = agent(obs)
+        optimizer.zero_grad()
+        (mean.square().mean() + (value - 1.0).square().mean()).backward()
+        optimizer.step()
+    agent.reset_critic(optimizer)
+
+    critic = [p[1].detach().clone().requires_grad_(True) for w, b in agent._hidden for p in (w, b)]
+    fresh = torch.optim.Adam(critic, lr=1e-3, eps=1e-5)
+    for i in range(5):
+        _, value = agent(obs)
+        optimizer.zero_grad()
+        fresh.zero_grad()
+        (value - 3.0).square().mean().backward()
+        for mine, param in zip(critic, (p for w, b in agent._hidden for p in (w, b)), strict=True):
+            mine.grad = param.grad[1].clone()
+        before = [p[1].clone() for w, b in agent._hidden for p in (w, b)]
+        optimizer.step()
+        agent.correct_fresh_critic(optimizer)
+        fresh.step()
+        for got, want, was in zip(
+            (p[1] for w, b in agent._hidden for p in (w, b)), critic, before, strict=True
+        ):
+            assert torch.allclose(got, want, atol=1e-6), (got - want).abs().max()
+            if i == 0:  # a fresh Adam's first step moves each weight by at most lr (the bug: ~3x lr)
+                assert (got - was).abs().max() <= 1e-3 * 1.01
+
+
+def test_a_ppo_resume_without_the_normalisers_statistics_is_refused() -> None:
+    first = MemorySink()
+    train(_config(), first)
+    _, state, _ = first.checkpoints[0]
+    state = copy.deepcopy(state)
+    state["normalizers"]["obs"] = None  # a checkpoint of a run trained without observation normalisation
+    with pytest.raises(ValueError, match=r"ppo\.obs_normalization .* no obs normaliser statistics"):
+        train(_config(obs_normalization=True), MemorySink(), resume=state)
