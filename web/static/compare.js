@@ -1,7 +1,10 @@
 // Compare page: draws exactly what GET /api/compare computed — per group the centre line, the 95% band,
 // n per grid point — plus per-seed traces on demand, the threshold as a line with each group's time to reach
 // it, and the time-to-threshold table. The y range fits the means and the seeds' data; a band reaching beyond
-// it (a t interval at n = 2 is wide) is clipped at the plot's edge and marked there.
+// it (a t interval at n = 2 is wide) is clipped at the plot's edge and marked there. Each group is drawn over
+// the x its runs have data for (its extent) and no further. Also from the answer: what was chosen by default
+// and why, the runs left out (with a way to include them), the probability of improvement between groups in
+// words, and parallel coordinates of the config fields that vary against the final metric.
 "use strict";
 
 (() => {
@@ -10,7 +13,7 @@
   const { unitOf, isFraction } = MetricNames;
   const form = document.getElementById("compare-form");
   const chart = document.getElementById("compare-chart");
-  const FIELDS = ["run_ids", "group", "tag", "status", "metric", "group_by", "x", "center", "band", "points", "threshold", "direction"];
+  const FIELDS = ["run_ids", "group", "tag", "status", "include", "metric", "group_by", "x", "center", "band", "points", "threshold", "direction"];
   const GROUP_BY_HINTS = ["group", "algo", "env.id", "env.num_envs", "seed", "sac.batch_size", "sac.policy_lr", "sac.q_lr",
     "sac.num_q", "sac.replay.kind", "ppo.num_steps", "ppo.learning_rate", "env.staggered_reset"];
   let answer = null;
@@ -122,7 +125,7 @@
     const centre = answer.method.center === "iqm" ? "IQM" : "mean";
     const fmt = yFormat();
     clipped = [];
-    answer.groups.forEach((g, gi) => {
+    answer.groups.map(withinExtent).forEach((g, gi) => {
       const color = PALETTE[gi % PALETTE.length];
       const name = plotlyText(`${g.label} (n=${g.n_runs})`);
       const band = range ? clipBand(g, range) : { low: g.low, high: g.high, top: [], bottom: [], count: 0 };
@@ -170,13 +173,24 @@
     return out;
   }
 
+  // The group's grid points inside the x its runs have data for: a curve is never drawn past where they stop.
+  function withinExtent(g) {
+    const ext = g.extent;
+    if (!ext || !g.x.length) return g;
+    const keep = g.x.map((x) => x >= ext.x_first && x <= ext.x_last);
+    if (keep.every(Boolean)) return g;
+    const pick = (values) => values.filter((_, i) => keep[i]);
+    return { ...g, x: pick(g.x), center: pick(g.center), low: pick(g.low), high: pick(g.high), n: pick(g.n),
+      traces: (g.traces || []).map((t) => ({ ...t, y: pick(t.y) })) };
+  }
+
   // Where a group's mean first reaches the threshold, on the threshold line, with its interval as an error bar
   // (drawn from 0 at the least: a time or a step count is never negative).
   function reachTrace(g, color, gi, name) {
     const r = g.time_to_threshold;
     if (!answer.threshold || !r || r.mean === null || r.mean === undefined) return [];
     const hasCi = r.low !== null && r.high !== null;
-    const low = hasCi ? Math.max(0, r.low) : r.mean;
+    const low = hasCi ? Math.max(0, r.low) : r.mean; // the server cuts it at 0 already
     const label = hasCi ? `${fmtX(r.mean)} (95% CI ${fmtX(low)} – ${fmtX(r.high)})` : fmtX(r.mean);
     return [{
       x: [r.mean], y: [answer.threshold.value], mode: "markers", legendgroup: `g${gi}`, showlegend: false,
@@ -201,9 +215,20 @@
         bgcolor: "rgba(255,255,255,0.8)" });
     }
     const seconds = answer.x_axis !== "step";
-    // x spans the groups' grids: an interval of the time to threshold may reach past them (it is cut there).
-    const xs = answer.groups.filter((g) => g.x.length).flatMap((g) => [g.x[0], g.x[g.x.length - 1]]);
+    // x spans the groups' extents: an interval of the time to threshold may reach past them (it is cut there).
+    const spans = answer.groups.filter((g) => g.extent);
+    const xs = spans.flatMap((g) => [g.extent.x_first, g.extent.x_last]);
     const xRange = xs.length && Math.max(...xs) > Math.min(...xs) ? { range: [Math.min(...xs), Math.max(...xs)], autorange: false } : {};
+    // Where a group's data end before the others', a dotted line in its colour says so.
+    const lastX = Math.max(...xs);
+    answer.groups.forEach((g, gi) => {
+      if (!g.extent || !(g.extent.x_last < lastX)) return;
+      const color = PALETTE[gi % PALETTE.length];
+      shapes.push({ type: "line", name: "data-end", xref: "x", x0: g.extent.x_last, x1: g.extent.x_last, yref: "y domain", y0: 0, y1: 1,
+        line: { color, width: 1, dash: "dot" } });
+      annotations.push({ xref: "x", x: g.extent.x_last, yref: "y domain", y: 0, xanchor: "right", yanchor: "bottom", showarrow: false,
+        textangle: -90, text: plotlyText(`${g.label}: data end`), font: { size: 10, color } });
+    });
     const layout = plotlyLayout({
       height: 520,
       xaxis: { title: { text: plotlyText(xTitle()) }, gridcolor: "#eee", zeroline: false, anchor: "y2",
@@ -261,18 +286,20 @@
       return;
     }
     const t = answer.threshold;
-    root.append(el("p", { class: "muted", text: `first ${answer.x_label} at which ${answer.metric} ${t.direction === "above" ? "≥" : "≤"} ${t.value}; mean over the seeds that got there, Student-t 95% interval` }));
+    root.append(el("p", { class: "muted", text: `first ${answer.x_label} at which ${answer.metric} ${t.direction === "above" ? "≥" : "≤"} ${t.value}; mean over the seeds that got there, Student-t 95% interval cut at 0; seeds that never get there are censored at the end of their data (not in the mean)` }));
     const what = answer.x_axis === "step" ? "a step count" : "a time";
     const rows = answer.groups.map((g) => {
       const r = g.time_to_threshold;
       const perRun = r.per_run || [];
-      const { num, unit } = xScale([r.mean, r.low, r.high, ...perRun.map((p) => p.x)]);
+      const censored = new Map((r.censored || []).map((c) => [c.run_id, c.at]));
+      const { num, unit } = xScale([r.mean, r.low, r.high, ...perRun.map((p) => p.x), ...censored.values()]);
       const names = new Map((g.runs || []).map((run) => [run.id, run.name || `run ${run.id}`]));
       let ci = "—";
       if (r.low !== null && r.high !== null) {
-        // The t interval can reach below 0 at small n; the time itself cannot, so the interval is cut at 0.
-        const low = r.low < 0
-          ? el("span", { class: "clipped-bound", text: "0", title: `the interval's lower end is ${num(r.low)}${unit}; ${what} is never negative, so it is cut at 0` })
+        // The t interval can reach below 0 at small n; the time itself cannot, so the server cuts it at 0.
+        const below = r.low_clipped ? r.low_unbounded : r.low < 0 ? r.low : null;
+        const low = below !== null && below !== undefined
+          ? el("span", { class: "clipped-bound", text: "0", title: `the t interval's lower end is ${num(below)}${unit}; ${what} is never negative, so it is cut at 0` })
           : num(r.low);
         ci = [low, ` – ${num(r.high)}${unit}`];
       }
@@ -281,13 +308,113 @@
         el("td", { class: "num reached", text: `${r.reached} of ${r.n_runs}` }),
         el("td", { class: "num mean", text: r.mean === null ? "—" : `${num(r.mean)}${unit}` }),
         el("td", { class: "num ci" }, ci),
-        el("td", { class: "per-seed", text: perRun.map((p) => `${names.get(p.run_id) || `run ${p.run_id}`}: ${p.x === null ? "not reached" : `${num(p.x)}${unit}`}`).join(", ") }),
+        el("td", { class: "per-seed", text: perRun.map((p) => `${names.get(p.run_id) || `run ${p.run_id}`}: ${p.x !== null ? `${num(p.x)}${unit}`
+          : censored.get(p.run_id) !== undefined && censored.get(p.run_id) !== null ? `not reached by ${num(censored.get(p.run_id))}${unit} (censored)` : "not reached"}`).join(", ") }),
         el("td", { class: "notes", text: (r.notes || []).join("; ") }),
       );
     });
     root.append(el("table", { class: "data", id: "threshold-table" },
       el("thead", {}, el("tr", {}, ...["group", "reached", "mean", "95% CI", "per seed", "notes"].map((h) => el("th", { text: h })))),
       el("tbody", {}, rows)));
+  }
+
+  // What the answer chose because the query left it open, and why: the metric and the grouping.
+  function choices() {
+    const root = clear(document.getElementById("compare-choices"));
+    const m = answer.metric_choice;
+    if (m && m.default) {
+      root.append(el("div", { class: "choice metric-choice" }, "metric ", el("strong", { text: answer.metric }),
+        ` — chosen by default: ${m.reason}`));
+    }
+    const g = answer.grouping;
+    if (g && g.default) {
+      root.append(el("div", { class: "choice grouping-choice" }, "grouped by ", el("strong", { text: g.group_by.join(", ") }),
+        ` — chosen by default: ${g.reason}`));
+    }
+    form.elements.metric.placeholder = m && m.default ? `default: ${answer.metric}` : "default: a return all runs log";
+    form.elements.group_by.placeholder = g && g.default ? `default: ${g.group_by.join(",")}` : "default: the config fields that differ";
+  }
+
+  function includedStatuses() {
+    return new Set(String(form.elements.include.value || "").split(",").map((s) => s.trim()).filter(Boolean));
+  }
+
+  function toggleInclude(status, on) {
+    const set = includedStatuses();
+    if (on) set.add(status);
+    else set.delete(status);
+    form.elements.include.value = [...set].join(",");
+    run(true);
+  }
+
+  // The runs left out (not succeeded), each with its reason, and a box per status that brings them in.
+  function excludedList() {
+    const root = clear(document.getElementById("compare-excluded"));
+    const sel = answer.selection;
+    if (!sel) return;
+    if (sel.fallback) root.append(el("div", { class: "warning fallback" }, el("strong", { text: "No finished runs" }), `: ${sel.fallback}`));
+    const included = includedStatuses();
+    const counts = new Map(Object.entries(sel.excluded_by_status || {}));
+    for (const u of sel.unfinished_compared || []) if (!sel.fallback) counts.set(u.status, (counts.get(u.status) || 0) + 1);
+    for (const status of included) if (status !== "all" && !counts.has(status)) counts.set(status, 0);
+    if (!sel.excluded.length && !counts.size && !included.has("all")) return;
+    const box = el("div", { class: "warning excluded", id: "excluded-runs" });
+    if (sel.excluded.length) {
+      box.append(el("strong", { text: `Left out: ${sel.excluded.length} of ${sel.selected} runs` }),
+        ` — ${sel.rule}.`,
+        el("ul", {}, ...sel.excluded.map((e) => el("li", { class: "excluded-run", dataset: { status: e.status } },
+          el("a", { href: `/runs/${e.run_id}`, text: e.name || `run ${e.run_id}` }), e.group ? ` (${e.group})` : "", `: ${e.reason}`))));
+    } else if ((sel.unfinished_compared || []).length) {
+      box.append(el("strong", { text: `Compared although not succeeded: ${sel.unfinished_compared.length} runs` }), ` — ${sel.rule}.`);
+    }
+    const boxes = [...counts.entries()].map(([status, n]) => el("label", { class: "include-status" },
+      el("input", { type: "checkbox", value: status, checked: included.has(status) || included.has("all"),
+        onchange: (ev) => toggleInclude(status, ev.target.checked) }),
+      ` include ${status}${n ? ` (${n})` : ""}`));
+    if (boxes.length) box.append(el("div", { class: "include-boxes" }, ...boxes));
+    root.append(box);
+  }
+
+  // P(A > B) between groups, in words, as the server wrote it.
+  function improvementList() {
+    const root = clear(document.getElementById("compare-improvement"));
+    const imp = answer.improvement;
+    if (!imp) {
+      root.append(el("p", { class: "muted", text: "With two groups or more: how likely a run of one beats a run of the other." }));
+      return;
+    }
+    const items = [];
+    for (const p of imp.pairs) {
+      items.push(el("li", { class: "improvement final", text: p.final.text }));
+      if (p.time_to_threshold) items.push(el("li", { class: "improvement threshold", text: p.time_to_threshold.text || p.time_to_threshold.note }));
+    }
+    root.append(el("ul", { id: "improvement-list" }, ...items),
+      el("p", { class: "muted", text: `${imp.method}. Final: ${imp.final}.${answer.threshold ? ` Time to threshold: ${imp.time_to_threshold}.` : ""} Pairs: ${imp.pairs_of}.` }));
+  }
+
+  // One line per run across the config fields that vary, ending on its final metric (plotly's parcoords).
+  function parallelChart() {
+    const div = document.getElementById("compare-parallel");
+    const note = document.getElementById("compare-parallel-note");
+    const par = answer.parallel;
+    if (!par || !par.fields.length) {
+      Plotly.purge(div);
+      note.textContent = par ? (par.note || "") : "";
+      return;
+    }
+    note.textContent = par.note || `${par.runs.length} runs; colour: ${par.metric.label} (${par.metric.higher_is_better ? "higher" : "lower"} is better)`;
+    const dims = par.fields.map((f) => {
+      const label = plotlyText(f.same_split && f.same_split.length ? `${f.path} (+${f.same_split.length})` : f.path);
+      if (f.kind === "numeric") return { label, values: f.values };
+      const ticks = f.categories.map((_, i) => i);
+      return { label, values: f.values, tickvals: ticks, ticktext: f.categories.map(plotlyText), range: [-0.25, Math.max(0.25, f.categories.length - 0.75)] };
+    });
+    dims.push({ label: plotlyText(par.metric.label), values: par.metric.values });
+    const trace = { type: "parcoords", dimensions: dims,
+      line: { color: par.metric.values, colorscale: "Viridis", reversescale: !par.metric.higher_is_better, showscale: true,
+        colorbar: { title: { text: plotlyText(par.metric.label) } } },
+      meta: { kind: "parallel" } };
+    Plotly.react(div, [trace], plotlyLayout({ height: 360, margin: { l: 64, r: 64, t: 48, b: 24 } }), plotlyConfig);
   }
 
   function suggest(runs) {
@@ -344,8 +471,8 @@
       }
       answer = null;
       Plotly.purge(chart);
-      clear(document.getElementById("compare-groups"));
-      clear(document.getElementById("compare-warnings"));
+      Plotly.purge(document.getElementById("compare-parallel"));
+      for (const id of ["compare-groups", "compare-warnings", "compare-choices", "compare-excluded"]) clear(document.getElementById(id));
       flash(err.message);
       return;
     }
@@ -354,8 +481,12 @@
     document.getElementById("compare-method").textContent = `${answer.method.description} · x: ${answer.x_label}`;
     drawChart();
     warnings(); // after drawChart, which finds the clipped bands
+    choices();
+    excludedList();
     groupsTable();
     thresholdTable();
+    improvementList();
+    parallelChart();
   }
 
   form.addEventListener("submit", (event) => {
