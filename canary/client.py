@@ -26,6 +26,8 @@ from canary.version import __version__
 
 # Statuses worth trying again: the request was fine, the server was not ready for it.
 _RETRYABLE_STATUS = {408, 425, 429, 500, 502, 503, 504}
+# How a worker can report a job ended (stopped: early on request or by its collapse policy, training kept).
+JOB_ENDS = ("succeeded", "stopped", "failed", "cancelled")
 
 
 def _detail(response: httpx.Response) -> str:
@@ -353,8 +355,10 @@ class CanaryClient:
         summary: Mapping[str, Any] | None = None,
     ) -> dict[str, Any]:
         """Report a job's end (succeeded, failed or cancelled). Raises LeaseLost when the lease is not ours."""
-        if status not in ("succeeded", "failed", "cancelled"):
-            raise CanaryError(f"job status must be succeeded, failed or cancelled, got {status!r}")
+        if status not in JOB_ENDS:
+            raise CanaryError(
+                f"job status must be {', '.join(JOB_ENDS[:-1])} or {JOB_ENDS[-1]}, got {status!r}"
+            )
         body: dict[str, Any] = {"worker_id": worker_id, "status": status}
         if error is not None:
             body["error"] = error

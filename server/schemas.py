@@ -201,6 +201,10 @@ class JobRef(APIModel):
     id: int
     run_id: int
     status: str
+    seed: int | None = None
+    run_name: str | None = Field(
+        default=None, description="the run's name (the config's, else algo-env-sSEED)"
+    )
 
 
 class SubmitWarning(APIModel):
@@ -232,7 +236,10 @@ class JobOut(APIModel):
     run_id: int
     status: str
     priority: int
-    attempts: int
+    attempts: int = Field(description="leases lost so far (each one is retried until max_attempts)")
+    attempt: int = Field(
+        default=1, description="the attempt the job is on, or ended on, from 1 (as the worker logs it)"
+    )
     max_attempts: int
     worker_id: str | None
     lease_expires_at: datetime | None
@@ -384,7 +391,9 @@ class RunPatch(RequestModel):
 class RunFinish(RequestModel):
     """POST /api/runs/{id}/finish: the final status and summary of an SDK run."""
 
-    status: Literal["succeeded", "failed", "cancelled"] = "succeeded"
+    status: Literal["succeeded", "stopped", "failed", "cancelled"] = Field(
+        default="succeeded", description="stopped: ended early on purpose (e.g. an early-stopping rule)"
+    )
     summary: FreeFormDict | None = None
     error: str | None = Field(default=None, description="what went wrong, for a failed run")
 
@@ -515,7 +524,7 @@ class HeartbeatOut(APIModel):
 
 class CompleteRequest(RequestModel):
     worker_id: str = WorkerId
-    status: Literal["succeeded", "failed", "cancelled"]
+    status: Literal["succeeded", "stopped", "failed", "cancelled"]
     error: str | None = None
     summary: FreeFormDict | None = None
 

@@ -209,8 +209,9 @@ def test_a_real_sac_run_whose_critic_diverges_is_stopped_with_a_final_checkpoint
     final = wait_job(client, int(job["id"]))
     assert worker.wait(timeout=60) == 0
     run = client.get_run(int(job["run_id"]))
-    assert final["status"] == "succeeded", (final, run)
+    assert (final["status"], run["status"]) == ("stopped", "stopped"), (final, run)
     assert run["summary"].get("stopped_early") is True, (final, run)
+    assert str(run["summary"].get("stop_reason")).startswith("collapse policy: non_finite"), run["summary"]
     [alert] = client.list_alerts(int(job["run_id"]))
     assert alert["signature"] == "non_finite"
     assert alert["onset_step"] == 600
@@ -232,8 +233,9 @@ def test_a_real_sac_run_that_keeps_diverging_is_rolled_back_at_most_max_rollback
     final = wait_job(client, job_id)
     assert worker.wait(timeout=60) == 0
     run = client.get_run(run_id)
-    assert final["status"] == "succeeded", (final, run)
+    assert (final["status"], run["status"]) == ("stopped", "stopped"), (final, run)
     assert run["summary"].get("stopped_early") is True, (final, run)
+    assert str(run["summary"].get("stop_reason")).startswith("collapse policy: non_finite"), run["summary"]
     assert final["rollbacks"] == 1
     why = [e["reason"] for e in final["events"]]
     assert sum("rolling back" in r for r in why) == 1

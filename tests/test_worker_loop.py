@@ -223,13 +223,23 @@ def test_cancel_from_heartbeat_is_passed_to_the_child_and_reported_cancelled() -
     assert clock.now < 10  # it did not train to the end
 
 
-def test_stop_is_reported_succeeded_and_marked_stopped_early() -> None:
+def test_stop_is_reported_stopped_and_marked_stopped_early() -> None:
     clock = Clock()
     client = FakeClient([job(1)], heartbeat=lambda n: {"action": "stop"})
     worker, _ = make(client, clock, duration=100.0)
     worker.run()
-    assert client.completed[0]["status"] == "succeeded"
+    assert client.completed[0]["status"] == "stopped"
     assert client.completed[0]["summary"]["stopped_early"] is True
+
+
+def test_a_child_ignoring_a_stop_is_killed_after_the_grace_period_and_reported_stopped() -> None:
+    clock = Clock()
+    client = FakeClient([job(1)], heartbeat=lambda n: {"action": "stop"})
+    worker, executor = make(client, clock, duration=100.0, obeys=False)
+    worker.run()
+    assert executor.executions[0].killed
+    assert client.completed[0]["status"] == "stopped"
+    assert client.completed[0]["summary"] == {"stopped_early": True, "killed_after_grace": True}
 
 
 def test_a_cancel_overrides_an_earlier_stop() -> None:

@@ -6,7 +6,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-TERMINAL = ("succeeded", "failed", "cancelled")
+TERMINAL = ("succeeded", "stopped", "failed", "cancelled")
 
 
 def ppo_config(

@@ -8,7 +8,7 @@ How a job ends, and what the worker tells the server:
 | the child …                                   | report                                        |
 | --------------------------------------------- | --------------------------------------------- |
 | finished training                             | complete `succeeded` with the summary         |
-| obeyed a `stop` (collapse policy, or asked)   | complete `succeeded`, summary says it stopped |
+| obeyed a `stop` (collapse policy, or asked)   | complete `stopped`, what it trained is kept   |
 | obeyed a `cancel`                             | complete `cancelled`                          |
 | obeyed a `rollback`                           | none yet: a new child resumes from the checkpoint the heartbeat named |
 | obeyed a `release` (this worker shuts down)   | release: back to the queue, no attempt counted |
@@ -112,7 +112,7 @@ class Report:
     """What the worker tells the server about a finished child."""
 
     kind: Literal["complete", "release", "none"]
-    status: Literal["succeeded", "failed", "cancelled"] | None = None
+    status: Literal["succeeded", "stopped", "failed", "cancelled"] | None = None
     error: str | None = None
     summary: dict[str, Any] = field(default_factory=dict)
     reason: str | None = None
@@ -156,7 +156,7 @@ def decide_report(exit: ChildExit, *, requested: StopReason | None, lease_lost: 
             return Report("complete", status="succeeded", summary=summary)
         if outcome == "stop":
             summary["stopped_early"] = True
-            return Report("complete", status="succeeded", summary=summary)
+            return Report("complete", status="stopped", summary=summary)
         if outcome == "cancel":
             return Report("complete", status="cancelled", summary=summary)
         if outcome in ("rollback", "release"):
@@ -172,7 +172,7 @@ def decide_report(exit: ChildExit, *, requested: StopReason | None, lease_lost: 
         if requested == "cancel":
             return Report("complete", status="cancelled", summary={"killed_after_grace": True})
         return Report(
-            "complete", status="succeeded", summary={"stopped_early": True, "killed_after_grace": True}
+            "complete", status="stopped", summary={"stopped_early": True, "killed_after_grace": True}
         )
     failure = _reported_failure(result)
     if exit.returncode > 0 and failure is not None:

@@ -63,7 +63,7 @@ def submit_jobs(body: JobSubmit, settings: SettingsDep, session: WriteSession) -
         ),
     )
     return JobsSubmitted(
-        jobs=[JobRef(id=j.id, run_id=j.run_id, status=j.status) for j in jobs],
+        jobs=[JobRef.model_validate(ref) for ref in service.job_refs(session, jobs)],
         warnings=[SubmitWarning.model_validate(w) for w in warnings],
     )
 

@@ -240,6 +240,18 @@ def submit(
     return jobs
 
 
+def job_refs(session: Session, jobs: Sequence[Job]) -> list[dict[str, Any]]:
+    """What a submission answers per job: its id, run, status, seed and the run's name."""
+    refs = []
+    for job in jobs:
+        run = session.get(Run, job.run_id)  # just created in this session: no query
+        assert run is not None
+        refs.append(
+            {"id": job.id, "run_id": job.run_id, "status": job.status, "seed": run.seed, "run_name": run.name}
+        )
+    return refs
+
+
 def stop(session: Session, *, job_id: int, now: datetime) -> Job:
     """Ask a running job to stop cleanly: its trainer writes a final checkpoint and the job ends stopped."""
     return queue.request_action(session, job_id=job_id, action="stop", now=now, reason="stop asked by user")
