@@ -15,6 +15,17 @@ from typing import Any
 import torch
 
 
+def stop_bootstrap_flag(terminated: torch.Tensor, truncated: torch.Tensor, mode: str) -> torch.Tensor:
+    """1.0 where the bootstrap from the next state is cut, per `bootstrap_at_done` (truncated|always|never)."""
+    if mode == "truncated":
+        return terminated.float()
+    if mode == "always":
+        return torch.zeros_like(terminated, dtype=torch.float32)
+    if mode == "never":
+        return (terminated | truncated).float()
+    raise ValueError(f"bootstrap_at_done must be truncated, always or never, got {mode!r}")
+
+
 @dataclass
 class Batch:
     """One sampled batch. `weights` are PER importance-sampling weights (ones otherwise); `indices` address
@@ -294,7 +305,9 @@ class PrioritizedReplayBuffer(ReplayBuffer):
             raise ValueError(
                 f"indices {list(indices.shape)} and td_errors {list(td_errors.shape)} differ in shape"
             )
-        priority = td_errors.detach().abs().to(torch.float64) + self.eps
+        # The batch may have moved to the training device (sac.buffer_device differs); the tree lives here.
+        indices = indices.to(self.device)
+        priority = td_errors.detach().to(self.device, torch.float64).abs() + self.eps
         self.max_priority = torch.maximum(self.max_priority, priority.max())
         self.tree.set(indices, priority**self.alpha)
 
@@ -340,8 +353,13 @@ class HindsightReplayBuffer(ReplayBuffer):
     next_obs) is replaced by a goal the same episode achieved: "future" draws uniformly from this step to the
     episode's end, inclusive (so k = 4 relabels 80%); "final" takes the episode's last achieved goal; "episode"
     draws from the whole episode. Rewards of relabelled transitions are recomputed with `reward_fn(achieved
-    next goal, new desired goal)`; the stored stop-bootstrap flag is kept (goal envs usually never terminate).
-    An episode still running ends, for relabelling, at its latest stored step.
+    next goal, new desired goal)`. So is whether a relabelled transition ends its episode, where the env says
+    (`terminated_fn`, Gymnasium-Robotics' `compute_terminated`): a task that terminates on success stored a
+    terminal flag for its own goal, which says nothing of the new one (and a step that reaches the new goal is
+    terminal under it); the stop-bootstrap flag is then rebuilt with the run's `bootstrap_at_done`. Without
+    a `terminated_fn` the stored flag is kept (goal envs usually never terminate). An episode still running
+    ends, for relabelling, at its latest stored step; `close_running_episodes` ends them all there (a resume
+    that could not restore the envs starts fresh episodes, which must not continue the stored ones).
     """
 
     def __init__(
@@ -358,6 +376,8 @@ class HindsightReplayBuffer(ReplayBuffer):
         action_dtype: torch.dtype = torch.float32,
         k: int = 4,
         strategy: str = "future",
+        terminated_fn: RewardFn | None = None,
+        bootstrap_at_done: str = "truncated",
     ) -> None:
         super().__init__(
             obs_dim=obs_dim,
@@ -373,6 +393,11 @@ class HindsightReplayBuffer(ReplayBuffer):
             raise ValueError(f"HER strategy must be future, final or episode, got {strategy!r}")
         self.achieved_goal, self.desired_goal = _check_goal_slices(achieved_goal, desired_goal, obs_dim)
         self.reward_fn = reward_fn
+        self.terminated_fn = terminated_fn
+        stop_bootstrap_flag(
+            torch.zeros(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool), bootstrap_at_done
+        )
+        self.bootstrap_at_done = bootstrap_at_done
         self.k = k
         self.strategy = strategy
         self.relabel_fraction = 1.0 - 1.0 / (k + 1)
@@ -382,6 +407,9 @@ class HindsightReplayBuffer(ReplayBuffer):
         self.episode_end = torch.full((t, n), -1, dtype=torch.long, device=self.device)
         self._current_start = torch.zeros(n, dtype=torch.long, device=self.device)
         self._env_index = torch.arange(n, device=self.device)
+        # Why each stored step ended (if it did), so a relabelled transition's flag can be rebuilt.
+        self.terminated = torch.zeros(t, n, dtype=torch.bool, device=self.device)
+        self.truncated = torch.zeros(t, n, dtype=torch.bool, device=self.device)
 
     def add(
         self,
@@ -392,12 +420,17 @@ class HindsightReplayBuffer(ReplayBuffer):
         stop_bootstrap: torch.Tensor,
         *,
         episode_done: torch.Tensor | None = None,
+        terminated: torch.Tensor | None = None,
+        truncated: torch.Tensor | None = None,
     ) -> int:
-        """Store one step; `episode_done` [N] (terminated | truncated) closes those envs' episodes."""
+        """Store one step; `episode_done` [N] (terminated | truncated) closes those envs' episodes, and
+        `terminated`/`truncated` [N] say which of the two (what a relabelled flag is rebuilt from)."""
         step = self.steps_added
         row = super().add(obs, actions, rewards, next_obs, stop_bootstrap)
         self.episode_start[row] = self._current_start
         self.episode_end[row] = -1
+        self.terminated[row] = False if terminated is None else terminated.to(self.device, torch.bool)
+        self.truncated[row] = False if truncated is None else truncated.to(self.device, torch.bool)
         if episode_done is not None:
             done = episode_done.to(device=self.device, dtype=torch.bool)
             if done.shape != (self.num_envs,):
@@ -407,6 +440,14 @@ class HindsightReplayBuffer(ReplayBuffer):
                 self._close_episodes(envs, step)
                 self._current_start[envs] = step + 1
         return row
+
+    def close_running_episodes(self) -> None:
+        """End every env's running episode at its latest stored step; the next step added starts new ones."""
+        latest = self.steps_added - 1
+        running = self._env_index[self._current_start <= latest]
+        if latest >= 0 and running.numel():
+            self._close_episodes(running, latest)
+        self._current_start[:] = self.steps_added
 
     def _close_episodes(self, envs: torch.Tensor, step: int) -> None:
         oldest = max(0, self.steps_added - self.steps_per_env)
@@ -451,6 +492,14 @@ class HindsightReplayBuffer(ReplayBuffer):
         batch.next_obs[:, self.desired_goal] = desired
         recomputed = self.reward_fn(batch.next_obs[:, self.achieved_goal], desired).to(batch.rewards.dtype)
         batch.rewards = torch.where(relabel, recomputed, batch.rewards)
+        if self.terminated_fn is not None:
+            ends = self.terminated_fn(batch.next_obs[:, self.achieved_goal], desired).to(
+                self.device, torch.bool
+            )
+            rebuilt = stop_bootstrap_flag(ends, self.truncated[row, env], self.bootstrap_at_done)
+            batch.stop_bootstrap = torch.where(
+                relabel, rebuilt.to(batch.stop_bootstrap.dtype), batch.stop_bootstrap
+            )
         return batch
 
     def state_dict(self) -> dict[str, Any]:
@@ -460,6 +509,8 @@ class HindsightReplayBuffer(ReplayBuffer):
             episode_start=self.episode_start[:rows].cpu().clone(),
             episode_end=self.episode_end[:rows].cpu().clone(),
             current_start=self._current_start.cpu().clone(),
+            terminated=self.terminated[:rows].cpu().clone(),
+            truncated=self.truncated[:rows].cpu().clone(),
         )
         return state
 
@@ -469,3 +520,8 @@ class HindsightReplayBuffer(ReplayBuffer):
         self.episode_start[:rows] = state["episode_start"].to(self.device)
         self.episode_end[:rows] = state["episode_end"].to(self.device)
         self._current_start = state["current_start"].to(self.device)
+        # states saved before the two flags were kept: a stored stop flag is the best reading of a termination
+        self.terminated[:rows] = (
+            state["terminated"].to(self.device) if "terminated" in state else self.stop_bootstrap[:rows] > 0
+        )
+        self.truncated[:rows] = state["truncated"].to(self.device) if "truncated" in state else False

@@ -39,7 +39,13 @@ from rl.evaluation import evaluate
 from rl.networks import CategoricalActor, CriticEnsemble, SquashedGaussianActor
 from rl.normalize import ObsNormalizer
 from rl.recording import eval_recorder
-from rl.replay import Batch, HindsightReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer
+from rl.replay import (
+    Batch,
+    HindsightReplayBuffer,
+    PrioritizedReplayBuffer,
+    ReplayBuffer,
+    stop_bootstrap_flag,
+)
 from rl.result import TrainResult
 from rl.seeding import get_rng_state, seed_everything, set_rng_state
 from rl.sink import StopReason, TrainingSink
@@ -63,17 +69,6 @@ def draw_critics(
     # Drawn on the CPU generator (the same stream on every device), then moved to where the critics live.
     members = torch.randperm(num_q, generator=generator)[:min_q]
     return members if device is None else members.to(device)
-
-
-def stop_bootstrap_flag(terminated: torch.Tensor, truncated: torch.Tensor, mode: str) -> torch.Tensor:
-    """1.0 where the bootstrap from the next state is cut, per `bootstrap_at_done` (truncated|always|never)."""
-    if mode == "truncated":
-        return terminated.float()
-    if mode == "always":
-        return torch.zeros_like(terminated, dtype=torch.float32)
-    if mode == "never":
-        return (terminated | truncated).float()
-    raise ValueError(f"bootstrap_at_done must be truncated, always or never, got {mode!r}")
 
 
 def sac_critic_target(
@@ -416,6 +411,12 @@ def make_replay(cfg: SACConfig, envs: VecEnv, device: torch.device) -> ReplayBuf
         reward_fn=lambda achieved, desired: envs.compute_reward(achieved, desired, None),
         k=rep.her_k,
         strategy=rep.her_strategy,
+        terminated_fn=(
+            (lambda achieved, desired: envs.compute_terminated(achieved, desired, None))
+            if envs.knows_terminations
+            else None
+        ),
+        bootstrap_at_done=cfg.bootstrap_at_done,
     )
 
 
@@ -602,6 +603,7 @@ def _run(
                     replay.add(
                         obs, actions, result.reward, result.final_obs, stop,
                         episode_done=result.terminated | result.truncated,
+                        terminated=result.terminated, truncated=result.truncated,
                     )  # fmt: skip
                 else:
                     replay.add(obs, actions, result.reward, result.final_obs, stop)
@@ -778,6 +780,8 @@ def _restore(
         obs = extra["obs"].to(envs.device)
     else:
         obs = envs.reset(seed=config.seed + int(state["step"]))
+        if isinstance(replay, HindsightReplayBuffer):
+            replay.close_running_episodes()  # fresh episodes: the stored ones must not run on into them
     return (
         int(state["step"]),
         int(extra["updates"]),

@@ -257,3 +257,65 @@ def test_her_state_round_trip_and_bad_layout() -> None:
         )  # fmt: skip
     with pytest.raises(ValueError, match="strategy"):
         _her(capacity=8, num_envs=1, strategy="random")
+
+
+def test_her_episodes_running_at_a_resume_without_env_state_end_there() -> None:
+    """A resume that cannot restore the envs starts fresh episodes: the stored running ones end at their last
+    step, so "future" goals never come from the episode that follows the resume."""
+    before = _her(capacity=100, num_envs=1)
+    _episode_steps(before, [6], 1)  # an episode of 6 steps, still running when the checkpoint is taken
+    before.episode_end[:] = -1  # (the helper closes its last episode; at a checkpoint it is still running)
+    before._current_start[:] = 0
+    after = _her(capacity=100, num_envs=1)
+    after.load_state_dict(before.state_dict())
+    after.close_running_episodes()
+    _episode_steps(after, [0, 5], 1)  # the fresh episode after the resume: achieved goals 100..104
+    batch = after.sample(3000, generator=torch.Generator().manual_seed(0))
+    relabelled = batch.obs[:, 2] != -7.0
+    own = torch.div(batch.next_obs[relabelled, 1], 100, rounding_mode="floor")
+    goal = torch.div(batch.obs[relabelled, 2], 100, rounding_mode="floor")
+    assert (own == 0).any()
+    assert (own == 1).any()
+    assert torch.equal(goal, own)  # no goal crosses the resume
+
+
+def test_her_relabelled_transitions_rebuild_their_terminal_flag_for_the_new_goal() -> None:
+    """For a task that terminates on success, the stored flag belongs to the stored goal: a relabelled
+    transition is terminal exactly where it reaches its new goal (bootstrap_at_done 'truncated')."""
+    buffer = HindsightReplayBuffer(
+        obs_dim=3, action_shape=(1,), capacity=100, num_envs=1, achieved_goal=ACHIEVED, desired_goal=DESIRED,
+        reward_fn=_reach_reward, terminated_fn=lambda a, d: (a - d).abs().sum(-1) < 0.01,
+    )  # fmt: skip
+    for t in range(5):  # one episode that reaches its own goal (4.0) at its last step and terminates there
+        done = torch.tensor([t == 4])
+        obs = torch.tensor([[float(t), float(t - 1), 4.0]])
+        next_obs = torch.tensor([[float(t + 1), float(t), 4.0]])
+        buffer.add(
+            obs, torch.zeros(1, 1), _reach_reward(next_obs[:, 1:2], next_obs[:, 2:3]), next_obs, done.float(),
+            episode_done=done, terminated=done, truncated=torch.tensor([False]),
+        )  # fmt: skip
+    batch = buffer.sample(4000, generator=torch.Generator().manual_seed(0))
+    relabelled = batch.obs[:, 2] != 4.0
+    reached = (batch.next_obs[:, 1] - batch.obs[:, 2]).abs() < 0.01
+    assert relabelled.any()
+    assert (reached & relabelled).any()
+    assert (~reached & relabelled).any()
+    assert torch.equal(batch.stop_bootstrap[relabelled], reached[relabelled].float())
+    kept = ~relabelled  # the stored goal: the stored flag, terminal only at the success step
+    assert torch.equal(batch.stop_bootstrap[kept], (batch.next_obs[kept, 1] == 4.0).float())
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA: the batch moves to another device")
+def test_prioritized_priorities_accept_a_batch_moved_to_another_device() -> None:
+    """sac.buffer_device may differ from the training device: indices and TD errors come back from there."""
+    buffer = PrioritizedReplayBuffer(obs_dim=1, action_shape=(1,), capacity=8, num_envs=1)
+    for i in range(4):
+        buffer.add(
+            torch.tensor([[float(i)]]), torch.zeros(1, 1), torch.zeros(1), torch.zeros(1, 1), torch.zeros(1)
+        )
+    batch = buffer.sample(4, generator=torch.Generator().manual_seed(0))
+    buffer.update_priorities(batch.indices.to("cuda"), torch.ones(4, device="cuda"))
+    assert buffer.tree.get(batch.indices).allclose(
+        torch.full((4,), (1.0 + buffer.eps) ** buffer.alpha, dtype=torch.float64)
+    )

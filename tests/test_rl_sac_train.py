@@ -3,6 +3,7 @@ and runs with prioritized and hindsight replay (HER on a small goal-conditioned 
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any
 
@@ -221,3 +222,29 @@ def test_sac_on_maniskill_pickcube_cpu_logs_success() -> None:
     assert sink.series("eval/success_once")
     assert sink.series("train/success_once")
     assert all(np.isfinite(v) for _, v in sink.series("losses/qf_loss"))
+
+
+def test_her_episodes_do_not_run_on_across_a_resume_that_starts_fresh_episodes() -> None:
+    """Without the envs' state a resume resets them; the buffer's running episodes must end at the checkpoint,
+    or "future" goals of those transitions would be drawn from the unrelated episode after it."""
+    config = _config(
+        env={"id": "CanaryPointReach-v0", "num_envs": 2},
+        total_timesteps=600,
+        sac={"replay": {"kind": "her"}, "learning_starts": 100},
+        eval={"every_steps": 10_000, "episodes": 1},
+        checkpoint={"every_steps": 210, "save_replay": True},
+    )
+    first = MemorySink()
+    sac.train(config, first)
+    step, state, _ = first.checkpoints[0]
+    state = copy.deepcopy(state)
+    rows = state["replay"]["episode_end"].shape[0]
+    assert (state["replay"]["episode_end"][rows - 1] == -1).any()  # episodes were running at the checkpoint
+    state["env_state"] = None  # as for envs that cannot be pickled (async vectorization, ManiSkill)
+    resumed = MemorySink()
+    sac.train(config, resumed, resume=state)
+    later = next(st for s, st, _ in resumed.checkpoints if s > step)["replay"]
+    per_env = step // 2  # vector steps stored before the resume
+    before = later["episode_end"][:per_env]
+    assert (before >= 0).all()
+    assert (before < per_env).all()  # every episode stored before the resume ended before it

@@ -106,6 +106,15 @@ class VecEnv(ABC):
         """Rewards (scaled) for achieved/desired goal pairs [B, goal_dim]: what HER relabels with."""
         raise TypeError(f"{type(self).__name__} is not goal-conditioned: it has no compute_reward")
 
+    # whether `compute_terminated` answers for this env (a goal env that says when a goal ends its episode)
+    knows_terminations: bool = False
+
+    def compute_terminated(
+        self, achieved: torch.Tensor, desired: torch.Tensor, info: Any = None
+    ) -> torch.Tensor:
+        """Whether reaching `achieved` with goal `desired` ends the episode [B] (HER rebuilds relabelled flags)."""
+        raise TypeError(f"{type(self).__name__} does not say when a goal ends its episode")
+
     def get_state(self) -> Any | None:
         """A picklable snapshot of every env's state for an exact resume, or None where the env cannot give one."""
         return None

@@ -189,6 +189,25 @@ class NumpyVecEnv(VecEnv):
             np.asarray(rewards, dtype=np.float32) * self.reward_scale, device=achieved.device
         )
 
+    @property
+    def knows_terminations(self) -> bool:  # type: ignore[override]
+        if self.goal_layout is None or self._reward_env_fn is None:
+            return False
+        if self._reward_env is None:
+            self._reward_env = self._reward_env_fn()
+        return callable(getattr(self._reward_env.unwrapped, "compute_terminated", None))
+
+    def compute_terminated(
+        self, achieved: torch.Tensor, desired: torch.Tensor, info: Any = None
+    ) -> torch.Tensor:
+        if not self.knows_terminations:
+            return super().compute_terminated(achieved, desired, info)
+        fn = self._reward_env.unwrapped.compute_terminated  # type: ignore[union-attr]
+        ends = fn(achieved.detach().cpu().numpy(), desired.detach().cpu().numpy(), info)
+        return torch.as_tensor(
+            np.broadcast_to(np.asarray(ends, dtype=bool), achieved.shape[:1]).copy(), device=achieved.device
+        )
+
     def get_state(self) -> Any | None:
         if not self._picklable:
             return None
