@@ -11,13 +11,20 @@ import os
 import sys
 from collections.abc import Callable
 
-DEFAULT_SERVER = "http://127.0.0.1:8000"
+from canary.commands.up_state import DEFAULT_SERVER
 
 
-def _server_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--server", default=os.environ.get("CANARY_SERVER", DEFAULT_SERVER), help="Canary server URL"
-    )
+def _server_args(p: argparse.ArgumentParser, *, find_up: bool = True) -> None:
+    if find_up:
+        # Resolved when the command runs (canary/commands/up_state.py), so a running `canary up` is found.
+        help_text = (
+            f"Canary server URL (default: CANARY_SERVER, else the running `canary up`, else {DEFAULT_SERVER})"
+        )
+        p.add_argument("--server", default=None, help=help_text)
+    else:
+        p.add_argument(
+            "--server", default=os.environ.get("CANARY_SERVER", DEFAULT_SERVER), help="Canary server URL"
+        )
     p.add_argument(
         "--token", default=os.environ.get("CANARY_TOKEN"), help="API token (default: CANARY_TOKEN)"
     )
@@ -41,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None)
 
     p = sub.add_parser("worker", help="one worker that claims and trains jobs")
-    _server_args(p)
+    # The worker program (python -m workers) takes the same flags with the same defaults, and sits below the CLI.
+    _server_args(p, find_up=False)
     p.add_argument("--max-jobs", type=int, default=None, help="exit after this many jobs")
     p.add_argument("--burst", action="store_true", help="exit when the queue is empty")
     p.add_argument("--name", default=None, help="worker name shown in the Queue page")

@@ -104,7 +104,12 @@ def test_up_starts_a_worker_again_after_it_dies(tmp_path: Path) -> None:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "CANARY_TOKEN": "up-restart-token"}
+    # Its own user config dir: `canary up` records there where it runs.
+    env = {
+        **os.environ,
+        "CANARY_TOKEN": "up-restart-token",
+        "CANARY_CONFIG_DIR": str(tmp_path / "user-config"),
+    }
     up = subprocess.Popen(
         [
             sys.executable,

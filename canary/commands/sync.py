@@ -17,6 +17,8 @@ from typing import Any
 
 from canary.batch import Batch, isolate_refused
 from canary.client import CanaryClient
+from canary.commands.token import resolve_token
+from canary.commands.up_state import resolve_server
 from canary.errors import CanaryError, ServerError, ServerUnavailable
 from canary.spool import (
     KIND_FINISH,
@@ -221,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     failures = 0
     for path in paths:
         try:
-            result = sync_file(path, server=args.server, token=args.token)
+            result = sync_file(path, server=resolve_server(args.server), token=resolve_token(args.token))
         except CanaryError as exc:
             failures += 1
             print(f"canary sync: {exc}", file=sys.stderr)

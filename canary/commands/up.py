@@ -6,6 +6,9 @@ server can still hear it), then the server. They also get SIGTERM if this proces
 on its own is started again (its job, if it held one, comes back to the queue when its lease runs out), after
 a back-off that doubles while it keeps dying quickly; after RESTART_GIVE_UP quick deaths in a row it is left
 down, and said so.
+
+While it runs it records its URL and data directory (canary/commands/up_state.py), so `canary token`,
+`canary submit` and the rest, run from anywhere by the same user, find this server without flags.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import httpx
 
 from canary.commands.server import check_port_free
 from canary.commands.token import data_dir, read_token
+from canary.commands.up_state import UpState, clear_state, write_state
 from canary.errors import CanaryError
 from canary.lifetime import new_session_dying_with_parent
 
@@ -89,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     )
     workers: list[subprocess.Popen[bytes]] = []
     stopping = {"count": 0}
+    state = UpState(url=url, data_dir=directory.resolve(), pid=os.getpid())
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stopping["count"] += 1
@@ -124,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         restart_at: dict[int, float] = {}  # worker index -> when to start it again
         for i in range(args.workers):
             workers.append(start_worker(i))
+        for problem in write_state(state):
+            print(f"canary up: {problem}", file=sys.stderr)
         print(f"Canary is up: {args.workers} worker(s), data in {directory}")
         print(f"  dashboard  {url}/")
         print(f"  API token  {token}")
@@ -172,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
         _stop([server], signal.SIGTERM, SERVER_STOP_SECONDS)
         return 0
     finally:
+        clear_state(state)
         for sig, old in previous.items():
             signal.signal(sig, old)
         # Whatever path got us here, nothing we started outlives us.
