@@ -73,7 +73,14 @@ def run(args: argparse.Namespace) -> int:
         print("no runs" + (" match" if args.status or args.group else " yet"))
         return 0
     rows = [
-        {**r, "progress": progress_text(r), "created_at": str(r.get("created_at", ""))[:19]} for r in runs
+        {
+            **r,
+            # As the pages call a run its name does not give (one logged before runs got a default name).
+            "name": r.get("name") or f"run {r.get('id')}",
+            "progress": progress_text(r),
+            "created_at": str(r.get("created_at", ""))[:19],
+        }
+        for r in runs
     ]
     print(format_table(rows, RUN_COLUMNS))
     return 0

@@ -10,7 +10,7 @@ from typing import Any
 from canary.commands.runs import format_table, print_json
 from canary.commands.token import connect
 
-JOB_STATES = ("queued", "running", "stopping", "succeeded", "failed", "cancelled")
+JOB_STATES = ("queued", "running", "stopping", "succeeded", "stopped", "failed", "cancelled")
 
 
 def ago(timestamp: Any, *, now: datetime | None = None) -> str:
@@ -31,6 +31,14 @@ def ago(timestamp: Any, *, now: datetime | None = None) -> str:
     return f"{seconds // 3600} h ago"
 
 
+def attempt_text(job: dict[str, Any]) -> str:
+    """'1 of 3': the attempt a job is on, from 1 as the worker logs it (older servers send only `attempts`)."""
+    attempt = job.get("attempt")
+    if not isinstance(attempt, int):
+        attempt = int(job.get("attempts") or 0) + 1
+    return f"{attempt} of {job.get('max_attempts', '?')}"
+
+
 def run(args: argparse.Namespace) -> int:
     with connect(args, need_token=False) as client:
         jobs = client.list_jobs()
@@ -46,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     states = [s for s in JOB_STATES if counts.get(s)] + sorted(set(counts) - set(JOB_STATES))
     print("jobs: " + (", ".join(f"{counts[s]} {s}" for s in states) if states else "none"))
-    active = [job for job in jobs if job.get("status") in ("running", "stopping")]
+    active = [
+        {**job, "attempt": attempt_text(job)} for job in jobs if job.get("status") in ("running", "stopping")
+    ]
     if active:
         print()
         print(
@@ -56,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                     ("job", "id"),
                     ("run", "run_id"),
                     ("status", "status"),
-                    ("attempt", "attempts"),
+                    ("attempt", "attempt"),
                     ("worker", "worker_id"),
                 ],
             )

@@ -17,9 +17,12 @@ from canary.commands.runs import format_table, print_json
 from canary.commands.token import connect
 from canary.errors import CanaryError, ServerUnavailable
 from rl.config import SEED_MAX, RunConfig, load_config
-from rl.yaml_load import YAMLBudgetError
+from rl.yaml_load import YAMLBudgetError, syntax_error_text
 
-TERMINAL = ("succeeded", "failed", "cancelled")
+# How a job can end. A stopped job (stopped early on request or by its collapse policy) kept what it trained:
+# `--wait` reports it but does not count it a failure; failed and cancelled ones make the exit code 1.
+TERMINAL = ("succeeded", "stopped", "failed", "cancelled")
+ENDED_WELL = ("succeeded", "stopped")
 BAR_WIDTH = 30
 
 
@@ -57,7 +60,7 @@ def read_config(path: str) -> RunConfig:
     except YAMLBudgetError as exc:
         raise CanaryError(f"{path}: too much YAML for a run config: {exc}") from exc
     except yaml.YAMLError as exc:
-        raise CanaryError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from exc
+        raise CanaryError(f"{path}: {syntax_error_text(exc)}") from exc
     except ValidationError as exc:
         problems = "; ".join(
             f"{'.'.join(str(p) for p in err['loc']) or '(top level)'}: {err['msg']}" for err in exc.errors()
@@ -72,6 +75,7 @@ def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, 
     total = int(run.get("total_timesteps") or (run.get("config") or {}).get("total_timesteps") or 0)
     step = int(run.get("last_step") or 0)
     status = str(job.get("status") or run.get("status") or "?")
+    # A stopped run ends where it stopped; only a finished one is full whatever the last heartbeat said.
     fraction = 1.0 if status == "succeeded" else (min(1.0, step / total) if total else 0.0)
     return step, total, fraction, status
 
@@ -129,10 +133,13 @@ def follow(
                     out.write(line + "\n")
         out.flush()
         if len(final) == len(jobs):
-            for job_id, _, current, _ in lines:
+            for job_id, _, current, run in lines:
                 if final[job_id] == "failed" and current.get("error"):
                     first = str(current["error"]).strip().splitlines()[-1]
                     print(f"job {job_id} failed: {first}", file=out)
+                elif final[job_id] in ("stopped", "cancelled"):
+                    reason = (run.get("summary") or {}).get("stop_reason")
+                    print(f"job {job_id} {final[job_id]}" + (f": {reason}" if reason else ""), file=out)
             return final
         sleep(interval)
 
@@ -149,7 +156,16 @@ def run(args: argparse.Namespace) -> int:
             return 0
         if not args.json:
             print(
-                format_table(jobs, [("job", "id"), ("run", "run_id"), ("seed", "seed"), ("status", "status")])
+                format_table(
+                    jobs,
+                    [
+                        ("job", "id"),
+                        ("run", "run_id"),
+                        ("name", "run_name"),
+                        ("seed", "seed"),
+                        ("status", "status"),
+                    ],
+                )
             )
         if not args.wait:
             return 0
@@ -158,5 +174,9 @@ def run(args: argparse.Namespace) -> int:
             print_json(
                 {"jobs": [{**job, "status": final.get(int(job["id"]), job.get("status"))} for job in jobs]}
             )
-    failed = [job_id for job_id, status in final.items() if status != "succeeded"]
-    return 1 if failed else 0
+    return exit_code(final)
+
+
+def exit_code(final: Mapping[int, str]) -> int:
+    """`--wait`'s exit code: 0 when every job succeeded or was stopped (it kept what it trained), else 1."""
+    return 1 if any(status not in ENDED_WELL for status in final.values()) else 0

@@ -23,14 +23,20 @@ def _format_validation_error(exc: Any) -> str:
 
 
 def _load(path: str, seed: int | None) -> Any:
+    import yaml
     from pydantic import ValidationError
 
     from rl.config import load_config
+    from rl.yaml_load import YAMLBudgetError, syntax_error_text
 
     if not Path(path).is_file():
         raise CanaryError(f"config file not found: {path}")
     try:
         config = load_config(path)
+    except yaml.YAMLError as exc:
+        if isinstance(exc, YAMLBudgetError):
+            raise CanaryError(f"{path}: too much YAML for a run config: {exc}") from None
+        raise CanaryError(f"{path}: {syntax_error_text(exc)}") from None
     except ValidationError as exc:
         raise CanaryError(f"{path}: {_format_validation_error(exc)}") from None
     except ValueError as exc:
