@@ -14,7 +14,7 @@ seed: 1
 device: cuda
 sac:
   batch_size: 4096
-  buffer_size: 100000
+  buffer_size: 1048576     # 1,024 steps per env: 20 episodes of 50
   buffer_device: cuda
   learning_starts: 131072     # num_envs x 128
   gamma: 0.8

@@ -15,7 +15,7 @@ import types
 from collections.abc import Sequence
 from itertools import pairwise
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origin
 
 from pydantic import (
     AfterValidator,
@@ -304,6 +304,12 @@ class SACConfig(_Section):
             raise ValueError(f"min_q ({self.min_q}) cannot exceed num_q ({self.num_q})")
         if self.log_std_min >= self.log_std_max:
             raise ValueError("log_std_min must be below log_std_max")
+        if self.buffer_size < self.learning_starts:
+            raise ValueError(
+                f"buffer_size ({self.buffer_size:,}) is smaller than learning_starts ({self.learning_starts:,}): "
+                "the buffer would overwrite its own warm-up before the first update; raise buffer_size to at "
+                "least learning_starts (or lower learning_starts)"
+            )
         return self
 
 
@@ -482,6 +488,29 @@ class RunConfig(_Section):
             assert self.sac is not None
             per_iteration = self.env.num_envs * self.sac.steps_per_env_per_iteration
         return -(-self.total_timesteps // per_iteration) * per_iteration
+
+    # episodes per env a replay ring should hold at least: fewer, and it holds little more than the latest episode
+    MIN_REPLAY_EPISODES: ClassVar[int] = 3
+
+    def config_warnings(self) -> list[dict[str, Any]]:
+        """What is legal in this config but probably not meant (the submission goes on; the answer says so)."""
+        out: list[dict[str, Any]] = []
+        horizon = self.env.max_episode_steps
+        if self.algo == "sac" and self.sac is not None and horizon is not None:
+            per_env = self.sac.buffer_size // self.env.num_envs
+            if per_env < self.MIN_REPLAY_EPISODES * horizon:
+                out.append(
+                    {
+                        "code": "small_replay",
+                        "message": (
+                            f"sac.buffer_size {self.sac.buffer_size:,} over env.num_envs {self.env.num_envs:,} is "
+                            f"a ring of {per_env:,} steps per env, under {self.MIN_REPLAY_EPISODES} episodes of "
+                            f"{horizon:,} steps: updates sample little beyond the latest episodes"
+                        ),
+                        "changed": {"steps_per_env": per_env, "episode_steps": horizon},
+                    }
+                )
+        return out
 
     def reward_signature(self) -> dict[str, Any]:
         """The settings that define the reward; a resume whose signature differs is a reward change."""

@@ -190,8 +190,9 @@ def submit(
     check_env(config, allowed_modules=allowed_env_modules, maniskill_dir=maniskill_dir)
     check_webhooks(config, allow_private=allow_private_webhooks)
     change = reward_change(session, config=config)
-    if change is not None and warnings is not None:
-        warnings.append(change)
+    if warnings is not None:
+        warnings.extend([change] if change is not None else [])
+        warnings.extend(config.config_warnings())
     jobs: list[Job] = []
     for seed in seeds if seeds is not None else [config.seed]:
         seeded = config.with_seed(seed)
