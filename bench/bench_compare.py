@@ -2,7 +2,9 @@
 
 1. GET /api/compare over R runs of P points each onto a G-point grid (defaults: 30 × 100,000 → 1,000),
    through the ASGI app in process (routing, SQLite reads, statistics, JSON): median and p90 ms.
-   Goal: median ≤ 300 ms.
+   Goal: median ≤ 300 ms. The last case leaves metric and group_by open (Compare picks them) and asks for a
+   threshold, so it also pays for the time to threshold, P(A > B) between the groups and the parallel
+   coordinates.
 2. The Runs page with N runs (default 1,000) in headless Chromium against a real server subprocess: time from
    navigation start until every row is in the table. Goal: ≤ 1 s.
 
@@ -40,7 +42,7 @@ TOKEN = "bench-token-0123456789"
 
 
 def seed_compare_data(app: object, *, runs: int, points: int) -> list[int]:
-    """Create `runs` runs in two groups, each with `points` points of eval/success_once and the time keys."""
+    """Create `runs` finished runs in two groups, each with `points` points of eval/success_once and time keys."""
     db = app.state.db  # type: ignore[attr-defined]
     now = datetime.now(UTC)
     ids: list[int] = []
@@ -78,6 +80,10 @@ def seed_compare_data(app: object, *, runs: int, points: int) -> list[int]:
             )
             with db.write() as session:
                 ingest.store_batch(session, run_id=run.id, batch=batch)
+        with db.write() as session:
+            runs_service.finish_run(
+                session, run_id=run.id, status="succeeded", summary=None, error=None, now=now
+            )
     return ids
 
 
@@ -90,13 +96,15 @@ def bench_compare(*, runs: int, points: int, grid: int, repeats: int) -> None:
             ids = seed_compare_data(app, runs=runs, points=points)
             print(f"seeded {runs} runs x {points:,} points x 3 keys in {time.perf_counter() - t0:.1f} s")
             run_ids = ",".join(map(str, ids))
-            cases = [
-                ("x=step, mean + t95", {"x": "step"}),
-                ("x=train_time, mean + t95", {"x": "train_time"}),
-                ("x=step, iqm + bootstrap95 (2000)", {"x": "step", "center": "iqm"}),
+            metric = {"metric": "eval/success_once"}
+            cases: list[tuple[str, dict[str, str | float]]] = [
+                ("x=step, mean + t95", {"x": "step", **metric}),
+                ("x=train_time, mean + t95", {"x": "train_time", **metric}),
+                ("x=step, iqm + bootstrap95 (2000)", {"x": "step", "center": "iqm", **metric}),
+                ("x=train_time, defaults + threshold", {"x": "train_time", "threshold": 0.5}),
             ]
             for label, extra in cases:
-                params = {"run_ids": run_ids, "metric": "eval/success_once", "points": grid, **extra}
+                params: dict[str, str | float] = {"run_ids": run_ids, "points": grid, **extra}
                 for cold in (True, False):
                     times = []
                     for _ in range(repeats):
