@@ -3,7 +3,8 @@
 
 (() => {
   const { el, clear, request, write, poll, items, fmtAgo, fmtSteps, statusBadge, flash } = Canary;
-  const STATES = ["running", "stopping", "queued", "failed", "cancelled", "succeeded"];
+  // Every state a job can be in, live ones first; stopped ended early on request or by its collapse policy.
+  const STATES = ["running", "stopping", "queued", "failed", "cancelled", "stopped", "succeeded"];
   const CANCELLABLE = new Set(["queued", "running", "stopping"]);
   const REQUEUEABLE = new Set(["failed", "cancelled"]);
   const form = document.getElementById("queue-filters");
@@ -35,7 +36,7 @@
       el("td", { text: [job.algo, job.env_id].filter(Boolean).join(" · ") }),
       el("td", { class: "num", text: job.seed ?? "" }),
       el("td", {}, statusBadge(job.status), job.requested_action ? el("span", { class: "muted", text: ` (${job.requested_action} asked)` }) : ""),
-      el("td", { class: "num", text: `${job.attempts}/${job.max_attempts}` }),
+      el("td", { class: "num", text: `${job.attempt ?? job.attempts + 1} of ${job.max_attempts}`, title: "attempt, counted from 1 as the worker logs it" }),
       el("td", { class: "num", text: String(job.priority) }),
       el("td", { text: job.worker_id || "" }),
       el("td", { text: progress }),
@@ -59,7 +60,7 @@
       root.append(
         el("h2", { text: `${state} (${list.length})` }),
         el("div", { class: "table-wrap" }, el("table", { class: "data", dataset: { state } },
-          el("thead", {}, el("tr", {}, ...["#", "run", "group", "algo · env", "seed", "state", "attempts", "priority", "worker", "progress", "queued", "error", ""].map((h) => el("th", { text: h })))),
+          el("thead", {}, el("tr", {}, ...["#", "run", "group", "algo · env", "seed", "state", "attempt", "priority", "worker", "progress", "queued", "error", ""].map((h) => el("th", { text: h })))),
           el("tbody", {}, list.map(jobRow)))),
       );
     }
