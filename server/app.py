@@ -50,11 +50,13 @@ from server.routers import (
     recordings,
     runs,
     schema,
+    sweeps,
     workers,
 )
 from server.schemas import ID_MAX, errors
 from server.services.recordings import ViewerPool
 from server.settings import Settings
+from server.sweeps.driver import SweepDriver
 from server.webhooks import WebhookDispatcher
 
 log = logging.getLogger("canary.server")
@@ -72,6 +74,8 @@ ROUTERS: tuple[APIRouter, ...] = (
     alerts.router,
     metrics.router,
     compare.router,
+    sweeps.router,
+    sweeps.schema_router,
     export.router,
     recordings.router,
     pages.router,
@@ -417,6 +421,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     dispatcher = WebhookDispatcher(db, allow_private=settings.webhook_allow_private)
     watch = CollapseWatch(db, settings, dispatcher, AlertHub())
     viewers = ViewerPool(max_viewers=settings.max_viewers, idle_s=settings.viewer_idle_s)
+    sweeper = SweepDriver(db, settings)  # advances sweeps in the lifespan; prunes their trials on ingest
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -425,9 +430,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.reaper = reaper
         reaper.start()
         dispatcher.start()
+        sweeper.start()
         try:
             yield
         finally:
+            sweeper.stop()
             dispatcher.stop()
             reaper.stop()
             app.state.rerun_viewers.close()  # the pool in use, which a test may have replaced
@@ -445,7 +452,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.db = db
     app.state.token = token
     app.state.collapse = watch
-    app.state.after_store = [watch.on_ingest]  # what ingest calls after storing a batch (server.deps)
+    app.state.after_store = [watch.on_ingest, sweeper.on_ingest]  # what ingest calls after storing a batch
+    app.state.sweeps = sweeper
     app.state.on_rollback = [watch.note_rollback]  # what a heartbeat calls when it delivers a rollback
     app.state.rerun_viewers = viewers
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_request_bytes)

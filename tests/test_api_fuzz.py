@@ -72,6 +72,9 @@ POSITIVE_422 = {
     # The name's pattern ends in `$`, which Hypothesis reads as Python does (a match may end before a final
     # newline), so it draws "x.rrd\n" as valid; JSON Schema's `$` and the server both refuse it.
     ("POST", "/api/runs/{run_id}/recordings/{name}/viewer"),
+    # A sweep's parameter paths and values must each make a valid run config when applied to its base, and
+    # its budget must hold its grid: rules across the spec and the run config's own.
+    ("POST", "/api/sweeps"),
 }
 # The alert stream never ends by itself; without alerts to send, each request lasts until this timeout.
 STREAM_TIMEOUT_S = 0.5
