@@ -77,6 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the API's answer as JSON")
     _server_args(p)
 
+    p = sub.add_parser(
+        "sweep",
+        help="submit a sweep (a grid or a search over config fields, seeds per point); status; cancel",
+    )
+    p.add_argument("target", metavar="SPEC|status|cancel", help="a sweep spec file, or status / cancel")
+    p.add_argument(
+        "sweep_id", nargs="?", type=int, default=None, metavar="ID", help="the sweep, for status or cancel"
+    )
+    p.add_argument("--wait", action="store_true", help="follow the sweep with a progress line until it ends")
+    p.add_argument("--json", action="store_true", help="print the API's answer as JSON")
+    _server_args(p)
+
     p = sub.add_parser("train", help="one training in the foreground, no server needed")
     p.add_argument("config")
     p.add_argument("--log-jsonl", default=None, help="write every point as a JSON line")
@@ -152,6 +164,10 @@ def command(name: str) -> Callable[[argparse.Namespace], int]:
         from canary.commands import submit
 
         return submit.run
+    if name == "sweep":
+        from canary.commands import sweep
+
+        return sweep.run
     if name == "train":
         from canary.commands import train
 
