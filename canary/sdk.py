@@ -70,12 +70,24 @@ DEFAULT_SERVER = "http://127.0.0.1:8000"
 _live_runs: set[Run] = set()
 
 
+def _dying_of_an_exception() -> bool:
+    """Whether the interpreter is exiting because the script raised and nothing caught it.
+
+    Python's top-level handler leaves the exception in sys.last_value; an interactive session (a REPL,
+    IPython, Jupyter) sets it for every error it shows and goes on, so there it proves nothing.
+    """
+    interactive = hasattr(sys, "ps1") or bool(sys.flags.interactive) or "IPython" in sys.modules
+    return not interactive and getattr(sys, "last_value", None) is not None
+
+
 @atexit.register
 def _finish_live_runs() -> None:
-    """At interpreter exit, flush (and finish) every run the script forgot to finish."""
+    """At interpreter exit, flush (and finish) every run the script forgot to finish: failed when the script
+    is ending on an uncaught exception (as inside `with canary.init()`), else succeeded."""
+    failed = _dying_of_an_exception()
     for run in list(_live_runs):
         try:
-            run._at_exit()
+            run._at_exit(failed=failed)
         except Exception as exc:  # never turn a clean exit into a traceback because the server is away
             log.warning("canary: could not flush run %s at exit: %s", run.id, exc)
 
@@ -233,13 +245,13 @@ class Run:
         else:
             self.finish(status="failed" if exc_type is not None else None)
 
-    def _at_exit(self) -> None:
+    def _at_exit(self, *, failed: bool = False) -> None:
         # Exiting should not hang on an absent server: what is undelivered is already safe in the spool.
         timeout = min(self._finish_timeout, 10.0)
         if self.attached:
             self.close(timeout=timeout)
         else:
-            self.finish(timeout=timeout)
+            self.finish(status="failed" if failed else None, timeout=timeout)
 
     def _end(
         self, timeout: float | None, *, finish: bool, status: str | None, summary: Mapping[str, Any] | None

@@ -5,9 +5,13 @@ gets a name and a total it will really reach."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any, get_args
 
+import httpx
 import pytest
 import sqlalchemy as sa
 from alembic import command
@@ -311,3 +315,32 @@ def test_the_finish_and_complete_bodies_take_exactly_the_ends_of_the_state_machi
     for model in (RunFinish, CompleteRequest):
         assert set(get_args(model.model_fields["status"].annotation)) == ends, model
     assert set(JOB_ENDS) == ends
+
+
+SCRIPT = """
+import sys
+import canary
+run = canary.init("exit-test", server=sys.argv[1], token=sys.argv[2])
+print(run.id, flush=True)
+run.log({"train/return": 1.0}, step=1)
+if sys.argv[3] == "raise":
+    raise RuntimeError("the training loop blew up")
+"""
+
+
+@pytest.mark.parametrize(("ending", "status"), [("raise", "failed"), ("return", "succeeded")])
+def test_a_script_that_dies_of_an_uncaught_exception_leaves_its_run_failed_not_succeeded(
+    live_server: Any, tmp_path: Path, ending: str, status: str
+) -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", SCRIPT, live_server.url, live_server.token, ending],
+        env={**os.environ, "CANARY_SPOOL_DIR": str(tmp_path / "spool"), "CANARY_QUIET": "1"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == (1 if ending == "raise" else 0), done.stderr
+    run_id = int(done.stdout.split()[0])
+    run = httpx.get(f"{live_server.url}/api/runs/{run_id}", timeout=10).json()
+    assert run["status"] == status
+    assert run["last_step"] == 1
