@@ -426,7 +426,7 @@ class SweepDriver:
             point.state = "cancelled"
             point.reason = point.reason or f"sweep {reason}"
             point.finished_at = now
-        for frozen in st.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
+        for frozen in st.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             st.tell(frozen.number, state=TrialState.FAIL, skip_if_finished=True)
         sweep.state = "cancelled"
         sweep.reason = reason
