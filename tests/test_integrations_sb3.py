@@ -178,6 +178,8 @@ def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, 
         stopped = client.get_run(callback.run.id)
     assert stopped["config"]["collapse"]["on_collapse"] == "stop"
     assert stopped["summary"]["stopped_by_alert"] == "q_divergence"
+    assert stopped["status"] == "stopped"  # cut short by its policy, not succeeded
+    assert stopped["summary"]["stop_reason"] == "collapse policy: q_divergence; stopping"
 
     # on_collapse=notify from the run's own config: no polling, training runs to its end.
     run = canary.init(

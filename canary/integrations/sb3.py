@@ -223,8 +223,16 @@ class CanaryCallback(BaseCallback):
             self.model.logger.output_formats.remove(self.writer)
             self.writer = None
         if self.run is not None and self.finish and not self.run.finished:
-            summary = {"stopped_by_alert": self.stopped_by["signature"]} if self.stopped_by else None
-            self.run.finish(summary=summary)
+            if self.stopped_by:
+                # Stopped by its collapse policy: a result cut short, as a Canary job's stop is.
+                signature = self.stopped_by["signature"]
+                stop = {
+                    "stopped_by_alert": signature,
+                    "stop_reason": f"collapse policy: {signature}; stopping",
+                }
+                self.run.finish(status="stopped", summary=stop)
+            else:
+                self.run.finish()
         if self._client is not None:
             self._client.close()
             self._client = None
