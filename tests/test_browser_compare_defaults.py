@@ -138,10 +138,11 @@ def test_the_probability_of_improvement_is_stated_in_words(page: Any, module_liv
     open_compare(page, module_live_server, "group=qs-poi&threshold=-200")
     page.wait_for_selector("#improvement-list li")
     final, fast = page.locator("#improvement-list li").all_inner_texts()
-    # SAC's seeds reach -200 at 4 s and 6 s of training, PPO's at 9 s and 11 s: PPO is never first.
-    assert fast == "ppo reaches \u2212200 before sac with probability 0.00 [0.00, 0.00], n = 2 vs 2"
-    assert final.startswith("ppo's final eval/return is higher than sac's with probability ")
-    assert final.endswith("n = 2 vs 2")
+    # SAC's seeds reach -200 at 4 s and 6 s of training, PPO's at 9 s and 11 s, and end higher.
+    assert fast == "sac reaches \u2212200 before ppo with probability 1.00 [1.00, 1.00], n = 2 vs 2"
+    assert (
+        final == "sac's final eval/return is higher than ppo's with probability 1.00 [1.00, 1.00], n = 2 vs 2"
+    )
     assert "stratified bootstrap" in page.locator("#compare-improvement").inner_text()
     assert not page.script_errors, page.script_errors
 
@@ -169,12 +170,17 @@ def test_parallel_coordinates_draw_the_varying_config_against_the_final_metric(
             finish(module_live_server, rid)
     open_compare(page, module_live_server, "group=qs-pc")
     page.wait_for_selector("#compare-parallel .main-svg")
-    trace = page.evaluate(
-        "() => { const t = document.getElementById('compare-parallel').data[0];"
-        " return {type: t.type, labels: t.dimensions.map(d => d.label), n: t.dimensions[0].values.length}; }"
+    drawn = page.evaluate(
+        "() => { const d = document.getElementById('compare-parallel');"
+        " return {lines: d.data.filter(t => t.meta.kind === 'parallel-run').map(t => t.y),"
+        " axes: d.layout.xaxis.ticktext, ticks: d.layout.annotations.map(a => a.text)}; }"
     )
-    assert trace["type"] == "parcoords"
-    assert trace["labels"] == ["sac.batch_size", "final eval/return"]
-    assert trace["n"] == 4
+    assert drawn["axes"] == ["sac.batch_size", "final eval/return"]
+    assert len(drawn["lines"]) == 4  # one line per run
+    assert all(0 <= y <= 1 for line in drawn["lines"] for y in line)
+    assert "256" in drawn["ticks"]
+    assert "1,024" in drawn["ticks"]
     assert "4 runs" in page.locator("#compare-parallel-note").inner_text()
+    # Drawn in SVG: the page's CSP forbids the eval that plotly's WebGL parcoords needs.
+    assert "WebGL" not in page.locator("#compare-parallel").inner_text()
     assert not page.script_errors, page.script_errors

@@ -108,7 +108,7 @@ def test_the_quickstart_group_is_compared_by_algo_on_eval_return_by_default(clie
     assert body["group_by"] == ["algo"]
     grouping = body["grouping"]
     assert grouping["default"] is True
-    assert "grouped by algo" in grouping["reason"]
+    assert grouping["reason"].startswith("the compared runs' configs differ in algo (")
     # Everything else that differs between a SAC and a PPO config splits the runs just as algo does.
     assert "env.num_envs" in grouping["folded"]["algo"]
     assert "sac.batch_size" in grouping["folded"]["algo"]
@@ -327,16 +327,16 @@ def test_probability_of_improvement_between_two_groups_in_words(client: TestClie
     assert "P(A > B) + ½·P(A = B)" in imp["method"]
     assert "stratified bootstrap" in imp["method"]
     (pair,) = imp["pairs"]
-    assert (pair["a"], pair["b"]) == ("algo=ppo", "algo=sac")
-    # Every SAC seed reaches -200 (at 3,200 × seed steps) before every PPO seed (8,000 + 3,200 × seed): P = 0.
+    assert pair["groups"] == ["algo=ppo", "algo=sac"]
+    # Every SAC seed reaches -200 (at 3,200 × seed steps) before every PPO seed (8,000 + 3,200 × seed):
+    # P(ppo first) = 0, so the sentence is the other way round, the likelier winner first.
     fast = pair["time_to_threshold"]
-    assert fast["probability"] == 0.0
-    assert fast["text"].startswith("ppo reaches \u2212200 before sac with probability 0.00 [0.00, 0.00]")
-    assert fast["text"].endswith("n = 3 vs 3")
+    assert (fast["a"], fast["b"], fast["probability"]) == ("algo=sac", "algo=ppo", 1.0)
+    assert fast["text"] == "sac reaches \u2212200 before ppo with probability 1.00 [1.00, 1.00], n = 3 vs 3"
     # The final returns: every SAC seed ends at 0; PPO's seeds 1 and 2 too (ties, a half each), seed 3 below.
     final = pair["final"]
-    assert final["probability"] == pytest.approx(3 / 9)
-    assert "ppo's final eval/return is higher than sac's" in final["text"]
+    assert final["probability"] == pytest.approx(6 / 9)
+    assert final["text"].startswith("sac's final eval/return is higher than ppo's with probability 0.67 [")
     # The numbers are the statistics' own, seeded by the two groups' runs.
     times: dict[str, list[float]] = {"ppo": [], "sac": []}
     for algo in times:
@@ -354,7 +354,8 @@ def test_probability_of_improvement_between_two_groups_in_words(client: TestClie
         lower_is_better=True,
         seed=compare.pair_seed(ids["ppo"], ids["sac"], "threshold -200.0"),
     )
-    assert (fast["low"], fast["high"]) == pytest.approx((direct.low, direct.high))
+    assert direct.probability == 0.0
+    assert (fast["low"], fast["high"]) == pytest.approx((1 - direct.high, 1 - direct.low))
 
 
 def test_improvement_is_over_all_pairs_up_to_four_groups_and_against_the_first_beyond(
@@ -369,7 +370,7 @@ def test_improvement_is_over_all_pairs_up_to_four_groups_and_against_the_first_b
             finish(client, rid)
     five = get(client, group="lr").json()["improvement"]
     assert len(five["pairs"]) == 4
-    assert {p["a"] for p in five["pairs"]} == {"sac.policy_lr=1"}
+    assert {p["groups"][0] for p in five["pairs"]} == {"sac.policy_lr=1"}
     four = get(client, group="lr", run_ids=",".join(str(i) for i in range(1, 9))).json()["improvement"]
     assert len(four["pairs"]) == 6
     assert four["pairs_of"] == "every pair of groups"

@@ -25,7 +25,7 @@ import itertools
 import math
 import threading
 from collections import Counter, OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Literal
@@ -405,13 +405,13 @@ def default_metric(session: Session, runs: Sequence[Run]) -> tuple[str, dict[str
     )
     if coverage[metric] == len(runs):
         every = f"all {len(runs)} compared runs log" if len(runs) > 1 else "the one compared run logs"
-        reason = f"no metric was asked for: {metric} is {what} that {every}"
+        reason = f"{metric} is {what} that {every}"
         if metric not in RETURN_KEYS:
             reason += " (they share no return key)"
     else:
         reason = (
-            f"no metric was asked for, and none is logged by all {len(runs)} compared runs: {metric} is "
-            f"logged by {coverage[metric]} of them"
+            f"no metric is logged by all {len(runs)} compared runs: {metric} is logged by "
+            f"{coverage[metric]} of them"
         )
     return metric, {"metric": metric, "default": True, "reason": reason}
 
@@ -421,14 +421,14 @@ def default_group_by(runs: Sequence[Run]) -> tuple[tuple[str, ...], dict[str, An
     varying, ignored = _varying_paths(runs)
     kept, folded = _fold_same_split(runs, varying)
     info: dict[str, Any] = {"default": True, "differing": list(varying), "ignored": ignored}
+    aside = ""
     if ignored:
-        aside = f"; {', '.join(ignored)} differ too but name or seed single runs, so they are not groups"
-    else:
-        aside = ""
+        verb = "differs" if len(ignored) == 1 else "differ"
+        aside = f"; {', '.join(ignored)} {verb} too, but name or seed single runs, so make no groups"
     if not kept:
         info["reason"] = (
-            "no group_by was asked for and the compared runs' configs do not differ (seed and per-run "
-            f"fields aside): runs are grouped by their run group{aside}"
+            "the compared runs' configs do not differ (seed and per-run fields aside), so runs are grouped "
+            f"by their run group{aside}"
         )
         return (), info
     homogeneous = all(r.group for r in runs) and all(
@@ -438,14 +438,14 @@ def default_group_by(runs: Sequence[Run]) -> tuple[tuple[str, ...], dict[str, An
     )
     if homogeneous:
         info["reason"] = (
-            f"no group_by was asked for: the configs differ in {', '.join(kept)} and each run group holds "
-            f"one configuration, so runs are grouped by their run group{aside}"
+            f"the configs differ in {', '.join(kept)} and each run group holds one configuration, so runs "
+            f"keep their run groups{aside}"
         )
         return (), info
     along = [p for p in varying if p not in kept]
     info["reason"] = (
-        f"no group_by was asked for: grouped by {', '.join(kept)}, where the compared runs' configs differ"
-        + (f" ({_short_list(along)} differ along with it)" if along else "")
+        f"the compared runs' configs differ in {', '.join(kept)}"
+        + (f" ({_short_list(along)} split the runs the same way)" if along else "")
         + aside
     )
     info["folded"] = folded
@@ -757,7 +757,10 @@ def _improvement(
         list(itertools.combinations(used, 2)) if len(used) <= 4 else [(used[0], other) for other in used[1:]]
     )
     higher = query.direction != "below"
+    better = "higher" if higher else "lower"
     metric = query.metric_name
+    verb = "reaches" if query.direction == "above" else "falls to"
+    value = "" if query.threshold is None else _number(query.threshold)
     out = []
     for (ga, ra), (gb, rb) in pairs:
         ids_a, ids_b = [rc.run.id for rc in ra], [rc.run.id for rc in rb]
@@ -770,11 +773,12 @@ def _improvement(
             seed=compare.pair_seed(ids_a, ids_b, "final"),
         )
         entry: dict[str, Any] = {
-            "a": ga.label,
-            "b": gb.label,
+            "groups": [ga.label, gb.label],
             "final": _improvement_answer(
                 final,
-                f"{name_a}'s final {metric} is {'higher' if higher else 'lower'} than {name_b}'s",
+                (ga.label, name_a),
+                (gb.label, name_b),
+                lambda first, second: f"{first}'s final {metric} is {better} than {second}'s",
             ),
         }
         if query.threshold is not None:
@@ -787,9 +791,11 @@ def _improvement(
                     resamples=query.resamples,
                     seed=compare.pair_seed(ids_a, ids_b, f"threshold {query.threshold!r}"),
                 )
-                verb = "reaches" if query.direction == "above" else "falls to"
                 entry["time_to_threshold"] = _improvement_answer(
-                    fast, f"{name_a} {verb} {_number(query.threshold)} before {name_b}"
+                    fast,
+                    (ga.label, name_a),
+                    (gb.label, name_b),
+                    lambda first, second: f"{first} {verb} {value} before {second}",
                 )
             else:
                 entry["time_to_threshold"] = {"note": "no run of either group reaches the threshold"}
@@ -810,17 +816,28 @@ def _improvement(
     }
 
 
-def _improvement_answer(result: compare.Improvement, claim: str) -> dict[str, Any]:
+def _improvement_answer(
+    result: compare.Improvement,
+    a: tuple[str, str],
+    b: tuple[str, str],
+    claim: Callable[[str, str], str],
+) -> dict[str, Any]:
+    """P(A > B) as a sentence, the likelier winner first: P(B > A) is 1 - P(A > B), its interval mirrored.
+
+    `a` and `b` are each (label, name in a sentence); "a" and "b" in the answer are the statement's order.
+    """
+    p, low, high, n_a, n_b = result.probability, result.low, result.high, result.n_a, result.n_b
+    if p < 0.5:
+        a, b, p, low, high, n_a, n_b = b, a, 1 - p, 1 - high, 1 - low, n_b, n_a
     return {
-        "probability": result.probability,
-        "low": result.low,
-        "high": result.high,
-        "n_a": result.n_a,
-        "n_b": result.n_b,
-        "text": (
-            f"{claim} with probability {result.probability:.2f} [{result.low:.2f}, {result.high:.2f}], "
-            f"n = {result.n_a} vs {result.n_b}"
-        ),
+        "a": a[0],
+        "b": b[0],
+        "probability": p,
+        "low": low,
+        "high": high,
+        "n_a": n_a,
+        "n_b": n_b,
+        "text": f"{claim(a[1], b[1])} with probability {p:.2f} [{low:.2f}, {high:.2f}], n = {n_a} vs {n_b}",
     }
 
 

@@ -392,29 +392,69 @@
       el("p", { class: "muted", text: `${imp.method}. Final: ${imp.final}.${answer.threshold ? ` Time to threshold: ${imp.time_to_threshold}.` : ""} Pairs: ${imp.pairs_of}.` }));
   }
 
-  // One line per run across the config fields that vary, ending on its final metric (plotly's parcoords).
+  // Parallel coordinates: one line per run across the config fields that vary, ending on its final metric.
+  // Drawn as ordinary (SVG) plotly lines on axes scaled to [0, 1]: plotly's parcoords trace compiles its WebGL
+  // shaders with eval, which the dashboard's Content-Security-Policy forbids, so it would only say "WebGL is
+  // not supported". Numeric axes spanning more than two decades of positive values (learning rates) are log.
+  function parallelAxes(par) {
+    const axes = par.fields.map((f) => ({ ...f, label: f.same_split && f.same_split.length ? `${f.path} (+${f.same_split.length})` : f.path }));
+    axes.push({ path: par.metric.label, label: par.metric.label, kind: "numeric", values: par.metric.values, metric: true });
+    return axes.map((a) => {
+      if (a.kind === "category") {
+        const last = Math.max(1, a.categories.length - 1);
+        const pos = (i) => (a.categories.length === 1 ? 0.5 : i / last);
+        return { ...a, y: a.values.map(pos), shown: a.values.map((i) => a.categories[i]),
+          ticks: a.categories.map((c, i) => [pos(i), c]) };
+      }
+      const lo = Math.min(...a.values);
+      const hi = Math.max(...a.values);
+      const log = lo > 0 && hi / lo > 100;
+      const t = (v) => (log ? Math.log10(v) : v);
+      const span = t(hi) - t(lo);
+      const pos = (v) => (span > 0 ? (t(v) - t(lo)) / span : 0.5);
+      const at = (q) => (log ? 10 ** (t(lo) + q * span) : lo + q * span);
+      const ticks = span > 0 ? [0, 0.25, 0.5, 0.75, 1].map((q) => [q, fmtNumber(at(q))]) : [[0.5, fmtNumber(lo)]];
+      return { ...a, label: log ? `${a.label} (log)` : a.label, y: a.values.map(pos), shown: a.values.map((v) => fmtNumber(v)), ticks };
+    });
+  }
+
   function parallelChart() {
     const div = document.getElementById("compare-parallel");
     const note = document.getElementById("compare-parallel-note");
     const par = answer.parallel;
     if (!par || !par.fields.length) {
       Plotly.purge(div);
+      div.hidden = true;
       note.textContent = par ? (par.note || "") : "";
       return;
     }
-    note.textContent = par.note || `${par.runs.length} runs; colour: ${par.metric.label} (${par.metric.higher_is_better ? "higher" : "lower"} is better)`;
-    const dims = par.fields.map((f) => {
-      const label = plotlyText(f.same_split && f.same_split.length ? `${f.path} (+${f.same_split.length})` : f.path);
-      if (f.kind === "numeric") return { label, values: f.values };
-      const ticks = f.categories.map((_, i) => i);
-      return { label, values: f.values, tickvals: ticks, ticktext: f.categories.map(plotlyText), range: [-0.25, Math.max(0.25, f.categories.length - 0.75)] };
+    div.hidden = false;
+    note.textContent = par.note || `${par.runs.length} runs, one line each, coloured by group; the last axis is ${par.metric.label} (${par.metric.higher_is_better ? "higher" : "lower"} is better)`;
+    const axes = parallelAxes(par);
+    const xs = axes.map((_, i) => i);
+    const colors = new Map(answer.groups.map((g, gi) => [g.label, PALETTE[gi % PALETTE.length]]));
+    const seen = new Set();
+    const traces = par.runs.map((r, ri) => {
+      const first = !seen.has(r.group);
+      seen.add(r.group);
+      return {
+        x: xs, y: axes.map((a) => a.y[ri]), mode: "lines+markers", line: { color: colors.get(r.group) || "#555", width: 1.6 },
+        marker: { size: 5 }, name: plotlyText(r.group), legendgroup: plotlyText(r.group), showlegend: first,
+        text: axes.map((a) => plotlyText(`${a.path}: ${a.shown[ri]}`)),
+        hovertemplate: `%{text}<extra>${plotlyText(r.name || `run ${r.run_id}`)}</extra>`,
+        meta: { kind: "parallel-run", run_id: r.run_id },
+      };
     });
-    dims.push({ label: plotlyText(par.metric.label), values: par.metric.values });
-    const trace = { type: "parcoords", dimensions: dims,
-      line: { color: par.metric.values, colorscale: "Viridis", reversescale: !par.metric.higher_is_better, showscale: true,
-        colorbar: { title: { text: plotlyText(par.metric.label) } } },
-      meta: { kind: "parallel" } };
-    Plotly.react(div, [trace], plotlyLayout({ height: 360, margin: { l: 64, r: 64, t: 48, b: 24 } }), plotlyConfig);
+    const shapes = xs.map((x) => ({ type: "line", xref: "x", x0: x, x1: x, yref: "y", y0: 0, y1: 1, line: { color: "#9ca3af", width: 1 } }));
+    const annotations = axes.flatMap((a, i) => a.ticks.map(([y, text]) => ({ xref: "x", x: i, yref: "y", y, text: plotlyText(text),
+      showarrow: false, xanchor: "right", xshift: -4, font: { size: 10, color: "#374151" }, bgcolor: "rgba(255,255,255,0.7)" })));
+    const layout = plotlyLayout({
+      height: 380, hovermode: "closest", shapes, annotations, legend: { orientation: "h", y: 1.12, x: 0 },
+      xaxis: { tickvals: xs, ticktext: axes.map((a) => plotlyText(a.label)), range: [-0.6, axes.length - 0.6], showgrid: false, zeroline: false, side: "top" },
+      yaxis: { range: [-0.06, 1.06], showticklabels: false, showgrid: false, zeroline: false, fixedrange: true },
+      margin: { l: 24, r: 24, t: 64, b: 16 },
+    });
+    Plotly.react(div, traces, layout, plotlyConfig);
   }
 
   function suggest(runs) {
