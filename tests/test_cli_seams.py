@@ -111,6 +111,20 @@ def test_wait_ends_on_a_stopped_job_says_why_and_does_not_count_it_a_failure() -
     assert exit_code({3: "failed"}) == 1
 
 
+def test_canary_train_counts_ppo_progress_to_the_steps_its_whole_rollouts_take(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = (
+        "algo: ppo\nenv: {id: CartPole-v1, num_envs: 2}\ntotal_timesteps: 100\ndevice: cpu\n"
+        "ppo: {num_steps: 32, num_minibatches: 1, update_epochs: 1, hidden_sizes: [8]}\n"
+        "eval: {every_steps: 100000, episodes: 1}\n"
+    )
+    assert main(["train", config_file(tmp_path, text)]) == 0
+    err = capsys.readouterr().err
+    assert "128/128 steps" in err  # two rollouts of 2 x 32, as the trainer runs them
+    assert "/100 steps" not in err
+
+
 @pytest.mark.parametrize("command", ["submit", "train"])
 def test_a_yaml_syntax_error_names_its_line_and_column(
     command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]

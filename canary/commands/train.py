@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise CanaryError(f"--log-jsonl: cannot write {args.log_jsonl}: {exc.strerror}") from None
     sink = ForegroundSink(
-        total_steps=config.total_timesteps,
+        total_steps=config.steps_to_run(),  # whole rollouts: where training really ends
         jsonl=jsonl,
         checkpoint_dir=checkpoint_dir,
         keep_last=config.checkpoint.keep_last,
