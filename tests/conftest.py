@@ -280,6 +280,21 @@ def live_server(live_server_factory: Callable[..., LiveServer]) -> LiveServer:
     return live_server_factory()
 
 
+@pytest.fixture(scope="module")
+def module_live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """One real server subprocess (SQLite) that a module's tests share, killed after the module's last test.
+
+    Starting a server costs seconds, so tests that need no empty database share this one instead of
+    `live_server`. They must not depend on what the others stored (they make their own runs, under their own
+    names, and assert on those), since test order is random. A test that needs a fresh server, or PostgreSQL,
+    takes `live_server`.
+    """
+    server = LiveServer(tmp_path_factory.mktemp("module-server") / "data")
+    server.start()
+    yield server
+    server.kill()
+
+
 @pytest.fixture
 def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
     """Start `canary worker` processes; any still running at teardown are killed."""
