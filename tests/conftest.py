@@ -286,8 +286,8 @@ def module_live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Liv
 
     Starting a server costs seconds, so tests that need no empty database share this one instead of
     `live_server`. They must not depend on what the others stored (they make their own runs, under their own
-    names, and assert on those), since test order is random. A test that needs a fresh server, or PostgreSQL,
-    takes `live_server`.
+    names, and assert on those), since any of them may run alone (-k, --lf) or in another order. A test that
+    needs a fresh server, or PostgreSQL, takes `live_server`.
     """
     server = LiveServer(tmp_path_factory.mktemp("module-server") / "data")
     server.start()
