@@ -168,3 +168,26 @@ def test_a_database_from_before_notes_keeps_its_runs_and_they_have_none(tmp_path
             assert conn.execute(sa.text("SELECT name FROM runs WHERE id = 1")).scalar_one() == "kept"
     finally:
         engine.dispose()
+
+
+def test_the_list_carries_only_the_config_fields_and_latest_values_asked_for(client: TestClient) -> None:
+    config = {"algo": "sac", "sac": {"batch_size": 512, "tau": 0.01}, "env": {"id": "Pendulum-v1"}, "a.b": 1}
+    rid = make_run(client, config=config)
+    body = {"keys": ["eval/return", "losses/x"], "key": [0, 1], "step": [10, 10], "value": [-5.0, 2.0]}
+    assert client.post(f"/api/runs/{rid}/metrics", json=body, headers=client.auth_headers).status_code == 200
+
+    def listed(**params: str) -> dict[str, Any]:
+        (run,) = client.get("/api/runs", params={"ids": str(rid), **params}).json()["runs"]
+        return dict(run)
+
+    assert listed()["config"] == config  # left out: all of it
+    assert set(listed()["latest"]) == {"eval/return", "losses/x"}
+    assert listed(config="sac.batch_size,env.id,a.b,sac.nope")["config"] == {
+        "sac": {"batch_size": 512},
+        "env": {"id": "Pendulum-v1"},
+        "a.b": 1,
+    }
+    assert listed(config="")["config"] == {}
+    assert listed(latest="eval/return,nope")["latest"] == {"eval/return": -5.0}
+    assert listed(latest="")["latest"] == {}
+    assert listed(config="", latest="")["name"] == "first"  # the rest of the run is all there

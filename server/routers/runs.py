@@ -86,6 +86,20 @@ def list_runs(
     ] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Offset = 0,
+    config: Annotated[
+        str | None,
+        Query(
+            description="comma-separated config paths (sac.batch_size): each run's config holds only these; "
+            "blank: none of it; left out: all of it"
+        ),
+    ] = None,
+    latest: Annotated[
+        str | None,
+        Query(
+            description="comma-separated metric keys: each run's latest values of only these; blank: none; "
+            "left out: every key"
+        ),
+    ] = None,
 ) -> Response:
     """Runs matching every given filter."""
     rows, total = service.list_runs(
@@ -101,6 +115,8 @@ def list_runs(
         sort=sort,
         limit=limit,
         offset=offset,
+        config_paths=None if config is None else split_csv(config) or [],
+        latest_keys=None if latest is None else split_csv(latest) or [],
         **_liveness(settings),
     )
     return json_response(RunList.model_validate({"runs": rows, "total": total}))

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from sqlalchemy import ColumnElement, and_, cast, exists, false, func, literal_column, not_, or_, select
 from sqlalchemy.dialects.postgresql import JSONB
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from server import queue
 from server.errors import InvalidInputError, NotFoundError
@@ -79,8 +79,49 @@ def _has_tag(session: Session, tag: str) -> ColumnElement[bool]:
     return exists(select(literal_column("1")).select_from(each).where(each.c.value == tag))
 
 
+def config_subset(config: dict[str, Any], paths: Sequence[str]) -> dict[str, Any]:
+    """The part of a config at these dotted paths, nested as stored (sac.batch_size -> {"sac": {...}})."""
+    out: dict[str, Any] = {}
+    for path in paths:
+        _copy_path(config, out, path)
+    return out
+
+
+def _copy_path(source: dict[str, Any], target: dict[str, Any], path: str) -> bool:
+    """Copy the field at `path` from source into target; whether there was one (a key may hold dots itself)."""
+    if path in source:
+        target[path] = source[path]
+        return True
+    for key, value in source.items():
+        if not (isinstance(value, dict) and path.startswith(f"{key}.")):
+            continue
+        branch = target.get(key)
+        fresh = not isinstance(branch, dict)
+        if fresh:
+            branch = {}
+        assert isinstance(branch, dict)
+        if _copy_path(value, branch, path[len(key) + 1 :]):
+            if fresh:
+                target[key] = branch
+            return True
+    return False
+
+
+def _config_view(run: Run, paths: Sequence[str] | None) -> dict[str, Any]:
+    """The run's config in full (paths None), at these paths, or none of it (then list_runs never loads it)."""
+    if paths is None:
+        return run.config or {}
+    return config_subset(run.config or {}, paths) if paths else {}
+
+
 def _describe(
-    session: Session, runs: Sequence[Run], *, now: datetime | None, crashed_after: float | None
+    session: Session,
+    runs: Sequence[Run],
+    *,
+    now: datetime | None,
+    crashed_after: float | None,
+    config_paths: Sequence[str] | None = None,
+    latest_keys: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     ids = [r.id for r in runs]
     counts: dict[int, int] = {}
@@ -96,7 +137,9 @@ def _describe(
                 select(Job.run_id, func.max(Job.id)).where(Job.run_id.in_(ids)).group_by(Job.run_id)
             ).all()
         )
-    latest: dict[int, dict[str, float]] = latest_values(session, ids) if ids else {}
+    latest: dict[int, dict[str, float]] = (
+        latest_values(session, ids, None if latest_keys is None else list(latest_keys)) if ids else {}
+    )
     out = []
     for run in runs:
         progress = None
@@ -104,10 +147,10 @@ def _describe(
             progress = max(0.0, min(1.0, run.last_step / run.total_timesteps))
         out.append(
             {
-                **{c.key: getattr(run, c.key) for c in Run.__table__.columns},
+                **{c.key: getattr(run, c.key) for c in Run.__table__.columns if c.key != "config"},
                 "status": shown_status(run, now=now, crashed_after=crashed_after),
                 "tags": run.tags or [],
-                "config": run.config or {},
+                "config": _config_view(run, config_paths),
                 "summary": run.summary or {},
                 "progress": progress,
                 "alerts_count": counts.get(run.id, 0),
@@ -183,10 +226,14 @@ def list_runs(
     offset: int = 0,
     now: datetime | None = None,
     crashed_after: float | None = None,
+    config_paths: Sequence[str] | None = None,
+    latest_keys: Sequence[str] | None = None,
 ) -> tuple[list[dict[str, Any]], int]:
     """Runs matching every given filter, sorted (a leading '-' is descending), and the total count.
 
     With `now` and `crashed_after` (seconds) a silent script's run is shown, and filtered, as crashed.
+    `config_paths` and `latest_keys`, when given, keep only those config fields and latest values of each run
+    (a table of 1,000 runs needs a few columns of each, not every config in full).
     """
     if status:
         unknown = [s for s in status if s not in RUN_STATUSES]
@@ -220,8 +267,19 @@ def list_runs(
         Run.id.desc() if descending else Run.id,
     ]
     total = session.scalar(select(func.count()).select_from(Run).where(*where)) or 0
-    runs = session.scalars(select(Run).where(*where).order_by(*order).limit(limit).offset(offset)).all()
-    return _describe(session, runs, now=now, crashed_after=crashed_after), total
+    query = select(Run).where(*where).order_by(*order).limit(limit).offset(offset)
+    if config_paths is not None and not config_paths:
+        query = query.options(defer(Run.config, raiseload=True))  # no config asked for: none decoded
+    runs = session.scalars(query).all()
+    described = _describe(
+        session,
+        runs,
+        now=now,
+        crashed_after=crashed_after,
+        config_paths=config_paths,
+        latest_keys=latest_keys,
+    )
+    return described, total
 
 
 def run_detail(
