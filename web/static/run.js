@@ -408,7 +408,7 @@
     const facts = [
       ["algo", run.algo], ["env", run.env_id], ["seed", run.seed], ["progress", progressText()],
       [run.finished_at ? "ran for" : "running for", durationText()],
-      ["group", run.group], ["project", run.project], ["tags", (run.tags || []).join(", ")],
+      ["group", run.group], ["project", run.project],
       ["started", fmtTime(run.started_at)], ["finished", fmtTime(run.finished_at)], ["source", run.source], ["id", run.id],
     ];
     const dl = clear(document.getElementById("run-facts"));
@@ -424,9 +424,72 @@
       summary.append(el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? fmtValue(k, v) : fmtPlain(v) })));
     }
     renderConfig();
+    renderNotes();
+    document.getElementById("run-clone").hidden = !Object.keys(run.config || {}).length;
     const active = ACTIVE.has(run.status) && run.job_id;
     document.getElementById("run-cancel").hidden = !active;
     document.getElementById("run-stop").hidden = !(active && run.status === "running");
+  }
+
+  // Tags as chips and the notes as written; an open editor is left alone by the poll that redraws the header.
+  function renderNotes() {
+    if (document.getElementById("tags-form").hidden) {
+      const tags = (run.tags || []).map((t) => el("span", { class: "tag", text: t }));
+      clear(document.getElementById("run-tags")).append(...(tags.length ? tags : [el("span", { class: "muted", text: "none" })]));
+    }
+    if (document.getElementById("notes-form").hidden) {
+      const text = document.getElementById("run-notes-text");
+      text.textContent = run.notes || "No notes yet.";
+      text.classList.toggle("empty-notes", !run.notes);
+    }
+  }
+
+  function openEditor(which) {
+    const formNode = document.getElementById(`${which}-form`);
+    const input = document.getElementById(`${which}-input`);
+    input.value = which === "tags" ? (run.tags || []).join(", ") : run.notes || "";
+    document.getElementById(`${which}-error`).textContent = "";
+    formNode.hidden = false;
+    document.getElementById(`${which}-edit`).hidden = true;
+    if (which === "tags") document.getElementById("run-tags").hidden = true;
+    else document.getElementById("run-notes-text").hidden = true;
+    input.focus();
+  }
+
+  function closeEditor(which) {
+    document.getElementById(`${which}-form`).hidden = true;
+    document.getElementById(`${which}-edit`).hidden = false;
+    document.getElementById(which === "tags" ? "run-tags" : "run-notes-text").hidden = false;
+    renderNotes();
+  }
+
+  // PATCH /api/runs/{id} with the one field edited; the server's refusal (it names the field) shows beside it.
+  async function saveEditor(which) {
+    const raw = document.getElementById(`${which}-input`).value;
+    const body = which === "tags" ? { tags: raw.split(",").map((t) => t.trim()).filter(Boolean) } : { notes: raw.trim() ? raw : null };
+    try {
+      run = await write(`/api/runs/${runId}`, body, "PATCH");
+      closeEditor(which);
+      renderHeader();
+    } catch (err) {
+      document.getElementById(`${which}-error`).textContent = err.message || String(err);
+    }
+  }
+
+  for (const which of ["tags", "notes"]) {
+    document.getElementById(`${which}-edit`).addEventListener("click", () => openEditor(which));
+    document.getElementById(`${which}-cancel`).addEventListener("click", () => closeEditor(which));
+    document.getElementById(`${which}-form`).addEventListener("submit", (event) => {
+      event.preventDefault();
+      saveEditor(which);
+    });
+    document.getElementById(`${which}-form`).addEventListener("keydown", (event) => {
+      if (event.key === "Escape") closeEditor(which);
+      if (event.key === "Enter" && (event.ctrlKey || event.metaKey)) {
+        event.preventDefault();
+        saveEditor(which);
+      }
+    });
   }
 
   // The config as rows of path and value, exactly as given; beside another run's when one is picked, with the

@@ -1,32 +1,66 @@
 // Runs page: the table of runs from GET /api/runs, filtered by the server, sorted here, polled for updates.
+// Config fields chosen by the user are columns (a hyperparameter table) that filter the table too; they, the
+// filters and the sort are kept in the URL, so a view can be shared. A run's name and tags are edited in place.
 "use strict";
 
 (() => {
-  const { el, clear, request, poll, items, fmtNumber, fmtAgo, statusBadge, flash } = Canary;
+  const { el, clear, request, write, poll, items, fmtNumber, fmtAgo, statusBadge, flash, ApiError } = Canary;
+  const { flatten, fmtExact } = RunCharts;
   const PAGE = 1000;
+  const SERVER_FILTERS = ["project", "q", "status", "group", "tag"];
+  // The headline return, whichever library logged it: Canary's evaluation, SB3's rollout mean, CleanRL's
+  // episodic return, then Canary's training return.
+  const RETURN_KEYS = ["eval/return", "rollout/ep_rew_mean", "charts/episodic_return", "train/return"];
+  // The series the table shows; the API is asked for these latest values and the chosen config fields only,
+  // so a thousand runs come as a few columns each, not as every config and series in full.
+  const METRIC_KEYS = ["eval/success_once", "time/sps", ...RETURN_KEYS];
   const form = document.getElementById("runs-filters");
-  const tbody = document.querySelector("#runs-table tbody");
+  const projectSelect = document.getElementById("project-select");
+  const columnsForm = document.getElementById("config-columns");
+  const columnInput = document.getElementById("column-add");
+  const chips = document.getElementById("column-chips");
+  const table = document.getElementById("runs-table");
+  const tbody = table.querySelector("tbody");
   const selected = new Set();
   let runs = [];
   let lastPayload = "";
   let sort = { key: "id", dir: -1 };
+  let columns = []; // [{path, filter}] in the order chosen
+  let editing = null; // the id of the run whose name and tags are being edited: polling leaves its row alone
+  let renderPending = false;
+  const configRows = new WeakMap(); // run -> Map(path -> value), computed once per payload
 
   const params = new URLSearchParams(location.search);
-  for (const name of ["q", "status", "group", "tag"]) {
-    if (params.get(name)) form.elements[name].value = params.get(name);
+  for (const name of SERVER_FILTERS) {
+    if (params.get(name)) {
+      if (name === "project") projectSelect.append(el("option", { value: params.get(name), text: params.get(name) }));
+      form.elements[name].value = params.get(name);
+    }
   }
   if (params.get("sort")) {
     const raw = params.get("sort");
     sort = { key: raw.replace(/^-/, ""), dir: raw.startsWith("-") ? -1 : 1 };
   }
+  for (const path of (params.get("cols") || "").split(",").map((s) => s.trim()).filter(Boolean)) {
+    if (!columns.some((c) => c.path === path)) columns.push({ path, filter: params.get(`f.${path}`) || "" });
+  }
 
   function filters() {
     const out = new URLSearchParams();
-    for (const name of ["q", "status", "group", "tag"]) {
+    for (const name of SERVER_FILTERS) {
       const value = form.elements[name].value.trim();
       if (value) out.set(name, value);
     }
     return out;
+  }
+
+  function configOf(run) {
+    let rows = configRows.get(run);
+    if (!rows) {
+      rows = new Map(flatten(run.config || {}));
+      configRows.set(run, rows);
+    }
+    return rows;
   }
 
   function latestValue(run, key) {
@@ -35,8 +69,25 @@
     return typeof raw === "object" ? Canary.numeric(raw.value) : Canary.numeric(raw);
   }
 
+  // {key, value} of the run's headline return, or null when it logs none of the known return keys.
+  function headlineReturn(run) {
+    for (const key of RETURN_KEYS) {
+      const value = latestValue(run, key);
+      if (value !== null) return { key, value };
+    }
+    return null;
+  }
+
   function sortValue(run, key) {
     if (key.startsWith("m:")) return latestValue(run, key.slice(2));
+    if (key.startsWith("c:")) {
+      const value = configOf(run).get(key.slice(2));
+      return value === undefined || value === null ? null : typeof value === "number" ? value : fmtExact(value);
+    }
+    if (key === "return") {
+      const found = headlineReturn(run);
+      return found ? found.value : null;
+    }
     const value = run[key];
     return value === undefined ? null : value;
   }
@@ -48,7 +99,46 @@
     if (va === null || Number.isNaN(va)) return vb === null || Number.isNaN(vb) ? a.id - b.id : 1;
     if (vb === null || Number.isNaN(vb)) return -1;
     if (typeof va === "number" && typeof vb === "number") return (va - vb) * sort.dir || a.id - b.id;
-    return String(va).localeCompare(String(vb)) * sort.dir || a.id - b.id;
+    return String(va).localeCompare(String(vb), undefined, { numeric: true }) * sort.dir || a.id - b.id;
+  }
+
+  // A column filter: "512" or "256, 512" (any of these values), ">= 256", "< 1e-3", "!= sac" (a comparison).
+  // Values compare as numbers when both sides are numbers, else as text, case-insensitively.
+  function matcher(text) {
+    const expr = text.trim();
+    if (!expr) return null;
+    const op = /^(>=|<=|!=|>|<|=)\s*(.*)$/.exec(expr);
+    const asNumber = (v) => (typeof v === "number" ? v : v !== "" && Number.isFinite(Number(v)) ? Number(v) : null);
+    const same = (value, want) => {
+      const a = asNumber(value);
+      const b = asNumber(want);
+      return a !== null && b !== null ? a === b : String(value).toLowerCase() === String(want).toLowerCase();
+    };
+    if (op) {
+      const [, sign, rhs] = op;
+      const want = rhs.trim();
+      return (value) => {
+        if (value === undefined) return false;
+        if (sign === "=") return same(fmtCell(value), want);
+        if (sign === "!=") return !same(fmtCell(value), want);
+        const a = asNumber(value);
+        const b = asNumber(want);
+        if (a === null || b === null) return false;
+        return { ">": a > b, "<": a < b, ">=": a >= b, "<=": a <= b }[sign];
+      };
+    }
+    const options = expr.split(",").map((s) => s.trim()).filter(Boolean);
+    return (value) => value !== undefined && options.some((want) => same(typeof value === "number" ? value : fmtCell(value), want));
+  }
+
+  function fmtCell(value) {
+    return typeof value === "string" ? value : fmtExact(value);
+  }
+
+  function visibleRuns() {
+    const tests = columns.map((c) => [c.path, matcher(c.filter)]).filter(([, test]) => test);
+    if (!tests.length) return runs;
+    return runs.filter((run) => tests.every(([path, test]) => test(configOf(run).get(path))));
   }
 
   function progressCell(run) {
@@ -64,62 +154,219 @@
     return el("td", { class: "num", text: value === null ? "" : fmtNumber(value) });
   }
 
+  function returnCell(run) {
+    const found = headlineReturn(run);
+    if (!found) return el("td", { class: "num return" });
+    return el("td", { class: "num return", text: fmtNumber(found.value), title: found.key, dataset: { key: found.key } });
+  }
+
+  function configCell(run, path) {
+    const value = configOf(run).get(path);
+    if (value === undefined) return el("td", { class: "config-col muted", text: "—", title: `no ${path} in this run's config` });
+    const numeric = typeof value === "number";
+    return el("td", { class: `config-col${numeric ? " num" : ""}`, text: fmtExact(value), dataset: { path } });
+  }
+
+  function nameCell(run) {
+    const tags = (run.tags || []).map((t) => el("span", { class: "tag", text: t }));
+    // A span, not a button, and one listener on the table for all: a thousand rows stay cheap to lay out.
+    const edit = el("span", { class: "edit-run", role: "button", tabindex: "0", text: "✎", title: "edit name and tags",
+      "aria-label": `edit run ${run.id}` });
+    // The pencil before the tags: many or long tags are cut off at the cell's edge, the pencil never is.
+    return el("td", { class: "name" },
+      el("a", { class: "run-name", href: `/runs/${run.id}`, text: run.name || `run ${run.id}`, title: run.notes || undefined }),
+      edit, tags);
+  }
+
   function row(run) {
     const box = el("input", { type: "checkbox", class: "select-run", value: run.id, "aria-label": `select run ${run.id}` });
     box.checked = selected.has(run.id);
-    box.addEventListener("change", () => {
-      if (box.checked) selected.add(run.id);
-      else selected.delete(run.id);
-      updateSelection();
-    });
     const alerts = run.alerts_count
       ? el("a", { class: "badge alert-badge", href: `/runs/${run.id}#alerts`, text: String(run.alerts_count), title: "collapse alerts" })
       : el("span", { class: "muted", text: "0" });
-    const tags = (run.tags || []).map((t) => el("span", { class: "tag", text: t }));
     return el("tr", { dataset: { runId: run.id } },
       el("td", { class: "check" }, box),
       el("td", { class: "num" }, el("a", { href: `/runs/${run.id}`, text: String(run.id) })),
-      el("td", { class: "name" }, el("a", { class: "run-name", href: `/runs/${run.id}`, text: run.name || `run ${run.id}` }), tags),
+      nameCell(run),
+      el("td", { class: "project", text: run.project || "" }),
       el("td", { text: run.group || "" }),
       el("td", { text: run.algo || "" }),
       el("td", { text: run.env_id || "" }),
+      columns.map((c) => configCell(run, c.path)),
       el("td", {}, statusBadge(run.status)),
       progressCell(run),
       metricCell(run, "eval/success_once"),
-      metricCell(run, "eval/return"),
+      returnCell(run),
       metricCell(run, "time/sps"),
       el("td", { class: "num" }, alerts),
       el("td", { text: fmtAgo(run.created_at), title: run.created_at || "" }),
     );
   }
 
+  // The config columns' headers, right after Env, each sortable like the others.
+  function renderHead() {
+    for (const th of table.querySelectorAll("th.config-col")) th.remove();
+    const env = document.getElementById("th-env");
+    const heads = columns.map((c) => el("th", { class: "config-col", dataset: { sort: `c:${c.path}`, path: c.path }, text: c.path,
+      title: c.filter ? `${c.path}, filtered: ${c.filter}` : c.path }));
+    env.after(...heads);
+  }
+
+  function renderChips() {
+    clear(chips);
+    for (const column of columns) {
+      const filter = el("input", { type: "text", class: "column-filter", value: column.filter, size: "10",
+        placeholder: "filter: 512, >=256", "aria-label": `filter ${column.path}`, dataset: { path: column.path } });
+      filter.addEventListener("input", () => {
+        column.filter = filter.value;
+        syncUrl();
+        render();
+      });
+      const remove = el("button", { type: "button", class: "small column-remove", text: "×", title: `remove the ${column.path} column`,
+        "aria-label": `remove column ${column.path}`, onclick: () => removeColumn(column.path) });
+      chips.append(el("span", { class: "chip", dataset: { path: column.path } }, el("span", { class: "chip-name", text: column.path }), filter, remove));
+    }
+  }
+
   function render() {
-    const sorted = [...runs].sort(compare);
+    if (editing !== null) {
+      renderPending = true; // a poll must not throw away what is being typed
+      return;
+    }
+    renderPending = false;
+    const shown = visibleRuns();
+    const sorted = [...shown].sort(compare);
     const frag = document.createDocumentFragment();
     for (const run of sorted) frag.append(row(run));
     clear(tbody).append(frag);
-    document.getElementById("runs-empty").hidden = runs.length > 0;
-    for (const th of document.querySelectorAll("#runs-table th[data-sort]")) {
+    document.getElementById("runs-empty").hidden = shown.length > 0;
+    for (const th of table.querySelectorAll("th[data-sort]")) {
       th.classList.toggle("sorted-asc", th.dataset.sort === sort.key && sort.dir === 1);
       th.classList.toggle("sorted-desc", th.dataset.sort === sort.key && sort.dir === -1);
     }
     const groups = [...new Set(runs.map((r) => r.group).filter(Boolean))].sort();
     clear(document.getElementById("groups-list")).append(...groups.map((g) => el("option", { value: g })));
+    document.getElementById("runs-shown").textContent = shown.length === runs.length ? "" : `${shown.length} shown by the column filters`;
     updateSelection();
   }
 
   function updateSelection() {
-    for (const id of [...selected]) if (!runs.some((r) => r.id === id)) selected.delete(id);
+    const shownIds = new Set([...tbody.querySelectorAll("tr[data-run-id]")].map((tr) => Number(tr.dataset.runId)));
+    for (const id of [...selected]) if (!shownIds.has(id)) selected.delete(id);
     const button = document.getElementById("compare-selected");
     button.disabled = selected.size === 0;
     button.textContent = selected.size ? `Compare selected (${selected.size})` : "Compare selected";
   }
 
+  // The config fields the runs matching the filters hold, offered when a column is being picked: their
+  // configs in full are asked for then, once per filter, not with every poll.
+  let offered = { query: null, paths: [] };
+  async function offerPaths() {
+    const query = filters();
+    query.set("limit", String(PAGE));
+    query.set("latest", "");
+    if (offered.query !== query.toString()) {
+      const paths = new Set();
+      for (const run of items(await request(`/api/runs?${query}`), "runs")) {
+        for (const [path] of flatten(run.config || {})) paths.add(path);
+      }
+      offered = { query: query.toString(), paths: [...paths].sort() };
+    }
+    const have = new Set(columns.map((c) => c.path));
+    clear(document.getElementById("config-paths")).append(...offered.paths.filter((p) => !have.has(p)).map((p) => el("option", { value: p })));
+  }
+
+  function columnsChanged() {
+    syncUrl();
+    renderChips();
+    renderHead();
+    lastPayload = "";
+    load().catch((err) => flash(err.message));
+  }
+
+  function addColumn(path) {
+    const clean = path.trim();
+    if (!clean) return;
+    if (!columns.some((c) => c.path === clean)) columns.push({ path: clean, filter: "" });
+    columnInput.value = "";
+    if (offered.paths.length && !offered.paths.includes(clean)) flash(`No run shown has ${clean} in its config.`, "info");
+    columnsChanged();
+  }
+
+  function removeColumn(path) {
+    columns = columns.filter((c) => c.path !== path);
+    if (sort.key === `c:${path}`) sort = { key: "id", dir: -1 };
+    columnsChanged();
+  }
+
+  // Name and tags become inputs in the run's row; Enter saves (PATCH /api/runs/{id}), Escape leaves it as it was.
+  function startEdit(run) {
+    if (editing !== null) finishEdit();
+    editing = run.id;
+    const cell = tbody.querySelector(`tr[data-run-id="${run.id}"] td.name`);
+    if (!cell) return;
+    const name = el("input", { type: "text", name: "name", value: run.name || "", placeholder: `run ${run.id}`, size: "18", "aria-label": "name" });
+    const tags = el("input", { type: "text", name: "tags", value: (run.tags || []).join(", "), placeholder: "tags, comma-separated", size: "18", "aria-label": "tags" });
+    const error = el("div", { class: "field-error edit-error" });
+    const editor = el("form", { class: "run-edit", dataset: { runId: run.id } },
+      name, tags,
+      el("button", { type: "submit", class: "small primary", text: "Save" }),
+      el("button", { type: "button", class: "small edit-cancel", text: "Cancel", onclick: () => finishEdit() }),
+      error);
+    editor.addEventListener("submit", (event) => {
+      event.preventDefault();
+      saveEdit(run, name.value, tags.value, error);
+    });
+    editor.addEventListener("keydown", (event) => {
+      if (event.key === "Escape") finishEdit();
+    });
+    clear(cell).append(editor);
+    name.focus();
+    name.select();
+  }
+
+  function finishEdit() {
+    editing = null;
+    render();
+  }
+
+  async function saveEdit(run, nameText, tagsText, error) {
+    // An empty name clears it (the run is shown as "run N" again); the API refuses an empty string.
+    const body = {
+      name: nameText.trim() || null,
+      tags: tagsText.split(",").map((t) => t.trim()).filter(Boolean),
+    };
+    error.textContent = "";
+    try {
+      const updated = await write(`/api/runs/${run.id}`, body, "PATCH");
+      runs = runs.map((r) => (r.id === run.id ? updated : r));
+      lastPayload = "";
+      finishEdit();
+      flash("");
+    } catch (err) {
+      error.textContent = err instanceof ApiError ? err.message : String(err.message || err);
+    }
+  }
+
+  async function loadProjects() {
+    const payload = await request("/api/projects");
+    const names = items(payload, "projects").map((p) => p.name);
+    const current = projectSelect.value;
+    if (current && !names.includes(current)) names.push(current);
+    const have = [...projectSelect.options].slice(1).map((o) => o.value);
+    if (JSON.stringify(have) === JSON.stringify(names)) return;
+    clear(projectSelect).append(el("option", { value: "", text: "all projects" }), ...names.map((n) => el("option", { value: n, text: n })));
+    projectSelect.value = current;
+  }
+
   async function load() {
     const query = filters();
     query.set("limit", String(PAGE));
+    query.set("config", columns.map((c) => c.path).join(","));
+    query.set("latest", METRIC_KEYS.join(","));
     let all = [];
     let total = 0;
+    const projects = loadProjects().catch((err) => flash(`Could not list the projects: ${err.message}`));
     for (let offset = 0; ; offset += PAGE) {
       query.set("offset", String(offset));
       const payload = await request(`/api/runs?${query}`);
@@ -128,8 +375,12 @@
       all = all.concat(page);
       if (page.length < PAGE || all.length >= total) break;
     }
+    await projects;
     const text = JSON.stringify(all);
-    if (text === lastPayload) return;
+    if (text === lastPayload) {
+      if (renderPending) render();
+      return;
+    }
     lastPayload = text;
     runs = all;
     document.getElementById("runs-count").textContent = `${total} run${total === 1 ? "" : "s"}`;
@@ -140,6 +391,8 @@
   function syncUrl() {
     const query = filters();
     if (!(sort.key === "id" && sort.dir === -1)) query.set("sort", `${sort.dir < 0 ? "-" : ""}${sort.key}`);
+    if (columns.length) query.set("cols", columns.map((c) => c.path).join(","));
+    for (const c of columns) if (c.filter.trim()) query.set(`f.${c.path}`, c.filter.trim());
     const text = query.toString();
     history.replaceState(null, "", text ? `?${text}` : location.pathname);
     const api = filters();
@@ -161,17 +414,40 @@
     form.dispatchEvent(new Event("input"));
   });
 
-  for (const th of document.querySelectorAll("#runs-table th[data-sort]")) {
-    th.addEventListener("click", () => {
-      const key = th.dataset.sort;
-      sort = { key, dir: sort.key === key ? -sort.dir : (key === "name" || key === "group" ? 1 : -1) };
-      syncUrl();
-      render();
-    });
-  }
+  columnsForm.addEventListener("submit", (event) => {
+    event.preventDefault();
+    addColumn(columnInput.value);
+  });
+  columnInput.addEventListener("focus", () => offerPaths().catch((err) => flash(`Could not list config fields: ${err.message}`)));
+  tbody.addEventListener("change", (event) => {
+    const box = event.target.closest("input.select-run");
+    if (!box) return;
+    if (box.checked) selected.add(Number(box.value));
+    else selected.delete(Number(box.value));
+    updateSelection();
+  });
+  const editFromTable = (event) => {
+    const pencil = event.target.closest(".edit-run");
+    if (!pencil || (event.type === "keydown" && event.key !== "Enter" && event.key !== " ")) return;
+    event.preventDefault();
+    const run = runs.find((r) => r.id === Number(pencil.closest("tr").dataset.runId));
+    if (run) startEdit(run);
+  };
+  tbody.addEventListener("click", editFromTable);
+  tbody.addEventListener("keydown", editFromTable);
+
+  table.querySelector("thead").addEventListener("click", (event) => {
+    const th = event.target.closest("th[data-sort]");
+    if (!th) return;
+    const key = th.dataset.sort;
+    const ascending = key === "name" || key === "group" || key === "project" || key.startsWith("c:");
+    sort = { key, dir: sort.key === key ? -sort.dir : (ascending ? 1 : -1) };
+    syncUrl();
+    render();
+  });
 
   document.getElementById("select-all").addEventListener("change", (event) => {
-    for (const run of runs) {
+    for (const run of visibleRuns()) {
       if (event.target.checked) selected.add(run.id);
       else selected.delete(run.id);
     }
@@ -194,6 +470,8 @@
     location.href = `/compare?${query}`;
   });
 
+  renderChips();
+  renderHead();
   syncUrl();
   poll(load, 5000);
 })();

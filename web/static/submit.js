@@ -1,17 +1,27 @@
 // Submit page: a form generated from the run-config JSON Schema (or a YAML/JSON editor); POST /api/jobs
-// validates it and its field errors are shown next to the inputs they name.
+// validates it and its field errors are shown next to the inputs they name. It starts from what exists: a
+// tuned config from the repository's configs/ (GET /api/configs; pendulum_sac.yaml unless the URL names one
+// with ?config=), or a past run's config (?from_run=ID, the run page's "Clone config").
 "use strict";
 
 (() => {
-  const { el, clear, request, write, flash, ApiError } = Canary;
+  const { el, clear, request, write, flash, items, ApiError } = Canary;
   const form = document.getElementById("submit-form");
   const fieldsRoot = document.getElementById("form-fields");
   const editor = document.getElementById("config-editor");
+  const startSelect = document.getElementById("start-config");
+  const startNote = document.getElementById("start-note");
   const TOP_ORDER = ["algo", "env", "total_timesteps", "name", "group", "tags", "seed", "device"];
   const OPEN_SECTIONS = new Set(["env", "sac", "ppo"]);
-  const STARTER = { algo: "sac", "env.id": "Pendulum-v1", "env.num_envs": "8", total_timesteps: "50000" };
+  const DEFAULT_CONFIG = "pendulum_sac.yaml";
+  // Only when no config file is there to start from (an installed package ships none).
+  const STARTER = { algo: "sac", "env.id": "Pendulum-v1" };
+  const params = new URLSearchParams(location.search);
   let schema = null;
   let mode = "form";
+  let configs = []; // what GET /api/configs lists
+  let startText = ""; // the text the page started from (a file's YAML with its comments, or a run's config)
+  let dirty = false; // whether the form was changed since it was filled
 
   function resolve(node) {
     if (node && node.$ref) return schema.$defs[node.$ref.split("/").pop()];
@@ -59,7 +69,6 @@
     } else {
       input = el("input", { type: "text", name: path, placeholder, dataset: { kind: "string" } });
     }
-    if (STARTER[path] !== undefined) input.value = STARTER[path];
     const title = prop.title || path.split(".").pop();
     return el("div", { class: `field${required ? " required" : ""}`, dataset: { path } },
       el("label", {}, el("span", { class: "field-name", text: path.split(".").pop(), title }), input),
@@ -103,8 +112,119 @@
       else basics.append(inputFor(name, prop, required.has(name)));
     }
     root.append(el("fieldset", {}, el("legend", { text: "Run" }), basics), ...sections);
-    form.elements.algo.addEventListener("change", showAlgoSection);
+    form.elements.algo.addEventListener("change", () => {
+      showAlgoSection();
+      offerTunedFor(form.elements.algo.value);
+    });
     showAlgoSection();
+  }
+
+  function valueAt(config, path) {
+    let node = config;
+    for (const part of path.split(".")) {
+      if (node === null || typeof node !== "object" || Array.isArray(node) || !(part in node)) return undefined;
+      node = node[part];
+    }
+    return node;
+  }
+
+  function setInput(input, value) {
+    const k = input.dataset.kind;
+    if (k === "boolean") input.checked = Boolean(value);
+    else if (k === "list") input.value = Array.isArray(value) ? value.join(",") : String(value);
+    else if (k === "json") input.value = JSON.stringify(value);
+    else input.value = String(value);
+  }
+
+  // The leaf paths of a config that no form input holds (the form would drop them).
+  function notInForm(config) {
+    const names = new Set([...fieldsRoot.querySelectorAll("[name]")].map((i) => i.name));
+    const out = [];
+    const walk = (node, prefix) => {
+      for (const [key, value] of Object.entries(node)) {
+        const path = prefix + key;
+        if (names.has(path) || value === null) continue;
+        if (value && typeof value === "object" && !Array.isArray(value) && Object.keys(value).length) walk(value, `${path}.`);
+        else out.push(path);
+      }
+    };
+    walk(config, "");
+    return out;
+  }
+
+  // Fills a fresh form (the schema's defaults) with a config's values; what the form cannot hold sends the
+  // page to the editor, so nothing of the config is dropped.
+  function applyConfig(config, text, note) {
+    buildForm();
+    for (const input of fieldsRoot.querySelectorAll("[name]")) {
+      const value = valueAt(config, input.name);
+      if (value === undefined || value === null) continue;
+      if (JSON.stringify(value) === JSON.stringify(defaultOf(input.name)) && input.dataset.kind !== "enum") continue;
+      setInput(input, value);
+    }
+    showAlgoSection();
+    startText = text;
+    editor.value = text;
+    dirty = false;
+    const leftover = notInForm(config);
+    const parts = [note];
+    if (leftover.length) {
+      parts.push(`The form has no field for ${leftover.slice(0, 4).join(", ")}${leftover.length > 4 ? ` and ${leftover.length - 4} more` : ""}: it opens in the YAML / JSON editor.`);
+      setMode("editor");
+    }
+    startNote.textContent = parts.filter(Boolean).join(" ");
+  }
+
+  function applyStarter() {
+    buildForm();
+    for (const [path, value] of Object.entries(STARTER)) if (form.elements[path]) form.elements[path].value = value;
+    showAlgoSection();
+    startText = "";
+    editor.value = JSON.stringify(configFromForm(), null, 2);
+    dirty = false;
+    startNote.textContent = "";
+  }
+
+  async function loadConfigFile(name) {
+    const answer = await request(`/api/configs/${encodeURIComponent(name)}`);
+    startSelect.value = name;
+    const described = answer.description ? `${name}: ${answer.description}` : name;
+    applyConfig(answer.config || {}, answer.text || "", described);
+  }
+
+  // A run's config as it was stored (the server filled in every default), as JSON (which is YAML too).
+  async function cloneRun(id) {
+    const run = await request(`/api/runs/${id}`);
+    const config = run.config || {};
+    startSelect.append(el("option", { value: `run:${id}`, text: `run ${id}'s config` }));
+    startSelect.value = `run:${id}`;
+    applyConfig(config, JSON.stringify(config, null, 2), `Cloned from run ${id}${run.name ? ` (${run.name})` : ""}: change what you want to try and queue it.`);
+  }
+
+  // Switching the algorithm offers the tuned config for the same env, when configs/ has one: loaded at once
+  // if nothing was changed yet, else named so the user can choose it.
+  function offerTunedFor(algo) {
+    const env = form.elements["env.id"] ? form.elements["env.id"].value.trim() : "";
+    const tuned = configs.find((c) => c.algo === algo && c.env_id === env);
+    if (!tuned || startSelect.value === tuned.name) return;
+    if (!dirty) {
+      loadConfigFile(tuned.name).then(() => syncStartUrl(tuned.name)).catch((err) => flash(err.message));
+    } else {
+      startNote.textContent = `configs/${tuned.name} holds tuned ${algo} settings for ${env}: choose it under Start from.`;
+    }
+  }
+
+  function syncStartUrl(name) {
+    const q = new URLSearchParams(location.search);
+    q.delete("from_run");
+    if (name) q.set("config", name);
+    else q.delete("config");
+    history.replaceState(null, "", q.toString() ? `?${q}` : location.pathname);
+  }
+
+  function fillStartSelect() {
+    clear(startSelect).append(el("option", { value: "", text: "the schema's defaults" }),
+      ...configs.map((c) => el("option", { value: c.name, text: `${c.name}${c.algo || c.env_id ? ` (${[c.algo, c.env_id].filter(Boolean).join(", ")})` : ""}`, title: c.description || "" })));
   }
 
   // Only the chosen algorithm's section is shown (and sent): the config refuses the other one.
@@ -307,21 +427,56 @@
   document.getElementById("tab-editor").addEventListener("click", () => {
     if (schema && mode === "form") {
       try {
-        editor.value = JSON.stringify(configFromForm(), null, 2);
+        // Unchanged, the editor keeps the text the page started from (a file's comments included).
+        editor.value = !dirty && startText ? startText : JSON.stringify(configFromForm(), null, 2);
       } catch (_e) {
         // Keep the editor's text when the form cannot be read yet.
       }
     }
     setMode("editor");
   });
+  fieldsRoot.addEventListener("input", (event) => {
+    if (event.target.name !== "algo") dirty = true;
+  });
+  startSelect.addEventListener("change", () => {
+    const value = startSelect.value;
+    if (value.startsWith("run:")) return;
+    syncStartUrl(value);
+    if (!value) {
+      applyStarter();
+      return;
+    }
+    loadConfigFile(value).catch((err) => flash(`Could not load ${value}: ${err.message}`));
+  });
 
-  request("/api/schema/run-config")
-    .then((s) => {
-      schema = s;
-      buildForm();
-    })
-    .catch((err) => {
-      flash(`Could not load the run-config schema: ${err.message}. The YAML / JSON editor still works.`);
-      setMode("editor");
-    });
+  // Where the page starts: the run to clone, the config the URL names, else the tuned Pendulum SAC config.
+  async function start() {
+    const [loaded, listed] = await Promise.all([
+      request("/api/schema/run-config"),
+      request("/api/configs").catch(() => ({ configs: [] })),
+    ]);
+    schema = loaded;
+    configs = items(listed, "configs");
+    fillStartSelect();
+    const fromRun = params.get("from_run");
+    const named = params.get("config");
+    try {
+      if (fromRun) return await cloneRun(fromRun);
+      if (named) return await loadConfigFile(named);
+    } catch (err) {
+      flash(fromRun ? `Cannot clone run ${fromRun}: ${err.message}` : `Cannot load ${named}: ${err.message}`);
+    }
+    const first = configs.find((c) => c.name === DEFAULT_CONFIG) || configs.find((c) => c.algo === "sac") || configs[0];
+    if (!first) return applyStarter();
+    try {
+      await loadConfigFile(first.name);
+    } catch (_e) {
+      applyStarter();
+    }
+  }
+
+  start().catch((err) => {
+    flash(`Could not load the run-config schema: ${err.message}. The YAML / JSON editor still works.`);
+    setMode("editor");
+  });
 })();
