@@ -63,7 +63,8 @@ def make_client(tmp_path: Path) -> Iterator[Any]:
 
 
 def test_every_example_config_validates() -> None:
-    paths = sorted(CONFIGS.glob("*.yaml"))
+    # sweep_*.yaml are sweep specs, not run configs (tests/test_sweep_spec.py validates them)
+    paths = sorted(p for p in CONFIGS.glob("*.yaml") if not p.name.startswith("sweep_"))
     assert len(paths) >= 10
     for path in paths:
         load_config(path)
