@@ -623,7 +623,7 @@
       root.append(el("p", { class: "muted", text: "No job: this run was logged from outside (SDK or import)." }));
       return;
     }
-    root.append(el("p", {}, `job ${job.id} `, statusBadge(job.status), ` · attempt ${job.attempts} of ${job.max_attempts}`,
+    root.append(el("p", {}, `job ${job.id} `, statusBadge(job.status), ` · attempt ${job.attempt ?? job.attempts + 1} of ${job.max_attempts}`,
       job.worker_id ? ` · worker ${job.worker_id}` : "", job.rollbacks ? ` · ${job.rollbacks} rollback(s)` : ""));
     const events = (job.events || []).map((e) => el("tr", {},
       el("td", { text: fmtTime(e.at) }),
