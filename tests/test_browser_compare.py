@@ -29,16 +29,28 @@ def return_curves(rate: float, steps: int = 20) -> dict[str, list[tuple[int, flo
     }
 
 
-@pytest.fixture
-def two_seeds(live_server: Any) -> dict[str, list[int]]:
+def make_two_seeds(server: Any) -> dict[str, list[int]]:
+    """Two seeds a group, sac and ppo, with the return curves of RATES."""
     ids: dict[str, list[int]] = {}
     for algo, rates in RATES.items():
         for seed, rate in enumerate(rates, start=1):
             config = {"algo": algo, "env": {"id": "Pendulum-v1"}, "seed": seed}
-            rid = make_run(live_server, name=f"{algo}-s{seed}", group=f"{algo}-pendulum", config=config)
-            log_points(live_server, rid, return_curves(rate))
+            rid = make_run(server, name=f"{algo}-s{seed}", group=f"{algo}-pendulum", config=config)
+            log_points(server, rid, return_curves(rate))
             ids.setdefault(algo, []).append(rid)
     return ids
+
+
+@pytest.fixture
+def two_seeds(live_server: Any) -> dict[str, list[int]]:
+    """The two seeds a group on the test's own fresh `live_server`, for tests that take that server."""
+    return make_two_seeds(live_server)
+
+
+@pytest.fixture(scope="module")
+def shared_two_seeds(module_live_server: Any) -> dict[str, list[int]]:
+    """The two seeds a group, made once on the module's shared server: the tests that take them only read them."""
+    return make_two_seeds(module_live_server)
 
 
 def open_compare(pg: Any, server: Any, ids: dict[str, list[int]], extra: str = "") -> None:
@@ -60,9 +72,9 @@ def kinds(pg: Any, kind: str) -> list[dict[str, Any]]:
 
 
 def test_the_threshold_is_a_line_on_the_chart_with_each_groups_time_to_reach_it(
-    page: Any, live_server: Any, two_seeds: dict[str, list[int]]
+    page: Any, module_live_server: Any, shared_two_seeds: dict[str, list[int]]
 ) -> None:
-    open_compare(page, live_server, two_seeds)
+    open_compare(page, module_live_server, shared_two_seeds)
     lines = page.evaluate(
         "() => document.getElementById('compare-chart').layout.shapes"
         ".filter(s => s.name === 'threshold').map(s => [s.xref, s.y0, s.y1])"
@@ -81,9 +93,9 @@ def test_the_threshold_is_a_line_on_the_chart_with_each_groups_time_to_reach_it(
 
 
 def test_compare_hover_shows_the_interval_the_units_and_n(
-    page: Any, live_server: Any, two_seeds: dict[str, list[int]]
+    page: Any, module_live_server: Any, shared_two_seeds: dict[str, list[int]]
 ) -> None:
-    open_compare(page, live_server, two_seeds)
+    open_compare(page, module_live_server, shared_two_seeds)
     # A real mouse over the curves' plot, a third of the way along (the unified hover's header is x).
     box = page.locator("#compare-chart .draglayer .xy .nsewdrag").bounding_box()
     page.mouse.move(box["x"] + box["width"] * 0.3, box["y"] + box["height"] * 0.5, steps=5)
@@ -99,9 +111,9 @@ def test_compare_hover_shows_the_interval_the_units_and_n(
 
 
 def test_bands_are_clipped_at_the_plot_edge_and_the_y_range_fits_the_means_and_data(
-    page: Any, live_server: Any, two_seeds: dict[str, list[int]]
+    page: Any, module_live_server: Any, shared_two_seeds: dict[str, list[int]]
 ) -> None:
-    open_compare(page, live_server, two_seeds)
+    open_compare(page, module_live_server, shared_two_seeds)
     low, high = page.evaluate("() => document.getElementById('compare-chart')._fullLayout.yaxis.range")
     # The data span -1000..0 (a return capped at 0); the n = 2 bands reach thousands beyond.
     assert -1100 <= low <= -1000, low
@@ -119,9 +131,9 @@ def test_bands_are_clipped_at_the_plot_edge_and_the_y_range_fits_the_means_and_d
 
 
 def test_threshold_table_writes_each_interval_in_one_unit_never_below_zero_with_per_seed_times(
-    page: Any, live_server: Any, two_seeds: dict[str, list[int]]
+    page: Any, module_live_server: Any, shared_two_seeds: dict[str, list[int]]
 ) -> None:
-    open_compare(page, live_server, two_seeds)
+    open_compare(page, module_live_server, shared_two_seeds)
     row = page.locator("#threshold-table tbody tr", has_text="sac-pendulum")
     ci = row.locator("td.ci").inner_text()
     # mean 10.5 s, t interval -72 s .. 93 s at n = 2: a time is never negative, and one unit for the cell.

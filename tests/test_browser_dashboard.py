@@ -61,8 +61,8 @@ def page(browser: Any) -> Iterator[Any]:
         dialog.dismiss()
 
     pg.on("dialog", on_dialog)
-    pg.script_errors = errors  # type: ignore[attr-defined]
-    pg.dialogs = dialogs  # type: ignore[attr-defined]
+    pg.script_errors = errors
+    pg.dialogs = dialogs
     yield pg
     context.close()
     assert not dialogs, f"a dialog opened (script injection?): {dialogs}"
@@ -111,29 +111,45 @@ def training_curves(speed: float, seed: int, steps: int = 20) -> dict[str, list[
     return out
 
 
-@pytest.fixture
-def two_groups(live_server: Any) -> dict[str, list[int]]:
+def make_two_groups(server: Any) -> dict[str, list[int]]:
     """Two groups of 3 seeds (sac fast, ppo slower) plus a run whose name is an XSS probe."""
     ids: dict[str, list[int]] = {"sac": [], "ppo": []}
     for algo, speed in (("sac", 1.0), ("ppo", 0.6)):
         for seed in (1, 2, 3):
             config = {"algo": algo, "env": {"id": "PickCube-v1"}, "seed": seed}
-            rid = make_run(live_server, name=f"{algo}-s{seed}", group=f"{algo}-pickcube", config=config)
-            log_points(live_server, rid, training_curves(speed, seed))
+            rid = make_run(server, name=f"{algo}-s{seed}", group=f"{algo}-pickcube", config=config)
+            log_points(server, rid, training_curves(speed, seed))
             ids[algo].append(rid)
-    xss = make_run(live_server, name=XSS_NAME, group=XSS_NAME, config={"algo": "sac"}, tags=[XSS_NAME])
-    log_points(live_server, xss, training_curves(1.0, 1, steps=5))
+    xss = make_run(server, name=XSS_NAME, group=XSS_NAME, config={"algo": "sac"}, tags=[XSS_NAME])
+    log_points(server, xss, training_curves(1.0, 1, steps=5))
     ids["xss"] = [xss]
     return ids
 
 
+@pytest.fixture
+def two_groups(live_server: Any) -> dict[str, list[int]]:
+    """The two groups on the test's own fresh `live_server`, for tests that take that server."""
+    return make_two_groups(live_server)
+
+
+@pytest.fixture(scope="module")
+def shared_two_groups(module_live_server: Any) -> dict[str, list[int]]:
+    """The two groups, made once on the module's shared server: the tests that take them only read them."""
+    return make_two_groups(module_live_server)
+
+
 def test_runs_page_lists_runs_and_keeps_the_xss_name_as_text(
-    page: Any, live_server: Any, two_groups: dict
+    page: Any, module_live_server: Any, shared_two_groups: dict
 ) -> None:
-    page.goto(f"{live_server.url}/")
+    page.goto(f"{module_live_server.url}/")
     page.wait_for_selector("#runs-table tbody tr")
-    rows = page.locator("#runs-table tbody tr")
-    assert rows.count() == 7
+    # The server is shared with the module's other tests: the table lists every run it holds, these among them.
+    stored = httpx.get(f"{module_live_server.url}/api/runs", params={"limit": 1000}, timeout=10).json()[
+        "runs"
+    ]
+    shown = page.eval_on_selector_all("#runs-table tbody tr", "rs => rs.map(r => Number(r.dataset.runId))")
+    assert sorted(shown) == sorted(r["id"] for r in stored)
+    assert {i for ids in shared_two_groups.values() for i in ids} <= set(shown)
     names = page.locator("#runs-table .run-name").all_text_contents()
     assert {"sac-s1", "ppo-s3", XSS_NAME} <= set(names)
     # The probe is a text node, never an element.
@@ -142,16 +158,18 @@ def test_runs_page_lists_runs_and_keeps_the_xss_name_as_text(
     page.fill("input[name=group]", "sac-pickcube")
     page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
     shot(page, "runs")
-    page.check(f"#runs-table tr[data-run-id='{two_groups['sac'][0]}'] input.select-run")
-    page.check(f"#runs-table tr[data-run-id='{two_groups['sac'][1]}'] input.select-run")
+    page.check(f"#runs-table tr[data-run-id='{shared_two_groups['sac'][0]}'] input.select-run")
+    page.check(f"#runs-table tr[data-run-id='{shared_two_groups['sac'][1]}'] input.select-run")
     page.click("#compare-selected")
     page.wait_for_url("**/compare?run_ids=*")
     assert not page.script_errors, page.script_errors
 
 
-def test_run_page_shows_charts_grouped_by_prefix(page: Any, live_server: Any, two_groups: dict) -> None:
-    rid = two_groups["sac"][0]
-    page.goto(f"{live_server.url}/runs/{rid}")
+def test_run_page_shows_charts_grouped_by_prefix(
+    page: Any, module_live_server: Any, shared_two_groups: dict
+) -> None:
+    rid = shared_two_groups["sac"][0]
+    page.goto(f"{module_live_server.url}/runs/{rid}")
     page.wait_for_selector(".chart[data-key='eval/success_once'] .main-svg")
     chart = ".chart[data-key='eval/success_once']"
     # The line holds the run's 21 logged points (the last value per bucket).
@@ -175,10 +193,12 @@ def test_run_page_shows_charts_grouped_by_prefix(page: Any, live_server: Any, tw
 
 
 def test_compare_two_groups_draws_two_means_two_bands_and_the_small_n_warning(
-    page: Any, live_server: Any, two_groups: dict
+    page: Any, module_live_server: Any, shared_two_groups: dict
 ) -> None:
-    ids = ",".join(str(i) for i in two_groups["sac"] + two_groups["ppo"])
-    page.goto(f"{live_server.url}/compare?run_ids={ids}&metric=eval/success_once&x=train_time&threshold=0.9")
+    ids = ",".join(str(i) for i in shared_two_groups["sac"] + shared_two_groups["ppo"])
+    page.goto(
+        f"{module_live_server.url}/compare?run_ids={ids}&metric=eval/success_once&x=train_time&threshold=0.9"
+    )
     page.wait_for_selector("#compare-chart .main-svg")
     kinds = page.evaluate(
         "() => document.getElementById('compare-chart').data.map(t => t.meta.kind + ':' + t.meta.group)"
@@ -204,15 +224,15 @@ def test_compare_two_groups_draws_two_means_two_bands_and_the_small_n_warning(
     assert not page.script_errors, page.script_errors
 
 
-def test_compare_shows_a_clear_message_for_unknown_runs(page: Any, live_server: Any) -> None:
-    page.goto(f"{live_server.url}/compare?run_ids=99999&metric=eval/success_once&x=step")
+def test_compare_shows_a_clear_message_for_unknown_runs(page: Any, module_live_server: Any) -> None:
+    page.goto(f"{module_live_server.url}/compare?run_ids=99999&metric=eval/success_once&x=step")
     page.wait_for_selector("#flash.error")
     assert "99999" in page.locator("#flash").text_content()
 
 
-def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_server: Any) -> None:
-    page.goto(f"{live_server.url}/submit")
-    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, module_live_server: Any) -> None:
+    page.goto(f"{module_live_server.url}/submit")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {module_live_server.token!r})")
     page.reload()
     page.wait_for_selector("[name='env.id']")
     # A bad value first: the API's error lands next to the field it names.
@@ -226,9 +246,9 @@ def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_
     page.wait_for_selector("#submitted-runs li")
     assert page.locator("#submitted-runs li").count() == 3
     shot(page, "submit")
-    runs = httpx.get(f"{live_server.url}/api/runs", params={"group": "from-the-form"}, timeout=10).json()[
-        "runs"
-    ]
+    runs = httpx.get(
+        f"{module_live_server.url}/api/runs", params={"group": "from-the-form"}, timeout=10
+    ).json()["runs"]
     assert len(runs) == 3
     assert {r["status"] for r in runs} == {"queued"}
     page.click("text=See them in Runs")
@@ -236,7 +256,9 @@ def test_submit_form_creates_runs_and_shows_field_errors_inline(page: Any, live_
     assert not page.script_errors, page.script_errors
 
 
-def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(page: Any, live_server: Any) -> None:
+def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(
+    page: Any, module_live_server: Any
+) -> None:
     """A real SB3 log (PPO made to collapse mid-run) streamed in: the Alerts page lists what ingest raised."""
     from canary.logreaders import read_points
 
@@ -253,19 +275,19 @@ def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(page: Any, li
         if p.key in ("rollout/ep_rew_mean", "rollout/ep_len_mean", "train/entropy_loss"):
             series.setdefault(p.key, []).append((p.step, p.value))
     rid = make_run(
-        live_server,
+        module_live_server,
         name="ppo-epochs-collapse",
         group="alerts-page",
         config={"algo": "ppo", "env": {"id": "CartPole-v1"}},
     )
     for key, points in series.items():  # in batches, as a trainer streams them
         for i in range(0, len(points), 100):
-            log_points(live_server, rid, {key: points[i : i + 100]})
-    api = httpx.get(f"{live_server.url}/api/alerts", params={"run_id": rid}, timeout=10).json()
+            log_points(module_live_server, rid, {key: points[i : i + 100]})
+    api = httpx.get(f"{module_live_server.url}/api/alerts", params={"run_id": rid}, timeout=10).json()
     signatures = {a["signature"] for a in api}
     assert {"return_crash", "episode_length_crash"} <= signatures, api
 
-    page.goto(f"{live_server.url}/alerts?run_id={rid}")
+    page.goto(f"{module_live_server.url}/alerts?run_id={rid}")
     page.wait_for_function(
         "n => document.querySelectorAll('#alerts-table tbody tr').length === n", arg=len(api)
     )
@@ -285,39 +307,42 @@ def test_alerts_page_shows_the_alerts_a_real_collapsing_log_raises(page: Any, li
     assert not page.script_errors, page.script_errors
 
 
-def test_queue_page_groups_submitted_jobs_by_state_and_cancels_one(page: Any, live_server: Any) -> None:
+def test_queue_page_groups_submitted_jobs_by_state_and_cancels_one(
+    page: Any, module_live_server: Any
+) -> None:
     config = {"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 2000}
     r = httpx.post(
-        f"{live_server.url}/api/jobs",
+        f"{module_live_server.url}/api/jobs",
         json={"config": config, "seeds": [1, 2], "group": "queue-page"},
-        headers=live_server.headers,
+        headers=module_live_server.headers,
         timeout=10,
     )
     assert r.status_code == 201, r.text
     jobs = r.json()["jobs"]
-    page.goto(f"{live_server.url}/queue")
-    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+    page.goto(f"{module_live_server.url}/queue")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {module_live_server.token!r})")
     page.reload()
     page.wait_for_selector("table[data-state='queued'] tbody tr")
     queued = page.locator("table[data-state='queued'] tbody tr", has_text="queue-page")
     assert queued.count() == 2
     page.accept_confirms = True  # the cancel confirmation
     queued.first.locator("button", has_text="Cancel").click()
-    page.wait_for_selector("table[data-state='cancelled'] tbody tr")
+    page.wait_for_selector("table[data-state='cancelled'] tbody tr:has-text('queue-page')")
     states = {
-        j["id"]: httpx.get(f"{live_server.url}/api/jobs/{j['id']}", timeout=10).json()["status"] for j in jobs
+        j["id"]: httpx.get(f"{module_live_server.url}/api/jobs/{j['id']}", timeout=10).json()["status"]
+        for j in jobs
     }
     assert sorted(states.values()) == ["cancelled", "queued"]
     assert not page.script_errors, page.script_errors
 
 
 def test_a_metric_key_with_markup_reads_as_typed_in_the_charts_hover_label(
-    page: Any, live_server: Any
+    page: Any, module_live_server: Any
 ) -> None:
     key = "losses/<b>bold</b><i>x</i>"
-    rid = make_run(live_server, name="markup", group=None, config={"algo": "sac"})
-    log_points(live_server, rid, {key: [(i * 100, float(i)) for i in range(10)]})
-    page.goto(f"{live_server.url}/runs/{rid}")
+    rid = make_run(module_live_server, name="markup", group=None, config={"algo": "sac"})
+    log_points(module_live_server, rid, {key: [(i * 100, float(i)) for i in range(10)]})
+    page.goto(f"{module_live_server.url}/runs/{rid}")
     chart = f".chart[data-key={key!r}]"
     page.wait_for_selector(f"{chart} .main-svg")
     page.eval_on_selector(
@@ -335,21 +360,21 @@ def test_a_metric_key_with_markup_reads_as_typed_in_the_charts_hover_label(
     assert not page.script_errors, page.script_errors
 
 
-def test_open_in_viewer_starts_the_viewer_with_an_authorized_post(page: Any, live_server: Any) -> None:
-    rid = make_run(live_server, name="recorded", group=None, config={"algo": "sac"})
-    recordings = live_server.data_dir / "artifacts" / "runs" / str(rid) / "recordings"
+def test_open_in_viewer_starts_the_viewer_with_an_authorized_post(page: Any, module_live_server: Any) -> None:
+    rid = make_run(module_live_server, name="recorded", group=None, config={"algo": "sac"})
+    recordings = module_live_server.data_dir / "artifacts" / "runs" / str(rid) / "recordings"
     recordings.mkdir(parents=True)
     (recordings / "eval_step000000000100.rrd").write_bytes(b"RRF2")
     asked: list[tuple[str, str | None]] = []
-    target = f"{live_server.url}/api/health"  # stands in for the viewer's own page
+    target = f"{module_live_server.url}/api/health"  # stands in for the viewer's own page
 
     def viewer(route: Any) -> None:
         asked.append((route.request.method, route.request.headers.get("authorization")))
         route.fulfill(status=200, content_type="application/json", body=f'{{"url": "{target}"}}')
 
     page.route("**/recordings/*/viewer", viewer)
-    page.goto(f"{live_server.url}/runs/{rid}")
-    page.evaluate(f"() => localStorage.setItem('canary.token', {live_server.token!r})")
+    page.goto(f"{module_live_server.url}/runs/{rid}")
+    page.evaluate(f"() => localStorage.setItem('canary.token', {module_live_server.token!r})")
     page.reload()
     page.wait_for_selector("button.open-viewer")
     assert page.locator("a[href$='/viewer']").count() == 0  # no plain link a crawler or <img> could follow
@@ -357,6 +382,6 @@ def test_open_in_viewer_starts_the_viewer_with_an_authorized_post(page: Any, liv
         page.click("button.open-viewer")
     window = opened.value
     window.wait_for_url(target)
-    assert asked == [("POST", f"Bearer {live_server.token}")]
+    assert asked == [("POST", f"Bearer {module_live_server.token}")]
     assert window.evaluate("() => window.opener") is None
     assert not page.script_errors, page.script_errors
