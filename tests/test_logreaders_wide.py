@@ -22,7 +22,13 @@ from tests.test_doctor_cli import crash_series, write_jsonl
 
 @pytest.fixture(scope="module")
 def sb3_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """progress.csv and progress.json of a 1,200-step SB3 SAC run on Pendulum, logged every episode."""
+    """progress.csv and progress.json of a 1,200-step SB3 SAC run on Pendulum, logged every episode.
+
+    SB3's own learn loop and logger write them; only the training is cut to what the files need to show:
+    one gradient step at each episode's end from the first on (learning_starts=100), so the first row has
+    no train/ values and the later rows do. SB3's default, a gradient step per env step, took 900 of them
+    (most of this module's time) and wrote the same columns and rows.
+    """
     pytest.importorskip("stable_baselines3")
     import torch
     from stable_baselines3 import SAC
@@ -33,7 +39,9 @@ def sb3_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     model = SAC(
         "MlpPolicy",
         "Pendulum-v1",
-        learning_starts=300,
+        learning_starts=100,
+        train_freq=(1, "episode"),
+        gradient_steps=1,
         batch_size=32,
         buffer_size=2_000,
         policy_kwargs={"net_arch": [16, 16]},
