@@ -13,11 +13,13 @@ from rl.config import RunConfig
 from server.routers.configs import configs_dir
 from server.services.configs import REPO_CONFIGS
 
+# The run configs kept there (each names its algo); other YAML there, like a sweep spec, is not one.
+RUN_CONFIGS = sorted(p.name for p in REPO_CONFIGS.glob("*.yaml") if "algo" in yaml.safe_load(p.read_text()))
+
 
 def test_every_repository_config_is_listed_with_its_algo_env_and_comment(client: TestClient) -> None:
     listed = {c["name"]: c for c in client.get("/api/configs").json()["configs"]}
-    on_disk = {p.name for p in REPO_CONFIGS.glob("*.yaml")}
-    assert set(listed) == on_disk
+    assert set(listed) == set(RUN_CONFIGS)
     sac = listed["pendulum_sac.yaml"]
     assert (sac["algo"], sac["env_id"]) == ("sac", "Pendulum-v1")
     assert sac["description"].startswith("SAC on Pendulum-v1, tuned for training wall time")
@@ -33,7 +35,7 @@ def test_a_config_comes_as_written_and_as_the_mapping_it_holds(client: TestClien
     assert body["config"]["sac"]["batch_size"] == 512  # the tuned value, not the schema's default
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in REPO_CONFIGS.glob("*.yaml")))
+@pytest.mark.parametrize("name", RUN_CONFIGS)
 def test_each_listed_config_is_a_valid_run_config(client: TestClient, name: str) -> None:
     RunConfig.model_validate(client.get(f"/api/configs/{name}").json()["config"])
 
@@ -81,6 +83,15 @@ def test_a_symlink_out_of_the_folder_is_not_served(client: TestClient, folder: P
     answer = client.get("/api/configs/leak.yaml")
     assert answer.status_code == 404
     assert "hunter2" not in answer.text
+
+
+def test_yaml_that_is_not_a_run_config_is_not_listed(client: TestClient, folder: Path) -> None:
+    (folder / "run.yaml").write_text("algo: sac\n")
+    (folder / "sweep.yaml").write_text("base: run.yaml\nparameters: {sac.batch_size: {values: [64, 256]}}\n")
+    assert [c["name"] for c in client.get("/api/configs").json()["configs"]] == ["run.yaml"]
+    assert (
+        client.get("/api/configs/sweep.yaml").json()["config"]["base"] == "run.yaml"
+    )  # still readable by name
 
 
 def test_a_config_that_is_not_yaml_is_a_422_naming_the_file(client: TestClient, folder: Path) -> None:

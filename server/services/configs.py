@@ -81,15 +81,20 @@ def _read(path: Path) -> str:
 
 
 def list_configs(*, directory: Path) -> list[dict[str, Any]]:
-    """Every config file in `directory` with its algo, env and opening comment; a file that does not parse is
-    left out (asking for it by name says why)."""
+    """Every run config in `directory` with its algo, env and opening comment.
+
+    A run config names its `algo`; other YAML kept there (a sweep spec, with `base` and `parameters`) is not
+    one to start a run from, and a file that does not parse is left out too (asking for it by name says why).
+    """
     out = []
     for name, path in _files(directory).items():
         try:
             text = _read(path)
-            out.append(_summary(name, text, _parse(name, text)))
+            config = _parse(name, text)
         except InvalidInputError:
             continue
+        if "algo" in config:
+            out.append(_summary(name, text, config))
     return out
 
 
