@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import plotly
 import yaml
 from fastapi import APIRouter, Depends, Request
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
 from pydantic import BaseModel, Field
@@ -21,7 +22,7 @@ from pydantic import BaseModel, Field
 from rl.yaml_load import YAMLBudgetError, load_yaml, syntax_error_text
 from server.auth import require_token
 from server.errors import InvalidInputError, NotFoundError
-from server.schemas import RunIdPath
+from server.schemas import ID_MAX, RunIdPath
 
 WEB_DIR = Path(__file__).resolve().parent.parent.parent / "web"
 TEMPLATES = Jinja2Templates(directory=str(WEB_DIR / "templates"))
@@ -34,6 +35,8 @@ CSP = (
     "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
     "connect-src 'self'; object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
 )
+
+SweepIdPath = Annotated[int, PathParam(ge=1, le=ID_MAX, description="the sweep's id")]
 
 router = APIRouter(include_in_schema=False)
 
@@ -103,6 +106,18 @@ def alerts_page(request: Request) -> HTMLResponse:
 def queue_page(request: Request) -> HTMLResponse:
     """Queue: jobs by state and workers with their last heartbeat."""
     return _page(request, "queue.html", "Queue")
+
+
+@router.get("/sweeps", response_class=HTMLResponse)
+def sweeps_page(request: Request) -> HTMLResponse:
+    """Sweeps: every sweep with its state, progress and best score."""
+    return _page(request, "sweeps.html", "Sweeps")
+
+
+@router.get("/sweeps/{sweep_id}", response_class=HTMLResponse)
+def sweep_page(request: Request, sweep_id: SweepIdPath) -> HTMLResponse:
+    """One sweep: its points and trials, parallel coordinates, effects, importance, best point, cancel."""
+    return _page(request, "sweep.html", f"Sweep {sweep_id}", sweep_id=sweep_id)
 
 
 @router.get("/submit", response_class=HTMLResponse)
