@@ -125,7 +125,8 @@ def test_config_columns_are_chosen_filtered_sorted_and_kept_in_the_url(
     page.goto(f"{server.url}/?project={project}")
     page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
     page.focus("#column-add")
-    # The loaded runs' config fields are offered.
+    # The config fields of the runs the filters match are offered (asked for when the picker is focused).
+    page.wait_for_selector("#config-paths option[value='sac.batch_size']", state="attached")
     offered = page.eval_on_selector_all("#config-paths option", "os => os.map(o => o.value)")
     assert {"sac.batch_size", "sac.tau", "algo"} <= set(offered)
     page.fill("#column-add", "sac.batch_size")

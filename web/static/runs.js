@@ -359,7 +359,9 @@
     projectSelect.value = current;
   }
 
+  let loadSeq = 0; // an answer to an older load (other filters or columns) must not overwrite a newer one
   async function load() {
+    const seq = ++loadSeq;
     const query = filters();
     query.set("limit", String(PAGE));
     query.set("config", columns.map((c) => c.path).join(","));
@@ -376,6 +378,7 @@
       if (page.length < PAGE || all.length >= total) break;
     }
     await projects;
+    if (seq !== loadSeq) return;
     const text = JSON.stringify(all);
     if (text === lastPayload) {
       if (renderPending) render();
