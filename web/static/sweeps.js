@@ -184,7 +184,7 @@
       const spec = sweep.spec;
       const early = spec.early_stop || {};
       const pruner = early.pruner && early.pruner !== "none"
-        ? `${early.pruner.replace("_", " ")} on ${early.resource === "train_time" ? "training time" : "env steps"} from ${fmtNumber(early.min_resource)}, ×${early.reduction_factor} per rung`
+        ? `${early.pruner.replace("_", " ")} on ${early.resource === "train_time" ? "training time" : "env steps"} from ${fmtNumber(early.min_resource)}${early.resource === "train_time" ? " s" : ""}, ×${early.reduction_factor} per rung`
         : "no pruner";
       const facts = [
         ["method", sweep.method],
