@@ -140,6 +140,7 @@ def test_the_sweeps_list_shows_each_sweep_and_a_name_with_markup_as_text(
         assert "2 queued" in text
         assert "sac.batch_size" in text
         assert page.locator("header.top nav a.active").text_content() == "Sweeps"
+        dashboard.shot(page, "sweeps")
         row.locator(".sweep-name").click()
         page.wait_for_selector("#points-table tbody tr")
         assert page.locator("#sweep-name").text_content() == XSS_NAME
