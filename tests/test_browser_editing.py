@@ -126,7 +126,11 @@ def test_config_columns_are_chosen_filtered_sorted_and_kept_in_the_url(
     page.wait_for_function("() => document.querySelectorAll('#runs-table tbody tr').length === 3")
     page.focus("#column-add")
     # The config fields of the runs the filters match are offered (asked for when the picker is focused).
-    page.wait_for_selector("#config-paths option[value='sac.batch_size']", state="attached")
+    # (the list is refilled when its answer arrives: wait for the whole answer, not its first option)
+    page.wait_for_function(
+        "() => ['sac.batch_size', 'sac.tau', 'algo'].every("
+        "v => document.querySelector(`#config-paths option[value='${v}']`))"
+    )
     offered = page.eval_on_selector_all("#config-paths option", "os => os.map(o => o.value)")
     assert {"sac.batch_size", "sac.tau", "algo"} <= set(offered)
     page.fill("#column-add", "sac.batch_size")
