@@ -61,6 +61,22 @@ def test_submit_prints_the_seed_and_name_of_each_run_it_queued(
     assert [row[2] for row in rows] == ["ppo-CartPole-v1-s11", "ppo-CartPole-v1-s12", "ppo-CartPole-v1-s13"]
 
 
+def test_submit_says_what_the_server_warned_of(
+    live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = (
+        "algo: sac\nenv: {id: Pendulum-v1, num_envs: 4, max_episode_steps: 200}\ntotal_timesteps: 1000\n"
+        "sac: {buffer_size: 2000, learning_starts: 500}\n"
+    )
+    argv = ["submit", config_file(tmp_path, text), "--server", live_server.url, "--token", live_server.token]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert (
+        "warning (small_replay): sac.buffer_size 2,000 over env.num_envs 4 is a ring of 500 steps per env"
+        in err
+    )
+
+
 def test_runs_and_status_name_runs_and_count_attempts_as_the_worker_does(
     live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

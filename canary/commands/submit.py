@@ -151,6 +151,9 @@ def run(args: argparse.Namespace) -> int:
     with connect(args) as client:
         answer = client.submit_jobs(body, seeds=seeds, priority=args.priority, group=args.group)
         jobs = list(answer.get("jobs", []))
+        # what the server accepted but thinks was probably not meant (a reward change on resume, a short replay)
+        for warning in answer.get("warnings", []):
+            print(f"warning ({warning.get('code')}): {warning.get('message')}", file=sys.stderr)
         if args.json and not args.wait:
             print_json(answer)
             return 0
