@@ -80,15 +80,17 @@ def complete(server: Any, job: dict[str, Any], *, stopped: bool = False) -> None
     api(server, "POST", f"/api/jobs/{job['id']}/complete", body)
 
 
+POLLS = 300  # reads of the sweep before giving up (a bound on tries, not a timing)
+
+
 def wait_sweep(server: Any, sweep_id: int, ready: Callable[[dict[str, Any]], bool]) -> dict[str, Any]:
     """The sweep once `ready` holds (the server's driver advances it every couple of seconds)."""
-    deadline = time.monotonic() + 60
-    while True:
+    for _ in range(POLLS):
         sweep: dict[str, Any] = api(server, "GET", f"/api/sweeps/{sweep_id}")
         if ready(sweep):
             return sweep
-        assert time.monotonic() < deadline, f"sweep {sweep_id} never got there: {sweep['state']}"
         time.sleep(0.2)
+    pytest.fail(f"sweep {sweep_id} never got there in {POLLS} polls: {sweep['state']}")
 
 
 def cancel_if_running(server: Any, sweep_id: int) -> None:
