@@ -61,6 +61,16 @@ def test_submit_prints_the_seed_and_name_of_each_run_it_queued(
     assert [row[2] for row in rows] == ["ppo-CartPole-v1-s11", "ppo-CartPole-v1-s12", "ppo-CartPole-v1-s13"]
 
 
+def test_submit_with_a_group_prints_where_to_compare_it(
+    live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["submit", config_file(tmp_path), "--seeds", "1,2", "--group", "demo & co"]
+    assert main([*argv, "--server", live_server.url, "--token", live_server.token]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1] == f"compare: {live_server.url}/compare?group=demo%20%26%20co"
+    assert httpx.get(f"{live_server.url}/compare?group=demo%20%26%20co").status_code == 200
+
+
 def test_submit_says_what_the_server_warned_of(
     live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

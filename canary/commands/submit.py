@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
+from urllib.parse import quote
 
 import yaml
 from pydantic import ValidationError
@@ -171,13 +172,21 @@ def run(args: argparse.Namespace) -> int:
                 )
             )
         if not args.wait:
+            print_compare_link(client.server, args.group)
             return 0
         final = follow(client, jobs)
+        print_compare_link(client.server, None if args.json else args.group)
         if args.json:
             print_json(
                 {"jobs": [{**job, "status": final.get(int(job["id"]), job.get("status"))} for job in jobs]}
             )
     return exit_code(final)
+
+
+def print_compare_link(server: str, group: str | None) -> None:
+    """Where the group's runs are compared: Compare opens a group on the config fields that differ within it."""
+    if group:
+        print(f"compare: {server}/compare?group={quote(group, safe='')}")
 
 
 def exit_code(final: Mapping[int, str]) -> int:
