@@ -1,6 +1,7 @@
 """Run a real demo (SAC vs PPO on Pendulum-v1, 3 seeds each) and screenshot the Runs, Run and Compare pages.
 
     .venv/bin/python scripts/demo_screenshots.py [--out docs/screenshots] [--workers 2]
+    .venv/bin/python scripts/demo_screenshots.py --server http://127.0.0.1:8000   # after the quickstart
 
 Starts `canary up` on a free loopback port with a fresh data directory, submits both configs through the
 CLI, waits for every job to end, then drives Debian's headless Chromium (via playwright) over the pages.
@@ -47,20 +48,75 @@ def wait_health(url: str, timeout: float = 120) -> None:
     raise SystemExit(f"the server at {url} did not come up within {timeout:.0f} s")
 
 
+TERMINAL = ("succeeded", "stopped", "failed", "cancelled")
+
+
+def run_demo(url: str, env: dict[str, str], canary: str, seeds: str) -> None:
+    """Queue the README's quickstart (SAC and PPO on Pendulum-v1, group demo) and wait for every job to end."""
+    for config in ("configs/pendulum_sac.yaml", "configs/pendulum_ppo.yaml"):
+        subprocess.run(
+            [canary, "submit", str(ROOT / config), "--seeds", seeds, "--group", "demo", "--json"],
+            env=env,
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+    started = time.monotonic()
+    while True:
+        jobs = httpx.get(f"{url}/api/jobs", params={"limit": 100}, timeout=10).json()["jobs"]
+        if all(j["status"] in TERMINAL for j in jobs):
+            break
+        time.sleep(5)
+    print(f"demo trained {len(jobs)} runs in {time.monotonic() - started:.0f} s", flush=True)
+
+
+def screenshot(url: str, out: Path, threshold: float) -> None:
+    """Runs, one SAC run's page, and Compare opened on the group `demo` with its defaults plus a threshold."""
+    from playwright.sync_api import sync_playwright
+
+    runs = httpx.get(f"{url}/api/runs", params={"group": "demo", "limit": 100}, timeout=10).json()["runs"]
+    if not runs:
+        raise SystemExit(f"no runs in group demo at {url}: run the quickstart first, or leave out --server")
+    sac_run = next(r["id"] for r in runs if r.get("algo") == "sac")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(f"{url}/")
+        page.wait_for_selector("table tbody tr")
+        page.screenshot(path=str(out / "runs.png"), full_page=True)
+        page.goto(f"{url}/runs/{sac_run}")
+        page.wait_for_selector(".main-svg")
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(out / "run.png"), full_page=True)
+        # the link `canary submit --group demo` prints, on training wall time, with the threshold the README quotes
+        page.goto(f"{url}/compare?group=demo&x=train_time&threshold={threshold:g}")
+        page.wait_for_selector("#compare-chart .main-svg")
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(out / "compare.png"), full_page=True)
+        browser.close()
+    print(f"screenshots in {out}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", default="1,2,3")
+    parser.add_argument("--threshold", type=float, default=-200.0)
+    parser.add_argument(
+        "--server",
+        help="screenshot a server that already ran the quickstart (its group demo) instead of starting one",
+    )
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.server:
+        screenshot(args.server.rstrip("/"), out, args.threshold)
+        return 0
     canary = str(Path(sys.executable).with_name("canary"))
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     data = tempfile.mkdtemp(prefix="canary-demo-")
-    token = "demo-token"
-    env = {**os.environ, "CANARY_TOKEN": token, "CANARY_SERVER": url}
+    env = {**os.environ, "CANARY_TOKEN": "demo-token", "CANARY_SERVER": url}
     up = subprocess.Popen(
         [canary, "up", "--port", str(port), "--workers", str(args.workers), "--data", data],
         env=env,
@@ -68,44 +124,8 @@ def main() -> int:
     )
     try:
         wait_health(url)
-        for config in ("configs/pendulum_sac.yaml", "configs/pendulum_ppo.yaml"):
-            subprocess.run(
-                [canary, "submit", str(ROOT / config), "--seeds", args.seeds, "--group", "demo", "--json"],
-                env=env,
-                check=True,
-                stdout=subprocess.DEVNULL,
-            )
-        started = time.monotonic()
-        while True:
-            jobs = httpx.get(f"{url}/api/jobs", params={"limit": 100}, timeout=10).json()["jobs"]
-            if all(j["status"] in ("succeeded", "failed", "cancelled") for j in jobs):
-                break
-            time.sleep(5)
-        print(f"demo trained {len(jobs)} runs in {time.monotonic() - started:.0f} s", flush=True)
-        runs = httpx.get(f"{url}/api/runs", params={"limit": 100}, timeout=10).json()["runs"]
-        run_ids = ",".join(str(r["id"]) for r in runs)
-        sac_run = next(r["id"] for r in runs if r.get("algo") == "sac")
-
-        from playwright.sync_api import sync_playwright
-
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"{url}/")
-            page.wait_for_selector("table tbody tr")
-            page.screenshot(path=str(out / "runs.png"), full_page=True)
-            page.goto(f"{url}/runs/{sac_run}")
-            page.wait_for_selector(".main-svg")
-            page.wait_for_timeout(1500)
-            page.screenshot(path=str(out / "run.png"), full_page=True)
-            page.goto(
-                f"{url}/compare?run_ids={run_ids}&group_by=algo&metric=eval/return&x=train_time&threshold=-200"
-            )
-            page.wait_for_selector("#compare-chart .main-svg")
-            page.wait_for_timeout(1500)
-            page.screenshot(path=str(out / "compare.png"), full_page=True)
-            browser.close()
-        print(f"screenshots in {out}")
+        run_demo(url, env, canary, args.seeds)
+        screenshot(url, out, args.threshold)
         return 0
     finally:
         os.killpg(up.pid, signal.SIGINT)
