@@ -7,7 +7,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
 from urllib.parse import quote
 
 import yaml
@@ -19,6 +19,8 @@ from canary.commands.token import connect
 from canary.errors import CanaryError, ServerUnavailable
 from rl.config import SEED_MAX, RunConfig, load_config
 from rl.yaml_load import YAMLBudgetError, syntax_error_text
+
+T = TypeVar("T")
 
 # How a job can end. A stopped job (stopped early on request or by its collapse policy) kept what it trained:
 # `--wait` reports it but does not count it a failure; failed and cancelled ones make the exit code 1.
@@ -52,23 +54,33 @@ def parse_seeds(text: str | None) -> list[int] | None:
     return seeds
 
 
-def read_config(path: str) -> RunConfig:
-    """Validate the config file here, so a typo is reported at once and names its field."""
+def read_validated(path: str, load: Callable[[str], T], what: str, *, joiner: str = "; ") -> T:
+    """Load and validate a YAML file here, so a bad path, syntax or field is reported at once and named.
+
+    `what` names the kind of file in the messages ("run config", "sweep spec"); `joiner` separates the
+    problems of a file that has several."""
     if not Path(path).is_file():
         raise CanaryError(f"{path}: no such file")
     try:
-        return load_config(path)
+        return load(path)
     except YAMLBudgetError as exc:
-        raise CanaryError(f"{path}: too much YAML for a run config: {exc}") from exc
+        raise CanaryError(f"{path}: too much YAML for a {what}: {exc}") from exc
     except yaml.YAMLError as exc:
         raise CanaryError(f"{path}: {syntax_error_text(exc)}") from exc
     except ValidationError as exc:
-        problems = "; ".join(
+        problems = joiner.join(
             f"{'.'.join(str(p) for p in err['loc']) or '(top level)'}: {err['msg']}" for err in exc.errors()
         )
-        raise CanaryError(f"{path}: invalid run config: {problems}") from exc
+        lead = joiner if joiner.startswith("\n") else " "
+        raise CanaryError(f"{path}: invalid {what}:{lead}{problems}") from exc
     except ValueError as exc:
-        raise CanaryError(str(exc)) from exc
+        text = str(exc)  # some loaders name the file themselves: name it once
+        raise CanaryError(text if text.startswith(f"{path}:") else f"{path}: {text}") from exc
+
+
+def read_config(path: str) -> RunConfig:
+    """Validate the run config file here, so a typo is reported at once and names its field."""
+    return read_validated(path, load_config, "run config")
 
 
 def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, float, str]:

@@ -13,18 +13,14 @@ import argparse
 import sys
 import time
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any, TextIO
-
-import yaml
-from pydantic import ValidationError
 
 from canary.client import CanaryClient
 from canary.commands.runs import format_table, print_json
+from canary.commands.submit import read_validated
 from canary.commands.token import connect
 from canary.errors import CanaryError, ServerUnavailable
 from rl.sweep_spec import SweepSpec, load_sweep_spec
-from rl.yaml_load import YAMLBudgetError, syntax_error_text
 
 ACTIONS = ("status", "cancel")
 BAR_WIDTH = 24
@@ -33,21 +29,7 @@ POLL_S = 2.0
 
 def read_spec(path: str) -> SweepSpec:
     """Validate a spec file here, so a bad path or value is reported at once and names its field."""
-    if not Path(path).is_file():
-        raise CanaryError(f"{path}: no such file")
-    try:
-        return load_sweep_spec(path)
-    except YAMLBudgetError as exc:
-        raise CanaryError(f"{path}: too much YAML for a sweep spec: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise CanaryError(f"{path}: {syntax_error_text(exc)}") from exc
-    except ValidationError as exc:
-        problems = "\n  ".join(
-            f"{'.'.join(str(p) for p in err['loc']) or '(top level)'}: {err['msg']}" for err in exc.errors()
-        )
-        raise CanaryError(f"{path}: invalid sweep spec:\n  {problems}") from exc
-    except ValueError as exc:
-        raise CanaryError(f"{path}: {exc}") from exc
+    return read_validated(path, load_sweep_spec, "sweep spec", joiner="\n  ")
 
 
 def _call(client: CanaryClient, method: str, path: str, body: Any = None) -> dict[str, Any]:
