@@ -46,6 +46,18 @@ RESERVED_PATHS = {
 }
 # A uniform draw lands between the ends; validated there too, so an integer field refuses a float distribution.
 PROBE_FRACTION = 0.3819660112501051
+PRUNERS = ("successive_halving", "hyperband", "median", "percentile")
+# A verdict at a rung over fewer points is mostly the order they came in: the first always goes on, the
+# second must beat the first. Four is the fewest at which halving keeps two and cuts two.
+DEFAULT_MIN_POINTS = 4
+# Settings that mean something only for some pruners (the others are refused naming them).
+PRUNER_OWN_FIELDS: dict[str, tuple[str, ...]] = {
+    "max_resource": ("hyperband",),
+    "min_early_stopping_rate": ("successive_halving",),
+    "reduction_factor": ("successive_halving", "hyperband"),
+    "percentile": ("percentile",),
+}
+PRUNER_FIELDS = {"resource", "min_resource", "min_points", *PRUNER_OWN_FIELDS}
 
 JSONValue = Annotated[Any, Field(description="any JSON value the field takes")]
 ReadBase = Callable[[str], dict[str, Any]]
@@ -195,8 +207,11 @@ class EarlyStopSpec(_Section):
         description="trial: a critical collapse alert stops the trial (collapse.on_collapse: stop); point: "
         "it stops the point's other seeds too; off: the base config's own collapse policy applies",
     )
-    pruner: Literal["none", "successive_halving", "hyperband"] = Field(
-        default="none", description="Optuna's pruner, fed the point's mean metric at each rung"
+    pruner: Literal["none", "successive_halving", "hyperband", "median", "percentile"] = Field(
+        default="none",
+        description="Optuna's pruner, fed the point's mean metric at each rung: successive_halving and "
+        "hyperband keep the best 1/reduction_factor of the points at a rung; median and percentile cut a "
+        "point below the median (or the given percentile) of the completed points there",
     )
     resource: Literal["env_steps", "train_time"] = Field(
         default="env_steps", description="what rungs are measured in: env steps, or training seconds"
@@ -208,30 +223,49 @@ class EarlyStopSpec(_Section):
     reduction_factor: int = Field(
         default=3, ge=2, le=100, description="each rung is this many times the last"
     )
+    min_early_stopping_rate: int = Field(
+        default=0,
+        ge=0,
+        le=20,
+        description="successive_halving: Optuna's s; no point is cut before rung s + 1 "
+        "(min_resource × reduction_factor^s)",
+    )
+    min_points: int = Field(
+        default=DEFAULT_MIN_POINTS,
+        ge=1,
+        le=MAX_POINTS,
+        description="no point is cut at a rung until at least this many points (itself included) have "
+        "reached it; median and percentile: until min_points - 1 completed points have a value there",
+    )
+    percentile: float | None = Field(
+        default=None,
+        gt=0,
+        lt=100,
+        description="percentile: the top percentage of the completed points a point must be in to go on "
+        "(25: the best quarter)",
+    )
 
     @model_validator(mode="after")
     def _pruner_settings(self) -> EarlyStopSpec:
-        tuning = sorted(
-            {"resource", "min_resource", "max_resource", "reduction_factor"} & self.model_fields_set
-        )
+        tuning = sorted(PRUNER_FIELDS & self.model_fields_set)
         if self.pruner == "none":
             if tuning:
                 verb = "counts" if len(tuning) == 1 else "count"
-                raise ValueError(
-                    f"{', '.join(tuning)} {verb} only with a pruner (successive_halving or hyperband)"
-                )
+                raise ValueError(f"{', '.join(tuning)} {verb} only with a pruner ({', '.join(PRUNERS)})")
             return self
+        for name, owners in PRUNER_OWN_FIELDS.items():
+            if name in self.model_fields_set and self.pruner not in owners:
+                raise ValueError(f"{name} counts only with pruner: {' or '.join(owners)}, not {self.pruner}")
+        if self.pruner == "percentile" and self.percentile is None:
+            raise ValueError("pruner percentile needs percentile (the top % of points that go on, 0-100)")
         if self.min_resource is None:
             raise ValueError(f"pruner {self.pruner} needs min_resource (the first rung, in {self.resource})")
         if self.resource == "env_steps" and not self.min_resource.is_integer():
             raise ValueError(f"min_resource counts env steps: a whole number, not {self.min_resource:g}")
-        if self.max_resource is not None:
-            if self.pruner != "hyperband":
-                raise ValueError("max_resource counts only with pruner: hyperband")
-            if self.max_resource <= self.min_resource:
-                raise ValueError(
-                    f"max_resource ({self.max_resource:g}) must be above min_resource ({self.min_resource:g})"
-                )
+        if self.max_resource is not None and self.max_resource <= self.min_resource:
+            raise ValueError(
+                f"max_resource ({self.max_resource:g}) must be above min_resource ({self.min_resource:g})"
+            )
         if self.pruner == "hyperband" and self.resource == "train_time" and self.max_resource is None:
             raise ValueError("hyperband on train_time needs max_resource (the longest a trial trains, in s)")
         return self
@@ -240,6 +274,10 @@ class EarlyStopSpec(_Section):
         """Where rung `index` (from 0) is, in the resource's unit."""
         assert self.min_resource is not None
         return self.min_resource * self.reduction_factor**index
+
+    def first_cut(self) -> float:
+        """The first rung at which a point can be cut (successive halving's rung s; the first rung otherwise)."""
+        return self.rung(self.min_early_stopping_rate if self.pruner == "successive_halving" else 0)
 
 
 class SweepSpec(_Section):
@@ -563,7 +601,30 @@ def _early_stop_problems(spec: SweepSpec) -> list[tuple[tuple[str | int, ...], s
     if early.pruner == "none" or early.min_resource is None:
         return []
     problems: list[tuple[tuple[str | int, ...], str]] = []
+    points = spec.planned_points()
+    if early.min_points > points:
+        problems.append(
+            (
+                ("early_stop", "min_points"),
+                f"min_points ({early.min_points:,}) is more than the sweep's {points:,} points: no rung would "
+                f"ever have that many, so no point would be pruned: use {points:,} or fewer",
+            )
+        )
     total = spec.base.total_timesteps
+    if (
+        early.resource == "env_steps"
+        and early.min_early_stopping_rate > 0
+        and early.first_cut() >= total
+        and "total_timesteps" not in spec.parameters
+    ):
+        problems.append(
+            (
+                ("early_stop", "min_early_stopping_rate"),
+                f"with min_early_stopping_rate {early.min_early_stopping_rate} the first rung that can cut a point "
+                f"is {early.first_cut():,.0f} env steps, at or past the base's total_timesteps ({total:,}): "
+                "no point would ever be pruned",
+            )
+        )
     if early.resource == "env_steps":
         if early.min_resource >= total and "total_timesteps" not in spec.parameters:
             problems.append(

@@ -7,6 +7,7 @@ anything runs. The demo spec for the replay study is valid as shipped.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -216,3 +217,84 @@ def test_the_replay_demo_spec_is_valid_and_asks_the_studys_grid_with_three_seeds
         {"sac.batch_size": 512, "sac.buffer_size": 1000, "sac.replay.kind": "prioritized"}
     )
     assert point.collapse.on_collapse == "stop"
+
+
+def test_early_stop_defaults_wait_for_four_points_at_a_rung_and_cut_from_the_first_rung() -> None:
+    early = parse_sweep_spec(
+        spec(
+            parameters={"sac.batch_size": {"values": [32, 64, 128, 256]}},
+            early_stop={"pruner": "successive_halving", "min_resource": 500},
+        )
+    ).early_stop
+    assert (early.min_points, early.min_early_stopping_rate, early.reduction_factor) == (4, 0, 3)
+    assert early.first_cut() == 500
+
+
+def test_min_points_above_the_sweeps_points_is_refused_naming_it() -> None:
+    found = problems(spec(early_stop={"pruner": "successive_halving", "min_resource": 500, "min_points": 3}))
+    assert "min_points (3) is more than the sweep's 2 points" in found[("early_stop", "min_points")]
+
+
+def test_a_pruners_own_setting_given_to_another_pruner_is_refused_naming_it() -> None:
+    rate = {"pruner": "hyperband", "min_resource": 500, "min_early_stopping_rate": 1}
+    assert (
+        "min_early_stopping_rate counts only with pruner: successive_halving, not hyperband"
+        in (problems(spec(early_stop=rate))[("early_stop",)])
+    )
+    top = {"pruner": "median", "min_resource": 500, "max_resource": 1000}
+    assert (
+        "max_resource counts only with pruner: hyperband" in problems(spec(early_stop=top))[("early_stop",)]
+    )
+    factor = {"pruner": "median", "min_resource": 500, "reduction_factor": 2}
+    assert "reduction_factor counts only with" in problems(spec(early_stop=factor))[("early_stop",)]
+    alone = {"min_points": 2}
+    assert "min_points counts only with a pruner" in problems(spec(early_stop=alone))[("early_stop",)]
+
+
+def test_a_percentile_pruner_needs_its_percentile_inside_0_to_100() -> None:
+    missing = {"pruner": "percentile", "min_resource": 500}
+    assert "needs percentile" in problems(spec(early_stop=missing))[("early_stop",)]
+    above = {"pruner": "percentile", "min_resource": 500, "percentile": 100}
+    assert ("early_stop", "percentile") in problems(spec(early_stop=above))
+    ok = {"pruner": "percentile", "min_resource": 500, "percentile": 25, "min_points": 2}
+    assert parse_sweep_spec(spec(early_stop=ok)).early_stop.percentile == 25
+
+
+def test_a_min_early_stopping_rate_whose_first_cut_is_past_the_budget_is_refused() -> None:
+    late = {"pruner": "successive_halving", "min_resource": 500, "reduction_factor": 2, "min_points": 2}
+    assert (
+        parse_sweep_spec(spec(early_stop={**late, "min_early_stopping_rate": 1})).early_stop.first_cut()
+        == 1000
+    )
+    found = problems(spec(early_stop={**late, "min_early_stopping_rate": 2}))
+    assert (
+        "the first rung that can cut a point is 2,000 env steps"
+        in found[("early_stop", "min_early_stopping_rate")]
+    )
+
+
+def test_the_gpu_spec_asks_the_fast_sac_studys_ranges_and_validates_every_point() -> None:
+    gpu = load_sweep_spec(REPO / "configs" / "sweep_pickcube_sac_gpu.yaml")
+    assert gpu.grid() == {
+        "env.num_envs": [1024, 2048, 4096],
+        "sac.batch_size": [1024, 2048, 4096, 8192],
+        "sac.grad_steps_per_iteration": [10, 20],
+        "sac.policy_frequency": [1, 4],
+    }
+    assert (gpu.planned_points(), gpu.seed_list()) == (48, [1, 2, 3])
+    assert (gpu.base.env.id, gpu.base.device, gpu.base.env.sim_backend) == ("PickCube-v1", "cuda", "gpu")
+    assert gpu.metric.score == "time_to_threshold"
+    assert gpu.metric.axis == "train_time"
+    assert (gpu.early_stop.pruner, gpu.early_stop.resource, gpu.early_stop.min_points) == (
+        "successive_halving",
+        "train_time",
+        4,
+    )
+    ratios = set()
+    for values in itertools.product(*gpu.grid().values()):
+        sac = gpu.point_config(dict(zip(gpu.grid(), values, strict=True))).sac
+        assert sac is not None
+        q = sac.grad_steps_per_iteration
+        ratios.add((q, q / sac.policy_frequency, q / sac.target_network_frequency))
+    # Q / policy / target updates per iteration: the study's 10/10/5, 20/20/10 and 20/5/10, and 10/2.5/5.
+    assert ratios == {(10, 10, 5), (10, 2.5, 5), (20, 20, 10), (20, 5, 10)}

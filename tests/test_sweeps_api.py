@@ -113,6 +113,11 @@ def finish_running(client: TestClient, score: Any) -> list[dict[str, Any]]:
     return jobs
 
 
+def client_sweep(client: TestClient, sweep_id: int) -> dict[str, Any]:
+    answer: dict[str, Any] = client.get(f"/api/sweeps/{sweep_id}").json()
+    return answer
+
+
 def optuna_study(client: TestClient, sweep_id: int) -> optuna.Study:
     from server.sweeps.tables import Sweep
 
@@ -301,6 +306,94 @@ def test_a_pruned_point_is_stopped_through_the_queue_with_its_reason(api: TestCl
         2: TrialState.COMPLETE,
         3: TrialState.PRUNED,
     }
+
+
+@pytest.mark.parametrize(
+    ("min_points", "cut"),
+    [
+        (None, [3]),  # the default, 4: the second and third points go on unjudged; the fourth is cut among 4
+        (1, [1, 2, 3]),  # Optuna's own rule: the second must beat the first, the third both
+    ],
+)
+def test_successive_halving_cuts_no_point_at_a_rung_until_min_points_have_reached_it(
+    api: TestClient, min_points: int | None, cut: list[int]
+) -> None:
+    early_stop: dict[str, Any] = {"pruner": "successive_halving", "min_resource": 200, "reduction_factor": 2}
+    if min_points is not None:
+        early_stop["min_points"] = min_points
+    body = spec({"sac.batch_size": {"values": [32, 64, 128, 256]}}, max_parallel=4, early_stop=early_stop)
+    sweep = post(api, "/api/sweeps", body, status=201)
+    jobs = {int(j["run_id"]): j for j in claim_all(api)}
+    by_number = {p["number"]: p["trials"][0]["run_id"] for p in sweep["points"]}
+    for number, value in [(0, 10.0), (1, 1.0), (2, 2.0), (3, 0.5)]:
+        log(api, by_number[number], [(100, value), (200, value)])
+    states = {n: api.get(f"/api/jobs/{jobs[run]['id']}").json()["status"] for n, run in by_number.items()}
+    assert [n for n, status in states.items() if status == "stopping"] == cut
+    assert all(status == "running" for n, status in states.items() if n not in cut)
+    sweep = client_sweep(api, sweep["id"])
+    last = {p["number"]: p for p in sweep["points"]}[3]
+    assert last["state"] == "pruning"
+    assert last["reason"].endswith("of the 4 points that reached it (to go on it had to be above 2)")
+
+
+def test_min_early_stopping_rate_leaves_the_first_rung_uncut(api: TestClient) -> None:
+    early_stop = {
+        "pruner": "successive_halving",
+        "min_resource": 200,
+        "reduction_factor": 2,
+        "min_early_stopping_rate": 1,
+        "min_points": 1,
+    }
+    sweep = post(
+        api, "/api/sweeps", spec({"sac.batch_size": {"values": [32, 64]}}, early_stop=early_stop), 201
+    )
+    jobs = {int(j["run_id"]): j for j in claim_all(api)}
+    first, second = (p["trials"][0]["run_id"] for p in sorted(sweep["points"], key=lambda p: p["number"]))
+    log(api, first, [(200, 10.0), (400, 10.0)])
+    log(api, second, [(200, 1.0)])
+    assert api.get(f"/api/jobs/{jobs[second]['id']}").json()["status"] == "running"
+    log(api, second, [(400, 1.0)])
+    job = api.get(f"/api/jobs/{jobs[second]['id']}").json()
+    assert job["status"] == "stopping"
+    assert job["events"][-1]["reason"].startswith("pruned at rung 2 (400 env steps): eval/return 1 is not in")
+
+
+def test_the_median_pruner_cuts_a_point_below_the_completed_points_median_saying_so(api: TestClient) -> None:
+    early_stop = {"pruner": "median", "min_resource": 200, "min_points": 3}
+    body = spec({"sac.batch_size": {"values": [32, 64, 128, 256]}}, max_parallel=4, early_stop=early_stop)
+    sweep = post(api, "/api/sweeps", body, status=201)
+    jobs = {int(j["run_id"]): j for j in claim_all(api)}
+    by_number = {p["number"]: p["trials"][0]["run_id"] for p in sweep["points"]}
+    for number, value in [(0, 10.0), (1, 12.0)]:
+        log(api, by_number[number], [(200, value), (1000, value)])
+        complete(api, jobs[by_number[number]])
+    advance(api)  # points 0 and 1 are told to Optuna: two completed points to compare with
+    log(api, by_number[2], [(200, 5.0)])
+    log(api, by_number[3], [(200, 11.5)])
+    states = {n: api.get(f"/api/jobs/{jobs[by_number[n]]['id']}").json() for n in (2, 3)}
+    assert states[3]["status"] == "running"
+    assert states[2]["status"] == "stopping"
+    assert states[2]["events"][-1]["reason"] == (
+        "pruned at rung 1 (200 env steps): eval/return 5 is below the median of the 2 completed points there "
+        "(to go on it had to be at least 11)"
+    )
+
+
+def test_a_pruner_setting_out_of_place_is_a_422_naming_it(api: TestClient) -> None:
+    body = spec(
+        {"sac.batch_size": {"values": [32, 64]}},
+        early_stop={"pruner": "successive_halving", "min_resource": 200, "min_points": 5},
+    )
+    response = api.post("/api/sweeps", json=body, headers=auth(api))
+    assert response.status_code == 422
+    (error,) = response.json()["detail"]
+    assert error["loc"] == ["body", "early_stop", "min_points"]
+    assert "min_points (5) is more than the sweep's 2 points" in error["msg"]
+    body["early_stop"] = {"pruner": "hyperband", "min_resource": 200, "min_early_stopping_rate": 1}
+    response = api.post("/api/sweeps", json=body, headers=auth(api))
+    assert response.status_code == 422
+    assert "min_early_stopping_rate counts only with pruner: successive_halving" in response.text
+    assert api.get("/api/sweeps").json()["total"] == 0
 
 
 def test_a_collapse_stop_is_the_trials_reason_and_in_point_mode_stops_its_other_seeds(

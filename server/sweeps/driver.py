@@ -537,6 +537,8 @@ class SweepDriver:
             return f"{where}: {what} is not a number"
         if spec.early_stop.pruner == "hyperband":
             return f"{where} by Hyperband: {what} is not in the best 1/{rf} of its bracket at that rung"
+        if spec.early_stop.pruner in ("median", "percentile"):
+            return self._percentile_reason(spec, st, point, where, what, resource, best)
         attrs = self.storage.get_trial(self._trial_id(sweep, point.number)).system_attrs
         done = sorted(int(key.rsplit("_", 1)[1]) for key in attrs if key.startswith("completed_rung_"))
         key = f"completed_rung_{done[-1]}" if done else f"completed_rung_{k}"
@@ -550,6 +552,28 @@ class SweepDriver:
         return (
             f"{where}: {what} is not in the best 1/{rf} of the {len(competing)} points that reached it "
             f"(to go on it had to be {best} {cut:.4g})"
+        )
+
+    def _percentile_reason(
+        self, spec: SweepSpec, st: Study, point: SweepPoint, where: str, what: str, resource: float, best: str
+    ) -> str:
+        """Why the median or percentile pruner cut a point: its best rung value against the completed points'."""
+        step = study.to_units(spec, resource)
+        complete = st.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        theirs = [float(t.intermediate_values[step]) for t in complete if step in t.intermediate_values]
+        early = spec.early_stop
+        kept = 50.0 if early.pruner == "median" else float(early.percentile or 50.0)
+        cut = float(np.nanpercentile(theirs, 100 - kept if best == "above" else kept)) if theirs else math.nan
+        mine = [float(r["value"]) for r in point.rungs if r.get("value") is not None]
+        pick = max if best == "above" else min
+        own = f" (its best rung so far {pick(mine):.4g})" if mine and pick(mine) != mine[-1] else ""
+        verdict = "is below the median" if early.pruner == "median" else f"is not in the top {kept:g}%"
+        if best == "below" and early.pruner == "median":
+            verdict = "is above the median"
+        bound = "at least" if best == "above" else "at most"
+        return (
+            f"{where}: {what}{own} {verdict} of the {len(theirs)} completed points there "
+            f"(to go on it had to be {bound} {cut:.4g})"
         )
 
     # -- importance -------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ seed and tells Optuna their mean. Everything here is ask-and-tell with Optuna's 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Literal
 
@@ -26,7 +27,13 @@ from optuna.distributions import (
     FloatDistribution,
     IntDistribution,
 )
-from optuna.pruners import BasePruner, HyperbandPruner, NopPruner, SuccessiveHalvingPruner
+from optuna.pruners import (
+    BasePruner,
+    HyperbandPruner,
+    NopPruner,
+    PercentilePruner,
+    SuccessiveHalvingPruner,
+)
 from optuna.samplers import BaseSampler, GridSampler, RandomSampler, TPESampler
 from optuna.storages import RDBStorage
 from optuna.study import Study
@@ -168,21 +175,63 @@ def to_units(spec: SweepSpec, resource: float) -> int:
     return round(resource)
 
 
+class MinPointsPruner(BasePruner):
+    """An Optuna pruner whose cuts at a rung count only once `min_points` points have reached that rung.
+
+    Optuna's successive halving is asynchronous: a point is compared with the points that reached the rung
+    before it, so the first one there always goes on and the second must beat the first. On a grid, whose
+    points come in a fixed order, that order decides more than the points' values. Here the wrapped pruner
+    still sees every point (successive halving records each one's value at the rung, so the points that went
+    on unjudged are among those the later ones are compared with), but its verdict "prune" stands only when
+    at least `min_points` points, this one included, have a value at this rung.
+    """
+
+    def __init__(self, wrapped: BasePruner, min_points: int) -> None:
+        self.wrapped = wrapped
+        self.min_points = min_points
+
+    def prune(self, study: Study, trial: FrozenTrial) -> bool:
+        """The wrapped pruner's verdict, unless fewer than `min_points` points have reached this rung."""
+        verdict = self.wrapped.prune(study, trial)
+        step = trial.last_step
+        if not verdict or step is None or math.isnan(trial.intermediate_values[step]):
+            return verdict
+        return points_at(study, step) >= self.min_points
+
+
+def points_at(study: Study, step: int) -> int:
+    """How many of a study's trials (points) have reported a value at `step` (a rung, in Optuna's units)."""
+    return sum(step in t.intermediate_values for t in study.get_trials(deepcopy=False))
+
+
 def pruner_for(spec: SweepSpec) -> BasePruner:
-    """Optuna's pruner the spec names, on the rungs early_stop sets (NopPruner for none)."""
+    """Optuna's pruner the spec names, on the rungs early_stop sets (NopPruner for none).
+
+    Successive halving and Hyperband are wrapped in `MinPointsPruner`; median and percentile have Optuna's
+    own knob for it (`n_min_trials`, which counts completed points only, so the point judged is not one).
+    """
     early = spec.early_stop
     if early.pruner == "none" or early.min_resource is None:
         return NopPruner()
+    first = to_units(spec, early.min_resource)
+    if early.pruner in ("median", "percentile"):
+        percentile = 50.0 if early.pruner == "median" else early.percentile
+        assert percentile is not None
+        # Rungs are the only steps reported, so every report is a step to judge (interval 1, no warm-up).
+        return PercentilePruner(percentile, n_startup_trials=0, n_min_trials=max(early.min_points - 1, 1))
+    wrapped: BasePruner
     if early.pruner == "successive_halving":
-        return SuccessiveHalvingPruner(
-            min_resource=to_units(spec, early.min_resource), reduction_factor=early.reduction_factor
+        wrapped = SuccessiveHalvingPruner(
+            min_resource=first,
+            reduction_factor=early.reduction_factor,
+            min_early_stopping_rate=early.min_early_stopping_rate,
         )
-    top = early.max_resource if early.max_resource is not None else float(spec.base.total_timesteps)
-    return HyperbandPruner(
-        min_resource=to_units(spec, early.min_resource),
-        max_resource=to_units(spec, top),
-        reduction_factor=early.reduction_factor,
-    )
+    else:
+        top = early.max_resource if early.max_resource is not None else float(spec.base.total_timesteps)
+        wrapped = HyperbandPruner(
+            min_resource=first, max_resource=to_units(spec, top), reduction_factor=early.reduction_factor
+        )
+    return MinPointsPruner(wrapped, early.min_points) if early.min_points > 1 else wrapped
 
 
 def direction(spec: SweepSpec) -> Literal["maximize", "minimize"]:
