@@ -480,3 +480,16 @@ def test_cancel_cancels_the_unfinished_trials_and_fails_the_open_optuna_trials(a
     assert "already cancelled" in again.json()["detail"]
     assert api.post("/api/sweeps/999/cancel", headers=auth(api)).status_code == 404
     assert advance(api)["points"] == answer["points"]  # a cancelled sweep is not advanced
+
+
+def test_a_trial_that_may_be_pruned_is_told_to_heartbeat_every_second(api: TestClient) -> None:
+    pruned = spec(
+        {"sac.batch_size": {"values": [32, 64]}},
+        early_stop={"pruner": "successive_halving", "min_resource": 200, "min_points": 2},
+    )
+    post(api, "/api/sweeps", pruned, status=201)
+    assert {j["heartbeat_seconds"] for j in claim_all(api)} == {1.0}
+    post(api, "/api/sweeps", spec({"sac.batch_size": {"values": [32]}}), status=201)
+    post(api, "/api/jobs", {"config": BASE}, status=201)
+    # Without a pruner (a plain sweep, a plain run) the server's own interval stands.
+    assert {j["heartbeat_seconds"] for j in claim_all(api)} == {5.0}

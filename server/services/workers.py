@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from server import queue
 from server.models import Worker
+from server.sweeps.driver import trial_heartbeat_seconds
 
 
 def run_artifact_dir(artifact_root: Path, run_id: int) -> Path:
@@ -44,7 +45,9 @@ def claim(
         "attempt": claimed.job.attempts + 1,
         "config": claimed.run.config,
         "lease_expires_at": claimed.job.lease_expires_at,
-        "heartbeat_seconds": heartbeat_seconds,
+        "heartbeat_seconds": trial_heartbeat_seconds(
+            session, run_id=claimed.run.id, default=heartbeat_seconds
+        ),
         "resume": claimed.resume.as_dict() if claimed.resume else None,
         "artifact_dir": str(artifact_dir.resolve()),
     }

@@ -65,6 +65,7 @@ DROPPED_STATUSES = (JobStatus.FAILED.value, JobStatus.CANCELLED.value)
 EVENT_REASON_CHARS = 200  # job_events.reason
 CACHE_LIMIT = 100_000
 MIN_IMPORTANCE_POINTS = 4
+PRUNED_TRIAL_HEARTBEAT_S = 1.0  # a trial that may be stopped early heartbeats at least this often
 
 
 @dataclass(frozen=True)
@@ -619,6 +620,25 @@ class SweepDriver:
         if len(self._importance) < CACHE_LIMIT:
             self._importance[(sweep.study_name, n)] = answer
         return answer
+
+
+def trial_heartbeat_seconds(session: Session, *, run_id: int, default: float) -> float:
+    """How often a worker is to heartbeat a run's job: at most every PRUNED_TRIAL_HEARTBEAT_S for a trial
+    of a sweep that stops trials early (a pruner, or a collapse that stops the point's other seeds).
+
+    Such a trial hears "stop" only at its next heartbeat; at the default 5 s a fast trainer (PPO on
+    CartPole trains several thousand env steps a second) would train past its rung for most of that.
+    """
+    row = session.execute(
+        select(Sweep.spec)
+        .join(SweepTrial, SweepTrial.sweep_id == Sweep.id)
+        .where(SweepTrial.run_id == run_id)
+    ).first()
+    if row is None:
+        return default
+    early = (row[0] or {}).get("early_stop") or {}
+    stops_others = early.get("pruner", "none") != "none" or early.get("collapse") == "point"
+    return min(default, PRUNED_TRIAL_HEARTBEAT_S) if stops_others else default
 
 
 def planned_steps(seat: Seat) -> int:
