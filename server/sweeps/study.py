@@ -199,6 +199,27 @@ class MinPointsPruner(BasePruner):
         return points_at(study, step) >= self.min_points
 
 
+class MinPointsHyperbandPruner(HyperbandPruner):
+    """Optuna's Hyperband with `MinPointsPruner`'s rule, counting the points of the trial's own bracket.
+
+    A subclass, not a wrapper: Optuna gives samplers only a trial's bracket when the study's pruner is a
+    HyperbandPruner (`optuna.pruners._filter_study`), and a wrapper would hide that.
+    """
+
+    def __init__(self, *, min_points: int, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.min_points = min_points
+
+    def prune(self, study: Study, trial: FrozenTrial) -> bool:
+        """Hyperband's verdict, unless fewer than `min_points` points of the bracket reached this rung."""
+        verdict = super().prune(study, trial)
+        step = trial.last_step
+        if not verdict or step is None or math.isnan(trial.intermediate_values[step]):
+            return verdict
+        bracket = self._create_bracket_study(study, self._get_bracket_id(study, trial))
+        return points_at(bracket, step) >= self.min_points
+
+
 def points_at(study: Study, step: int) -> int:
     """How many of a study's trials (points) have reported a value at `step` (a rung, in Optuna's units)."""
     return sum(step in t.intermediate_values for t in study.get_trials(deepcopy=False))
@@ -207,8 +228,8 @@ def points_at(study: Study, step: int) -> int:
 def pruner_for(spec: SweepSpec) -> BasePruner:
     """Optuna's pruner the spec names, on the rungs early_stop sets (NopPruner for none).
 
-    Successive halving and Hyperband are wrapped in `MinPointsPruner`; median and percentile have Optuna's
-    own knob for it (`n_min_trials`, which counts completed points only, so the point judged is not one).
+    Successive halving is wrapped in `MinPointsPruner`, Hyperband subclassed with its rule; median and
+    percentile have Optuna's own knob for it (`n_min_trials`, which counts completed points only, so the point judged is not one).
     """
     early = spec.early_stop
     if early.pruner == "none" or early.min_resource is None:
@@ -219,19 +240,20 @@ def pruner_for(spec: SweepSpec) -> BasePruner:
         assert percentile is not None
         # Rungs are the only steps reported, so every report is a step to judge (interval 1, no warm-up).
         return PercentilePruner(percentile, n_startup_trials=0, n_min_trials=max(early.min_points - 1, 1))
-    wrapped: BasePruner
-    if early.pruner == "successive_halving":
-        wrapped = SuccessiveHalvingPruner(
-            min_resource=first,
-            reduction_factor=early.reduction_factor,
-            min_early_stopping_rate=early.min_early_stopping_rate,
-        )
-    else:
+    if early.pruner == "hyperband":
         top = early.max_resource if early.max_resource is not None else float(spec.base.total_timesteps)
-        wrapped = HyperbandPruner(
-            min_resource=first, max_resource=to_units(spec, top), reduction_factor=early.reduction_factor
+        return MinPointsHyperbandPruner(
+            min_points=early.min_points,
+            min_resource=first,
+            max_resource=to_units(spec, top),
+            reduction_factor=early.reduction_factor,
         )
-    return MinPointsPruner(wrapped, early.min_points) if early.min_points > 1 else wrapped
+    halving = SuccessiveHalvingPruner(
+        min_resource=first,
+        reduction_factor=early.reduction_factor,
+        min_early_stopping_rate=early.min_early_stopping_rate,
+    )
+    return MinPointsPruner(halving, early.min_points) if early.min_points > 1 else halving
 
 
 def direction(spec: SweepSpec) -> Literal["maximize", "minimize"]:
