@@ -96,6 +96,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the config's seed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    p = sub.add_parser("demos", help="record a trained policy's episodes into a demos file (docs/demos.md)")
+    p.add_argument(
+        "checkpoint", help="a checkpoint file, a directory of them (the newest), or run:ID (its best)"
+    )
+    p.add_argument("--episodes", type=int, required=True, help="whole episodes to record")
+    p.add_argument("--out", required=True, help="the demos file to write (.npz)")
+    p.add_argument("--stochastic", action="store_true", help="sample actions (default: the policy's mode)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the envs and of a stochastic policy")
+    p.add_argument("--num-envs", type=int, default=1, help="envs recorded in parallel")
+    p.add_argument("--device", default="cpu", help="torch device the policy and envs run on")
+    _server_args(p)
+
     p = sub.add_parser("doctor", help="replay a finished log through the collapse detectors")
     p.add_argument("log", help="JSON Lines, CSV, or a TensorBoard event file or directory")
     p.add_argument("--json", action="store_true")
@@ -172,6 +184,10 @@ def command(name: str) -> Callable[[argparse.Namespace], int]:
         from canary.commands import train
 
         return train.run
+    if name == "demos":
+        from canary.commands import demos
+
+        return demos.run
     if name == "doctor":
         from canary.commands import doctor
 

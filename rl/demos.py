@@ -1,0 +1,291 @@
+"""Demonstration files: recorded episodes in one NumPy `.npz` a researcher can open without Canary.
+
+docs/demos.md is the format's reference. In short, the episodes are concatenated:
+
+- `observations` [sum(L_i + 1), *obs_shape] float32: each episode's L_i + 1 observations, its first (after reset)
+  to its last (the true final one, not an autoreset's), so step t of episode i acts on row o_i + t and lands on
+  row o_i + t + 1, with o_i = sum over earlier episodes of (L_j + 1) (Minari's and ManiSkill's layout);
+- `actions` [sum L_i, *action_shape], `rewards`, `terminations`, `truncations` [sum L_i], one row per step;
+- `episode_lengths` [E]; `success_once`, `success_at_end` [E] where the env reports success (`info["success"]`);
+- `metadata`: a JSON string: the format and its version, the env config the episodes ran in, the observation
+  and action shapes and dtypes (and the action bounds), what made them (policy, checkpoint, step), the Canary
+  version.
+
+Torch-free on purpose: the server reads a file's metadata to refuse, at submission, a `replay_from` whose
+shapes do not fit the run's env (`env_shapes` finds the env's without building Canary's vector env).
+Loading never unpickles (`allow_pickle=False`), so a demos file cannot run code.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rl.config import EnvConfig
+
+FORMAT = "canary-demos"
+FORMAT_VERSION = 1
+ARRAYS = ("observations", "actions", "rewards", "terminations", "truncations", "episode_lengths")
+SUCCESS_ARRAYS = ("success_once", "success_at_end")
+MAX_METADATA_BYTES = 1 << 20  # a metadata string is a few kB; refuse to parse a huge one
+
+
+class DemosError(ValueError):
+    """A demonstrations file that is missing, unreadable or inconsistent; the message says what is wrong."""
+
+
+@dataclass
+class Demos:
+    """Recorded episodes in the file's layout (see the module docstring), with their metadata."""
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+    episode_lengths: np.ndarray
+    metadata: dict[str, Any] = field(default_factory=dict)
+    success_once: np.ndarray | None = None
+    success_at_end: np.ndarray | None = None
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode_lengths.shape[0])
+
+    @property
+    def num_transitions(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        return tuple(int(d) for d in self.observations.shape[1:])
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        return tuple(int(d) for d in self.actions.shape[1:])
+
+    def check(self) -> None:
+        """Raise DemosError naming the first array whose length or dtype does not fit the others."""
+        lengths = self.episode_lengths
+        if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or (lengths < 1).any():
+            raise DemosError("episode_lengths must be a 1-d array of positive integers")
+        steps = int(lengths.sum())
+        if self.observations.ndim < 2 or self.observations.shape[0] != steps + self.num_episodes:
+            raise DemosError(
+                f"observations has {self.observations.shape[0] if self.observations.ndim else 0} rows; "
+                f"{self.num_episodes} episodes of {steps} steps in all need {steps + self.num_episodes} "
+                "(each episode's steps + 1)"
+            )
+        if self.observations.dtype != np.float32:
+            raise DemosError(f"observations must be float32, got {self.observations.dtype}")
+        if self.actions.dtype.kind not in "fiu":
+            raise DemosError(f"actions must be numeric, got {self.actions.dtype}")
+        for name in ("actions", "rewards", "terminations", "truncations"):
+            rows = getattr(self, name).shape[0] if getattr(self, name).ndim else 0
+            if rows != steps:
+                raise DemosError(f"{name} has {rows} rows; the episodes hold {steps} steps")
+        for name in ("rewards", "terminations", "truncations"):
+            if getattr(self, name).ndim != 1:
+                raise DemosError(f"{name} must be 1-d, got shape {list(getattr(self, name).shape)}")
+        if self.terminations.dtype != np.bool_ or self.truncations.dtype != np.bool_:
+            raise DemosError("terminations and truncations must be bool")
+        if not np.isfinite(self.observations).all() or not np.isfinite(self.rewards).all():
+            raise DemosError("observations and rewards must be finite")
+        ends = np.cumsum(lengths) - 1
+        done = self.terminations | self.truncations
+        if not done[ends].all():
+            first = int(np.flatnonzero(~done[ends])[0])
+            raise DemosError(f"episode {first} does not end with a termination or truncation")
+        if done.sum() != self.num_episodes:
+            raise DemosError("a termination or truncation falls inside an episode (episode_lengths disagree)")
+        for name in SUCCESS_ARRAYS:
+            value = getattr(self, name)
+            if value is not None and (value.shape != (self.num_episodes,) or value.dtype != np.bool_):
+                raise DemosError(f"{name} must be a bool array of one flag per episode ({self.num_episodes})")
+
+    def transitions(self) -> dict[str, np.ndarray]:
+        """Every step as a transition: obs, actions, rewards, next_obs, terminations, truncations (each [T, …])."""
+        lengths = self.episode_lengths.astype(np.int64)
+        # Row of each step's observation: the episode's offset (earlier steps + one final row per episode) + t.
+        episode = np.repeat(np.arange(self.num_episodes), lengths)
+        rows = np.arange(self.num_transitions) + episode
+        return {
+            "obs": self.observations[rows],
+            "actions": self.actions,
+            "rewards": self.rewards.astype(np.float32),
+            "next_obs": self.observations[rows + 1],
+            "terminations": self.terminations,
+            "truncations": self.truncations,
+        }
+
+
+def shapes_metadata(demos: Demos) -> dict[str, Any]:
+    """The observation and action entries of the metadata, as the arrays say."""
+    return {
+        "observation": {"shape": list(demos.obs_shape), "dtype": str(demos.observations.dtype)},
+        "action": {"shape": list(demos.action_shape), "dtype": str(demos.actions.dtype)},
+    }
+
+
+def save_demos(demos: Demos, path: str | Path) -> Path:
+    """Write `demos` to `path` (.npz, compressed) atomically: a crash never leaves half a file."""
+    demos.check()
+    path = Path(path)
+    metadata = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        **demos.metadata,
+        "episodes": demos.num_episodes,
+        "transitions": demos.num_transitions,
+    }
+    for key, entry in shapes_metadata(demos).items():
+        metadata[key] = {**metadata.get(key, {}), **entry}
+    arrays: dict[str, np.ndarray] = {name: getattr(demos, name) for name in ARRAYS}
+    for name in SUCCESS_ARRAYS:
+        if getattr(demos, name) is not None:
+            arrays[name] = getattr(demos, name)
+    arrays["metadata"] = np.array(json.dumps(metadata, sort_keys=True, allow_nan=False))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _open(path: str | Path) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise DemosError(f"demos file not found: {path}")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DemosError(f"cannot read demos file {path}: not a NumPy .npz ({exc})") from exc
+
+
+def _metadata(archive: Any, path: str | Path) -> dict[str, Any]:
+    if "metadata" not in archive.files:
+        raise DemosError(f"{path} has no 'metadata' entry: not a Canary demos file")
+    try:
+        raw = archive["metadata"]
+    except ValueError as exc:  # an object array, which would need pickle
+        raise DemosError(f"{path}: metadata is not a plain string ({exc})") from exc
+    if raw.dtype.kind != "U" or raw.shape != () or raw.nbytes > 4 * MAX_METADATA_BYTES:
+        raise DemosError(f"{path}: metadata must be one JSON string")
+    try:
+        metadata = json.loads(str(raw))
+    except ValueError as exc:
+        raise DemosError(f"{path}: metadata is not JSON ({exc})") from exc
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise DemosError(f"{path}: metadata does not say format '{FORMAT}'")
+    version = metadata.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise DemosError(
+            f"{path} is format version {version!r}; this Canary reads up to {FORMAT_VERSION} (upgrade Canary)"
+        )
+    return metadata
+
+
+def read_demos_header(path: str | Path) -> dict[str, Any]:
+    """A demos file's metadata only (shapes included), without reading its arrays: what submission checks."""
+    with _open(path) as archive:
+        metadata = _metadata(archive, path)
+    for key in ("observation", "action"):
+        entry = metadata.get(key)
+        if not isinstance(entry, dict) or not isinstance(entry.get("shape"), list):
+            raise DemosError(f"{path}: metadata has no {key} shape")
+    return metadata
+
+
+def load_demos(path: str | Path) -> Demos:
+    """Read a whole demos file, checked: every array present and consistent with the others and the metadata."""
+    with _open(path) as archive:
+        metadata = _metadata(archive, path)
+        missing = [name for name in ARRAYS if name not in archive.files]
+        if missing:
+            raise DemosError(f"{path} lacks array(s) {', '.join(missing)}")
+        try:
+            arrays = {name: archive[name] for name in (*ARRAYS, *SUCCESS_ARRAYS) if name in archive.files}
+        except ValueError as exc:
+            raise DemosError(f"{path}: an array needs pickle to load ({exc}); refusing it") from exc
+    demos = Demos(metadata=metadata, **arrays)
+    try:
+        demos.check()
+    except DemosError as exc:
+        raise DemosError(f"{path}: {exc}") from None
+    for key, entry in shapes_metadata(demos).items():
+        if metadata[key].get("shape") != entry["shape"]:
+            raise DemosError(
+                f"{path}: metadata says {key} shape {metadata[key].get('shape')}, the arrays hold {entry['shape']}"
+            )
+    return demos
+
+
+@dataclass(frozen=True)
+class EnvShapes:
+    """What one step of an env looks like to Canary's agents: the flat observation and the action shape."""
+
+    obs_shape: tuple[int, ...]
+    action_shape: tuple[int, ...]
+
+
+def env_shapes(env: EnvConfig) -> EnvShapes | None:
+    """The observation and action shapes Canary's vector env gives `env`, or None where they cannot be known here.
+
+    A Gymnasium env is made once (no step) to read its spaces: Canary flattens Box and Dict observations to
+    [sum of sizes], gives Box actions their shape and Discrete ones the shape []. A ManiSkill task's spaces
+    depend on its simulator, which the server does not start: None (the trainer checks them when it starts).
+    """
+    from rl.env_catalog import is_maniskill
+
+    if env.backend == "maniskill" or (env.backend == "auto" and is_maniskill(env.id)):
+        return None
+    import gymnasium
+    from gymnasium import spaces
+
+    kwargs = dict(env.kwargs)
+    try:
+        made = gymnasium.make(env.id, **kwargs)
+    except Exception:  # an env that cannot be made here: the trainer reports it with its own message
+        return None
+    try:
+        obs_space, action_space = made.observation_space, made.action_space
+    finally:
+        made.close()
+    obs_dim = spaces.flatdim(obs_space) if isinstance(obs_space, spaces.Box | spaces.Dict) else None
+    if obs_dim is None:
+        return None
+    if isinstance(action_space, spaces.Discrete):
+        return EnvShapes((obs_dim,), ())
+    if isinstance(action_space, spaces.Box):
+        return EnvShapes((obs_dim,), (math.prod(action_space.shape),))
+    return None
+
+
+def shape_mismatch(metadata: dict[str, Any], shapes: EnvShapes, *, source: str) -> str | None:
+    """What differs between a demos file's shapes and an env's, in a sentence naming both; None when they fit."""
+    found = (tuple(metadata["observation"]["shape"]), tuple(metadata["action"]["shape"]))
+    wanted = (shapes.obs_shape, shapes.action_shape)
+    if found == wanted:
+        return None
+    parts = []
+    for what, have, want in zip(("observation", "action"), found, wanted, strict=True):
+        if have != want:
+            parts.append(f"{what} shape {list(have)} in the file, {list(want)} in the env")
+    env_id = metadata.get("env", {}).get("id") if isinstance(metadata.get("env"), dict) else None
+    recorded = f" (recorded on {env_id})" if env_id else ""
+    return f"{source}{recorded} does not fit the run's env: " + "; ".join(parts)
