@@ -461,7 +461,12 @@ def test_sac_alpha_falling_while_the_entropy_holds_is_not_a_collapse() -> None:
 
 
 def _target_entropy_drop(seed: int, *, alpha_rises: bool) -> list[Alert]:
-    """SB3-style logs where the alpha loss jumps at point 100 (a lower target) and the entropy starts falling."""
+    """SB3-style logs where the alpha loss jumps at point 100 (a lower target) and the entropy starts falling.
+
+    Under SB3's names: its alpha loss is -log(alpha) x (target - entropy), so with alpha < 1 a target far below
+    the entropy makes it large and negative, as here (CleanRL's and Canary's -alpha x (target - entropy) would be
+    positive; under their names this series would say the entropy sits far below its target).
+    """
     rng = np.random.default_rng(seed)
     entropy = -1.0 + rng.normal(0, 0.1, N)
     alpha = 0.2 * np.exp(rng.normal(0, 0.005, N))
@@ -471,7 +476,7 @@ def _target_entropy_drop(seed: int, *, alpha_rises: bool) -> list[Alert]:
     entropy[100:] -= np.minimum(3.0, 0.2 * (k + 1))
     # a slow decline, too gentle for a LeadingShift of alpha itself; or a rise (the tuner fighting a collapse)
     alpha[100:] *= np.exp((0.05 if alpha_rises else -0.02) * (k + 1))
-    return run({"losses/entropy": entropy, "losses/alpha": alpha, "losses/alpha_loss": alpha_loss})
+    return run({"losses/entropy": entropy, "train/ent_coef": alpha, "train/ent_coef_loss": alpha_loss})
 
 
 def test_an_alpha_loss_shock_with_the_entropy_falling_is_an_early_entropy_collapse() -> None:

@@ -132,6 +132,8 @@ class Board:
     # per leading-indicator key: [signal, onset_step, detected_step, direction (+1/-1), z, active (1/0)]
     leads: dict[str, list[Any]] = field(default_factory=dict)
     max_abs_return: float | None = None  # largest |return| seen
+    # [step, entropy - target] read back from the latest alpha-loss point (names.ALPHA_LOSS_FORM), if any
+    target_gap: list[float] | None = None
 
     def q_bound(self, gamma: float | None) -> float | None:
         """The largest |Q| the logged rewards allow, or None before a return and an episode length were seen.
@@ -551,7 +553,9 @@ class SACEntropyCollapse(_Lagged):
     "tuner drives alpha toward zero"), and the entropy will keep falling. Two independent signals moving
     together are the evidence here, so each entropy point is tested as logged (no running median) at 2 sigmas:
     a healthy run shows no tuner shock, and a shock followed by the entropy returning to its level (a spike
-    the tuner corrected) never sits below that level.
+    the tuner corrected) never sits below that level. Where the alpha loss is logged it says entropy - target
+    (Board.target_gap): a fall that left the entropy within the margin of its target is the tuner bringing a
+    slightly high entropy down to its target (after a reward change, say), not chasing one far below it.
     """
 
     kind = "sac_entropy_collapse"
@@ -579,6 +583,7 @@ class SACEntropyCollapse(_Lagged):
             if self._alpha_not_risen(lead)
         ]
         below = False
+        readback = None
         if falls:
             fall = max(falls, key=lambda lead: lead[2])
             before = [p[1] for p in self.pts if p[0] <= fall[1]][-3 * LAG :]
@@ -587,6 +592,15 @@ class SACEntropyCollapse(_Lagged):
                 scale = max(_mad_scale(before), 0.05)
                 h = self.pts[-1][1]
                 below = h < level - self.ENTROPY_Z * scale
+                # The fast path's reading (the target dropped below the policy) is one the alpha loss can check:
+                # it carries entropy - target. Where it was logged since the shift and says the entropy sits
+                # within the margin of its target, alpha fell to bring a slightly high entropy down to a target
+                # it then reached (the tuner answering a change of reward or dynamics), not to chase one far
+                # below the policy.
+                gap = board.target_gap
+                if gap is not None and gap[0] >= fall[1]:
+                    readback = gap[1]
+                    below = below and readback > max(1.0, 0.5 * (ctx.action_dim or 1))
         self.agree_count = self.agree_count + 1 if below else 0
         if self.agree_count < self.K_AGREE:
             return None
@@ -600,6 +614,7 @@ class SACEntropyCollapse(_Lagged):
                 "noise": _r(scale),
                 "rule": "alpha fell suddenly while the entropy fell below its level before",
                 "alpha_shift": {"onset_step": fall[1], "detected_step": fall[2], "z": fall[4]},
+                "entropy_minus_target": _r(readback),
                 "points": self.agree_count,
             },
         )

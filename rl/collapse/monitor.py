@@ -195,6 +195,8 @@ class Monitor:
                 for det in self.detectors.values():
                     if isinstance(det, AlphaCollapse):
                         det.feed_gap(step, x, form)
+                        if det.gap is not None and det.gap[0] == step:
+                            self.board.target_gap = [step, -det.gap[1]]
         elif signal.name == names.Q_VALUE:
             runs.append((f"q:{key}", lambda: QDivergence(key)))
         elif signal.name == names.ACTOR_LOSS:
@@ -330,6 +332,7 @@ class Monitor:
                 "reward_per_step": self.board.reward_per_step,
                 "max_abs_return": self.board.max_abs_return,
                 "leads": self.board.leads,
+                "target_gap": self.board.target_gap,
             },
             "detectors": {name: det.state() for name, det in self.detectors.items()},
             "last_step": dict(self.last_step),
@@ -353,6 +356,7 @@ class Monitor:
             reward_per_step=board["reward_per_step"],
             leads={k: list(v) for k, v in board.get("leads", {}).items()},
             max_abs_return=board.get("max_abs_return"),
+            target_gap=board.get("target_gap"),
         )
         mon.detectors = {name: detector_from_state(s) for name, s in state["detectors"].items()}
         mon.last_step = {k: int(v) for k, v in state["last_step"].items()}
