@@ -402,6 +402,56 @@ class ResourcesConfig(_Section):
     memory_mb: int | None = Field(default=None, ge=1, le=2**24)
 
 
+MAX_REPLAY_SOURCES = 16
+
+
+def _check_replay_source(spec: str) -> str:
+    """`demos:PATH` or `run:ID`, or a ValueError saying what a source looks like."""
+    kind, sep, rest = spec.partition(":")
+    if not sep or kind not in ("demos", "run"):
+        raise ValueError(
+            f"'{spec}' is not a replay source: write demos:FILE (a file `canary demos` wrote) or run:ID "
+            "(a run whose checkpoints saved their replay buffer)"
+        )
+    if kind == "run":
+        if not rest.isdigit() or int(rest) > INT64_MAX:
+            raise ValueError(f"'{spec}': run:ID takes a run id (digits), got '{rest}'")
+    elif not rest.strip() or "\x00" in rest:
+        raise ValueError(f"'{spec}': demos: needs a file path")
+    return spec
+
+
+ReplaySource = Annotated[str, Field(min_length=1, max_length=4000), AfterValidator(_check_replay_source)]
+
+
+class WarmStartConfig(_Section):
+    """What a run starts from besides its own experience: data it replays from the first update on.
+
+    `replay_from` (SAC) names offline data: a demos file, or an earlier run's saved replay buffer. It is held
+    in a buffer of its own that online data never overwrites, and mixed into every batch per `replay_mix`.
+    Behaviour cloning (`bc`) and weights (`init_from`) are to sit beside it in this section.
+    """
+
+    replay_from: list[ReplaySource] = Field(
+        default_factory=list,
+        max_length=MAX_REPLAY_SOURCES,
+        description="SAC: offline data, each demos:FILE or run:ID (that run's saved replay buffer)",
+    )
+    replay_mix: Literal["symmetric", "preload"] = Field(
+        default="symmetric",
+        description="symmetric: half of each batch offline, half online (RLPD); preload: one buffer of both, "
+        "sampled uniformly, the offline part never overwritten",
+    )
+
+    @field_validator("replay_from")
+    @classmethod
+    def _no_repeats(cls, sources: list[str]) -> list[str]:
+        seen = [s for i, s in enumerate(sources) if s in sources[:i]]
+        if seen:
+            raise ValueError(f"'{seen[0]}' is listed twice")
+        return sources
+
+
 class RunConfig(_Section):
     """One training run: the algorithm, the environment, the budget and what to do along the way."""
 
@@ -429,6 +479,7 @@ class RunConfig(_Section):
     checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
     collapse: CollapseConfig = Field(default_factory=CollapseConfig)
     resources: ResourcesConfig = Field(default_factory=ResourcesConfig)
+    warm_start: WarmStartConfig = Field(default_factory=WarmStartConfig)
     resume_from: str | None = Field(
         default=None, max_length=4000, description="a checkpoint (path or run id) to start from"
     )
@@ -463,6 +514,22 @@ class RunConfig(_Section):
             raise ValueError(f"section '{other}' given but algo is '{self.algo}'")
         if getattr(self, self.algo) is None:
             setattr(self, self.algo, SACConfig() if self.algo == "sac" else PPOConfig())
+        return self
+
+    @model_validator(mode="after")
+    def _replay_from_fits(self) -> RunConfig:
+        if not self.warm_start.replay_from:
+            return self
+        if self.algo != "sac":
+            raise ValueError(
+                "warm_start.replay_from is for SAC (off-policy): PPO learns only from its own rollouts"
+            )
+        assert self.sac is not None
+        if self.sac.replay.kind != "uniform":
+            raise ValueError(
+                f"warm_start.replay_from mixes offline data into uniform replay; sac.replay.kind "
+                f"'{self.sac.replay.kind}' is not supported with it yet"
+            )
         return self
 
     @property

@@ -38,6 +38,7 @@ from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
 from rl.networks import CategoricalActor, CriticEnsemble, SquashedGaussianActor
 from rl.normalize import ObsNormalizer
+from rl.offline_replay import MixedSampler, RunReplay, load_offline_replay
 from rl.recording import eval_recorder
 from rl.replay import (
     Batch,
@@ -502,8 +503,11 @@ def train(
     *,
     device: torch.device | None = None,
     resume: dict[str, Any] | None = None,
+    run_replay: RunReplay | None = None,
 ) -> TrainResult:
     """Train SAC per `config` on `device`, reporting through `sink`; `resume` is an earlier run's checkpoint.
+
+    `run_replay` reads the saved replay of a run that `warm_start.replay_from` names (`run:ID`).
 
     The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
     (a benchmark, a test) sets its own threads, and without `device` trains on the config's.
@@ -520,7 +524,7 @@ def train(
     eval_count = config.eval.num_envs or min(config.eval.episodes, 16)
     eval_envs = make_envs(config.env, num_envs=eval_count, seed=config.seed, device=device, for_eval=True)
     try:
-        return _run(config, cfg, sink, envs, eval_envs, device, resume)
+        return _run(config, cfg, sink, envs, eval_envs, device, resume, run_replay)
     finally:
         envs.close()
         eval_envs.close()
@@ -534,11 +538,26 @@ def _run(
     eval_envs: VecEnv,
     device: torch.device,
     resume: dict[str, Any] | None,
+    run_replay: RunReplay | None = None,
 ) -> TrainResult:
     discrete = envs.is_discrete
     num_envs = envs.num_envs
     agent = SACAgent(cfg, obs_dim=envs.obs_dim, action_dim=envs.action_dim, discrete=discrete, device=device)
     replay = make_replay(cfg, envs, device)
+    # warm_start.replay_from: offline data in a buffer of its own, mixed into every batch (never overwritten).
+    offline = load_offline_replay(
+        config,
+        obs_dim=envs.obs_dim,
+        action_shape=replay.action_shape,
+        discrete=discrete,
+        device=replay.device,
+        run_replay=run_replay,
+    )
+    draw = (
+        replay.sample
+        if offline is None
+        else MixedSampler(replay, offline, config.warm_start.replay_mix).sample
+    )
     normalizer = ObsNormalizer(envs.obs_dim, device=device) if cfg.obs_normalization else None
     clock = TrainClock(device)
     acc = _Accumulator.empty(device)
@@ -578,6 +597,8 @@ def _run(
         state["sac"].update(
             evals_done=evals_done, last_eval=dict(last_eval), actor_hold_until=actor_hold_until
         )
+        if offline is not None:
+            state["sac"]["offline_sources"] = [dict(source) for source in offline.sources]
         sink.save_checkpoint(state, step=step, metrics=metrics)
 
     per_prioritized = isinstance(replay, PrioritizedReplayBuffer)
@@ -626,7 +647,7 @@ def _run(
                     assert isinstance(replay, PrioritizedReplayBuffer)
                     replay.anneal_beta(global_step / config.total_timesteps)
                 for _ in range(cfg.grad_steps_per_iteration):
-                    batch = _prepare(replay.sample(cfg.batch_size), normalizer, device)
+                    batch = _prepare(draw(cfg.batch_size), normalizer, device)
                     members = draw_critics(cfg.num_q, cfg.min_q, device=device)
                     qf_loss, q_mean, grad_norm, td = agent.critic_step(
                         batch.obs,

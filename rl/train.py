@@ -14,16 +14,24 @@ import torch
 from rl import ppo, sac
 from rl.config import RunConfig
 from rl.device import resolve_device
+from rl.offline_replay import RunReplay
 from rl.result import TrainResult
 from rl.sink import TrainingSink
 
 __all__ = ["TrainResult", "resolve_device", "train"]
 
 
-def train(config: RunConfig, sink: TrainingSink, *, resume: dict[str, Any] | None = None) -> TrainResult:
+def train(
+    config: RunConfig,
+    sink: TrainingSink,
+    *,
+    resume: dict[str, Any] | None = None,
+    run_replay: RunReplay | None = None,
+) -> TrainResult:
     """Train `config` to its budget (or until the sink says stop), reporting through `sink`.
 
-    `resume` is a checkpoint dict (rl.checkpoint.load_checkpoint) of the same algorithm to continue from.
+    `resume` is a checkpoint dict (rl.checkpoint.load_checkpoint) of the same algorithm to continue from;
+    `run_replay` reads another run's saved replay where `warm_start.replay_from` names one (`run:ID`).
     """
     torch.set_num_threads(config.torch_threads)
     device = resolve_device(config.device)  # fails before anything is built when the device is not there
@@ -33,7 +41,7 @@ def train(config: RunConfig, sink: TrainingSink, *, resume: dict[str, Any] | Non
     if config.algo == "ppo":
         result = ppo.train(config, sink, device=device, resume=resume)
     elif config.algo == "sac":
-        result = sac.train(config, sink, device=device, resume=resume)
+        result = sac.train(config, sink, device=device, resume=resume, run_replay=run_replay)
     else:  # pragma: no cover - RunConfig allows only the two
         raise ValueError(f"unknown algo '{config.algo}'")
     result.wall_time = time.perf_counter() - started

@@ -25,7 +25,7 @@ import logging
 import signal
 import sys
 import traceback
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 from types import FrameType
@@ -38,11 +38,12 @@ from canary.client import CanaryClient
 from canary.lifetime import set_parent_death_signal, watch_parent
 from rl.checkpoint import CheckpointError, confined_checkpoint, load_checkpoint
 from rl.config import RunConfig
+from rl.demos import DemosError
 from rl.envs import EnvSetupError
 from rl.result import TrainResult
 from rl.sink import StopReason
 from rl.train import train
-from workers.claimed import ClaimError, TrainingTask
+from workers.claimed import ClaimedJob, ClaimError, TrainingTask
 from workers.control import ControlFiles, write_atomic
 from workers.sink import StopFlag, WorkerSink
 
@@ -75,7 +76,34 @@ def parse_config(raw: Mapping[str, Any]) -> RunConfig:
 
 
 # Exceptions that mean "this job cannot run here" rather than "training broke": one line, exit 2.
-START_ERRORS: tuple[type[BaseException], ...] = (CannotStart, ClaimError, CheckpointError, EnvSetupError)
+START_ERRORS: tuple[type[BaseException], ...] = (
+    CannotStart,
+    ClaimError,
+    CheckpointError,
+    EnvSetupError,
+    DemosError,
+)
+
+
+def run_replay_reader(client: CanaryClient, job: ClaimedJob) -> Callable[[int], dict[str, Any]]:
+    """What reads the saved replay of a run that `warm_start.replay_from` names (`run:ID`): its newest
+    checkpoint on the server, from the artifact stores this job may read."""
+
+    def read(run_id: int) -> dict[str, Any]:
+        live = [c for c in client.list_checkpoints(run_id) if not c.get("deleted_at")]
+        if not live:
+            raise CannotStart(f"replay_from 'run:{run_id}': run {run_id} has no checkpoint left")
+        newest = max(live, key=lambda c: (int(c["step"]), int(c["id"])))
+        state = load_checkpoint(confined_checkpoint(newest["path"], job.artifact_stores()))
+        replay = state.get("replay")
+        if not isinstance(replay, dict):
+            raise CannotStart(
+                f"replay_from 'run:{run_id}': its checkpoint {newest['id']} (step {newest['step']}) holds no "
+                "replay buffer"
+            )
+        return {**replay, "from_checkpoint": {"id": newest["id"], "step": newest["step"]}}
+
+    return read
 
 
 def _summary(result: TrainResult, sink: WorkerSink) -> dict[str, Any]:
@@ -176,7 +204,7 @@ def run_training(task: TrainingTask, *, files: ControlFiles, stop: StopFlag) -> 
         stop=stop,
     )
     try:
-        result = train(config, sink, resume=resume)
+        result = train(config, sink, resume=resume, run_replay=run_replay_reader(client, job))
     finally:
         # Whatever happened, the points logged so far reach the server (or the spool) before we exit; the
         # run's status is the worker's to report, so the run is closed, not finished.
