@@ -2,26 +2,36 @@
 
 A real server and local workers (`canary worker`, one torch thread each) run one grid sweep twice: first with
 no pruner, every point trained to the end, then with `early_stop.pruner: successive_halving` on env steps.
-Both sweeps have the same points, seeds and search seed, so a point the pruner lets through trains exactly
-as it did in the first sweep. For each it prints the compute used (training wall time, time/rollout_time +
-time/update_time at each trial's last step, summed over trials, from the runs' metrics), the points pruned,
-and the best point with its 95% interval over seeds; then the compute ratio, and whether the pruned sweep's
-best point is the full sweep's, or one whose full-sweep value lies within the full sweep's best interval.
+Both sweeps have the same points, seeds and search seed, and a trial is deterministic in its seed, so a point
+the pruner lets through trains exactly as it did in the first sweep. For each it prints the compute used
+(training wall time, time/rollout_time + time/update_time at each trial's last step, summed over trials,
+from the runs' metrics) and the env steps trained, the points pruned and how far past its rung each pruned
+seed trained before the stop reached it; then the compute ratio, and the explicit check: is the pruned
+sweep's best point the full sweep's, or one whose full-sweep score lies within the full best's 95% interval.
 Goal: pruning saves >= 40% of the compute and finds the same best point (or one within its interval).
 
-The task is PPO on CartPole-v1 (configs/cartpole_ppo.yaml with fewer env steps), a grid of learning rate ×
-update epochs, 8 points × 2 seeds; the server asks for heartbeats every 0.5 s so a pruned trial hears of it
-within one PPO iteration or two. One point runs at a time (max_parallel 1, its seeds on the workers), so
-each point is compared at a rung with all the points before it.
+The task is PPO on CartPole-v1 (configs/cartpole_ppo.yaml's setting for 40,000 env steps), a grid of learning
+rate × update epochs, 12 points × 2 seeds (with two, a 95% interval is wide: t is 12.7). The score is the env steps until the deterministic eval return
+first reaches 475 (CartPole-v1's own "solved" threshold; a seed that never does counts as its whole run), so
+it does not saturate as the final return does (many points end at 500) and it does not depend on how busy
+the machine is. A point's interval is Student-t 95% over its seeds' scores, from the full sweep. Rungs are at
+5,000, 10,000 and 20,000 env steps (reduction factor 2); none is cut at 5,000 (`min_early_stopping_rate` 1:
+after two evaluations the distance from 475 says little, and the full sweep's best was cut there), and no
+point is cut at a rung until 4 points reached it (`min_points`, the spec's default). One point runs at a time (max_parallel 1, its seeds on the workers).
+The server asks for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat after the rung's
+eval has been sent (the SDK sends every 0.5 s).
 
-    python bench/bench_sweep.py                    # about 8-12 minutes on 2 busy cores
-    python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4   # a quick check
+    python bench/bench_sweep.py                    # about 20-30 minutes on 2 busy cores
+    python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4 --min-points 1   # a quick check
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -35,6 +45,7 @@ from servers import ROOT, start_server, stop
 TOKEN = "bench-token-0123456789"
 TRAIN_TIME_KEYS = ("time/rollout_time", "time/update_time")
 METRIC = "eval/return"
+T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
 def base_config(timesteps: int) -> dict[str, Any]:
@@ -59,7 +70,7 @@ def base_config(timesteps: int) -> dict[str, Any]:
             "hidden_sizes": [64, 64],
             "activation": "tanh",
         },
-        "eval": {"every_steps": 5000, "episodes": 5},
+        "eval": {"every_steps": 2500, "episodes": 5},
     }
 
 
@@ -72,6 +83,8 @@ def spec(args: argparse.Namespace, *, pruned: bool) -> dict[str, Any]:
             "resource": "env_steps",
             "min_resource": args.min_resource,
             "reduction_factor": args.reduction_factor,
+            "min_points": args.min_points,
+            "min_early_stopping_rate": args.min_early_stopping_rate,
         }
     return {
         "name": f"bench-{'pruned' if pruned else 'full'}",
@@ -81,7 +94,13 @@ def spec(args: argparse.Namespace, *, pruned: bool) -> dict[str, Any]:
             "ppo.update_epochs": {"values": [int(v) for v in args.epochs.split(",")]},
         },
         "seeds": args.seeds,
-        "metric": {"name": METRIC, "goal": "maximize", "score": "final"},
+        "metric": {
+            "name": METRIC,
+            "goal": "maximize",
+            "score": "time_to_threshold",
+            "threshold": args.threshold,
+            "axis": "env_steps",
+        },
         "method": "grid",
         "max_parallel": 1,
         "early_stop": early_stop,
@@ -151,56 +170,68 @@ def compute_used(client: httpx.Client, sweep: dict[str, Any]) -> tuple[float, in
     return total, len(runs)
 
 
-def point_text(point: dict[str, Any] | None) -> str:
-    if point is None:
-        return "none"
-    m = point["metric"]
-    interval = f" [{m['low']:.1f}, {m['high']:.1f}]" if m["low"] is not None else ""
-    params = ", ".join(f"{k}={v}" for k, v in point["params"].items())
-    return f"{params}: {METRIC} {m['center']:.1f}{interval} (n={m['n']})"
+def params_text(params: dict[str, Any]) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in params.items())
 
 
 def params_key(params: dict[str, Any]) -> tuple[tuple[str, str], ...]:
     return tuple(sorted((k, repr(v)) for k, v in params.items()))
 
 
-def inside(value: float | None, metric: dict[str, Any]) -> bool:
-    """Whether a value lies within a point's 95% interval (none with one seed)."""
-    low, high = metric["low"], metric["high"]
-    return value is not None and low is not None and low <= value <= high
+def interval(point: dict[str, Any]) -> tuple[float, float, float] | None:
+    """A point's mean score over its seeds with the Student-t 95% interval (None without two scored seeds)."""
+    scores = [float(t["score"]) for t in point["trials"] if t["score"] is not None]
+    if len(scores) < 2:
+        return None
+    mean = statistics.fmean(scores)
+    half = T95.get(len(scores) - 1, 1.96) * statistics.stdev(scores) / math.sqrt(len(scores))
+    return mean, mean - half, mean + half
+
+
+def interval_text(found: tuple[float, float, float] | None) -> str:
+    if found is None:
+        return "no interval"
+    mean, low, high = found
+    return f"{mean:,.0f} [{low:,.0f}, {high:,.0f}]"
 
 
 def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], float, float, int]]) -> None:
-    """The figures: each point in both sweeps, the compute of each, their ratio, and the best points."""
+    """The figures: each point in both sweeps, the compute of each, their ratio, and the best-point check."""
     full, pruned = results["full"][0], results["pruned"][0]
+    score = f"env steps to {METRIC} >= {args.threshold:g}"
     print(
-        f"sweep: PPO CartPole-v1, {args.timesteps:,} env steps a trial, grid {' × '.join(full['parameters'])} "
-        f"({full['planned_points']} points × {len(full['seeds'])} seeds), {args.workers} workers, "
-        f"successive halving from {args.min_resource:,.0f} env steps, reduction factor {args.reduction_factor}"
+        f"sweep: PPO CartPole-v1, {args.timesteps:,} env steps a trial, grid {' x '.join(full['parameters'])} "
+        f"({full['planned_points']} points x {len(full['seeds'])} seeds), {args.workers} workers; score: "
+        f"{score} (never: the whole run), lower is better; successive halving, rungs from "
+        f"{args.min_resource:,.0f} env steps, reduction factor {args.reduction_factor}, min_early_stopping_rate "
+        f"{args.min_early_stopping_rate}, min_points {args.min_points}"
     )
     in_pruned = {params_key(p["params"]): p for p in pruned["points"]}
-    print(f"{'point':<48} {'full: ' + METRIC + ' [95%]':<32} pruned sweep")
+    lags: list[float] = []
+    print(f"{'point':<38} {'full: score [95%]':<28} pruned sweep")
     for point in sorted(full["points"], key=lambda p: params_key(p["params"])):
         other = in_pruned.get(params_key(point["params"]))
-        params = ", ".join(f"{k}={v}" for k, v in point["params"].items())
-        m = point["metric"]
-        shown = f"{m['center']:.1f}" + (f" [{m['low']:.1f}, {m['high']:.1f}]" if m["low"] is not None else "")
         if other is None:
             there = "not run"
         else:
-            trained = sum(t["last_step"] or 0 for t in other["trials"]) / max(len(other["trials"]), 1)
-            rung = (
-                f", {other['reason'].split(':')[0]}" if other["state"] == "pruned" and other["reason"] else ""
-            )
-            there = f"{other['state']}, {trained:,.0f} env steps a seed{rung}"
-        print(f"{params:<48} {shown:<32} {there}")
+            trained = [t["last_step"] or 0 for t in other["trials"]]
+            there = f"{other['state']}, {statistics.fmean(trained):,.0f} env steps a seed"
+            if other["state"] == "pruned" and other["rungs"]:
+                cut = float(other["rungs"][-1]["resource"])
+                lags += [step - cut for step in trained if step]
+                there += f", cut at rung {other['rungs'][-1]['rung']} ({cut:,.0f})"
+            elif other["state"] == "done":
+                there += f", score {interval_text(interval(other))}"
+        print(f"{params_text(point['params']):<38} {interval_text(interval(point)):<28} {there}")
     for name in ("full", "pruned"):
         sweep, wall, seconds, trials = results[name]
         points = sweep["counts"]["points"]
+        best = sweep["best"]
         print(
             f"{name:>6}: compute {seconds:7.1f} s of training over {trials} trials; "
             f"{points['done']} points scored, {points['pruned']} pruned, {points['failed']} failed; "
-            f"wall {wall:.0f} s; best {point_text(sweep['best'])}"
+            f"wall {wall:.0f} s; best {params_text(best['params']) if best else 'none'}"
+            + (f" (score {best['score']:,.0f})" if best and best["score"] is not None else "")
         )
     steps = {
         name: sum(t["last_step"] or 0 for p in results[name][0]["points"] for t in p["trials"])
@@ -210,25 +241,56 @@ def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], fl
         f"env steps trained: full {steps['full']:,}, pruned {steps['pruned']:,} "
         f"(ratio {steps['pruned'] / max(steps['full'], 1):.2f})"
     )
+    if lags:
+        print(
+            f"a pruned seed trained {statistics.median(lags):,.0f} env steps past its rung (median of {len(lags)}; "
+            f"{min(lags):,.0f} to {max(lags):,.0f}) before the stop reached it"
+        )
     ratio = results["pruned"][2] / results["full"][2] if results["full"][2] > 0 else float("nan")
-    print(f"compute ratio pruned/full: {ratio:.2f} (saves {1 - ratio:.0%}; goal: saves >= 40%)")
+    saves = ratio <= 0.6
+    print(
+        f"compute ratio pruned/full: {ratio:.2f} (saves {1 - ratio:.0%}; goal: saves >= 40%: "
+        f"{'met' if saves else 'not met'})"
+    )
     if full["best"] is None or pruned["best"] is None:
         print("best point: one of the sweeps has none; goal not met")
         return
-    same = params_key(full["best"]["params"]) == params_key(pruned["best"]["params"])
-    found = next(p for p in full["points"] if params_key(p["params"]) == params_key(pruned["best"]["params"]))
-    value = found["metric"]["center"]
-    within = inside(value, full["best"]["metric"])
-    if same:
-        verdict = "the same best point"
-    else:
-        where = "within" if within else "outside"
-        verdict = f"a different point, whose full-sweep value {value:.1f} is {where} the full best's interval"
-        # The other way round too: is the full sweep's best within the interval of the point pruning found?
-        back = inside(full["best"]["metric"]["center"], pruned["best"]["metric"])
-        verdict += f"; the full best's value is {'within' if back else 'outside'} the found point's interval"
-    goal = ratio <= 0.6 and (same or within)
-    print(f"best point: {verdict}; goal {'met' if goal else 'not met'}")
+    by_key = {params_key(p["params"]): p for p in full["points"]}
+    full_best = by_key[params_key(full["best"]["params"])]
+    found = by_key[params_key(pruned["best"]["params"])]
+    best_band = interval(full_best)
+    tied = [
+        params_text(p["params"])
+        for p in full["points"]
+        if best_band is not None
+        and (mine := interval(p)) is not None
+        and best_band[1] <= mine[0] <= best_band[2]
+    ]
+    print(
+        f"full sweep's best: {params_text(full_best['params'])}, score {interval_text(best_band)}; "
+        f"{len(tied)} of {len(full['points'])} points' full-sweep scores lie within it"
+    )
+    same = found is full_best
+    found_band = interval(found)
+    within = (
+        found_band is not None and best_band is not None and best_band[1] <= found_band[0] <= best_band[2]
+    )
+    ranked = sorted(full["points"], key=lambda p: (p["score"] is None, p["score"]))
+    rank = next(i for i, p in enumerate(ranked) if p is found) + 1
+    print(
+        f"pruned sweep's best: {params_text(found['params'])}, its full-sweep score {interval_text(found_band)} "
+        f"(rank {rank} of {len(ranked)} in the full sweep): "
+        + ("the same best point" if same else f"{'within' if within else 'outside'} the full best's interval")
+    )
+    full_best_there = in_pruned.get(params_key(full_best["params"]))
+    if not same and full_best_there is not None:
+        print(
+            f"the full sweep's best in the pruned sweep: {full_best_there['state']}, {full_best_there['reason']}"
+        )
+    goal = saves and (same or within)
+    print(
+        f"goal (saves >= 40% and the same best point or one within its interval): {'met' if goal else 'not met'}"
+    )
 
 
 def main() -> None:
@@ -237,13 +299,29 @@ def main() -> None:
     )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=2)
-    parser.add_argument("--timesteps", type=int, default=50_000)
-    parser.add_argument("--lrs", default="0.0005,0.001,0.0025,0.005", help="ppo.learning_rate grid")
-    parser.add_argument("--epochs", default="1,4", help="ppo.update_epochs grid")
-    parser.add_argument("--min-resource", type=float, default=10_000, help="the first rung, in env steps")
+    parser.add_argument("--timesteps", type=int, default=40_000)
+    parser.add_argument("--lrs", default="0.001,0.0025,0.005,0.01", help="ppo.learning_rate grid")
+    parser.add_argument("--epochs", default="1,2,4", help="ppo.update_epochs grid")
+    parser.add_argument("--threshold", type=float, default=475.0, help="the eval return a point must reach")
+    parser.add_argument("--min-resource", type=float, default=5_000, help="the first rung, in env steps")
     parser.add_argument("--reduction-factor", type=int, default=2)
-    parser.add_argument("--timeout", type=float, default=900.0, help="seconds per sweep before giving up")
+    parser.add_argument("--min-points", type=int, default=4, help="points at a rung before any is cut there")
+    parser.add_argument(
+        "--min-early-stopping-rate",
+        type=int,
+        default=1,
+        help="rungs left uncut (Optuna's s): 1 cuts from 10,000",
+    )
+    parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per sweep before giving up")
+    parser.add_argument("--save", type=Path, help="also write both sweeps as the API answered them (JSON)")
+    parser.add_argument("--report", type=Path, help="print the figures of a --save file instead of running")
     args = parser.parse_args()
+    if args.report is not None:
+        saved = json.loads(args.report.read_text())
+        print(f"(from {args.report}: load average {saved['load']})")
+        report(args, {name: tuple(value) for name, value in saved["results"].items()})
+        return
+    load = [f"{os.getloadavg()[0]:.1f}"]
 
     with tempfile.TemporaryDirectory(prefix="canary-bench-sweep-") as tmp:
         root = Path(tmp)
@@ -269,6 +347,10 @@ def main() -> None:
                     worker.kill()
             stop(server)
 
+    load.append(f"{os.getloadavg()[0]:.1f}")
+    print(f"load average (1 min) at start and end: {', '.join(load)} on {os.cpu_count()} cores")
+    if args.save is not None:
+        args.save.write_text(json.dumps({"load": load, "results": results}))
     report(args, results)
 
 
