@@ -362,6 +362,11 @@ class SweepSpec(_Section):
         assert self.max_trials is not None
         return self.max_trials // len(self.seed_list())
 
+    def min_points(self) -> int:
+        """Points a rung needs before a pruner cuts there: early_stop.min_points, or all the sweep's points
+        when it has fewer than the default (a min_points given above them is refused at submission)."""
+        return min(self.early_stop.min_points, self.planned_points())
+
     def point_data(self, params: dict[str, Any]) -> dict[str, Any]:
         """The run config of a point, as data: the base with each swept field set, and the sweep's collapse stop."""
         data = self.base.model_dump(mode="json", exclude_unset=True)
@@ -602,7 +607,7 @@ def _early_stop_problems(spec: SweepSpec) -> list[tuple[tuple[str | int, ...], s
         return []
     problems: list[tuple[tuple[str | int, ...], str]] = []
     points = spec.planned_points()
-    if early.min_points > points:
+    if "min_points" in early.model_fields_set and early.min_points > points:
         problems.append(
             (
                 ("early_stop", "min_points"),

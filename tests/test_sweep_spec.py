@@ -298,3 +298,8 @@ def test_the_gpu_spec_asks_the_fast_sac_studys_ranges_and_validates_every_point(
         ratios.add((q, q / sac.policy_frequency, q / sac.target_network_frequency))
     # Q / policy / target updates per iteration: the study's 10/10/5, 20/20/10 and 20/5/10, and 10/2.5/5.
     assert ratios == {(10, 10, 5), (10, 2.5, 5), (20, 20, 10), (20, 5, 10)}
+
+
+def test_a_sweep_of_fewer_points_than_the_default_min_points_is_taken_and_waits_for_all_of_them() -> None:
+    small = parse_sweep_spec(spec(early_stop={"pruner": "successive_halving", "min_resource": 500}))
+    assert (small.early_stop.min_points, small.planned_points(), small.min_points()) == (4, 2, 2)

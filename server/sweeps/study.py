@@ -239,11 +239,11 @@ def pruner_for(spec: SweepSpec) -> BasePruner:
         percentile = 50.0 if early.pruner == "median" else early.percentile
         assert percentile is not None
         # Rungs are the only steps reported, so every report is a step to judge (interval 1, no warm-up).
-        return PercentilePruner(percentile, n_startup_trials=0, n_min_trials=max(early.min_points - 1, 1))
+        return PercentilePruner(percentile, n_startup_trials=0, n_min_trials=max(spec.min_points() - 1, 1))
     if early.pruner == "hyperband":
         top = early.max_resource if early.max_resource is not None else float(spec.base.total_timesteps)
         return MinPointsHyperbandPruner(
-            min_points=early.min_points,
+            min_points=spec.min_points(),
             min_resource=first,
             max_resource=to_units(spec, top),
             reduction_factor=early.reduction_factor,
@@ -253,7 +253,7 @@ def pruner_for(spec: SweepSpec) -> BasePruner:
         reduction_factor=early.reduction_factor,
         min_early_stopping_rate=early.min_early_stopping_rate,
     )
-    return MinPointsPruner(halving, early.min_points) if early.min_points > 1 else halving
+    return MinPointsPruner(halving, spec.min_points()) if spec.min_points() > 1 else halving
 
 
 def direction(spec: SweepSpec) -> Literal["maximize", "minimize"]:
