@@ -98,9 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demos", help="record a trained policy's episodes into a demos file (docs/demos.md)")
     p.add_argument(
-        "checkpoint", help="a checkpoint file, a directory of them (the newest), or run:ID (its best)"
+        "checkpoint",
+        help="a checkpoint file, a directory of them (the newest), run:ID (its best), or ManiSkill's "
+        "TRAJ.h5 (converted, with TRAJ.json beside it)",
     )
-    p.add_argument("--episodes", type=int, required=True, help="whole episodes to record")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="whole episodes to record (of a TRAJ.h5: the first N; default all)",
+    )
     p.add_argument("--out", required=True, help="the demos file to write (.npz)")
     p.add_argument("--stochastic", action="store_true", help="sample actions (default: the policy's mode)")
     p.add_argument("--seed", type=int, default=0, help="seed of the envs and of a stochastic policy")

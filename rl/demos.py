@@ -289,3 +289,148 @@ def shape_mismatch(metadata: dict[str, Any], shapes: EnvShapes, *, source: str) 
     env_id = metadata.get("env", {}).get("id") if isinstance(metadata.get("env"), dict) else None
     recorded = f" (recorded on {env_id})" if env_id else ""
     return f"{source}{recorded} does not fit the run's env: " + "; ".join(parts)
+
+
+REPLAY_ADVICE = (
+    "python -m mani_skill.trajectory.replay_trajectory --traj-path FILE.h5 -o state "
+    "-c pd_joint_delta_pos --record-rewards"
+)
+"""How ManiSkill converts its demonstrations to what Canary trains on: flat state observations, normalized
+actions and recorded rewards."""
+
+
+def _maniskill_json(h5_path: Path, json_path: Path | None) -> dict[str, Any]:
+    path = json_path if json_path is not None else h5_path.with_suffix(".json")
+    if not path.is_file():
+        raise DemosError(f"{h5_path}: ManiSkill's metadata {path} is missing (it is written beside the .h5)")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DemosError(f"{path}: not readable JSON ({exc})") from exc
+    if not isinstance(data, dict) or not isinstance(data.get("env_info"), dict):
+        raise DemosError(f"{path}: no env_info (not a ManiSkill trajectory's metadata)")
+    return data
+
+
+def read_maniskill_trajectories(
+    h5_path: str | Path, json_path: str | Path | None = None, *, episodes: int | None = None
+) -> Demos:
+    """ManiSkill's demonstrations (the .h5 of trajectories and its .json, as mani_skill.utils' RecordEpisode
+    writes them) as Demos, or a DemosError that says how to convert them (REPLAY_ADVICE).
+
+    Canary trains on flat state observations (`obs` a dataset, obs_mode `state`), actions in [-1, 1] (a
+    normalized control mode such as pd_joint_delta_pos or pd_ee_delta_pose) and rewards (recorded with
+    `--record-rewards`). An episode whose last step is neither terminated nor truncated was cut by the
+    recorder, so it is stored as truncated there. The metadata keeps the task and control mode, which a run
+    replaying the file must match.
+    """
+    import h5py
+
+    h5_path = Path(h5_path)
+    if not h5_path.is_file():
+        raise DemosError(f"ManiSkill trajectory file not found: {h5_path}")
+    meta = _maniskill_json(h5_path, Path(json_path) if json_path is not None else None)
+    env_info = meta["env_info"]
+    env_kwargs = dict(env_info.get("env_kwargs") or {})
+    listed = [e for e in meta.get("episodes") or [] if isinstance(e, dict) and "episode_id" in e]
+    if episodes is not None:
+        listed = listed[:episodes]
+    if not listed:
+        raise DemosError(f"{h5_path}: its metadata lists no episodes")
+    control_modes = {e.get("control_mode", env_kwargs.get("control_mode")) for e in listed}
+    if len(control_modes) != 1:
+        raise DemosError(f"{h5_path}: episodes of several control modes {sorted(map(str, control_modes))}")
+    control_mode = control_modes.pop()
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in (*ARRAYS, "success")}
+    try:
+        handle = h5py.File(h5_path, "r")
+    except OSError as exc:
+        raise DemosError(f"cannot read {h5_path}: not an HDF5 file ({exc})") from exc
+    with handle:
+        for episode in listed:
+            name = f"traj_{episode['episode_id']}"
+            if name not in handle:
+                raise DemosError(f"{h5_path}: the metadata lists {name}, the file does not hold it")
+            group = handle[name]
+            obs = group.get("obs")
+            if not isinstance(obs, h5py.Dataset):
+                kind = "no observations" if obs is None else "dict observations"
+                raise DemosError(
+                    f"{h5_path}: {name} holds {kind} (obs_mode {env_kwargs.get('obs_mode')!r}); Canary trains "
+                    f"on flat state observations: convert with {REPLAY_ADVICE}"
+                )
+            if "rewards" not in group:
+                raise DemosError(
+                    f"{h5_path}: {name} was recorded without rewards: convert with {REPLAY_ADVICE}"
+                )
+            actions = np.asarray(group["actions"], dtype=np.float32)
+            if actions.ndim != 2 or np.abs(actions).max(initial=0.0) > 1.0 + 1e-6:
+                raise DemosError(
+                    f"{h5_path}: {name}'s actions ({control_mode}) are not in [-1, 1], where Canary's agents act: "
+                    f"convert them to a normalized control mode with {REPLAY_ADVICE}"
+                )
+            terminated = np.asarray(group["terminated"], dtype=bool)
+            truncated = np.asarray(group["truncated"], dtype=bool)
+            if (terminated | truncated)[:-1].any():
+                raise DemosError(f"{h5_path}: {name} ends before its last step (a termination inside it)")
+            if not (terminated[-1] or truncated[-1]):
+                truncated[-1] = True  # cut by the recorder, not by the MDP
+            parts["observations"].append(np.asarray(obs, dtype=np.float32).reshape(obs.shape[0], -1))
+            parts["actions"].append(actions)
+            parts["rewards"].append(np.asarray(group["rewards"], dtype=np.float32))
+            parts["terminations"].append(terminated)
+            parts["truncations"].append(truncated)
+            parts["episode_lengths"].append(np.asarray([actions.shape[0]], dtype=np.int64))
+            if "success" in group:
+                parts["success"].append(np.asarray(group["success"], dtype=bool))
+    joined = {name: np.concatenate(parts[name]) for name in ARRAYS}
+    demos = Demos(
+        observations=joined["observations"],
+        actions=joined["actions"],
+        rewards=joined["rewards"],
+        terminations=joined["terminations"],
+        truncations=joined["truncations"],
+        episode_lengths=joined["episode_lengths"],
+    )
+    if len(parts["success"]) == len(listed):
+        demos.success_once = np.asarray([s.any() for s in parts["success"]])
+        demos.success_at_end = np.asarray([bool(s[-1]) for s in parts["success"]])
+    demos.metadata = {
+        "env": {"id": env_info.get("env_id"), "kwargs": {**env_kwargs, "control_mode": control_mode}},
+        "action": {"discrete": False, "stored_range": [-1.0, 1.0]},
+        "source": {
+            "kind": "maniskill",
+            "trajectory": str(h5_path.resolve()),
+            "source_type": meta.get("source_type"),
+            "source_desc": meta.get("source_desc"),
+            "max_episode_steps": env_info.get("max_episode_steps"),
+        },
+    }
+    try:
+        demos.check()
+    except DemosError as exc:
+        raise DemosError(f"{h5_path}: {exc}") from None
+    return demos
+
+
+def task_mismatch(metadata: dict[str, Any], env: EnvConfig, *, source: str) -> str | None:
+    """For demos converted from ManiSkill's: what differs in task or control mode from the run's env, or None.
+
+    Their actions mean what the control mode says, so a run must name the same one (`env.kwargs.control_mode`);
+    files Canary recorded are checked by shapes alone.
+    """
+    if not isinstance(metadata.get("source"), dict) or metadata["source"].get("kind") != "maniskill":
+        return None
+    recorded: dict[str, Any] = metadata["env"] if isinstance(metadata.get("env"), dict) else {}
+    task = recorded.get("id")
+    mode = (recorded.get("kwargs") or {}).get("control_mode")
+    if task != env.id:
+        return f"{source} holds ManiSkill demonstrations of {task}, the run's env is {env.id}"
+    wanted = env.kwargs.get("control_mode")
+    if wanted != mode:
+        said = f"'{wanted}'" if wanted is not None else "none (the task's default)"
+        return (
+            f"{source} was recorded with control mode '{mode}', the run's env.kwargs.control_mode is {said}: "
+            f"set env.kwargs.control_mode: {mode}"
+        )
+    return None

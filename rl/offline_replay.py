@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from rl.config import RunConfig
-from rl.demos import DemosError, load_demos
+from rl.demos import DemosError, load_demos, task_mismatch
 from rl.replay import Batch, ReplayBuffer, stop_bootstrap_flag
 
 RunReplay = Callable[[int], dict[str, Any]]
@@ -131,6 +131,9 @@ def _demos_transitions(
     path: str, *, config: RunConfig, obs_dim: int, action_shape: tuple[int, ...], discrete: bool
 ) -> dict[str, np.ndarray]:
     demos = load_demos(path)
+    mismatch = task_mismatch(demos.metadata, config.env, source=f"replay_from 'demos:{path}'")
+    if mismatch is not None:
+        raise DemosError(mismatch)
     want_obs, want_action = (obs_dim,), action_shape
     if demos.obs_shape != want_obs or demos.action_shape != want_action:
         raise DemosError(

@@ -2,8 +2,9 @@
 
 CHECKPOINT is a checkpoint file (`canary train --checkpoint-dir` writes `step_<n>.pt`), a directory of them
 (its newest is used), or `run:ID`: that run's best checkpoint by its eval metric, as the server lists it
-(the file must be readable from here: the same machine, or the shared artifact directory). The file is
-rl.demos' format (docs/demos.md); `warm_start.replay_from: [demos:FILE]` trains from it.
+(the file must be readable from here: the same machine, or the shared artifact directory). Given ManiSkill's
+own demonstrations instead (`TRAJ.h5`, with `TRAJ.json` beside it), it converts them. The file is rl.demos'
+format (docs/demos.md); `warm_start.replay_from: [demos:FILE]` trains from it.
 """
 
 from __future__ import annotations
@@ -71,16 +72,22 @@ def resolve_checkpoint(args: argparse.Namespace) -> tuple[Path, dict[str, Any]]:
     return path, {}
 
 
+MANISKILL_SUFFIXES = (".h5", ".hdf5")
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.episodes < 1:
+    if args.episodes is not None and args.episodes < 1:
         raise CanaryError(f"--episodes must be at least 1, got {args.episodes}")
     if args.num_envs < 1:
         raise CanaryError(f"--num-envs must be at least 1, got {args.num_envs}")
+    if Path(str(args.checkpoint)).suffix in MANISKILL_SUFFIXES:
+        return convert_maniskill(args)
+    if args.episodes is None:
+        raise CanaryError("--episodes: say how many episodes to record")
     path, source = resolve_checkpoint(args)
 
     from rl.checkpoint import CheckpointError, load_checkpoint
     from rl.demo_recorder import record_demos
-    from rl.demos import save_demos
     from rl.envs import EnvSetupError
 
     try:
@@ -99,11 +106,31 @@ def run(args: argparse.Namespace) -> int:
         )
     except (EnvSetupError, ValueError, KeyError) as exc:
         raise CanaryError(f"cannot record from {path}: {exc}") from None
+    write(demos, args.out)
+    return 0
+
+
+def convert_maniskill(args: argparse.Namespace) -> int:
+    """ManiSkill's demonstrations (TRAJ.h5 and TRAJ.json) into a demos file, the first --episodes of them."""
+    from rl.demos import DemosError, read_maniskill_trajectories
+
+    try:
+        demos = read_maniskill_trajectories(args.checkpoint, episodes=args.episodes)
+    except DemosError as exc:
+        raise CanaryError(str(exc)) from None
+    write(demos, args.out)
+    return 0
+
+
+def write(demos: Any, out_path: str) -> None:
+    """Save `demos` with this Canary's version, and say what the file holds."""
+    from rl.demos import save_demos
+
     demos.metadata["canary_version"] = __version__
     try:
-        out = save_demos(demos, args.out)
+        out = save_demos(demos, out_path)
     except OSError as exc:
-        raise CanaryError(f"--out: cannot write {args.out}: {exc.strerror or exc}") from None
+        raise CanaryError(f"--out: cannot write {out_path}: {exc.strerror or exc}") from None
     returns = [float(r.sum()) for r in _split(demos.rewards, demos.episode_lengths)]
     mean = sum(returns) / len(returns)
     success = ""
@@ -114,7 +141,6 @@ def run(args: argparse.Namespace) -> int:
         f"mean return {mean:.1f}{success}",
         file=sys.stderr,
     )
-    return 0
 
 
 def _split(values: Any, lengths: Any) -> list[Any]:

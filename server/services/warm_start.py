@@ -16,8 +16,8 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
-from rl.config import RunConfig
-from rl.demos import DemosError, EnvShapes, env_shapes, read_demos_header, shape_mismatch
+from rl.config import EnvConfig, RunConfig
+from rl.demos import DemosError, EnvShapes, env_shapes, read_demos_header, shape_mismatch, task_mismatch
 from server.errors import InvalidInputError
 from server.models import Run
 from server.resume import newest_checkpoint
@@ -27,8 +27,9 @@ def _loc(index: int) -> tuple[str | int, ...]:
     return ("body", "config", "warm_start", "replay_from", index)
 
 
-def check_demos_source(path: str, *, index: int, shapes: EnvShapes | None) -> None:
-    """Refuse a `demos:` source that is not a readable demos file, or whose shapes are not the env's."""
+def check_demos_source(path: str, *, index: int, env: EnvConfig, shapes: EnvShapes | None) -> None:
+    """Refuse a `demos:` source that is not a readable demos file, whose shapes are not the env's, or (for
+    ManiSkill's demonstrations) whose task or control mode is not the run's."""
     spec = f"demos:{path}"
     if not Path(path).is_absolute():
         raise InvalidInputError(
@@ -40,10 +41,11 @@ def check_demos_source(path: str, *, index: int, shapes: EnvShapes | None) -> No
         header = read_demos_header(path)
     except DemosError as exc:
         raise InvalidInputError(f"replay_from '{spec}': {exc}", loc=_loc(index)) from None
-    if shapes is not None:
+    mismatch = task_mismatch(header, env, source=f"replay_from '{spec}'")
+    if mismatch is None and shapes is not None:
         mismatch = shape_mismatch(header, shapes, source=f"replay_from '{spec}'")
-        if mismatch is not None:
-            raise InvalidInputError(mismatch, loc=_loc(index))
+    if mismatch is not None:
+        raise InvalidInputError(mismatch, loc=_loc(index))
 
 
 def check_run_source(session: Session, run_id: int, *, index: int, shapes: EnvShapes | None) -> None:
@@ -95,6 +97,6 @@ def check_replay_from(session: Session, *, config: RunConfig) -> None:
     for index, spec in enumerate(sources):
         kind, _, rest = spec.partition(":")
         if kind == "demos":
-            check_demos_source(rest, index=index, shapes=shapes)
+            check_demos_source(rest, index=index, env=config.env, shapes=shapes)
         else:
             check_run_source(session, int(rest), index=index, shapes=shapes)
