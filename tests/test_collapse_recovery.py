@@ -13,6 +13,7 @@ import pytest
 from canary.logreaders import read_points
 from rl.collapse import Alert, Monitor, RunContext
 from rl.collapse import names as signal_names
+from rl.collapse.detectors import DropFromBest
 
 LOG_DIR = Path(__file__).resolve().parent.parent / "bench" / "collapse_logs"
 
@@ -62,3 +63,33 @@ def test_the_read_back_gap_survives_a_saved_state() -> None:
     assert Monitor.from_state(state).board.target_gap == monitor.board.target_gap
     del state["board"]["target_gap"]
     assert Monitor.from_state(state).board.target_gap is None
+
+
+def test_returns_of_episodes_begun_during_warm_up_are_the_untrained_level_not_progress() -> None:
+    """Pendulum SAC, 3x learning rate: the first return logged after the 500-step warm-up (-1158, up from -1386)
+    is the mean of episodes the random warm-up policy played; early learning then fell below it and climbed to
+    -150 (healthy). Measured from that best, the fall read as a crash at 14% of the run."""
+    monitor = replay("sb3_sac_pendulum_noisy_lr3e3_s11")
+    assert of(monitor.alerts, "return_crash") == []
+    drop = monitor.detectors["return:rollout/ep_rew_mean"]
+    assert isinstance(drop, DropFromBest)
+    assert drop.warmup[-1] == pytest.approx(
+        -1158.1, abs=0.1
+    )  # the episode ending at step 600 began in warm-up
+    assert drop.best is not None
+    assert drop.best > -300  # its best is what it learned
+
+
+def test_an_eval_return_is_not_held_back_by_the_episode_lag() -> None:
+    """Evaluation episodes are played at the step they are logged at, by the current policy: no lag."""
+    monitor = Monitor(RunContext(total_timesteps=10_000))
+    for step in range(100, 2_001, 100):
+        monitor.feed("train/episode_len", step, 1_000.0)
+        monitor.feed("eval/return", step, float(step))
+        monitor.feed("train/return", step, float(step))
+    eval_drop = monitor.detectors["return:eval/return"]
+    train_drop = monitor.detectors["return:train/return"]
+    assert isinstance(eval_drop, DropFromBest)
+    assert isinstance(train_drop, DropFromBest)
+    assert len(eval_drop.warmup) == 4  # steps 100-400, before 5% of the run
+    assert len(train_drop.warmup) == 14  # and the 1,000 steps an episode takes

@@ -269,7 +269,10 @@ class DropFromBest(Detector):
 
     The retained fraction r = (level - base) / (best - base) compares the smoothed level with the best level
     the run reached since warm-up and the level of the untrained policy (the median of the points logged during
-    warm-up; a best set by the random warm-up policy is not progress). WARN when r < 0.1 for K = 3 points, and
+    warm-up; a best set by the random warm-up policy is not progress). A training return or length is logged when
+    an episode ends and scores the policy that played it, so for those (lag_source) the warm-up lasts one
+    episode length longer (the latest logged one): an episode that ends within it began under the warm-up
+    policy. WARN when r < 0.1 for K = 3 points, and
     CRITICAL when it has stayed there for CRITICAL_K = 6, once the run has made real progress (best - base > 6
     robust noise scales). Healthy PPO runs dip to a third of their progress, some to an eighth, and recover
     (measured on the labelled set's 32 healthy runs: a quarter, the first setting, alarmed on 6 of them); a
@@ -285,6 +288,7 @@ class DropFromBest(Detector):
     """
 
     kind = "drop_from_best"
+    lag_source: str | None = None  # default for states saved before the episode lag existed
     WARN_BELOW = 0.1
     CRITICAL_BELOW = 0.1
     RECOVERED_ABOVE = 0.5
@@ -310,9 +314,11 @@ class DropFromBest(Detector):
         floor: float | None = None,
         min_gain: float = 0.0,
         min_growth_ratio: float | None = None,
+        lag_source: str | None = None,
     ) -> None:
         super().__init__(key)
         self.signature = signature
+        self.lag_source = lag_source  # the source whose episode length delays the end of warm-up, if any
         self.floor = floor  # a known natural base (0 for a success rate)
         self.min_gain = min_gain  # the smallest best - base that counts as progress
         self.min_growth_ratio = min_growth_ratio  # episode lengths: best must be this many times the base
@@ -338,9 +344,11 @@ class DropFromBest(Detector):
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         self.n += 1
-        if step < ctx.warmup_step():
-            self.warmup.append(value)
-            return None
+        if self.base is None:  # fixed at the first point after warm-up: the lag is asked only until then
+            lag = board.latest.get(f"{names.EPISODE_LEN}:{self.lag_source}", 0.0) if self.lag_source else 0.0
+            if step < ctx.warmup_step() + lag:
+                self.warmup.append(value)
+                return None
         if self.base is None:
             if self.floor is not None:
                 self.base = self.floor

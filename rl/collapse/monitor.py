@@ -153,7 +153,9 @@ class Monitor:
             lead = self._detector(f"lead:{key}", lambda: LeadingShift(key, signal.name, log=log))
             lead.update(step, x, ctx, self.board)
         if signal.name == names.RETURN:
-            runs.append((f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH)))
+            # training episodes end under the policy that played them (eval ones are played at the step logged)
+            lag = signal.source if signal.source == "train" else None
+            runs.append((f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH, lag_source=lag)))
             self._reward_scale(signal.source)
         elif signal.name == names.SUCCESS:
             runs.append(
@@ -165,7 +167,12 @@ class Monitor:
                 runs.append(
                     (
                         f"eplen:{key}",
-                        lambda: DropFromBest(key, sig.EPISODE_LENGTH_CRASH, min_growth_ratio=1.5),
+                        lambda: DropFromBest(
+                            key,
+                            sig.EPISODE_LENGTH_CRASH,
+                            min_growth_ratio=1.5,
+                            lag_source=signal.source if signal.source == "train" else None,
+                        ),
                     )
                 )
         elif signal.name == names.ALPHA:
