@@ -616,6 +616,7 @@ KEY_ALIASES: dict[str, dict[str, tuple[str, ...]]] = {
     },
     "EvalConfig": {"eval_freq": ("every_steps",), "n_eval_episodes": ("episodes",)},
     "CheckpointConfig": {"save_freq": ("every_steps",)},
+    "WarmStartConfig": {"mix": ("replay_mix",), "demos": ("replay_from",)},
 }
 """What SB3 and CleanRL call a setting, by section, where the name is not close in spelling to ours."""
 

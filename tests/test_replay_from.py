@@ -70,6 +70,13 @@ def test_a_bad_replay_from_is_refused_naming_it(
         RunConfig.model_validate(raw)
 
 
+def test_the_issue_spellings_point_at_the_warm_start_fields() -> None:
+    with pytest.raises(ValidationError, match=r"did you mean 'warm_start\.replay_from'"):
+        RunConfig.model_validate(sac_config(replay_from=["run:1"]))
+    with pytest.raises(ValidationError, match=r"did you mean 'warm_start\.replay_mix'"):
+        RunConfig.model_validate(sac_config(warm_start={"mix": "preload"}))
+
+
 def test_replay_from_is_refused_for_ppo() -> None:
     raw = {"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 100}
     with pytest.raises(ValidationError, match="replay_from is for SAC"):
