@@ -347,12 +347,19 @@ def wall_range(conn: Connection, key_id: int) -> tuple[float, float]:
     return float(row[0]), float(row[1])
 
 
-def read_chunk_ends(cursor: Any, sql: Sql, key_id: int, level: int, stride: int, residue: int) -> list[Any]:
-    """(step, value, wall time) of the last point of every chunk of a level whose id is `residue` mod `stride`."""
+def read_chunk_ends(
+    cursor: Any, sql: Sql, key_id: int, level: int, stride: int, residue: int, *, wall: bool = True
+) -> list[Any]:
+    """(step, value[, wall time]) of the last point of every chunk of a level whose id is `residue` mod `stride`.
+
+    The wall time is read only when asked for: a comparison on steps or training time has no use for it,
+    and on SQLite each column fetched costs about a fifth of what fetching the row itself does.
+    """
+    columns = "step_hi, last_value, last_wall" if wall else "step_hi, last_value"
     cursor.execute(
         sql.q(
-            "SELECT step_hi, last_value, last_wall FROM metric_rollups WHERE key_id = ? AND level = ? "
-            "AND chunk % ? = ?"
+            f"SELECT {columns} FROM metric_rollups WHERE key_id = ? AND level = ? AND chunk % ? = ? "
+            "ORDER BY chunk"
         ),
         (key_id, level, stride, residue),
     )

@@ -40,7 +40,15 @@ from server.compare import CompareInputError, Curve
 from server.errors import InvalidInputError, NotFoundError, ServiceError
 from server.job_states import JobStatus
 from server.metrics import compare_reads
-from server.metrics.compare_reads import SeriesSummary, known_keys, prefetch, series_summaries
+from server.metrics.compare_reads import (
+    SeriesRead,
+    SeriesSummary,
+    clock_read_budget,
+    known_keys,
+    prefetch,
+    read_budget,
+    series_summaries,
+)
 from server.metrics.series import X_AXES, XAxis
 from server.models import Run
 from server.services import runs as runs_service
@@ -308,7 +316,7 @@ def compare_runs(
             + (_suggest(metric, known) if known else "; they have logged no metric yet"),
             loc=("query", "metric"),
         )
-    read = prefetch(session, _wanted(runs, query, counts), query.points)
+    read = prefetch(session, _wanted(runs, query, counts))
     curves = {rc.run.id: rc for rc in (_read_curve(run, query, counts, read) for run in runs)}
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
@@ -976,34 +984,52 @@ def summarize_cached(
 
 def _wanted(
     runs: Sequence[Run], query: CompareQuery, counts: dict[tuple[int, str], SeriesSummary]
-) -> list[tuple[int, str, str, SeriesSummary]]:
-    """The (run, key, x, summary) series a comparison reads: the metric, and the time keys for train_time."""
+) -> list[tuple[SeriesRead, SeriesSummary]]:
+    """The series a comparison reads: the metric, and for train_time the clock keys, each at its budget."""
+    return [
+        (want, counts[(want.run_id, want.key)])
+        for run in runs
+        for want in _reads_of(run.id, query)
+        if (want.run_id, want.key) in counts
+    ]
+
+
+def _reads_of(run_id: int, query: CompareQuery) -> list[SeriesRead]:
+    """The metric's read and, on the train_time axis, the clock keys' reads (at the coarser clock budget)."""
     x = "wall_time" if query.x == "wall_time" else "step"
-    keys = [query.metric_name, ROLLOUT_TIME, UPDATE_TIME] if query.x == "train_time" else [query.metric_name]
-    return [(r.id, k, x, counts[(r.id, k)]) for r in runs for k in keys if (r.id, k) in counts]
+    metric = SeriesRead(run_id, query.metric_name, x, read_budget(query.points))
+    if query.x != "train_time":
+        return [metric]
+    clock = clock_read_budget(query.points)
+    return [
+        metric,
+        SeriesRead(run_id, ROLLOUT_TIME, "step", clock),
+        SeriesRead(run_id, UPDATE_TIME, "step", clock),
+    ]
 
 
 def _read_curve(
     run: Run,
     query: CompareQuery,
     counts: dict[tuple[int, str], SeriesSummary],
-    read: dict[tuple[int, str, str], tuple[np.ndarray, np.ndarray]],
+    read: dict[SeriesRead, tuple[np.ndarray, np.ndarray]],
 ) -> _RunCurve:
     """One run's metric against the chosen x axis (from the prefetched series), or why it cannot be drawn."""
     summary = counts.get((run.id, query.metric_name))
     if summary is None:
         return _RunCurve(run, None, f"run {run.id} has no metric {query.metric_name!r}")
+    metric, *clock = _reads_of(run.id, query)
     if query.x == "step":
-        xs, values = read[(run.id, query.metric_name, "step")]
+        xs, values = read[metric]
     elif query.x == "train_time":
         if (run.id, ROLLOUT_TIME) not in counts or (run.id, UPDATE_TIME) not in counts:
             return _RunCurve(run, None, f"run {run.id} logs no {ROLLOUT_TIME} and {UPDATE_TIME}")
-        steps, values = read[(run.id, query.metric_name, "step")]
-        rs, rv = read[(run.id, ROLLOUT_TIME, "step")]
-        us, uv = read[(run.id, UPDATE_TIME, "step")]
+        steps, values = read[metric]
+        rs, rv = read[clock[0]]
+        us, uv = read[clock[1]]
         xs = _train_time_at(steps, Curve.from_points(rs, rv), Curve.from_points(us, uv))
     else:
-        wall, values = read[(run.id, query.metric_name, "wall_time")]
+        wall, values = read[metric]
         xs = wall - _origin(run, wall)
     curve = Curve.from_points(xs, values)
     if curve.empty:
@@ -1127,7 +1153,12 @@ def _parse_ids(raw: str | None) -> tuple[int, ...]:
 
 
 def _floats(arr: np.ndarray) -> list[float | None]:
-    return [float(v) if math.isfinite(v) else None for v in arr.tolist()]
+    """A column as JSON numbers, None where it is not finite (in numpy: a grid of 1,000 points, eight columns
+    a group, took a per-value Python loop ~10 ms a request)."""
+    values = np.asarray(arr, dtype=np.float64)
+    out = values.astype(object)
+    out[~np.isfinite(values)] = None
+    return out.tolist()  # type: ignore[no-any-return]
 
 
 def _csv_value(v: Any) -> Any:
