@@ -62,7 +62,9 @@ LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
 SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6")
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
-LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout5")
+# heldout3 and heldout4 joined when the false alarms on their runs sb3_sac_pendulum_noisy_lr3e3_s11 (a best set
+# by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at.
+LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5")
 
 
 @dataclass

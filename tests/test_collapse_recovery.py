@@ -93,3 +93,16 @@ def test_an_eval_return_is_not_held_back_by_the_episode_lag() -> None:
     assert isinstance(train_drop, DropFromBest)
     assert len(eval_drop.warmup) == 4  # steps 100-400, before 5% of the run
     assert len(train_drop.warmup) == 14  # and the 1,000 steps an episode takes
+
+
+def test_a_return_detector_saved_before_the_episode_lag_still_loads() -> None:
+    """Ingest keeps detector state in the database: a state saved before lag_source existed has no lag."""
+    monitor = replay("sb3_sac_pendulum_noisy_lr3e3_s11")
+    state = monitor.state_dict()
+    del state["detectors"]["return:rollout/ep_rew_mean"]["lag_source"]
+    drop = Monitor.from_state(state).detectors["return:rollout/ep_rew_mean"]
+    saved = monitor.detectors["return:rollout/ep_rew_mean"]
+    assert isinstance(drop, DropFromBest)
+    assert isinstance(saved, DropFromBest)
+    assert drop.lag_source is None
+    assert drop.base == saved.base  # nothing else changed
