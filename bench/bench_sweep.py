@@ -21,7 +21,8 @@ point is cut at a rung until 4 points reached it (`min_points`, the spec's defau
 The server asks for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat after the rung's
 eval has been sent (the SDK sends every 0.5 s).
 
-    python bench/bench_sweep.py                    # about 20-30 minutes on 2 busy cores
+    python bench/bench_sweep.py                    # about 30 minutes on 2 cores at load 10-20
+    python bench/bench_sweep.py --min-early-stopping-rate 0   # cut from 5,000 env steps too
     python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4 --min-points 1   # a quick check
 """
 
