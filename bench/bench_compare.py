@@ -96,6 +96,8 @@ def bench_compare(*, runs: int, points: int, grid: int, repeats: int) -> None:
             ids = seed_compare_data(app, runs=runs, points=points)
             print(f"seeded {runs} runs x {points:,} points x 3 keys in {time.perf_counter() - t0:.1f} s")
             run_ids = ",".join(map(str, ids))
+            # The machine may be shared: say how busy it was, so figures from different moments are not compared.
+            print("load average (1, 5, 15 min) before timing: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
             metric = {"metric": "eval/success_once"}
             cases: list[tuple[str, dict[str, str | float]]] = [
                 ("x=step, mean + t95", {"x": "step", **metric}),
@@ -122,6 +124,7 @@ def bench_compare(*, runs: int, points: int, grid: int, repeats: int) -> None:
                         f"{points:,} points -> {grid} grid: median {statistics.median(times):.0f} ms, "
                         f"p90 {p90:.0f} ms over {repeats} (goal <= 300 ms median)"
                     )
+            print("load average (1, 5, 15 min) after timing: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
 
 
 def bench_runs_page(*, runs: int, repeats: int) -> None:
