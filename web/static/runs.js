@@ -141,66 +141,127 @@
     return runs.filter((run) => tests.every(([path, test]) => test(configOf(run).get(path))));
   }
 
-  function progressCell(run) {
-    if (run.progress === null || run.progress === undefined) return el("td", { class: "muted", text: "—" });
+  // A thousand rows are copies of one row built once per render (cloneNode), each then filled with its run's
+  // text and attributes: building every row's 25 elements through el() one attribute at a time cost several
+  // times more. Text goes in through textContent only, as everywhere on the dashboard.
+  const TAG = el("span", { class: "tag" });
+  const PROGRESS = el("div", { class: "progress" }, el("div", { class: "bar" }));
+  const PROGRESS_TEXT = el("span", { class: "progress-text" });
+  const ALERTS = el("a", { class: "badge alert-badge", title: "collapse alerts" });
+  const NO_ALERTS = el("span", { class: "muted", text: "0" });
+
+  function rowPrototype() {
+    return el("tr", {},
+      el("td", { class: "check" }, el("input", { type: "checkbox", class: "select-run" })),
+      el("td", { class: "num" }, el("a")),
+      // A span, not a button, and one listener on the table for all: a thousand rows stay cheap to lay out.
+      // The pencil before the tags: many or long tags are cut off at the cell's edge, the pencil never is.
+      el("td", { class: "name" }, el("a", { class: "run-name" }),
+        el("span", { class: "edit-run", role: "button", tabindex: "0", text: "✎", title: "edit name and tags" })),
+      el("td", { class: "project" }), el("td"), el("td"), el("td"),
+      columns.map(() => el("td", { class: "config-col" })),
+      el("td"), el("td"), el("td", { class: "num" }), el("td", { class: "num return" }), el("td", { class: "num" }),
+      el("td", { class: "num" }), el("td"));
+  }
+
+  function setText(node, value) {
+    if (value) node.textContent = value;
+  }
+
+  function fillProgress(cell, run) {
+    if (run.progress === null || run.progress === undefined) {
+      cell.className = "muted";
+      cell.textContent = "—";
+      return;
+    }
     const pct = Math.round(run.progress * 100);
-    const bar = el("div", { class: "progress", title: `${run.last_step ?? 0} / ${run.total_timesteps ?? "?"} steps` },
-      el("div", { class: "bar", style: `width:${pct}%` }));
-    return el("td", {}, bar, el("span", { class: "progress-text", text: `${pct}%` }));
+    const bar = PROGRESS.cloneNode(true);
+    bar.title = `${run.last_step ?? 0} / ${run.total_timesteps ?? "?"} steps`;
+    bar.firstChild.style.width = `${pct}%`;
+    const text = PROGRESS_TEXT.cloneNode(false);
+    text.textContent = `${pct}%`;
+    cell.append(bar, text);
   }
 
-  function metricCell(run, key) {
-    const value = latestValue(run, key);
-    return el("td", { class: "num", text: value === null ? "" : fmtNumber(value) });
-  }
-
-  function returnCell(run) {
-    const found = headlineReturn(run);
-    if (!found) return el("td", { class: "num return" });
-    return el("td", { class: "num return", text: fmtNumber(found.value), title: found.key, dataset: { key: found.key } });
-  }
-
-  function configCell(run, path) {
+  function fillConfig(cell, run, path) {
     const value = configOf(run).get(path);
-    if (value === undefined) return el("td", { class: "config-col muted", text: "—", title: `no ${path} in this run's config` });
-    const numeric = typeof value === "number";
-    return el("td", { class: `config-col${numeric ? " num" : ""}`, text: fmtExact(value), dataset: { path } });
+    if (value === undefined) {
+      cell.className = "config-col muted";
+      cell.textContent = "—";
+      cell.title = `no ${path} in this run's config`;
+      return;
+    }
+    if (typeof value === "number") cell.className = "config-col num";
+    cell.textContent = fmtExact(value);
+    cell.dataset.path = path;
   }
 
-  function nameCell(run) {
-    const tags = (run.tags || []).map((t) => el("span", { class: "tag", text: t }));
-    // A span, not a button, and one listener on the table for all: a thousand rows stay cheap to lay out.
-    const edit = el("span", { class: "edit-run", role: "button", tabindex: "0", text: "✎", title: "edit name and tags",
-      "aria-label": `edit run ${run.id}` });
-    // The pencil before the tags: many or long tags are cut off at the cell's edge, the pencil never is.
-    return el("td", { class: "name" },
-      el("a", { class: "run-name", href: `/runs/${run.id}`, text: run.name || `run ${run.id}`, title: run.notes || undefined }),
-      edit, tags);
-  }
-
-  function row(run) {
-    const box = el("input", { type: "checkbox", class: "select-run", value: run.id, "aria-label": `select run ${run.id}` });
+  function row(run, prototype) {
+    const tr = prototype.cloneNode(true);
+    tr.dataset.runId = run.id;
+    const href = `/runs/${run.id}`;
+    const [check, idCell, name, project, group, algo, env, ...rest] = tr.children;
+    const box = check.firstChild;
+    box.setAttribute("value", run.id);
+    box.setAttribute("aria-label", `select run ${run.id}`);
     box.checked = selected.has(run.id);
-    const alerts = run.alerts_count
-      ? el("a", { class: "badge alert-badge", href: `/runs/${run.id}#alerts`, text: String(run.alerts_count), title: "collapse alerts" })
-      : el("span", { class: "muted", text: "0" });
-    return el("tr", { dataset: { runId: run.id } },
-      el("td", { class: "check" }, box),
-      el("td", { class: "num" }, el("a", { href: `/runs/${run.id}`, text: String(run.id) })),
-      nameCell(run),
-      el("td", { class: "project", text: run.project || "" }),
-      el("td", { text: run.group || "" }),
-      el("td", { text: run.algo || "" }),
-      el("td", { text: run.env_id || "" }),
-      columns.map((c) => configCell(run, c.path)),
-      el("td", {}, statusBadge(run.status)),
-      progressCell(run),
-      metricCell(run, "eval/success_once"),
-      returnCell(run),
-      metricCell(run, "time/sps"),
-      el("td", { class: "num" }, alerts),
-      el("td", { text: fmtAgo(run.created_at), title: run.created_at || "" }),
-    );
+    idCell.firstChild.setAttribute("href", href);
+    idCell.firstChild.textContent = String(run.id);
+    const link = name.firstChild;
+    link.setAttribute("href", href);
+    link.textContent = run.name || `run ${run.id}`;
+    if (run.notes) link.title = run.notes;
+    link.nextSibling.setAttribute("aria-label", `edit run ${run.id}`);
+    for (const tag of run.tags || []) {
+      const span = TAG.cloneNode(false);
+      span.textContent = tag;
+      name.append(span);
+    }
+    setText(project, run.project);
+    setText(group, run.group);
+    setText(algo, run.algo);
+    setText(env, run.env_id);
+    columns.forEach((c, i) => fillConfig(rest[i], run, c.path));
+    const [status, progress, success, ret, sps, alerts, created] = rest.slice(columns.length);
+    status.append(statusBadge(run.status));
+    fillProgress(progress, run);
+    for (const [cell, key] of [[success, "eval/success_once"], [sps, "time/sps"]]) {
+      const value = latestValue(run, key);
+      if (value !== null) cell.textContent = fmtNumber(value);
+    }
+    const found = headlineReturn(run);
+    if (found) {
+      ret.textContent = fmtNumber(found.value);
+      ret.title = found.key;
+      ret.dataset.key = found.key;
+    }
+    if (run.alerts_count) {
+      const badge = ALERTS.cloneNode(false);
+      badge.setAttribute("href", `${href}#alerts`);
+      badge.textContent = String(run.alerts_count);
+      alerts.append(badge);
+    } else alerts.append(NO_ALERTS.cloneNode(true));
+    setText(created, fmtAgo(run.created_at));
+    if (run.created_at) created.title = run.created_at;
+    return tr;
+  }
+
+  // Rows past the first screens are laid out only when scrolled near (content-visibility: auto on their cells,
+  // styled in runs.html): laying out all of a thousand rows' 15,000 cells at once was most of the page's time.
+  // The cell with the longest text in each column is always laid out, so the columns are as wide from the
+  // start as when every row has been drawn.
+  const EAGER_ROWS = 60;
+  function markFarRows(rows) {
+    const widest = []; // per column: [text length, cell]
+    rows.forEach((tr, i) => {
+      const cells = tr.children;
+      for (let c = 0; c < cells.length; c++) {
+        const length = cells[c].textContent.length;
+        if (!widest[c] || length > widest[c][0]) widest[c] = [length, cells[c]];
+      }
+      if (i >= EAGER_ROWS) tr.classList.add("far");
+    });
+    for (const [, cell] of widest) cell.classList.add("widest");
   }
 
   // The config columns' headers, right after Env, each sortable like the others.
@@ -237,7 +298,10 @@
     const shown = visibleRuns();
     const sorted = [...shown].sort(compare);
     const frag = document.createDocumentFragment();
-    for (const run of sorted) frag.append(row(run));
+    const prototype = rowPrototype();
+    const rows = sorted.map((run) => row(run, prototype));
+    markFarRows(rows);
+    frag.append(...rows);
     clear(tbody).append(frag);
     document.getElementById("runs-empty").hidden = shown.length > 0;
     for (const th of table.querySelectorAll("th[data-sort]")) {
