@@ -5,7 +5,7 @@ submitted run's is), tags, notes, three projects, and a handful of metric series
 metric and return columns (Canary's, SB3's and CleanRL's return keys, a third each). The server is a real
 `python -m server` subprocess; the time is from navigation start until every row is in the table.
 
-Three views: the plain table; a hyperparameter table (three config columns, sorted by one) from its URL; and
+It first times the list API alone (httpx, the query the page sends), then three views: the plain table; a hyperparameter table (three config columns, sorted by one) from its URL; and
 the same with a column filter that keeps about half the runs. Goal: <= 1 s each.
 
     python bench/bench_runs_page.py              # 1,000 runs
@@ -24,6 +24,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 from servers import start_server, stop
 
@@ -40,6 +41,8 @@ from tests.headless import CHROMIUM, LAUNCH_ARGS  # noqa: E402
 TOKEN = "bench-token-0123456789"
 RETURN_KEYS = ("eval/return", "rollout/ep_rew_mean", "charts/episodic_return")
 OTHER_KEYS = ("eval/success_once", "time/sps", "losses/qf_loss", "losses/actor_loss", "losses/alpha")
+# The latest values the page asks GET /api/runs for (runs.js's METRIC_KEYS), to time that answer alone.
+PAGE_LATEST = "eval/success_once,time/sps,eval/return,rollout/ep_rew_mean,charts/episodic_return,train/return"
 HYPERPARAMETER_VIEW = "?cols=sac.batch_size,sac.policy_lr,env.num_envs&sort=-c:sac.batch_size"
 FILTERED_VIEW = HYPERPARAMETER_VIEW + "&f.sac.batch_size=%3E%3D512"
 
@@ -100,6 +103,18 @@ def time_view(page: Any, url: str, rows: int, repeats: int) -> list[float]:
     return times
 
 
+def time_api(url: str, config: str, repeats: int) -> list[float]:
+    """Milliseconds for the server to answer the list the page asks for, with nothing drawn (httpx)."""
+    params = {"limit": "1000", "config": config, "latest": PAGE_LATEST, "offset": "0"}
+    times = []
+    with httpx.Client(base_url=url, timeout=60) as client:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            client.get("/api/runs", params=params).raise_for_status()
+            times.append((time.perf_counter() - t0) * 1000)
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -119,6 +134,15 @@ def main() -> None:
         print(f"seeded {args.runs} runs (whole configs, 6 series each) in {time.perf_counter() - t0:.1f} s")
         proc, url = start_server(data, token=TOKEN, timeout=60)
         try:
+            for label, config in (
+                ("no config", ""),
+                ("3 config fields", "sac.batch_size,sac.policy_lr,env.num_envs"),
+            ):
+                times = time_api(url, config, args.repeats)
+                print(
+                    f"GET /api/runs as the page asks ({label}): answered in {statistics.median(times):.0f} ms "
+                    f"(median of {args.repeats}, max {max(times):.0f})"
+                )
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
                 page = browser.new_page(viewport={"width": 1400, "height": 1000})
