@@ -5,7 +5,12 @@ under `make test`), through the ASGI app (no socket), with the write token for t
 it. It runs the phases `st run` runs (the
 schema's examples, coverage of each parameter's edges, random fuzzing, and stateful sequences that follow
 the links between operations) with a fixed seed, so a failure reproduces. The default run draws a modest
-number of examples per operation; `make test-slow` runs the long one.
+number of examples per operation; `make test-slow` runs the long one. On PostgreSQL the default run leaves the
+coverage phase of the three largest request bodies (a run config, a sweep spec, a metric batch: two thirds of
+the fuzzer's time) to the SQLite run: the same pydantic models decide those edge cases on both backends before
+anything is stored. Their examples, random fuzzing and stateful sequences still run on PostgreSQL, the largest
+values they let through to a column are stored there by
+test_the_largest_values_the_bodies_allow_are_stored_on_every_backend, and the long run covers them in full.
 
 Below the fuzzer are the regression tests of what it found, one per fix.
 """
@@ -78,17 +83,35 @@ POSITIVE_422 = {
 }
 # The alert stream never ends by itself; without alerts to send, each request lasts until this timeout.
 STREAM_TIMEOUT_S = 0.5
+# The bodies whose coverage phase (every edge of every field, well over 2,000 requests) is most of a run's
+# time. Their fields are checked by pydantic and cross-field rules before any row is written, the same on
+# every backend, so the default PostgreSQL run skips only that phase of theirs (see the module docstring).
+COVERAGE_ON_SQLITE_ONLY = {
+    ("POST", "/api/jobs"),
+    ("POST", "/api/sweeps"),
+    ("POST", "/api/runs/{run_id}/metrics"),
+}
 
 
-def fuzz_config(max_examples: int) -> schemathesis.Config:
-    """Every check and phase, a fixed seed, the token for the operations that declare it, no run cache kept."""
+def fuzz_config(
+    max_examples: int, *, skip_coverage_of: frozenset[tuple[str, str]] = frozenset()
+) -> schemathesis.Config:
+    """Every check and phase, a fixed seed, the token for the operations that declare it, no run cache kept.
+
+    `skip_coverage_of` names (method, path) operations whose coverage phase is left out (their other phases run).
+    """
     operations: list[dict[str, Any]] = [
         {
             "include-method": method,
             "include-path": path,
             "checks": {"positive_data_acceptance": {"expected-statuses": SCHEMA_CANNOT_SAY}},
+            "phases": {"coverage": {"enabled": (method, path) not in skip_coverage_of}},
         }
         for method, path in sorted(POSITIVE_422)
+    ]
+    operations += [
+        {"include-method": method, "include-path": path, "phases": {"coverage": {"enabled": False}}}
+        for method, path in sorted(skip_coverage_of - POSITIVE_422)
     ]
     operations.append({"include-path": "/api/alerts/stream", "request-timeout": STREAM_TIMEOUT_S})
     return schemathesis.Config.from_dict(
@@ -136,9 +159,12 @@ def _request_text(recorder: Any, case_id: str) -> str:
     return f"{request.method} {request.uri} body={body!r} -> {answer}"
 
 
-def run_fuzzer(app: FastAPI, *, max_examples: int) -> FuzzReport:
+def run_fuzzer(
+    app: FastAPI, *, max_examples: int, skip_coverage_of: frozenset[tuple[str, str]] = frozenset()
+) -> FuzzReport:
     """Schemathesis's engine over the app's OpenAPI document, as `st run` would; the findings, not an exception."""
-    schema = schemathesis.openapi.from_asgi("/openapi.json", app, config=fuzz_config(max_examples))
+    config = fuzz_config(max_examples, skip_coverage_of=skip_coverage_of)
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app, config=config)
     report = FuzzReport()
     for event in from_schema(schema).execute():
         if isinstance(event, events.ScenarioFinished):
@@ -191,8 +217,9 @@ def assert_clean(app: FastAPI, report: FuzzReport) -> None:
 
 # On PostgreSQL too: it refuses values SQLite stores (ids beyond 32 bits were 500s there only).
 @pytest.mark.backends
-def test_every_operation_answers_as_its_openapi_document_says(fuzz_app: FastAPI) -> None:
-    assert_clean(fuzz_app, run_fuzzer(fuzz_app, max_examples=10))
+def test_every_operation_answers_as_its_openapi_document_says(fuzz_app: FastAPI, backend: str) -> None:
+    skipped = frozenset(COVERAGE_ON_SQLITE_ONLY) if backend == "postgres" else frozenset()
+    assert_clean(fuzz_app, run_fuzzer(fuzz_app, max_examples=10, skip_coverage_of=skipped))
 
 
 @pytest.mark.slow
@@ -336,6 +363,30 @@ def test_what_the_database_cannot_store_is_a_422_not_a_500(client: TestClient, b
     assert created.json()["detail"][0]["loc"] == ["body"]
     assert compared.status_code == 422
     assert compared.json()["detail"][0]["loc"] == ["query", "run_ids"]
+
+
+@pytest.mark.backends
+def test_the_largest_values_the_bodies_allow_are_stored_on_every_backend(client: TestClient) -> None:
+    # The edges of the bodies whose coverage phase the default PostgreSQL fuzz leaves out that reach a column:
+    # a step of 2**53, the largest seed, the priority bounds, a 200-character group.
+    auth = client.auth_headers  # type: ignore[attr-defined]
+    run_id = client.post("/api/runs", json={"project": "p"}, headers=auth).json()["id"]
+    top_step = 2**53
+    batch = {"keys": ["a"], "key": [0, 0], "step": [0, top_step], "value": [1.0, 2.0]}
+    answer = client.post(f"/api/runs/{run_id}/metrics", json=batch, headers=auth)
+    assert answer.status_code == 200, answer.text
+    assert answer.json() == {"accepted": 2}
+    series = client.get(f"/api/runs/{run_id}/metrics", params={"key": "a"}).json()
+    assert series["buckets"]["step"] == [0, top_step]
+    config = {"algo": "ppo", "env": {"id": "CartPole-v1"}, "total_timesteps": 1000}
+    for priority in (-1000, 1000):
+        body = {"config": config, "seeds": [0, 2**31 - 1], "priority": priority, "group": "g" * 200}
+        answer = client.post("/api/jobs", json=body, headers=auth)
+        assert answer.status_code == 201, answer.text
+        for job in answer.json()["jobs"]:
+            stored = client.get(f"/api/jobs/{job['id']}").json()
+            assert stored["priority"] == priority
+        assert sorted(job["seed"] for job in answer.json()["jobs"]) == [0, 2**31 - 1]
 
 
 @pytest.mark.parametrize("run_ids", ["\u00b2", "1,\u00b2", "\u0663"])

@@ -1,4 +1,4 @@
-"""The SDK against a real server process: a round trip of thousands of points, and a 30 s server outage."""
+"""The SDK against a real server process: a round trip of thousands of points, and a server outage (5 s; 30 s slow)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,12 @@ import pytest
 
 import canary
 from canary.client import CanaryClient
+from canary.errors import ServerError
 
-OUTAGE_S = 30.0  # the figure the fault test is specified with
+# The fault test is specified with a 30 s outage: back-off delays then grow to 16 s. The default run stops the
+# server for 5 s (the same spool-and-replay path, with delays up to 4 s); `make test-slow` runs the 30 s one.
+OUTAGE_S = 30.0
+SHORT_OUTAGE_S = 5.0
 
 
 def series_points(client: CanaryClient, run_id: int, key: str) -> list[tuple[int, float]]:
@@ -85,7 +89,30 @@ LOGGER = textwrap.dedent(
 )
 
 
-def test_server_stopped_30s_mid_run_loses_no_point(live_server: Any, tmp_path: Path) -> None:
+def points_stored(client: CanaryClient, run_id: int, key: str) -> int:
+    """How many points of one series the server holds (0 while it has none)."""
+    try:
+        return int(client.get_series(run_id, key, max_points=2)["points"])
+    except ServerError as exc:  # a 404 until the key's first point arrives
+        if exc.status == 404:
+            return 0
+        raise
+
+
+def wait_until(condition: Any, what: str, *, polls: int = 1200) -> None:
+    """Poll `condition` every 0.1 s; fail after `polls` tries, naming what never happened."""
+    for _ in range(polls):
+        if condition():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"never happened: {what}")
+
+
+@pytest.mark.parametrize(
+    "outage_s",
+    [pytest.param(SHORT_OUTAGE_S, id="5s"), pytest.param(OUTAGE_S, id="30s", marks=pytest.mark.slow)],
+)
+def test_server_stopped_mid_run_loses_no_point(live_server: Any, tmp_path: Path, outage_s: float) -> None:
     spool_dir = tmp_path / "spool"
     stop_file = tmp_path / "stop"
     env = {
@@ -100,25 +127,30 @@ def test_server_stopped_30s_mid_run_loses_no_point(live_server: Any, tmp_path: P
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
+    watcher = CanaryClient(live_server.url, live_server.token)
     try:
         assert child.stdout is not None
         run_id = int(child.stdout.readline())
-        time.sleep(1.5)  # some points delivered before the outage
+        # Some points delivered before the outage.
+        wait_until(lambda: points_stored(watcher, run_id, "a") > 0, "a first delivered point")
         live_server.stop()
-        time.sleep(OUTAGE_S)
+        time.sleep(outage_s)  # the outage itself: the scenario, not a wait for something
         spooled = list(spool_dir.glob(f"run-{run_id}-*.spool"))
         assert spooled, "the logger kept its undelivered points on disk during the outage"
         live_server.start()
         time.sleep(1.5)  # and some logged after it
+        # Over a thousand steps reached the server (the spool replayed), however slowly a busy machine logs.
+        wait_until(lambda: points_stored(watcher, run_id, "a") > 1000, "over 1,000 points stored")
         stop_file.touch()
         out, err = child.communicate(timeout=150)
     finally:
+        watcher.close()
         if child.poll() is None:
             child.kill()
             child.wait()
     assert child.returncode == 0, err.decode()[-2000:]
     last = int(out.split()[-1])
-    assert last > 1000  # it kept logging throughout (~ 200 steps/s for ~ 33 s)
+    assert last > 1000  # it kept logging throughout (~ 200 steps/s)
 
     with CanaryClient(live_server.url, live_server.token) as client:
         for key, scale in (("a", 1.0), ("b", -1.0), ("c", 0.5), ("d", None)):
