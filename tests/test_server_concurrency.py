@@ -1,10 +1,15 @@
-"""Concurrent claims: 8 workers racing for 2,000 jobs (over REST, and on separate connections) never get one twice."""
+"""Concurrent claims: 8 workers racing for a queue of jobs (over REST, and on separate connections) never get one twice.
+
+The default run races for a few hundred jobs; `make test-slow` races for 2,000.
+"""
 
 from __future__ import annotations
 
 import threading
 from collections import Counter
+from collections.abc import Callable
 from datetime import UTC, datetime
+from typing import Any
 
 import httpx
 import pytest
@@ -35,7 +40,7 @@ def fill_queue(db: Database, n: int) -> None:
         )
 
 
-def race(workers: int, claim_one: callable) -> dict[str, list[int]]:  # type: ignore[valid-type]
+def race(workers: int, claim_one: Callable[[str], int | None]) -> dict[str, list[int]]:
     """Run `workers` threads that each claim until the queue is empty; returns what each got."""
     got: dict[str, list[int]] = {f"w{i}": [] for i in range(workers)}
     errors: list[BaseException] = []
@@ -92,8 +97,11 @@ def test_claims_by_8_workers_on_separate_connections_never_double_claim(db_url: 
     setup.dispose()
 
 
-@pytest.mark.parametrize("n", [2000])
-def test_2000_claims_over_rest_on_a_live_server_never_double_claim(live_server_factory, n: int) -> None:  # type: ignore[no-untyped-def]
+# 500 claims by 8 racing clients already interleave hundreds of times; 2,000 (40 s a backend) is the slow run.
+@pytest.mark.parametrize("n", [500, pytest.param(2000, marks=pytest.mark.slow)])
+def test_claims_by_8_workers_over_rest_on_a_live_server_never_double_claim(
+    live_server_factory: Callable[..., Any], n: int
+) -> None:
     # Nobody heartbeats these claims: a lease long enough that none expires mid-race (a busy machine makes
     # 2,000 claims slow), so a job seen twice can only be a double claim, never a legitimate requeue.
     live_server = live_server_factory({"CANARY_LEASE_SECONDS": "3600"})
