@@ -224,8 +224,10 @@ def test_doctor_fail_on_gates_by_severity(tmp_path: Path) -> None:
     ],
 )
 def test_doctor_and_live_ingest_raise_the_same_alerts_on_one_log(
-    name: str, without_rate: bool, live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    name: str, without_rate: bool, module_live_server: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    # One server for the three logs: each is imported under a project of its own and read back by it.
+    live_server = module_live_server
     log = tmp_path / f"{name}.jsonl"
     with gzip.open(LOG_DIR / f"{name}.jsonl.gz", "rt") as src:
         lines = [ln for ln in src if not (without_rate and '"time/fps"' in ln)]

@@ -22,6 +22,11 @@ from rl.train import train
 STEADY_KEYS = ("losses/policy_loss", "losses/entropy", "train/learning_rate", "eval/return")
 
 
+# The tests that need no server settings of their own share the module's server (starting one costs seconds).
+# Each waits until its own jobs have ended, so the queue is empty again when it returns and a burst worker
+# started by the next test finds only that test's jobs.
+
+
 def wait_jobs(client: CanaryClient, job_ids: list[int], timeout: float = 240) -> dict[int, dict[str, Any]]:
     def done() -> dict[int, dict[str, Any]] | None:
         jobs = {i: client.get_job(i) for i in job_ids}
@@ -36,8 +41,9 @@ def series_steps(client: CanaryClient, run_id: int, key: str) -> list[int]:
 
 
 def test_two_seeds_of_a_small_ppo_job_train_to_success_and_their_series_are_readable(
-    live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]]
+    module_live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]]
 ) -> None:
+    live_server = module_live_server  # shared by the module's tests: see above wait_jobs
     client = CanaryClient(live_server.url, live_server.token)
     answer = client.submit_jobs(ppo_config(1024), seeds=[1, 2])
     job_ids = [int(j["id"]) for j in answer["jobs"]]
@@ -98,8 +104,9 @@ def test_kill_9_of_the_worker_requeues_the_job_and_a_new_worker_resumes_it_witho
 
 
 def test_training_error_fails_the_job_with_the_traceback_tail(
-    live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]], tmp_path: Path
+    module_live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]], tmp_path: Path
 ) -> None:
+    live_server = module_live_server  # shared by the module's tests: see above wait_jobs
     client = CanaryClient(live_server.url, live_server.token)
     job = client.submit_jobs(ppo_config(512))["jobs"][0]
     # A checkpoint of another algorithm: resuming from it makes train() raise inside the child.
@@ -120,8 +127,9 @@ def test_training_error_fails_the_job_with_the_traceback_tail(
 
 @pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="needs a machine without CUDA")
 def test_an_env_that_cannot_be_made_fails_the_job_with_one_clear_line(
-    live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]]
+    module_live_server: Any, start_worker: Callable[..., subprocess.Popen[bytes]]
 ) -> None:
+    live_server = module_live_server  # shared by the module's tests: see above wait_jobs
     client = CanaryClient(live_server.url, live_server.token)
     config = ppo_config(512)
     # A ManiSkill task on the GPU simulator, on a machine without CUDA: refused by the env factory.

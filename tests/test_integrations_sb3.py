@@ -59,7 +59,11 @@ def test_scalar_value_takes_numbers_only() -> None:
     assert scalar_value(np.zeros(3)) is None
 
 
-def test_sac_run_logs_sb3_series_and_its_tensorboard_import_matches(live_server: Any, tmp_path: Path) -> None:
+def test_sac_run_logs_sb3_series_and_its_tensorboard_import_matches(
+    module_live_server: Any, tmp_path: Path
+) -> None:
+    # The module's shared server: this test reads back only its own run and the "tb-import" group.
+    live_server = module_live_server
     tb_dir = tmp_path / "tb"
     model = _sac(tb_dir)
     callback = CanaryCallback(
@@ -154,8 +158,11 @@ class _RewardBlowup(gym.Wrapper):  # type: ignore[type-arg]
         return obs, reward * 1e9 if self.t > self.after else reward, terminated, truncated, info
 
 
-def test_collapse_policy_and_a_collapsing_run(live_server: Any, tmp_path: Path, capsys: Any) -> None:
+def test_collapse_policy_and_a_collapsing_run(module_live_server: Any, tmp_path: Path, capsys: Any) -> None:
     import canary
+
+    # The module's shared server: this test reads back only the runs it started.
+    live_server = module_live_server
 
     # on_collapse=stop from the callback's argument: the 21st poll sees a learning alert and learn() ends there.
     model = _sac(None, learning_starts=10_000)  # no gradient steps: only the callback's behaviour matters

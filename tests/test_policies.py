@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import pytest
+from conftest import LiveServer
 from fastapi.testclient import TestClient
 from worker_jobs import TERMINAL
 
@@ -199,10 +201,23 @@ def diverging_config(on_collapse: str, **collapse: Any) -> dict[str, Any]:
     return config
 
 
+@pytest.fixture(scope="module")
+def fast_heartbeat_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """One server whose workers heartbeat every 0.5 s, shared by the real-training tests below.
+
+    Each submits one job, waits for it to end and reads back only its own job and run, so the queue is empty
+    again when it returns; sharing saves a server start (seconds) per test.
+    """
+    server = LiveServer(tmp_path_factory.mktemp("policies") / "data", env={"CANARY_HEARTBEAT_SECONDS": "0.5"})
+    server.start()
+    yield server
+    server.kill()
+
+
 def test_a_real_sac_run_whose_critic_diverges_is_stopped_with_a_final_checkpoint(
-    live_server_factory: Callable[..., Any], start_worker: Callable[..., subprocess.Popen[bytes]]
+    fast_heartbeat_server: LiveServer, start_worker: Callable[..., subprocess.Popen[bytes]]
 ) -> None:
-    server = live_server_factory(env={"CANARY_HEARTBEAT_SECONDS": "0.5"})
+    server = fast_heartbeat_server
     client = CanaryClient(server.url, server.token)
     job = client.submit_jobs(diverging_config("stop"))["jobs"][0]
     worker = start_worker(server, "--burst", "--max-jobs", "1")
@@ -222,9 +237,9 @@ def test_a_real_sac_run_whose_critic_diverges_is_stopped_with_a_final_checkpoint
 
 
 def test_a_real_sac_run_that_keeps_diverging_is_rolled_back_at_most_max_rollbacks_times_then_stopped(
-    live_server_factory: Callable[..., Any], start_worker: Callable[..., subprocess.Popen[bytes]]
+    fast_heartbeat_server: LiveServer, start_worker: Callable[..., subprocess.Popen[bytes]]
 ) -> None:
-    server = live_server_factory(env={"CANARY_HEARTBEAT_SECONDS": "0.5"})
+    server = fast_heartbeat_server
     client = CanaryClient(server.url, server.token)
     config = diverging_config("rollback", max_rollbacks=1, mitigation={"lr_scale": 0.5})
     job = client.submit_jobs(config)["jobs"][0]
