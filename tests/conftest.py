@@ -295,6 +295,103 @@ def module_live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Liv
     server.kill()
 
 
+class BrowserSession:
+    """One real server (SQLite) and one headless Chromium that the browser tests of several modules share.
+
+    Starting a server and a browser costs seconds each, and pytest runs the test_browser_* modules one after
+    another. Both start on first use and close as soon as the next test is not marked `browser`
+    (`pytest_runtest_teardown` below), so the rest of the suite carries no idle Chromium; a later browser test
+    starts them again. The server is shared across modules, so its tests must not depend on what others stored
+    (each files its runs under names, groups or projects of its own).
+    """
+
+    def __init__(self, tmp_path_factory: pytest.TempPathFactory) -> None:
+        self.tmp_path_factory = tmp_path_factory
+        self._server: LiveServer | None = None
+        self._playwright: Any = None
+        self._browser: Any = None
+
+    def server(self) -> LiveServer:
+        """The shared server, started again (on a fresh data dir) if it is not running."""
+        server = self._server
+        if server is None or server.process is None or server.process.poll() is not None:
+            # Only a server that answered /api/health is kept: one that failed to start is not handed out again.
+            server = LiveServer(self.tmp_path_factory.mktemp("shared-server") / "data")
+            server.start()
+            self._server = server
+        return server
+
+    def browser(self) -> Any:
+        """The shared headless Chromium (Debian's, see tests/headless.py), launched again if it is not connected.
+
+        A browser that crashed would otherwise fail every later browser module, not only its own.
+        """
+        if self._browser is not None and not self._browser.is_connected():
+            self.close_browser()
+        if self._browser is None:
+            from headless import CHROMIUM, LAUNCH_ARGS
+
+            sync_api = pytest.importorskip(
+                "playwright.sync_api", reason="the playwright python package is not installed"
+            )
+            self._playwright = sync_api.sync_playwright().start()
+            self._browser = self._playwright.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+        return self._browser
+
+    def close_browser(self) -> None:
+        """Close the browser and stop Playwright, if they were started."""
+        if self._browser is not None:
+            if self._browser.is_connected():
+                self._browser.close()
+            self._browser = None
+        if self._playwright is not None:
+            self._playwright.stop()
+            self._playwright = None
+
+    def close(self) -> None:
+        """Close the browser and kill the server, if they were started."""
+        self.close_browser()
+        if self._server is not None:
+            self._server.kill()
+            self._server = None
+
+
+BROWSER_SESSION = pytest.StashKey[BrowserSession]()
+
+
+@pytest.fixture(scope="session")
+def browser_session(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[BrowserSession]:
+    """The BrowserSession of this pytest run (see `shared_live_server` and `shared_browser`)."""
+    shared = BrowserSession(tmp_path_factory)
+    request.config.stash[BROWSER_SESSION] = shared
+    yield shared
+    shared.close()
+
+
+@pytest.fixture(scope="module")
+def shared_live_server(browser_session: BrowserSession) -> LiveServer:
+    """A real server (SQLite) shared by the browser modules: make your own runs and assert only on those."""
+    return browser_session.server()
+
+
+@pytest.fixture(scope="module")
+def shared_browser(browser_session: BrowserSession) -> Any:
+    """The headless Chromium every browser module shares; give each test a context of its own."""
+    return browser_session.browser()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    # After the test's own teardown (its page and context closed): release the shared server and browser
+    # once the browser tests are over, rather than at the end of the whole run.
+    yield
+    shared = item.config.stash.get(BROWSER_SESSION, None)
+    if shared is not None and (nextitem is None or nextitem.get_closest_marker("browser") is None):
+        shared.close()
+
+
 @pytest.fixture
 def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
     """Start `canary worker` processes; any still running at teardown are killed."""

@@ -64,9 +64,9 @@ def smoothed_line(pg: Any, key: str) -> list[float | None]:
     return values
 
 
-def test_smoothing_a_constant_series_draws_the_constant_exactly(page: Any, module_live_server: Any) -> None:
-    rid = constant_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+def test_smoothing_a_constant_series_draws_the_constant_exactly(page: Any, shared_live_server: Any) -> None:
+    rid = constant_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     open_chart(page, CONSTANT_LEN)
     open_chart(page, RISING)
     for weight in (0.6, 0.9, 0.99):
@@ -82,10 +82,10 @@ def test_smoothing_a_constant_series_draws_the_constant_exactly(page: Any, modul
 
 
 def test_a_constant_small_series_is_drawn_on_a_range_around_its_value(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    rid = constant_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    rid = constant_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     open_chart(page, CONSTANT_LR)
     low, high = page.eval_on_selector(chart(CONSTANT_LR), "c => c._fullLayout.yaxis.range")
     # Around 0.001 and tight enough that 0.001 does not read as 0 (it was drawn on -1...1).
@@ -111,18 +111,18 @@ def test_a_constant_small_series_is_drawn_on_a_range_around_its_value(
 
 
 def test_checkpoints_at_4000_and_4024_have_labels_that_tell_them_apart(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    rid = constant_run(module_live_server)
+    rid = constant_run(shared_live_server)
     for step in (4000, 4024):
         r = httpx.post(
-            f"{module_live_server.url}/api/runs/{rid}/checkpoints",
+            f"{shared_live_server.url}/api/runs/{rid}/checkpoints",
             json={"step": step, "path": f"ckpt-{step}.pt"},
-            headers=module_live_server.headers,
+            headers=shared_live_server.headers,
             timeout=10,
         )
         assert r.status_code == 201, r.text
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     page.wait_for_selector("#run-checkpoints tbody tr")
     labels = page.locator("#run-checkpoints tbody td:first-child").all_text_contents()
     assert len(labels) == 2
@@ -185,16 +185,16 @@ def boxes_overlap(a: dict[str, float], b: dict[str, float]) -> bool:
 
 
 def test_alert_marker_labels_do_not_overlap_and_keep_their_full_text_on_hover(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    rid = constant_run(module_live_server)
+    rid = constant_run(shared_live_server)
     alerts = close_alerts(rid)
     # The detectors decide which alerts a log raises; the layout of many close ones is what is tested here.
     page.route(
         f"**/api/runs/{rid}/alerts",
         lambda route: route.fulfill(status=200, content_type="application/json", body=json.dumps(alerts)),
     )
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     open_chart(page, RISING)
     node = chart(RISING)
     page.wait_for_function(

@@ -70,10 +70,10 @@ def centers(pg: Any) -> list[dict[str, Any]]:
 
 
 def test_the_quickstart_group_opens_on_one_curve_per_algo_on_a_return_they_log(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    quickstart(module_live_server, "qs-demo")
-    open_compare(page, module_live_server, "group=qs-demo")
+    quickstart(shared_live_server, "qs-demo")
+    open_compare(page, shared_live_server, "group=qs-demo")
     assert sorted(c["name"] for c in centers(page)) == ["algo=ppo (n=2)", "algo=sac (n=2)"]
     choices = page.locator("#compare-choices").inner_text()
     assert "metric eval/return" in choices
@@ -85,20 +85,20 @@ def test_the_quickstart_group_opens_on_one_curve_per_algo_on_a_return_they_log(
 
 
 def test_runs_that_did_not_succeed_are_listed_and_one_click_brings_them_in(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    quickstart(module_live_server, "qs-left")
+    quickstart(shared_live_server, "qs-left")
     cancelled = make_run(
-        module_live_server, name="qs-left-sac-cancelled", group="qs-left", config={**SAC, "seed": 7}
+        shared_live_server, name="qs-left-sac-cancelled", group="qs-left", config={**SAC, "seed": 7}
     )
-    log_points(module_live_server, cancelled, curves(0.4, 6))
-    finish(module_live_server, cancelled, "cancelled")
+    log_points(shared_live_server, cancelled, curves(0.4, 6))
+    finish(shared_live_server, cancelled, "cancelled")
     failed = make_run(
-        module_live_server, name="qs-left-ppo-failed", group="qs-left", config={**PPO, "seed": 7}
+        shared_live_server, name="qs-left-ppo-failed", group="qs-left", config={**PPO, "seed": 7}
     )
-    log_points(module_live_server, failed, curves(0.4, 3))
-    finish(module_live_server, failed, "failed")
-    open_compare(page, module_live_server, "group=qs-left")
+    log_points(shared_live_server, failed, curves(0.4, 3))
+    finish(shared_live_server, failed, "failed")
+    open_compare(page, shared_live_server, "group=qs-left")
     left = page.locator("#excluded-runs")
     assert "Left out: 2 of 6 runs" in left.inner_text()
     items = left.locator("li.excluded-run").all_inner_texts()
@@ -116,10 +116,10 @@ def test_runs_that_did_not_succeed_are_listed_and_one_click_brings_them_in(
 
 
 def test_each_curve_stops_where_its_runs_stop_and_the_end_is_marked(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    quickstart(module_live_server, "qs-ext", ppo_steps=8)  # PPO's seeds end at 8 s of training, SAC's at 20 s
-    open_compare(page, module_live_server, "group=qs-ext")
+    quickstart(shared_live_server, "qs-ext", ppo_steps=8)  # PPO's seeds end at 8 s of training, SAC's at 20 s
+    open_compare(page, shared_live_server, "group=qs-ext")
     xs = {c["group"]: c["x"] for c in centers(page)}
     assert max(xs["algo=ppo"]) == pytest.approx(8.0)
     assert max(xs["algo=sac"]) == pytest.approx(20.0)
@@ -133,9 +133,9 @@ def test_each_curve_stops_where_its_runs_stop_and_the_end_is_marked(
     assert not page.script_errors, page.script_errors
 
 
-def test_the_probability_of_improvement_is_stated_in_words(page: Any, module_live_server: Any) -> None:
-    quickstart(module_live_server, "qs-poi")
-    open_compare(page, module_live_server, "group=qs-poi&threshold=-200")
+def test_the_probability_of_improvement_is_stated_in_words(page: Any, shared_live_server: Any) -> None:
+    quickstart(shared_live_server, "qs-poi")
+    open_compare(page, shared_live_server, "group=qs-poi&threshold=-200")
     page.wait_for_selector("#improvement-list li")
     final, fast = page.locator("#improvement-list li").all_inner_texts()
     # SAC's seeds reach -200 at 4 s and 6 s of training, PPO's at 9 s and 11 s, and end higher.
@@ -147,10 +147,10 @@ def test_the_probability_of_improvement_is_stated_in_words(page: Any, module_liv
     assert not page.script_errors, page.script_errors
 
 
-def test_the_threshold_table_says_which_seeds_never_got_there(page: Any, module_live_server: Any) -> None:
-    quickstart(module_live_server, "qs-cens")
+def test_the_threshold_table_says_which_seeds_never_got_there(page: Any, shared_live_server: Any) -> None:
+    quickstart(shared_live_server, "qs-cens")
     # PPO's slower seed gets to about -50 by the end; its faster one passes -40.
-    open_compare(page, module_live_server, "group=qs-cens&threshold=-40")
+    open_compare(page, shared_live_server, "group=qs-cens&threshold=-40")
     page.wait_for_selector("#threshold-table tbody tr")
     row = page.locator("#threshold-table tbody tr", has_text="algo=ppo")
     per_seed = row.locator("td.per-seed").inner_text()
@@ -160,15 +160,15 @@ def test_the_threshold_table_says_which_seeds_never_got_there(page: Any, module_
 
 
 def test_parallel_coordinates_draw_the_varying_config_against_the_final_metric(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
     for batch, rate in ((256, 0.2), (1024, 0.4)):
         for seed in (1, 2):
             config = {"algo": "sac", "env": {"id": "Pendulum-v1"}, "sac": {"batch_size": batch}, "seed": seed}
-            rid = make_run(module_live_server, name=f"pc-{batch}-s{seed}", group="qs-pc", config=config)
-            log_points(module_live_server, rid, curves(rate * seed))
-            finish(module_live_server, rid)
-    open_compare(page, module_live_server, "group=qs-pc")
+            rid = make_run(shared_live_server, name=f"pc-{batch}-s{seed}", group="qs-pc", config=config)
+            log_points(shared_live_server, rid, curves(rate * seed))
+            finish(shared_live_server, rid)
+    open_compare(page, shared_live_server, "group=qs-pc")
     page.wait_for_selector("#compare-parallel .main-svg")
     drawn = page.evaluate(
         "() => { const d = document.getElementById('compare-parallel');"

@@ -10,7 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
-from headless import CHROMIUM, LAUNCH_ARGS
+from headless import CHROMIUM
 from metric_series import columnar_body
 
 SCREENSHOTS = Path(__file__).resolve().parent / "screenshots"
@@ -23,16 +23,14 @@ pytestmark = [
     ),
 ]
 
-sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright python package is not installed")
+# Skips the browser modules (they import this one) when Playwright is absent.
+pytest.importorskip("playwright.sync_api", reason="the playwright python package is not installed")
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    """One headless Chromium for the module (starting it is the slow part)."""
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-        yield b
-        b.close()
+def browser(shared_browser: Any) -> Any:
+    """The headless Chromium the browser modules share (starting one is the slow part; see tests/conftest.py)."""
+    return shared_browser
 
 
 @pytest.fixture

@@ -60,10 +60,10 @@ def chart(key: str) -> str:
 
 
 def test_run_header_reads_with_units_headline_first_and_no_raw_json(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    rid = researcher_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    rid = researcher_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     page.wait_for_selector("#run-headline .metric")
     lead = page.locator("#run-headline .metric").first
     assert lead.get_attribute("data-key") == "eval/success_once"
@@ -87,9 +87,9 @@ def test_run_header_reads_with_units_headline_first_and_no_raw_json(
     assert not page.script_errors, page.script_errors
 
 
-def test_constant_series_are_folded_away_and_open_on_demand(page: Any, module_live_server: Any) -> None:
-    rid = researcher_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+def test_constant_series_are_folded_away_and_open_on_demand(page: Any, shared_live_server: Any) -> None:
+    rid = researcher_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     page.wait_for_selector(f"{chart('eval/return')} .main-svg")
     fold = page.locator("details.constant-series")
     assert fold.locator("summary").inner_text().startswith("3 constant series")
@@ -105,9 +105,9 @@ def test_constant_series_are_folded_away_and_open_on_demand(page: Any, module_li
     assert not page.script_errors, page.script_errors
 
 
-def test_charts_put_returns_and_success_first(page: Any, module_live_server: Any) -> None:
-    rid = researcher_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+def test_charts_put_returns_and_success_first(page: Any, shared_live_server: Any) -> None:
+    rid = researcher_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     page.wait_for_selector(f"{chart('eval/return')} .main-svg")
     order = page.eval_on_selector_all(
         "#charts > section.chart-group .chart[data-key]", "cs => cs.map(c => c.dataset.key)"
@@ -122,10 +122,10 @@ def test_charts_put_returns_and_success_first(page: Any, module_live_server: Any
 
 
 def test_chart_hover_shows_the_whole_metric_name_the_step_and_the_unit(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    rid = researcher_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    rid = researcher_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     for key, expected in (
         (LONG_KEY, [LONG_KEY, "step 1,000"]),
         ("time/sps", ["time/sps", "step 1,000", "steps/s"]),
@@ -141,11 +141,11 @@ def test_chart_hover_shows_the_whole_metric_name_the_step_and_the_unit(
     assert not page.script_errors, page.script_errors
 
 
-def test_config_is_a_table_with_a_diff_against_another_run(page: Any, module_live_server: Any) -> None:
-    rid = researcher_run(module_live_server)
+def test_config_is_a_table_with_a_diff_against_another_run(page: Any, shared_live_server: Any) -> None:
+    rid = researcher_run(shared_live_server)
     other = {**CONFIG, "seed": 4, "sac": {**CONFIG["sac"], "batch_size": 256}}
-    other_id = researcher_run(module_live_server, name="sac-pendulum-b256", config=other)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+    other_id = researcher_run(shared_live_server, name="sac-pendulum-b256", config=other)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     page.wait_for_selector("#config-table tbody tr")
     rows = dict(
         zip(
@@ -170,9 +170,9 @@ def test_config_is_a_table_with_a_diff_against_another_run(page: Any, module_liv
     assert not page.script_errors, page.script_errors
 
 
-def test_each_chart_has_its_own_log_scale_and_y_range(page: Any, module_live_server: Any) -> None:
-    rid = researcher_run(module_live_server)
-    page.goto(f"{module_live_server.url}/runs/{rid}")
+def test_each_chart_has_its_own_log_scale_and_y_range(page: Any, shared_live_server: Any) -> None:
+    rid = researcher_run(shared_live_server)
+    page.goto(f"{shared_live_server.url}/runs/{rid}")
     sps = chart("time/sps")
     page.wait_for_selector(f"{sps} .main-svg")
     cell = page.locator(".chart-cell", has=page.locator(sps))

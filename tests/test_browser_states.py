@@ -39,10 +39,10 @@ def stopped_job(server: Any, *, group: str) -> tuple[int, int]:
 
 
 def test_a_stopped_run_reads_stopped_with_its_reason_as_text_on_its_page(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    _, run_id = stopped_job(module_live_server, group="states-run-page")
-    page.goto(f"{module_live_server.url}/runs/{run_id}")
+    _, run_id = stopped_job(shared_live_server, group="states-run-page")
+    page.goto(f"{shared_live_server.url}/runs/{run_id}")
     page.wait_for_selector("#run-status .badge")
     badge = page.locator("#run-status .badge")
     assert badge.inner_text() == "stopped"
@@ -63,10 +63,10 @@ def test_a_stopped_run_reads_stopped_with_its_reason_as_text_on_its_page(
 
 
 def test_the_queue_lists_a_stopped_job_under_stopped_with_its_attempt_from_one(
-    page: Any, module_live_server: Any
+    page: Any, shared_live_server: Any
 ) -> None:
-    job_id, _ = stopped_job(module_live_server, group="states-queue")
-    page.goto(f"{module_live_server.url}/queue")
+    job_id, _ = stopped_job(shared_live_server, group="states-queue")
+    page.goto(f"{shared_live_server.url}/queue")
     row = page.locator(f'table[data-state="stopped"] tr[data-job-id="{job_id}"]')
     row.wait_for()
     assert row.locator(".badge").inner_text() == "stopped"
@@ -78,9 +78,9 @@ def test_the_queue_lists_a_stopped_job_under_stopped_with_its_attempt_from_one(
     assert not page.script_errors, page.script_errors
 
 
-def test_the_runs_page_filters_by_stopped(page: Any, module_live_server: Any) -> None:
-    _, run_id = stopped_job(module_live_server, group="states-runs-filter")
-    page.goto(f"{module_live_server.url}/?group=states-runs-filter")
+def test_the_runs_page_filters_by_stopped(page: Any, shared_live_server: Any) -> None:
+    _, run_id = stopped_job(shared_live_server, group="states-runs-filter")
+    page.goto(f"{shared_live_server.url}/?group=states-runs-filter")
     page.wait_for_selector(f'tr[data-run-id="{run_id}"]')
     page.select_option("#runs-filters select[name=status]", "stopped")
     page.wait_for_selector(f'tr[data-run-id="{run_id}"] .badge.status-stopped')
