@@ -47,15 +47,16 @@ def _config(**overrides: Any) -> RunConfig:
 
 def test_pendulum_learns_within_budget() -> None:
     # The tuned example config, cut to a budget it reaches reliably; eval return >= -400 (random: about -1200).
+    # Evaluated every 1,000 steps, seeds 1 and 2 first pass -400 at 6,000 steps and reach -99 and -178 by 8,000.
     config = load_config(CONFIGS / "pendulum_sac.yaml")
     config = config.model_copy(
-        update={"total_timesteps": 10000, "eval": config.eval.model_copy(update={"every_steps": 2000})}
+        update={"total_timesteps": 8000, "eval": config.eval.model_copy(update={"every_steps": 2000})}
     )
     sink = MemorySink()
     result = sac.train(config, sink)
     returns = [value for _, value in sink.series("eval/return")]
     assert max(returns) >= -400, returns
-    assert result.final_step == 10000
+    assert result.final_step == 8000
     keys = {key for _, key, _ in sink.points}
     for name in (
         "losses/qf_loss", "losses/qf_mean_values", "losses/actor_loss", "losses/alpha", "losses/alpha_loss",
@@ -67,9 +68,11 @@ def test_pendulum_learns_within_budget() -> None:
 
 
 def test_discrete_sac_improves_on_cartpole() -> None:
+    # 6,000 steps: evaluated every 1,000 steps, seeds 1-3 of this config first pass 150 at 2,000-4,000 steps
+    # and their best of the evaluations at 2,000, 4,000 and 6,000 is 222 to 352.
     config = load_config(CONFIGS / "cartpole_sac.yaml")
     config = config.model_copy(
-        update={"total_timesteps": 12000, "eval": config.eval.model_copy(update={"every_steps": 3000})}
+        update={"total_timesteps": 6000, "eval": config.eval.model_copy(update={"every_steps": 2000})}
     )
     sink = MemorySink()
     sac.train(config, sink)
