@@ -199,7 +199,11 @@ def test_her_trains_on_a_goal_env() -> None:
     assert sink.series("train/success_once")
 
 
-@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*_sac*.yaml")), ids=lambda p: p.name)
+# configs/sweep_*.yaml are sweep specs (tests/test_sweep_spec.py validates them), not run configs
+SAC_CONFIGS = sorted(p for p in CONFIGS.glob("*_sac*.yaml") if not p.name.startswith("sweep_"))
+
+
+@pytest.mark.parametrize("path", SAC_CONFIGS, ids=lambda p: p.name)
 def test_example_configs_validate(path: Path) -> None:
     config = load_config(path)
     assert config.algo == "sac"
