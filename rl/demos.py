@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from rl.atomic_file import write_atomically
 from rl.config import EnvConfig
 
 FORMAT = "canary-demos"
@@ -153,18 +152,8 @@ def save_demos(demos: Demos, path: str | Path) -> Path:
         if getattr(demos, name) is not None:
             arrays[name] = getattr(demos, name)
     arrays["metadata"] = np.array(json.dumps(metadata, sort_keys=True, allow_nan=False))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    # numpy's stubs read the arrays' keywords as its allow_pickle flag
+    return write_atomically(path, lambda handle: np.savez_compressed(handle, **arrays))  # type: ignore[arg-type]
 
 
 def _open(path: str | Path) -> Any:
