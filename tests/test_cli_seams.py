@@ -19,7 +19,7 @@ from conftest import free_port
 
 from canary.cli import main
 from canary.client import CanaryClient
-from canary.commands.submit import exit_code, follow, read_config
+from canary.commands.submit import exit_code, follow, read_config, with_demos_paths_from
 from canary.commands.up_state import (
     STATE_FILE,
     USER_STATE_FILE,
@@ -69,6 +69,29 @@ def test_submit_with_a_group_prints_where_to_compare_it(
     out = capsys.readouterr().out.strip().splitlines()
     assert out[-1] == f"compare: {live_server.url}/compare?group=demo%20%26%20co"
     assert httpx.get(f"{live_server.url}/compare?group=demo%20%26%20co").status_code == 200
+
+
+def test_submit_sends_demos_paths_relative_to_the_config_file_as_absolute_ones(tmp_path: Path) -> None:
+    body = {
+        "algo": "sac",
+        "warm_start": {
+            "replay_from": ["demos:data/pendulum.npz", "run:7", "demos:/abs/d.npz"],
+            "replay_mix": "preload",
+        },
+    }
+    sent = with_demos_paths_from(body, tmp_path / "configs")
+    assert sent["warm_start"] == {
+        "replay_from": [
+            f"demos:{(tmp_path / 'configs' / 'data' / 'pendulum.npz').resolve()}",
+            "run:7",
+            "demos:/abs/d.npz",
+        ],
+        "replay_mix": "preload",
+    }
+    assert (
+        body["warm_start"]["replay_from"][0] == "demos:data/pendulum.npz"
+    )  # the loaded config is left as it was
+    assert with_demos_paths_from({"algo": "ppo"}, tmp_path) == {"algo": "ppo"}
 
 
 def test_submit_says_what_the_server_warned_of(

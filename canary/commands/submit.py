@@ -83,6 +83,24 @@ def read_config(path: str) -> RunConfig:
     return read_validated(path, load_config, "run config")
 
 
+def with_demos_paths_from(body: dict[str, Any], config_dir: Path) -> dict[str, Any]:
+    """`body` with each relative `demos:FILE` of warm_start.replay_from made absolute from the config's folder.
+
+    The server and the workers read the file from their own working directories, so a path relative to
+    where the config file lies is resolved here, where that is known."""
+    warm_start = body.get("warm_start")
+    if not isinstance(warm_start, dict) or not warm_start.get("replay_from"):
+        return body
+    sources = []
+    for source in warm_start["replay_from"]:
+        kind, _, rest = str(source).partition(":")
+        if kind == "demos" and rest:
+            path = Path(rest).expanduser()
+            source = f"demos:{path if path.is_absolute() else (config_dir / path).resolve()}"
+        sources.append(source)
+    return {**body, "warm_start": {**warm_start, "replay_from": sources}}
+
+
 def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, float, str]:
     """(last step, total timesteps, fraction done, status) of one submitted run."""
     total = int(run.get("total_timesteps") or (run.get("config") or {}).get("total_timesteps") or 0)
@@ -160,7 +178,7 @@ def follow(
 def run(args: argparse.Namespace) -> int:
     config = read_config(args.config)
     seeds = parse_seeds(args.seeds)
-    body = config.model_dump(mode="json", exclude_unset=True)
+    body = with_demos_paths_from(config.model_dump(mode="json", exclude_unset=True), Path(args.config).parent)
     with connect(args) as client:
         answer = client.submit_jobs(body, seeds=seeds, priority=args.priority, group=args.group)
         jobs = list(answer.get("jobs", []))
