@@ -301,12 +301,17 @@ class RunCreated(APIModel):
 
 MAX_NOTES_CHARS = 20_000
 # A tag holds no comma (the pages edit tags as one comma-separated line) and something besides white space.
-TAG_PATTERN = "^[^,]*[^," + _BLANK[1:] + "[^,]*$"
+# Neither holds a NUL character: PostgreSQL's text cannot, so no backend stores one (the schema says so too).
+TAG_PATTERN = "^[^,\\u0000]*[^,\\u0000" + _BLANK[1:] + "[^,\\u0000]*$"
+NAME_PATTERN = "^[^\\u0000]*[^\\u0000" + _BLANK[1:] + "[^\\u0000]*$"
+NOTES_PATTERN = "^[^\\u0000]*$"
 
 
 def _no_surrogate(field: str, text: str) -> None:
     if any("\ud800" <= char <= "\udfff" for char in text):
         raise ValueError(f"{field} holds a lone UTF-16 surrogate, which is not text")
+    if "\x00" in text:
+        raise ValueError(f"{field} holds a NUL character (U+0000), which stored text cannot hold")
 
 
 class RunPatch(RequestModel):
@@ -316,7 +321,7 @@ class RunPatch(RequestModel):
         default=None,
         max_length=200,
         description="the run's name (surrounding blanks are trimmed); null clears it",
-        json_schema_extra={"pattern": NOT_BLANK},
+        json_schema_extra={"pattern": NAME_PATTERN},
     )
     tags: list[
         Annotated[str, Field(max_length=MAX_TAG_CHARS, json_schema_extra={"pattern": TAG_PATTERN})]
@@ -326,7 +331,10 @@ class RunPatch(RequestModel):
         description="the whole new list (surrounding blanks trimmed, repeats dropped); [] clears it",
     )
     notes: str | None = Field(
-        default=None, max_length=MAX_NOTES_CHARS, description="free text; null or empty clears it"
+        default=None,
+        max_length=MAX_NOTES_CHARS,
+        description="free text; null or empty clears it",
+        json_schema_extra={"pattern": NOTES_PATTERN},
     )
 
     @model_validator(mode="wrap")
@@ -365,6 +373,13 @@ class RunPatch(RequestModel):
         if not name.strip():
             raise ValueError("name must not be empty (send null to clear it)")
         return name.strip()
+
+    @field_validator("notes")
+    @classmethod
+    def _notes_storable(cls, notes: str | None) -> str | None:
+        if notes is not None:
+            _no_surrogate("notes", notes)
+        return notes
 
     @field_validator("tags")
     @classmethod

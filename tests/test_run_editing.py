@@ -83,6 +83,10 @@ def test_patch_trims_blanks_and_drops_repeated_tags(client: TestClient) -> None:
         ({"tags": [1]}, ["body", "tags", 0], "valid string"),
         ({"tags": ["t" * 101]}, ["body", "tags", 0], "at most 100 characters"),
         ({"notes": "n" * 20_001}, ["body", "notes"], "at most 20000 characters"),
+        # PostgreSQL's text holds no NUL: refused on every backend, before anything is stored
+        ({"notes": "a\x00b"}, ["body", "notes"], "notes holds a NUL character"),
+        ({"name": "a\x00"}, ["body", "name"], "name holds a NUL character"),
+        ({"tags": ["ok", "a\x00"]}, ["body", "tags"], "tag 1 holds a NUL character"),
         ({"status": "succeeded"}, ["body", "status"], "unknown field 'status': a run's name, tags and notes"),
         ({"name": "ok", "config": {}}, ["body", "config"], "unknown field 'config'"),
     ],
