@@ -59,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from collapse_outcome import signal_series  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6")
+SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6", "heldout7")
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
 # heldout3 and heldout4 joined when the false alarms on their runs sb3_sac_pendulum_noisy_lr3e3_s11 (a best set

@@ -1218,6 +1218,275 @@ HELDOUT_6_ABOUT = [
 ]
 
 
+# --- the seventh held-out batch: longer runs than the sixth's, logged as SB3 users log (SB3's own progress.csv /
+# progress.json at SB3's own cadence, its 100-episode averages, only its own keys), on envs and interventions the
+# sixth lacked, eight families no batch had, two interventions active from step 0, and two CleanRL-style runs.
+# Specified and labelled here (and committed) before any was trained, with seeds no earlier run used. The
+# detectors were frozen for it: rl/collapse/ and server/collapse*.py as of commit 6ddc85a, the log readers
+# (canary/logreaders.py) as of 01ffad4, both unchanged at a887813, the commit this batch was specified on; it is
+# scored once with them.
+_SAC7_STEPS = 16_000  # InvertedPendulum, Hopper: about 3 minutes on one shared core
+_PPO_PENDULUM = {  # rl-baselines3-zoo's PPO Pendulum-v1 settings, without its VecNormalize
+    "n_steps": 1024,
+    "batch_size": 64,
+    "gae_lambda": 0.95,
+    "gamma": 0.9,
+    "n_epochs": 10,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
+    "clip_range": 0.2,
+    "use_sde": True,
+    "sde_sample_freq": 4,
+}
+
+
+def _sac7(
+    name: str,
+    env_id: str,
+    steps: int,
+    seed: int,
+    native: str,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    hparams: dict[str, Any] | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 SAC run of the seventh batch, logged natively (its diagnostics in the truth file every 250 steps)."""
+    return RunSpec(
+        name,
+        "sac",
+        env_id,
+        steps,
+        seed,
+        hparams or _SAC_MUJOCO,
+        label,
+        signatures,
+        intervention,
+        log_every=250,
+        stats_window=100,
+        default_keys=True,
+        native=native,
+        **kw,
+    )
+
+
+def _ppo7(
+    name: str,
+    env_id: str,
+    steps: int,
+    hparams: dict[str, Any],
+    seed: int,
+    native: str,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    n_envs: int = 8,
+    **kw: Any,
+) -> RunSpec:
+    """An SB3 PPO run of the seventh batch, logged natively after every rollout."""
+    return RunSpec(
+        name,
+        "ppo",
+        env_id,
+        steps,
+        seed,
+        hparams,
+        label,
+        signatures,
+        intervention,
+        n_envs=n_envs,
+        stats_window=100,
+        native=native,
+        **kw,
+    )
+
+
+HELDOUT_7: list[RunSpec] = [
+    # SB3 SAC, native logs: InvertedPendulum, Pendulum (30k steps, longer than the sixth's 24k), Hopper,
+    # LunarLanderContinuous
+    _sac7(
+        "sb3_sac_invpendulum_native_healthy_s41",
+        "InvertedPendulum-v5",
+        _SAC7_STEPS,
+        41,
+        "csv",
+        hparams=_SAC_INVPEND,
+    ),
+    _sac7(
+        "sb3_sac_invpendulum_native_alive_penalty_s42",
+        "InvertedPendulum-v5",
+        _SAC7_STEPS,
+        42,
+        "json",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 8000, {"value": -1.0}),
+        hparams=_SAC_INVPEND,
+        note="reward changed to -1 per step mid-run: the agent learns to fall; the logged return is the original",
+    ),
+    _sac7(
+        "sb3_sac_invpendulum_native_noisy_batch16_s43",
+        "InvertedPendulum-v5",
+        _SAC7_STEPS,
+        43,
+        "csv",
+        hparams={**_SAC_INVPEND, "batch_size": 16},
+        note="a hard negative: tiny batch, noisy losses and returns that dip and recover",
+    ),
+    _sac7("sb3_sac_pendulum_native_healthy_s41", "Pendulum-v1", 30_000, 41, "csv", hparams=_SAC_PENDULUM),
+    _sac7(
+        "sb3_sac_pendulum_native_high_lr_from0_s44",
+        "Pendulum-v1",
+        30_000,
+        44,
+        "csv",
+        "collapse",
+        ("q_divergence",),
+        Intervention("lr", 0, {"value": 0.05}),
+        hparams=_SAC_PENDULUM,
+        nan_tolerant=True,
+        note="learning rate 5e-2 (50x) for actor, critic and alpha from the first step (distribution checks off, "
+        "so training goes on through a NaN): the critic is broken from its first update, no healthy stretch to "
+        "compare with",
+    ),
+    _sac7("sb3_sac_hopper_native_healthy_s41", "Hopper-v5", _SAC7_STEPS, 41, "json"),
+    _sac7(
+        "sb3_sac_hopper_native_high_lr_s42",
+        "Hopper-v5",
+        _SAC7_STEPS,
+        42,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 8000, {"value": 0.05}),
+        nan_tolerant=True,
+        note="learning rate 1e-3 -> 5e-2 for actor, critic and alpha mid-run (distribution checks off)",
+    ),
+    _sac7("sb3_sac_lunarcont_native_healthy_s41", "LunarLanderContinuous-v3", 15_000, 41, "csv"),
+    _sac7(
+        "sb3_sac_lunarcont_native_low_target_entropy_from0_s42",
+        "LunarLanderContinuous-v3",
+        15_000,
+        42,
+        "json",
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 0, {"value": -20.0}),
+        note="target entropy -20 (-10 per action dimension; default -2) from the first step: the entropy follows "
+        "the bad target, so only alpha's fall and the entropy's level show it; the log has train/ent_coef and "
+        "train/ent_coef_loss only",
+    ),
+    _sac7(
+        "sb3_sac_lunarcont_native_tau1_lr_s43",
+        "LunarLanderContinuous-v3",
+        15_000,
+        43,
+        "json",
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
+        nan_tolerant=True,
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run (distribution checks off)",
+    ),
+    # SB3 PPO, native logs: CartPole, LunarLander, Acrobot, Pendulum
+    _ppo7(
+        "sb3_ppo_cartpole_native_noisy_nsteps8_s41",
+        "CartPole-v1",
+        100_000,
+        {**_PPO_CARTPOLE, "n_steps": 8, "batch_size": 64},
+        41,
+        "csv",
+        note="a hard negative: 4x shorter rollouts, noisier updates, returns that dip and recover",
+    ),
+    _ppo7("sb3_ppo_lunarlander_native_healthy_s41", "LunarLander-v3", 150_000, _PPO_LUNAR, 41, "json"),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_alive_penalty_s42",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        42,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_alive_penalty", 75_000, {"value": -1.0}),
+        note="reward changed to -1 per step mid-run: ending the episode soonest (crashing) pays; the logged return "
+        "is the original",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_high_lr_s41",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        41,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.05}),
+        note="learning rate 1e-3 -> 5e-2 (50x) mid-run",
+    ),
+    _ppo7("sb3_ppo_pendulum_native_healthy_s41", "Pendulum-v1", 100_000, _PPO_PENDULUM, 41, "csv", n_envs=4),
+    _ppo7(
+        "sb3_ppo_pendulum_native_high_lr_s42",
+        "Pendulum-v1",
+        100_000,
+        _PPO_PENDULUM,
+        42,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 50_000, {"value": 0.05}),
+        n_envs=4,
+        note="learning rate 1e-3 -> 5e-2 (50x) mid-run",
+    ),
+    # CleanRL-style SAC (bench/cleanrl_style_sac.py) on InvertedPendulum at CleanRL's logging cadence
+    RunSpec(
+        "cleanrl_sac_invpendulum_healthy_s41",
+        "cleanrl_sac",
+        "InvertedPendulum-v5",
+        12_000,
+        41,
+        _CLEANRL_SAC,
+        "healthy",
+        log_every=100,
+        tb=True,
+        note="CleanRL-style TensorBoard log, losses every 100 steps as CleanRL's; entropy in the truth file",
+    ),
+    RunSpec(
+        "cleanrl_sac_invpendulum_low_target_entropy_s42",
+        "cleanrl_sac",
+        "InvertedPendulum-v5",
+        12_000,
+        42,
+        _CLEANRL_SAC,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -10.0}),
+        log_every=100,
+        tb=True,
+        note="target entropy -1 -> -10 mid-run; CleanRL logs alpha and alpha_loss, not the entropy (in the truth "
+        "file)",
+    ),
+]
+RUNS += [replace(r, split="heldout7") for r in HELDOUT_7]
+
+HELDOUT_7_ABOUT = [
+    "SB3 logged by SB3's own writers (`sb3_native`, as the sixth batch): progress.csv / progress.json, dumped when "
+    "SB3 dumps (SAC every 4 episodes, PPO every rollout), 100-episode means, only SB3's keys; SAC's entropy, "
+    "mean Q and saturation in the truth file only.",
+    "SAC on InvertedPendulum-v5 and Hopper-v5 (16k steps), Pendulum-v1 (30k), LunarLanderContinuous-v3 (15k); "
+    "PPO on CartPole-v1 (100k), LunarLander-v3 and Acrobot-v1 (150k, 8 envs), Pendulum-v1 (100k, 4 envs, the "
+    "zoo's gSDE settings); CleanRL-style SAC on InvertedPendulum-v5 (12k, losses every 100 steps).",
+    "Families no batch had: Hopper SAC with a 50x learning rate, LunarLanderContinuous SAC with tau = 1 and with "
+    "a far-too-low target entropy from step 0, LunarLander PPO with an alive penalty, Acrobot and Pendulum PPO "
+    "with a 50x learning rate, Pendulum PPO healthy, CleanRL-style SAC on InvertedPendulum (healthy, target "
+    "entropy). From step 0: a 50x learning rate (Pendulum SAC) and the target entropy (LunarLanderContinuous). "
+    "Hard negatives: a tiny batch (InvertedPendulum SAC), 4x shorter rollouts (CartPole PPO).",
+    "Detectors frozen before the batch was specified: rl/collapse/ and server/collapse*.py of commit 6ddc85a, "
+    "canary/logreaders.py of 01ffad4 (both unchanged at a887813).",
+]
+
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
