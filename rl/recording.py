@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -57,8 +58,19 @@ def _frame_source(envs: VecEnv) -> FrameFn | None:
     if not subenvs or getattr(subenvs[0], "render_mode", None) != "rgb_array":
         return None
 
+    missing: list[str] = []  # set once the renderer proves unavailable, so frames are skipped from then on
+
     def frame(i: int) -> np.ndarray | None:
-        image = subenvs[i].render()
+        if missing:
+            return None
+        try:
+            image = subenvs[i].render()
+        except gym.error.DependencyNotInstalled as exc:
+            # A recording without frames still holds the actions, rewards and observations; a missing
+            # renderer (pygame for classic control) must not end a training run at its first evaluation.
+            missing.append(str(exc))
+            log.warning("recording without frames: %s", exc)
+            return None
         return None if image is None else np.asarray(image)
 
     return frame

@@ -7,6 +7,7 @@ objects), else `SyncVectorEnv` (cheap envs: inter-process traffic costs more tha
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -82,6 +83,11 @@ class _GymnasiumFactory:
 
 def make_gymnasium(env_cfg: EnvConfig, *, num_envs: int, device: torch.device, for_eval: bool) -> NumpyVecEnv:
     kwargs = gym_kwargs(env_cfg)
+    if kwargs.get("render_mode") == "rgb_array":
+        # Classic-control envs draw their rgb_array frames with pygame, whose default video driver looks for a
+        # display and writes an error to the run's log when there is none; frames to an array need no display.
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     try:
         spec = gym.spec(env_cfg.id)
     except gym.error.Error as exc:
