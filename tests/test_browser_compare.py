@@ -147,3 +147,25 @@ def test_threshold_table_writes_each_interval_in_one_unit_never_below_zero_with_
     assert "sac-s1: 4 s" in per_seed, per_seed
     assert "sac-s2: 17 s" in per_seed, per_seed
     assert not page.script_errors, page.script_errors
+
+
+def test_the_threshold_table_stays_inside_its_panel_with_three_long_seed_names(
+    page: Any, module_live_server: Any
+) -> None:
+    ids: dict[str, list[int]] = {}
+    for algo, rates in (("sac", (0.5, 0.3, 0.1)), ("ppo", (0.2, 0.1, 0.05))):
+        for seed, rate in enumerate(rates, start=1):
+            config = {"algo": algo, "env": {"id": "Pendulum-v1"}, "seed": seed}
+            name = f"{algo}-pendulum-lr3e-4-batch512-buffer1m-layer-norm-seed-{seed}"
+            rid = make_run(module_live_server, name=name, group=f"{algo}-long-names", config=config)
+            log_points(module_live_server, rid, return_curves(rate))
+            ids.setdefault(algo, []).append(rid)
+    open_compare(page, module_live_server, ids)  # the fixture's viewport is 1,400 px wide
+    panel = page.locator("#compare-threshold").bounding_box()
+    table = page.locator("#threshold-table").bounding_box()
+    assert table["x"] + table["width"] <= panel["x"] + panel["width"] + 1, (table, panel)
+    assert panel["x"] + panel["width"] <= 1400, panel  # inside the viewport: the page is not widened
+    assert page.evaluate("document.documentElement.scrollWidth") <= 1400
+    per_seed = page.locator("#threshold-table tbody tr", has_text="sac-long-names").locator("td.per-seed div")
+    assert per_seed.count() == 3  # a line per seed
+    assert not page.script_errors, page.script_errors

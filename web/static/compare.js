@@ -271,12 +271,12 @@
       el("td", {}, el("span", { class: "swatch", style: `background:${PALETTE[gi % PALETTE.length]}` }), el("span", { class: "group-label", text: g.label })),
       el("td", { class: "num n-runs", text: String(g.n_runs) }),
       el("td", { class: "num", text: nRange(g) }),
-      el("td", {}, ...g.runs.map((r, i) => [i ? ", " : "", el("a", { href: `/runs/${r.id}`, text: r.name || `run ${r.id}`, title: `run ${r.id}, seed ${r.seed ?? "?"}, ends at ${fmtX(r.x_last)}` })])),
+      el("td", { class: "seed-links" }, ...g.runs.map((r, i) => [i ? ", " : "", el("a", { href: `/runs/${r.id}`, text: r.name || `run ${r.id}`, title: `run ${r.id}, seed ${r.seed ?? "?"}, ends at ${fmtX(r.x_last)}` })])),
       el("td", {}, g.warning ? el("span", { class: "badge warn", text: g.n_runs < 2 ? "no band" : "n < 5", title: g.warning }) : ""),
     ));
-    root.append(el("table", { class: "data", id: "groups-table" },
+    root.append(el("div", { class: "table-wrap" }, el("table", { class: "data", id: "groups-table" },
       el("thead", {}, el("tr", {}, ...["group", "runs", "n per x", "seeds", ""].map((h) => el("th", { text: h })))),
-      el("tbody", {}, rows)));
+      el("tbody", {}, rows))));
   }
 
   function thresholdTable() {
@@ -308,14 +308,16 @@
         el("td", { class: "num reached", text: `${r.reached} of ${r.n_runs}` }),
         el("td", { class: "num mean", text: r.mean === null ? "—" : `${num(r.mean)}${unit}` }),
         el("td", { class: "num ci" }, ci),
-        el("td", { class: "per-seed", text: perRun.map((p) => `${names.get(p.run_id) || `run ${p.run_id}`}: ${p.x !== null ? `${num(p.x)}${unit}`
-          : censored.get(p.run_id) !== undefined && censored.get(p.run_id) !== null ? `not reached by ${num(censored.get(p.run_id))}${unit} (censored)` : "not reached"}`).join(", ") }),
+        // One line per seed: long run names then wrap within their own line, not across the panel.
+        el("td", { class: "per-seed" }, ...perRun.map((p) => el("div", { text: `${names.get(p.run_id) || `run ${p.run_id}`}: ${p.x !== null ? `${num(p.x)}${unit}`
+          : censored.get(p.run_id) !== undefined && censored.get(p.run_id) !== null ? `not reached by ${num(censored.get(p.run_id))}${unit} (censored)` : "not reached"}` }))),
         el("td", { class: "notes", text: (r.notes || []).join("; ") }),
       );
     });
-    root.append(el("table", { class: "data", id: "threshold-table" },
+    // In a scrolling wrapper: a table wider than its panel (many long names) scrolls inside it.
+    root.append(el("div", { class: "table-wrap" }, el("table", { class: "data", id: "threshold-table" },
       el("thead", {}, el("tr", {}, ...["group", "reached", "mean", "95% CI", "per seed", "notes"].map((h) => el("th", { text: h })))),
-      el("tbody", {}, rows)));
+      el("tbody", {}, rows))));
   }
 
   // What the answer chose because the query left it open, and why: the metric and the grouping.
