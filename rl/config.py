@@ -23,9 +23,11 @@ from pydantic import (
     ConfigDict,
     Field,
     ModelWrapValidatorHandler,
+    SerializerFunctionWrapHandler,
     ValidationError,
     ValidationInfo,
     field_validator,
+    model_serializer,
     model_validator,
 )
 from pydantic_core import InitErrorDetails, PydanticCustomError, PydanticKnownError
@@ -424,12 +426,70 @@ def _check_replay_source(spec: str) -> str:
 ReplaySource = Annotated[str, Field(min_length=1, max_length=4000), AfterValidator(_check_replay_source)]
 
 
+MAX_BC_DEMOS = 16
+
+
+def _check_demos_file(spec: str) -> str:
+    """`demos:PATH`, or a ValueError saying what a behaviour-cloning source looks like."""
+    kind, sep, rest = spec.partition(":")
+    if not sep or kind != "demos" or not rest.strip() or "\x00" in rest:
+        raise ValueError(f"'{spec}' is not a demos source: write demos:FILE (a file `canary demos` wrote)")
+    return spec
+
+
+def _check_run_weights(spec: str) -> str:
+    """`run:ID`, or a ValueError saying what a weights source looks like."""
+    kind, sep, rest = spec.partition(":")
+    if not sep or kind != "run" or not rest.isdigit():
+        raise ValueError(f"'{spec}' is not a weights source: write run:ID (a run with a checkpoint)")
+    if int(rest) > INT64_MAX:
+        raise ValueError(f"'{spec}' names an id beyond 64 bits; no run has it")
+    return spec
+
+
+DemosSource = Annotated[str, Field(min_length=1, max_length=4000), AfterValidator(_check_demos_file)]
+WeightsSource = Annotated[str, Field(min_length=1, max_length=100), AfterValidator(_check_run_weights)]
+
+
+class BCKeepConfig(_Section):
+    """The behaviour-cloning term kept during RL: its weight, decaying linearly to 0."""
+
+    weight: float = Field(gt=0, le=1e3, description="the BC loss's weight at env step 0")
+    decay_steps: Count = Field(description="env steps (all envs together) over which the weight falls to 0")
+
+
+class BCConfig(_Section):
+    """Behaviour-cloning pre-training of the actor on demonstrations, before the first env step.
+
+    SAC: the tanh-Gaussian (or categorical) policy's negative log-likelihood of the demo actions. PPO: the same
+    for its policy, and its value head fitted to the demos' discounted returns (ppo.gamma). `keep` keeps the
+    NLL term in the actor (SAC) or policy (PPO) loss during RL, its weight decaying to 0.
+    """
+
+    demos: list[DemosSource] = Field(
+        min_length=1, max_length=MAX_BC_DEMOS, description="demos:FILE entries, files `canary demos` wrote"
+    )
+    steps: int = Field(default=1000, ge=1, le=10**7, description="gradient steps of pre-training")
+    lr: LearningRate = Field(default=1e-3, description="pre-training Adam learning rate")
+    batch_size: int = Field(default=256, ge=1, le=MAX_BATCH, description="demo transitions per step")
+    keep: BCKeepConfig | None = Field(default=None, description="a BC term kept during RL; none by default")
+
+    @field_validator("demos")
+    @classmethod
+    def _no_repeats(cls, sources: list[str]) -> list[str]:
+        seen = [s for i, s in enumerate(sources) if s in sources[:i]]
+        if seen:
+            raise ValueError(f"'{seen[0]}' is listed twice")
+        return sources
+
+
 class WarmStartConfig(_Section):
-    """What a run starts from besides its own experience: data it replays from the first update on.
+    """What a run starts from besides its own experience: offline data, behaviour cloning, earlier weights.
 
     `replay_from` (SAC) names offline data: a demos file, or an earlier run's saved replay buffer. It is held
     in a buffer of its own that online data never overwrites, and mixed into every batch per `replay_mix`.
-    Behaviour cloning (`bc`) and weights (`init_from`) are to sit beside it in this section.
+    `init_from` (SAC, PPO) starts the networks from another run's best checkpoint; `bc` pre-trains the actor
+    on demonstrations (after `init_from` when both are given). docs/demos.md says what each does.
     """
 
     replay_from: list[ReplaySource] = Field(
@@ -442,6 +502,17 @@ class WarmStartConfig(_Section):
         description="symmetric: half of each batch offline, half online (RLPD); preload: one buffer of both, "
         "sampled uniformly, the offline part never overwritten",
     )
+    init_from: WeightsSource | None = Field(
+        default=None,
+        description="run:ID: actor and critic weights (and observation statistics) from that run's best "
+        "checkpoint; a fresh optimizer",
+    )
+    bc: BCConfig | None = Field(default=None, description="behaviour-cloning pre-training of the actor")
+    warmup: Literal["policy", "random"] = Field(
+        default="policy",
+        description="SAC with init_from or bc: what acts during sac.learning_starts, the warm-started policy "
+        "or uniform random actions as in a cold start",
+    )
 
     @field_validator("replay_from")
     @classmethod
@@ -450,6 +521,23 @@ class WarmStartConfig(_Section):
         if seen:
             raise ValueError(f"'{seen[0]}' is listed twice")
         return sources
+
+    @model_serializer(mode="wrap")
+    def _leave_out_unused(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """The section without the warm starts a run does not use: a cold run's stored config reads as it did
+        before they existed, so Compare sees no new field splitting runs stored before from runs stored after."""
+        data: dict[str, Any] = handler(self)
+        for name in ("init_from", "bc"):
+            if data.get(name) is None:
+                data.pop(name, None)
+        if not self.warm_actor:
+            data.pop("warmup", None)
+        return data
+
+    @property
+    def warm_actor(self) -> bool:
+        """True when the actor does not start from its initial weights (init_from or bc)."""
+        return self.init_from is not None or self.bc is not None
 
 
 class RunConfig(_Section):
@@ -529,6 +617,16 @@ class RunConfig(_Section):
             raise ValueError(
                 f"warm_start.replay_from mixes offline data into uniform replay; sac.replay.kind "
                 f"'{self.sac.replay.kind}' is not supported with it yet"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _one_source_of_weights(self) -> RunConfig:
+        if self.warm_start.init_from is not None and self.resume_from is not None:
+            raise ValueError(
+                f"warm_start.init_from ({self.warm_start.init_from}) and resume_from ({self.resume_from}) both "
+                "say where the weights come from: give one (resume_from continues that run's training, "
+                "optimizer and step included; init_from takes only its weights)"
             )
         return self
 

@@ -280,6 +280,28 @@ def shape_mismatch(metadata: dict[str, Any], shapes: EnvShapes, *, source: str) 
     return f"{source}{recorded} does not fit the run's env: " + "; ".join(parts)
 
 
+def load_fitting_demos(
+    path: str | Path, *, env: EnvConfig, shapes: EnvShapes, discrete: bool, source: str
+) -> Demos:
+    """A demos file read whole and checked against the env the run trains on: its task (ManiSkill's
+    demonstrations), its observation and action shapes, discrete or continuous actions. A DemosError whose
+    message starts with `source` says what does not fit (what replay_from and bc both need)."""
+    demos = load_demos(path)
+    mismatch = task_mismatch(demos.metadata, env, source=source)
+    if mismatch is not None:
+        raise DemosError(mismatch)
+    if demos.obs_shape != shapes.obs_shape or demos.action_shape != shapes.action_shape:
+        raise DemosError(
+            f"{source} does not fit the run's env: the file holds observations {list(demos.obs_shape)} and "
+            f"actions {list(demos.action_shape)}, the env has observations {list(shapes.obs_shape)} and "
+            f"actions {list(shapes.action_shape)}"
+        )
+    if discrete != (demos.actions.dtype.kind in "iu"):
+        kind = "discrete" if discrete else "continuous"
+        raise DemosError(f"{source}: the env's actions are {kind}, the file's are not")
+    return demos
+
+
 REPLAY_ADVICE = (
     "python -m mani_skill.trajectory.replay_trajectory --traj-path FILE.h5 -o state "
     "-c pd_joint_delta_pos --record-rewards"

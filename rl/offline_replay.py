@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from rl.config import RunConfig
-from rl.demos import DemosError, load_demos, task_mismatch
+from rl.demos import EnvShapes, load_fitting_demos
 from rl.replay import Batch, ReplayBuffer, stop_bootstrap_flag
 
 RunReplay = Callable[[int], dict[str, Any]]
@@ -130,20 +130,13 @@ class MixedSampler:
 def _demos_transitions(
     path: str, *, config: RunConfig, obs_dim: int, action_shape: tuple[int, ...], discrete: bool
 ) -> dict[str, np.ndarray]:
-    demos = load_demos(path)
-    mismatch = task_mismatch(demos.metadata, config.env, source=f"replay_from 'demos:{path}'")
-    if mismatch is not None:
-        raise DemosError(mismatch)
-    want_obs, want_action = (obs_dim,), action_shape
-    if demos.obs_shape != want_obs or demos.action_shape != want_action:
-        raise DemosError(
-            f"replay_from 'demos:{path}' does not fit the run's env: the file holds observations "
-            f"{list(demos.obs_shape)} and actions {list(demos.action_shape)}, the env has observations "
-            f"{list(want_obs)} and actions {list(want_action)}"
-        )
-    if discrete != (demos.actions.dtype.kind in "iu"):
-        kind = "discrete" if discrete else "continuous"
-        raise DemosError(f"replay_from 'demos:{path}': the env's actions are {kind}, the file's are not")
+    demos = load_fitting_demos(
+        path,
+        env=config.env,
+        shapes=EnvShapes((obs_dim,), action_shape),
+        discrete=discrete,
+        source=f"replay_from 'demos:{path}'",
+    )
     assert config.sac is not None
     steps = demos.transitions()
     stop = stop_bootstrap_flag(

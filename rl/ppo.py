@@ -30,10 +30,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from rl.bc import BCData, gaussian_nll, kept_weight, load_bc_data, pretrain
 from rl.config import PPOConfig, RunConfig
+from rl.demos import EnvShapes
 from rl.device import resolve_device
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
+from rl.init_from import RunWeights, init_record, load_normaliser, load_weights, read_init_checkpoint
 from rl.normalize import ObsNormalizer, RewardNormalizer
 from rl.recording import eval_recorder
 from rl.result import TrainResult
@@ -217,6 +220,14 @@ class PPOAgent(nn.Module):
         logprob = (-0.5 * noise.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
         return action, logprob, value
 
+    def action_nll(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """−log π(a|s) per row (actor tower only): behaviour cloning's loss (rl.bc)."""
+        out = self.actor_head(self._tower(obs, 0))
+        if self.discrete:
+            return -out.log_softmax(dim=-1).gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+        assert self.log_std is not None
+        return gaussian_nll(out, self.log_std.expand_as(out), actions)
+
     def evaluate_actions(
         self, obs: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -351,8 +362,13 @@ def update_minibatch(
     old_values: torch.Tensor,
     cfg: PPOConfig,
     clip_coef: float,
+    bc_obs: torch.Tensor | None = None,
+    bc_actions: torch.Tensor | None = None,
+    bc_weight: torch.Tensor | None = None,
 ) -> tuple[PPOLossTerms, torch.Tensor]:
-    """One gradient step on one minibatch; returns the loss terms and the gradient norm before clipping."""
+    """One gradient step on one minibatch (plus bc_weight x the NLL of a demo batch in the policy loss when
+    given: warm_start.bc.keep); returns the loss terms (without the BC term) and the gradient norm before
+    clipping."""
     new_logprob, entropy, new_values = agent.evaluate_actions(obs, actions)
     if cfg.norm_adv:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
@@ -369,8 +385,11 @@ def update_minibatch(
         vf_coef=cfg.vf_coef,
         ent_coef=cfg.ent_coef,
     )
+    total = terms.loss
+    if bc_obs is not None and bc_actions is not None and bc_weight is not None:
+        total = total + bc_weight * agent.action_nll(bc_obs, bc_actions).mean()
     optimizer.zero_grad(set_to_none=True)
-    terms.loss.backward()
+    total.backward()
     max_norm = cfg.max_grad_norm if cfg.max_grad_norm is not None else float("inf")
     grad_norm = nn.utils.clip_grad_norm_(agent.parameters(), max_norm)
     optimizer.step()
@@ -379,6 +398,68 @@ def update_minibatch(
 
 # ---------------------------------------------------------------------------------------------------------
 # Training
+
+
+def _warm_start(
+    config: RunConfig,
+    agent: PPOAgent,
+    obs_norm: ObsNormalizer | None,
+    rew_norm: RewardNormalizer | None,
+    bc_data: BCData | None,
+    clock: TrainClock,
+    sink: TrainingSink,
+    run_weights: RunWeights | None,
+    shapes: EnvShapes,
+) -> dict[str, Any]:
+    """A fresh run's warm starts before its first rollout: init_from's weights and normaliser statistics, then
+    BC pre-training of the policy and value head (its time counts as update time); returns what the run's
+    checkpoints record of them."""
+    cfg = config.ppo
+    assert cfg is not None
+    record: dict[str, Any] = {}
+    init = read_init_checkpoint(config, run_weights=run_weights, shapes=shapes)
+    if init is not None:
+        spec = config.warm_start.init_from
+        assert spec is not None
+        # Only the weights: a fresh optimizer, since the new run's learning rate may differ and Adam's moments
+        # and step count would size its first updates for the old run.
+        load_weights({"agent": agent}, init.get("models") or {}, source=spec)
+        load_normaliser(obs_norm, init.get("normalizers"), "obs", source=spec)
+        load_normaliser(rew_norm, init.get("normalizers"), "reward", source=spec)
+        record["init_from"] = init_record(init, spec)
+    bc_cfg = config.warm_start.bc
+    if bc_cfg is None or bc_data is None:
+        return record
+    if obs_norm is not None:
+        obs_norm.update(bc_data.obs)
+    scale = 1.0
+    if rew_norm is not None:
+        # The critic learns normalised rewards: fit it to the demos' returns on the scale RL will use.
+        rew_norm.rms.update(bc_data.running_returns(cfg.gamma).to(rew_norm.rms.mean.device))
+        scale = 1.0 / math.sqrt(float(rew_norm.rms.var) + rew_norm.epsilon)
+    returns = bc_data.returns_to_go(cfg.gamma, scale=scale)
+
+    def normalize(x: torch.Tensor) -> torch.Tensor:
+        return obs_norm(x) if obs_norm is not None else x
+
+    def loss(
+        obs: torch.Tensor, actions: torch.Tensor, rows: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        row_nll = agent.action_nll(obs, actions)
+        value_loss = 0.5 * (agent.value(obs) - returns[rows]).square().mean()
+        return row_nll.mean() + cfg.vf_coef * value_loss, row_nll
+
+    with clock.update():
+        record["bc"] = pretrain(
+            cfg=bc_cfg,
+            data=bc_data,
+            params=list(agent.parameters()),
+            loss_fn=loss,
+            nll=agent.action_nll,
+            normalize=normalize,
+            sink=sink,
+        )
+    return record
 
 
 @dataclass
@@ -431,8 +512,11 @@ def train(
     *,
     device: torch.device | None = None,
     resume: dict[str, Any] | None = None,
+    run_weights: RunWeights | None = None,
 ) -> TrainResult:
     """Train PPO on `config` to config.total_timesteps on `device`, reporting to `sink` (see rl.train.train).
+
+    `run_weights` reads the best checkpoint of the run `warm_start.init_from` names.
 
     The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
     sets its own threads, and without `device` trains on the config's.
@@ -454,7 +538,7 @@ def train(
         for_eval=True,
     )
     try:
-        return _train_loop(config, cfg, sink, envs, eval_envs, device, resume, started)
+        return _train_loop(config, cfg, sink, envs, eval_envs, device, resume, started, run_weights)
     finally:
         envs.close()
         eval_envs.close()
@@ -469,6 +553,7 @@ def _train_loop(
     device: torch.device,
     resume: dict[str, Any] | None,
     started: float,
+    run_weights: RunWeights | None = None,
 ) -> TrainResult:
     num_envs, steps = envs.num_envs, cfg.num_steps
     batch_size = num_envs * steps
@@ -490,6 +575,17 @@ def _train_loop(
     clock = TrainClock(device)
     buf = _new_rollout(steps, envs, device)
     update_fn = torch.compile(update_minibatch) if cfg.compile else update_minibatch
+
+    shapes = EnvShapes((envs.obs_dim,), () if envs.is_discrete else (envs.action_dim,))
+    bc_cfg = config.warm_start.bc
+    # Demos are read at the start, and on a resume again only for the kept term (pre-training is not redone).
+    bc_data = (
+        load_bc_data(config, shapes=shapes, discrete=envs.is_discrete, device=device)
+        if bc_cfg is not None and (resume is None or bc_cfg.keep is not None)
+        else None
+    )
+    bc_keep = bc_cfg.keep if bc_cfg is not None else None
+    warm_record: dict[str, Any] = {}
 
     eval_every = config.eval.every_steps
     ckpt_every = config.checkpoint.every_steps
@@ -533,6 +629,11 @@ def _train_loop(
         if state.get("reset_critic"):
             agent.reset_critic(optimizer)
             policy_hold_until = iteration + REWARM_ITERATIONS
+        warm_record = dict(state.get("warm_start") or {})
+    else:
+        warm_record = _warm_start(
+            config, agent, obs_norm, rew_norm, bc_data, clock, sink, run_weights, shapes
+        )
     if next_obs is None:
         next_obs = envs.reset(seed=config.seed if resume is None else config.seed + global_step)
     next_eval = (global_step // eval_every + 1) * eval_every
@@ -560,6 +661,7 @@ def _train_loop(
                 "env_state": envs.get_state(),
                 "next_obs": _current(next_obs).cpu().clone(),
                 "clock": clock.state_dict(),
+                **({"warm_start": warm_record} if warm_record else {}),
             }
         )
 
@@ -636,6 +738,7 @@ def _train_loop(
             b_adv, b_returns = advantages.reshape(-1), returns.reshape(-1)
             if iteration <= policy_hold_until:
                 b_adv = torch.zeros_like(b_adv)  # a freshly reset critic's advantages are noise: fit it first
+            bc_weight = kept_weight(bc_keep, global_step - batch_size)  # the step the rollout started at
             stats: list[torch.Tensor] = []
             for _epoch in range(cfg.update_epochs):
                 # One minibatch is the whole batch: shuffling it would change nothing but the summation order.
@@ -648,6 +751,11 @@ def _train_loop(
                     e_adv, e_returns, e_values = b_adv, b_returns, b_values
                 for start in range(0, minibatch_size * cfg.num_minibatches, minibatch_size):
                     mb = slice(start, start + minibatch_size)
+                    bc_terms: tuple[torch.Tensor, ...] = ()
+                    if bc_data is not None and bc_weight > 0:
+                        assert bc_cfg is not None
+                        _, bc_obs, bc_actions = bc_data.sample(bc_cfg.batch_size)
+                        bc_terms = (normalize(bc_obs), bc_actions, torch.tensor(bc_weight, device=device))
                     terms, grad_norm = update_fn(
                         agent,
                         optimizer,
@@ -659,6 +767,7 @@ def _train_loop(
                         e_values[mb],
                         cfg,
                         clip_coef,
+                        *bc_terms,
                     )
                     agent.correct_fresh_critic(optimizer)
                     stats.append(terms.stats(grad_norm))
@@ -688,6 +797,8 @@ def _train_loop(
                         **clock.metrics(global_step),
                     }
                 )
+                if bc_keep is not None:
+                    metrics["bc/weight"] = bc_weight
                 if not envs.is_discrete:
                     saturated = (buf.actions.clamp(-1.0, 1.0).abs() > 0.99).float().mean()
                     metrics["train/action_saturation"] = float(saturated)

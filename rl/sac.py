@@ -32,10 +32,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from rl.bc import BCData, kept_weight, load_bc_data, pretrain, sac_actor_nll
 from rl.config import RunConfig, SACConfig
+from rl.demos import EnvShapes
 from rl.device import resolve_device
 from rl.envs import VecEnv, make_envs
 from rl.evaluation import evaluate
+from rl.init_from import RunWeights, init_record, load_normaliser, load_weights, read_init_checkpoint
 from rl.networks import CategoricalActor, CriticEnsemble, SquashedGaussianActor
 from rl.normalize import ObsNormalizer
 from rl.offline_replay import MixedSampler, RunReplay, load_offline_replay
@@ -217,7 +220,7 @@ class SACAgent:
         self.critic_step: Callable[..., tuple[torch.Tensor, ...]] = (
             self._discrete_critic_step if discrete else self._critic_step
         )
-        self.actor_step: Callable[[torch.Tensor], tuple[torch.Tensor, ...]] = (
+        self.actor_step: Callable[..., tuple[torch.Tensor, ...]] = (
             self._discrete_actor_step if discrete else self._actor_step
         )
         if cfg.compile:
@@ -263,14 +266,24 @@ class SACAgent:
         q = self.critic(torch.cat([obs, actions], dim=1)).squeeze(-1)
         return self._fit_critic(q, target, weights)
 
-    def _actor_step(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """One actor update; returns (actor loss, log π of the batch)."""
+    def _actor_step(
+        self,
+        obs: torch.Tensor,
+        bc_obs: torch.Tensor | None = None,
+        bc_actions: torch.Tensor | None = None,
+        bc_weight: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, ...]:
+        """One actor update (plus bc_weight x the demo batch's NLL when given: warm_start.bc.keep); returns
+        (actor loss without the BC term, log π of the batch)."""
         assert isinstance(self.actor, SquashedGaussianActor)
         actions, log_prob = self.actor.sample(obs)
         q = self.critic(torch.cat([obs, actions], dim=1)).squeeze(-1)
         loss = sac_actor_loss(log_prob, q, self.alpha)
+        total = loss
+        if bc_obs is not None and bc_actions is not None and bc_weight is not None:
+            total = loss + bc_weight * sac_actor_nll(self.actor, bc_obs, bc_actions).mean()
         # Gradients for the actor only: the critic's weight gradients are never computed here.
-        grads = torch.autograd.grad(loss, self.actor_params)
+        grads = torch.autograd.grad(total, self.actor_params)
         _set_grads(self.actor_params, grads)
         if self.cfg.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.max_grad_norm)
@@ -302,15 +315,24 @@ class SACAgent:
         q = q_all.gather(2, index).squeeze(-1)
         return self._fit_critic(q, target, weights)
 
-    def _discrete_actor_step(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def _discrete_actor_step(
+        self,
+        obs: torch.Tensor,
+        bc_obs: torch.Tensor | None = None,
+        bc_actions: torch.Tensor | None = None,
+        bc_weight: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, ...]:
         """Returns (actor loss, E_π[log π] per sample): the expected log-probability drives alpha."""
         assert isinstance(self.actor, CategoricalActor)
         probs, log_probs = self.actor.probs_and_log_probs(obs)
         with torch.no_grad():
             q = self.critic(obs)
         loss = discrete_sac_actor_loss(probs, log_probs, q, self.alpha)
+        total = loss
+        if bc_obs is not None and bc_actions is not None and bc_weight is not None:
+            total = loss + bc_weight * sac_actor_nll(self.actor, bc_obs, bc_actions).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         if self.cfg.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.max_grad_norm)
         self.actor_optimizer.step()
@@ -353,6 +375,16 @@ class SACAgent:
         self.critic.load_state_dict(self._critic_init)
         self.critic_target.load_state_dict(self._critic_init)
         self.critic_optimizer.state.clear()
+
+    def load_init_weights(self, state: dict[str, Any], *, source: str) -> None:
+        """Take the actor's and critics' weights from another run's checkpoint (warm_start.init_from).
+
+        The optimizers stay fresh: the new run's learning rates may differ, and Adam's moments and step count
+        would scale its first updates to the old run's. The entropy temperature stays the config's (sac.alpha,
+        autotune): entropy settings are among what the new run may change.
+        """
+        modules = {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
+        load_weights(modules, state.get("models") or {}, source=source)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         models, optimizers = state["models"], state["optimizers"]
@@ -504,10 +536,12 @@ def train(
     device: torch.device | None = None,
     resume: dict[str, Any] | None = None,
     run_replay: RunReplay | None = None,
+    run_weights: RunWeights | None = None,
 ) -> TrainResult:
     """Train SAC per `config` on `device`, reporting through `sink`; `resume` is an earlier run's checkpoint.
 
-    `run_replay` reads the saved replay of a run that `warm_start.replay_from` names (`run:ID`).
+    `run_replay` reads the saved replay of a run that `warm_start.replay_from` names (`run:ID`), `run_weights`
+    the best checkpoint of the run `warm_start.init_from` names.
 
     The entry point (rl.train.train) sets torch's threads and passes the device it resolved; a direct call
     (a benchmark, a test) sets its own threads, and without `device` trains on the config's.
@@ -524,7 +558,7 @@ def train(
     eval_count = config.eval.num_envs or min(config.eval.episodes, 16)
     eval_envs = make_envs(config.env, num_envs=eval_count, seed=config.seed, device=device, for_eval=True)
     try:
-        return _run(config, cfg, sink, envs, eval_envs, device, resume, run_replay)
+        return _run(config, cfg, sink, envs, eval_envs, device, resume, run_replay, run_weights)
     finally:
         envs.close()
         eval_envs.close()
@@ -539,6 +573,7 @@ def _run(
     device: torch.device,
     resume: dict[str, Any] | None,
     run_replay: RunReplay | None = None,
+    run_weights: RunWeights | None = None,
 ) -> TrainResult:
     discrete = envs.is_discrete
     num_envs = envs.num_envs
@@ -561,6 +596,18 @@ def _run(
     normalizer = ObsNormalizer(envs.obs_dim, device=device) if cfg.obs_normalization else None
     clock = TrainClock(device)
     acc = _Accumulator.empty(device)
+    shapes = EnvShapes((envs.obs_dim,), replay.action_shape)
+    bc_cfg = config.warm_start.bc
+    # Demos are read at the start, and on a resume again only for the kept term (pre-training is not redone).
+    bc_data = (
+        load_bc_data(config, shapes=shapes, discrete=discrete, device=device)
+        if bc_cfg is not None and (resume is None or bc_cfg.keep is not None)
+        else None
+    )
+    bc_keep = bc_cfg.keep if bc_cfg is not None else None
+    warm_record: dict[str, Any] = {}
+    # A warm-started policy acts from the first step (warm_start.warmup): random actions would waste its start.
+    random_warmup = not config.warm_start.warm_actor or config.warm_start.warmup == "random"
 
     log_every = config.log_every_steps or default_log_every(config)
     eval_every = config.eval.every_steps
@@ -576,10 +623,12 @@ def _run(
             resume, config, agent, replay, normalizer, clock, acc, envs
         )
         actor_hold_until = int(resume.get("sac", {}).get("actor_hold_until", 0))
+        warm_record = dict(resume.get("warm_start") or {})
         if resume.get("reset_critic"):
             agent.reset_critic()
             actor_hold_until = global_step + max(cfg.learning_starts, cfg.batch_size)
     else:
+        warm_record = _warm_start(config, agent, normalizer, bc_data, clock, sink, run_weights, shapes)
         obs = envs.reset(seed=config.seed)
     next_log = _next_multiple(global_step, log_every)
     next_eval = _next_multiple(global_step, eval_every)
@@ -599,6 +648,8 @@ def _run(
         )
         if offline is not None:
             state["sac"]["offline_sources"] = [dict(source) for source in offline.sources]
+        if warm_record:
+            state["warm_start"] = copy.deepcopy(warm_record)
         sink.save_checkpoint(state, step=step, metrics=metrics)
 
     per_prioritized = isinstance(replay, PrioritizedReplayBuffer)
@@ -611,7 +662,7 @@ def _run(
             for _ in range(cfg.steps_per_env_per_iteration):
                 if normalizer is not None:
                     normalizer.update(obs)
-                if global_step < cfg.learning_starts:
+                if global_step < cfg.learning_starts and random_warmup:
                     if discrete:
                         actions = torch.randint(envs.action_dim, (num_envs,), device=device)
                     else:
@@ -665,7 +716,15 @@ def _run(
                     acc.critic_count += 1
                     updates += 1
                     if updates % cfg.policy_frequency == 0 and global_step >= actor_hold_until:
-                        actor_loss, log_prob = agent.actor_step(batch.obs)
+                        weight = kept_weight(bc_keep, global_step)
+                        if bc_data is not None and weight > 0:
+                            assert bc_cfg is not None
+                            _, bc_obs, bc_actions = bc_data.sample(bc_cfg.batch_size)
+                            bc_obs = normalizer(bc_obs) if normalizer is not None else bc_obs
+                            bc_weight = torch.tensor(weight, device=device)
+                            actor_loss, log_prob = agent.actor_step(batch.obs, bc_obs, bc_actions, bc_weight)
+                        else:
+                            actor_loss, log_prob = agent.actor_step(batch.obs)
                         alpha_loss = agent.update_alpha(log_prob)
                         acc.actor += torch.stack((actor_loss, agent.alpha, alpha_loss, -log_prob.mean()))
                         acc.actor_count += 1
@@ -675,6 +734,8 @@ def _run(
         if global_step >= next_log:
             metrics = acc.flush()
             metrics.update(clock.metrics(global_step))
+            if bc_keep is not None:
+                metrics["bc/weight"] = kept_weight(bc_keep, global_step)
             sink.log(metrics, step=global_step)
             next_log = _next_multiple(global_step, log_every)
 
@@ -711,6 +772,54 @@ def _run(
         rollout_time=clock.rollout_time,
         update_time=clock.update_time,
     )
+
+
+def _warm_start(
+    config: RunConfig,
+    agent: SACAgent,
+    normalizer: ObsNormalizer | None,
+    bc_data: BCData | None,
+    clock: TrainClock,
+    sink: TrainingSink,
+    run_weights: RunWeights | None,
+    shapes: EnvShapes,
+) -> dict[str, Any]:
+    """A fresh run's warm starts before its first env step: init_from's weights, then BC pre-training of the
+    actor (its time counts as update time); returns what the run's checkpoints record of them."""
+    record: dict[str, Any] = {}
+    init = read_init_checkpoint(config, run_weights=run_weights, shapes=shapes)
+    if init is not None:
+        spec = config.warm_start.init_from
+        assert spec is not None
+        agent.load_init_weights(init, source=spec)
+        load_normaliser(normalizer, init.get("normalizers"), "obs", source=spec)
+        record["init_from"] = init_record(init, spec)
+    bc_cfg = config.warm_start.bc
+    if bc_cfg is not None and bc_data is not None:
+        if normalizer is not None:
+            normalizer.update(bc_data.obs)
+        actor = agent.actor
+
+        def nll(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+            return sac_actor_nll(actor, obs, actions)
+
+        def loss(
+            obs: torch.Tensor, actions: torch.Tensor, _rows: torch.Tensor
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+            row_nll = nll(obs, actions)
+            return row_nll.mean(), row_nll
+
+        with clock.update():
+            record["bc"] = pretrain(
+                cfg=bc_cfg,
+                data=bc_data,
+                params=agent.actor_params,
+                loss_fn=loss,
+                nll=nll,
+                normalize=normalizer if normalizer is not None else (lambda x: x),
+                sink=sink,
+            )
+    return record
 
 
 def _prepare(batch: Batch, normalizer: ObsNormalizer | None, device: torch.device) -> Batch:

@@ -40,6 +40,7 @@ from rl.checkpoint import CheckpointError, confined_checkpoint, load_checkpoint
 from rl.config import RunConfig
 from rl.demos import DemosError
 from rl.envs import EnvSetupError
+from rl.init_from import InitFromError
 from rl.result import TrainResult
 from rl.sink import StopReason
 from rl.train import train
@@ -82,7 +83,23 @@ START_ERRORS: tuple[type[BaseException], ...] = (
     CheckpointError,
     EnvSetupError,
     DemosError,
+    InitFromError,
 )
+
+
+def read_run_checkpoint(
+    client: CanaryClient, job: ClaimedJob, run_id: int, *, source: str, best: bool = False
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A checkpoint of another run from the artifact stores this job may read, and the server's row for it:
+    the newest, or with `best` the one the server keeps as the run's best (its eval metric) where it records
+    one, else the newest. `source` starts the one-line CannotStart when the run has none left."""
+    live = [c for c in client.list_checkpoints(run_id) if not c.get("deleted_at")]
+    if not live:
+        raise CannotStart(f"{source}: run {run_id} has no checkpoint left")
+    newest = max(live, key=lambda c: (int(c["step"]), int(c["id"])))
+    marked = [c for c in live if "best" in str(c.get("kept_reason") or "").split(",")]
+    row = marked[-1] if best and marked else newest
+    return load_checkpoint(confined_checkpoint(row["path"], job.artifact_stores())), row
 
 
 def run_replay_reader(client: CanaryClient, job: ClaimedJob) -> Callable[[int], dict[str, Any]]:
@@ -90,18 +107,26 @@ def run_replay_reader(client: CanaryClient, job: ClaimedJob) -> Callable[[int], 
     checkpoint on the server, from the artifact stores this job may read."""
 
     def read(run_id: int) -> dict[str, Any]:
-        live = [c for c in client.list_checkpoints(run_id) if not c.get("deleted_at")]
-        if not live:
-            raise CannotStart(f"replay_from 'run:{run_id}': run {run_id} has no checkpoint left")
-        newest = max(live, key=lambda c: (int(c["step"]), int(c["id"])))
-        state = load_checkpoint(confined_checkpoint(newest["path"], job.artifact_stores()))
+        source = f"replay_from 'run:{run_id}'"
+        state, newest = read_run_checkpoint(client, job, run_id, source=source)
         replay = state.get("replay")
         if not isinstance(replay, dict):
             raise CannotStart(
-                f"replay_from 'run:{run_id}': its checkpoint {newest['id']} (step {newest['step']}) holds no "
-                "replay buffer"
+                f"{source}: its checkpoint {newest['id']} (step {newest['step']}) holds no replay buffer"
             )
         return {**replay, "from_checkpoint": {"id": newest["id"], "step": newest["step"]}}
+
+    return read
+
+
+def run_weights_reader(client: CanaryClient, job: ClaimedJob) -> Callable[[int], dict[str, Any]]:
+    """What reads the checkpoint a run that `warm_start.init_from` names (`run:ID`) starts from: its best
+    (where the server records one), else its newest, from the artifact stores this job may read."""
+
+    def read(run_id: int) -> dict[str, Any]:
+        state, row = read_run_checkpoint(client, job, run_id, source=f"init_from 'run:{run_id}'", best=True)
+        chosen = {"id": row["id"], "step": row["step"], "kept_reason": row.get("kept_reason")}
+        return {**state, "from_checkpoint": chosen}
 
     return read
 
@@ -204,7 +229,13 @@ def run_training(task: TrainingTask, *, files: ControlFiles, stop: StopFlag) -> 
         stop=stop,
     )
     try:
-        result = train(config, sink, resume=resume, run_replay=run_replay_reader(client, job))
+        result = train(
+            config,
+            sink,
+            resume=resume,
+            run_replay=run_replay_reader(client, job),
+            run_weights=run_weights_reader(client, job),
+        )
     finally:
         # Whatever happened, the points logged so far reach the server (or the spool) before we exit; the
         # run's status is the worker's to report, so the run is closed, not finished.

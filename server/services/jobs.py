@@ -19,7 +19,7 @@ from server.errors import InvalidInputError
 from server.job_states import JobStatus
 from server.models import Job, JobEvent, Run
 from server.resume import resolve_resume_from
-from server.services.warm_start import check_replay_from
+from server.services.warm_start import check_warm_start
 from server.webhooks import WebhookURLError, check_webhook_url
 
 REWARD_FIELDS = {"env": "env.id", "reward_scale": "env.reward_scale", "reward_kwargs": "env.reward_kwargs"}
@@ -190,7 +190,7 @@ def submit(
     """
     check_env(config, allowed_modules=allowed_env_modules, maniskill_dir=maniskill_dir)
     check_webhooks(config, allow_private=allow_private_webhooks)
-    check_replay_from(session, config=config)
+    check_warm_start(session, config=config)
     change = reward_change(session, config=config)
     if warnings is not None:
         warnings.extend([change] if change is not None else [])

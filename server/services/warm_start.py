@@ -1,11 +1,13 @@
-"""Submission checks of a run config's `warm_start`: what its offline data names must exist and fit the env.
+"""Submission checks of a run config's `warm_start`: what its data and weights name must exist and fit the env.
 
-A `replay_from` source that the run's worker would fail on is refused at POST /api/jobs instead, with a 422
-naming the source:
-- `demos:FILE` — the file must be a demos file the server can read (an absolute path: the server and the
-  workers each read it from their own working directory) whose observation and action shapes are the env's;
-- `run:ID` — the run must exist, be a SAC run that saved its replay buffer (`checkpoint.save_replay`), still
-  have a checkpoint, and have trained on an env of the same shapes.
+A source that the run's worker would fail on is refused at POST /api/jobs instead, with a 422 naming it:
+- `demos:FILE` (a `replay_from` or `bc.demos` entry) — the file must be a demos file the server can read (an
+  absolute path: the server and the workers each read it from their own working directory) whose observation
+  and action shapes are the env's;
+- `run:ID` of `replay_from` — the run must exist, be a SAC run that saved its replay buffer
+  (`checkpoint.save_replay`), still have a checkpoint, and have trained on an env of the same shapes;
+- `run:ID` of `init_from` — the run must exist, have a run config, still have a checkpoint, and share with
+  this run what its weights rest on (rl.init_from.init_mismatch: algo, env shapes, networks, normalisers).
 The shapes of a Gymnasium env are read from its spaces (rl.demos.env_shapes); a ManiSkill task's are not
 known without its simulator, so for those the trainer checks them when it starts.
 """
@@ -18,34 +20,48 @@ from sqlalchemy.orm import Session
 
 from rl.config import EnvConfig, RunConfig
 from rl.demos import DemosError, EnvShapes, env_shapes, read_demos_header, shape_mismatch, task_mismatch
+from rl.init_from import init_mismatch, init_run_id
 from server.errors import InvalidInputError
 from server.models import Run
 from server.resume import newest_checkpoint
 
+Loc = tuple[str | int, ...]
 
-def _loc(index: int) -> tuple[str | int, ...]:
+
+def _loc(index: int) -> Loc:
     return ("body", "config", "warm_start", "replay_from", index)
 
 
-def check_demos_source(path: str, *, index: int, env: EnvConfig, shapes: EnvShapes | None) -> None:
+def check_demos_source(
+    path: str,
+    *,
+    index: int,
+    env: EnvConfig,
+    shapes: EnvShapes | None,
+    field: str = "replay_from",
+    loc: Loc | None = None,
+) -> None:
     """Refuse a `demos:` source that is not a readable demos file, whose shapes are not the env's, or (for
-    ManiSkill's demonstrations) whose task or control mode is not the run's."""
+    ManiSkill's demonstrations) whose task or control mode is not the run's; `field` names the entry's field
+    in the message, `loc` where it is (default: replay_from's entry `index`)."""
     spec = f"demos:{path}"
+    where = loc if loc is not None else _loc(index)
+    label = f"{field} '{spec}'"
     if not Path(path).is_absolute():
         raise InvalidInputError(
-            f"replay_from '{spec}': give the file's absolute path (the server and each worker read it from "
+            f"{label}: give the file's absolute path (the server and each worker read it from "
             "their own working directory)",
-            loc=_loc(index),
+            loc=where,
         )
     try:
         header = read_demos_header(path)
     except DemosError as exc:
-        raise InvalidInputError(f"replay_from '{spec}': {exc}", loc=_loc(index)) from None
-    mismatch = task_mismatch(header, env, source=f"replay_from '{spec}'")
+        raise InvalidInputError(f"{label}: {exc}", loc=where) from None
+    mismatch = task_mismatch(header, env, source=label)
     if mismatch is None and shapes is not None:
-        mismatch = shape_mismatch(header, shapes, source=f"replay_from '{spec}'")
+        mismatch = shape_mismatch(header, shapes, source=label)
     if mismatch is not None:
-        raise InvalidInputError(mismatch, loc=_loc(index))
+        raise InvalidInputError(mismatch, loc=where)
 
 
 def check_run_source(session: Session, run_id: int, *, index: int, shapes: EnvShapes | None) -> None:
@@ -88,12 +104,64 @@ def check_run_source(session: Session, run_id: int, *, index: int, shapes: EnvSh
         )
 
 
-def check_replay_from(session: Session, *, config: RunConfig) -> None:
-    """Refuse (422, naming the entry) a `warm_start.replay_from` source the run's worker could not use."""
-    sources = config.warm_start.replay_from
-    if not sources:
+def check_init_from(session: Session, *, config: RunConfig, shapes: EnvShapes | None) -> None:
+    """Refuse a `warm_start.init_from` run that is unknown, has no config or no checkpoint left, or differs
+    from this run in what its weights rest on (algo, env shapes, networks, normalisers), naming both sides."""
+    spec = config.warm_start.init_from
+    if spec is None:
+        return
+    loc: Loc = ("body", "config", "warm_start", "init_from")
+    run_id = init_run_id(spec)
+    run = session.get(Run, run_id)
+    if run is None:
+        raise InvalidInputError(f"init_from '{spec}': no such run", loc=loc)
+    try:
+        source = RunConfig.model_validate(run.config or {})
+    except ValueError:
+        raise InvalidInputError(
+            f"init_from '{spec}': run {run_id} has no run config (logged from outside), so no checkpoint "
+            "Canary can load weights from",
+            loc=loc,
+        ) from None
+    if source.algo != config.algo:
+        mismatch = init_mismatch(source, config, source=spec)
+        raise InvalidInputError(mismatch or f"init_from '{spec}': another algo", loc=loc)
+    if newest_checkpoint(session, run_id) is None:
+        raise InvalidInputError(
+            f"init_from '{spec}': run {run_id} has no checkpoint on disk to take its weights from", loc=loc
+        )
+    mismatch = init_mismatch(
+        source, config, source=spec, their_shapes=env_shapes(source.env), our_shapes=shapes
+    )
+    if mismatch is not None:
+        raise InvalidInputError(mismatch, loc=loc)
+
+
+def check_bc(*, config: RunConfig, shapes: EnvShapes | None) -> None:
+    """Refuse a `warm_start.bc.demos` entry the run's worker could not read or that does not fit the env."""
+    bc = config.warm_start.bc
+    if bc is None:
+        return
+    for index, spec in enumerate(bc.demos):
+        loc: Loc = ("body", "config", "warm_start", "bc", "demos", index)
+        path = spec.partition(":")[2]
+        check_demos_source(path, index=index, env=config.env, shapes=shapes, field="bc", loc=loc)
+
+
+def check_warm_start(session: Session, *, config: RunConfig) -> None:
+    """Refuse (422, naming the entry) any `warm_start` source the run's worker could not use."""
+    warm = config.warm_start
+    if not warm.replay_from and warm.init_from is None and warm.bc is None:
         return
     shapes = env_shapes(config.env)
+    check_replay_from(session, config=config, shapes=shapes)
+    check_init_from(session, config=config, shapes=shapes)
+    check_bc(config=config, shapes=shapes)
+
+
+def check_replay_from(session: Session, *, config: RunConfig, shapes: EnvShapes | None) -> None:
+    """Refuse (422, naming the entry) a `warm_start.replay_from` source the run's worker could not use."""
+    sources = config.warm_start.replay_from
     for index, spec in enumerate(sources):
         kind, _, rest = spec.partition(":")
         if kind == "demos":

@@ -15,7 +15,7 @@
   const chart = document.getElementById("compare-chart");
   const FIELDS = ["run_ids", "group", "tag", "status", "include", "metric", "group_by", "x", "center", "band", "points", "threshold", "direction"];
   const GROUP_BY_HINTS = ["group", "algo", "env.id", "env.num_envs", "seed", "sac.batch_size", "sac.policy_lr", "sac.q_lr",
-    "sac.num_q", "sac.replay.kind", "ppo.num_steps", "ppo.learning_rate", "env.staggered_reset"];
+    "sac.num_q", "sac.replay.kind", "ppo.num_steps", "ppo.learning_rate", "env.staggered_reset", "warm_start.replay_from", "warm_start.init_from", "warm_start.bc.demos"];
   let answer = null;
   let clipped = []; // groups whose band runs past the plot's y range: {label, count, points}
 
