@@ -1,29 +1,41 @@
-"""Sweep early stopping (issue 15): the same small grid with and without successive halving, compute and answer.
+"""Sweep early stopping (issue 15): the same grid with and without successive halving, compute and answer.
 
-A real server and local workers (`canary worker`, one torch thread each) run one grid sweep twice: first with
-no pruner, every point trained to the end, then with `early_stop.pruner: successive_halving` on env steps.
-Both sweeps have the same points, seeds and search seed, and a trial is deterministic in its seed, so a point
-the pruner lets through trains exactly as it did in the first sweep. For each it prints the compute used
-(training wall time, time/rollout_time + time/update_time at each trial's last step, summed over trials,
-from the runs' metrics) and the env steps trained, the points pruned and how far past its rung each pruned
-seed trained before the stop reached it; then the compute ratio, and the explicit check: is the pruned
-sweep's best point the full sweep's, or one whose full-sweep score lies within the full best's 95% interval.
+Real servers and local workers (`canary worker`, one torch thread each) run one grid sweep twice: once with no
+pruner, every point trained to the end, once with `early_stop.pruner: successive_halving` on env steps. Both
+sweeps have the same points, seeds and search seed, and a trial is deterministic in its seed, so a point the
+pruner lets through trains exactly as it does in the full sweep. For each it prints the compute used
+(training wall time, time/rollout_time + time/update_time at each trial's last step, summed over trials, from
+the runs' metrics) and the env steps trained, the points pruned and how far past its rung each pruned seed
+trained before the stop reached it; then both ratios (env steps and training seconds), and the best-point
+check: is the pruned sweep's best the full sweep's; if not, does its full-sweep mean lie within the full
+best's 95% interval, and what is its rank among the full sweep's points.
 Goal: pruning saves >= 40% of the compute and finds the same best point (or one within its interval).
 
-The task is PPO on CartPole-v1 (configs/cartpole_ppo.yaml's setting for 40,000 env steps), a grid of learning
-rate × update epochs, 12 points × 2 seeds (with two, a 95% interval is wide: t is 12.7). The score is the env steps until the deterministic eval return
-first reaches 475 (CartPole-v1's own "solved" threshold; a seed that never does counts as its whole run), so
-it does not saturate as the final return does (many points end at 500) and it does not depend on how busy
-the machine is. A point's interval is Student-t 95% over its seeds' scores, from the full sweep. Rungs are at
-5,000, 10,000 and 20,000 env steps (reduction factor 2); none is cut at 5,000 (`min_early_stopping_rate` 1:
-after two evaluations the distance from 475 says little, and the full sweep's best was cut there), and no
-point is cut at a rung until 4 points reached it (`min_points`, the spec's default). One point runs at a time (max_parallel 1, its seeds on the workers).
-The server asks for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat after the rung's
-eval has been sent (the SDK sends every 0.5 s).
+Training seconds are wall-clock seconds, so they grow with the machine's load. By default (`--mode
+concurrent`) the two sweeps run at the same time, each on a server of its own with workers of its own, so
+both see the same load. Once the pruned sweep ends, the full sweep's tail runs on a quieter machine (its
+workers have the cores to themselves), which makes the full sweep's seconds cheaper than they would have been:
+the training-seconds ratio is then conservative, never flattering to pruning. `--mode sequential` runs them
+one after the other on one server (the earlier design: their seconds are comparable only if the load held).
 
-    python bench/bench_sweep.py                    # about 30 minutes on 2 cores at load 10-20
-    python bench/bench_sweep.py --min-early-stopping-rate 0   # cut from 5,000 env steps too
-    python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4 --min-points 1   # a quick check
+The task is PPO on CartPole-v1 (configs/cartpole_ppo.yaml's setting for 40,000 env steps), a grid of learning
+rate x update epochs x entropy coefficient, 4 x 3 x 2 = 24 points x 3 seeds (with three seeds a point's 95%
+interval is +- 4.30 standard errors; with two it was 12.7, and every point lay within the best's). The score
+is the env steps until the deterministic eval return first reaches 475 (CartPole-v1's own "solved"
+threshold; a seed that never does counts as its whole run), so it does not saturate as the final return does
+and it does not depend on how busy the machine is. A point's interval is Student-t 95% over its seeds'
+scores, from the full sweep. Rungs are at 10,000 and 20,000 env steps (min_resource 5,000, reduction factor
+2, `min_early_stopping_rate` 1: no cut after only two evaluations, where the distance from 475 says little;
+the earlier design's runs cut the best point there), and no point is cut at a rung until 4 points reached it
+(`min_points`, the spec's default). One point runs at a time (max_parallel 1), its 3 seeds side by side on
+3 workers per sweep (a rung waits for every live seed, so a seed left queued would hold its point's others
+past the rung). The servers ask for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat
+after the rung's eval has been sent (the SDK sends every 0.5 s).
+
+    nice -n 5 python bench/bench_sweep.py --save sweep.json   # about 35 minutes on 2 shared cores at load 5
+    python bench/bench_sweep.py --report sweep.json           # the figures again, from the saved sweeps
+    python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4 --ent-coefs 0 --min-points 1
+                                                              # a quick check of the machinery
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +106,7 @@ def spec(args: argparse.Namespace, *, pruned: bool) -> dict[str, Any]:
         "parameters": {
             "ppo.learning_rate": {"values": [float(v) for v in args.lrs.split(",")]},
             "ppo.update_epochs": {"values": [int(v) for v in args.epochs.split(",")]},
+            "ppo.ent_coef": {"values": [float(v) for v in args.ent_coefs.split(",")]},
         },
         "seeds": args.seeds,
         "metric": {
@@ -137,30 +151,64 @@ def start_workers(url: str, count: int, logs: Path) -> list[subprocess.Popen[byt
     return workers
 
 
-def run_sweep(client: httpx.Client, body: dict[str, Any], timeout: float) -> tuple[dict[str, Any], float]:
-    """Submit a sweep and wait for it to finish; the sweep as the API answers, and its wall time."""
-    started = time.monotonic()
+@dataclass
+class Running:
+    """A sweep submitted to one server, followed until it ends: its wall time and the load while it ran."""
+
+    name: str
+    client: httpx.Client
+    sweep_id: int
+    planned: int
+    started: float
+    loads: list[float] = field(default_factory=list)
+    sweep: dict[str, Any] | None = None
+    wall: float = 0.0
+
+
+def submit(client: httpx.Client, body: dict[str, Any]) -> Running:
+    """Submit a sweep; the handle `wait_all` follows."""
     response = client.post("/api/sweeps", json=body)
     response.raise_for_status()
-    sweep_id = response.json()["id"]
-    said = 0.0
-    while True:
-        sweep: dict[str, Any] = client.get(f"/api/sweeps/{sweep_id}").json()
-        elapsed = time.monotonic() - started
-        if sweep["state"] != "running":
-            return sweep, elapsed
-        if elapsed > timeout:
-            client.post(f"/api/sweeps/{sweep_id}/cancel")
-            raise SystemExit(f"{body['name']}: not finished after {timeout:.0f} s; cancelled it")
-        if elapsed - said >= 30:
-            said = elapsed
-            points = sweep["counts"]["points"]
-            ended = sum(points[s] for s in ("done", "pruned", "failed", "cancelled"))
+    answer = response.json()
+    return Running(body["name"], client, int(answer["id"]), int(answer["planned_points"]), time.monotonic())
+
+
+def wait_all(sweeps: list[Running], timeout: float) -> None:
+    """Poll the sweeps until each has ended, noting each one's wall time and the 1-min load while it ran."""
+    said = time.monotonic()
+    while any(r.sweep is None for r in sweeps):
+        now = time.monotonic()
+        load = os.getloadavg()[0]
+        for r in sweeps:
+            if r.sweep is not None:
+                continue
+            answer: dict[str, Any] = r.client.get(f"/api/sweeps/{r.sweep_id}").json()
+            r.loads.append(load)
+            if answer["state"] != "running":
+                r.sweep, r.wall = answer, time.monotonic() - r.started
+            elif now - r.started > timeout:
+                r.client.post(f"/api/sweeps/{r.sweep_id}/cancel")
+                raise SystemExit(f"{r.name}: not finished after {timeout:.0f} s; cancelled it")
+        if now - said >= 60:
+            said = now
+            progress = []
+            for r in sweeps:
+                if r.sweep is not None:
+                    progress.append(f"{r.name} ended after {r.wall:.0f} s")
+                    continue
+                points = answer_counts(r)
+                progress.append(f"{r.name} {points}/{r.planned} points")
             print(
-                f"  {body['name']}: {ended}/{sweep['planned_points']} points after {elapsed:.0f} s",
+                f"  after {now - sweeps[0].started:.0f} s (load {load:.1f}): {'; '.join(progress)}",
                 file=sys.stderr,
             )
-        time.sleep(1.0)
+        time.sleep(2.0)
+
+
+def answer_counts(r: Running) -> int:
+    """Points of a running sweep that have ended."""
+    points = r.client.get(f"/api/sweeps/{r.sweep_id}").json()["counts"]["points"]
+    return int(sum(points[s] for s in ("done", "pruned", "failed", "cancelled")))
 
 
 def compute_used(client: httpx.Client, sweep: dict[str, Any]) -> tuple[float, int]:
@@ -169,6 +217,13 @@ def compute_used(client: httpx.Client, sweep: dict[str, Any]) -> tuple[float, in
     runs = client.get("/api/runs", params=query).json()["runs"]
     total = sum(sum(float(r["latest"].get(k, 0.0)) for k in TRAIN_TIME_KEYS) for r in runs)
     return total, len(runs)
+
+
+def load_text(figures: list[float] | None) -> str:
+    if not figures:
+        return ""
+    low, median, high = figures
+    return f" at load {median:.1f} (median; {low:.1f} to {high:.1f})"
 
 
 def params_text(params: dict[str, Any]) -> str:
@@ -196,20 +251,24 @@ def interval_text(found: tuple[float, float, float] | None) -> str:
     return f"{mean:,.0f} [{low:,.0f}, {high:,.0f}]"
 
 
-def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], float, float, int]]) -> None:
-    """The figures: each point in both sweeps, the compute of each, their ratio, and the best-point check."""
+def report(
+    args: argparse.Namespace,
+    results: dict[str, tuple[dict[str, Any], float, float, int]],
+    loads: dict[str, list[float]] | None = None,
+) -> None:
+    """The figures: each point in both sweeps, the compute of each, both ratios, and the best-point check."""
     full, pruned = results["full"][0], results["pruned"][0]
     score = f"env steps to {METRIC} >= {args.threshold:g}"
     print(
         f"sweep: PPO CartPole-v1, {args.timesteps:,} env steps a trial, grid {' x '.join(full['parameters'])} "
-        f"({full['planned_points']} points x {len(full['seeds'])} seeds), {args.workers} workers; score: "
+        f"({full['planned_points']} points x {len(full['seeds'])} seeds), {args.workers} workers a server; score: "
         f"{score} (never: the whole run), lower is better; successive halving, rungs from "
         f"{args.min_resource:,.0f} env steps, reduction factor {args.reduction_factor}, min_early_stopping_rate "
         f"{args.min_early_stopping_rate}, min_points {args.min_points}"
     )
     in_pruned = {params_key(p["params"]): p for p in pruned["points"]}
     lags: list[float] = []
-    print(f"{'point':<38} {'full: score [95%]':<28} pruned sweep")
+    print(f"{'point':<52} {'full: score [95%]':<28} pruned sweep")
     for point in sorted(full["points"], key=lambda p: params_key(p["params"])):
         other = in_pruned.get(params_key(point["params"]))
         if other is None:
@@ -223,7 +282,7 @@ def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], fl
                 there += f", cut at rung {other['rungs'][-1]['rung']} ({cut:,.0f})"
             elif other["state"] == "done":
                 there += f", score {interval_text(interval(other))}"
-        print(f"{params_text(point['params']):<38} {interval_text(interval(point)):<28} {there}")
+        print(f"{params_text(point['params']):<52} {interval_text(interval(point)):<28} {there}")
     for name in ("full", "pruned"):
         sweep, wall, seconds, trials = results[name]
         points = sweep["counts"]["points"]
@@ -231,7 +290,8 @@ def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], fl
         print(
             f"{name:>6}: compute {seconds:7.1f} s of training over {trials} trials; "
             f"{points['done']} points scored, {points['pruned']} pruned, {points['failed']} failed; "
-            f"wall {wall:.0f} s; best {params_text(best['params']) if best else 'none'}"
+            f"wall {wall:.0f} s{load_text((loads or {}).get(name))}; "
+            f"best {params_text(best['params']) if best else 'none'}"
             + (f" (score {best['score']:,.0f})" if best and best["score"] is not None else "")
         )
     steps = {
@@ -250,8 +310,8 @@ def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], fl
     ratio = results["pruned"][2] / results["full"][2] if results["full"][2] > 0 else float("nan")
     saves = ratio <= 0.6
     print(
-        f"compute ratio pruned/full: {ratio:.2f} (saves {1 - ratio:.0%}; goal: saves >= 40%: "
-        f"{'met' if saves else 'not met'})"
+        f"compute (training seconds) ratio pruned/full: {results['pruned'][2]:.1f} / {results['full'][2]:.1f} = "
+        f"{ratio:.2f} (saves {1 - ratio:.0%}; goal: saves >= 40%: {'met' if saves else 'not met'})"
     )
     if full["best"] is None or pruned["best"] is None:
         print("best point: one of the sweeps has none; goal not met")
@@ -294,17 +354,74 @@ def report(args: argparse.Namespace, results: dict[str, tuple[dict[str, Any], fl
     )
 
 
+def stop_workers(workers: list[subprocess.Popen[bytes]]) -> None:
+    """Terminate the workers we started, and make sure they are gone."""
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        try:
+            worker.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            worker.kill()
+
+
+def run_both(args: argparse.Namespace, root: Path) -> dict[str, Running]:
+    """The full and the pruned sweep, at the same time on two servers (concurrent) or one after the other."""
+    env = {"CANARY_HEARTBEAT_SECONDS": "0.5", "CANARY_REAPER_INTERVAL_S": "0.5"}
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    names = ("full", "pruned")
+    # Concurrent: a server and workers per sweep, so neither sweep's trials wait on the other's workers.
+    homes = [root / name for name in names] if args.mode == "concurrent" else [root / "both"]
+    servers: list[subprocess.Popen[bytes]] = []
+    workers: list[subprocess.Popen[bytes]] = []
+    clients: list[httpx.Client] = []
+    try:
+        for home in homes:
+            home.mkdir()
+            server, url = start_server(home / "data", token=TOKEN, env=env, log=home / "server.log")
+            servers.append(server)
+            workers += start_workers(url, args.workers, home)
+            clients.append(httpx.Client(base_url=url, headers=headers, timeout=60))
+        running: dict[str, Running] = {}
+        if args.mode == "concurrent":
+            for name, client in zip(names, clients, strict=True):
+                running[name] = submit(client, spec(args, pruned=name == "pruned"))
+            wait_all(list(running.values()), args.timeout)
+        else:
+            for name in names:
+                running[name] = submit(clients[0], spec(args, pruned=name == "pruned"))
+                wait_all([running[name]], args.timeout)
+        for r in running.values():
+            assert r.sweep is not None
+            r.sweep["compute"] = compute_used(r.client, r.sweep)
+        return running
+    finally:
+        for client in clients:
+            client.close()
+        stop_workers(workers)
+        for server in servers:
+            stop(server)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument(
+        "--mode",
+        choices=("concurrent", "sequential"),
+        default="concurrent",
+        help="run the two sweeps at the same time, each on its own server and workers (default), or one "
+        "after the other on one server",
+    )
+    parser.add_argument("--workers", type=int, default=3, help="workers per server (one per seed by default)")
+    parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--timesteps", type=int, default=40_000)
     parser.add_argument("--lrs", default="0.001,0.0025,0.005,0.01", help="ppo.learning_rate grid")
-    parser.add_argument("--epochs", default="1,2,4", help="ppo.update_epochs grid")
+    parser.add_argument("--epochs", default="2,4,8", help="ppo.update_epochs grid")
+    parser.add_argument("--ent-coefs", default="0,0.01", help="ppo.ent_coef grid")
     parser.add_argument("--threshold", type=float, default=475.0, help="the eval return a point must reach")
-    parser.add_argument("--min-resource", type=float, default=5_000, help="the first rung, in env steps")
+    parser.add_argument("--min-resource", type=float, default=5_000, help="rung 0, in env steps")
     parser.add_argument("--reduction-factor", type=int, default=2)
     parser.add_argument("--min-points", type=int, default=4, help="points at a rung before any is cut there")
     parser.add_argument(
@@ -313,46 +430,41 @@ def main() -> None:
         default=1,
         help="rungs left uncut (Optuna's s): 1 cuts from 10,000",
     )
-    parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per sweep before giving up")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per sweep before giving up")
     parser.add_argument("--save", type=Path, help="also write both sweeps as the API answered them (JSON)")
     parser.add_argument("--report", type=Path, help="print the figures of a --save file instead of running")
     args = parser.parse_args()
     if args.report is not None:
         saved = json.loads(args.report.read_text())
-        print(f"(from {args.report}: load average {saved['load']})")
-        report(args, {name: tuple(value) for name, value in saved["results"].items()})
+        print(f"(from {args.report}: {saved.get('mode', 'sequential')}, load average {saved['load']})")
+        report(args, {name: tuple(value) for name, value in saved["results"].items()}, saved.get("loads"))
         return
     load = [f"{os.getloadavg()[0]:.1f}"]
-
     with tempfile.TemporaryDirectory(prefix="canary-bench-sweep-") as tmp:
-        root = Path(tmp)
-        env = {"CANARY_HEARTBEAT_SECONDS": "0.5", "CANARY_REAPER_INTERVAL_S": "0.5"}
-        server, url = start_server(root / "data", token=TOKEN, env=env, log=root / "server.log")
-        workers = start_workers(url, args.workers, root)
-        results: dict[str, tuple[dict[str, Any], float, float, int]] = {}
-        try:
-            with httpx.Client(
-                base_url=url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60
-            ) as client:
-                for name, prune in (("full", False), ("pruned", True)):
-                    sweep, wall = run_sweep(client, spec(args, pruned=prune), args.timeout)
-                    seconds, trials = compute_used(client, sweep)
-                    results[name] = (sweep, wall, seconds, trials)
-        finally:
-            for worker in workers:
-                worker.terminate()
-            for worker in workers:
-                try:
-                    worker.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    worker.kill()
-            stop(server)
-
+        running = run_both(args, Path(tmp))
     load.append(f"{os.getloadavg()[0]:.1f}")
-    print(f"load average (1 min) at start and end: {', '.join(load)} on {os.cpu_count()} cores")
+    results: dict[str, tuple[dict[str, Any], float, float, int]] = {}
+    for name, r in running.items():
+        assert r.sweep is not None
+        seconds, trials = r.sweep.pop("compute")
+        results[name] = (r.sweep, r.wall, seconds, trials)
+    loads = {name: load_figures(r.loads) for name, r in running.items()}
+    print(
+        f"{args.mode}; load average (1 min, this bench's processes included) at start and end: "
+        f"{', '.join(load)} on {os.cpu_count()} cores"
+    )
     if args.save is not None:
-        args.save.write_text(json.dumps({"load": load, "results": results}))
-    report(args, results)
+        args.save.write_text(
+            json.dumps({"mode": args.mode, "load": load, "loads": loads, "results": results})
+        )
+    report(args, results, loads)
+
+
+def load_figures(samples: list[float]) -> list[float]:
+    """The 1-min load average while a sweep ran: min, median, max of the samples."""
+    if not samples:
+        return []
+    return [round(min(samples), 1), round(statistics.median(samples), 1), round(max(samples), 1)]
 
 
 if __name__ == "__main__":
