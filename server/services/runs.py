@@ -2,13 +2,29 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import json
+from collections.abc import Mapping, Sequence
 from datetime import datetime, timedelta
 from typing import Any, Literal
 
-from sqlalchemy import ColumnElement, and_, cast, exists, false, func, literal_column, not_, or_, select
+from sqlalchemy import (
+    ColumnElement,
+    Text,
+    and_,
+    case,
+    cast,
+    exists,
+    false,
+    func,
+    literal,
+    literal_column,
+    not_,
+    or_,
+    select,
+    type_coerce,
+)
 from sqlalchemy.dialects.postgresql import JSONB
-from sqlalchemy.orm import Session, defer
+from sqlalchemy.orm import Session
 
 from server import queue
 from server.errors import InvalidInputError, NotFoundError
@@ -44,12 +60,24 @@ def _silent(now: datetime, crashed_after: float) -> ColumnElement[bool]:
 
 def shown_status(run: Run, *, now: datetime | None, crashed_after: float | None) -> str:
     """The status a person sees: the stored one, or crashed for a script's run gone silent (see _silent)."""
-    if now is None or crashed_after is None or run.source == "job":
-        return run.status
-    seen = run.last_seen_at or run.created_at
-    if run.status == JobStatus.RUNNING.value and seen < now - timedelta(seconds=crashed_after):
+    return _shown(
+        status=run.status,
+        source=run.source,
+        seen=run.last_seen_at or run.created_at,
+        now=now,
+        crashed_after=crashed_after,
+    )
+
+
+def _shown(
+    *, status: str, source: str, seen: datetime, now: datetime | None, crashed_after: float | None
+) -> str:
+    """shown_status from a run's fields, for the list, which reads columns rather than Run objects."""
+    if now is None or crashed_after is None or source == "job":
+        return status
+    if status == JobStatus.RUNNING.value and seen < now - timedelta(seconds=crashed_after):
         return CRASHED
-    return run.status
+    return status
 
 
 def _status_is(status: str, *, now: datetime | None, crashed_after: float | None) -> ColumnElement[bool]:
@@ -107,23 +135,127 @@ def _copy_path(source: dict[str, Any], target: dict[str, Any], path: str) -> boo
     return False
 
 
-def _config_view(run: Run, paths: Sequence[str] | None) -> dict[str, Any]:
-    """The run's config in full (paths None), at these paths, or none of it (then list_runs never loads it)."""
-    if paths is None:
-        return run.config or {}
-    return config_subset(run.config or {}, paths) if paths else {}
+# A config path is looked up in SQL as every way its dotted parts can group into keys ("a.b.c": a/b/c, a.b/c,
+# a/b.c, a.b.c), since a key may hold dots itself; past these sizes the list decodes whole configs in Python.
+MAX_SQL_PATH_PARTS = 5
+MAX_SQL_LOOKUPS = 256
+
+
+def _key_splits(path: str) -> list[tuple[str, ...]]:
+    """Every grouping of the path's dotted parts into consecutive keys, the whole path as one key first."""
+    parts = path.split(".")
+    splits: list[tuple[str, ...]] = []
+    for cuts in range(2 ** (len(parts) - 1)):
+        keys, current = [], parts[0]
+        for i, part in enumerate(parts[1:]):
+            if cuts >> i & 1:
+                keys.append(current)
+                current = part
+            else:
+                current = f"{current}.{part}"
+        splits.append((*keys, current))
+    return splits
+
+
+def _sql_pathable(paths: Sequence[str]) -> bool:
+    """Whether these paths can be looked up in SQL: few parts, none empty, and no quote or backslash
+    (SQLite's JSON path syntax cannot escape them)."""
+    parts = [p.split(".") for p in dict.fromkeys(paths)]
+    return (
+        all(len(ps) <= MAX_SQL_PATH_PARTS and all(ps) for ps in parts)
+        and not any('"' in p or "\\" in p for p in paths)
+        and sum(2 ** (len(ps) - 1) for ps in parts) <= MAX_SQL_LOOKUPS
+    )
+
+
+def _json_at(session: Session, keys: tuple[str, ...]) -> ColumnElement[Any]:
+    """The JSON text of the config value at these nested keys, NULL where there is none (JSON null is
+    'null'). Only objects are walked into, as config_subset does: a key never indexes an array."""
+    stored = Run.__table__.c.config
+    if session.get_bind().dialect.name == "postgresql":
+        objects = [func.json_typeof(stored) == "object"] + [
+            func.json_typeof(func.json_extract_path(stored, *keys[:i])) == "object"
+            for i in range(1, len(keys))
+        ]
+        return case((and_(*objects), cast(func.json_extract_path(stored, *keys), Text)))
+    config = type_coerce(stored, Text)  # the stored text, which the JSON type would decode
+    # SQLite: a stored config may hold bare NaN/Infinity (Python's json writes them), which its JSON functions
+    # refuse with an error; such a row reads NULL here, and _list_configs reads it in Python.
+    label = "$" + "".join(f'."{key}"' for key in keys)
+    at: ColumnElement[str] = config.op("->", return_type=Text)(literal(label, Text))
+    return case((func.json_valid(config) == 1, at))
+
+
+def _config_columns(
+    session: Session, paths: Sequence[str]
+) -> tuple[list[ColumnElement[Any]], list[tuple[str, tuple[str, ...]]]]:
+    """The SQL columns that read the config at these paths, each with its (path, keys); on SQLite the last
+    column says whether the stored config is JSON its functions read (see _json_at)."""
+    columns: list[ColumnElement[Any]] = []
+    found: list[tuple[str, tuple[str, ...]]] = []
+    for path in dict.fromkeys(paths):
+        for keys in _key_splits(path):
+            columns.append(_json_at(session, keys))
+            found.append((path, keys))
+    if session.get_bind().dialect.name != "postgresql":
+        columns.append(func.json_valid(type_coerce(Run.__table__.c.config, Text)))
+    return columns, found
+
+
+def _subset_from_columns(
+    values: Sequence[str | None], found: Sequence[tuple[str, tuple[str, ...]]]
+) -> dict[str, Any] | None:
+    """config_subset built from the columns _config_columns read, or None where SQL cannot tell: a path
+    found under two groupings of its keys (config_subset picks by the config's key order)."""
+    out: dict[str, Any] = {}
+    seen: set[str] = set()
+    for (path, keys), text in zip(found, values, strict=True):
+        if text is None:
+            continue
+        if path in seen:
+            return None
+        seen.add(path)
+        branch = out
+        for key in keys[:-1]:
+            branch = branch.setdefault(key, {})
+        branch[keys[-1]] = json.loads(text)
+    return out
+
+
+def _list_configs(
+    session: Session, rows: Sequence[Any], found: Sequence[tuple[str, tuple[str, ...]]], paths: Sequence[str]
+) -> dict[int, dict[str, Any]]:
+    """Each listed run's config at these paths, from the columns SQL read (see _config_columns); the rare
+    run SQL cannot answer for is read in full and cut in Python, to the same result."""
+    start, end = len(_FIELDS), len(_FIELDS) + len(found)
+    sqlite = session.get_bind().dialect.name != "postgresql"
+    out: dict[int, dict[str, Any]] = {}
+    unsure: list[int] = []
+    for row in rows:
+        readable = not sqlite or row[end] == 1
+        subset = _subset_from_columns(row[start:end], found) if readable else None
+        if subset is None:
+            unsure.append(row.id)
+        else:
+            out[row.id] = subset
+    if unsure:
+        for run_id, config in session.execute(select(Run.id, Run.config).where(Run.id.in_(unsure))):
+            out[run_id] = config_subset(config or {}, paths)
+    return out
 
 
 def _describe(
     session: Session,
-    runs: Sequence[Run],
+    runs: Sequence[Mapping[Any, Any]],
     *,
+    configs: Mapping[int, dict[str, Any]],
     now: datetime | None,
     crashed_after: float | None,
-    config_paths: Sequence[str] | None = None,
     latest_keys: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
-    ids = [r.id for r in runs]
+    """The API's view of these runs (their columns, config as given) with status, progress, alert counts,
+    the last job and the latest metric values, read in one query each for all of them."""
+    ids = [r["id"] for r in runs]
     counts: dict[int, int] = {}
     jobs: dict[int, int] = {}
     if ids:
@@ -143,22 +275,34 @@ def _describe(
     out = []
     for run in runs:
         progress = None
-        if run.total_timesteps and run.last_step is not None:
-            progress = max(0.0, min(1.0, run.last_step / run.total_timesteps))
+        total, step = run["total_timesteps"], run["last_step"]
+        if total and step is not None:
+            progress = max(0.0, min(1.0, step / total))
+        run_id = run["id"]
         out.append(
             {
-                **{c.key: getattr(run, c.key) for c in Run.__table__.columns if c.key != "config"},
-                "status": shown_status(run, now=now, crashed_after=crashed_after),
-                "tags": run.tags or [],
-                "config": _config_view(run, config_paths),
-                "summary": run.summary or {},
+                **{key: run[key] for key in _FIELDS},
+                "status": _shown(
+                    status=run["status"],
+                    source=run["source"],
+                    seen=run["last_seen_at"] or run["created_at"],
+                    now=now,
+                    crashed_after=crashed_after,
+                ),
+                "tags": run["tags"] or [],
+                "config": configs.get(run_id, {}),
+                "summary": run["summary"] or {},
                 "progress": progress,
-                "alerts_count": counts.get(run.id, 0),
-                "latest": latest.get(run.id, {}),
-                "job_id": jobs.get(run.id),
+                "alerts_count": counts.get(run_id, 0),
+                "latest": latest.get(run_id, {}),
+                "job_id": jobs.get(run_id),
             }
         )
     return out
+
+
+# The run's own columns the API shows as they are stored (config is cut to the paths asked for).
+_FIELDS = [c.key for c in Run.__table__.columns if c.key != "config"]
 
 
 def run_filters(
@@ -267,26 +411,49 @@ def list_runs(
         Run.id.desc() if descending else Run.id,
     ]
     total = session.scalar(select(func.count()).select_from(Run).where(*where)) or 0
-    query = select(Run).where(*where).order_by(*order).limit(limit).offset(offset)
-    if config_paths is not None and not config_paths:
-        query = query.options(defer(Run.config, raiseload=True))  # no config asked for: none decoded
-    runs = session.scalars(query).all()
+    # Columns, not Run objects, and of the config only the paths asked for, read by SQL's JSON functions:
+    # decoding 1,000 whole configs in Python to keep three fields of each was most of the list's time.
+    columns: list[ColumnElement[Any]] = [Run.__table__.c[key] for key in _FIELDS]
+    found: list[tuple[str, tuple[str, ...]]] = []
+    whole = config_paths is None or not _sql_pathable(config_paths)
+    if whole:
+        columns.append(Run.__table__.c.config)
+    elif config_paths:
+        extra, found = _config_columns(session, config_paths)
+        columns.extend(extra)
+    query = select(*columns).where(*where).order_by(*order).limit(limit).offset(offset)
+    rows = session.execute(query).all()
+    if whole:
+        configs = {row.id: _cut(row.config, config_paths) for row in rows}
+    elif config_paths:
+        configs = _list_configs(session, rows, found, config_paths)
+    else:
+        configs = {}
     described = _describe(
         session,
-        runs,
+        [row._mapping for row in rows],
+        configs=configs,
         now=now,
         crashed_after=crashed_after,
-        config_paths=config_paths,
         latest_keys=latest_keys,
     )
     return described, total
 
 
+def _cut(config: dict[str, Any] | None, paths: Sequence[str] | None) -> dict[str, Any]:
+    """A config in full (paths None) or at these paths."""
+    return config or {} if paths is None else config_subset(config or {}, paths)
+
+
 def run_detail(
     session: Session, *, run_id: int, now: datetime | None = None, crashed_after: float | None = None
 ) -> dict[str, Any]:
-    """One run as the list shows it."""
-    return _describe(session, [get_run(session, run_id)], now=now, crashed_after=crashed_after)[0]
+    """One run as the list shows it, with its config in full."""
+    run = get_run(session, run_id)
+    fields = {key: getattr(run, key) for key in _FIELDS}
+    return _describe(
+        session, [fields], configs={run.id: run.config or {}}, now=now, crashed_after=crashed_after
+    )[0]
 
 
 def create_run(
