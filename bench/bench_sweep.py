@@ -251,6 +251,35 @@ def interval_text(found: tuple[float, float, float] | None) -> str:
     return f"{mean:,.0f} [{low:,.0f}, {high:,.0f}]"
 
 
+@dataclass
+class BestCheck:
+    """Where the pruned sweep's best point stands in the full sweep: the same point, within the full best's
+    interval, and its rank among the full sweep's points (1 + the points with a strictly better mean)."""
+
+    full_best: dict[str, Any]
+    found: dict[str, Any]
+    same: bool
+    within: bool
+    rank: int
+    points: int
+    tied: int  # points whose full-sweep mean lies within the full best's interval, the best included
+
+
+def best_check(full: dict[str, Any], pruned: dict[str, Any]) -> BestCheck:
+    """The best-point half of the goal, judged on the full sweep's scores (lower is better: a time)."""
+    by_key = {params_key(p["params"]): p for p in full["points"]}
+    full_best = by_key[params_key(full["best"]["params"])]
+    found = by_key[params_key(pruned["best"]["params"])]
+    band = interval(full_best)
+    means = {params_key(p["params"]): m[0] for p in full["points"] if (m := interval(p)) is not None}
+    mine = means.get(params_key(found["params"]))
+    within = band is not None and mine is not None and band[1] <= mine <= band[2]
+    rank = 1 + sum(1 for m in means.values() if mine is not None and m < mine)
+    tied = sum(1 for m in means.values() if band is not None and band[1] <= m <= band[2])
+    same = params_key(found["params"]) == params_key(full_best["params"])
+    return BestCheck(full_best, found, same, within, rank, len(full["points"]), tied)
+
+
 def report(
     args: argparse.Namespace,
     results: dict[str, tuple[dict[str, Any], float, float, int]],
@@ -316,31 +345,16 @@ def report(
     if full["best"] is None or pruned["best"] is None:
         print("best point: one of the sweeps has none; goal not met")
         return
-    by_key = {params_key(p["params"]): p for p in full["points"]}
-    full_best = by_key[params_key(full["best"]["params"])]
-    found = by_key[params_key(pruned["best"]["params"])]
-    best_band = interval(full_best)
-    tied = [
-        params_text(p["params"])
-        for p in full["points"]
-        if best_band is not None
-        and (mine := interval(p)) is not None
-        and best_band[1] <= mine[0] <= best_band[2]
-    ]
+    check = best_check(full, pruned)
+    full_best, found = check.full_best, check.found
     print(
-        f"full sweep's best: {params_text(full_best['params'])}, score {interval_text(best_band)}; "
-        f"{len(tied)} of {len(full['points'])} points' full-sweep scores lie within it"
+        f"full sweep's best: {params_text(full_best['params'])}, score {interval_text(interval(full_best))}; "
+        f"{check.tied} of {check.points} points' full-sweep scores lie within it"
     )
-    same = found is full_best
-    found_band = interval(found)
-    within = (
-        found_band is not None and best_band is not None and best_band[1] <= found_band[0] <= best_band[2]
-    )
-    ranked = sorted(full["points"], key=lambda p: (p["score"] is None, p["score"]))
-    rank = next(i for i, p in enumerate(ranked) if p is found) + 1
+    same, within = check.same, check.within
     print(
-        f"pruned sweep's best: {params_text(found['params'])}, its full-sweep score {interval_text(found_band)} "
-        f"(rank {rank} of {len(ranked)} in the full sweep): "
+        f"pruned sweep's best: {params_text(found['params'])}, its full-sweep score "
+        f"{interval_text(interval(found))} (rank {check.rank} of {check.points} in the full sweep): "
         + ("the same best point" if same else f"{'within' if within else 'outside'} the full best's interval")
     )
     full_best_there = in_pruned.get(params_key(full_best["params"]))
