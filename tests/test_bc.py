@@ -15,6 +15,7 @@ import pytest
 import torch
 from fastapi.testclient import TestClient
 
+from canary.commands.submit import with_demos_paths_from
 from rl import ppo, sac
 from rl.bc import BCData, kept_weight, sac_actor_nll, squashed_gaussian_nll
 from rl.config import BCKeepConfig, RunConfig
@@ -308,3 +309,16 @@ def test_submission_takes_bc_demos_that_fit_and_the_run_records_them(
     run = client.get(f"/api/runs/{answer.json()['jobs'][0]['run_id']}").json()
     assert run["config"]["warm_start"]["bc"] == {**bc, "lr": 1e-3, "batch_size": 256}
     assert run["config"]["warm_start"]["warmup"] == "policy"
+
+
+def test_canary_submit_sends_relative_bc_demos_paths_as_absolute_ones(tmp_path: Path) -> None:
+    body: dict[str, Any] = {
+        "algo": "sac",
+        "warm_start": {"bc": {"demos": ["demos:data/p.npz", "demos:/abs/d.npz"], "steps": 5}},
+    }
+    sent = with_demos_paths_from(body, tmp_path / "configs")
+    assert sent["warm_start"]["bc"] == {
+        "demos": [f"demos:{(tmp_path / 'configs' / 'data' / 'p.npz').resolve()}", "demos:/abs/d.npz"],
+        "steps": 5,
+    }
+    assert body["warm_start"]["bc"]["demos"][0] == "demos:data/p.npz"  # the loaded config is left as it was

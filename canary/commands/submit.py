@@ -84,21 +84,32 @@ def read_config(path: str) -> RunConfig:
 
 
 def with_demos_paths_from(body: dict[str, Any], config_dir: Path) -> dict[str, Any]:
-    """`body` with each relative `demos:FILE` of warm_start.replay_from made absolute from the config's folder.
+    """`body` with each relative `demos:FILE` of warm_start.replay_from and warm_start.bc.demos made absolute
+    from the config's folder.
 
     The server and the workers read the file from their own working directories, so a path relative to
     where the config file lies is resolved here, where that is known."""
     warm_start = body.get("warm_start")
-    if not isinstance(warm_start, dict) or not warm_start.get("replay_from"):
+    if not isinstance(warm_start, dict):
         return body
-    sources = []
-    for source in warm_start["replay_from"]:
-        kind, _, rest = str(source).partition(":")
-        if kind == "demos" and rest:
-            path = Path(rest).expanduser()
-            source = f"demos:{path if path.is_absolute() else (config_dir / path).resolve()}"
-        sources.append(source)
-    return {**body, "warm_start": {**warm_start, "replay_from": sources}}
+
+    def absolute(sources: list[Any]) -> list[Any]:
+        out = []
+        for source in sources:
+            kind, _, rest = str(source).partition(":")
+            if kind == "demos" and rest:
+                path = Path(rest).expanduser()
+                source = f"demos:{path if path.is_absolute() else (config_dir / path).resolve()}"
+            out.append(source)
+        return out
+
+    sent = dict(warm_start)
+    if isinstance(warm_start.get("replay_from"), list) and warm_start["replay_from"]:
+        sent["replay_from"] = absolute(warm_start["replay_from"])
+    bc = warm_start.get("bc")
+    if isinstance(bc, dict) and isinstance(bc.get("demos"), list):
+        sent["bc"] = {**bc, "demos": absolute(bc["demos"])}
+    return {**body, "warm_start": sent} if sent != warm_start else body
 
 
 def progress(job: Mapping[str, Any], run: Mapping[str, Any]) -> tuple[int, int, float, str]:
