@@ -44,6 +44,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -261,13 +262,69 @@ def per_seed_text(t: dict[str, Any], seeds: dict[int, int], fmt: str) -> str:
     return ", ".join(out)
 
 
+@dataclass(frozen=True)
+class ArmRow:
+    """One arm's line of the table: Compare's time-to-threshold on both axes, its ratio to cold, the verdict."""
+
+    arm: str
+    by_time: dict[str, Any]
+    by_step: dict[str, Any]
+    ratio: float | None
+    step_ratio: float | None
+    verdict: str
+
+
+def ratio_to(mean: float | None, base: float | None) -> float | None:
+    """mean / base, or None where either is missing (a group that never reached the threshold)."""
+    return mean / base if mean is not None and base else None
+
+
+def verdict(arm: str, t: dict[str, Any], ratio: float | None) -> str:
+    """Met when every seed reached the threshold and the mean time is at most GOAL_RATIO of the cold start's."""
+    if arm == "cold":
+        return "(the baseline)"
+    if ratio is None:
+        return "not met: " + ("no seed reached it" if t["mean"] is None else "cold never reached it")
+    if t["reached"] < t["n_runs"]:
+        return f"not met: {t['n_runs'] - t['reached']} of {t['n_runs']} seeds never reached it"
+    return "met" if ratio <= GOAL_RATIO else "not met"
+
+
+def arm_rows(saved: dict[str, Any]) -> list[ArmRow]:
+    """The table's rows, in the arms' order, from the two Compare answers a run of the bench saved."""
+    arm_runs: dict[str, list[int]] = {k: list(v) for k, v in saved["arm_runs"].items()}
+    by_time = arm_of_groups(saved["compare"]["train_time"], arm_runs)
+    by_step = arm_of_groups(saved["compare"]["step"], arm_runs)
+    cold_time = by_time["cold"]["time_to_threshold"]["mean"] if "cold" in by_time else None
+    cold_steps = by_step["cold"]["time_to_threshold"]["mean"] if "cold" in by_step else None
+    rows = []
+    for arm in arm_runs:
+        t, s = by_time[arm]["time_to_threshold"], by_step[arm]["time_to_threshold"]
+        ratio = ratio_to(t["mean"], cold_time)
+        rows.append(ArmRow(arm, t, s, ratio, ratio_to(s["mean"], cold_steps), verdict(arm, t, ratio)))
+    return rows
+
+
+def bc_time_check(saved: dict[str, Any]) -> tuple[float, float] | None:
+    """bc's pre-training seconds (median over its runs, from its bc/nll points' wall times) beside the bc
+    runs' excess training seconds over the cold runs' at the first evaluation; None without both arms.
+
+    The excess is what the training wall time counts of the pre-training: about the span if it is counted,
+    about 0 if not.
+    """
+    first, spans = saved.get("first_eval", {}), saved.get("bc_span", {})
+    cold = [first[str(r)][1] for r in saved["arm_runs"].get("cold", []) if first.get(str(r))]
+    bc = [first[str(r)][1] for r in saved["arm_runs"].get("bc", []) if first.get(str(r))]
+    span = [spans[str(r)] for r in saved["arm_runs"].get("bc", []) if spans.get(str(r)) is not None]
+    if not cold or not bc or not span:
+        return None
+    return statistics.median(span), statistics.median(bc) - statistics.median(cold)
+
+
 def report(saved: dict[str, Any]) -> None:
     """The table: per arm the seeds reaching the threshold, time and env steps to it, ratio to cold, verdict."""
     setting = saved["setting"]
-    arm_runs: dict[str, list[int]] = {k: list(v) for k, v in saved["arm_runs"].items()}
     seeds = {int(k): int(v) for k, v in saved["seeds"].items()}
-    by_time = arm_of_groups(saved["compare"]["train_time"], arm_runs)
-    by_step = arm_of_groups(saved["compare"]["step"], arm_runs)
     print(
         f"SAC Pendulum-v1 (configs/pendulum_sac.yaml's setting), {setting['timesteps']:,} env steps a run, "
         f"eval every {setting['eval_every']:,} steps ({setting['eval_episodes']} deterministic episodes); "
@@ -281,67 +338,54 @@ def report(saved: dict[str, Any]) -> None:
         f"steps, best {saved['partial']['best']:.1f}); demos: {setting['episodes']} episodes of the teacher's "
         f"mode, mean return {saved['demos_return']:.1f}; bc: {setting['bc_steps']:,} pre-training steps"
     )
-    cold = by_time.get("cold", {}).get("time_to_threshold")
-    cold_mean = cold["mean"] if cold is not None else None
-    cold_steps = by_step.get("cold", {}).get("time_to_threshold")
-    head = (
+    print(
         f"{'arm':<18} {'reached':>7}  {'train s to threshold [95%]':<28} {'ratio':>6}  "
         f"{'env steps to threshold [95%]':<30} verdict (<= {GOAL_RATIO}x cold's time)"
     )
-    print(head)
     details = []
-    for arm in arm_runs:
-        t = by_time[arm]["time_to_threshold"]
-        s = by_step[arm]["time_to_threshold"]
-        ratio = t["mean"] / cold_mean if t["mean"] is not None and cold_mean else None
-        step_ratio = (
-            s["mean"] / cold_steps["mean"]
-            if s["mean"] is not None and cold_steps and cold_steps["mean"]
-            else None
-        )
-        if arm == "cold":
-            verdict = "(the baseline)"
-        elif ratio is None:
-            verdict = "not met: " + ("no seed reached it" if t["mean"] is None else "cold never reached it")
-        elif t["reached"] < t["n_runs"]:
-            verdict = f"not met: {t['n_runs'] - t['reached']} of {t['n_runs']} seeds never reached it"
-        else:
-            verdict = "met" if ratio <= GOAL_RATIO else "not met"
-        ratio_text = "—" if ratio is None else f"{ratio:.2f}"
+    for row in arm_rows(saved):
+        t, s = row.by_time, row.by_step
+        ratio_text = "—" if row.ratio is None else f"{row.ratio:.2f}"
         print(
-            f"{arm:<18} {t['reached']:>3} of {t['n_runs']}  {interval_text(t, '.1f'):<28} {ratio_text:>6}  "
-            f"{interval_text(s, ',.0f'):<30} {verdict}"
+            f"{row.arm:<18} {t['reached']:>3} of {t['n_runs']}  {interval_text(t, '.1f'):<28} {ratio_text:>6}  "
+            f"{interval_text(s, ',.0f'):<30} {row.verdict}"
         )
         details.append(
-            f"  {arm} ({ARM_TEXT[arm]}): train s {per_seed_text(t, seeds, '.1f')}; env steps "
+            f"  {row.arm} ({ARM_TEXT[row.arm]}): train s {per_seed_text(t, seeds, '.1f')}; env steps "
             f"{per_seed_text(s, seeds, ',.0f')}"
-            + (f"; env-step ratio {step_ratio:.2f}" if step_ratio is not None else "")
+            + (f"; env-step ratio {row.step_ratio:.2f}" if row.step_ratio is not None else "")
         )
     print("per seed:")
     print("\n".join(details))
     first = saved.get("first_eval", {})
     if first:
+        print("training seconds logged with each run's first evaluation (step: seconds):")
+        for arm, runs in saved["arm_runs"].items():
+            got = [first[str(r)] for r in runs if first.get(str(r))]
+            print(f"  {arm}: " + ", ".join(f"{int(step):,}: {sec:.2f} s" for step, sec in got))
+    check = bc_time_check(saved)
+    if check is not None:
+        span, excess = check
+        counted = excess >= 0.5 * span
         print(
-            "training seconds logged with each run's first evaluation (step, seconds), which for bc includes "
-            "its pre-training:"
-        )
-        for arm in arm_runs:
-            got = [first[str(r)] for r in arm_runs[arm] if first.get(str(r))]
-            text = ", ".join(f"{int(step):,}: {sec:.2f} s" for step, sec in got)
-            print(f"  {arm}: {text}")
-        cold_first = [first[str(r)][1] for r in arm_runs.get("cold", []) if first.get(str(r))]
-        bc_first = [first[str(r)][1] for r in arm_runs.get("bc", []) if first.get(str(r))]
-        if cold_first and bc_first:
-            excess = statistics.median(bc_first) - statistics.median(cold_first)
-            print(
-                f"  bc's excess over cold at the first evaluation: {excess:.2f} s (median); "
-                + (
-                    "the pre-training is in the training wall time"
-                    if excess > 0.5
-                    else "about 0: the pre-training is NOT in the training wall time"
-                )
+            f"bc pre-training took {span:.2f} s (median, from its bc/nll points' wall times); the bc runs' "
+            f"training seconds at the first evaluation exceed the cold runs' by {excess:.2f} s: the pre-training "
+            + (
+                "is counted in the training wall time"
+                if counted
+                else "is NOT counted in the training wall time"
             )
+        )
     print(f"load average (1 min) at start and end: {', '.join(saved['load'])}; wall {saved['wall']:.0f} s")
+
+
+def bc_span(client: httpx.Client, run_id: int) -> float | None:
+    """Seconds between a bc run's first and last bc/nll points: its pre-training, less its first few steps."""
+    response = client.get(f"/api/runs/{run_id}/metrics", params={"key": "bc/nll", "x": "step"})
+    if response.status_code != 200:
+        return None
+    walls = [w for w in response.json()["buckets"]["wall_time"] if w is not None]
+    return max(walls) - min(walls) if len(walls) > 1 else None
 
 
 def best_return(client: httpx.Client, run_id: int) -> float:
@@ -418,6 +462,7 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
                 x: compare(client, run_ids, x=x, threshold=args.threshold) for x in ("train_time", "step")
             }
             first = {str(r): first_eval_train_time(client, r) for r in run_ids}
+            spans = {str(r): bc_span(client, r) for r in arm_runs.get("bc", [])}
             saved = {
                 "setting": setting,
                 "teacher": {"run_id": teacher, "best": best_return(client, teacher)},
@@ -427,6 +472,7 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
                 "seeds": seeds,
                 "compare": answers,
                 "first_eval": first,
+                "bc_span": spans,
             }
     finally:
         for worker in workers:
