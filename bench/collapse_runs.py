@@ -1319,11 +1319,14 @@ HELDOUT_7: list[RunSpec] = [
         _SAC7_STEPS,
         42,
         "json",
-        "collapse",
-        ("episode_length_crash", "return_crash"),
+        "healthy",
+        (),
         Intervention("reward_alive_penalty", 8000, {"value": -1.0}),
         hparams=_SAC_INVPEND,
-        note="reward changed to -1 per step mid-run: the agent learns to fall; the logged return is the original",
+        note="reward changed to -1 per step mid-run, labelled episode_length_crash and return_crash before "
+        "training; the 100-episode mean return (and length) kept climbing after the onset, 72 -> 98 at the end "
+        "(145% of its pre-onset progress kept; the buffer's old rewards dilute the change): healthy by the "
+        "outcome rule",
     ),
     _sac7(
         "sb3_sac_invpendulum_native_noisy_batch16_s43",

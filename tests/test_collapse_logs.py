@@ -70,6 +70,7 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
             "heldout4",
             "heldout5",
             "heldout6",
+            "heldout7",
         ), name
 
 
