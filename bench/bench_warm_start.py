@@ -25,10 +25,13 @@ ratio of the arm's mean time to the cold start's, the env steps; and the verdict
 
 A bc run's pre-training is compute spent before the first env step, so its training wall time must include
 it: the bench reads each run's training seconds at its first evaluation (step 504, when RL updates have barely
-begun: learning_starts is 500) and prints the bc runs' excess over the cold runs' there.
+begun: learning_starts is 500) and prints the bc runs' excess over the cold runs' there, beside the span of
+the pre-training's own bc/nll points. Reaching the threshold once is not staying there: per seed it also
+prints the worst eval return from the first crossing on, and the last.
 
     nice -n 5 python bench/bench_warm_start.py --save warm.json    # about 30-40 minutes on 2 cores at load ~5
     python bench/bench_warm_start.py --report warm.json             # print the figures of a saved run again
+    python bench/bench_warm_start.py --data DIR --refresh warm.json # read them again from the data kept in DIR
     python bench/bench_warm_start.py --quick                        # a tiny end-to-end check (a few minutes)
     python bench/bench_warm_start.py --arms cold,replay_from        # only some arms
 """
@@ -321,6 +324,19 @@ def bc_time_check(saved: dict[str, Any]) -> tuple[float, float] | None:
     return statistics.median(span), statistics.median(bc) - statistics.median(cold)
 
 
+def after_text(after: dict[str, dict[str, float | None]], runs: list[int], seeds: dict[int, int]) -> str:
+    """Per seed, the worst eval return once the threshold was reached, and the last: does the arm stay there?"""
+    got = [(seeds.get(r, 0), after[str(r)]) for r in runs if str(r) in after]
+    if not got:
+        return ""
+    parts = [
+        f"s{seed}: " + ("—" if a["worst"] is None else f"{a['worst']:.0f}") + f" / {a['final']:.0f}"
+        for seed, a in sorted(got)
+        if a["final"] is not None
+    ]
+    return "; after reaching, worst / last eval return " + ", ".join(parts)
+
+
 def report(saved: dict[str, Any]) -> None:
     """The table: per arm the seeds reaching the threshold, time and env steps to it, ratio to cold, verdict."""
     setting = saved["setting"]
@@ -354,6 +370,7 @@ def report(saved: dict[str, Any]) -> None:
             f"  {row.arm} ({ARM_TEXT[row.arm]}): train s {per_seed_text(t, seeds, '.1f')}; env steps "
             f"{per_seed_text(s, seeds, ',.0f')}"
             + (f"; env-step ratio {row.step_ratio:.2f}" if row.step_ratio is not None else "")
+            + after_text(saved.get("after", {}), saved["arm_runs"][row.arm], seeds)
         )
     print("per seed:")
     print("\n".join(details))
@@ -403,6 +420,41 @@ def demos_return(path: Path) -> float:
     ends = np.cumsum(lengths)
     starts = ends - lengths
     return float(np.mean([rewards[a:b].sum() for a, b in zip(starts, ends, strict=True)]))
+
+
+def after_reaching(client: httpx.Client, run_id: int, threshold: float) -> dict[str, float | None]:
+    """A run's eval returns from its first at the threshold on: the worst of them and the last (None if never)."""
+    series = client.get(f"/api/runs/{run_id}/metrics", params={"key": METRIC, "x": "step"}).json()["buckets"]
+    values = [float(v) for v in series["last"] if v is not None]
+    hit = next((i for i, v in enumerate(values) if v >= threshold), None)
+    return {
+        "worst": None if hit is None else min(values[hit:]),
+        "final": values[-1] if values else None,
+    }
+
+
+def read_figures(client: httpx.Client, saved: dict[str, Any]) -> None:
+    """Read the figures of the arms' runs into `saved`: Compare's answers on both axes, each run's training
+    seconds at its first evaluation, bc's pre-training spans, and each run's eval returns after reaching."""
+    arm_runs: dict[str, list[int]] = saved["arm_runs"]
+    threshold = float(saved["setting"]["threshold"])
+    run_ids = [r for runs in arm_runs.values() for r in runs]
+    saved["compare"] = {x: compare(client, run_ids, x=x, threshold=threshold) for x in ("train_time", "step")}
+    saved["first_eval"] = {str(r): first_eval_train_time(client, r) for r in run_ids}
+    saved["bc_span"] = {str(r): bc_span(client, r) for r in arm_runs.get("bc", [])}
+    saved["after"] = {str(r): after_reaching(client, r, threshold) for r in run_ids}
+
+
+def refresh(path: Path, data: Path) -> None:
+    """Read the figures of a saved bench again from the server data it kept (--data), into the same file."""
+    saved = json.loads(path.read_text())
+    server, url = start_server(data / "data", token=TOKEN, log=data / "server-refresh.log")
+    try:
+        with httpx.Client(base_url=url, timeout=120) as client:
+            read_figures(client, saved)
+    finally:
+        stop(server)
+    path.write_text(json.dumps(saved))
 
 
 def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
@@ -457,12 +509,6 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
                     arm_runs[arm].append(job["run_id"])
                     seeds[job["run_id"]] = seed
             wait_jobs(client, jobs, args.timeout, "arms")
-            run_ids = [r for runs in arm_runs.values() for r in runs]
-            answers = {
-                x: compare(client, run_ids, x=x, threshold=args.threshold) for x in ("train_time", "step")
-            }
-            first = {str(r): first_eval_train_time(client, r) for r in run_ids}
-            spans = {str(r): bc_span(client, r) for r in arm_runs.get("bc", [])}
             saved = {
                 "setting": setting,
                 "teacher": {"run_id": teacher, "best": best_return(client, teacher)},
@@ -470,10 +516,8 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
                 "demos_return": demos_return(demos),
                 "arm_runs": arm_runs,
                 "seeds": seeds,
-                "compare": answers,
-                "first_eval": first,
-                "bc_span": spans,
             }
+            read_figures(client, saved)
     finally:
         for worker in workers:
             worker.terminate()
@@ -511,7 +555,17 @@ def main() -> None:
     parser.add_argument("--data", type=Path, help="keep the server's data here (else a temporary folder)")
     parser.add_argument("--save", type=Path, help="also write the figures and Compare's answers (JSON)")
     parser.add_argument("--report", type=Path, help="print the figures of a --save file instead of running")
+    parser.add_argument(
+        "--refresh",
+        type=Path,
+        help="with --data: read a --save file's figures again from the data kept there",
+    )
     args = parser.parse_args()
+    if args.refresh is not None:
+        if args.data is None:
+            parser.error("--refresh needs --data, the folder the bench kept its server's data in")
+        refresh(args.refresh, args.data)
+        args.report = args.refresh
     if args.report is not None:
         report(json.loads(args.report.read_text()))
         return
