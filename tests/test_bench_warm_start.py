@@ -128,6 +128,13 @@ def test_per_seed_text_names_each_seed_and_where_a_censored_one_stopped(bench: M
     assert bench.per_seed_text(t, {7: 1, 8: 2}, ".1f") == "s1: 12.2, s2: never (to 100.0)"
 
 
+def test_after_text_gives_each_seed_its_worst_return_after_reaching_and_its_last(bench: ModuleType) -> None:
+    after = {"7": {"worst": -648.4, "final": -159.0}, "8": {"worst": None, "final": -900.0}}
+    text = bench.after_text(after, [8, 7], {7: 1, 8: 2})
+    assert text == "; after reaching, worst / last eval return s1: -648 / -159, s2: — / -900"
+    assert bench.after_text({}, [7], {7: 1}) == ""
+
+
 @pytest.mark.slow
 def test_quick_run_end_to_end(tmp_path: Path) -> None:
     """--quick on a real server with real workers: the teacher, its demos, two arms, Compare's answers saved."""
@@ -152,5 +159,8 @@ def test_quick_run_end_to_end(tmp_path: Path) -> None:
         figures["first_eval"][str(r)] is not None for runs in figures["arm_runs"].values() for r in runs
     )
     assert all(figures["bc_span"][str(r)] is not None for r in figures["arm_runs"]["bc"])
+    assert all(
+        figures["after"][str(r)]["final"] is not None for runs in figures["arm_runs"].values() for r in runs
+    )
     assert "bc pre-training took" in done.stdout
     assert "verdict" in done.stdout
