@@ -32,7 +32,7 @@ the earlier design's runs cut the best point there), and no point is cut at a ru
 past the rung). The servers ask for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat
 after the rung's eval has been sent (the SDK sends every 0.5 s).
 
-    nice -n 5 python bench/bench_sweep.py --save sweep.json   # about 35 minutes on 2 shared cores at load 5
+    nice -n 5 python bench/bench_sweep.py --save sweep.json   # 35 minutes on 2 shared cores at load 15
     python bench/bench_sweep.py --report sweep.json           # the figures again, from the saved sweeps
     python bench/bench_sweep.py --timesteps 20000 --lrs 0.001,0.005 --epochs 4 --ent-coefs 0 --min-points 1
                                                               # a quick check of the machinery
