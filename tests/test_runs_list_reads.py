@@ -74,3 +74,36 @@ def test_far_rows_are_laid_out_lazily_at_full_column_widths(server: LiveServer, 
         "long-tag-one",
         "long-tag-two",
     ]
+
+
+# Records the far cells' content-visibility as the rows arrive (before anything is drawn) and again once the
+# table has settled, so the test sees both states however fast the page is.
+WATCH_FAR_CELLS = """
+document.addEventListener('DOMContentLoaded', () => {
+  const tbody = document.querySelector('#runs-table tbody');
+  if (!tbody) return;
+  const far = () => tbody.querySelector('tr.far > td:not(.widest)');
+  window.farCells = {};
+  new MutationObserver(() => {
+    if (far() && !window.farCells.inserted) window.farCells.inserted = getComputedStyle(far()).contentVisibility;
+  }).observe(tbody, { childList: true });
+  new MutationObserver(() => {
+    if (far() && tbody.classList.contains('drawn')) window.farCells.settled = getComputedStyle(far()).contentVisibility;
+  }).observe(tbody, { attributes: true, attributeFilter: ['class'] });
+});
+"""
+
+
+def test_far_cells_are_hidden_until_the_table_is_drawn_then_searchable(server: LiveServer, page: Any) -> None:
+    project = f"p-{uuid.uuid4().hex[:8]}"
+    ids = make_runs(server, project)
+    page.add_init_script(WATCH_FAR_CELLS)
+    page.goto(f"{server.url}/?project={project}")
+    page.wait_for_function("() => window.farCells && window.farCells.settled")
+    # Hidden when the rows go in: no watch set up over every far cell before the first screen is drawn.
+    # Auto once drawn: found by find-in-page and laid out when scrolled near, as the eager rows are.
+    assert page.evaluate("() => window.farCells") == {"inserted": "hidden", "settled": "auto"}
+    last = page.locator(f"#runs-table tr[data-run-id='{ids[0]}'] td.name a.run-name")
+    last.scroll_into_view_if_needed()
+    assert last.is_visible()
+    assert last.text_content() == "a-much-longer-run-name-than-the-others"

@@ -4,7 +4,7 @@
 "use strict";
 
 (() => {
-  const { el, clear, request, write, poll, items, fmtNumber, fmtAgo, statusBadge, flash, ApiError } = Canary;
+  const { el, clear, request, write, poll, items, fmtNumber, fmtAgo, flash, ApiError } = Canary;
   const { flatten, fmtExact } = RunCharts;
   const PAGE = 1000;
   const SERVER_FILTERS = ["project", "q", "status", "group", "tag"];
@@ -143,12 +143,10 @@
 
   // A thousand rows are copies of one row built once per render (cloneNode), each then filled with its run's
   // text and attributes: building every row's 25 elements through el() one attribute at a time cost several
-  // times more. Text goes in through textContent only, as everywhere on the dashboard.
+  // times more. The prototype holds what most rows have (a status badge, a progress bar, no alerts), so one
+  // deep clone makes them and a row only changes what differs. Text goes in through textContent only.
   const TAG = el("span", { class: "tag" });
-  const PROGRESS = el("div", { class: "progress" }, el("div", { class: "bar" }));
-  const PROGRESS_TEXT = el("span", { class: "progress-text" });
   const ALERTS = el("a", { class: "badge alert-badge", title: "collapse alerts" });
-  const NO_ALERTS = el("span", { class: "muted", text: "0" });
 
   function rowPrototype() {
     return el("tr", {},
@@ -160,8 +158,10 @@
         el("span", { class: "edit-run", role: "button", tabindex: "0", text: "✎", title: "edit name and tags" })),
       el("td", { class: "project" }), el("td"), el("td"), el("td"),
       columns.map(() => el("td", { class: "config-col" })),
-      el("td"), el("td"), el("td", { class: "num" }), el("td", { class: "num return" }), el("td", { class: "num" }),
-      el("td", { class: "num" }), el("td"));
+      el("td", {}, el("span", { class: "badge" })),
+      el("td", {}, el("div", { class: "progress" }, el("div", { class: "bar" })), el("span", { class: "progress-text" })),
+      el("td", { class: "num" }), el("td", { class: "num return" }), el("td", { class: "num" }),
+      el("td", { class: "num" }, el("span", { class: "muted", text: "0" })), el("td"));
   }
 
   function setText(node, value) {
@@ -175,12 +175,16 @@
       return;
     }
     const pct = Math.round(run.progress * 100);
-    const bar = PROGRESS.cloneNode(true);
+    const bar = cell.firstChild;
     bar.title = `${run.last_step ?? 0} / ${run.total_timesteps ?? "?"} steps`;
     bar.firstChild.style.width = `${pct}%`;
-    const text = PROGRESS_TEXT.cloneNode(false);
-    text.textContent = `${pct}%`;
-    cell.append(bar, text);
+    cell.lastChild.textContent = `${pct}%`;
+  }
+
+  // The same badge as Canary.statusBadge, filled in place in the prototype's.
+  function fillStatus(badge, status) {
+    badge.className = `badge status-${String(status || "unknown").replace(/[^a-z_]/g, "")}`;
+    badge.textContent = status || "?";
   }
 
   function fillConfig(cell, run, path) {
@@ -223,7 +227,7 @@
     setText(env, run.env_id);
     columns.forEach((c, i) => fillConfig(rest[i], run, c.path));
     const [status, progress, success, ret, sps, alerts, created] = rest.slice(columns.length);
-    status.append(statusBadge(run.status));
+    fillStatus(status.firstChild, run.status);
     fillProgress(progress, run);
     for (const [cell, key] of [[success, "eval/success_once"], [sps, "time/sps"]]) {
       const value = latestValue(run, key);
@@ -239,17 +243,20 @@
       const badge = ALERTS.cloneNode(false);
       badge.setAttribute("href", `${href}#alerts`);
       badge.textContent = String(run.alerts_count);
-      alerts.append(badge);
-    } else alerts.append(NO_ALERTS.cloneNode(true));
+      alerts.firstChild.replaceWith(badge);
+    }
     setText(created, fmtAgo(run.created_at));
     if (run.created_at) created.title = run.created_at;
     return tr;
   }
 
-  // Rows past the first screens are laid out only when scrolled near (content-visibility: auto on their cells,
+  // Rows past the first screens are laid out only when scrolled near (content-visibility on their cells,
   // styled in runs.html): laying out all of a thousand rows' 15,000 cells at once was most of the page's time.
   // The cell with the longest text in each column is always laid out, so the columns are as wide from the
-  // start as when every row has been drawn.
+  // start as when every row has been drawn. Until the table is first drawn those cells are hidden, not auto:
+  // the browser watches every auto cell for coming near the screen, and setting up that watch over 15,000
+  // cells took longer than drawing the first screen. Once the table is on screen and the browser is idle
+  // they turn auto (found by find-in-page, laid out when scrolled near), as they were before.
   const EAGER_ROWS = 60;
   function markFarRows(rows) {
     const widest = []; // per column: [text length, cell]
@@ -262,6 +269,16 @@
       if (i >= EAGER_ROWS) tr.classList.add("far");
     });
     for (const [, cell] of widest) cell.classList.add("widest");
+  }
+
+  const whenIdle = window.requestIdleCallback || ((then) => setTimeout(then, 50));
+  let drawn = 0; // which render's rows are in tbody: an older render's callback must not settle a newer one's
+  function settleAfterDraw() {
+    const mine = ++drawn;
+    tbody.classList.remove("drawn");
+    requestAnimationFrame(() => whenIdle(() => {
+      if (mine === drawn) tbody.classList.add("drawn");
+    }, { timeout: 2000 }));
   }
 
   // The config columns' headers, right after Env, each sortable like the others.
@@ -302,6 +319,7 @@
     const rows = sorted.map((run) => row(run, prototype));
     markFarRows(rows);
     frag.append(...rows);
+    settleAfterDraw();
     clear(tbody).append(frag);
     document.getElementById("runs-empty").hidden = shown.length > 0;
     for (const th of table.querySelectorAll("th[data-sort]")) {
