@@ -212,11 +212,30 @@ def answer_counts(r: Running) -> int:
 
 
 def compute_used(client: httpx.Client, sweep: dict[str, Any]) -> tuple[float, int]:
-    """Training seconds summed over the sweep's trials (each run's cumulative rollout + update time), and trials."""
+    """Training seconds summed over the sweep's trials (each run's cumulative rollout + update time), and trials.
+
+    Each run's own seconds go into the sweep's answer as `train_seconds` (run id -> s), for `cost_text`.
+    """
     query = {"tag": sweep["tag"], "latest": ",".join(TRAIN_TIME_KEYS), "config": "", "limit": 1000}
     runs = client.get("/api/runs", params=query).json()["runs"]
-    total = sum(sum(float(r["latest"].get(k, 0.0)) for k in TRAIN_TIME_KEYS) for r in runs)
-    return total, len(runs)
+    seconds = {str(r["id"]): sum(float(r["latest"].get(k, 0.0)) for k in TRAIN_TIME_KEYS) for r in runs}
+    sweep["train_seconds"] = seconds
+    return sum(seconds.values()), len(runs)
+
+
+def cost_text(sweep: dict[str, Any]) -> str | None:
+    """Training seconds per 1,000 env steps of the points trained to the end and of the pruned ones."""
+    seconds = sweep.get("train_seconds")
+    if not seconds:
+        return None
+    parts = []
+    for state in ("done", "pruned"):
+        trials = [t for p in sweep["points"] if p["state"] == state for t in p["trials"]]
+        steps = sum(t["last_step"] or 0 for t in trials)
+        spent = sum(seconds.get(str(t["run_id"]), 0.0) for t in trials)
+        if steps:
+            parts.append(f"{state} points {1000 * spent / steps:.2f}")
+    return ", ".join(parts)
 
 
 def load_text(figures: list[float] | None) -> str:
@@ -323,6 +342,9 @@ def report(
             f"best {params_text(best['params']) if best else 'none'}"
             + (f" (score {best['score']:,.0f})" if best and best["score"] is not None else "")
         )
+    for name in ("full", "pruned"):
+        if (cost := cost_text(results[name][0])) is not None:
+            print(f"{name:>6}: training s per 1,000 env steps: {cost}")
     steps = {
         name: sum(t["last_step"] or 0 for p in results[name][0]["points"] for t in p["trials"])
         for name in results

@@ -84,3 +84,18 @@ def test_best_check_rank_counts_only_strictly_better_points(bench: ModuleType) -
     never_a, never_b = point(0.001, [40_960.0] * 3), point(0.0025, [40_960.0] * 3)
     full = sweep([never_a, point(0.005, [20_000.0] * 3), never_b, best], best)
     assert bench.best_check(full, sweep([], never_b)).rank == 3
+
+
+def test_cost_text_splits_training_seconds_by_point_state(bench: ModuleType) -> None:
+    answer = {
+        "points": [
+            {
+                "state": "done",
+                "trials": [{"run_id": 1, "last_step": 40_000}, {"run_id": 2, "last_step": 40_000}],
+            },
+            {"state": "pruned", "trials": [{"run_id": 3, "last_step": 10_000}]},
+        ],
+        "train_seconds": {"1": 20.0, "2": 28.0, "3": 3.0},  # JSON object keys: a saved run reads back so
+    }
+    assert bench.cost_text(answer) == "done points 0.60, pruned points 0.30"
+    assert bench.cost_text({"points": []}) is None  # a save from before the bench kept per-run seconds
