@@ -95,7 +95,7 @@ def test_cost_text_splits_training_seconds_by_point_state(bench: ModuleType) -> 
             },
             {"state": "pruned", "trials": [{"run_id": 3, "last_step": 10_000}]},
         ],
-        "train_seconds": {"1": 20.0, "2": 28.0, "3": 3.0},  # JSON object keys: a saved run reads back so
+        "train_seconds": {"1": 20.0, "2": 28.0, "3": 3.0},  # string keys, as a saved run reads back from JSON
     }
     assert bench.cost_text(answer) == "done points 0.60, pruned points 0.30"
     assert bench.cost_text({"points": []}) is None  # a save from before the bench kept per-run seconds
