@@ -47,7 +47,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -275,6 +275,8 @@ class ArmRow:
     ratio: float | None
     step_ratio: float | None
     verdict: str
+    seconds_per_kstep: float | None = None
+    paired: dict[int, float] = field(default_factory=dict)
 
 
 def ratio_to(mean: float | None, base: float | None) -> float | None:
@@ -293,6 +295,25 @@ def verdict(arm: str, t: dict[str, Any], ratio: float | None) -> str:
     return "met" if ratio <= GOAL_RATIO else "not met"
 
 
+def seconds_per_kstep(time_group: dict[str, Any], step_group: dict[str, Any]) -> float | None:
+    """Training seconds per 1,000 env steps over whole runs (median of the group's runs): what an env step
+    costs, the same in every arm but for bc's one-off pre-training, and higher wherever the load was."""
+    steps = {r["id"]: r["x_last"] for r in step_group.get("runs", [])}
+    rates = [1000 * r["x_last"] / steps[r["id"]] for r in time_group.get("runs", []) if steps.get(r["id"])]
+    return statistics.median(rates) if rates else None
+
+
+def paired_ratios(arm: dict[str, Any], cold: dict[str, Any], seeds: dict[int, int]) -> dict[int, float]:
+    """Per seed, the arm's time to threshold over the cold start's of the same seed (queued next to each
+    other, so they trained at about the same load); seeds where either never reached it are left out."""
+    cold_by_seed = {seeds.get(e["run_id"]): e["x"] for e in cold["per_run"] if e["x"]}
+    return {
+        seed: e["x"] / cold_by_seed[seed]
+        for e in arm["per_run"]
+        if e["x"] is not None and (seed := seeds.get(e["run_id"])) is not None and cold_by_seed.get(seed)
+    }
+
+
 def arm_rows(saved: dict[str, Any]) -> list[ArmRow]:
     """The table's rows, in the arms' order, from the two Compare answers a run of the bench saved."""
     arm_runs: dict[str, list[int]] = {k: list(v) for k, v in saved["arm_runs"].items()}
@@ -300,11 +321,23 @@ def arm_rows(saved: dict[str, Any]) -> list[ArmRow]:
     by_step = arm_of_groups(saved["compare"]["step"], arm_runs)
     cold_time = by_time["cold"]["time_to_threshold"]["mean"] if "cold" in by_time else None
     cold_steps = by_step["cold"]["time_to_threshold"]["mean"] if "cold" in by_step else None
+    seeds = {int(k): int(v) for k, v in saved.get("seeds", {}).items()}
     rows = []
     for arm in arm_runs:
         t, s = by_time[arm]["time_to_threshold"], by_step[arm]["time_to_threshold"]
         ratio = ratio_to(t["mean"], cold_time)
-        rows.append(ArmRow(arm, t, s, ratio, ratio_to(s["mean"], cold_steps), verdict(arm, t, ratio)))
+        rows.append(
+            ArmRow(
+                arm,
+                t,
+                s,
+                ratio,
+                ratio_to(s["mean"], cold_steps),
+                verdict(arm, t, ratio),
+                seconds_per_kstep(by_time[arm], by_step[arm]),
+                paired_ratios(t, by_time["cold"]["time_to_threshold"], seeds) if "cold" in by_time else {},
+            )
+        )
     return rows
 
 
@@ -370,6 +403,17 @@ def report(saved: dict[str, Any]) -> None:
             f"  {row.arm} ({ARM_TEXT[row.arm]}): train s {per_seed_text(t, seeds, '.1f')}; env steps "
             f"{per_seed_text(s, seeds, ',.0f')}"
             + (f"; env-step ratio {row.step_ratio:.2f}" if row.step_ratio is not None else "")
+            + (
+                "; time ratio to cold's same seed "
+                + ", ".join(f"s{seed}: {value:.2f}" for seed, value in sorted(row.paired.items()))
+                if row.paired and row.arm != "cold"
+                else ""
+            )
+            + (
+                f"; {row.seconds_per_kstep:.1f} train s per 1,000 env steps over whole runs"
+                if row.seconds_per_kstep is not None
+                else ""
+            )
             + after_text(saved.get("after", {}), saved["arm_runs"][row.arm], seeds)
         )
     print("per seed:")

@@ -128,6 +128,21 @@ def test_per_seed_text_names_each_seed_and_where_a_censored_one_stopped(bench: M
     assert bench.per_seed_text(t, {7: 1, 8: 2}, ".1f") == "s1: 12.2, s2: never (to 100.0)"
 
 
+def test_paired_ratios_divide_by_the_cold_run_of_the_same_seed(bench: ModuleType) -> None:
+    cold = threshold({1: 100.0, 2: 40.0, 3: None})
+    warm = threshold({4: 50.0, 5: 30.0, 6: 10.0})
+    seeds = {1: 1, 2: 2, 3: 3, 4: 1, 5: 2, 6: 3}
+    assert bench.paired_ratios(warm, cold, seeds) == {1: pytest.approx(0.5), 2: pytest.approx(0.75)}
+
+
+def test_seconds_per_kstep_is_the_median_over_whole_runs(bench: ModuleType) -> None:
+    by_time = {"runs": [{"id": 1, "x_last": 150.0}, {"id": 2, "x_last": 100.0}, {"id": 3, "x_last": 50.0}]}
+    by_step = {
+        "runs": [{"id": 1, "x_last": 10_000}, {"id": 2, "x_last": 10_000}, {"id": 3, "x_last": 10_000}]
+    }
+    assert bench.seconds_per_kstep(by_time, by_step) == pytest.approx(10.0)
+
+
 def test_after_text_gives_each_seed_its_worst_return_after_reaching_and_its_last(bench: ModuleType) -> None:
     after = {"7": {"worst": -648.4, "final": -159.0}, "8": {"worst": None, "final": -900.0}}
     text = bench.after_text(after, [8, 7], {7: 1, 8: 2})
