@@ -3,7 +3,8 @@
 Each run is what a real one looks like on the page: a whole stored run config (every field filled in, as a
 submitted run's is), tags, notes, three projects, and a handful of metric series whose latest values fill the
 metric and return columns (Canary's, SB3's and CleanRL's return keys, a third each). The server is a real
-`python -m server` subprocess; the time is from navigation start until every row is in the table.
+`python -m server` subprocess; the time is from navigation start until every row is in the table (and, printed
+beside it, until the rows far down the table are searchable too: they are hidden until the table is drawn).
 
 It first times the list API alone (httpx, the query the page sends), then three views: the plain table; a hyperparameter table (three config columns, sorted by one) from its URL; and
 the same with a column filter that keeps about half the runs. Goal: <= 1 s each.
@@ -91,16 +92,21 @@ def seed_runs(data: Path, runs: int) -> None:
     db.dispose()
 
 
-def time_view(page: Any, url: str, rows: int, repeats: int) -> list[float]:
-    """Milliseconds from navigation start until `rows` rows are drawn, once per repeat."""
-    times = []
+def time_view(page: Any, url: str, rows: int, repeats: int) -> tuple[list[float], list[float]]:
+    """Milliseconds from navigation start until `rows` rows are drawn, and until the rows far down the table are
+    searchable too (runs.js keeps them hidden until the table is drawn, then idle), once per repeat."""
+    times, settled = [], []
     for _ in range(repeats):
         page.goto(url)
         page.wait_for_function(
             f"() => document.querySelectorAll('#runs-table tbody tr').length === {rows}", timeout=60_000
         )
         times.append(float(page.evaluate("() => performance.now()")))
-    return times
+        page.wait_for_function(
+            "() => document.querySelector('#runs-table tbody').classList.contains('drawn')", timeout=60_000
+        )
+        settled.append(float(page.evaluate("() => performance.now()")))
+    return times, settled
 
 
 def time_api(url: str, config: str, repeats: int) -> list[float]:
@@ -133,6 +139,7 @@ def main() -> None:
         seed_runs(data, args.runs)
         print(f"seeded {args.runs} runs (whole configs, 6 series each) in {time.perf_counter() - t0:.1f} s")
         proc, url = start_server(data, token=TOKEN, timeout=60)
+        print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         try:
             for label, config in (
                 ("no config", ""),
@@ -153,14 +160,16 @@ def main() -> None:
                     ("3 config columns, sorted by one", f"/{HYPERPARAMETER_VIEW}", args.runs),
                     ("3 config columns, filtered to sac.batch_size >= 512", f"/{FILTERED_VIEW}", kept),
                 ):
-                    times = time_view(page, f"{url}{view}", rows, args.repeats)
+                    times, settled = time_view(page, f"{url}{view}", rows, args.repeats)
                     print(
                         f"Runs page, {label}: {rows} of {args.runs} runs drawn {statistics.median(times):.0f} ms "
-                        f"after navigation (median of {args.repeats}, max {max(times):.0f}; goal <= 1000 ms)"
+                        f"after navigation (median of {args.repeats}, max {max(times):.0f}; goal <= 1000 ms); "
+                        f"far rows searchable at {statistics.median(settled):.0f} ms"
                     )
                 browser.close()
         finally:
             stop(proc)
+        print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":
