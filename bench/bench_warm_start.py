@@ -29,7 +29,7 @@ begun: learning_starts is 500) and prints the bc runs' excess over the cold runs
 the pre-training's own bc/nll points. Reaching the threshold once is not staying there: per seed it also
 prints the worst eval return from the first crossing on, and the last.
 
-    nice -n 5 python bench/bench_warm_start.py --save warm.json    # about 30-40 minutes on 2 cores at load ~5
+    nice -n 5 python bench/bench_warm_start.py --save warm.json    # 32 minutes on 2 cores at load 14-16
     python bench/bench_warm_start.py --report warm.json             # print the figures of a saved run again
     python bench/bench_warm_start.py --data DIR --refresh warm.json # read them again from the data kept in DIR
     python bench/bench_warm_start.py --quick                        # a tiny end-to-end check (a few minutes)
