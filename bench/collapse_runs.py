@@ -1471,7 +1471,20 @@ HELDOUT_7: list[RunSpec] = [
         "file)",
     ),
 ]
-RUNS += [replace(r, split="heldout7") for r in HELDOUT_7]
+# Specified and labelled with the others, not trained: the shared machine ran at a fifth to a tenth of its idle
+# pace while the batch trained (load average 13-17 on 2 cores), so the batch is what trained by the time it was
+# scored. They stay out of RUNS (and the set), named here and in MANIFEST.md, not dropped silently.
+HELDOUT_7_NOT_TRAINED = (
+    "sb3_sac_invpendulum_native_noisy_batch16_s43",
+    "sb3_sac_pendulum_native_healthy_s41",
+    "sb3_sac_pendulum_native_high_lr_from0_s44",
+    "sb3_sac_hopper_native_healthy_s41",
+    "sb3_sac_lunarcont_native_healthy_s41",
+    "sb3_sac_lunarcont_native_low_target_entropy_from0_s42",
+    "sb3_sac_lunarcont_native_tau1_lr_s43",
+    "sb3_ppo_cartpole_native_noisy_nsteps8_s41",
+)
+RUNS += [replace(r, split="heldout7") for r in HELDOUT_7 if r.name not in HELDOUT_7_NOT_TRAINED]
 
 HELDOUT_7_ABOUT = [
     "SB3 logged by SB3's own writers (`sb3_native`, as the sixth batch): progress.csv / progress.json, dumped when "
@@ -1487,6 +1500,10 @@ HELDOUT_7_ABOUT = [
     "Hard negatives: a tiny batch (InvertedPendulum SAC), 4x shorter rollouts (CartPole PPO).",
     "Detectors frozen before the batch was specified: rl/collapse/ and server/collapse*.py of commit 6ddc85a, "
     "canary/logreaders.py of 01ffad4 (both unchanged at a887813).",
+    "Specified with eighteen runs; ten were trained before the batch was scored (the shared machine trained at a "
+    "fifth to a tenth of its idle pace: SB3 SAC 16k steps took 11 minutes, PPO 100k 10 minutes). Specified and "
+    "labelled, not trained, not in the set: " + ", ".join(HELDOUT_7_NOT_TRAINED) + ". Both step-0 "
+    "interventions are among them, so this batch scores none.",
 ]
 
 
