@@ -107,3 +107,27 @@ def test_far_cells_are_hidden_until_the_table_is_drawn_then_searchable(server: L
     last.scroll_into_view_if_needed()
     assert last.is_visible()
     assert last.text_content() == "a-much-longer-run-name-than-the-others"
+
+
+def test_a_table_scrolled_down_is_redrawn_with_the_rows_in_view_drawn_at_once(
+    server: LiveServer, page: Any
+) -> None:
+    project = f"p-{uuid.uuid4().hex[:8]}"
+    make_runs(server, project)
+    page.goto(f"{server.url}/?project={project}")
+    page.wait_for_function("() => document.querySelector('#runs-table tbody.drawn tr.far')")
+    page.evaluate("() => window.scrollTo(0, document.body.scrollHeight)")
+    # Sorting redraws every row at once; the far rows now in view must not wait hidden for the browser to idle.
+    redrawn = page.evaluate(
+        """() => {
+          document.querySelector('#runs-table th[data-sort=name]').click();
+          const rows = document.querySelectorAll('#runs-table tbody tr');
+          const last = rows[rows.length - 1].querySelector('a.run-name');
+          return { far: rows[rows.length - 1].classList.contains('far'),
+                   visibility: getComputedStyle(last.closest('td')).contentVisibility,
+                   width: last.getBoundingClientRect().width };
+        }"""
+    )
+    assert redrawn["far"]
+    assert redrawn["visibility"] == "auto"
+    assert redrawn["width"] > 0

@@ -273,12 +273,23 @@
 
   const whenIdle = window.requestIdleCallback || ((then) => setTimeout(then, 50));
   let drawn = 0; // which render's rows are in tbody: an older render's callback must not settle a newer one's
+  // Called before new rows replace the old: far cells wait hidden only while the rows past the eager ones are
+  // well off screen (a person scrolled down the table sees those rows drawn at once, as before), and turn
+  // auto at the first scroll if that comes before the browser is idle.
   function settleAfterDraw() {
     const mine = ++drawn;
+    const next = tbody.rows[EAGER_ROWS];
+    const offScreen = next ? next.getBoundingClientRect().top > 2 * window.innerHeight : window.scrollY === 0;
+    if (!offScreen) {
+      tbody.classList.add("drawn");
+      return;
+    }
     tbody.classList.remove("drawn");
-    requestAnimationFrame(() => whenIdle(() => {
+    const settle = () => {
       if (mine === drawn) tbody.classList.add("drawn");
-    }, { timeout: 2000 }));
+    };
+    window.addEventListener("scroll", settle, { once: true, passive: true });
+    requestAnimationFrame(() => whenIdle(settle, { timeout: 2000 }));
   }
 
   // The config columns' headers, right after Env, each sortable like the others.
