@@ -102,6 +102,8 @@ def test_config_paths_sql_cannot_spell_are_read_in_python_to_the_same_answer(
     for paths in (
         ['sac."x'],
         ["sac\\x"],
+        ["sac.\x00x"],
+        ["sac.$[0]*'x", "env.i d", "é.ü", "sac.batch_size"],
         ["a..b", "sac.batch_size"],
         ["a.b.c.d.e.f.g"],
         [f"k{i}.a.b.c.d" for i in range(20)],

@@ -158,12 +158,12 @@ def _key_splits(path: str) -> list[tuple[str, ...]]:
 
 
 def _sql_pathable(paths: Sequence[str]) -> bool:
-    """Whether these paths can be looked up in SQL: few parts, none empty, and no quote or backslash
-    (SQLite's JSON path syntax cannot escape them)."""
+    """Whether these paths can be looked up in SQL: few parts, none empty, and no quote or backslash (SQLite's
+    JSON path syntax cannot escape them) nor control character or lone surrogate (no database text holds them)."""
     parts = [p.split(".") for p in dict.fromkeys(paths)]
     return (
         all(len(ps) <= MAX_SQL_PATH_PARTS and all(ps) for ps in parts)
-        and not any('"' in p or "\\" in p for p in paths)
+        and all(p.isprintable() and '"' not in p and "\\" not in p for p in paths)
         and sum(2 ** (len(ps) - 1) for ps in parts) <= MAX_SQL_LOOKUPS
     )
 
