@@ -25,9 +25,10 @@ is the env steps until the deterministic eval return first reaches 475 (CartPole
 threshold; a seed that never does counts as its whole run), so it does not saturate as the final return does
 and it does not depend on how busy the machine is. A point's interval is Student-t 95% over its seeds'
 scores, from the full sweep. Rungs are at 10,000 and 20,000 env steps (min_resource 5,000, reduction factor
-2, `min_early_stopping_rate` 1: no cut after only two evaluations, where the distance from 475 says little;
-the earlier design's runs cut the best point there), and no point is cut at a rung until 4 points reached it
-(`min_points`, the spec's default). One point runs at a time (max_parallel 1), its 3 seeds side by side on
+2, `min_early_stopping_rate` 1: no cut at 5,000, where only the evaluation at 2,560 counts, evaluations
+falling at multiples of 512 env steps; the earlier design's runs cut the best point there), and no point is
+cut at a rung until 4 points reached it (`min_points`, the spec's default; the point itself counts, so the
+first 3 points pass every rung). One point runs at a time (max_parallel 1), its 3 seeds side by side on
 3 workers per sweep (a rung waits for every live seed, so a seed left queued would hold its point's others
 past the rung). The servers ask for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat
 after the rung's eval has been sent (the SDK sends every 0.5 s).
