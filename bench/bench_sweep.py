@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from servers import ROOT, start_server, stop
+from servers import start_server, start_workers, stop
 
 TOKEN = "bench-token-0123456789"
 TRAIN_TIME_KEYS = ("time/rollout_time", "time/update_time")
@@ -122,34 +122,6 @@ def spec(args: argparse.Namespace, *, pruned: bool) -> dict[str, Any]:
         "early_stop": early_stop,
         "search_seed": 0,
     }
-
-
-def start_workers(url: str, count: int, logs: Path) -> list[subprocess.Popen[bytes]]:
-    """`canary worker` processes, one torch thread each, their output in logs/."""
-    env = {
-        **os.environ,
-        "OMP_NUM_THREADS": "1",
-        "CANARY_QUIET": "1",
-        "CANARY_SPOOL_DIR": str(logs / "spool"),
-    }
-    workers = []
-    for i in range(count):
-        out = (logs / f"worker-{i}.log").open("wb")
-        argv = [
-            sys.executable,
-            "-m",
-            "canary.cli",
-            "worker",
-            "--server",
-            url,
-            "--token",
-            TOKEN,
-            "--poll",
-            "0.2",
-        ]
-        workers.append(subprocess.Popen(argv, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT))
-        out.close()
-    return workers
 
 
 @dataclass
@@ -417,7 +389,7 @@ def run_both(args: argparse.Namespace, root: Path) -> dict[str, Running]:
             home.mkdir()
             server, url = start_server(home / "data", token=TOKEN, env=env, log=home / "server.log")
             servers.append(server)
-            workers += start_workers(url, args.workers, home)
+            workers += start_workers(url, args.workers, home, token=TOKEN)
             clients.append(httpx.Client(base_url=url, headers=headers, timeout=60))
         running: dict[str, Running] = {}
         if args.mode == "concurrent":

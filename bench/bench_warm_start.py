@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from servers import ROOT, start_server, stop
+from servers import ROOT, start_server, start_workers, stop
 
 TOKEN = "bench-token-0123456789"
 METRIC = "eval/return"
@@ -112,29 +112,6 @@ def warm_start(arm: str, *, demos: Path, teacher: int, partial: int, bc_steps: i
     if arm == "init_from_partial":
         return {"init_from": f"run:{partial}"}
     raise ValueError(f"unknown arm {arm!r}")
-
-
-def start_workers(url: str, count: int, logs: Path) -> list[subprocess.Popen[bytes]]:
-    """`canary worker` processes, one torch thread each, their output in logs/."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "CANARY_QUIET": "1", "CANARY_SPOOL_DIR": str(logs / "spool")}
-    workers = []
-    for i in range(count):
-        out = (logs / f"worker-{i}.log").open("wb")
-        argv = [
-            sys.executable,
-            "-m",
-            "canary.cli",
-            "worker",
-            "--server",
-            url,
-            "--token",
-            TOKEN,
-            "--poll",
-            "0.2",
-        ]
-        workers.append(subprocess.Popen(argv, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT))
-        out.close()
-    return workers
 
 
 def submit(client: httpx.Client, config: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -505,7 +482,7 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
     """Train the teacher, record its demos, train the arms; the figures as a JSON-able dict."""
     env = {"CANARY_HEARTBEAT_SECONDS": "0.5", "CANARY_REAPER_INTERVAL_S": "0.5"}
     server, url = start_server(root / "data", token=TOKEN, env=env, log=root / "server.log")
-    workers = start_workers(url, args.workers, root)
+    workers = start_workers(url, args.workers, root, token=TOKEN)
     started = time.monotonic()
     setting = {
         "timesteps": args.timesteps,

@@ -81,3 +81,27 @@ def start_server(
         stop(process)
         raise
     return process, url
+
+
+def start_workers(url: str, count: int, logs: Path, *, token: str) -> list[subprocess.Popen[bytes]]:
+    """`count` `canary worker` processes on `url`, one torch thread each, polling every 0.2 s; each one's
+    output goes to logs/worker-<i>.log and their metric spool under logs/spool."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "CANARY_QUIET": "1", "CANARY_SPOOL_DIR": str(logs / "spool")}
+    workers = []
+    for i in range(count):
+        out = (logs / f"worker-{i}.log").open("wb")
+        argv = [
+            sys.executable,
+            "-m",
+            "canary.cli",
+            "worker",
+            "--server",
+            url,
+            "--token",
+            token,
+            "--poll",
+            "0.2",
+        ]
+        workers.append(subprocess.Popen(argv, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT))
+        out.close()
+    return workers
