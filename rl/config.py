@@ -429,6 +429,14 @@ ReplaySource = Annotated[str, Field(min_length=1, max_length=4000), AfterValidat
 MAX_BC_DEMOS = 16
 
 
+def _listed_once(sources: list[str]) -> list[str]:
+    """The sources as given, or a ValueError naming the first one listed twice."""
+    seen = [s for i, s in enumerate(sources) if s in sources[:i]]
+    if seen:
+        raise ValueError(f"'{seen[0]}' is listed twice")
+    return sources
+
+
 def _check_demos_file(spec: str) -> str:
     """`demos:PATH`, or a ValueError saying what a behaviour-cloning source looks like."""
     kind, sep, rest = spec.partition(":")
@@ -477,10 +485,7 @@ class BCConfig(_Section):
     @field_validator("demos")
     @classmethod
     def _no_repeats(cls, sources: list[str]) -> list[str]:
-        seen = [s for i, s in enumerate(sources) if s in sources[:i]]
-        if seen:
-            raise ValueError(f"'{seen[0]}' is listed twice")
-        return sources
+        return _listed_once(sources)
 
 
 class WarmStartConfig(_Section):
@@ -517,10 +522,7 @@ class WarmStartConfig(_Section):
     @field_validator("replay_from")
     @classmethod
     def _no_repeats(cls, sources: list[str]) -> list[str]:
-        seen = [s for i, s in enumerate(sources) if s in sources[:i]]
-        if seen:
-            raise ValueError(f"'{seen[0]}' is listed twice")
-        return sources
+        return _listed_once(sources)
 
     @model_serializer(mode="wrap")
     def _leave_out_unused(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
