@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from servers import start_server, start_workers, stop
+from servers import start_server, start_workers, stop, stop_workers
 
 TOKEN = "bench-token-0123456789"
 TRAIN_TIME_KEYS = ("time/rollout_time", "time/update_time")
@@ -361,17 +361,6 @@ def report(
     print(
         f"goal (saves >= 40% and the same best point or one within its interval): {'met' if goal else 'not met'}"
     )
-
-
-def stop_workers(workers: list[subprocess.Popen[bytes]]) -> None:
-    """Terminate the workers we started, and make sure they are gone."""
-    for worker in workers:
-        worker.terminate()
-    for worker in workers:
-        try:
-            worker.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            worker.kill()
 
 
 def run_both(args: argparse.Namespace, root: Path) -> dict[str, Running]:

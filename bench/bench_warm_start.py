@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from servers import ROOT, start_server, start_workers, stop
+from servers import ROOT, start_server, start_workers, stop, stop_workers
 
 TOKEN = "bench-token-0123456789"
 METRIC = "eval/return"
@@ -540,13 +540,7 @@ def run_bench(args: argparse.Namespace, root: Path) -> dict[str, Any]:
             }
             read_figures(client, saved)
     finally:
-        for worker in workers:
-            worker.terminate()
-        for worker in workers:
-            try:
-                worker.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                worker.kill()
+        stop_workers(workers)
         stop(server)
     saved["wall"] = time.monotonic() - started
     return saved

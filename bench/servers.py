@@ -105,3 +105,14 @@ def start_workers(url: str, count: int, logs: Path, *, token: str) -> list[subpr
         workers.append(subprocess.Popen(argv, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT))
         out.close()
     return workers
+
+
+def stop_workers(workers: list[subprocess.Popen[bytes]]) -> None:
+    """Terminate the workers start_workers started, and make sure they are gone."""
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        try:
+            worker.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            worker.kill()
