@@ -64,20 +64,25 @@ def check_demos_source(
         raise InvalidInputError(mismatch, loc=where)
 
 
+def _source_config(session: Session, run_id: int, *, label: str, loc: Loc, so: str) -> RunConfig:
+    """The run config of a `run:ID` source, or a 422: no such run, or a run logged from outside (no run
+    config), which therefore has `so` (what the source needed from it)."""
+    run = session.get(Run, run_id)
+    if run is None:
+        raise InvalidInputError(f"{label}: no such run", loc=loc)
+    try:
+        return RunConfig.model_validate(run.config or {})
+    except ValueError:
+        raise InvalidInputError(
+            f"{label}: run {run_id} has no run config (logged from outside), so {so}", loc=loc
+        ) from None
+
+
 def check_run_source(session: Session, run_id: int, *, index: int, shapes: EnvShapes | None) -> None:
     """Refuse a `run:` source whose run is unknown, saved no replay buffer, or trained on other shapes."""
     spec = f"run:{run_id}"
     loc = _loc(index)
-    run = session.get(Run, run_id)
-    if run is None:
-        raise InvalidInputError(f"replay_from '{spec}': no such run", loc=loc)
-    try:
-        source = RunConfig.model_validate(run.config or {})
-    except ValueError:
-        raise InvalidInputError(
-            f"replay_from '{spec}': run {run_id} has no run config (logged from outside), so no replay buffer",
-            loc=loc,
-        ) from None
+    source = _source_config(session, run_id, label=f"replay_from '{spec}'", loc=loc, so="no replay buffer")
     if source.algo != "sac":
         raise InvalidInputError(
             f"replay_from '{spec}': run {run_id} is a {source.algo.upper()} run; only SAC runs keep a replay buffer",
@@ -112,17 +117,9 @@ def check_init_from(session: Session, *, config: RunConfig, shapes: EnvShapes | 
         return
     loc: Loc = ("body", "config", "warm_start", "init_from")
     run_id = init_run_id(spec)
-    run = session.get(Run, run_id)
-    if run is None:
-        raise InvalidInputError(f"init_from '{spec}': no such run", loc=loc)
-    try:
-        source = RunConfig.model_validate(run.config or {})
-    except ValueError:
-        raise InvalidInputError(
-            f"init_from '{spec}': run {run_id} has no run config (logged from outside), so no checkpoint "
-            "Canary can load weights from",
-            loc=loc,
-        ) from None
+    source = _source_config(
+        session, run_id, label=f"init_from '{spec}'", loc=loc, so="no checkpoint Canary can load weights from"
+    )
     if source.algo != config.algo:
         mismatch = init_mismatch(source, config, source=spec)
         raise InvalidInputError(mismatch or f"init_from '{spec}': another algo", loc=loc)
