@@ -1507,6 +1507,83 @@ HELDOUT_7_ABOUT = [
 ]
 
 
+# The eighth held-out batch: the eight runs of the seventh batch that were specified and labelled but never
+# trained (their specs and labels as written then, split renamed), and six more SB3 PPO runs logged natively,
+# the class the sixth and seventh batches scored worst on. Specified and labelled before training, with the
+# detectors of commit faeb16e frozen; scored once, with the detectors as they stand when it is scored.
+HELDOUT_8: list[RunSpec] = [
+    replace(r, split="heldout8") for r in HELDOUT_7 if r.name in HELDOUT_7_NOT_TRAINED
+] + [
+    _ppo7(
+        "sb3_ppo_lunarlander_native_high_lr_s43",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        43,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.05}),
+        note="learning rate 1e-3 -> 5e-2 (50x) mid-run",
+        split="heldout8",
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_high_lr_s44",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        44,
+        "json",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("lr", 50_000, {"value": 0.05}),
+        note="learning rate 1e-3 -> 5e-2 (50x) mid-run",
+        split="heldout8",
+    ),
+    _ppo7(
+        "sb3_ppo_pendulum_native_reward_flip_s43",
+        "Pendulum-v1",
+        100_000,
+        _PPO_PENDULUM,
+        43,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 50_000, {"value": -1.0}),
+        n_envs=4,
+        note="reward negated mid-run: the policy learns to swing down; the logged return is the original",
+        split="heldout8",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_healthy_s42",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        42,
+        "csv",
+        split="heldout8",
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_healthy_s45",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        45,
+        "json",
+        split="heldout8",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_healthy_s44",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        44,
+        "json",
+        split="heldout8",
+    ),
+]
+RUNS += HELDOUT_8
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
