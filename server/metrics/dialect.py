@@ -3,7 +3,9 @@
 Metric storage bypasses the ORM for speed (a batch is thousands of rows), so its statements are written once
 with `?` placeholders and turned into the driver's paramstyle here: SQLite's qmark as is, psycopg's format
 with `%s` (and a literal `%`, the modulo operator, doubled). Rows for a multi-row VALUES are bound laid end to
-end, a few hundred per statement on SQLite, where one statement per row costs about twice as much.
+end, a few hundred per statement on SQLite, where one statement per row costs about twice as much. On
+PostgreSQL, rows travel as one binary COPY stream built from numpy columns (`copy_binary`): no Python object
+per value, and no statement per row.
 """
 
 from __future__ import annotations
@@ -14,6 +16,12 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import Connection
+
+# numpy's big-endian spelling of each PostgreSQL type a binary COPY here carries (the wire format is big-endian).
+BINARY_TYPES = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float8": ">f8"}
+# A binary COPY stream: signature, flags (none), header extension length (none); the trailer is a field count of -1.
+COPY_HEADER = b"PGCOPY\n\xff\r\n\x00" + bytes(8)
+COPY_TRAILER = b"\xff\xff"
 
 # Bound parameters per INSERT on SQLite. One statement carrying a few hundred VALUES rows costs about half of
 # the same rows sent one per statement through executemany (the per-statement step and reset dominate).
@@ -83,3 +91,38 @@ def nulls(values: np.ndarray) -> list[float | None]:
     for i in np.flatnonzero(np.isnan(values)).tolist():
         out[i] = None
     return out
+
+
+def copy_binary(columns: Sequence[tuple[np.ndarray, str]]) -> bytes:
+    """Rows given as equal-length numpy columns with their PostgreSQL types, as one binary COPY stream.
+
+    A NaN in a float8 column is written as NULL (how NaN is stored, as on SQLite). A binary row is a field
+    count and each field's length and bytes, with no bytes at all for a NULL, so rows are laid out by one
+    packed record type per pattern of NULLs: nearly always a single pattern (no NaN), encoded in a few
+    C-speed passes however many rows there are. Rows with NULLs follow the others; COPY keeps no order.
+    """
+    size = int(columns[0][0].size)
+    pattern = np.zeros(size, dtype=np.int64)
+    for j, (column, kind) in enumerate(columns):
+        if kind == "float8":
+            pattern |= np.isnan(column).astype(np.int64) << j
+    parts = [COPY_HEADER]
+    patterns = np.unique(pattern).tolist() if size else []
+    for nulled in patterns:
+        rows = None if len(patterns) == 1 else np.flatnonzero(pattern == nulled)
+        fields: list[tuple[str, str]] = [("count", ">i2")]
+        for j, (_, kind) in enumerate(columns):
+            fields.append((f"len{j}", ">i4"))
+            if not nulled >> j & 1:
+                fields.append((f"val{j}", BINARY_TYPES[kind]))
+        record = np.empty(size if rows is None else rows.size, dtype=np.dtype(fields))
+        record["count"] = len(columns)
+        for j, (column, kind) in enumerate(columns):
+            if nulled >> j & 1:
+                record[f"len{j}"] = -1
+            else:
+                record[f"len{j}"] = np.dtype(BINARY_TYPES[kind]).itemsize
+                record[f"val{j}"] = column if rows is None else column[rows]
+        parts.append(record.tobytes())
+    parts.append(COPY_TRAILER)
+    return b"".join(parts)

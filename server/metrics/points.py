@@ -1,7 +1,8 @@
 """The metric_points table: every stored point, one row per (series, step), NaN stored as NULL.
 
-Written by upsert (a retry or a replayed spool overwrites, the last write wins): on PostgreSQL by COPY into a
-staging table and one INSERT … ON CONFLICT from it, elsewhere by multi-row VALUES. Read back as numpy columns
+Written by upsert (a retry or a replayed spool overwrites, the last write wins): on PostgreSQL by binary COPY,
+straight into the table for points past the end of their series and through a staging table and one
+INSERT … ON CONFLICT for the others; elsewhere by multi-row VALUES. Read back as numpy columns
 in one C-speed conversion of the whole result.
 """
 
@@ -14,7 +15,7 @@ import numpy as np
 from sqlalchemy import Connection, select
 from sqlalchemy.orm import Session
 
-from server.metrics.dialect import Sql, insert_many, interleave, raw_cursor
+from server.metrics.dialect import Sql, copy_binary, insert_many, interleave, nulls, raw_cursor
 from server.models import MetricPoint
 
 POINT_INSERT = "INSERT INTO metric_points (key_id, step, wall_time, value)"
@@ -22,6 +23,9 @@ POINT_CONFLICT = (
     "ON CONFLICT (key_id, step) DO UPDATE SET wall_time = excluded.wall_time, value = excluded.value"
 )
 POINT_UPSERT = f"{POINT_INSERT} VALUES (?, ?, ?, ?) {POINT_CONFLICT}"
+POINT_COLUMNS = "(key_id, step, wall_time, value)"
+# The PostgreSQL types of POINT_COLUMNS, as a binary COPY must name them exactly (key_id is an integer).
+POINT_TYPES = ("int4", "int8", "float8", "float8")
 POINTS_STAGING = (
     "CREATE TEMP TABLE IF NOT EXISTS metric_points_in "
     "(key_id integer, step bigint, wall_time double precision, value double precision) ON COMMIT DELETE ROWS"
@@ -37,26 +41,53 @@ KEYS_PER_READ = 500
 Points = tuple[np.ndarray, np.ndarray, np.ndarray]  # (steps int64, values float64 with NaN, wall times)
 
 
-def upsert_points(conn: Connection, cursor: Any, sql: Sql, columns: list[list[Any]]) -> None:
-    """Store points given as columns [key_id, step, wall_time, value] (unique on key_id and step)."""
-    if conn.dialect.name == "postgresql":
-        _copy_upsert(cursor, list(zip(*columns, strict=True)))
-    else:
-        insert_many(cursor, sql, POINT_INSERT, POINT_CONFLICT, interleave(columns))
+def upsert_points(
+    conn: Connection,
+    cursor: Any,
+    sql: Sql,
+    columns: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    fresh: np.ndarray,
+) -> None:
+    """Store points given as columns (key_id, step, wall_time, value), unique on key_id and step.
 
-
-def _copy_upsert(cursor: Any, rows: list[tuple[Any, ...]]) -> None:
-    """PostgreSQL: COPY the points into a session temp table, then one INSERT … ON CONFLICT from it.
-
-    An executemany is one round of parse/bind/execute per point on PostgreSQL; COPY streams them (the rows
-    are unique on (key_id, step) already, as ON CONFLICT needs within one statement).
+    `fresh` marks the points that come after every stored point of their series: those cannot conflict
+    with a stored row, provided no other transaction writes the same series meanwhile (store_batch holds
+    the run's row lock for that), so PostgreSQL takes them without an upsert.
     """
+    if conn.dialect.name == "postgresql":
+        _copy_points(cursor, columns, fresh)
+    else:
+        key_ids, steps, walls, values = columns
+        flat = interleave([key_ids.tolist(), steps.tolist(), walls.tolist(), nulls(values)])
+        insert_many(cursor, sql, POINT_INSERT, POINT_CONFLICT, flat)
+
+
+def _copy_points(
+    cursor: Any, columns: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], fresh: np.ndarray
+) -> None:
+    """PostgreSQL: binary COPY of fresh points straight into metric_points, the rest upserted from a staging table.
+
+    An executemany is one round of parse/bind/execute per point on PostgreSQL; COPY streams them, and an
+    INSERT … ON CONFLICT costs a second index probe per row that fresh points do not need. Points that may
+    overwrite go through a session temp table and one INSERT … ON CONFLICT (their rows are unique on
+    (key_id, step) already, as ON CONFLICT needs within one statement).
+    """
+    if fresh.all():
+        _copy(cursor, f"metric_points {POINT_COLUMNS}", columns)
+        return
+    if fresh.any():
+        _copy(cursor, f"metric_points {POINT_COLUMNS}", tuple(c[fresh] for c in columns))
     cursor.execute(POINTS_STAGING)
-    with cursor.copy("COPY metric_points_in (key_id, step, wall_time, value) FROM STDIN") as copy:
-        for row in rows:
-            copy.write_row(row)
+    _copy(cursor, f"metric_points_in {POINT_COLUMNS}", tuple(c[~fresh] for c in columns))
     cursor.execute(POINTS_FROM_STAGING)
     cursor.execute("DELETE FROM metric_points_in")
+
+
+def _copy(cursor: Any, target: str, columns: Sequence[np.ndarray]) -> None:
+    """One binary COPY of point columns into `target` ("table (columns)")."""
+    data = copy_binary(list(zip(columns, POINT_TYPES, strict=True)))
+    with cursor.copy(f"COPY {target} FROM STDIN (FORMAT BINARY)") as copy:
+        copy.write(data)
 
 
 def no_points() -> Points:

@@ -3,7 +3,7 @@
 Level L of a series groups its points by `step >> (chunk_shift + LEVEL_BITS * L)`: each level is 4x coarser
 than the one below, so a read always finds a level with 8 to 32 chunks per bucket, and a downsampled read of a
 million-point series costs a few thousand rows instead of a million. Ingest keeps them up to date: points that
-come after everything stored are folded in (`fold_in`), a batch that rewrites earlier steps recomputes the
+come after everything stored are folded in by the upsert itself (`fold_in`), a batch that rewrites earlier steps recomputes the
 range it touched (`rebuild_range`), and a series that just got long enough gets every level at once
 (`build_levels`).
 """
@@ -11,14 +11,14 @@ range it touched (`rebuild_range`), and a series that just got long enough gets 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 from sqlalchemy import Connection
 
-from server.metrics.dialect import Sql, insert_many, interleave, nulls, raw_cursor
+from server.metrics.dialect import Sql, copy_binary, insert_many, interleave, nulls, raw_cursor
 from server.metrics.points import Points, read_points
 
 ROLLUP_LEVELS = 8
@@ -135,14 +135,6 @@ class Chunks:
             wall_hi=np.maximum.reduceat(self.wall_hi, starts),
         )
 
-    def merged_with(self, older: Chunks) -> Chunks:
-        """These chunks with stored ones folded in by (series, chunk); the later step gives the last point."""
-        if len(older) == 0:
-            return self
-        both = Chunks.concat([older, self])
-        both = both.take(np.lexsort((both.step_hi, both.chunk, both.key)))
-        return both.regroup(both.chunk)
-
     def rows(self, level: int) -> list[Any]:
         """metric_rollups rows (key_id, level, chunk, ...) laid end to end for `insert_many`, NaN as None."""
         if len(self) == 0:
@@ -152,17 +144,54 @@ class Chunks:
             cols[j] = nulls(getattr(self, self.FIELDS[j]))
         return interleave([cols[0], [level] * len(self), *cols[1:]])
 
+    def columns(self, level: int) -> list[tuple[np.ndarray, str]]:
+        """metric_rollups columns (key_id, level, chunk, ...) with their PostgreSQL types, for `copy_binary`."""
+        types = ROLLUP_TYPES[2:]
+        return [
+            (self.key, ROLLUP_TYPES[0]),
+            (np.full(len(self), level, dtype=np.int64), ROLLUP_TYPES[1]),
+            *((getattr(self, f), kind) for f, kind in zip(self.FIELDS[1:], types, strict=True)),
+        ]
+
 
 ROLLUP_COLUMNS = "key_id, chunk, n, nan_n, step_hi, vmin, vmax, last_value, last_wall, wall_lo, wall_hi"
 ROLLUP_SELECT = f"SELECT {ROLLUP_COLUMNS} FROM metric_rollups "
-ROLLUP_INSERT = f"INSERT INTO metric_rollups (key_id, level, {ROLLUP_COLUMNS[len('key_id, ') :]})"
+ROLLUP_TARGET = f"(key_id, level, {ROLLUP_COLUMNS[len('key_id, ') :]})"
+ROLLUP_INSERT = f"INSERT INTO metric_rollups {ROLLUP_TARGET}"
+# The PostgreSQL types of ROLLUP_TARGET's columns, as a binary COPY must name them exactly.
+ROLLUP_TYPES = ("int4", "int2", *["int8"] * 4, *["float8"] * 6)
 ROLLUP_CONFLICT = (
     "ON CONFLICT (key_id, level, chunk) DO UPDATE SET "
     "n = excluded.n, nan_n = excluded.nan_n, step_hi = excluded.step_hi, vmin = excluded.vmin, "
     "vmax = excluded.vmax, last_value = excluded.last_value, last_wall = excluded.last_wall, "
     "wall_lo = excluded.wall_lo, wall_hi = excluded.wall_hi"
 )
+# Folding later points into a stored chunk, in the statement itself (no read of the stored row first): what
+# merging two chunk summaries means. The extremes skip NULL (NaN) unless both are, as fmin/fmax do; the new
+# rows hold the later points, so the last point and step_hi are theirs.
+ROLLUP_MERGE = (
+    "ON CONFLICT (key_id, level, chunk) DO UPDATE SET "
+    "n = metric_rollups.n + excluded.n, nan_n = metric_rollups.nan_n + excluded.nan_n, "
+    "step_hi = excluded.step_hi, "
+    "vmin = CASE WHEN metric_rollups.vmin <= excluded.vmin OR excluded.vmin IS NULL "
+    "THEN metric_rollups.vmin ELSE excluded.vmin END, "
+    "vmax = CASE WHEN metric_rollups.vmax >= excluded.vmax OR excluded.vmax IS NULL "
+    "THEN metric_rollups.vmax ELSE excluded.vmax END, "
+    "last_value = excluded.last_value, last_wall = excluded.last_wall, "
+    "wall_lo = CASE WHEN metric_rollups.wall_lo <= excluded.wall_lo "
+    "THEN metric_rollups.wall_lo ELSE excluded.wall_lo END, "
+    "wall_hi = CASE WHEN metric_rollups.wall_hi >= excluded.wall_hi "
+    "THEN metric_rollups.wall_hi ELSE excluded.wall_hi END"
+)
 ROLLUP_WIDTH = 12
+ROLLUPS_STAGING = (
+    "CREATE TEMP TABLE IF NOT EXISTS metric_rollups_in (key_id integer, level smallint, chunk bigint, "
+    "n bigint, nan_n bigint, step_hi bigint, vmin double precision, vmax double precision, "
+    "last_value double precision, last_wall double precision, wall_lo double precision, "
+    "wall_hi double precision) ON COMMIT DELETE ROWS"
+)
+# Rows per level of a rollup write: (level, that level's chunks).
+Levels = list[tuple[int, Chunks]]
 
 
 class SeriesPoints(Protocol):
@@ -184,9 +213,27 @@ def group_starts(ids: np.ndarray) -> np.ndarray:
     return np.flatnonzero(change)
 
 
-def upsert_rollups(cursor: Any, sql: Sql, flat: list[Any]) -> None:
-    """Upsert metric_rollups rows given laid end to end (as `Chunks.rows` makes them)."""
-    insert_many(cursor, sql, ROLLUP_INSERT, ROLLUP_CONFLICT, flat, width=ROLLUP_WIDTH)
+def upsert_rollups(cursor: Any, sql: Sql, levels: Levels, *, merge: bool = False) -> None:
+    """Upsert rollup rows, level by level; `merge` folds them into stored chunks (ROLLUP_MERGE) instead of replacing.
+
+    SQLite takes multi-row VALUES; PostgreSQL one binary COPY of every level into a staging table and one
+    INSERT … ON CONFLICT from it (one statement per row there costs a round of parse, bind and execute).
+    """
+    conflict = ROLLUP_MERGE if merge else ROLLUP_CONFLICT
+    levels = [(level, chunks) for level, chunks in levels if len(chunks)]
+    if not levels:
+        return
+    if not sql.format:
+        flat = [v for level, chunks in levels for v in chunks.rows(level)]
+        insert_many(cursor, sql, ROLLUP_INSERT, conflict, flat, width=ROLLUP_WIDTH)
+        return
+    parts = [chunks.columns(level) for level, chunks in levels]
+    columns = [(np.concatenate([p[j][0] for p in parts]), kind) for j, kind in enumerate(ROLLUP_TYPES)]
+    cursor.execute(ROLLUPS_STAGING)
+    with cursor.copy(f"COPY metric_rollups_in {ROLLUP_TARGET} FROM STDIN (FORMAT BINARY)") as copy:
+        copy.write(copy_binary(columns))
+    cursor.execute(f"{ROLLUP_INSERT} SELECT * FROM metric_rollups_in {conflict}")
+    cursor.execute("DELETE FROM metric_rollups_in")
 
 
 def level_shift(chunk_shift: int, level: int) -> int:
@@ -202,34 +249,32 @@ def choose_chunk_shift(steps: np.ndarray) -> int:
     return math.floor(math.log2(spacing * POINTS_PER_CHUNK))
 
 
-def level_rows(
-    points: Chunks, shifts: np.ndarray, stored: Callable[[int, Chunks], Chunks] | None = None
-) -> list[Any]:
-    """metric_rollups rows (laid end to end) of every level for these points; `stored` folds in what a level already holds.
+def level_chunks(points: Chunks, shifts: np.ndarray) -> Levels:
+    """Every rollup level of these points alone (sorted by series and step).
 
-    `shifts` gives each point's series chunk_shift (or one shift for all). Each level is built from the new
-    points alone and only then merged with its stored rows, so no stored point is ever counted twice.
+    `shifts` gives each point's series chunk_shift (or one shift for all).
     """
-    rows: list[Any] = []
+    levels: Levels = []
     new = points
     for level in range(ROLLUP_LEVELS):
         new = new.regroup(new.chunk >> (shifts if level == 0 else LEVEL_BITS))
-        rows.extend((new if stored is None else new.merged_with(stored(level, new))).rows(level))
-    return rows
+        levels.append((level, new))
+    return levels
 
 
 def build_levels(cursor: Any, sql: Sql, key_id: int, shift: int, points: Points) -> None:
     """Every rollup level of one series from all of its stored points (steps, values, wall times)."""
     steps, values, walls = points
     chunks = Chunks.of_points(np.full(steps.size, key_id, dtype=np.int64), steps, values, walls)
-    upsert_rollups(cursor, sql, level_rows(chunks, np.array([shift])))
+    upsert_rollups(cursor, sql, level_chunks(chunks, np.array([shift])))
 
 
 def fold_in(cursor: Any, sql: Sql, growing: Sequence[SeriesPoints]) -> None:
     """Fold points that come after everything stored into their series' rollups, all series at once.
 
-    Only a level's first new chunk per series can already exist (it may hold the series' previous last
-    points), so exactly those stored rows are read and merged.
+    Each level is built from the new points alone, then merged into the stored rows by the upsert itself
+    (ROLLUP_MERGE): only a level's first new chunk per series can already exist (it may hold the series'
+    previous last points), no stored point is counted twice, and nothing is read first.
     """
     sizes = [s.steps.size for s in growing]
     key = np.repeat(np.array([s.id for s in growing], dtype=np.int64), sizes)
@@ -240,38 +285,7 @@ def fold_in(cursor: Any, sql: Sql, growing: Sequence[SeriesPoints]) -> None:
         np.concatenate([s.walls for s in growing]),
     )
     shifts = np.repeat(np.array([s.chunk_shift for s in growing], dtype=np.int64), sizes)
-    last = {s.id: (s.last_step, s.chunk_shift) for s in growing}
-
-    def stored(level: int, new: Chunks) -> Chunks:
-        firsts = group_starts(new.key)
-        wanted = []
-        for key_id, chunk in zip(new.key[firsts].tolist(), new.chunk[firsts].tolist(), strict=True):
-            last_step, shift = last[key_id]
-            # A stored chunk with this id exists only if the series' stored last point falls in it.
-            if (
-                last_step is not None
-                and shift is not None
-                and last_step >> level_shift(shift, level) == chunk
-            ):
-                wanted.append((key_id, chunk))
-        return select_chunks(cursor, sql, level, wanted)
-
-    upsert_rollups(cursor, sql, level_rows(points, shifts, stored))
-
-
-def select_chunks(cursor: Any, sql: Sql, level: int, wanted: list[tuple[int, int]]) -> Chunks:
-    """Stored rollup rows of one level for these (series, chunk) pairs, sorted by series and chunk."""
-    rows: list[Any] = []
-    for start in range(0, len(wanted), CHUNKS_PER_SELECT):
-        part = wanted[start : start + CHUNKS_PER_SELECT]
-        terms = " OR ".join(["(key_id = ? AND chunk = ?)"] * len(part))
-        cursor.execute(
-            sql.q(ROLLUP_SELECT + f"WHERE level = ? AND ({terms})"),
-            (level, *(v for pair in part for v in pair)),
-        )
-        rows.extend(cursor.fetchall())
-    rows.sort(key=lambda r: (r[0], r[1]))
-    return Chunks.of_rows(rows)
+    upsert_rollups(cursor, sql, level_chunks(points, shifts), merge=True)
 
 
 def rebuild_range(conn: Connection, cursor: Any, sql: Sql, s: SeriesPoints) -> None:
@@ -285,7 +299,7 @@ def rebuild_range(conn: Connection, cursor: Any, sql: Sql, s: SeriesPoints) -> N
     lo, hi = int(s.steps[0]) >> shift, int(s.steps[-1]) >> shift
     steps, values, walls = read_points(conn, s.id, lo << shift, ((hi + 1) << shift) - 1)
     points = Chunks.of_points(np.full(steps.size, s.id, dtype=np.int64), steps, values, walls)
-    upsert_rollups(cursor, sql, points.regroup(steps >> shift).rows(0))
+    upsert_rollups(cursor, sql, [(0, points.regroup(steps >> shift))])
     for level in range(1, ROLLUP_LEVELS):
         lo, hi = lo >> LEVEL_BITS, hi >> LEVEL_BITS
         cursor.execute(
@@ -293,7 +307,7 @@ def rebuild_range(conn: Connection, cursor: Any, sql: Sql, s: SeriesPoints) -> N
             (s.id, level - 1, lo << LEVEL_BITS, ((hi + 1) << LEVEL_BITS) - 1),
         )
         children = Chunks.of_rows(cursor.fetchall())
-        upsert_rollups(cursor, sql, children.regroup(children.chunk >> LEVEL_BITS).rows(level))
+        upsert_rollups(cursor, sql, [(level, children.regroup(children.chunk >> LEVEL_BITS))])
 
 
 def top_chunks(conn: Connection, sql: Sql, key_id: int) -> Chunks:

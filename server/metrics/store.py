@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 from server.errors import NotFoundError
 from server.metrics import rollups, summaries
 from server.metrics.batch import MAX_STEP, Batch
-from server.metrics.dialect import Sql, nulls, raw_cursor
+from server.metrics.dialect import Sql, raw_cursor
 from server.metrics.points import count_points, read_points, upsert_points
 from server.metrics.rollups import ROLLUP_MIN_POINTS, group_starts
 from server.metrics.summaries import SUMMARY_UPDATE, SeriesUpdate
@@ -109,9 +109,15 @@ def store_batch(
         for name, a, b in zip(used, starts.tolist(), ends.tolist(), strict=True)
     ]
 
-    key_ids = np.repeat(np.array([s.id for s in series], dtype=np.int64), ends - starts)
+    sizes = ends - starts
+    key_ids = np.repeat(np.array([s.id for s in series], dtype=np.int64), sizes)
+    # A point past its series' stored last step cannot overwrite one. That holds until commit because the
+    # UPDATE of the run's row above holds its row lock: another transaction storing a batch for this run
+    # (another server process on PostgreSQL; on SQLite writes are one at a time anyway) waits for it.
+    stored_last = np.array([-1 if s.last_step is None else s.last_step for s in series], dtype=np.int64)
+    fresh = steps > np.repeat(stored_last, sizes)
     with raw_cursor(conn) as cursor:
-        upsert_points(conn, cursor, sql, [key_ids.tolist(), steps.tolist(), walls.tolist(), nulls(values)])
+        upsert_points(conn, cursor, sql, (key_ids, steps, walls, values), fresh)
         cursor.executemany(sql.q(SUMMARY_UPDATE), _update_series(conn, cursor, sql, series))
     top_step = int(steps.max())
     conn.exec_driver_sql(
