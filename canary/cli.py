@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default=None)
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data", default=None)
+    p.add_argument(
+        "--processes", type=int, default=1, help="server processes sharing the port (more than 1: PostgreSQL)"
+    )
 
     p = sub.add_parser("worker", help="one worker that claims and trains jobs")
     # The worker program (python -m workers) takes the same flags with the same defaults, and sits below the CLI.

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import logging
+import os
 import re
 import socket
 import threading
@@ -32,10 +33,12 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import nonfinite, queue
 from server.auth import resolve_token
-from server.collapse import AlertHub, CollapseWatch
-from server.db import Database, run_migrations
+from server.collapse import AlertHub, CollapseWatch, stored_events
+from server.db import Database, is_sqlite, run_migrations
 from server.errors import InvalidInputError, ServiceError
+from server.leader import Leader
 from server.models import utcnow
+from server.notify import AlertRelay
 from server.routers import (
     alerts,
     checkpoints,
@@ -409,33 +412,63 @@ def _install_error_handlers(app: FastAPI) -> None:
         )
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The Canary app for these settings: migrates the database, loads the token, serves the API."""
+def create_app(settings: Settings | None = None, *, migrate: bool = True) -> FastAPI:
+    """The Canary app for these settings: migrates the database, loads the token, serves the API.
+
+    `migrate=False` when the database is at head already: `serve` migrates once before it starts several
+    processes, which would otherwise each run the migrations at the same time.
+    """
     settings = settings or Settings()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     settings.artifacts.mkdir(parents=True, exist_ok=True)
-    run_migrations(settings.db_url)
+    if migrate:
+        run_migrations(settings.db_url)
     db = Database.from_settings(settings)
     token = resolve_token(settings.data_dir, settings.token)
     # Detectors on ingest, alerts, webhooks, policies: the watch sees every stored batch and every rollback.
     dispatcher = WebhookDispatcher(db, allow_private=settings.webhook_allow_private)
-    watch = CollapseWatch(db, settings, dispatcher, AlertHub())
+    hub = AlertHub()
+    # Several processes may serve one PostgreSQL database: alerts reach the live streams of all of them, and
+    # one of them (the leader) sends the webhooks. SQLite serves one process, which does both itself.
+    relay = (
+        None
+        if db.sqlite
+        else AlertRelay(db, publish=hub.publish, load=stored_events, on_event=dispatcher.wake)
+    )
+    sender = (
+        None
+        if db.sqlite
+        else Leader(settings.db_url, name="webhooks", on_gain=dispatcher.start, on_lose=dispatcher.stop)
+    )
+    watch = CollapseWatch(db, settings, dispatcher, hub, relay)
     viewers = ViewerPool(max_viewers=settings.max_viewers, idle_s=settings.viewer_idle_s)
     sweeper = SweepDriver(db, settings)  # advances sweeps in the lifespan; prunes their trials on ingest
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        # A thread starts only once, so each start of the app gets its own reaper.
+        # A thread starts only once, so each start of the app gets its own reaper. Every process reaps and
+        # advances sweeps: a reap claims its jobs with FOR UPDATE SKIP LOCKED and re-checks them, and a sweep
+        # advances under its row lock, so two processes never act on the same job or sweep.
         reaper = Reaper(db, settings)
         app.state.reaper = reaper
         reaper.start()
-        dispatcher.start()
+        if relay is not None:
+            relay.start()
+        if sender is not None:
+            sender.start()
+        else:
+            dispatcher.start()
         sweeper.start()
         try:
             yield
         finally:
             sweeper.stop()
-            dispatcher.stop()
+            if sender is not None:
+                sender.stop()
+            else:
+                dispatcher.stop()
+            if relay is not None:
+                relay.stop()
             reaper.stop()
             app.state.rerun_viewers.close()  # the pool in use, which a test may have replaced
             db.dispose()
@@ -452,6 +485,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.db = db
     app.state.token = token
     app.state.collapse = watch
+    app.state.webhook_leader = sender
     app.state.after_store = [watch.on_ingest, sweeper.on_ingest]  # what ingest calls after storing a batch
     app.state.sweeps = sweeper
     app.state.on_rollback = [watch.note_rollback]  # what a heartbeat calls when it delivers a rollback
@@ -465,20 +499,74 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def serve(settings: Settings | None = None) -> None:
-    """Run the server in the foreground (blocking) on the settings' host and port."""
+class ProcessesError(ValueError):
+    """A number of server processes this database cannot be served with."""
+
+
+def check_processes(settings: Settings, processes: int) -> None:
+    """Refuse a process count the database cannot serve, saying why (ProcessesError)."""
+    if processes < 1:
+        raise ProcessesError(f"--processes must be at least 1, got {processes}")
+    if processes > 1 and is_sqlite(settings.db_url):
+        raise ProcessesError(
+            f"--processes {processes} needs PostgreSQL (CANARY_DATABASE_URL=postgresql+psycopg://…): SQLite "
+            "takes one writer at a time, and live alerts reach the other processes only through PostgreSQL's "
+            "LISTEN/NOTIFY; on SQLite run one process"
+        )
+
+
+# How `serve` hands its settings to the processes it starts (JSON; Settings ignores it as a CANARY_ variable).
+PROCESS_SETTINGS_ENV = "CANARY_SERVER_PROCESS_SETTINGS"
+# Seconds a process may leave the supervisor's health check unanswered before it is replaced.
+PROCESS_HEALTHCHECK_S = 15
+
+
+def process_app() -> FastAPI:
+    """The app one of several server processes serves, on the settings `serve` handed down.
+
+    Named to uvicorn by import path, so a process imports the app after it starts answering the supervisor's
+    health checks (an import takes seconds on a loaded machine, longer than the check waits); the parent
+    migrated the database already.
+    """
+    settings = Settings.model_validate_json(os.environ[PROCESS_SETTINGS_ENV])
+    return create_app(settings, migrate=False)
+
+
+def serve(settings: Settings | None = None, *, processes: int = 1) -> None:
+    """Run the server in the foreground (blocking) on the settings' host and port, in `processes` processes.
+
+    Several processes (PostgreSQL only, `check_processes`) share one listening socket, bound here: the
+    kernel hands each new connection to one of them, and this process restarts one that dies. The database
+    is migrated and the token file made here, once, before any of them starts.
+    """
     import uvicorn
+    from uvicorn.supervisors import Multiprocess
 
     settings = settings or Settings()
-    app = create_app(settings)
+    check_processes(settings, processes)
     # httptools and uvloop (uvicorn[standard]) parse and schedule requests in C; "auto" would fall back to
     # the pure-Python h11 parser and asyncio loop silently if they were missing.
-    uvicorn.run(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        access_log=False,
-        http="httptools" if importlib.util.find_spec("httptools") else "auto",
-        loop="uvloop" if importlib.util.find_spec("uvloop") else "auto",
+    options: dict[str, Any] = {
+        "host": settings.host,
+        "port": settings.port,
+        "log_level": "warning",
+        "access_log": False,
+        "http": "httptools" if importlib.util.find_spec("httptools") else "auto",
+        "loop": "uvloop" if importlib.util.find_spec("uvloop") else "auto",
+    }
+    if processes == 1:
+        uvicorn.run(create_app(settings), **options)
+        return
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    run_migrations(settings.db_url)
+    # Made here when missing: each process would otherwise make a token file of its own at the same moment.
+    resolve_token(settings.data_dir, settings.token)
+    os.environ[PROCESS_SETTINGS_ENV] = settings.model_dump_json()
+    config = uvicorn.Config(
+        f"{__name__}:process_app",
+        factory=True,
+        workers=processes,
+        timeout_worker_healthcheck=PROCESS_HEALTHCHECK_S,
+        **options,
     )
+    Multiprocess(config, sockets=[config.bind_socket()]).run()

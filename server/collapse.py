@@ -5,6 +5,8 @@
 
 1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
    `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
+   under a per-run lock held to the end of the transaction (`lock_detectors`), so two processes storing
+   batches for one run feed its Monitor one batch after the other,
 2. feeds it only the keys a detector reads, by step and `names.feed_order` as `canary doctor` does (a key
    watched only for NaN/Inf costs nothing per point unless the batch has a non-finite value or such an
    episode is open),
@@ -12,7 +14,8 @@
    warning that escalates to critical updates its row; a replayed or duplicated point is ignored by the
    Monitor, and an alert whose (run, signature, onset) row exists is never inserted twice,
 4. for each new or escalated alert: queues webhooks (settings and the job's `collapse.webhooks`), publishes
-   it to the live stream once the transaction commits, asks the job's worker to record its next evaluation,
+   it to the live stream once the transaction commits (and, on PostgreSQL, to the other server processes'
+   streams: server.notify), asks the job's worker to record its next evaluation,
    and applies the job's `collapse.on_collapse` policy (notify | stop | rollback), each as a job event.
 
 After a rollback is delivered to the worker, the run's Monitor is rebuilt from the stored points up to the
@@ -34,7 +37,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import event as orm_event
-from sqlalchemy import select, update
+from sqlalchemy import select, text, update
 from sqlalchemy.orm import Session
 
 from rl.collapse import INFRASTRUCTURE, Monitor, RunContext, names
@@ -48,6 +51,7 @@ from server.job_states import LEASED, JobStatus
 from server.metrics.points import points_by_step
 from server.metrics.store import SeriesBatch
 from server.models import Alert, DetectorState, Job, MetricKey, Run, utcnow
+from server.notify import AlertRelay
 from server.services import checkpoints as checkpoint_service
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher
@@ -168,6 +172,38 @@ class AlertHub:
         return taken
 
 
+def stored_events(session: Session, refs: list[tuple[str, int]]) -> list[dict[str, Any]]:
+    """(event, alert id) pairs as live-stream events, read from the database (an id no longer stored is skipped).
+
+    The alert relay's way back from a notification that carried only ids (see server.notify)."""
+    out: list[dict[str, Any]] = []
+    for event, alert_id in refs:
+        row = session.get(Alert, alert_id)
+        if row is not None:
+            out.append({"event": event, "alert": alert_event(row, session.get(Run, row.run_id))})
+    return out
+
+
+# -- the per-run lock ------------------------------------------------------------------------------------
+
+# The first key of PostgreSQL's two-key advisory locks that guard a run's detector state (the second is the
+# run id); any other per-run lock picks another first key.
+DETECTOR_LOCK = 0x43414E31
+
+
+def lock_detectors(session: Session, run_id: int) -> None:
+    """Hold the run's detector state until the transaction ends, so batches for one run are fed one at a time.
+
+    Two server processes may store batches for the same run at once; each loads the stored Monitor, feeds
+    its batch and stores the result, and without the lock the later store would drop what the other fed (and
+    both could insert the same alert). On SQLite every write transaction holds the whole database already.
+    """
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(
+            text("SELECT pg_advisory_xact_lock(:kind, :run_id)"), {"kind": DETECTOR_LOCK, "run_id": run_id}
+        )
+
+
 # -- the watch ----------------------------------------------------------------------------------------
 
 
@@ -194,12 +230,19 @@ class CollapseWatch:
     """The detectors of every run this server ingests for, their alerts, notifications and policies."""
 
     def __init__(
-        self, db: Database, settings: Settings, dispatcher: WebhookDispatcher, hub: AlertHub
+        self,
+        db: Database,
+        settings: Settings,
+        dispatcher: WebhookDispatcher,
+        hub: AlertHub,
+        relay: AlertRelay | None = None,
     ) -> None:
+        """`relay` carries alert events to the other server processes (PostgreSQL); None with one process."""
         self.db = db
         self.settings = settings
         self.dispatcher = dispatcher
         self.hub = hub
+        self.relay = relay
         self._cache: dict[int, _Loaded] = {}
 
     # -- loading and storing state --------------------------------------------------------------------
@@ -247,6 +290,7 @@ class CollapseWatch:
         if not watched:
             return
         try:
+            lock_detectors(session, run_id)
             loaded = self._load(session, run_id)
             if loaded.rebuild_to is not None and self._new_child(loaded.monitor, points, watched):
                 loaded.monitor = self._rebuilt(session, run_id, loaded.rebuild_to)
@@ -343,6 +387,7 @@ class CollapseWatch:
 
     def note_rollback(self, session: Session, run_id: int, step: int) -> None:
         """A rollback to `step` was delivered: rebuild the Monitor when the restarted child's points arrive."""
+        lock_detectors(session, run_id)
         loaded = self._load(session, run_id)
         loaded.rebuild_to = int(step)
         self._store(session, run_id, loaded)
@@ -418,6 +463,8 @@ class CollapseWatch:
             events.append({"event": item.event, "alert": alert_event(item.row, run)})
             if job is not None and config is not None and acting and not item.infrastructure:
                 apply_policy(session, job=job, config=config, alert=item.row, event=item.event)
+        if self.relay is not None:
+            self.relay.send(session, events)  # delivered to the other processes when this transaction commits
         hub, dispatcher = self.hub, self.dispatcher
 
         def committed(_session: Session) -> None:

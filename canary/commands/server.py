@@ -28,7 +28,7 @@ def check_port_free(host: str, port: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.app import serve
+    from server.app import ProcessesError, check_processes, serve
     from server.auth import resolve_token
     from server.settings import Settings
 
@@ -36,11 +36,18 @@ def run(args: argparse.Namespace) -> int:
     directory: Path = data_dir(args.data)
     check_port_free(host, args.port)
     settings = Settings(host=host, port=args.port, data_dir=directory)
+    processes = getattr(args, "processes", 1)
+    try:
+        check_processes(settings, processes)
+    except ProcessesError as exc:
+        raise CanaryError(str(exc)) from exc
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     token = resolve_token(settings.data_dir, settings.token)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    several = f", {processes} processes" if processes > 1 else ""
     print(
-        f"Canary server on http://{shown}:{args.port}/  (data in {directory}; API token: {token})", flush=True
+        f"Canary server on http://{shown}:{args.port}/  (data in {directory}{several}; API token: {token})",
+        flush=True,
     )
-    serve(settings)
+    serve(settings, processes=processes)
     return 0
