@@ -8,12 +8,18 @@ the batch) so the refused points never hold up the rest. `canary sync` uses the 
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Sequence
 from typing import Any
 
 from canary.errors import ServerError
 from canary.nonfinite import dumps
+
+try:
+    import orjson
+except ImportError:  # an optional speed-up: the stdlib encoder writes the same batches, 15-20x slower
+    orjson = None  # type: ignore[assignment]
 
 MAX_KEY_LENGTH = 256  # what the server's ingest accepts
 MAX_STEP = 2**53  # likewise: steps stay exact in a float64 (and in the browser that draws them)
@@ -81,6 +87,13 @@ class Batch:
 
     def encode(self) -> bytes:
         """Strict JSON bytes, non-finite values spelled as strings."""
+        if orjson is not None and _finite(self.value) and _finite(self.wall_time):
+            # orjson writes NaN and infinity as null, which the server would read as NaN (losing an
+            # infinity's sign), so it only gets columns that hold none; it refuses an int beyond 64 bits.
+            try:
+                return orjson.dumps(self.body())
+            except orjson.JSONEncodeError:
+                pass
         return dumps(self.body())
 
     @classmethod
@@ -135,6 +148,18 @@ class Batch:
     def without_point(self, index: int) -> tuple[Batch, Batch]:
         """(every point but the one at `index`; that point alone)."""
         return self.take([i for i in range(len(self)) if i != index]), self.take([index])
+
+
+def _finite(column: list[Any]) -> bool:
+    """Whether every number of a column is finite (False too for a column holding strings or huge ints).
+
+    One C-speed sum instead of a test per point: a NaN or an infinity anywhere makes the sum non-finite,
+    and so, harmlessly, does an overflow, which only sends the batch down the slower, spelling path.
+    """
+    try:
+        return math.isfinite(sum(column))
+    except (TypeError, OverflowError):
+        return False
 
 
 def isolate_refused(batch: Batch, exc: ServerError) -> tuple[list[Batch], Batch | None]:

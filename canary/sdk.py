@@ -105,7 +105,7 @@ class Run:
         delivery: Delivery | OfflineWriter | None,
         offline_file: RecordFile | None = None,
         flush_interval: float = 0.5,
-        batch_points: int = 5000,
+        batch_points: int = 10_000,
         finish_timeout: float = 60.0,
         http_timeout: float = 10.0,
     ) -> None:
@@ -130,6 +130,10 @@ class Run:
         self._val: list[float] = []
         self._calls: list[tuple[int, float, int]] = []
         self._pending = 0
+        # What the sender took from the buffer and has not yet cut into batches (its thread's alone): taking
+        # everything at once keeps the lock short, cutting one batch at a time keeps one batch in flight, not
+        # a copy of the whole backlog.
+        self._staged = _Staged()
         self._step = 0
         self._wake = threading.Event()
         self._cond = threading.Condition()
@@ -323,26 +327,25 @@ class Run:
 
     # -- the sender thread --
 
-    def _drain(self) -> list[Batch]:
+    def _take(self) -> None:
+        """Move everything log() buffered to the sender's staging, behind what is staged already."""
         with self._lock:
             if not self._calls:
-                return []
+                return
             idx, val, calls = self._idx, self._val, self._calls
             self._idx, self._val, self._calls = [], [], []
             self._pending = 0
             keys = list(self._keys)
-        steps: list[int] = []
-        walls: list[float] = []
-        for step, wall, n in calls:
-            steps += [step] * n
-            walls += [wall] * n
-        size = self._batch_points
-        return [
-            Batch(
-                keys, idx[i : i + size], steps[i : i + size], val[i : i + size], walls[i : i + size]
-            ).compact()
-            for i in range(0, len(idx), size)
-        ]
+        self._staged.add(keys, idx, val, calls)
+
+    def _next_batch(self) -> Batch | None:
+        """The next batch of at most batch_points points in logged order, or None when nothing is left.
+
+        A short batch goes out only when nothing more was logged: a tail is first topped up from the buffer.
+        """
+        if self._staged.points < self._batch_points:
+            self._take()
+        return self._staged.cut(self._batch_points)
 
     def _sender(self) -> None:
         assert self._delivery is not None
@@ -355,17 +358,26 @@ class Run:
             with self._cond:
                 requested = self._flush_requested
             try:
-                for batch in self._drain():
-                    delivery.put(batch)
                 if requested > forced:
                     delivery.retry_now()
                     forced = requested
-                delay = delivery.pump()
+                delay = delivery.pump()  # what waits from before (a spool, an earlier outage) goes first
+                # One batch in flight at a time, cut just before it is sent.
+                while delivery.idle() and not self._stopping and (batch := self._next_batch()) is not None:
+                    delivery.put(batch)
+                    delay = delivery.pump()
+                if not delivery.idle() or self._stopping:
+                    # The server is away (or time is up): everything logged goes to the delivery now, which
+                    # spools it (at once while the server is away, at close otherwise), where no crash loses it.
+                    while (batch := self._next_batch()) is not None:
+                        delivery.put(batch)
+                    if not self._stopping:  # a stopping run's finish spools what is left, without waiting
+                        delay = delivery.pump()
                 delivery.keep_alive()
             except Exception:  # a bug here must not kill the thread silently and lose every later point
                 log.exception("canary: run %s: unexpected error while delivering metrics", self.id)
                 delay = self._flush_interval
-            idle = delivery.idle() and not self._calls
+            idle = delivery.idle() and not self._staged.points and not self._calls
             if idle or delivery.stalled:
                 with self._cond:
                     self._flush_done = max(self._flush_done, requested)
@@ -373,6 +385,73 @@ class Run:
             if self._stopping:
                 return
             timeout = self._flush_interval if delay is None else min(self._flush_interval, delay)
+
+
+class _Staged:
+    """The points the sender took from a run's buffer, cut into wire batches from the front, in logged order.
+
+    Columns as the buffer holds them: keys and values one entry per point, (step, wall time, count) one per
+    log() call; a batch may end inside a call, so `used` counts the points of the first call already cut.
+    """
+
+    def __init__(self) -> None:
+        self.keys: list[str] = []
+        self.idx: list[int] = []
+        self.val: list[float] = []
+        self.calls: list[tuple[int, float, int]] = []
+        self.pos = 0  # first point not yet cut
+        self.call = 0  # its call
+        self.used = 0  # points of that call already cut
+        self.points = 0  # points staged and not yet cut
+
+    def add(
+        self, keys: list[str], idx: list[int], val: list[float], calls: list[tuple[int, float, int]]
+    ) -> None:
+        """Stage a buffer's columns behind what is left; `keys` names every index (the list only grows)."""
+        self.keys = keys
+        if self.points:
+            # Only a tail shorter than a batch is left here: slid in front of the new columns in place, so
+            # a large backlog is never held twice.
+            idx[:0] = self.idx[self.pos :]
+            val[:0] = self.val[self.pos :]
+            calls[:0] = self.calls[self.call :]
+        else:
+            self.used = 0
+        self.idx, self.val, self.calls = idx, val, calls
+        self.pos = 0
+        self.call = 0
+        self.points = len(self.idx)
+
+    def cut(self, size: int) -> Batch | None:
+        """The next at most `size` points as a batch naming only the keys they use, or None when none is left."""
+        if not self.points:
+            return None
+        start = self.pos
+        stop = min(start + size, len(self.idx))
+        steps: list[int] = []
+        walls: list[float] = []
+        need = stop - start
+        calls = self.calls
+        c, used = self.call, self.used
+        while need:
+            step, wall, n = calls[c]
+            k = min(n - used, need)
+            steps += [step] * k
+            walls += [wall] * k
+            need -= k
+            used += k
+            if used == n:
+                c += 1
+                used = 0
+        batch = Batch(self.keys, self.idx[start:stop], steps, self.val[start:stop], walls)
+        self.call, self.used = c, used
+        self.pos = stop
+        self.points -= stop - start
+        if not self.points:
+            # Let go of the columns at once: they may hold a large backlog.
+            self.idx, self.val, self.calls = [], [], []
+            self.pos = self.call = self.used = 0
+        return batch.compact()
 
 
 # -- where to look ---------------------------------------------------------------------------------------
@@ -433,7 +512,7 @@ def init(
     *,
     spool_dir: str | os.PathLike[str] | None = None,
     flush_interval: float = 0.5,
-    batch_points: int = 5000,
+    batch_points: int = 10_000,
     retry: RetryPolicy | None = None,
     init_timeout: float = 30.0,
     finish_timeout: float = 60.0,
