@@ -23,16 +23,35 @@ from sqlalchemy.orm import Session
 from rl.sweep_spec import SweepSpec, parse_sweep_spec
 from rl.yaml_load import YAMLBudgetError, load_yaml, syntax_error_text
 from server.errors import ConflictError, InvalidInputError, NotFoundError, ServiceError
+from server.job_states import JobStatus
 from server.models import Job, Run
 from server.services import configs as configs_service
 from server.services import jobs as jobs_service
 from server.settings import Settings
 from server.sweeps import scoring
-from server.sweeps.driver import DROPPED_STATUSES, ENDED_STATUSES, SweepDriver, seats_of, sweep_tag
+from server.sweeps.driver import (
+    ENDED_STATUSES,
+    PAUSED,
+    SweepDriver,
+    is_dropped,
+    is_paused,
+    seats_of,
+    sweep_tag,
+)
 from server.sweeps.tables import POINT_STATES, Sweep, SweepPoint, SweepTrial
 
 CONFIGS_PREFIX = "configs/"
-TRIAL_OUTCOMES = ("queued", "running", "stopping", "succeeded", "stopped", "pruned", "failed", "cancelled")
+TRIAL_OUTCOMES = (
+    "queued",
+    "running",
+    "stopping",
+    "paused",
+    "succeeded",
+    "stopped",
+    "pruned",
+    "failed",
+    "cancelled",
+)
 
 
 def read_spec_text(raw: bytes) -> Any:
@@ -172,9 +191,12 @@ def _compare_query(spec: SweepSpec, **selection: str) -> str:
 
 
 def _outcome(trial: SweepTrial, job: Job) -> str:
-    """A trial's status, or `pruned` for one that ended because its point was pruned."""
-    pruned = (trial.reason or "").startswith("pruned")
-    return "pruned" if pruned and job.status in ENDED_STATUSES else job.status
+    """A trial's status, `pruned` for one that ended because its point was pruned, `paused` for one held at
+    its point's pending rung."""
+    reason = trial.reason or ""
+    if reason.startswith(PAUSED) and job.status in (JobStatus.CANCELLED.value, JobStatus.STOPPING.value):
+        return "paused"
+    return "pruned" if reason.startswith("pruned") and job.status in ENDED_STATUSES else job.status
 
 
 def _counts(session: Session, sweep: Sweep, points: Sequence[SweepPoint]) -> dict[str, Any]:
@@ -232,7 +254,7 @@ def list_sweeps(
 def _point_answer(session: Session, spec: SweepSpec, point: SweepPoint) -> dict[str, Any]:
     seats = seats_of(session, point.id)
     axis = scoring.score_axis(spec.metric)
-    kept = [s for s in seats if s.job.status not in DROPPED_STATUSES]
+    kept = [s for s in seats if not is_dropped(s)]
     curves = {s.trial.id: scoring.read_curve(session, s.run.id, spec.metric.name, axis) for s in kept}
     metric = scoring.point_metric([curves[s.trial.id] for s in kept], spec.metric)
     run_ids = [s.run.id for s in seats]
@@ -252,7 +274,7 @@ def _point_answer(session: Session, spec: SweepSpec, point: SweepPoint) -> dict[
             "per_seed": metric.per_seed,
             "reached": metric.reached,
             "notes": metric.notes,
-            "partial": any(s.job.status not in ENDED_STATUSES for s in seats),
+            "partial": any(s.job.status not in ENDED_STATUSES or is_paused(s) for s in seats),
         },
         "trials": [
             {
@@ -261,6 +283,7 @@ def _point_answer(session: Session, spec: SweepSpec, point: SweepPoint) -> dict[
                 "seed": s.trial.seed,
                 "status": s.job.status,
                 "pruned": (s.trial.reason or "").startswith("pruned"),
+                "paused": is_paused(s),
                 "last_step": s.run.last_step,
                 "total_timesteps": s.run.total_timesteps,
                 "score": scoring.seed_score(curves[s.trial.id], spec.metric)

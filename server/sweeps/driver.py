@@ -19,7 +19,11 @@ Pruning runs on ingest: `on_ingest` is an after-store hook (beside the collapse 
 point under a pruner logs its metric, the point's next rung is checked: once every live seed has logged up
 to it, the seeds' mean there is reported to the Optuna trial and `should_prune` asked. A pruned point's
 trials are stopped through the queue's stop path (a final checkpoint, then `stopped`), queued ones
-cancelled, each with the reason. A collapse stop comes from the collapse watch itself (the trial's config
+cancelled, each with the reason. A seed that reaches the pending rung before the point's other seeds is
+paused there: its job is cancelled (a final checkpoint; its worker takes other work) and its trial's reason
+says so (`paused at rung …`, which is what a restart reads the pause from); once the rung is decided it is
+requeued if the point goes on, and its claim resumes it from that checkpoint, or it ends there, pruned, if
+the point is cut. A collapse stop comes from the collapse watch itself (the trial's config
 has `collapse.on_collapse: stop`); the driver records it as the trial's reason and, with
 `early_stop.collapse: point`, stops the point's other seeds too.
 """
@@ -66,6 +70,7 @@ EVENT_REASON_CHARS = 200  # job_events.reason
 CACHE_LIMIT = 100_000
 MIN_IMPORTANCE_POINTS = 4
 PRUNED_TRIAL_HEARTBEAT_S = 1.0  # a trial that may be stopped early heartbeats at least this often
+PAUSED = "paused at rung"  # how a paused trial's reason starts (the mark a restart reads the pause from)
 
 
 @dataclass(frozen=True)
@@ -122,6 +127,26 @@ def seats_of(session: Session, point_id: int) -> list[Seat]:
         .order_by(SweepTrial.seed)
     ).all()
     return [Seat(trial, job, run) for trial, job, run in rows]
+
+
+def is_paused(seat: Seat) -> bool:
+    """A seed held at its point's pending rung: its job cancelled (or being cancelled) for the pause, its
+    trial's reason saying so. It is requeued, to resume from its final checkpoint, if the point goes on."""
+    paused = (seat.trial.reason or "").startswith(PAUSED)
+    return paused and seat.job.status in (JobStatus.CANCELLED.value, JobStatus.STOPPING.value)
+
+
+def trained_until_cut(seat: Seat) -> bool:
+    """A paused seed whose point was then cut: cancelled, but what it trained up to the rung is a result."""
+    cut = (seat.trial.reason or "").startswith("pruned")
+    return cut and seat.job.status == JobStatus.CANCELLED.value and bool(seat.run.last_step)
+
+
+def is_dropped(seat: Seat) -> bool:
+    """A seed whose job failed or was cancelled for good: its point is judged without it."""
+    if seat.job.status not in DROPPED_STATUSES:
+        return False
+    return not (is_paused(seat) or trained_until_cut(seat))
 
 
 def _short(reason: str) -> str:
@@ -323,7 +348,14 @@ class SweepDriver:
         """Note collapse stops, and tell Optuna about a point once all its trials ended."""
         seats = seats_of(session, point.id)
         self._note_collapses(session, spec, point, seats, now)
-        if any(s.job.status not in ENDED_STATUSES for s in seats):
+        for seat in seats:
+            if (seat.trial.reason or "").startswith(PAUSED) and not is_paused(seat):
+                seat.trial.reason = None  # it ended (reached its end, failed) before its pause was obeyed
+        if point.state == "running" and any(is_paused(s) for s in seats):
+            # A paused seed's cancel may have landed after its point went on (the ingest that decided the
+            # rung could not requeue a job still stopping), or before a restart: resume it now.
+            self.check_rungs(session, sweep, spec, point, now=now)
+        if any(s.job.status not in ENDED_STATUSES or is_paused(s) for s in seats):
             return
         for seat in seats:
             if seat.job.status == JobStatus.FAILED.value and seat.trial.reason is None:
@@ -385,6 +417,13 @@ class SweepDriver:
         """Stop each unfinished trial through the queue: a running one with a final checkpoint, a queued one cancelled."""
         for seat in seats:
             status = seat.job.status
+            if is_paused(seat):
+                # Held at the rung already (its final checkpoint written, or being written): it ends there,
+                # cut with its point; its job stays cancelled, its trial says why.
+                seat.trial.reason = reason
+                if status == JobStatus.CANCELLED.value:
+                    seat.run.summary = {**(seat.run.summary or {}), "stop_reason": _short(reason)}
+                continue
             if status in ENDED_STATUSES or status == JobStatus.STOPPING.value:
                 continue
             seat.trial.reason = reason
@@ -415,6 +454,8 @@ class SweepDriver:
             if point.state not in ACTIVE:
                 continue
             for seat in seats_of(session, point.id):
+                if is_paused(seat):
+                    seat.trial.reason = f"sweep {reason} while its seed was paused at a rung"
                 if seat.job.status in ENDED_STATUSES:
                     continue
                 seat.trial.reason = seat.trial.reason or f"sweep {reason}"
@@ -472,9 +513,15 @@ class SweepDriver:
     def check_rungs(
         self, session: Session, sweep: Sweep, spec: SweepSpec, point: SweepPoint, *, now: datetime
     ) -> None:
-        """Report every rung all of the point's live seeds have logged up to; prune the point if Optuna says so."""
+        """Report every rung all of the point's live seeds have logged up to; prune the point if Optuna says so.
+
+        A seed that has logged past the pending rung while another has not is paused there (its job
+        cancelled: a final checkpoint, its worker freed) rather than left training past the rung on a point
+        that may be cut; once the rung is decided and the point goes on, the paused seeds are requeued and
+        resume from that checkpoint.
+        """
         seats = seats_of(session, point.id)
-        live = [s for s in seats if s.job.status not in DROPPED_STATUSES]
+        live = [s for s in seats if not is_dropped(s)]
         if not live:
             return
         early = spec.early_stop
@@ -490,11 +537,17 @@ class SweepDriver:
             k = len(point.rungs)
             resource = early.rung(k)
             if resource >= end:
-                return
+                break
+            past = {s.trial.id: _logged_past(curves[s.trial.id].x, resource) for s in live}
+            # A paused seed has ended only for now: it has reached this rung if it logged past it.
             if not all(
-                s.job.status in ENDED_STATUSES or _logged_past(curves[s.trial.id].x, resource) for s in live
+                past[s.trial.id] or (s.job.status in ENDED_STATUSES and not is_paused(s)) for s in live
             ):
-                return
+                waiting = [s for s in live if not past[s.trial.id]]
+                self._pause_seats(
+                    session, spec, [s for s in live if past[s.trial.id]], waiting, k, resource, now
+                )
+                break
             values = [
                 v
                 for s in live
@@ -515,6 +568,52 @@ class SweepDriver:
                 point.reason = reason
                 self._stop_seats(session, seats, reason, now)
                 return
+        pending = early.rung(len(point.rungs))
+        for seat in live:
+            # Paused at a rung that is now decided (the point went on), or past the last rung: train on.
+            if is_paused(seat) and (pending >= end or not _logged_past(curves[seat.trial.id].x, pending)):
+                self._resume(session, point, seat, now)
+
+    def _pause_seats(
+        self,
+        session: Session,
+        spec: SweepSpec,
+        arrived: Sequence[Seat],
+        waiting: Sequence[Seat],
+        k: int,
+        resource: float,
+        now: datetime,
+    ) -> None:
+        """Hold the seeds that reached the pending rung until the others have: cancel their running jobs."""
+        others = ", ".join(str(s.trial.seed) for s in waiting)
+        reason = (
+            f"{PAUSED} {k + 1} ({resource_text(spec, resource)}) until its point is decided: "
+            f"waiting for seed{'s' if len(waiting) > 1 else ''} {others}"
+        )
+        for seat in arrived:
+            if seat.job.status != JobStatus.RUNNING.value or seat.job.requested_action is not None:
+                continue  # queued, ended, or already asked to stop: nothing to pause
+            try:
+                queue.cancel(session, job_id=seat.job.id, now=now, reason=_short(reason))
+            except ConflictError:
+                continue
+            seat.trial.reason = reason
+
+    def _resume(self, session: Session, point: SweepPoint, seat: Seat, now: datetime) -> None:
+        """Requeue a paused seed whose point went on; its claim resumes it from its newest checkpoint."""
+        if seat.job.status != JobStatus.CANCELLED.value:
+            return  # its cancel has not landed yet; the next pass requeues it
+        rungs = len(point.rungs)
+        queue.requeue(
+            session,
+            job_id=seat.job.id,
+            now=now,
+            reason=_short(f"resumed: point {point.number} went on at rung {rungs}"),
+        )
+        seat.trial.reason = None
+        summary = dict(seat.run.summary or {})
+        summary.pop("stop_reason", None)  # it was the pause's; the run goes on
+        seat.run.summary = summary
 
     def _prune_reason(
         self,

@@ -49,6 +49,11 @@ class SweepTrialOut(APIModel):
     seed: int
     status: str = Field(description="the job's status (queued, running, stopping, succeeded, stopped, …)")
     pruned: bool = Field(description="stopped (or cancelled before it started) because its point was pruned")
+    paused: bool = Field(
+        default=False,
+        description="held at its point's pending rung (its job cancelled, a final checkpoint written) until "
+        "the point is decided; requeued to resume from that checkpoint if the point goes on",
+    )
     last_step: int | None
     total_timesteps: int | None
     score: float | None = Field(
@@ -100,7 +105,7 @@ class SweepCounts(APIModel):
 
     points: dict[str, int]
     trials: dict[str, int] = Field(
-        description="queued, running, stopping, succeeded, stopped, pruned, failed, cancelled"
+        description="queued, running, stopping, paused, succeeded, stopped, pruned, failed, cancelled"
     )
 
 
