@@ -31,7 +31,13 @@ cut at a rung until 4 points reached it (`min_points`, the spec's default; the p
 first 3 points pass every rung). One point runs at a time (max_parallel 1), its 3 seeds side by side on
 3 workers per sweep (a rung waits for every live seed, so a seed left queued would hold its point's others
 past the rung). The servers ask for heartbeats every 0.5 s: a stop reaches a trial at its next heartbeat
-after the rung's eval has been sent (the SDK sends every 0.5 s).
+after the rung's eval has been sent (the SDK sends every 0.5 s). A seed that passes a rung before its
+point's other seeds is paused there until the point is decided (its job cancelled with a final checkpoint,
+requeued to resume from it if the point goes on); the bench prints how many seeds were paused and resumed.
+
+Beside training seconds it prints the CPU seconds of the training processes (each worker's reaped
+children, /proc/PID/stat): the whole of each child, its start (imports: a few seconds, paid again by every
+resume), evaluations and checkpoints included, and not inflated by how many processes share a core.
 
     nice -n 5 python bench/bench_sweep.py --save sweep.json   # 35 minutes on 2 shared cores at load 15
     python bench/bench_sweep.py --report sweep.json           # the figures again, from the saved sweeps
@@ -184,6 +190,37 @@ def answer_counts(r: Running) -> int:
     return int(sum(points[s] for s in ("done", "pruned", "failed", "cancelled")))
 
 
+def children_cpu_seconds(workers: list[subprocess.Popen[bytes]]) -> float:
+    """CPU seconds (user + system) of the training processes the workers started and reaped so far.
+
+    A worker waits for each training child it starts, so the kernel adds the child's CPU time to the
+    worker's `cutime`/`cstime` (/proc/PID/stat): the whole child, its start (imports), evaluations and
+    checkpoints included. Unlike training wall time it does not grow with how many processes share a core,
+    so the two sweeps compare on it even though the pruned one ends first and the full one's tail then runs
+    on a quieter machine.
+    """
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for worker in workers:
+        try:
+            fields = Path(f"/proc/{worker.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[13]) + int(fields[14])) / tick  # cutime, cstime: fields 16 and 17 of stat
+    return total
+
+
+def pauses_of(client: httpx.Client, sweep: dict[str, Any]) -> tuple[int, int]:
+    """How many times the sweep's trials were paused at a rung, and how many of those resumed."""
+    paused = resumed = 0
+    for point in sweep["points"]:
+        for trial in point["trials"]:
+            events = client.get(f"/api/jobs/{trial['job_id']}").json().get("events", [])
+            paused += sum(1 for e in events if str(e.get("reason", "")).startswith("paused at rung"))
+            resumed += sum(1 for e in events if str(e.get("reason", "")).startswith("resumed:"))
+    return paused, resumed
+
+
 def compute_used(client: httpx.Client, sweep: dict[str, Any]) -> tuple[float, int]:
     """Training seconds summed over the sweep's trials (each run's cumulative rollout + update time), and trials.
 
@@ -331,6 +368,19 @@ def report(
             f"a pruned seed trained {statistics.median(lags):,.0f} env steps past its rung (median of {len(lags)}; "
             f"{min(lags):,.0f} to {max(lags):,.0f}) before the stop reached it"
         )
+    for name in ("full", "pruned"):
+        paused, resumed = results[name][0].get("pauses") or (0, 0)
+        if paused:
+            print(
+                f"{name:>6}: {paused} seeds paused at a rung until their point was decided, {resumed} resumed"
+            )
+    cpu = {name: results[name][0].get("cpu_seconds") for name in results}
+    if cpu["full"] and cpu["pruned"] is not None:
+        print(
+            f"CPU seconds of the training processes (start, evaluation and checkpoints included) pruned/full: "
+            f"{cpu['pruned']:.1f} / {cpu['full']:.1f} = {cpu['pruned'] / cpu['full']:.2f} "
+            f"(saves {1 - cpu['pruned'] / cpu['full']:.0%})"
+        )
     ratio = results["pruned"][2] / results["full"][2] if results["full"][2] > 0 else float("nan")
     saves = ratio <= 0.6
     print(
@@ -389,9 +439,14 @@ def run_both(args: argparse.Namespace, root: Path) -> dict[str, Running]:
             for name in names:
                 running[name] = submit(clients[0], spec(args, pruned=name == "pruned"))
                 wait_all([running[name]], args.timeout)
-        for r in running.values():
+        per_server = len(workers) // len(homes)
+        for i, r in enumerate(running.values()):
             assert r.sweep is not None
             r.sweep["compute"] = compute_used(r.client, r.sweep)
+            mine = workers[per_server * i : per_server * (i + 1)] if len(homes) > 1 else workers
+            # Sequential mode shares the workers: their CPU is the two sweeps' together, so not shown.
+            r.sweep["cpu_seconds"] = children_cpu_seconds(mine) if len(homes) > 1 else None
+            r.sweep["pauses"] = pauses_of(r.client, r.sweep)
         return running
     finally:
         for client in clients:
