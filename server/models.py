@@ -67,6 +67,8 @@ class Run(Base):
     """One training run: submitted as a job, logged from outside by the SDK, or imported from a log."""
 
     __tablename__ = "runs"
+    # The Runs list's default order (newest first, read backwards), so a page of it is an index range.
+    __table_args__ = (Index("ix_runs_created_at_id", "created_at", "id"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     project: Mapped[str] = mapped_column(String(200), default="default", index=True)
@@ -91,6 +93,8 @@ class Run(Base):
     last_seen_at: Mapped[datetime | None] = mapped_column()
     # What a person wrote about the run on its page (free text); the run's name and tags are edited alike.
     notes: Mapped[str | None] = mapped_column(Text)
+    # When the retention pass thinned this run's metric points (server/services/retention.py); NULL: never.
+    metrics_thinned_at: Mapped[datetime | None] = mapped_column()
 
     jobs: Mapped[list[Job]] = relationship(back_populates="run", lazy="raise")
 
@@ -214,7 +218,7 @@ class WebhookDelivery(Base):
 # --- metric storage ---
 # Owned by the metric store (server/ingest.py, server/series.py). Imported here, not at the top, so this
 # section can change without touching the rest of the file.
-from sqlalchemy import Double, PrimaryKeyConstraint, SmallInteger  # noqa: E402
+from sqlalchemy import Double, PrimaryKeyConstraint, SmallInteger, false  # noqa: E402
 
 
 class MetricKey(Base):
@@ -238,6 +242,8 @@ class MetricKey(Base):
     max_value: Mapped[float | None] = mapped_column(Double)
     # log2 of the step width of this series' finest rollup chunk; NULL until the series is long enough to need one.
     chunk_shift: Mapped[int | None] = mapped_column(SmallInteger)
+    # Retention thinned the raw points to each finest chunk's extremes and last point: read through the rollups.
+    thinned: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
 
 
 class MetricPoint(Base):
