@@ -67,6 +67,18 @@ class Settings(BaseSettings):
         "crashed until it logs again; the SDK sends a keep-alive every 60 s while it has nothing to send",
     )
 
+    # -- metric retention (server/services/retention.py) --
+    retention_days: float | None = Field(
+        default=None,
+        ge=0,
+        allow_inf_nan=False,
+        description="thin the raw points of runs finished longer ago than this many days to the extremes "
+        "and last point of each rollup chunk (reads and rollups unchanged); unset: keep every point",
+    )
+    retention_interval_s: float = Field(
+        default=3600.0, gt=0, description="how often the retention pass runs while retention_days is set"
+    )
+
     # -- what a submitted run config may ask of a worker (docs/internals.md: "Input limits") --
     env_modules: list[str] = Field(
         default_factory=list,

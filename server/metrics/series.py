@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import Connection, select
 from sqlalchemy.orm import Session
 
 from server.errors import InvalidInputError, NotFoundError
@@ -244,21 +244,28 @@ def _on_train_time(session: Session, row: MetricKey) -> tuple[np.ndarray, np.nda
 def downsample(
     session: Session, row: MetricKey, *, x: str = "step", max_points: int | None = None
 ) -> Buckets:
-    """A stored series on the step or wall-time axis, in at most max_points buckets (every point if None)."""
+    """A stored series on the step or wall-time axis, in at most max_points buckets (every point if None).
+
+    A series thinned by retention is always read through its rollups: its raw points are only its chunks'
+    extremes and last points, and its finest chunks (8 to 16 points each) are the most it can be read at.
+    """
     conn = session.connection()
-    n = row.count
+    n, shift = row.count, row.chunk_shift
     if n == 0 or row.first_step is None or row.last_step is None:
         return _bucket_points(*_empty_points(), None, axis=x)
-    if max_points is None or n <= max_points or n <= RAW_READ_LIMIT or row.chunk_shift is None:
-        steps, values, walls = read_points(conn, row.id, 0, MAX_STEP)
-        return _bucket_points(steps if x == "step" else walls, steps, walls, values, max_points, axis=x)
-    level = _read_level(row.chunk_shift, row.first_step, row.last_step, max_points)
-    if level is None:
-        steps, values, walls = read_points(conn, row.id, 0, MAX_STEP)
-        return _bucket_points(steps if x == "step" else walls, steps, walls, values, max_points, axis=x)
-    chunks = read_level(conn, row.id, level)
-    width = 1 << level_shift(row.chunk_shift, level)
+    short = max_points is None or n <= max_points or n <= RAW_READ_LIMIT
+    if shift is None or (short and not row.thinned):
+        return _raw_buckets(conn, row.id, x, max_points)
+    level = None if max_points is None else _read_level(shift, row.first_step, row.last_step, max_points)
+    if level is None and not row.thinned:
+        return _raw_buckets(conn, row.id, x, max_points)
+    chunks = read_level(conn, row.id, 0 if level is None else level)
+    if max_points is None:
+        if x != "step":
+            chunks = chunks.take(np.lexsort((chunks.step_hi, chunks.last_wall)))
+        return Buckets.of_chunks(chunks, chunks.step_hi if x == "step" else chunks.last_wall)
     if x == "step":
+        width = 1 << level_shift(shift, 0 if level is None else level)
         origin, bucket_width = _step_buckets(row.first_step, row.last_step, max_points, align=width)
         bucket = (chunks.chunk * width - origin) // bucket_width
         grouped = chunks.regroup(bucket)
@@ -268,6 +275,12 @@ def downsample(
     order = np.lexsort((chunks.last_wall, bucket))
     grouped = chunks.take(order).regroup(bucket[order])
     return Buckets.of_chunks(grouped, grouped.last_wall)
+
+
+def _raw_buckets(conn: Connection, key_id: int, x: str, max_points: int | None) -> Buckets:
+    """A series read from its stored points and bucketed exactly."""
+    steps, values, walls = read_points(conn, key_id, 0, MAX_STEP)
+    return _bucket_points(steps if x == "step" else walls, steps, walls, values, max_points, axis=x)
 
 
 def _empty_points() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
