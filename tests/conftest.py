@@ -5,6 +5,9 @@ runs each of its database tests twice, on SQLite and on PostgreSQL: the `backend
 and on PostgreSQL every test gets a database of its own on the server CANARY_TEST_POSTGRES_URL names
 (`scripts/test-postgres.sh` starts a throwaway one; `make test` runs the suite inside it), dropped after.
 Without that variable the PostgreSQL half skips and says why.
+
+`make test` runs the suite in two processes (pytest-xdist, whole files each), so nothing here may be shared
+between test processes: ports are picked free and checked, data lives under tmp_path, databases are unique.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import psutil
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
@@ -35,6 +39,10 @@ TEST_TOKEN = "test-token-0123456789"
 REPO_ROOT = Path(__file__).resolve().parent.parent
 BACKENDS = ("sqlite", "postgres")
 POSTGRES_ENV = "CANARY_TEST_POSTGRES_URL"
+
+# `make test` runs two test processes on two cores (pytest-xdist): a second torch/BLAS thread in each process,
+# or in each server and worker they start, only contends for a core. Set before any test module imports torch.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -176,17 +184,30 @@ def client(settings: Settings) -> Iterator[TestClient]:
         yield test_client
 
 
+PORT_TRIES = 3
+
+
+class PortTaken(Exception):
+    """The port a server was to listen on was taken by something else before it could bind it."""
+
+
 class LiveServer:
     """A real `python -m server` subprocess on loopback that a test can stop and bring back on the same port."""
 
     def __init__(self, data_dir: Path, *, port: int | None = None, env: dict[str, str] | None = None) -> None:
         self.data_dir = data_dir
-        self.port = port or free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
         self.token = TEST_TOKEN
         self.extra_env = dict(env or {})
-        self.log_path = data_dir.parent / f"server-{self.port}.log"
         self.process: subprocess.Popen[bytes] | None = None
+        # A port picked here may be taken before the server binds it (by another test process, or as the
+        # local end of a connection); until the server has answered once, start() may move it to another.
+        self._may_move = port is None
+        self._use_port(port or free_port())
+
+    def _use_port(self, port: int) -> None:
+        self.port = port
+        self.url = f"http://127.0.0.1:{port}"
+        self.log_path = self.data_dir.parent / f"server-{port}.log"
 
     @property
     def headers(self) -> dict[str, str]:
@@ -194,7 +215,19 @@ class LiveServer:
         return {"Authorization": f"Bearer {self.token}"}
 
     def start(self, timeout: float = 60.0) -> None:
-        """Start the server (again) and wait until /api/health answers."""
+        """Start the server (again) and wait until /api/health answers.
+
+        A first start whose picked port was taken meanwhile starts again on another free port.
+        """
+        for _ in range(PORT_TRIES - 1):
+            try:
+                self._start_once(timeout)
+                return
+            except PortTaken:
+                self._use_port(free_port())
+        self._start_once(timeout)
+
+    def _start_once(self, timeout: float) -> None:
         if self.process is not None and self.process.poll() is None:
             return
         env = {**os.environ, "CANARY_TOKEN": self.token, **self.extra_env}
@@ -210,11 +243,15 @@ class LiveServer:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
-                raise RuntimeError(
-                    f"server exited with {self.process.returncode}:\n{self.log_path.read_text()[-3000:]}"
-                )
+                code, log_tail = self.process.returncode, self.log_path.read_text()[-3000:]
+                self.process = None
+                if self._may_move and "address already in use" in log_tail:
+                    raise PortTaken(self.port)
+                raise RuntimeError(f"server exited with {code}:\n{log_tail}")
             try:
-                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200:
+                # Another test process's server may hold the port meanwhile: its answer is not ours.
+                if httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200 and self.listens():
+                    self._may_move = False  # from now on a restart must come back on the same port
                     return
             except httpx.TransportError:
                 pass
@@ -223,6 +260,20 @@ class LiveServer:
         raise RuntimeError(
             f"server did not answer /api/health within {timeout} s:\n{self.log_path.read_text()[-3000:]}"
         )
+
+    def listens(self) -> bool:
+        """Whether this server's process (or a child of it) is the one listening on its port."""
+        if self.process is None:
+            return False
+        try:
+            parent = psutil.Process(self.process.pid)
+            for proc in (parent, *parent.children(recursive=True)):
+                for conn in proc.net_connections(kind="tcp"):
+                    if conn.status == psutil.CONN_LISTEN and conn.laddr and conn.laddr.port == self.port:
+                        return True
+        except psutil.Error:  # it exited meanwhile: start() sees that next
+            return False
+        return False
 
     def stop(self) -> None:
         """Stop the server (SIGTERM, then SIGKILL if it lingers); its data dir and port stay for start()."""
