@@ -71,6 +71,7 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
             "heldout5",
             "heldout6",
             "heldout7",
+            "heldout8",
         ), name
 
 

@@ -51,7 +51,11 @@ def test_an_alpha_fall_chasing_a_target_far_below_the_policy_is_still_caught_at_
     first = hits[0]
     assert first.onset_step == 5000
     assert first.detected_step <= 5300
-    assert first.evidence["rule"].startswith("alpha fell suddenly")
+    # either fast path: the sudden alpha fall with the entropy below its level, or the read-back gap's jump
+    assert first.evidence["rule"] in (
+        "alpha fell suddenly while the entropy fell below its level before",
+        "alpha falling while the entropy stays far above its target",
+    )
     assert first.evidence["entropy_minus_target"] > 20
 
 

@@ -818,7 +818,13 @@ class AlphaCollapse(Detector):
     FLOOR = 1e-4
     GAP_ALPHA = 1e-2
     GAP_NATS = 3.0
-    GAP_JUMP_NATS = 10.0
+    # Healthy runs' gap never jumped by more than 1.5 nats over its recent median (the labelled set's 60 healthy
+    # SAC runs that log an alpha loss); a target moved 9 nats per action dimension jumps it by 7.5 to 47. The
+    # policy's entropy moves by gradient steps, so a jump of several nats between two logs is the target moving.
+    GAP_JUMP_NATS = 4.0
+    K_JUMP = (
+        2  # points a gap that jumped open must hold: the jump is itself the evidence a longer hold waits for
+    )
     SETTLED_DECADES = 0.3
     NATS_PER_DIM = -5.0
     FALL_WINDOW = 20
@@ -900,7 +906,7 @@ class AlphaCollapse(Detector):
         else:
             cond = low or chasing
         self._hold(cond, step)
-        if not self._held(self.K, ctx, step):
+        if not self._held(self.K_JUMP if chasing and self.jumped else self.K, ctx, step):
             return None
         if self.alarm_alpha is None:
             self.alarm_alpha = a
@@ -1222,6 +1228,11 @@ class LeadingShift(Detector):
 
     kind = "leading_shift"
     REF = 20
+    # A sparse log (PPO's one point per rollout: 25 in a 100k-step Pendulum run) would spend most of the run
+    # gathering REF points; its reference is complete after REF_SHARE of the run once it holds MIN_REF points.
+    MIN_REF = 8
+    REF_SHARE = 0.4
+    ref_since: int | None = None  # default for states saved before it existed
     ALLOW = 3.0
     H = 20.0
     MIN_POINTS = 2
@@ -1234,6 +1245,7 @@ class LeadingShift(Detector):
         self.signal = signal
         self.log = log
         self.ref: list[float] = []  # in-control points (transformed) the current point is compared with
+        self.ref_since: int | None = None  # step of the reference's first point
         self.centre: float | None = None
         self.scale: float | None = None
         self.cusum = [0.0, 0.0]  # upward, downward
@@ -1264,7 +1276,13 @@ class LeadingShift(Detector):
             return None
         if self.centre is None or self.scale is None:
             self.ref.append(y)
-            if len(self.ref) >= self.REF:
+            if self.ref_since is None:
+                self.ref_since = step
+            long_enough = (
+                ctx.total_timesteps is not None
+                and step - self.ref_since >= self.REF_SHARE * ctx.total_timesteps
+            )
+            if len(self.ref) >= self.REF or (len(self.ref) >= self.MIN_REF and long_enough):
                 self._rebase()
             return None
         z = (y - self.centre) / self.scale

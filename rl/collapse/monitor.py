@@ -54,6 +54,7 @@ LEADING: dict[str, bool] = {
     names.Q_VALUE: False,
     names.CRITIC_LOSS: True,
     names.KL: True,
+    names.CLIP_FRACTION: False,
     names.ALPHA_LOSS: False,
 }
 

@@ -31,6 +31,7 @@ CRITIC_LOSS = "critic_loss"
 SATURATION = "action_saturation"
 THROUGHPUT = "throughput"
 KL = "approx_kl"
+CLIP_FRACTION = "clip_fraction"  # PPO: the share of samples the ratio clip cut, high when updates overshoot
 ALPHA_LOSS = "alpha_loss"
 ACTOR_LOSS = (
     "actor_loss"  # SAC's actor loss, alpha * log pi - Q: its magnitude follows |Q| when Q is not logged
@@ -61,6 +62,8 @@ SIGNALS: dict[str, Signal] = {
     "losses/qf_mean_values": Signal(Q_VALUE),
     "losses/qf_loss": Signal(CRITIC_LOSS),
     "losses/approx_kl": Signal(KL),
+    "losses/clipfrac": Signal(CLIP_FRACTION),
+    "losses/clip_fraction": Signal(CLIP_FRACTION),
     "losses/alpha_loss": Signal(ALPHA_LOSS),
     "losses/actor_loss": Signal(ACTOR_LOSS),
     "train/action_saturation": Signal(SATURATION),
@@ -76,6 +79,7 @@ SIGNALS: dict[str, Signal] = {
     "train/entropy_loss": Signal(ENTROPY, sign=-1.0),
     "train/critic_loss": Signal(CRITIC_LOSS),
     "train/approx_kl": Signal(KL),
+    "train/clip_fraction": Signal(CLIP_FRACTION),
     "train/ent_coef_loss": Signal(ALPHA_LOSS),
     "train/actor_loss": Signal(ACTOR_LOSS),
     "time/fps": Signal(THROUGHPUT, cumulative=True),

@@ -1,0 +1,114 @@
+"""Leading signals that let a collapse be confirmed sooner, on real logs of the labelled set.
+
+Each test replays a real run of bench/collapse_logs as `canary doctor` does (no config, the run's length from its
+last step) and checks one leading signal: PPO's clip fraction, the gap between SAC's entropy and its target read
+back from the alpha loss, and a sparse log's leading-indicator reference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from canary.logreaders import read_points
+from rl.collapse import Alert, Monitor, RunContext
+from rl.collapse import names as signal_names
+from rl.collapse.detectors import AlphaCollapse, Board, LeadingShift
+
+LOG_DIR = Path(__file__).resolve().parent.parent / "bench" / "collapse_logs"
+
+pytestmark = pytest.mark.skipif(not (LOG_DIR / "MANIFEST.json").exists(), reason="the labelled set is absent")
+
+
+def replay(name: str) -> Monitor:
+    """A Monitor fed a labelled run (any of the set's formats) in the order `canary doctor` and ingest feed it."""
+    entry = json.loads((LOG_DIR / "MANIFEST.json").read_text())["runs"][name]
+    points = sorted(
+        read_points(LOG_DIR / entry["file"]), key=lambda p: (p.step, signal_names.feed_order(p.key))
+    )
+    monitor = Monitor(RunContext(total_timesteps=max(p.step for p in points)))
+    monitor.feed_many(points)
+    return monitor
+
+
+def of(alerts: list[Alert], signature: str) -> list[Alert]:
+    return [a for a in alerts if a.signature == signature]
+
+
+def test_the_clip_fraction_is_a_leading_signal_for_sb3_and_cleanrl_ppo() -> None:
+    """Both PPO implementations log the share of samples the ratio clip cut; each name feeds the same signal."""
+    for key in ("train/clip_fraction", "losses/clipfrac", "losses/clip_fraction"):
+        signal = signal_names.signal_for(key)
+        assert signal is not None
+        assert signal.name == signal_names.CLIP_FRACTION
+
+
+def test_a_ppo_crash_that_the_clip_fraction_shift_confirms_is_caught() -> None:
+    """CartPole PPO given 20x the epochs at step 50,000: its updates overshoot (the clip fraction jumps), and the
+    return's fall below half its progress, confirmed by that shift, is the crash. Before the clip fraction was read
+    this run went unflagged (its return never held under a tenth of its progress for three points)."""
+    hits = of(replay("sb3_ppo_cartpole_epochs_s14").alerts, "return_crash")
+    assert hits
+    first = hits[0]
+    assert first.detected_step >= 50_000
+    assert first.evidence["agreeing_shift"]["signal"] == signal_names.CLIP_FRACTION
+
+
+def test_a_target_entropy_moved_nine_nats_is_caught_by_the_jump_of_the_read_back_gap() -> None:
+    """CleanRL-style SAC on InvertedPendulum, target entropy -1 -> -10 at step 6,000 (one action dimension): the
+    gap read back from (alpha, alpha loss) jumps by ~9 nats where no healthy run's moved 1.5. It was flagged at
+    step 9,000 when a 10-nat jump was asked for; now within a few log points of the change."""
+    hits = of(replay("cleanrl_sac_invpendulum_low_target_entropy_s42").alerts, "sac_entropy_collapse")
+    assert hits
+    assert 6_000 <= hits[0].detected_step <= 6_600
+    assert hits[0].evidence["rule"] == "alpha falling while the entropy stays far above its target"
+
+
+def test_the_largest_gap_jump_of_a_healthy_run_raises_no_entropy_alert() -> None:
+    """The healthy run whose read-back gap moved most (1.5 nats: CleanRL-style SAC on Hopper with tau = 1 and a
+    high learning rate, which recovered) stays clear of the entropy signature."""
+    assert of(replay("cleanrl_sac_hopper_tau1_lr_s3").alerts, "sac_entropy_collapse") == []
+
+
+def _first_alarm(gaps: list[float]) -> int | None:
+    """Feed AlphaCollapse a steadily falling alpha with these read-back gaps (target - entropy), a point every 100
+    steps, alpha before its loss as ingest orders them; the step of its first alarm."""
+    ctx, det, board = RunContext(), AlphaCollapse("losses/alpha"), Board()
+    for i, gap in enumerate(gaps):
+        step = 100 * (i + 1)
+        alpha = 0.2 * 0.97**i  # falling steadily, above GAP_ALPHA throughout
+        if det.update(step, alpha, ctx, board) is not None:
+            return step
+        det.feed_gap(step, -alpha * gap, "alpha")
+    return None
+
+
+def test_a_gap_that_jumped_open_alarms_a_point_sooner_than_one_that_widened() -> None:
+    """The jump is the evidence a longer hold waits for: a gap that jumped open and stays open with alpha falling
+    alarms after K_JUMP points, one that widened step by step to the same width after K."""
+    jumped = _first_alarm([-0.5] * 12 + [-9.0] * 6)
+    widened = _first_alarm([-0.5] * 8 + [-0.5 - 1.0 * i for i in range(1, 10)] + [-9.0] * 6)
+    assert jumped is not None
+    assert widened is not None
+    first_wide_jumped = 100 * 13 + 100  # read back at step 1,300, seen by the alpha point after it
+    first_wide_widened = 100 * (8 + 3) + 100  # -3.5 at step 1,100 is the first gap past GAP_NATS
+    assert jumped - first_wide_jumped == (AlphaCollapse.K_JUMP - 1) * 100
+    assert widened - first_wide_widened == (AlphaCollapse.K - 1) * 100
+    assert jumped - first_wide_jumped < widened - first_wide_widened
+
+
+def test_a_sparse_logs_leading_reference_completes_within_the_share_of_the_run() -> None:
+    """A PPO log with one point per 4,096-step rollout has 25 points in a 100k-step run: its reference is complete
+    after REF_SHARE of the run (once it holds MIN_REF points), so a shift at mid-run can still be seen."""
+    ctx = RunContext(total_timesteps=100_000)
+    det, board = LeadingShift("train/approx_kl", signal_names.KL, log=True), Board()
+    steps = list(range(4096, 100_000, 4096))
+    for step in steps:
+        value = 0.02 * (1.0 + 0.05 * ((step // 4096) % 3)) if step < 60_000 else 2.0
+        det.update(step, value, ctx, board)
+    assert det.centre is not None
+    lead = board.leads.get("train/approx_kl")
+    assert lead is not None
+    assert 56_000 <= lead[1] < 64_000
