@@ -21,7 +21,9 @@ The baseline store starts empty: ingest is measured there first, then it gets on
 - the Runs page's API call (GET /api/runs as runs.js asks: 1,000 rows, the latest values of its columns;
   goal: <= 100 ms) and its first 100 rows.
 
-Prints figures and the load average around them; asserts nothing. The stores are deleted at the end
+Each figure is given twice: by the wall clock, and by the server process's own CPU time for the request
+(on a shared machine the first says how busy the machine was, the second what the request cost). Prints
+figures and the load average around them; asserts nothing. The stores are deleted at the end
 (`--keep` leaves the SQLite one and prints where). PostgreSQL: CANARY_BENCH_POSTGRES_URL or
 CANARY_TEST_POSTGRES_URL names a server; a database is created for each store and dropped after.
 """
@@ -46,6 +48,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import psutil
 from servers import start_server, stop
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -472,65 +475,73 @@ def ingest_bodies(points: int, offset: float) -> list[bytes]:
     return out
 
 
-def ingest_rates(client: httpx.Client, points: int, repeats: int) -> list[float]:
-    """Points/s of each repeat, each into a new run."""
-    rates = []
+class Meter:
+    """A client of one server, timing each request by the wall clock and by the server's own CPU time.
+
+    The machine may be shared: the wall clock says what a user waited, the server's CPU seconds what the
+    request cost, whatever else was running.
+    """
+
+    def __init__(self, client: httpx.Client, pid: int) -> None:
+        self.client = client
+        self.server = psutil.Process(pid)
+
+    def cpu(self) -> float:
+        times = self.server.cpu_times()
+        return float(times.user + times.system)
+
+    def get(self, path: str, params: dict[str, Any]) -> tuple[float, float]:
+        """(wall ms, server CPU ms) of one GET that must answer 200."""
+        cpu, t0 = self.cpu(), time.perf_counter()
+        self.client.get(path, params=params).raise_for_status()
+        return (time.perf_counter() - t0) * 1000, (self.cpu() - cpu) * 1000
+
+
+Timings = list[tuple[float, float]]  # (wall, server CPU) per repeat
+
+
+def ingest_rates(meter: Meter, points: int, repeats: int) -> Timings:
+    """(points/s by the wall clock, points per server CPU-second) of each repeat, each into a new run."""
+    out = []
     for repeat in range(repeats):
         bodies = ingest_bodies(points, offset=repeat * 1e4)
-        run_id = client.post("/api/runs", json={"project": "ingest"}, headers=HEADERS).json()["id"]
-        t0 = time.perf_counter()
+        run_id = meter.client.post("/api/runs", json={"project": "ingest"}, headers=HEADERS).json()["id"]
+        cpu, t0 = meter.cpu(), time.perf_counter()
         for body in bodies:
-            client.post(f"/api/runs/{run_id}/metrics", content=body, headers=HEADERS).raise_for_status()
-        rates.append(points / (time.perf_counter() - t0))
-    return rates
+            meter.client.post(f"/api/runs/{run_id}/metrics", content=body, headers=HEADERS).raise_for_status()
+        out.append((points / (time.perf_counter() - t0), points / max(1e-9, meter.cpu() - cpu)))
+    return out
 
 
-def timed_get(client: httpx.Client, path: str, params: dict[str, Any]) -> float:
-    """Milliseconds for one GET that must answer 200."""
-    t0 = time.perf_counter()
-    client.get(path, params=params).raise_for_status()
-    return (time.perf_counter() - t0) * 1000
-
-
-def series_read_ms(client: httpx.Client, run_id: int, repeats: int) -> list[float]:
+def series_reads(meter: Meter, run_id: int, repeats: int) -> Timings:
     params = {"key": COMPARED, "x": "step", "max_points": 1000}
-    timed_get(client, f"/api/runs/{run_id}/metrics", params)  # the first read pages the rows in
-    return [timed_get(client, f"/api/runs/{run_id}/metrics", params) for _ in range(repeats)]
+    meter.get(f"/api/runs/{run_id}/metrics", params)  # the first read pages the rows in
+    return [meter.get(f"/api/runs/{run_id}/metrics", params) for _ in range(repeats)]
 
 
-def compare_ms(client: httpx.Client, run_ids: Sequence[int], repeats: int) -> tuple[list[float], list[float]]:
-    """Cold (a new set of runs each time, while there are sets) and warm (the first set again) Compare times."""
+def compares(meter: Meter, run_ids: Sequence[int], repeats: int) -> tuple[Timings, Timings]:
+    """Cold (a new set of runs each time, so nothing is cached) and warm (the first set again) Compares."""
     sets = [run_ids[i : i + COMPARE_RUNS] for i in range(0, len(run_ids) - COMPARE_RUNS + 1, COMPARE_RUNS)]
     params = {"metric": COMPARED, "x": "step"}
-    cold = [
-        timed_get(client, "/api/compare", {**params, "run_ids": ",".join(map(str, s))})
-        for s in sets[:repeats]
-    ]
+    cold = [meter.get("/api/compare", {**params, "run_ids": ",".join(map(str, s))}) for s in sets[:repeats]]
     warm = [
-        timed_get(client, "/api/compare", {**params, "run_ids": ",".join(map(str, sets[0]))})
-        for _ in range(repeats)
+        meter.get("/api/compare", {**params, "run_ids": ",".join(map(str, sets[0]))}) for _ in range(repeats)
     ]
     return cold, warm
 
 
-def runs_page_ms(client: httpx.Client, limit: int, repeats: int) -> list[float]:
+def runs_pages(meter: Meter, limit: int, repeats: int) -> Timings:
     params = {"limit": str(limit), "config": "", "latest": PAGE_LATEST, "offset": "0"}
-    timed_get(client, "/api/runs", params)
-    return [timed_get(client, "/api/runs", params) for _ in range(repeats)]
+    meter.get("/api/runs", params)
+    return [meter.get("/api/runs", params) for _ in range(repeats)]
 
 
 @dataclass
 class Figures:
-    """One store's measurements (milliseconds, or points/s for ingest), every repeat kept."""
+    """One store's measurements, every repeat kept: ms (points/s for ingest), by wall clock and server CPU."""
 
     points: int
-    ingest: list[float]
-    mid_read: list[float]
-    big_read: list[float] | None
-    compare_cold: list[float]
-    compare_warm: list[float]
-    runs_1000: list[float]
-    runs_100: list[float]
+    timings: dict[str, Timings]
 
 
 def measure_store(
@@ -544,16 +555,21 @@ def measure_store(
 ) -> Figures:
     """Fill (or, for the baseline, ingest then fill) one store and measure it through a real server."""
     env = {"CANARY_DATABASE_URL": database_url}
-    ingest: list[float] = []
+    timings: dict[str, Timings] = {}
 
     def serve() -> tuple[Any, str]:
-        return start_server(data_dir, token=TOKEN, env=env, log=data_dir.parent / f"{label}-server.log")
+        log = data_dir.parent / f"{label.replace(' ', '-')}-server.log"
+        try:
+            return start_server(data_dir, token=TOKEN, env=env, log=log)
+        except RuntimeError:
+            print(log.read_text(errors="replace")[-3000:], file=sys.stderr)
+            raise
 
     if ingest_first:
         process, url = serve()
         try:
             with httpx.Client(base_url=url, timeout=600) as client:
-                ingest = ingest_rates(client, args.ingest_points, args.repeats)
+                timings["ingest"] = ingest_rates(Meter(client, process.pid), args.ingest_points, args.repeats)
         finally:
             stop(process)
     t0 = time.perf_counter()
@@ -567,64 +583,80 @@ def measure_store(
     process, url = serve()
     try:
         with httpx.Client(base_url=url, timeout=600) as client:
+            meter = Meter(client, process.pid)
             print(f"  {label}: load average before timing {load()}", flush=True)
             if not ingest_first:
-                ingest = ingest_rates(client, args.ingest_points, args.repeats)
-            mid = series_read_ms(client, run_ids[plan.mid], args.repeats)
-            big = series_read_ms(client, run_ids[plan.big], args.repeats) if plan.big is not None else None
-            cold, warm = compare_ms(client, [run_ids[i] for i in plan.compared], args.repeats)
-            runs_1000 = runs_page_ms(client, 1000, args.repeats)
-            runs_100 = runs_page_ms(client, 100, args.repeats)
+                timings["ingest"] = ingest_rates(meter, args.ingest_points, args.repeats)
+            timings["mid_read"] = series_reads(meter, run_ids[plan.mid], args.repeats)
+            if plan.big is not None:
+                timings["big_read"] = series_reads(meter, run_ids[plan.big], args.repeats)
+            cold, warm = compares(meter, [run_ids[i] for i in plan.compared], args.repeats)
+            timings["compare_cold"], timings["compare_warm"] = cold, warm
+            timings["runs_1000"] = runs_pages(meter, 1000, args.repeats)
+            timings["runs_100"] = runs_pages(meter, 100, args.repeats)
             print(f"  {label}: load average after timing {load()}", flush=True)
     finally:
         stop(process)
-    return Figures(plan.points, ingest, mid, big, cold, warm, runs_1000, runs_100)
+    return Figures(plan.points, timings)
 
 
 def load() -> str:
     return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
-def med(xs: Sequence[float]) -> float:
-    return statistics.median(xs)
+def med(timings: Timings | None, which: int) -> float | None:
+    """The median wall figure (which=0), or the mean server-CPU one (which=1): CPU time is counted in clock
+    ticks of 10 ms, so a single request's is coarse, and their mean over the repeats is not."""
+    if not timings:
+        return None
+    if which == 0:
+        return statistics.median(t[0] for t in timings)
+    return statistics.fmean(t[1] for t in timings)
 
 
 def report(backend: str, base: Figures, full: Figures, mid_n: int, big_n: int) -> None:
-    """The two stores side by side, each figure beside its goal."""
+    """The two stores side by side, by wall clock and by server CPU, each figure beside its goal."""
 
-    def row(what: str, a: Sequence[float] | None, b: Sequence[float] | None, unit: str, goal: str) -> None:
-        fa = f"{med(a):>10,.1f}" if a else f"{'-':>10}"
-        fb = f"{med(b):>10,.1f}" if b else f"{'-':>10}"
-        print(f"  {backend:<8} {what:<44} {fa} {fb}  {unit:<9} {goal}")
+    def cell(value: float | None) -> str:
+        return f"{value:>10,.1f}" if value is not None else f"{'-':>10}"
 
-    print(f"  {'backend':<8} {'median of each (all repeats below)':<44} {'baseline':>10} {'full':>10}")
-    print(f"  {'':<8} {'store points':<44} {base.points:>10,} {full.points:>10,}")
+    def ratio(a: float | None, b: float | None) -> str:
+        return f"{a / b:.2f}x" if a is not None and b else "-"
+
+    def row(what: str, key: str, unit: str, goal: str) -> None:
+        a, b = base.timings.get(key), full.timings.get(key)
+        cells = " ".join(cell(med(t, i)) for i in (0, 1) for t in (a, b))
+        print(f"  {backend:<8} {what:<40} {cells}  {unit:<9} {goal}")
+
+    print(f"  {'':<8} {'wall: median; server CPU: mean':<40} {'wall:':>10} {'':>10} {'server CPU:':>10}")
+    print(f"  {'backend':<8} {'':<40} {'baseline':>10} {'full':>10} {'baseline':>10} {'full':>10}")
+    print(f"  {'':<8} {'store points':<40} {base.points:>10,} {full.points:>10,}")
+    b_in, f_in = base.timings["ingest"], full.timings["ingest"]
     row(
         "ingest, 10,000-point batches",
-        base.ingest,
-        full.ingest,
+        "ingest",
         "points/s",
-        f"full/empty {med(full.ingest) / med(base.ingest):.2f}x (goal >= 0.8x)",
+        f"full/empty {ratio(med(f_in, 0), med(b_in, 0))} wall, {ratio(med(f_in, 1), med(b_in, 1))} CPU "
+        "(goal >= 0.8x)",
     )
-    row(f"read {mid_n:,}-point series, 1,000 buckets", base.mid_read, full.mid_read, "ms", "")
-    if full.big_read:
+    row(f"read {mid_n:,}-point series, 1,000 buckets", "mid_read", "ms", "")
+    big, mid = full.timings.get("big_read"), full.timings["mid_read"]
+    if big:
         row(
             f"read {big_n:,}-point series, 1,000 buckets",
-            None,
-            full.big_read,
+            "big_read",
             "ms",
-            f"long/short {med(full.big_read) / med(full.mid_read):.2f}x (goal <= 1.5x)",
+            f"long/short {ratio(med(big, 0), med(mid, 0))} wall, {ratio(med(big, 1), med(mid, 1))} CPU "
+            "(goal <= 1.5x)",
         )
-    row(f"Compare {COMPARE_RUNS} runs, cold", base.compare_cold, full.compare_cold, "ms", "goal <= 300 ms")
-    row(f"Compare {COMPARE_RUNS} runs, warm", base.compare_warm, full.compare_warm, "ms", "")
-    row("GET /api/runs, the page's 1,000 rows", base.runs_1000, full.runs_1000, "ms", "goal <= 100 ms")
-    row("GET /api/runs, first 100 rows", base.runs_100, full.runs_100, "ms", "")
+    row(f"Compare {COMPARE_RUNS} runs, cold", "compare_cold", "ms", "goal <= 300 ms")
+    row(f"Compare {COMPARE_RUNS} runs, warm", "compare_warm", "ms", "")
+    row("GET /api/runs, the page's 1,000 rows", "runs_1000", "ms", "goal <= 100 ms")
+    row("GET /api/runs, first 100 rows", "runs_100", "ms", "")
     for name, figs in (("baseline", base), ("full", full)):
         print(
-            f"  {backend:<8} {name} repeats: "
-            + json.dumps(
-                {k: [round(v, 1) for v in vs] for k, vs in figs.__dict__.items() if isinstance(vs, list)}
-            )
+            f"  {backend:<8} {name} repeats (wall, server CPU): "
+            + json.dumps({k: [[round(w, 1), round(c, 1)] for w, c in t] for k, t in figs.timings.items()})
         )
 
 
