@@ -19,7 +19,7 @@ Figures, for each detector set:
   set's own median above is over the runs it found, and a set that finds the hard runs pays for them there).
 - lead time: over the collapses whose performance fell below half of its pre-onset progress, how often the
   first true detection came before that fall, and by how much (% of the run, median over those flagged first):
-  the compute an alert can save;
+  the compute an alert can save; and the median delay from that fall over every found collapse that fell;
 - leave one family out (--lofo): a family is env x algorithm x intervention kind. For every family, the
   detectors' tunable settings (TUNABLE) are chosen on all the other families (the grid point with the best
   recall - 2 x false-alarm rate, then the lowest median delay; the shipped settings win ties) and scored on
@@ -59,12 +59,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from collapse_outcome import signal_series  # noqa: E402
 
 LOG_DIR = Path(__file__).resolve().parent / "collapse_logs"
-SPLITS = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6", "heldout7")
+SPLITS = (
+    "tuning",
+    "heldout1",
+    "heldout2",
+    "heldout3",
+    "heldout4",
+    "heldout5",
+    "heldout6",
+    "heldout7",
+    "heldout8",
+)
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
 # heldout3 and heldout4 joined when the false alarms on their runs sb3_sac_pendulum_noisy_lr3e3_s11 (a best set
-# by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at.
-LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5")
+# by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at;
+# heldout6 and heldout7 when their misses and slow detections (sparse PPO logs, a target entropy moved 9 nats)
+# were looked at for the detectors of ac07237.
+LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6", "heldout7")
 
 
 @dataclass
@@ -302,14 +314,19 @@ def lead_time(collapses: list[RunResult]) -> dict[str, Any]:
     """How often, and how far ahead, a collapse was flagged before its performance fell below half its progress."""
     fell = [r for r in collapses if r.fall_step is not None]
     leads = []
+    from_fall = []  # detection minus the fall, over every found collapse that fell (negative: flagged before it)
     for r in fell:
         h = r.hit()
-        if h is not None and r.fall_step is not None and h.detected_step <= r.fall_step:
+        if h is None or r.fall_step is None:
+            continue
+        from_fall.append(100.0 * (h.detected_step - r.fall_step) / r.total)
+        if h.detected_step <= r.fall_step:
             leads.append(100.0 * (r.fall_step - h.detected_step) / r.total)
     return {
         "runs_whose_performance_fell": len(fell),
         "flagged_before_fall": len(leads) / len(fell) if fell else None,
         "median_lead_pct": statistics.median(leads) if leads else None,
+        "median_delay_from_fall_pct": statistics.median(from_fall) if from_fall else None,
     }
 
 
@@ -479,16 +496,17 @@ def _row(title: str, runs: int | str, c: dict[str, Any], b: dict[str, Any]) -> s
     def cells(o: dict[str, Any]) -> str:
         return (
             f"{_fmt(o['recall']):>6s} {_fmt(o['false_alarm_rate']):>6s} {_fmt(o['median_delay_pct'], True):>6s} "
-            f"{_fmt(o['flagged_before_fall']):>6s} {_fmt(o['median_lead_pct'], True):>6s}"
+            f"{_fmt(o['flagged_before_fall']):>6s} {_fmt(o['median_lead_pct'], True):>6s} "
+            f"{_fmt(o.get('median_delay_from_fall_pct'), True):>6s}"
         )
 
     return f"{title:52s} {runs!s:>7s} | {cells(c)} | {cells(b)}"
 
 
 HEADER = (
-    f"{'':52s} {'runs':>7s} | {'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s} | "
-    f"{'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s}\n"
-    f"{'':52s} {'c/h':>7s} | {'canary':^34s} | {'baseline':^34s}"
+    f"{'':52s} {'runs':>7s} | {'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s} {'fall':>6s} | "
+    f"{'recall':>6s} {'f.a.':>6s} {'delay':>6s} {'early':>6s} {'lead':>6s} {'fall':>6s}\n"
+    f"{'':52s} {'c/h':>7s} | {'canary':^41s} | {'baseline':^41s}"
 )
 
 
@@ -545,7 +563,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "recall, false alarms (healthy runs with any learning alert), median delay (% of the run), early = share\n"
         "of the collapses whose performance fell below half its progress that were flagged before that fall, lead =\n"
-        "median % of the run by which they were\n"
+        "median % of the run by which they were, fall = median delay from that fall rather than from the onset\n"
+        "(negative: flagged before it)\n"
     )
     print(HEADER)
     print("per signature")
