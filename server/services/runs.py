@@ -406,8 +406,11 @@ def list_runs(
             f"unknown sort '{sort}': expected one of {', '.join(SORTS)} (prefix '-' for descending)",
             loc=("query", "sort"),
         )
+    # NULLS LAST only where a NULL can be: spelled on a NOT NULL column (created_at, the default) it stops
+    # both backends from reading a page straight off the (created_at, id) index, and every run is sorted.
+    ordered = column.desc() if descending else column.asc()
     order = [
-        column.desc().nulls_last() if descending else column.asc().nulls_last(),
+        ordered.nulls_last() if column.nullable else ordered,
         Run.id.desc() if descending else Run.id,
     ]
     total = session.scalar(select(func.count()).select_from(Run).where(*where)) or 0
