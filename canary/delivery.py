@@ -150,10 +150,10 @@ class Delivery:
         """Deliver everything possible now; return seconds until the next try, or None when nothing waits."""
         now = self.clock()
         if self.stalled:
-            self._spill()
+            self.spill()
             return None
         if now < self.next_try:
-            self._spill()  # while we wait, what is in memory is safer on disk
+            self.spill()  # while we wait, what is in memory is safer on disk
             return self.next_try - now
         while True:
             item = self._next()
@@ -223,7 +223,7 @@ class Delivery:
             assert record is not None
             self.spool.advance(record)
 
-    def _spill(self) -> None:
+    def spill(self) -> None:
         """Move in-memory batches to the spool, in order, so a crash cannot lose them."""
         while self.front:
             self.spool.append(self.front.popleft().encode())
@@ -235,7 +235,7 @@ class Delivery:
         if self.outage_since is None:
             self.outage_since = now
             log.warning("canary: %s; run %s keeps its points on disk and retries", exc, self.run_id)
-        self._spill()
+        self.spill()
         if now - self.outage_since >= self.policy.give_up_after:
             self.stalled = f"gave up after {now - self.outage_since:.0f} s without the server"
             log.warning(
@@ -256,7 +256,7 @@ class Delivery:
         if exc.status in (401, 403):
             # A wrong token refuses every batch alike: keep them all on disk for a later `canary sync`.
             self.stalled = f"the server refused the token ({exc})"
-            self._spill()
+            self.spill()
             log.warning(
                 "canary: %s; run %s keeps its points in %s", self.stalled, self.run_id, self.spool.path()
             )
@@ -296,7 +296,7 @@ class Delivery:
 
     def close(self) -> None:
         """Close spool files; whatever is undelivered stays on disk, and so does what was set aside."""
-        self._spill()
+        self.spill()
         self.spool.close()
         if self.set_aside.points:
             log.warning(

@@ -297,7 +297,10 @@ class Run:
         spool_path = self._delivery.spool.path()
         if not delivered or not self._delivery.idle():
             if finish:
-                # Keep the finish with the undelivered points so `canary sync` completes the run later.
+                # Keep the finish with the undelivered points so `canary sync` completes the run later:
+                # behind every one of them (those still in memory go to the spool first), since sync
+                # applies the records in order and a finished run takes no more points.
+                self._delivery.spill()
                 self._delivery.spool.append(json.dumps(end).encode(), kind=KIND_FINISH)
                 spool_path = self._delivery.spool.path()
             log.warning(
