@@ -51,6 +51,7 @@ from server.routers import (
     pages,
     projects,
     recordings,
+    retention,
     runs,
     schema,
     sweeps,
@@ -58,6 +59,7 @@ from server.routers import (
 )
 from server.schemas import ID_MAX, errors
 from server.services.recordings import ViewerPool
+from server.services.retention import RetentionLoop
 from server.settings import Settings
 from server.sweeps.driver import SweepDriver
 from server.webhooks import WebhookDispatcher
@@ -81,6 +83,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     sweeps.schema_router,
     export.router,
     recordings.router,
+    retention.router,
     pages.router,
 )
 STATIC_DIR = Path(__file__).resolve().parent.parent / "web" / "static"
@@ -459,9 +462,16 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True) -> Fas
         else:
             dispatcher.start()
         sweeper.start()
+        # Metric retention runs only under a policy; POST /api/retention runs a pass on request either way.
+        thinning = None
+        if settings.retention_days is not None:
+            thinning = RetentionLoop(db, days=settings.retention_days, interval_s=settings.retention_interval_s)
+            thinning.start()
         try:
             yield
         finally:
+            if thinning is not None:
+                thinning.stop()
             sweeper.stop()
             if sender is not None:
                 sender.stop()

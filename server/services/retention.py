@@ -136,7 +136,10 @@ def thin_run(db: Database, run_id: int, *, now: Callable[[], datetime] = utcnow)
 
 def _still_final(session: Session, run_id: int) -> bool:
     """Whether the run is still in a status that thinning may touch."""
-    row = session.execute(select(Run.status, Run.source).where(Run.id == run_id)).one_or_none()
+    # The row lock makes two server processes (PostgreSQL) thin one run's windows one after the other.
+    row = session.execute(
+        select(Run.status, Run.source).where(Run.id == run_id).with_for_update()
+    ).one_or_none()
     if row is None:
         return False
     status, source = row
