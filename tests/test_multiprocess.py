@@ -83,7 +83,8 @@ def pair(
     )
     try:
         with ThreadPoolExecutor(2) as pool:
-            for started in [pool.submit(s.start) for s in servers]:
+            # a generous deadline: on a loaded machine a server's imports alone take tens of seconds
+            for started in [pool.submit(s.start, 180.0) for s in servers]:
                 started.result()
         yield servers
     finally:
@@ -179,12 +180,18 @@ def test_two_processes_ingesting_one_run_store_what_one_process_stores(
 def read_events(
     url: str, params: dict[str, Any], connected: threading.Event
 ) -> list[tuple[str, dict[str, Any]]]:
-    """The events of one SSE stream until it ends (`max_events`), setting `connected` once it is open."""
+    """The events of one SSE stream until it ends (`max_events`), setting `connected` once it is open.
+
+    Read for 40 s at most (a keep-alive comes every 15 s), so a test whose event never comes fails, not hangs.
+    """
     events: list[tuple[str, dict[str, Any]]] = []
     event = ""
+    deadline = time.monotonic() + 40
     with httpx.stream("GET", f"{url}/api/alerts/stream", params=params, timeout=30) as response:
         assert response.status_code == 200, response.read()
         for line in response.iter_lines():
+            if time.monotonic() > deadline:
+                break
             if line == ": connected":
                 connected.set()
             elif line.startswith("event: "):
@@ -276,8 +283,6 @@ def test_only_the_leading_process_sends_webhooks(tmp_path: Path, postgres_server
         )
         apps.append(create_app(settings, migrate=False))
     with TestClient(apps[0]) as leading, TestClient(apps[1]) as follower:
-        assert apps[0].state.webhook_leader.held
-        assert not apps[1].state.webhook_leader.held
         for app, name in zip(apps, posted, strict=True):
             app.state.collapse.dispatcher.post = lambda url, body, timeout, name=name: posted[name].append(
                 body
@@ -292,7 +297,9 @@ def test_only_the_leading_process_sends_webhooks(tmp_path: Path, postgres_server
         (body,) = wait_for(lambda: [b for b in posted["first"] if b["run"]["id"] == run_id] or None)
         assert body["alert"]["signature"] == "non_finite"
         assert leading.get("/api/health").status_code == 200
-    assert [b for b in posted["second"] if b["run"]["id"] == run_id] == []
+        assert [b for b in posted["second"] if b["run"]["id"] == run_id] == []
+        assert apps[0].state.webhook_leader.held  # the first to start leads
+        assert not apps[1].state.webhook_leader.held
 
 
 def test_more_than_one_process_on_sqlite_is_refused_saying_why(
@@ -343,7 +350,7 @@ def test_processes_flag_serves_one_port_from_several_processes(tmp_path: Path, s
             except httpx.TransportError:
                 return None
 
-        wait_for(healthy, timeout=90)
+        wait_for(healthy, timeout=180)
         children = subprocess.run(
             ["pgrep", "-P", str(process.pid), "-f", "spawn_main"], capture_output=True, text=True
         )
@@ -366,3 +373,45 @@ def test_processes_flag_serves_one_port_from_several_processes(tmp_path: Path, s
             process.kill()
             process.wait(timeout=10)
         log.close()
+
+
+REWRITE_QUERY: dict[str, str | int] = {"metric": "eval/return", "points": 100, "band": "none"}
+
+
+def steady() -> dict[str, Any]:
+    """100 points of 1.0; then REWRITE rewrites step 50 in place (same wall time: the series' summary stays)."""
+    steps = list(range(100))
+    return {
+        "keys": ["eval/return"],
+        "key": [0] * 100,
+        "step": steps,
+        "value": [1.0] * 100,
+        "wall_time": [1e9 + s for s in steps],
+    }
+
+
+REWRITE = {"keys": ["eval/return"], "key": [0], "step": [50], "value": [1000.0], "wall_time": [1e9 + 50]}
+
+
+def test_a_comparison_after_a_rewrite_in_place_shows_the_rewritten_value(tmp_path: Path) -> None:
+    settings = Settings(data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600)
+    with TestClient(create_app(settings)) as client:
+        run_id = client.post("/api/runs", json={"project": "p", "name": "rewritten"}, headers=HEADERS).json()[
+            "id"
+        ]
+        assert client.post(f"/api/runs/{run_id}/metrics", json=steady(), headers=HEADERS).status_code == 200
+        query: dict[str, str | int] = {**REWRITE_QUERY, "run_ids": str(run_id)}
+        assert max(client.get("/api/compare", params=query).json()["groups"][0]["center"]) == 1.0
+        assert client.post(f"/api/runs/{run_id}/metrics", json=REWRITE, headers=HEADERS).status_code == 200
+        assert max(client.get("/api/compare", params=query).json()["groups"][0]["center"]) == 1000.0
+
+
+def test_a_comparison_in_one_process_shows_what_the_other_stored(pair: tuple[LiveServer, LiveServer]) -> None:
+    """The process that answers a comparison has it cached from before the other process rewrote a point."""
+    first, second = pair
+    run_id = new_run(first.url, "compared")
+    post_all(first.url, run_id, [steady()])
+    query: dict[str, str | int] = {**REWRITE_QUERY, "run_ids": str(run_id)}
+    assert max(httpx.get(f"{second.url}/api/compare", params=query).json()["groups"][0]["center"]) == 1.0
+    post_all(first.url, run_id, [REWRITE])
+    assert max(httpx.get(f"{second.url}/api/compare", params=query).json()["groups"][0]["center"]) == 1000.0

@@ -41,6 +41,7 @@ from server.errors import InvalidInputError, NotFoundError, ServiceError
 from server.job_states import JobStatus
 from server.metrics import compare_reads
 from server.metrics.compare_reads import (
+    ReadCache,
     SeriesRead,
     SeriesSummary,
     clock_read_budget,
@@ -316,7 +317,9 @@ def compare_runs(
             + (_suggest(metric, known) if known else "; they have logged no metric yet"),
             loc=("query", "metric"),
         )
-    read = prefetch(session, _wanted(runs, query, counts))
+    by_id = {r.id: r for r in runs}
+    stamps = {summary.key_id: by_id[run_id].last_seen_at for (run_id, _), summary in counts.items()}
+    read = prefetch(session, _wanted(runs, query, counts), cache=StampedReads(_cache, stamps))
     curves = {rc.run.id: rc for rc in (_read_curve(run, query, counts, read) for run in runs)}
     if all(rc.curve is None for rc in curves.values()):
         reasons = sorted({rc.reason or "" for rc in curves.values()})
@@ -959,6 +962,39 @@ def _method(query: CompareQuery) -> dict[str, Any]:
 
 # The series read cache, by the name the benchmark clears it under for its cold requests.
 _cache = compare_reads.READS
+
+
+class StampedReads(ReadCache):
+    """The series read cache, each read also keyed by when its run last stored a batch (runs.last_seen_at).
+
+    A read is cached by its series' summary (count, last step, last wall time), which stays the same when a
+    batch rewrites earlier steps in place; every stored batch moves its run's last_seen_at, in whichever
+    server process stored it, so a read cached before a rewrite is never served after it, by any process.
+    """
+
+    def __init__(self, shared: ReadCache, stamps: dict[int, datetime | None]) -> None:
+        """`stamps`: by series (metric_keys id), its run's last_seen_at as this request read it."""
+        super().__init__(size=0)
+        self.shared = shared
+        self.stamps = stamps
+
+    def _stamped(self, ident: tuple[Any, ...]) -> tuple[Any, ...]:
+        stamp = next((self.stamps.get(p.key_id) for p in ident if isinstance(p, SeriesSummary)), None)
+        return (*ident, stamp)
+
+    def get(self, ident: tuple[Any, ...]) -> compare_reads.Read | None:
+        """The shared cache's read for this ident and stamp, or None."""
+        return self.shared.get(self._stamped(ident))
+
+    def put(self, ident: tuple[Any, ...], read: compare_reads.Read) -> None:
+        """Remember a read in the shared cache under this ident and stamp."""
+        self.shared.put(self._stamped(ident), read)
+
+    def clear(self) -> None:
+        """Forget every read of the shared cache."""
+        self.shared.clear()
+
+
 _summaries_lock = threading.Lock()
 _summaries: OrderedDict[tuple[Any, ...], compare.Summary] = OrderedDict()
 
