@@ -199,7 +199,7 @@ class Generator:
     def numbers(self, n: int) -> str:
         """A FROM clause of the integers 0 .. n-1 as column i."""
         if self.postgres:
-            return f"generate_series(0, {n - 1}) AS s(i)"
+            return f"generate_series(CAST(0 AS bigint), CAST({n - 1} AS bigint)) AS s(i)"
         return f"(WITH RECURSIVE s(i) AS (SELECT 0 UNION ALL SELECT i + 1 FROM s WHERE i < {n - 1}) SELECT i FROM s)"
 
     @staticmethod
@@ -595,9 +595,34 @@ def measure_store(
             timings["runs_1000"] = runs_pages(meter, 1000, args.repeats)
             timings["runs_100"] = runs_pages(meter, 100, args.repeats)
             print(f"  {label}: load average after timing {load()}", flush=True)
+            if args.thin and plan.big is not None:
+                thin_and_read_again(meter, label, run_ids[plan.mid], run_ids[plan.big], args.repeats)
     finally:
         stop(process)
     return Figures(plan.points, timings)
+
+
+def thin_and_read_again(meter: Meter, label: str, mid: int, big: int, repeats: int) -> None:
+    """Thin every run (POST /api/retention, age 0: all are finished) and read the long series again."""
+    cpu, t0 = meter.cpu(), time.perf_counter()
+    answer = meter.client.post("/api/retention", json={"older_than_days": 0}, headers=HEADERS)
+    answer.raise_for_status()
+    report = answer.json()
+    wall, used = time.perf_counter() - t0, meter.cpu() - cpu
+    kept = report["points_after"] / max(1, report["points_before"])
+    print(
+        f"  {label}: retention thinned {report['runs']:,} runs, {report['points_before']:,} points to "
+        f"{report['points_after']:,} ({kept:.0%}) in {wall:,.0f} s ({used:,.0f} s server CPU, "
+        f"{report['points_before'] / max(used, 1e-9):,.0f} points per CPU-second)",
+        flush=True,
+    )
+    for name, run_id in (("short", mid), ("long", big)):
+        reads = series_reads(meter, run_id, repeats)
+        print(
+            f"  {label}: after thinning, the {name} series read as 1,000 buckets: median "
+            f"{med(reads, 0):,.1f} ms wall, {med(reads, 1):,.1f} ms server CPU",
+            flush=True,
+        )
 
 
 def load() -> str:
@@ -740,6 +765,9 @@ def main() -> None:
     parser.add_argument("--backend", choices=("sqlite", "postgres", "both"), default="sqlite")
     parser.add_argument("--tmp", default=None, help="where the stores go (default: the system temp dir)")
     parser.add_argument("--keep", action="store_true", help="leave the SQLite stores on disk")
+    parser.add_argument(
+        "--thin", action="store_true", help="at the end, thin the full store (retention) and read again"
+    )
     parser.add_argument("--check", action="store_true", help="only check generated == ingested, then stop")
     args = parser.parse_args()
     admin = os.environ.get("CANARY_BENCH_POSTGRES_URL") or os.environ.get("CANARY_TEST_POSTGRES_URL")
