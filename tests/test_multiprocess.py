@@ -27,6 +27,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select, text
 
+from canary.cli import main as canary_main
 from rl.collapse import Monitor
 from server.__main__ import main as server_main
 from server.app import ProcessesError, check_processes, create_app
@@ -317,6 +318,14 @@ def test_more_than_one_process_on_sqlite_is_refused_saying_why(
     message = capsys.readouterr().err
     assert "--processes 3 needs PostgreSQL" in message
     assert "SQLite takes one writer at a time" in message
+    # the CLI's server command says the same, and starts nothing
+    assert (
+        canary_main(
+            ["server", "--processes", "2", "--port", str(free_port()), "--data", str(tmp_path / "cli")]
+        )
+        == 2
+    )
+    assert "canary server: --processes 2 needs PostgreSQL" in capsys.readouterr().err
 
 
 def test_processes_flag_serves_one_port_from_several_processes(tmp_path: Path, shared_url: str) -> None:
