@@ -213,27 +213,44 @@ def group_starts(ids: np.ndarray) -> np.ndarray:
     return np.flatnonzero(change)
 
 
-def upsert_rollups(cursor: Any, sql: Sql, levels: Levels, *, merge: bool = False) -> None:
+def upsert_rollups(
+    cursor: Any, sql: Sql, levels: Levels, *, merge: bool = False, fresh: Sequence[np.ndarray] | None = None
+) -> None:
     """Upsert rollup rows, level by level; `merge` folds them into stored chunks (ROLLUP_MERGE) instead of replacing.
 
-    SQLite takes multi-row VALUES; PostgreSQL one binary COPY of every level into a staging table and one
-    INSERT … ON CONFLICT from it (one statement per row there costs a round of parse, bind and execute).
+    `fresh` marks, level by level, the rows whose chunk cannot be stored yet. SQLite takes every row as
+    multi-row VALUES. PostgreSQL takes fresh rows by one binary COPY straight into metric_rollups, and the
+    others by a binary COPY into a staging table and one INSERT … ON CONFLICT from it (one statement per
+    row there would cost a round of parse, bind and execute each; a multi-row VALUES of even the 80 rows a
+    fold-in may merge costs more to bind in Python than the two extra statements).
     """
     conflict = ROLLUP_MERGE if merge else ROLLUP_CONFLICT
-    levels = [(level, chunks) for level, chunks in levels if len(chunks)]
-    if not levels:
-        return
     if not sql.format:
         flat = [v for level, chunks in levels for v in chunks.rows(level)]
         insert_many(cursor, sql, ROLLUP_INSERT, conflict, flat, width=ROLLUP_WIDTH)
         return
-    parts = [chunks.columns(level) for level, chunks in levels]
-    columns = [(np.concatenate([p[j][0] for p in parts]), kind) for j, kind in enumerate(ROLLUP_TYPES)]
-    cursor.execute(ROLLUPS_STAGING)
-    with cursor.copy(f"COPY metric_rollups_in {ROLLUP_TARGET} FROM STDIN (FORMAT BINARY)") as copy:
-        copy.write(copy_binary(columns))
-    cursor.execute(f"{ROLLUP_INSERT} SELECT * FROM metric_rollups_in {conflict}")
-    cursor.execute("DELETE FROM metric_rollups_in")
+    marks = fresh if fresh is not None else [np.zeros(len(chunks), dtype=bool) for _, chunks in levels]
+    new = [(level, chunks.take(np.flatnonzero(m))) for (level, chunks), m in zip(levels, marks, strict=True)]
+    old = [(level, chunks.take(np.flatnonzero(~m))) for (level, chunks), m in zip(levels, marks, strict=True)]
+    new_columns = _concat_columns(new)
+    if new_columns is not None:
+        with cursor.copy(f"COPY metric_rollups {ROLLUP_TARGET} FROM STDIN (FORMAT BINARY)") as copy:
+            copy.write(copy_binary(new_columns))
+    old_columns = _concat_columns(old)
+    if old_columns is not None:
+        cursor.execute(ROLLUPS_STAGING)
+        with cursor.copy(f"COPY metric_rollups_in {ROLLUP_TARGET} FROM STDIN (FORMAT BINARY)") as copy:
+            copy.write(copy_binary(old_columns))
+        cursor.execute(f"{ROLLUP_INSERT} SELECT * FROM metric_rollups_in {conflict}")
+        cursor.execute("DELETE FROM metric_rollups_in")
+
+
+def _concat_columns(levels: Levels) -> list[tuple[np.ndarray, str]] | None:
+    """Every level's rows as one set of typed columns for `copy_binary`; None when there are no rows."""
+    parts = [chunks.columns(level) for level, chunks in levels if len(chunks)]
+    if not parts:
+        return None
+    return [(np.concatenate([p[j][0] for p in parts]), kind) for j, kind in enumerate(ROLLUP_TYPES)]
 
 
 def level_shift(chunk_shift: int, level: int) -> int:
@@ -274,7 +291,8 @@ def fold_in(cursor: Any, sql: Sql, growing: Sequence[SeriesPoints]) -> None:
 
     Each level is built from the new points alone, then merged into the stored rows by the upsert itself
     (ROLLUP_MERGE): only a level's first new chunk per series can already exist (it may hold the series'
-    previous last points), no stored point is counted twice, and nothing is read first.
+    previous last points), no stored point is counted twice, and nothing is read first. Every other chunk
+    is new, which lets PostgreSQL copy those in without an upsert.
     """
     sizes = [s.steps.size for s in growing]
     key = np.repeat(np.array([s.id for s in growing], dtype=np.int64), sizes)
@@ -285,7 +303,17 @@ def fold_in(cursor: Any, sql: Sql, growing: Sequence[SeriesPoints]) -> None:
         np.concatenate([s.walls for s in growing]),
     )
     shifts = np.repeat(np.array([s.chunk_shift for s in growing], dtype=np.int64), sizes)
-    upsert_rollups(cursor, sql, level_chunks(points, shifts), merge=True)
+    levels = level_chunks(points, shifts)
+    # Per level, the one chunk of each series that may be stored already: the one its last point falls in.
+    ids = np.array([s.id for s in growing], dtype=np.int64)
+    last = np.array([s.last_step for s in growing], dtype=np.int64)
+    shift = np.array([s.chunk_shift for s in growing], dtype=np.int64)
+    by_id = np.argsort(ids)
+    fresh = []
+    for level, chunks in levels:
+        row = by_id[np.searchsorted(ids, chunks.key, sorter=by_id)]
+        fresh.append(chunks.chunk != last[row] >> (shift[row] + LEVEL_BITS * level))
+    upsert_rollups(cursor, sql, levels, merge=True, fresh=fresh)
 
 
 def rebuild_range(conn: Connection, cursor: Any, sql: Sql, s: SeriesPoints) -> None:
