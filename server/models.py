@@ -252,6 +252,7 @@ class MetricPoint(Base):
     __tablename__ = "metric_points"
     __table_args__ = (PrimaryKeyConstraint("key_id", "step"), {"sqlite_with_rowid": False})
 
+    # On PostgreSQL migration 0010 replaces this key (and metric_rollups') by a trigger that cascades deletes.
     key_id: Mapped[int] = mapped_column(ForeignKey("metric_keys.id", ondelete="CASCADE"))
     step: Mapped[int] = mapped_column(BigInteger)
     wall_time: Mapped[float] = mapped_column(Double)

@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 import sqlalchemy as sa
+from alembic import command
 
-from server.db import Database
+from server.db import Database, alembic_config
 from server.metrics.batch import MAX_STEP, Batch
 from server.metrics.dialect import copy_binary
 from server.metrics.points import read_points
@@ -246,3 +247,39 @@ def test_binary_copy_writes_every_null_pattern_and_extreme_value(db: Database, b
     )
     assert [tuple(r) for r in got] == want
     assert math.copysign(1.0, next(r[3] for r in got if r[0] == -1)) == -1.0  # -0.0 kept its sign
+
+
+def test_migration_replaces_the_point_foreign_keys_and_downgrades_keeping_rows(
+    db: Database, db_url: str, backend: str
+) -> None:
+    """On PostgreSQL 0010 drops the per-row foreign keys of points and rollups (the cascade moves to a
+    trigger); downgrading restores them with the rows kept, and upgrading again drops them again."""
+    if backend != "postgres":
+        pytest.skip("the migration changes PostgreSQL only")
+    run_id = make_run(db)
+    send(db, run_id, [("k", s, 1.0, 1e9) for s in range(100)], {})
+    db.dispose()
+
+    def foreign_keys() -> dict[str, list[str]]:
+        engine = sa.create_engine(db_url)
+        try:
+            inspector = sa.inspect(engine)
+            return {
+                t: [fk["referred_table"] for fk in inspector.get_foreign_keys(t)]
+                for t in ("metric_points", "metric_rollups")
+            }
+        finally:
+            engine.dispose()
+
+    assert foreign_keys() == {"metric_points": [], "metric_rollups": []}
+    cfg = alembic_config(db_url)
+    command.downgrade(cfg, "0009_metric_retention")
+    assert foreign_keys() == {"metric_points": ["metric_keys"], "metric_rollups": ["metric_keys"]}
+    command.upgrade(cfg, "head")
+    assert foreign_keys() == {"metric_points": [], "metric_rollups": []}
+    again = Database(db_url)
+    try:
+        with again.read() as session:
+            assert session.execute(sa.text("SELECT count(*) FROM metric_points")).scalar_one() == 100
+    finally:
+        again.dispose()
