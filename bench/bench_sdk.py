@@ -25,6 +25,7 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -84,12 +85,16 @@ def wait_stored(http: httpx.Client, run_id: int, points: int) -> None:
         raise RuntimeError(f"run {run_id} holds {held} points after finish, expected {points}")
 
 
-def sdk_pace(url: str, spool: Path, http: httpx.Client, points: int) -> tuple[float, float]:
+def sdk_pace(
+    url: str, spool: Path, http: httpx.Client, points: int, tuning: dict[str, Any]
+) -> tuple[float, float]:
     """(points/s from canary.init to every point stored and counted, run.log() us/point in that loop)."""
     calls = points // len(PACE_KEYS)
     a, b, c, d, e = PACE_KEYS
     start = time.perf_counter()
-    run = canary.init("bench-sdk", name="pace-sdk", server=url, token=TOKEN, spool_dir=spool, quiet=True)
+    run = canary.init(
+        "bench-sdk", name="pace-sdk", server=url, token=TOKEN, spool_dir=spool, quiet=True, **tuning
+    )
     logging = time.perf_counter()
     for step in range(calls):
         x = step * 1e-3
@@ -134,11 +139,13 @@ def rest_pace(http: httpx.Client, bodies: list[bytes], points: int) -> float:
     return points / (time.perf_counter() - start)
 
 
-def sdk_peak_memory(url: str, spool: Path, points: int) -> tuple[float, float]:
+def sdk_peak_memory(url: str, spool: Path, points: int, tuning: dict[str, Any]) -> tuple[float, float]:
     """(MiB the SDK holds at most while logging and finishing, MiB still held once the loop has logged)."""
     calls = points // len(PACE_KEYS)
     a, b, c, d, e = PACE_KEYS
-    run = canary.init("bench-sdk", name="pace-memory", server=url, token=TOKEN, spool_dir=spool, quiet=True)
+    run = canary.init(
+        "bench-sdk", name="pace-memory", server=url, token=TOKEN, spool_dir=spool, quiet=True, **tuning
+    )
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
     for step in range(calls):
@@ -151,22 +158,24 @@ def sdk_peak_memory(url: str, spool: Path, points: int) -> tuple[float, float]:
     return peak / 2**20, after_log / 2**20
 
 
-def bench_pace(url: str, spool: Path, points: int, reps: int) -> None:
+def bench_pace(url: str, spool: Path, points: int, reps: int, tuning: dict[str, Any]) -> None:
     """Print the SDK's end-to-end rate beside the raw REST rate, medians of interleaved repetitions."""
     bodies = rest_bodies(points)
     headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
     with httpx.Client(base_url=url, headers=headers, timeout=120) as http:
-        sdk_pace(url, spool, http, points // 10)  # warm-up: imports, connections, the server's caches
+        sdk_pace(url, spool, http, points // 10, tuning)  # warm-up: imports, connections, the server's caches
         rest_pace(http, bodies[:2], min(points, 2 * REST_BATCH))
         sdk, rest, cost = [], [], []
         for _ in range(reps):
-            rate, per_point = sdk_pace(url, spool, http, points)
+            rate, per_point = sdk_pace(url, spool, http, points, tuning)
             sdk.append(rate)
             cost.append(per_point)
             rest.append(rest_pace(http, bodies, points))
-    peak, held = sdk_peak_memory(url, spool, points)
+    peak, held = sdk_peak_memory(url, spool, points, tuning)
     s, r = statistics.median(sdk), statistics.median(rest)
-    print(f"logged -> stored, {points} points (5 keys a step), {reps} reps interleaved (median):")
+    print(
+        f"logged -> stored, {points} points (5 keys a step), {reps} reps interleaved (median), SDK {tuning or 'defaults'}:"
+    )
     print(
         f"  SDK (init, run.log, finish, count)  {s:9.0f} points/s   (min {min(sdk):.0f}, max {max(sdk):.0f})"
     )
@@ -225,13 +234,15 @@ def main() -> None:
     parser.add_argument(
         "--only", choices=("cost", "pace"), help="only the log cost and training slowdown, or only the pace"
     )
+    parser.add_argument("--batch-points", type=int, help="the SDK's batch_points (default: the SDK's own)")
     args = parser.parse_args()
+    tuning: dict[str, Any] = {} if args.batch_points is None else {"batch_points": args.batch_points}
     with tempfile.TemporaryDirectory(prefix="canary-bench-sdk-") as tmp:
         tmp_path = Path(tmp)
         process, url = start_server(tmp_path / "data", token=TOKEN, timeout=60)
         try:
             if args.only != "cost":
-                bench_pace(url, tmp_path / "spool", args.points, args.reps)
+                bench_pace(url, tmp_path / "spool", args.points, args.reps, tuning)
             if args.only == "pace":
                 return
             import torch

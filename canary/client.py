@@ -148,6 +148,11 @@ class CanaryClient:
             ) from exc
         except httpx.TransportError as exc:
             raise ServerUnavailable(f"{method} {self.server}{path}: cannot reach the server ({exc})") from exc
+        # httpx's response and its (already read) stream refer to each other, so the request and its body
+        # (a metric batch: half a megabyte) would wait for the cyclic garbage collector, which a quiet
+        # process runs rarely: the SDK held every batch it had sent. A plain stream of the content breaks
+        # the cycle, and the body goes as soon as the caller lets go of the response.
+        response.stream = httpx.ByteStream(response.content)
         status = response.status_code
         if status < 400:
             return response

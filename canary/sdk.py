@@ -433,19 +433,24 @@ class _Staged:
         stop = min(start + size, len(self.idx))
         steps: list[int] = []
         walls: list[float] = []
+        # Bound extends of repeated tuples: the cut's cost is this loop over calls, so it is kept tight.
+        add_steps, add_walls = steps.extend, walls.extend
         need = stop - start
         calls = self.calls
         c, used = self.call, self.used
         while need:
             step, wall, n = calls[c]
-            k = min(n - used, need)
-            steps += [step] * k
-            walls += [wall] * k
+            k = n - used
+            if k > need:  # the batch ends inside this call
+                add_steps((step,) * need)
+                add_walls((wall,) * need)
+                used += need
+                break
+            add_steps((step,) * k)
+            add_walls((wall,) * k)
             need -= k
-            used += k
-            if used == n:
-                c += 1
-                used = 0
+            c += 1
+            used = 0
         batch = Batch(self.keys, self.idx[start:stop], steps, self.val[start:stop], walls)
         self.call, self.used = c, used
         self.pos = stop

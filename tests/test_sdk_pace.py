@@ -3,6 +3,7 @@ every point delivered once, spooled while the server is away, and encoded exactl
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import threading
@@ -15,6 +16,7 @@ import pytest
 import canary
 from canary import batch as batch_module
 from canary.batch import Batch
+from canary.client import CanaryClient
 from canary.delivery import Delivery, RetryPolicy
 from canary.nonfinite import dumps
 from canary.spool import KIND_METRICS, scan
@@ -214,3 +216,20 @@ def test_a_finish_that_runs_out_of_time_on_a_slow_server_spools_the_backlog(tmp_
     steps = [s for r in records if r.kind == KIND_METRICS for s in json.loads(r.payload)["step"]]
     assert steps == [s for s in range(1, 50) for _ in range(10)]  # the whole backlog, in order, once
     assert records[-1].kind == b"F"  # and the finish, for whoever delivers the spool
+
+
+def test_a_sent_batch_body_is_let_go_without_waiting_for_the_cyclic_gc() -> None:
+    def handle(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(200, json={"accepted": 3})
+
+    client = CanaryClient(SERVER, "tok", transport=httpx.MockTransport(handle))
+    body = Batch(["a"], [0, 0, 0], [0, 1, 2], [1.0, 2.0, 3.0], [1.7e9] * 3).encode()
+    gc.disable()  # a cycle through the request would keep the body until a collection
+    try:
+        assert client.log_metrics_raw(1, body) == 3
+        holders = [type(ref).__name__ for ref in gc.get_referrers(body)]
+    finally:
+        gc.enable()
+        client.close()
+    assert "Request" not in holders
+    assert "ByteStream" not in holders
