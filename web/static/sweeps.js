@@ -10,7 +10,7 @@
   const LIVE_TRIALS = new Set(["queued", "running", "stopping"]);
   const ENDED_POINTS = ["done", "pruned", "failed", "cancelled"];
   const POINT_STATES = ["running", "pruning", ...ENDED_POINTS];
-  const TRIAL_OUTCOMES = ["queued", "running", "stopping", "succeeded", "stopped", "pruned", "failed", "cancelled"];
+  const TRIAL_OUTCOMES = ["queued", "running", "stopping", "paused", "succeeded", "stopped", "pruned", "failed", "cancelled"];
   // Worst to best: the best point's line is the darkest, so it stands out from the many.
   const SCALE = [[0, [198, 219, 239]], [0.5, [66, 146, 198]], [1, [8, 48, 107]]];
   const PRUNED_COLOR = "#b8bec8";
@@ -212,7 +212,7 @@
         const progress = t.total_timesteps ? `${fmtSteps(t.last_step || 0)}/${fmtSteps(t.total_timesteps)}` : "";
         const line = el("div", { class: "seed-line", dataset: { runId: t.run_id, seed: t.seed } },
           el("a", { href: `/runs/${t.run_id}`, text: `seed ${t.seed}`, title: `run ${t.run_id}, job ${t.job_id}` }),
-          statusBadge(t.pruned && !LIVE_TRIALS.has(t.status) ? "pruned" : t.status),
+          statusBadge(t.paused ? "paused" : t.pruned && !LIVE_TRIALS.has(t.status) ? "pruned" : t.status),
           el("span", { class: "muted", text: progress }),
           t.score === null ? "" : el("span", { class: "seed-score", text: fmtNumber(t.score), title: "this seed's score" }));
         // A seed's reason is worth its own line only where it says more than its point's.
