@@ -4,6 +4,11 @@ Everything the app runs is built in `create_app` and named there: the routers it
 handed to metric ingest as an after-store hook (and to the heartbeat as its rollback hook), and one lifespan
 that starts and stops the lease reaper, the webhook dispatcher and the Rerun viewer pool. Routes reach these
 objects through the dependencies of `server.deps`.
+
+`serve(settings, processes=N)` runs N processes on one port (PostgreSQL only). Nothing a process must share
+lives only in its memory: detector state is in the database (fed one batch at a time per run), live alerts
+cross processes by LISTEN/NOTIFY (server.notify), webhooks are sent by one leader (server.leader), leases
+are reaped with SKIP LOCKED claims, and sweeps advance and thin runs under row locks.
 """
 
 from __future__ import annotations
@@ -465,7 +470,9 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True) -> Fas
         # Metric retention runs only under a policy; POST /api/retention runs a pass on request either way.
         thinning = None
         if settings.retention_days is not None:
-            thinning = RetentionLoop(db, days=settings.retention_days, interval_s=settings.retention_interval_s)
+            thinning = RetentionLoop(
+                db, days=settings.retention_days, interval_s=settings.retention_interval_s
+            )
             thinning.start()
         try:
             yield
