@@ -8,7 +8,7 @@ objects through the dependencies of `server.deps`.
 `serve(settings, processes=N)` runs N processes on one port (PostgreSQL only). Nothing a process must share
 lives only in its memory: detector state is in the database (fed one batch at a time per run), live alerts
 cross processes by LISTEN/NOTIFY (server.notify), webhooks are sent by one leader (server.leader), leases
-are reaped with SKIP LOCKED claims, and sweeps advance and thin runs under row locks.
+are reaped with SKIP LOCKED claims, and the sweep driver and the retention pass act under row locks.
 """
 
 from __future__ import annotations
