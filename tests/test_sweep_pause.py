@@ -162,3 +162,28 @@ def test_a_server_restart_while_seeds_are_paused_loses_nothing(settings: Setting
         statuses = [t["status"] for t in client_sweep(after, sweep["id"])["points"][0]["trials"]]
         assert statuses == ["running", "running", "running"]
         assert "Authorization" in auth(after)
+
+
+def test_a_seed_that_reaches_its_end_before_its_pause_is_obeyed_is_not_left_marked_paused(
+    api: TestClient,
+) -> None:
+    body = spec({"sac.batch_size": {"values": [64]}}, seeds=2, early_stop=ONE_POINT_TWO_SEEDS)
+    sweep = post(api, "/api/sweeps", body, status=201)
+    first, second = sorted(claim_all(api), key=lambda j: int(j["id"]))
+    log(api, int(first["run_id"]), [(200, 2.0)])
+    assert job_of(api, first)["status"] == "stopping"  # paused, not yet heard by its worker
+    # Its training ended before the cancel reached it: the worker reports it succeeded.
+    log(api, int(first["run_id"]), [(1000, 5.0)])
+    done = {"worker_id": first["worker_id"], "status": "succeeded", "summary": {}}
+    post(api, f"/api/jobs/{first['id']}/complete", done)
+    driver(api).run_once()
+    trial = trial_of(api, sweep["id"], int(first["run_id"]))
+    assert trial["status"] == "succeeded"
+    assert trial["paused"] is False
+    assert trial["reason"] is None
+    assert client_sweep(api, sweep["id"])["counts"]["trials"]["paused"] == 0
+    log(api, int(second["run_id"]), [(200, 3.0), (1000, 6.0)])
+    post(api, f"/api/jobs/{second['id']}/complete", {**done, "worker_id": second["worker_id"]})
+    answer = client_sweep(api, sweep["id"]) if driver(api).run_once() else {}
+    assert answer["points"][0]["state"] == "done"
+    assert answer["points"][0]["score"] == 5.5

@@ -353,8 +353,16 @@ class SweepDriver:
                 seat.trial.reason = None  # it ended (reached its end, failed) before its pause was obeyed
         if point.state == "running" and any(is_paused(s) for s in seats):
             # A paused seed's cancel may have landed after its point went on (the ingest that decided the
-            # rung could not requeue a job still stopping), or before a restart: resume it now.
-            self.check_rungs(session, sweep, spec, point, now=now)
+            # rung could not requeue a job still stopping), or before a restart: resume it now. The point's
+            # row is locked first, as on ingest, so another server's ingest cannot decide the same rung.
+            session.scalars(
+                select(SweepPoint)
+                .where(SweepPoint.id == point.id)
+                .with_for_update()
+                .execution_options(populate_existing=True)
+            ).one()
+            if point.state == "running":
+                self.check_rungs(session, sweep, spec, point, now=now)
         if any(s.job.status not in ENDED_STATUSES or is_paused(s) for s in seats):
             return
         for seat in seats:
