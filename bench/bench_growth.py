@@ -156,6 +156,10 @@ class Generator:
 
             url = make_url(database_url).set(drivername="postgresql")
             self.conn: Any = psycopg.connect(url.render_as_string(hide_password=False))
+            # The fill's GROUP BYs are costed high enough for JIT, whose compiling costs more than it saves.
+            self.conn.execute("SET jit = off")
+            self.conn.execute("SET synchronous_commit = off")
+            self.conn.commit()
         else:
             path = database_url.removeprefix("sqlite:///")
             self.conn = sqlite3.connect(path, isolation_level=None)
