@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import psutil
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
@@ -158,21 +159,45 @@ def sdk_peak_memory(url: str, spool: Path, points: int, tuning: dict[str, Any]) 
     return peak / 2**20, after_log / 2**20
 
 
-def bench_pace(url: str, spool: Path, points: int, reps: int, tuning: dict[str, Any]) -> None:
+class CpuClock:
+    """CPU seconds of the server process and of this one (every thread), to say where a wall time went."""
+
+    def __init__(self, server_pid: int) -> None:
+        self.server = psutil.Process(server_pid)
+
+    def now(self) -> tuple[float, float]:
+        times = self.server.cpu_times()
+        return times.user + times.system, time.process_time()
+
+
+def bench_pace(
+    url: str, spool: Path, points: int, reps: int, tuning: dict[str, Any], server_pid: int
+) -> None:
     """Print the SDK's end-to-end rate beside the raw REST rate, medians of interleaved repetitions."""
     bodies = rest_bodies(points)
     headers = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
+    clock = CpuClock(server_pid)
+    cpu: dict[str, list[tuple[float, float]]] = {"sdk": [], "rest": []}
+
+    def timed(path: str, measure: Any) -> Any:
+        before = clock.now()
+        result = measure()
+        after = clock.now()
+        cpu[path].append((after[0] - before[0], after[1] - before[1]))
+        return result
+
     with httpx.Client(base_url=url, headers=headers, timeout=120) as http:
         sdk_pace(url, spool, http, points // 10, tuning)  # warm-up: imports, connections, the server's caches
         rest_pace(http, bodies[:2], min(points, 2 * REST_BATCH))
         sdk, rest, cost = [], [], []
         for _ in range(reps):
-            rate, per_point = sdk_pace(url, spool, http, points, tuning)
+            rate, per_point = timed("sdk", lambda: sdk_pace(url, spool, http, points, tuning))
             sdk.append(rate)
             cost.append(per_point)
-            rest.append(rest_pace(http, bodies, points))
-    peak, held = sdk_peak_memory(url, spool, points, tuning)
+            rest.append(timed("rest", lambda: rest_pace(http, bodies, points)))
+    memory = [sdk_peak_memory(url, spool, points, tuning) for _ in range(3)]
     s, r = statistics.median(sdk), statistics.median(rest)
+    per_10k = 10_000 / points * 1e3
     print(
         f"logged -> stored, {points} points (5 keys a step), {reps} reps interleaved (median), SDK {tuning or 'defaults'}:"
     )
@@ -184,7 +209,18 @@ def bench_pace(url: str, spool: Path, points: int, reps: int, tuning: dict[str, 
     )
     print(f"  ratio SDK / REST                    {s / r:9.2f}            goal >= 0.80")
     print(f"  run.log() in that loop              {statistics.median(cost):9.3f} us/point")
-    print(f"  SDK peak memory (tracemalloc)       {peak:9.1f} MiB   ({held:.1f} MiB held when the loop ends)")
+    for path in ("sdk", "rest"):
+        server_cpu = statistics.median(c[0] for c in cpu[path]) * per_10k
+        client_cpu = statistics.median(c[1] for c in cpu[path]) * per_10k
+        print(
+            f"  CPU per 10,000 points, {path:4}       server {server_cpu:6.1f} ms   client {client_cpu:6.1f} ms"
+            + ("   (client: the training loop's run.log calls and the sender)" if path == "sdk" else "")
+        )
+    peak = statistics.median(m[0] for m in memory)
+    held = statistics.median(m[1] for m in memory)
+    print(
+        f"  SDK peak memory (tracemalloc)       {peak:9.1f} MiB   ({held:.1f} MiB held when the loop ends; median of 3)"
+    )
 
 
 def bench_training(url: str | None, spool: Path, steps: int) -> float:
@@ -242,7 +278,7 @@ def main() -> None:
         process, url = start_server(tmp_path / "data", token=TOKEN, timeout=60)
         try:
             if args.only != "cost":
-                bench_pace(url, tmp_path / "spool", args.points, args.reps, tuning)
+                bench_pace(url, tmp_path / "spool", args.points, args.reps, tuning, process.pid)
             if args.only == "pace":
                 return
             import torch
