@@ -8,6 +8,7 @@ half runs under scripts/test-postgres.sh and skips without it.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -283,3 +284,68 @@ def test_migration_replaces_the_point_foreign_keys_and_downgrades_keeping_rows(
             assert session.execute(sa.text("SELECT count(*) FROM metric_points")).scalar_one() == 100
     finally:
         again.dispose()
+
+
+def test_two_servers_storing_one_run_at_once_take_turns_on_the_runs_row(db_url: str, backend: str) -> None:
+    """Points past a series' end are copied in without an upsert, which is safe only because a second
+    transaction storing a batch for the same run (another server process) waits on the run's row lock and
+    then reads the series as the first left it: its overlapping batch overwrites, it does not collide."""
+    if backend != "postgres":
+        pytest.skip("on SQLite one write transaction runs at a time anyway")
+    first, second = Database(db_url), Database(db_url)
+    try:
+        run_id = make_run(first)
+        sent: Points = {}
+        holding, release = threading.Event(), threading.Event()
+        errors: list[BaseException] = []
+
+        def hold(_session: Any, _run_id: int, _points: Any) -> None:
+            holding.set()
+            release.wait(30)
+
+        def store(db: Database, points: list[tuple[str, int, float, float]], hooks: list[Any]) -> None:
+            try:
+                keys = ["k"]
+                batch = Batch(
+                    keys=keys,
+                    key=np.zeros(len(points), dtype=np.int64),
+                    step=np.array([p[1] for p in points], dtype=np.int64),
+                    value=np.array([p[2] for p in points], dtype=np.float64),
+                    wall_time=np.array([p[3] for p in points], dtype=np.float64),
+                )
+                with db.write() as session:
+                    store_batch(session, run_id=run_id, batch=batch, after_store=hooks)
+            except BaseException as exc:
+                errors.append(exc)
+
+        early = [("k", s, 1.0, 1e9 + s) for s in range(1000)]
+        late = [("k", s, 2.0, 2e9 + s) for s in range(500, 1500)]
+        a = threading.Thread(target=store, args=(first, early, [hold]))
+        a.start()
+        assert holding.wait(30)
+        b = threading.Thread(target=store, args=(second, late, []))
+        b.start()
+        # Let the first commit only once the second is waiting for the run's row.
+        with first.read() as session:
+            for _ in range(600):
+                waiting = session.execute(
+                    sa.text(
+                        "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
+                        "AND wait_event_type = 'Lock'"
+                    )
+                ).scalar_one()
+                if waiting:
+                    break
+                session.rollback()
+                threading.Event().wait(0.05)
+        assert waiting == 1
+        release.set()
+        a.join(30)
+        b.join(30)
+        assert errors == []
+        for key, step, value, wall in early + late:
+            sent[(key, step)] = (value, wall)
+        check_store(first, run_id, sent)
+    finally:
+        first.dispose()
+        second.dispose()

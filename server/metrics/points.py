@@ -30,10 +30,10 @@ POINTS_STAGING = (
     "CREATE TEMP TABLE IF NOT EXISTS metric_points_in "
     "(key_id integer, step bigint, wall_time double precision, value double precision) ON COMMIT DELETE ROWS"
 )
+# Emptied as it is read, in the same statement: the table serves the next upsert of this transaction.
 POINTS_FROM_STAGING = (
-    "INSERT INTO metric_points (key_id, step, wall_time, value) SELECT key_id, step, wall_time, value "
-    "FROM metric_points_in ON CONFLICT (key_id, step) DO UPDATE SET wall_time = excluded.wall_time, "
-    "value = excluded.value"
+    "WITH moved AS (DELETE FROM metric_points_in RETURNING key_id, step, wall_time, value) "
+    f"{POINT_INSERT} SELECT key_id, step, wall_time, value FROM moved {POINT_CONFLICT}"
 )
 # A read of many series names at most this many in one IN (...), far below every driver's parameter limit.
 KEYS_PER_READ = 500
@@ -80,7 +80,6 @@ def _copy_points(
     cursor.execute(POINTS_STAGING)
     _copy(cursor, f"metric_points_in {POINT_COLUMNS}", tuple(c[~fresh] for c in columns))
     cursor.execute(POINTS_FROM_STAGING)
-    cursor.execute("DELETE FROM metric_points_in")
 
 
 def _copy(cursor: Any, target: str, columns: Sequence[np.ndarray]) -> None:

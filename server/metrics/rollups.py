@@ -241,8 +241,10 @@ def upsert_rollups(
         cursor.execute(ROLLUPS_STAGING)
         with cursor.copy(f"COPY metric_rollups_in {ROLLUP_TARGET} FROM STDIN (FORMAT BINARY)") as copy:
             copy.write(copy_binary(old_columns))
-        cursor.execute(f"{ROLLUP_INSERT} SELECT * FROM metric_rollups_in {conflict}")
-        cursor.execute("DELETE FROM metric_rollups_in")
+        # Emptied as it is read, in the same statement: the table serves the next upsert of this transaction.
+        cursor.execute(
+            f"WITH moved AS (DELETE FROM metric_rollups_in RETURNING *) {ROLLUP_INSERT} SELECT * FROM moved {conflict}"
+        )
 
 
 def _concat_columns(levels: Levels) -> list[tuple[np.ndarray, str]] | None:

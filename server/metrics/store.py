@@ -17,7 +17,7 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Connection, update
+from sqlalchemy import Connection, case, or_, update
 from sqlalchemy.orm import Session
 
 from server.errors import NotFoundError
@@ -79,12 +79,20 @@ def store_batch(
     """Store a validated batch for a run (upsert on series and step), update summaries; returns points accepted.
 
     Runs inside the caller's write transaction: either all of the batch is stored or, on error, none of it.
-    The run's last_seen_at becomes `seen_at` (default now), even for an empty batch: the SDK's keep-alive.
+    The run's last_seen_at becomes `seen_at` (default now), even for an empty batch: the SDK's keep-alive;
+    its last_step becomes the batch's highest step if that is higher.
     Then each `after_store` hook sees the stored points, in the same transaction (see `_notify`).
     """
     conn = session.connection()
     sql = Sql(conn)
-    seen = conn.execute(update(Run).where(Run.id == run_id).values(last_seen_at=seen_at or utcnow()))
+    alive: dict[str, Any] = {"last_seen_at": seen_at or utcnow()}
+    if len(batch):
+        # One update of the run's (wide) row per batch, not two: its last step moves here too.
+        top = int(batch.step.max())
+        alive["last_step"] = case(
+            (or_(Run.last_step.is_(None), Run.last_step < top), top), else_=Run.last_step
+        )
+    seen = conn.execute(update(Run).where(Run.id == run_id).values(**alive))
     if seen.rowcount == 0:
         raise NotFoundError("run", run_id)
     if len(batch) == 0:
@@ -119,11 +127,6 @@ def store_batch(
     with raw_cursor(conn) as cursor:
         upsert_points(conn, cursor, sql, (key_ids, steps, walls, values), fresh)
         cursor.executemany(sql.q(SUMMARY_UPDATE), _update_series(conn, cursor, sql, series))
-    top_step = int(steps.max())
-    conn.exec_driver_sql(
-        sql.q("UPDATE runs SET last_step = ? WHERE id = ? AND (last_step IS NULL OR last_step < ?)"),
-        (top_step, run_id, top_step),
-    )
     if after_store:
         _notify(session, run_id, {s.key: (s.steps, s.values, s.walls) for s in series}, after_store)
     return len(batch)
