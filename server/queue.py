@@ -110,6 +110,26 @@ def get_job(session: Session, job_id: int) -> Job:
     return job
 
 
+def job_for_write(session: Session, job_id: int) -> Job:
+    """The job with this id, read afresh after locking its run's row and then its own (NotFoundError if none).
+
+    Ingest locks a run's row first and then, when a collapse policy acts, its job's; every path here that changes
+    a job and its run takes the two in that same order, so two server processes on one PostgreSQL never wait on
+    each other in a cycle (a heartbeat that locked the job before the run could deadlock with a batch of that
+    run). SQLite takes one writer at a time, and these locks are no-ops there.
+    """
+    run_id = session.scalar(select(Job.run_id).where(Job.id == job_id))
+    if run_id is None:
+        raise NotFoundError("job", job_id)
+    session.execute(select(Run.id).where(Run.id == run_id).with_for_update())
+    job = session.scalar(
+        select(Job).where(Job.id == job_id).with_for_update().execution_options(populate_existing=True)
+    )
+    if job is None:
+        raise NotFoundError("job", job_id)
+    return job
+
+
 def upsert_worker(
     session: Session,
     *,
@@ -202,7 +222,7 @@ def claim(
 
 
 def _leased_job(session: Session, *, job_id: int, worker_id: str) -> Job:
-    job = get_job(session, job_id)
+    job = job_for_write(session, job_id)
     if job.status not in LEASED or job.worker_id != worker_id:
         holder = f"held by worker {job.worker_id}" if job.worker_id else "held by no worker"
         raise LeaseLost(f"job {job_id} is {job.status} and {holder}; worker {worker_id} lost its lease")
@@ -437,7 +457,7 @@ def reap_expired(session: Session, *, now: datetime) -> list[Job]:
 
 def cancel(session: Session, *, job_id: int, now: datetime, reason: str = "cancelled by user") -> Job:
     """Cancel a job cooperatively: a queued one at once, a running one when its worker next heartbeats."""
-    job = get_job(session, job_id)
+    job = job_for_write(session, job_id)
     run = session.get(Run, job.run_id)
     assert run is not None
     if job.status == JobStatus.QUEUED:
@@ -476,7 +496,7 @@ def request_action(
     """Ask a running job to stop (keep what it trained) or roll back to its last healthy checkpoint."""
     if action not in ("stop", "rollback"):
         raise ValueError(f"action must be 'stop' or 'rollback' (cancel has its own call), not {action!r}")
-    job = get_job(session, job_id)
+    job = job_for_write(session, job_id)
     if job.status not in LEASED:
         raise ConflictError(f"job {job_id} is {job.status}; only a running job can be asked to {action}")
     if job.requested_action == "cancel":
@@ -507,7 +527,7 @@ def request_action(
 
 def requeue(session: Session, *, job_id: int, now: datetime, reason: str = "requeued by user") -> Job:
     """Put a failed or cancelled job back in the queue with a fresh attempt budget."""
-    job = get_job(session, job_id)
+    job = job_for_write(session, job_id)
     if job.status not in (JobStatus.FAILED, JobStatus.CANCELLED):
         raise ConflictError(f"job {job_id} is {job.status}; only failed or cancelled jobs can be requeued")
     transition(
