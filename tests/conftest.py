@@ -15,11 +15,13 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from pathlib import Path
 from typing import Any
 
@@ -63,14 +65,32 @@ class PostgresDatabases:
         self.admin_url = admin_url
         self.engine = create_engine(admin_url, isolation_level="AUTOCOMMIT", poolclass=NullPool)
         self.names: list[str] = []
+        self.head_template: str | None = None
 
-    def create(self) -> str:
-        """A new empty database; returns its URL."""
-        name = f"canary_test_{uuid.uuid4().hex[:12]}"
-        with self.engine.connect() as conn:
-            conn.execute(text(f'CREATE DATABASE "{name}"'))
-        self.names.append(name)
+    def url_of(self, name: str) -> str:
+        """The URL of database `name` on this server."""
         return make_url(self.admin_url).set(database=name).render_as_string(hide_password=False)
+
+    def create(self, *, at_head: bool = False) -> str:
+        """A new database, empty or (at_head) a copy of one migrated to head; returns its URL."""
+        name = f"canary_test_{uuid.uuid4().hex[:12]}"
+        template = f' TEMPLATE "{self._head_template()}"' if at_head else ""
+        with self.engine.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"{template}'))
+        self.names.append(name)
+        return self.url_of(name)
+
+    def _head_template(self) -> str:
+        # Migrating a database takes seconds on a busy machine and copying one a fraction of that, so the
+        # migrations run into one database per test process and each test that wants a database at head
+        # gets a copy of it (PostgreSQL copies a template's files; nothing may be connected to it then).
+        if self.head_template is None:
+            name = f"canary_head_{uuid.uuid4().hex[:12]}"
+            with self.engine.connect() as conn:
+                conn.execute(text(f'CREATE DATABASE "{name}"'))
+            self.head_template = name
+            run_migrations(self.url_of(name))
+        return self.head_template
 
     def drop_all(self) -> None:
         """Drop every database this object created (closing whatever is still connected to them)."""
@@ -81,6 +101,10 @@ class PostgresDatabases:
 
     def close(self) -> None:
         self.drop_all()
+        if self.head_template is not None:
+            with self.engine.connect() as conn:
+                conn.execute(text(f'DROP DATABASE IF EXISTS "{self.head_template}" WITH (FORCE)'))
+            self.head_template = None
         self.engine.dispose()
 
 
@@ -111,21 +135,40 @@ def backend(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture
-def fresh_database(backend: str, request: pytest.FixtureRequest) -> Iterator[Callable[[], str | None]]:
-    """Makes new empty PostgreSQL databases for this test (dropped after it); None on SQLite (a file per data dir)."""
+def fresh_database(backend: str, request: pytest.FixtureRequest) -> Iterator[Callable[..., str | None]]:
+    """Makes new PostgreSQL databases for this test (dropped after it); None on SQLite (a file per data dir).
+
+    `fresh_database()` is an empty database; `fresh_database(at_head=True)` one migrated to head.
+    """
     if backend != "postgres":
-        yield lambda: None
+        yield lambda *, at_head=False: None
         return
     server: PostgresDatabases = request.getfixturevalue("postgres_server")
-    created: list[str] = []
 
-    def make() -> str:
-        url = server.create()
-        created.append(url)
-        return url
+    def make(*, at_head: bool = False) -> str:
+        return server.create(at_head=at_head)
 
     yield make
     server.drop_all()
+
+
+@pytest.fixture(scope="session")
+def sqlite_at_head(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One SQLite file migrated to head for this test process; `copy_database` gives each test its own copy.
+
+    Migrating takes seconds on a busy machine and copying a fraction of a millisecond. The migrations from an
+    empty database stay tested: every live server runs them at its start, and tests/test_migrations.py.
+    """
+    path = tmp_path_factory.mktemp("head") / "canary.db"
+    run_migrations(f"sqlite:///{path}")
+    return path
+
+
+def copy_database(source: Path, target: Path) -> None:
+    """Copy SQLite file `source` to `target` (a new file) through SQLite's backup, so a WAL is never left out."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with closing(sqlite3.connect(source)) as src, closing(sqlite3.connect(target)) as dst:
+        src.backup(dst)
 
 
 def free_port() -> int:
@@ -136,10 +179,12 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def db_url(tmp_path: Path, fresh_database: Callable[[], str | None]) -> str:
+def db_url(tmp_path: Path, fresh_database: Callable[..., str | None], sqlite_at_head: Path) -> str:
     """A fresh database (a SQLite file, or a new PostgreSQL database), migrated to head, as a URL."""
-    url = fresh_database() or f"sqlite:///{tmp_path / 'canary.db'}"
-    run_migrations(url)
+    url = fresh_database(at_head=True)
+    if url is None:
+        copy_database(sqlite_at_head, tmp_path / "canary.db")
+        url = f"sqlite:///{tmp_path / 'canary.db'}"
     return url
 
 
@@ -152,11 +197,15 @@ def db(db_url: str) -> Iterator[Database]:
 
 
 @pytest.fixture
-def settings(tmp_path: Path, fresh_database: Callable[[], str | None]) -> Settings:
-    """Settings rooted in tmp_path, with a known token and a reaper that never fires on its own in a test."""
-    return Settings(
-        data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600, database_url=fresh_database()
-    )
+def settings(tmp_path: Path, fresh_database: Callable[..., str | None], sqlite_at_head: Path) -> Settings:
+    """Settings rooted in tmp_path, with a known token and a reaper that never fires on its own in a test.
+
+    Their database is at head already (a copy, see `sqlite_at_head`): create_app finds nothing to migrate.
+    """
+    url = fresh_database(at_head=True)
+    if url is None:
+        copy_database(sqlite_at_head, tmp_path / "data" / "canary.db")
+    return Settings(data_dir=tmp_path / "data", token=TEST_TOKEN, reaper_interval_s=3600, database_url=url)
 
 
 @pytest.fixture
@@ -298,7 +347,7 @@ class LiveServer:
 
 @pytest.fixture
 def live_server_factory(
-    tmp_path: Path, fresh_database: Callable[[], str | None]
+    tmp_path: Path, fresh_database: Callable[..., str | None]
 ) -> Iterator[Callable[..., LiveServer]]:
     """Start real servers with extra environment (e.g. {"CANARY_LEASE_SECONDS": "2"}); all killed at teardown.
 
