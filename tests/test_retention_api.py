@@ -7,6 +7,7 @@ from datetime import timedelta
 from typing import Any
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
@@ -64,6 +65,24 @@ def test_retention_api_refuses_without_policy_or_with_bad_age(client: TestClient
     assert client.post("/api/retention", json={"older_than_days": 1}).status_code == 401
 
 
+def test_retention_api_refuses_a_boolean_or_an_age_past_any_date_naming_the_field(client: TestClient) -> None:
+    """A JSON false read as 0 days would thin every finished run; an age of 1e300 days has no cutoff date (it was
+    a 500 from the date arithmetic)."""
+    headers: dict[str, str] = client.auth_headers  # type: ignore[attr-defined]
+    for body in ({"older_than_days": False}, {"older_than_days": True}, {"older_than_days": 1e300}):
+        answer = client.post("/api/retention", json=body, headers=headers)
+        assert answer.status_code == 422, (body, answer.text)
+        assert "older_than_days" in answer.text
+
+
+def test_a_retention_policy_past_any_date_is_refused_naming_the_setting() -> None:
+    from server.errors import InvalidInputError
+    from server.services import retention
+
+    with pytest.raises(InvalidInputError, match="older_than_days must be a number of days from 0 to"):
+        retention.check_age(None, policy=1e9)
+
+
 def test_retention_policy_runs_periodically(settings: Settings) -> None:
     policy = settings.model_copy(update={"retention_days": 30.0, "retention_interval_s": 0.2})
     app = create_app(policy)
@@ -74,6 +93,6 @@ def test_retention_policy_runs_periodically(settings: Settings) -> None:
         thinned = None
         while time.monotonic() < deadline and thinned is None:
             with app.state.db.read() as session:
-                thinned = session.get(Run, run_id).metrics_thinned_at  # type: ignore[union-attr]
+                thinned = session.get(Run, run_id).metrics_thinned_at
             time.sleep(0.1)
     assert thinned is not None

@@ -21,8 +21,14 @@ class RetentionRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    # strict: a JSON true/false or "3" is not a number of days
     older_than_days: float | None = Field(
-        default=None, ge=0, allow_inf_nan=False, description="default: CANARY_RETENTION_DAYS"
+        default=None,
+        ge=0,
+        le=retention.MAX_DAYS,
+        strict=True,
+        allow_inf_nan=False,
+        description="default: CANARY_RETENTION_DAYS",
     )
 
 

@@ -38,6 +38,8 @@ FINAL = (JobStatus.SUCCEEDED.value, JobStatus.STOPPED.value)
 FINAL_UNLESS_JOB = (JobStatus.FAILED.value, JobStatus.CANCELLED.value)
 # Runs looked up per query of a pass; a pass goes on until none is left.
 RUNS_PER_PASS_QUERY = 100
+# The oldest age a pass can be asked for (a century): the cutoff date must stay a date the database can hold.
+MAX_DAYS = 36_525
 
 
 @dataclass
@@ -69,9 +71,9 @@ def check_age(days: float | None, *, policy: float | None) -> float:
             "no retention policy is set (CANARY_RETENTION_DAYS): give older_than_days",
             loc=("body", "older_than_days"),
         )
-    if not chosen >= 0 or chosen == float("inf"):
+    if not 0 <= chosen <= MAX_DAYS:
         raise InvalidInputError(
-            f"older_than_days must be a finite number of days >= 0, got {chosen}",
+            f"older_than_days must be a number of days from 0 to {MAX_DAYS}, got {chosen}",
             loc=("body", "older_than_days"),
         )
     return float(chosen)
