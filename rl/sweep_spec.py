@@ -57,7 +57,7 @@ PRUNER_OWN_FIELDS: dict[str, tuple[str, ...]] = {
     "reduction_factor": ("successive_halving", "hyperband"),
     "percentile": ("percentile",),
 }
-PRUNER_FIELDS = {"resource", "min_resource", "min_points", *PRUNER_OWN_FIELDS}
+PRUNER_FIELDS = {"resource", "min_resource", "min_points", "pause_at_rungs", *PRUNER_OWN_FIELDS}
 
 JSONValue = Annotated[Any, Field(description="any JSON value the field takes")]
 ReadBase = Callable[[str], dict[str, Any]]
@@ -243,6 +243,12 @@ class EarlyStopSpec(_Section):
         lt=100,
         description="percentile: the top percentage of the completed points a point must be in to go on "
         "(25: the best quarter)",
+    )
+    pause_at_rungs: bool = Field(
+        default=True,
+        description="a seed that reaches a rung before its point's other seeds waits there (its job stopped "
+        "with a checkpoint, resumed if the point goes on) instead of training on past a rung that may cut it; "
+        "false where a trial is so short that restarting its process costs more than that",
     )
 
     @model_validator(mode="after")

@@ -97,6 +97,32 @@ def test_a_seed_paused_at_a_rung_resumes_from_its_checkpoint_at_the_rung_not_fro
     assert again["resume"]["step"] == 256
 
 
+def test_a_sweep_with_pause_at_rungs_off_lets_a_seed_train_on_past_its_rung(api: TestClient) -> None:
+    """For trials so short that a process restart costs more than the steps past a rung, the pause is off."""
+    early = {**ONE_POINT_TWO_SEEDS, "pause_at_rungs": False}
+    sweep = post(
+        api, "/api/sweeps", spec({"sac.batch_size": {"values": [64]}}, seeds=2, early_stop=early), status=201
+    )
+    first, second = sorted(claim_all(api), key=lambda j: int(j["id"]))
+    log(api, int(first["run_id"]), [(100, 1.0), (200, 2.0), (300, 2.5)])
+    assert job_of(api, first)["status"] == "running"
+    assert heartbeat(api, first, 300)["action"] == "continue"
+    assert trial_of(api, sweep["id"], int(first["run_id"]))["paused"] is False
+    log(api, int(second["run_id"]), [(100, 1.5), (200, 2.5)])
+    point = client_sweep(api, sweep["id"])["points"][0]
+    assert point["rungs"] == [{"rung": 1, "resource": 200.0, "value": 2.25, "seeds": 2}]
+
+
+def test_pause_at_rungs_counts_only_with_a_pruner(api: TestClient) -> None:
+    answer = post(
+        api,
+        "/api/sweeps",
+        spec({"sac.batch_size": {"values": [64]}}, early_stop={"pause_at_rungs": False}),
+        status=422,
+    )
+    assert "pause_at_rungs" in str(answer)
+
+
 def test_a_cut_points_paused_seeds_end_as_pruned_not_failed(api: TestClient) -> None:
     body = spec(
         {"sac.batch_size": {"values": [32, 64, 128, 256]}},

@@ -552,9 +552,10 @@ class SweepDriver:
                 past[s.trial.id] or (s.job.status in ENDED_STATUSES and not is_paused(s)) for s in live
             ):
                 waiting = [s for s in live if not past[s.trial.id]]
-                self._pause_seats(
-                    session, spec, [s for s in live if past[s.trial.id]], waiting, k, resource, now
-                )
+                if early.pause_at_rungs:
+                    self._pause_seats(
+                        session, spec, [s for s in live if past[s.trial.id]], waiting, k, resource, now
+                    )
                 break
             values = [
                 v
