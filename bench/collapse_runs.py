@@ -1344,14 +1344,14 @@ HELDOUT_7: list[RunSpec] = [
         30_000,
         44,
         "csv",
-        "collapse",
-        ("q_divergence",),
+        "healthy",
+        (),
         Intervention("lr", 0, {"value": 0.05}),
         hparams=_SAC_PENDULUM,
         nan_tolerant=True,
         note="learning rate 5e-2 (50x) for actor, critic and alpha from the first step (distribution checks off, "
-        "so training goes on through a NaN): the critic is broken from its first update, no healthy stretch to "
-        "compare with",
+        "so training goes on through a NaN), labelled q_divergence before training; its mean Q stayed within "
+        "0.22 of the reward bound and no value went non-finite: healthy by the outcome rule",
     ),
     _sac7("sb3_sac_hopper_native_healthy_s41", "Hopper-v5", _SAC7_STEPS, 41, "json"),
     _sac7(
@@ -1387,10 +1387,13 @@ HELDOUT_7: list[RunSpec] = [
         43,
         "json",
         "collapse",
-        ("q_divergence", "return_crash"),
+        ("q_divergence",),
         Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
         nan_tolerant=True,
-        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run (distribution checks off)",
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run (distribution checks off), labelled "
+        "q_divergence and return_crash before training; the critic diverged (mean Q 11x its pre-onset level) but "
+        "the return had made no progress to lose (its 11 logged means stayed between -227 and -164): return_crash "
+        "dropped by the outcome rule",
     ),
     # SB3 PPO, native logs: CartPole, LunarLander, Acrobot, Pendulum
     _ppo7(
