@@ -1505,8 +1505,8 @@ HELDOUT_7_ABOUT = [
     "canary/logreaders.py of 01ffad4 (both unchanged at a887813).",
     "Specified with eighteen runs; ten were trained before the batch was scored (the shared machine trained at a "
     "fifth to a tenth of its idle pace: SB3 SAC 16k steps took 11 minutes, PPO 100k 10 minutes). Specified and "
-    "labelled, not trained, not in the set: " + ", ".join(HELDOUT_7_NOT_TRAINED) + ". Both step-0 "
-    "interventions are among them, so this batch scores none.",
+    "labelled, not trained then: " + ", ".join(HELDOUT_7_NOT_TRAINED) + ". Both step-0 "
+    "interventions are among them, so this batch scores none; they were trained later, in the eighth batch.",
 ]
 
 
@@ -1586,6 +1586,20 @@ HELDOUT_8: list[RunSpec] = [
     ),
 ]
 RUNS += HELDOUT_8
+
+HELDOUT_8_ABOUT = [
+    "The eight runs of the seventh batch that were specified and labelled then but not trained (their specs and "
+    "labels as written then), and six more SB3 PPO runs logged by SB3's own writers (`sb3_native`), the class the "
+    "sixth and seventh batches scored worst on: LunarLander and CartPole PPO with a 50x learning rate, Pendulum "
+    "PPO with its reward negated mid-run, and healthy Acrobot, CartPole and LunarLander PPO.",
+    "Specified and labelled before training, with the detectors of faeb16e (commit f7485f1); the detectors were "
+    "then changed on the other batches and frozen at ac07237 before any run of this batch was looked at, and the "
+    "batch was scored once with them. One run (sb3_ppo_lunarlander_native_high_lr_s43) entered a run of the "
+    "benchmark while the detectors were being changed; nothing was changed after it.",
+    "Two labels set by the outcome rule before scoring: Pendulum SAC at a 50x learning rate from step 0 learned "
+    "(healthy), and LunarLanderContinuous SAC with tau = 1 kept its Q divergence but had no return progress to "
+    "crash.",
+]
 
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
