@@ -365,10 +365,15 @@ class Run:
                     delivery.retry_now()
                     forced = requested
                 delay = delivery.pump()  # what waits from before (a spool, an earlier outage) goes first
-                # One batch in flight at a time, cut just before it is sent.
+                # One batch in flight at a time, cut just before it is sent. Full batches (a backlog) go out
+                # back to back; a short one is all that was logged, and what is logged while it is sent waits
+                # for the next wake: sending each few points logged meanwhile kept the sender (and the server)
+                # busy beside the training loop, which ran 11-14% slower for it.
                 while delivery.idle() and not self._stopping and (batch := self._next_batch()) is not None:
                     delivery.put(batch)
                     delay = delivery.pump()
+                    if len(batch) < self._batch_points:
+                        break
                 if not delivery.idle() or self._stopping:
                     # The server is away (or time is up): everything logged goes to the delivery now, which
                     # spools it (at once while the server is away, at close otherwise), where no crash loses it.

@@ -108,6 +108,34 @@ def test_the_sender_holds_one_batch_in_flight_not_the_whole_backlog(tmp_path: Pa
     assert len(server.sent) == len({(k, s) for k, s, _, _ in server.sent}) == 500
 
 
+def test_what_is_logged_while_a_short_batch_is_sent_waits_for_the_next_wake(tmp_path: Path) -> None:
+    """A short batch is everything logged so far; the few points logged while it is in flight go at the next
+    wake (flush interval, a full batch, flush or finish), not in a request of their own right after it: a
+    sender that kept sending them kept itself and the server busy beside the training loop (11-14% slower)."""
+    server = PacedServer()
+    server.gate = threading.Semaphore(0)
+    run = canary.init(
+        "p",
+        server=SERVER,
+        spool_dir=tmp_path,
+        transport=server.transport(),
+        batch_points=1000,
+        flush_interval=30,
+        quiet=True,
+    )
+    run.log({"a": 1.0, "b": 2.0}, step=0)
+    flusher = threading.Thread(target=run.flush, daemon=True)  # wakes the sender now
+    flusher.start()
+    assert server.arrived.acquire(timeout=10)  # the short batch is in flight
+    run.log({"a": 3.0, "b": 4.0}, step=1)  # logged meanwhile
+    server.gate.release()
+    assert not server.arrived.acquire(timeout=1.0), "the points logged meanwhile were sent at once"
+    server.gate.release()
+    run.finish()
+    flusher.join(timeout=10)
+    assert server.batches == [2, 2]
+
+
 def test_finish_delivers_everything_logged_faster_than_the_server_takes_it(tmp_path: Path) -> None:
     server = PacedServer()
     run = canary.init(
