@@ -54,6 +54,7 @@ def test_manifest_describes_every_file_with_its_label_and_command() -> None:
 def test_every_label_agrees_with_what_its_log_shows() -> None:
     """A collapse label names what the intervention did, checked against the log by one fixed rule."""
     maker = _load("make_collapse_logs")
+    splits = _load("bench_collapse").SPLITS
     for name, entry in MANIFEST.items():
         if entry["label"] == "excluded":
             continue
@@ -62,17 +63,7 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
         assert all(v is not False for v in seen["labelled"].values()), (name, seen)
         if entry["label"] == "healthy":
             assert seen["return_retained"] is None or seen["return_retained"] >= 0.5, (name, seen)
-        assert entry["split"] in (
-            "tuning",
-            "heldout1",
-            "heldout2",
-            "heldout3",
-            "heldout4",
-            "heldout5",
-            "heldout6",
-            "heldout7",
-            "heldout8",
-        ), name
+        assert entry["split"] in splits, name  # a batch the benchmark's table shows
 
 
 def test_first_scores_are_data_about_batches_of_the_set() -> None:
