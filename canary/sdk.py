@@ -364,7 +364,13 @@ class Run:
                 if requested > forced:
                     delivery.retry_now()
                     forced = requested
-                delay = delivery.pump()  # what waits from before (a spool, an earlier outage) goes first
+                if not delivery.idle():
+                    # A backlog (a spool, an earlier outage) goes first, and replaying it can take long: what
+                    # was logged joins the delivery behind it now, where a finish that runs out of time spools
+                    # it, instead of waiting in the buffer, which nothing spools.
+                    while (batch := self._next_batch()) is not None:
+                        delivery.put(batch)
+                delay = delivery.pump()
                 # One batch in flight at a time, cut just before it is sent. Full batches (a backlog) go out
                 # back to back; a short one is all that was logged, and what is logged while it is sent waits
                 # for the next wake: sending each few points logged meanwhile kept the sender (and the server)

@@ -190,6 +190,48 @@ def test_a_server_gone_mid_backlog_spools_the_rest_then_delivers_it_once(tmp_pat
     assert not list(tmp_path.glob("*.spool"))
 
 
+def test_points_logged_before_a_backlog_is_replayed_wait_behind_it_in_the_delivery(tmp_path: Path) -> None:
+    """While a spool left by an outage is replayed (which can take long), what was logged before the replay
+    began waits in the delivery behind it, which a finish that runs out of time spools, not in the buffer."""
+    server = PacedServer()
+    server.down = True
+    run = canary.init(
+        "p",
+        server=SERVER,
+        spool_dir=tmp_path,
+        transport=server.transport(),
+        batch_points=10,
+        retry=RetryPolicy(base=0.05, cap=0.1),
+        quiet=True,
+    )
+    run.log({f"k{i}": i for i in range(10)}, step=0)
+    assert run._delivery is not None
+    assert isinstance(run._delivery, Delivery)
+    delivery = run._delivery
+    for _ in range(200):  # the outage spools the first batch
+        if delivery.spool.has_pending():
+            break
+        threading.Event().wait(0.05)
+    else:
+        pytest.fail("the batch was not spooled while the server was away")
+    server.gate = threading.Semaphore(0)
+    server.down = False
+    run.log({f"k{i}": i for i in range(10)}, step=1)
+    flusher = threading.Thread(target=run.flush, daemon=True)
+    flusher.start()
+    assert server.arrived.acquire(timeout=10)  # the spool's replay is in flight
+    with run._lock:
+        buffered = len(run._calls)
+    assert buffered == 0
+    assert run._staged.points == 0
+    for _ in range(5):
+        server.gate.release()
+    run.finish()
+    flusher.join(timeout=10)
+    assert sorted({s for _, s, _, _ in server.sent}) == [0, 1]
+    assert len(server.sent) == len({(k, s) for k, s, _, _ in server.sent}) == 20
+
+
 @pytest.mark.parametrize("with_orjson", [True, False])
 def test_a_batch_encodes_the_same_points_with_or_without_orjson(
     monkeypatch: pytest.MonkeyPatch, with_orjson: bool
