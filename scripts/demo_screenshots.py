@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/demo_screenshots.py [--out docs/screenshots] [--workers 2]
     .venv/bin/python scripts/demo_screenshots.py --server http://127.0.0.1:8000   # after the quickstart
+    .venv/bin/python scripts/demo_screenshots.py --server URL --sweep 1          # one sweep's page
 
 Starts `canary up` on a free loopback port with a fresh data directory, submits both configs through the
 CLI, waits for every job to end, then drives Debian's headless Chromium (via playwright) over the pages.
@@ -96,6 +97,21 @@ def screenshot(url: str, out: Path, threshold: float) -> None:
     print(f"screenshots in {out}")
 
 
+def sweep_screenshot(url: str, sweep_id: int, out: Path) -> None:
+    """One sweep's page (its trials table, parallel coordinates, effects and importance) as sweep.png."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(f"{url}/sweeps/{sweep_id}")
+        page.wait_for_selector(".main-svg")
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(out / "sweep.png"), full_page=True)
+        browser.close()
+    print(f"screenshot in {out / 'sweep.png'}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
@@ -106,9 +122,17 @@ def main() -> int:
         "--server",
         help="screenshot a server that already ran the quickstart (its group demo) instead of starting one",
     )
+    parser.add_argument(
+        "--sweep", type=int, help="with --server: screenshot this sweep's page instead (sweep.png)"
+    )
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.sweep is not None:
+        if not args.server:
+            parser.error("--sweep needs --server (the server that ran the sweep)")
+        sweep_screenshot(args.server.rstrip("/"), args.sweep, out)
+        return 0
     if args.server:
         screenshot(args.server.rstrip("/"), out, args.threshold)
         return 0
