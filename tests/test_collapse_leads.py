@@ -18,6 +18,7 @@ from rl.collapse import names as signal_names
 from rl.collapse.detectors import AlphaCollapse, Board, LeadingShift
 
 LOG_DIR = Path(__file__).resolve().parent.parent / "bench" / "collapse_logs"
+QUICKSTART_LOG = Path(__file__).resolve().parent / "data" / "quickstart_cartpole_ppo.csv.gz"
 
 pytestmark = pytest.mark.skipif(not (LOG_DIR / "MANIFEST.json").exists(), reason="the labelled set is absent")
 
@@ -112,3 +113,18 @@ def test_a_sparse_logs_leading_reference_completes_within_the_share_of_the_run()
     lead = board.leads.get("train/approx_kl")
     assert lead is not None
     assert 56_000 <= lead[1] < 64_000
+
+
+def test_the_quickstarts_healthy_ppo_run_raises_no_alert_from_a_near_zero_clip_fraction() -> None:
+    """The quickstart's PPO on CartPole (configs/cartpole_ppo.yaml, exported as CSV from its run): its clip
+    fraction sits at 0 for many updates, so a reference scaled by its own level saw 0.07 as a shock, and a
+    healthy dip of the return to half its progress was confirmed as a crash. A share's scale has a floor."""
+    points = sorted(read_points(QUICKSTART_LOG), key=lambda p: (p.step, signal_names.feed_order(p.key)))
+    monitor = Monitor(RunContext(algo="ppo", total_timesteps=max(p.step for p in points)))
+    monitor.feed_many(points)
+    learning = [a for a in monitor.alerts if a.signature != "throughput_drop"]
+    assert learning == []
+    lead = monitor.detectors["lead:losses/clip_fraction"]
+    assert isinstance(lead, LeadingShift)
+    assert lead.scale is not None
+    assert lead.scale >= LeadingShift.SHARE_FLOOR[signal_names.CLIP_FRACTION]

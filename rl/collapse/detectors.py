@@ -1238,6 +1238,7 @@ class LeadingShift(Detector):
     MIN_POINTS = 2
     MAX_POINTS = 5
     FLOOR = 0.05
+    SHARE_FLOOR: ClassVar[dict[str, float]] = {names.CLIP_FRACTION: 0.02}
     REBASE_EVERY = 4
 
     def __init__(self, key: str, signal: str, *, log: bool) -> None:
@@ -1262,6 +1263,9 @@ class LeadingShift(Detector):
         half = len(ref) // 2
         drift = abs(_median(ref[:half]) - _median(ref[half:]))
         floor = self.FLOOR if self.log else self.FLOOR * abs(self.centre) + 1e-12
+        # A share that sits near 0 (PPO's clip fraction, 0 for many updates running) would get a scale of
+        # nearly nothing from its own level: moves of a few points of a percent are noise in a share.
+        floor = max(floor, self.SHARE_FLOOR.get(self.signal, 0.0))
         self.scale = max(_mad_scale(ref), drift, floor)
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
