@@ -19,7 +19,6 @@ import logging
 import os
 import re
 import socket
-import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -44,6 +43,7 @@ from server.errors import InvalidInputError, ServiceError
 from server.leader import Leader
 from server.models import utcnow
 from server.notify import AlertRelay
+from server.periodic import Periodic
 from server.routers import (
     alerts,
     checkpoints,
@@ -253,27 +253,20 @@ class Reaper:
     def __init__(self, db: Database, settings: Settings) -> None:
         self.db = db
         self.interval = settings.reaper_interval_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="canary-reaper", daemon=True)
+        self._periodic = Periodic(
+            "canary-reaper", self.interval, self.run_once, log=log, what="lease reaper sweep", join_s=10.0
+        )
 
     def start(self) -> None:
-        self._thread.start()
+        self._periodic.start()
 
     def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=10)
+        self._periodic.stop()
 
     def run_once(self) -> int:
         """Reap once; returns how many jobs were requeued or failed."""
         with self.db.write() as session:
             return len(queue.reap_expired(session, now=utcnow()))
-
-    def _loop(self) -> None:
-        while not self._stop.wait(self.interval):
-            try:
-                self.run_once()
-            except Exception:  # a failed sweep is retried next interval; the server stays up
-                log.exception("lease reaper sweep failed")
 
 
 def _include_routers(app: FastAPI) -> None:

@@ -17,7 +17,6 @@ marked done after its last series, and a pass that stopped midway picks the run 
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -30,6 +29,7 @@ from server.errors import InvalidInputError
 from server.job_states import JobStatus
 from server.metrics.thinning import thin_window
 from server.models import MetricKey, Run, utcnow
+from server.periodic import Periodic
 
 log = logging.getLogger("canary.retention")
 
@@ -174,31 +174,26 @@ def run_pass(
 
 
 class RetentionLoop:
-    """A background thread that runs the retention pass every `interval_s` while a policy is set."""
+    """The retention pass every `interval_s` seconds on a background thread, while a policy is set."""
 
     def __init__(self, db: Database, *, days: float, interval_s: float) -> None:
         self.db = db
         self.days = days
-        self.interval_s = interval_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="canary-retention", daemon=True)
+        self._periodic = Periodic(
+            "canary-retention", interval_s, self._pass, log=log, what="retention pass", join_s=30.0
+        )
 
     def start(self) -> None:
-        self._thread.start()
+        self._periodic.start()
 
     def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=30)
+        self._periodic.stop()
 
     def run_once(self) -> RetentionReport:
         """One pass now."""
         return run_pass(self.db, older_than_days=self.days)
 
-    def _loop(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            try:
-                report = self.run_once()
-                if report.runs:
-                    log.info("retention thinned %s", report.as_dict())
-            except Exception:  # a failed pass is tried again next interval; the server stays up
-                log.exception("retention pass failed")
+    def _pass(self) -> None:
+        report = self.run_once()
+        if report.runs:
+            log.info("retention thinned %s", report.as_dict())
