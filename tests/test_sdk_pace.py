@@ -19,6 +19,7 @@ from canary.batch import Batch
 from canary.client import CanaryClient
 from canary.delivery import Delivery, RetryPolicy
 from canary.nonfinite import dumps
+from canary.sdk import Run
 from canary.spool import KIND_METRICS, scan
 
 SERVER = "http://canary.test"
@@ -61,17 +62,16 @@ class PacedServer:
         return httpx.Response(200, json={"id": 1, "status": "finished"})
 
 
+def paced_run(server: PacedServer, tmp_path: Path, **settings: Any) -> Run:
+    """A run logging to `server`, spooling under `tmp_path`, quiet, with the sender settings given."""
+    return canary.init(
+        "p", server=SERVER, spool_dir=tmp_path, transport=server.transport(), quiet=True, **settings
+    )
+
+
 def test_batches_are_cut_at_batch_points_across_log_calls_in_logged_order(tmp_path: Path) -> None:
     server = PacedServer()
-    run = canary.init(
-        "p",
-        server=SERVER,
-        spool_dir=tmp_path,
-        transport=server.transport(),
-        batch_points=7,
-        flush_interval=30,  # only size and finish send here
-        quiet=True,
-    )
+    run = paced_run(server, tmp_path, batch_points=7, flush_interval=30)  # only size and finish send here
     for step in range(20):  # 3 points a call: batches end inside calls
         run.log({"a": step, "b": -step, "c": step * 0.5}, step=step)
     run.finish()
@@ -89,9 +89,7 @@ def test_batches_are_cut_at_batch_points_across_log_calls_in_logged_order(tmp_pa
 def test_the_sender_holds_one_batch_in_flight_not_the_whole_backlog(tmp_path: Path) -> None:
     server = PacedServer()
     server.gate = threading.Semaphore(0)
-    run = canary.init(
-        "p", server=SERVER, spool_dir=tmp_path, transport=server.transport(), batch_points=10, quiet=True
-    )
+    run = paced_run(server, tmp_path, batch_points=10)
     run.log({f"k{i}": i for i in range(10)}, step=0)  # a full batch wakes the sender, which sends it
     assert server.arrived.acquire(timeout=10)
     for step in range(1, 50):  # 490 more points logged while the server holds the first batch
@@ -114,15 +112,7 @@ def test_what_is_logged_while_a_short_batch_is_sent_waits_for_the_next_wake(tmp_
     sender that kept sending them kept itself and the server busy beside the training loop (11-14% slower)."""
     server = PacedServer()
     server.gate = threading.Semaphore(0)
-    run = canary.init(
-        "p",
-        server=SERVER,
-        spool_dir=tmp_path,
-        transport=server.transport(),
-        batch_points=1000,
-        flush_interval=30,
-        quiet=True,
-    )
+    run = paced_run(server, tmp_path, batch_points=1000, flush_interval=30)
     run.log({"a": 1.0, "b": 2.0}, step=0)
     flusher = threading.Thread(target=run.flush, daemon=True)  # wakes the sender now
     flusher.start()
@@ -138,9 +128,7 @@ def test_what_is_logged_while_a_short_batch_is_sent_waits_for_the_next_wake(tmp_
 
 def test_finish_delivers_everything_logged_faster_than_the_server_takes_it(tmp_path: Path) -> None:
     server = PacedServer()
-    run = canary.init(
-        "p", server=SERVER, spool_dir=tmp_path, transport=server.transport(), batch_points=64, quiet=True
-    )
+    run = paced_run(server, tmp_path, batch_points=64)
     for step in range(3000):
         run.log({"x": step, "y": 2 * step}, step=step)
     run.finish()
@@ -153,15 +141,7 @@ def test_finish_delivers_everything_logged_faster_than_the_server_takes_it(tmp_p
 def test_a_server_gone_mid_backlog_spools_the_rest_then_delivers_it_once(tmp_path: Path) -> None:
     server = PacedServer()
     server.gate = threading.Semaphore(0)
-    run = canary.init(
-        "p",
-        server=SERVER,
-        spool_dir=tmp_path,
-        transport=server.transport(),
-        batch_points=10,
-        retry=RetryPolicy(base=0.05, cap=0.1),
-        quiet=True,
-    )
+    run = paced_run(server, tmp_path, batch_points=10, retry=RetryPolicy(base=0.05, cap=0.1))
     run.log({f"k{i}": i for i in range(10)}, step=0)
     assert server.arrived.acquire(timeout=10)
     for step in range(1, 30):
@@ -195,15 +175,7 @@ def test_points_logged_before_a_backlog_is_replayed_wait_behind_it_in_the_delive
     began waits in the delivery behind it, which a finish that runs out of time spools, not in the buffer."""
     server = PacedServer()
     server.down = True
-    run = canary.init(
-        "p",
-        server=SERVER,
-        spool_dir=tmp_path,
-        transport=server.transport(),
-        batch_points=10,
-        retry=RetryPolicy(base=0.05, cap=0.1),
-        quiet=True,
-    )
+    run = paced_run(server, tmp_path, batch_points=10, retry=RetryPolicy(base=0.05, cap=0.1))
     run.log({f"k{i}": i for i in range(10)}, step=0)
     assert run._delivery is not None
     assert isinstance(run._delivery, Delivery)
@@ -262,15 +234,7 @@ def test_a_step_beyond_64_bits_still_encodes_for_the_server_to_name(tmp_path: Pa
 def test_a_finish_that_runs_out_of_time_on_a_slow_server_spools_the_backlog(tmp_path: Path) -> None:
     server = PacedServer()
     server.gate = threading.Semaphore(0)
-    run = canary.init(
-        "p",
-        server=SERVER,
-        spool_dir=tmp_path,
-        transport=server.transport(),
-        batch_points=10,
-        timeout=1.0,
-        quiet=True,
-    )
+    run = paced_run(server, tmp_path, batch_points=10, timeout=1.0)
     run.log({f"k{i}": i for i in range(10)}, step=0)
     assert server.arrived.acquire(timeout=10)
     for step in range(1, 50):
