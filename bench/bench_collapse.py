@@ -69,14 +69,26 @@ SPLITS = (
     "heldout6",
     "heldout7",
     "heldout8",
+    "heldout9",
 )
 # Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
 # score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
 # heldout3 and heldout4 joined when the false alarms on their runs sb3_sac_pendulum_noisy_lr3e3_s11 (a best set
 # by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at;
 # heldout6 and heldout7 when their misses and slow detections (sparse PPO logs, a target entropy moved 9 nats)
-# were looked at for the detectors of ac07237.
-LOOKED_AT = ("tuning", "heldout1", "heldout2", "heldout3", "heldout4", "heldout5", "heldout6", "heldout7")
+# were looked at for the detectors of ac07237; heldout8 when its PPO falls that stopped at a third of their
+# progress were looked at for the stretch rule.
+LOOKED_AT = (
+    "tuning",
+    "heldout1",
+    "heldout2",
+    "heldout3",
+    "heldout4",
+    "heldout5",
+    "heldout6",
+    "heldout7",
+    "heldout8",
+)
 
 
 @dataclass
@@ -364,6 +376,16 @@ TUNABLE: list[tuple[str, list[tuple[type, str]], tuple[float, ...]]] = [
         (0.1, 0.2),
     ),
     ("points a crash must hold", [(DropFromBest, "K")], (3, 2)),
+    (
+        "share of the run a fall below 0.4 of the progress must last",
+        [(DropFromBest, "STRETCH_SHARE")],
+        (0.2, 0.15),
+    ),
+    (
+        "share of the run a slide to below 0.4 of the progress must last",
+        [(DropFromBest, "SLIDE_SHARE")],
+        (0.25, 0.2),
+    ),
     ("Q above this many times the reward bound", [(QDivergence, "SOFT_FACTOR")], (2.0, 4.0)),
     (
         "entropy this many nats above its target while alpha falls",

@@ -421,11 +421,22 @@ def test_a_drop_to_a_third_with_a_critic_shock_is_a_return_crash_placed_at_the_s
     assert found[0].evidence["agreeing_shift"]["signal"] == "critic_loss"
 
 
-def test_the_same_drop_without_a_leading_shock_is_not_a_crash() -> None:
+def test_the_same_drop_without_a_leading_shock_is_a_crash_only_once_it_has_lasted() -> None:
+    """Healthy runs dip to a third of their progress and climb back; without a shock to confirm it, the drop is
+    called a crash only by its length (the stretch rule), a fifth of the run after it began."""
     rng = np.random.default_rng(32)
     ret = _half_drop(rng)
     loss = np.exp(rng.normal(0, 0.1, N))
-    assert of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash") == []
+    found = of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash")
+    assert found
+    assert found[0].severity == "warning"
+    assert found[0].evidence["agreeing_shift"] is None
+    assert found[0].evidence["stretch"]["since_step"] >= 120 * STEP
+    assert found[0].detected_step >= found[0].evidence["stretch"]["since_step"] + 0.2 * TOTAL
+    assert found[0].onset_step <= 122 * STEP
+    shorter = ret.copy()
+    shorter[120 + int(0.15 * N) :] = ret[:120].max()  # the same drop, recovered after 15% of the run
+    assert of(run({"train/return": shorter, "losses/qf_loss": loss}), "return_crash") == []
 
 
 def test_a_shock_long_before_a_dip_does_not_confirm_it() -> None:
@@ -433,7 +444,11 @@ def test_a_shock_long_before_a_dip_does_not_confirm_it() -> None:
     ret = _half_drop(rng)
     loss = np.exp(rng.normal(0, 0.1, N))
     loss[60:80] *= 30.0  # a shock 40 points (20% of the run) before the dip: outside the agreement window
-    assert of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash") == []
+    found = of(run({"train/return": ret, "losses/qf_loss": loss}), "return_crash")
+    # the drop stays to the end, so its length alone calls it a crash a fifth of the run on; the shock does not
+    assert [a.evidence["agreeing_shift"] for a in found] == [None]
+    assert found[0].evidence["stretch"] is not None or found[0].evidence["slide"] is not None
+    assert found[0].detected_step >= 150 * STEP  # long after the drop at 120: its length, not the shock
 
 
 def test_sac_alpha_falling_suddenly_with_the_entropy_is_an_early_entropy_collapse() -> None:

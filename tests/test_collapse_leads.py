@@ -1,4 +1,5 @@
-"""Leading signals that let a collapse be confirmed sooner, on real logs of the labelled set.
+"""Leading signals that let a collapse be confirmed sooner, and falls that the crash test misses, on real logs of
+the labelled set.
 
 Each test replays a real run of bench/collapse_logs as `canary doctor` does (no config, the run's length from its
 last step) and checks one leading signal: PPO's clip fraction, the gap between SAC's entropy and its target read
@@ -128,3 +129,43 @@ def test_the_quickstarts_healthy_ppo_run_raises_no_alert_from_a_near_zero_clip_f
     assert isinstance(lead, LeadingShift)
     assert lead.scale is not None
     assert lead.scale >= LeadingShift.SHARE_FLOOR[signal_names.CLIP_FRACTION]
+
+
+def test_a_fall_that_stops_at_a_third_of_the_progress_and_stays_is_caught_by_its_length() -> None:
+    """CartPole PPO at a 50x learning rate (SB3's own JSON writer, 100-episode means): the return fell from 422 to
+    about 120, a quarter of its progress, and stayed there to the end; it never held under the crash test's tenth,
+    so before the length rules it went unflagged. It slid there from its best without turning back, so the slide
+    rule (a quarter of the run from the best) speaks before the stretch rule (a fifth of the run below 0.4); the
+    alert names the rule and the stretch of the log that fired it."""
+    hits = of(replay("sb3_ppo_cartpole_native_high_lr_s44").alerts, "return_crash")
+    assert hits
+    assert hits[0].evidence["retained_fraction"] < 0.4
+    slide, stretch = hits[0].evidence["slide"], hits[0].evidence["stretch"]
+    assert (slide is None) != (stretch is None)
+    fired = slide or stretch
+    assert fired["below"] == 0.4
+    assert hits[0].detected_step - fired["since_step"] >= fired["share_of_run"] * 99_328
+    assert hits[0].detected_step >= 80_000
+
+
+def test_a_deep_dip_that_recovers_within_a_fifth_of_the_run_is_not_a_stretch() -> None:
+    """Canary's own healthy CartPole PPO: its return sat near a quarter of its progress from 39% to 58% of the
+    run and climbed back to its best; the stretch rule waits for a fifth of the run, the labelling rule's length
+    of a fall, so it stays quiet."""
+    alerts = replay("canary_ppo_cartpole_healthy_s5").alerts
+    assert not [a for a in alerts if a.evidence.get("stretch") or a.evidence.get("slide")]
+
+
+def test_a_slow_slide_that_never_turns_back_is_caught_once_it_has_lost_most_of_the_progress() -> None:
+    """Pendulum PPO with its reward negated at step 50,000 (SB3's CSV writer, a point per 4,096 steps): the
+    100-episode mean kept its best until 65k, then slid point after point from -236 to -1,060 by the end, a
+    quarter of its progress. No point fell fast enough for a crash test; the slide rule follows the fall from
+    where it began and alerts once it has lasted a quarter of the run and is below 0.4 of the progress."""
+    hits = of(replay("sb3_ppo_pendulum_native_reward_flip_s43").alerts, "return_crash")
+    assert hits
+    slide = hits[0].evidence["slide"]
+    assert slide is not None
+    assert hits[0].evidence["retained_fraction"] < 0.4
+    assert 60_000 <= slide["since_step"] <= 75_000
+    assert hits[0].detected_step - slide["since_step"] >= 0.25 * 102_400
+    assert hits[0].onset_step >= 50_000

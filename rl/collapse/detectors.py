@@ -280,6 +280,16 @@ class DropFromBest(Detector):
     Once alarmed, the crash holds until the run is back above half its progress for K points, so a collapsed
     run that bounces alerts once.
 
+    A fall that stops short of a tenth and stays is caught by its length instead (the stretch rule): below
+    STRETCH_BELOW of the progress for K points spanning at least STRETCH_SHARE of the run (of its steps so far
+    where its length is unknown), a WARN. The labelling rule calls a run collapsed whose performance ends below
+    half its progress; PPO runs given a 50x learning rate or a negated reward fell to a third of theirs and
+    stayed, never reaching the crash test's tenth, while the healthy runs' dips below that level were short.
+    A slow slide is caught by its length too (the slide rule): a level that has not risen above its lowest
+    point by more than the noise for SLIDE_SHARE of the run, 2 K points or more, and is now below SLIDE_BELOW
+    of the progress, a WARN. A 100-episode mean that slides from its best for a third of the run (a reward
+    negated under PPO) takes too long to fall below a tenth; a healthy dip turns back within it.
+
     Agreement confirms sooner: when a leading indicator shifted suddenly (LeadingShift: the critic's loss or
     values, alpha, the entropy or KL jumped) within the agreement window, a drop below half the progress for
     K_AGREE points is a WARN, and below a quarter a CRITICAL. Two independent signals that move together are
@@ -301,6 +311,18 @@ class DropFromBest(Detector):
     lead: list[Any] | None = None
     noise: float | None = None
     AGREE_WARN_BELOW = 0.5
+    STRETCH_BELOW = 0.4
+    STRETCH_SHARE = 0.2
+    low_count = 0  # consecutive points below STRETCH_BELOW (defaults for states saved before the rule)
+    low_since: int | None = None
+    stretched = False
+    SLIDE_BELOW = 0.4
+    SLIDE_SHARE = 0.25
+    # the current slide: no rise above its lowest level by more than the noise since slide_since
+    slide_since: int | None = None
+    slide_low: float | None = None
+    slide_points = 0
+    slid = False
     AGREE_CRITICAL_BELOW = 0.25
     K_AGREE = 2
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
@@ -333,6 +355,9 @@ class DropFromBest(Detector):
         self.recover_count = 0
         self.half_count = 0  # consecutive points below AGREE_WARN_BELOW
         self.half_since: int | None = None
+        self.low_count = 0  # consecutive points below STRETCH_BELOW
+        self.low_since: int | None = None
+        self.stretched = False  # whether this episode was raised by the stretch rule
         self.lead: list[Any] | None = None  # the leading shift that confirmed this episode, if one did
         self.noise: float | None = None
 
@@ -340,6 +365,20 @@ class DropFromBest(Detector):
         """The latest leading shift detected within the agreement window before `step`, if any."""
         leads = board.fresh_leads(step - _agreement_window(self, step, ctx))
         return max(leads, key=lambda lead: lead[2]) if leads else None
+
+    def _stretched(self, step: int, ctx: RunContext) -> bool:
+        """Whether the level has stayed below STRETCH_BELOW of the progress long enough to be a fall, not a dip."""
+        if self.low_count < self.K or self.low_since is None:
+            return False
+        horizon = ctx.total_timesteps or step
+        return step - self.low_since >= self.STRETCH_SHARE * horizon
+
+    def _slid(self, step: int, r: float, ctx: RunContext) -> bool:
+        """Whether a slide without a rise has lasted long enough and taken the level below SLIDE_BELOW."""
+        if r >= self.SLIDE_BELOW or self.slide_since is None or self.slide_points < 2 * self.K:
+            return False
+        horizon = ctx.total_timesteps or step
+        return step - self.slide_since >= self.SLIDE_SHARE * horizon
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
@@ -368,6 +407,9 @@ class DropFromBest(Detector):
             diffs = [b - a for a, b in itertools.pairwise(values) if b != a]
             self.noise = _mad_scale(diffs) / math.sqrt(2)
         noise = self.noise
+        if self.slide_low is None or s > self.slide_low + noise:
+            self.slide_since, self.slide_low, self.slide_points = step, s, 0
+        self.slide_low, self.slide_points = min(self.slide_low, s), self.slide_points + 1
         gain = self.best - self.base
         grown = self.min_growth_ratio is None or (
             self.base > 0 and self.best >= self.min_growth_ratio * self.base
@@ -384,21 +426,31 @@ class DropFromBest(Detector):
         self.half_count = self.half_count + 1 if r < self.AGREE_WARN_BELOW else 0
         if self.half_count == 1:
             self.half_since = step
+        self.low_count = self.low_count + 1 if r < self.STRETCH_BELOW else 0
+        if self.low_count == 1:
+            self.low_since = step
         if self.alarmed:
             self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
             if self.recover_count >= self.K:
                 self.alarmed, self.recover_count, self.lead = False, 0, None
+                self.stretched = self.slid = False
                 self._hold(False, step)
                 return None
             self._hold(r < self.WARN_BELOW, step)
         else:
             self._hold(r < self.WARN_BELOW, step)
             lead = self._agreeing_lead(step, ctx, board) if self.half_count >= self.K_AGREE else None
-            if not self._held(self.K, ctx, step) and lead is None:
+            stretched = self._stretched(step, ctx)
+            slid = self._slid(step, r, ctx)
+            if not self._held(self.K, ctx, step) and lead is None and not stretched and not slid:
                 return None
             self.alarmed, self.recover_count, self.lead = True, 0, lead
+            self.stretched = stretched and not self._held(self.K, ctx, step) and lead is None
+            self.slid = slid and not self.stretched and not self._held(self.K, ctx, step) and lead is None
         top = self.base + 0.8 * gain
         since = self.run_since if self.run_since is not None else self.half_since
+        if self.stretched and self.run_since is None:
+            since = self.low_since
         assert since is not None
         onset = self._last_step_where(lambda v: v >= top, before=since)
         if onset is None:
@@ -424,6 +476,24 @@ class DropFromBest(Detector):
                 "critical_below": self.CRITICAL_BELOW,
                 "critical_after_points": self.CRITICAL_K,
                 "points_below": self.run_count,
+                "stretch": None
+                if not self.stretched
+                else {
+                    "below": self.STRETCH_BELOW,
+                    "since_step": self.low_since,
+                    "points": self.low_count,
+                    "share_of_run": self.STRETCH_SHARE,
+                    "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
+                },
+                "slide": None
+                if not self.slid
+                else {
+                    "below": self.SLIDE_BELOW,
+                    "since_step": self.slide_since,
+                    "points": self.slide_points,
+                    "share_of_run": self.SLIDE_SHARE,
+                    "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
+                },
                 "noise": _r(noise),
                 "agreeing_shift": None
                 if self.lead is None
