@@ -1601,6 +1601,186 @@ HELDOUT_8_ABOUT = [
     "crash.",
 ]
 
+# The ninth held-out batch: families no batch has (SAC on Walker2d with a 50x learning rate and with tau = 1,
+# HalfCheetah with its reward negated and with tau = 1 from step 0, Hopper with a far-too-low target entropy,
+# InvertedPendulum with its reward negated; PPO on Hopper with a 50x learning rate, CartPole with its reward
+# negated, Pendulum with 10x epochs), with healthy runs of the same envs beside them. Specified and labelled
+# before training, with the detectors frozen at a7a62f5 (the stretch and slide rules added); scored once with
+# them.
+HELDOUT_9: list[RunSpec] = [
+    # SB3 SAC logging SB3's default keys every 250 steps (entropy, mean Q, saturation in the truth file): a
+    # 1,000-step MuJoCo episode would leave SB3's own every-4-episodes dump 4 points in a 16k-step run
+    _sac5(
+        "sb3_sac_walker2d_high_lr_s61",
+        "Walker2d-v5",
+        15_000,
+        61,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 7500, {"value": 0.05}),
+        default_keys=True,
+        nan_tolerant=True,
+        note="learning rate raised 50x for actor, critic and alpha mid-run",
+        split="heldout9",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_tau1_lr_s62",
+        "Walker2d-v5",
+        15_000,
+        62,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
+        default_keys=True,
+        nan_tolerant=True,
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        split="heldout9",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_healthy_s63",
+        "Walker2d-v5",
+        15_000,
+        63,
+        default_keys=True,
+        note="a hard negative: Walker2d's returns dip and recover",
+        split="heldout9",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_reward_flip_s61",
+        "HalfCheetah-v5",
+        16_000,
+        61,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 8000, {"value": -1.0, "reset_buffer": 1.0}),
+        default_keys=True,
+        note="reward negated and the replay buffer emptied mid-run (a resume without its buffer onto a changed "
+        "reward); the logged return is the original",
+        split="heldout9",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_tau1_lr_from0_s62",
+        "HalfCheetah-v5",
+        16_000,
+        62,
+        "collapse",
+        ("q_divergence",),
+        Intervention("tau", 0, {"value": 1.0, "lr": 1e-2}),
+        default_keys=True,
+        nan_tolerant=True,
+        note="tau = 1 with a 10x learning rate from step 0: no healthy stretch to compare with",
+        split="heldout9",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_healthy_s63", "HalfCheetah-v5", 16_000, 63, default_keys=True, split="heldout9"
+    ),
+    _sac5(
+        "sb3_sac_hopper_low_target_entropy_s61",
+        "Hopper-v5",
+        12_000,
+        61,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -30.0}),
+        default_keys=True,
+        note="target entropy -3 -> -30 (-10 per action dimension) mid-run; the log has train/ent_coef and "
+        "train/ent_coef_loss only",
+        split="heldout9",
+    ),
+    # SB3's own writers at SB3's cadence (SAC every 4 episodes, PPO every rollout), 100-episode means
+    _sac7(
+        "sb3_sac_invpendulum_native_reward_flip_s61",
+        "InvertedPendulum-v5",
+        _SAC7_STEPS,
+        61,
+        "json",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 8000, {"value": -1.0, "reset_buffer": 1.0}),
+        hparams=_SAC_INVPEND,
+        note="reward negated and the replay buffer emptied mid-run: falling soonest pays; the logged return is "
+        "the original",
+        split="heldout9",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_high_lr_s61",
+        "Hopper-v5",
+        150_000,
+        _PPO_HOPPER,
+        61,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout9",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_healthy_s62", "Hopper-v5", 150_000, _PPO_HOPPER, 62, "json", split="heldout9"
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_reward_flip_s61",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        61,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 50_000, {"value": -1.0}),
+        note="reward negated mid-run (-1 per step): ending the episode soonest pays; the logged return is the "
+        "original",
+        split="heldout9",
+    ),
+    _ppo7(
+        "sb3_ppo_pendulum_native_epochs_lr_s61",
+        "Pendulum-v1",
+        100_000,
+        _PPO_PENDULUM,
+        61,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("n_epochs", 50_000, {"value": 100, "lr": 0.03}),
+        n_envs=4,
+        note="PPO epochs 10 -> 100 and learning rate 1e-3 -> 3e-2 mid-run",
+        split="heldout9",
+    ),
+    _ppo7(
+        "sb3_ppo_pendulum_native_healthy_s62",
+        "Pendulum-v1",
+        100_000,
+        _PPO_PENDULUM,
+        62,
+        "json",
+        n_envs=4,
+        split="heldout9",
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_healthy_s62",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        62,
+        "csv",
+        split="heldout9",
+    ),
+]
+RUNS += HELDOUT_9
+
+HELDOUT_9_ABOUT = [
+    "Families no batch had: SB3 SAC on Walker2d-v5 with a 50x learning rate and with tau = 1 and a 10x learning "
+    "rate, on HalfCheetah-v5 with its reward negated (buffer emptied) and with tau = 1 and a 10x learning rate "
+    "from step 0, on Hopper-v5 with a target entropy of -30, on InvertedPendulum-v5 with its reward negated; SB3 "
+    "PPO on Hopper-v5 with a 50x learning rate, on CartPole-v1 with its reward negated, on Pendulum-v1 with 10x "
+    "epochs and a 30x learning rate; healthy Walker2d and HalfCheetah SAC, Hopper, Pendulum and CartPole PPO.",
+    "SAC on MuJoCo logs SB3's default keys every 250 steps (`sb3_default_keys`; entropy, mean Q and saturation "
+    "in the truth file); the InvertedPendulum SAC run and the PPO runs are logged by SB3's own writers "
+    "(`sb3_native`: progress.csv / progress.json at SB3's cadence, 100-episode means).",
+    "Specified and labelled before training, with the detectors frozen at a7a62f5 (the stretch and slide rules "
+    "of rl/collapse/detectors.py), the commit before the one that specified the batch.",
+]
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
