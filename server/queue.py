@@ -390,15 +390,31 @@ def release(session: Session, *, job_id: int, worker_id: str, reason: str, now: 
 
 
 def reap_expired(session: Session, *, now: datetime) -> list[Job]:
-    """Return every job whose lease has expired to the queue (attempts + 1), or fail it after max_attempts."""
-    expired = session.scalars(
-        select(Job)
-        .where(Job.status.in_([s.value for s in LEASED]), Job.lease_expires_at < now)
-        .order_by(Job.id)
-        .with_for_update(skip_locked=True)
-    ).all()
-    for job in expired:
-        run = session.get(Run, job.run_id)
+    """Return every job whose lease has expired to the queue (attempts + 1), or fail it after max_attempts.
+
+    Each job is taken in the order every other writer takes it, its run's row before its own (see
+    `job_for_write`), and skipped when either is held by another transaction: a heartbeat or a batch of that run
+    arriving now is answered first, and the next pass reaps the job if its lease is still expired.
+    """
+    is_expired = (Job.status.in_([s.value for s in LEASED]), Job.lease_expires_at < now)
+    candidates = session.execute(select(Job.id, Job.run_id).where(*is_expired).order_by(Job.id)).all()
+    expired: list[Job] = []
+    for job_id, run_id in candidates:
+        run_locked = session.execute(
+            select(Run.id).where(Run.id == run_id).with_for_update(skip_locked=True)
+        ).scalar_one_or_none()
+        if run_locked is None:
+            continue
+        job = session.scalars(
+            select(Job)
+            .where(Job.id == job_id, *is_expired)
+            .with_for_update(skip_locked=True)
+            .execution_options(populate_existing=True)
+        ).one_or_none()
+        if job is None:  # held elsewhere, or no longer expired (a heartbeat renewed it meanwhile)
+            continue
+        expired.append(job)
+        run = session.get(Run, job.run_id, populate_existing=True)
         assert run is not None
         lost_worker = job.worker_id
         detail = {

@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import pytest
@@ -113,3 +113,50 @@ def test_a_stop_request_locks_the_run_before_the_job(db_url: str) -> None:
             queue.request_action(session, job_id=job_id, action="stop", now=datetime.now(UTC), reason="asked")
 
     _waits_without_holding_the_job(db_url, stop)
+
+
+def test_the_reaper_skips_a_job_whose_run_is_held_and_never_holds_the_job_waiting(db_url: str) -> None:
+    """The reaper took expired jobs first and their runs after: a heartbeat or batch arriving as the lease ran out
+    (run, then job) and the reaper (job, then run) could deadlock. Now it takes the run first, skips what is held,
+    and reaps the job on its next pass."""
+    _postgres_only(db_url)
+    db = Database(db_url)
+    job_id, run_id = _running_job(db)
+    after_the_lease = datetime.now(UTC) + timedelta(seconds=120)  # the claim's lease is 60 s
+    engine = create_engine(db_url)
+    holder = engine.connect()
+    holder_tx = holder.begin()
+    holder.execute(text("SELECT id FROM runs WHERE id = :id FOR UPDATE"), {"id": run_id})
+    reaped: list[list[int]] = []
+    errors: list[BaseException] = []
+
+    def reap() -> None:
+        try:
+            with db.write() as session:
+                reaped.append([job.id for job in queue.reap_expired(session, now=after_the_lease)])
+        except BaseException as exc:  # reported after join
+            errors.append(exc)
+
+    thread = threading.Thread(target=reap)
+    thread.start()
+    try:
+        thread.join(timeout=10)
+        if thread.is_alive():
+            with engine.connect() as probe, probe.begin():
+                try:
+                    probe.execute(
+                        text("SELECT id FROM jobs WHERE id = :id FOR UPDATE NOWAIT"), {"id": job_id}
+                    )
+                except OperationalError as exc:
+                    pytest.fail(f"the reaper held the job while it waited for the run: {exc.orig}")
+            pytest.fail("the reaper waited for a run held by another transaction")
+    finally:
+        holder_tx.commit()
+        holder.close()
+        thread.join(timeout=60)
+        engine.dispose()
+    assert not errors, errors
+    assert reaped == [[]]
+    with db.write() as session:
+        assert [job.id for job in queue.reap_expired(session, now=after_the_lease)] == [job_id]
+    db.dispose()
