@@ -89,7 +89,11 @@ class Leader:
         if row is not None and row[0]:
             self._held.set()
             log.info("leader %s: this process leads", self.name)
-            self.on_gain()
+            try:
+                self.on_gain()
+            except Exception:  # the work did not start: let another process lead, and try again later
+                log.exception("leader %s: starting the work failed; giving up the lead", self.name)
+                self._step_down()
         return self.held
 
     def _loop(self) -> None:
