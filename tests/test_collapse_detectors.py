@@ -535,3 +535,21 @@ def test_q_divergence_keeps_its_prior_maximum_equal_to_a_full_scan() -> None:
             continue
         expected = max(abs(p[1]) for p in det.pts[: len(det.pts) - LAG]) if len(det.pts) > LAG else None
         assert det._prior_max() == expected
+
+
+def test_a_slow_slide_is_a_crash_and_its_escalation_names_the_same_slide() -> None:
+    """A smooth return (a 100-episode mean) that slides from its best to the untrained level over 80 points
+    (40% of the run), never falling fast: the slide rule raises it once the slide has lasted a quarter of the
+    run and is below 0.4 of the progress, and the critical that follows when it stays under a tenth names the
+    slide that raised it. (A slide as noisy as its slope ends at each rise: the crash test catches it later.)"""
+    rng = np.random.default_rng(40)
+    ret = learning_curve(rng, -1200, -150, 2)
+    ret[80:160] = np.linspace(-150, -1200, 80) + rng.normal(0, 2, 80)
+    ret[160:] = -1200 + rng.normal(0, 2, N - 160)
+    found = of(run({"train/return": ret}), "return_crash")
+    assert [a.severity for a in found] == ["warning", "critical"]
+    slides = [a.evidence["slide"] for a in found]
+    assert slides[0] is not None
+    assert slides[0]["since_step"] <= 82 * STEP
+    assert found[0].detected_step >= slides[0]["since_step"] + 0.25 * TOTAL
+    assert slides[1] == slides[0]

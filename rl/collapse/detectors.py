@@ -315,14 +315,15 @@ class DropFromBest(Detector):
     STRETCH_SHARE = 0.2
     low_count = 0  # consecutive points below STRETCH_BELOW (defaults for states saved before the rule)
     low_since: int | None = None
-    stretched = False
+    stretch_fired: list[int] | None = None  # [since step, points] of the stretch that raised this episode
     SLIDE_BELOW = 0.4
     SLIDE_SHARE = 0.25
+    SLIDE_RISE = 1.0  # a rise of this many noise scales above the slide's lowest level ends it
     # the current slide: no rise above its lowest level by more than the noise since slide_since
     slide_since: int | None = None
     slide_low: float | None = None
     slide_points = 0
-    slid = False
+    slide_fired: list[int] | None = None  # [since step, points] of the slide that raised this episode
     AGREE_CRITICAL_BELOW = 0.25
     K_AGREE = 2
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
@@ -357,7 +358,8 @@ class DropFromBest(Detector):
         self.half_since: int | None = None
         self.low_count = 0  # consecutive points below STRETCH_BELOW
         self.low_since: int | None = None
-        self.stretched = False  # whether this episode was raised by the stretch rule
+        self.stretch_fired: list[int] | None = None  # the stretch that raised this episode, if one did
+        self.slide_fired: list[int] | None = None  # the slide that raised this episode, if one did
         self.lead: list[Any] | None = None  # the leading shift that confirmed this episode, if one did
         self.noise: float | None = None
 
@@ -407,7 +409,7 @@ class DropFromBest(Detector):
             diffs = [b - a for a, b in itertools.pairwise(values) if b != a]
             self.noise = _mad_scale(diffs) / math.sqrt(2)
         noise = self.noise
-        if self.slide_low is None or s > self.slide_low + noise:
+        if self.slide_low is None or s > self.slide_low + self.SLIDE_RISE * noise:
             self.slide_since, self.slide_low, self.slide_points = step, s, 0
         self.slide_low, self.slide_points = min(self.slide_low, s), self.slide_points + 1
         gain = self.best - self.base
@@ -433,7 +435,7 @@ class DropFromBest(Detector):
             self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
             if self.recover_count >= self.K:
                 self.alarmed, self.recover_count, self.lead = False, 0, None
-                self.stretched = self.slid = False
+                self.stretch_fired = self.slide_fired = None
                 self._hold(False, step)
                 return None
             self._hold(r < self.WARN_BELOW, step)
@@ -445,12 +447,19 @@ class DropFromBest(Detector):
             if not self._held(self.K, ctx, step) and lead is None and not stretched and not slid:
                 return None
             self.alarmed, self.recover_count, self.lead = True, 0, lead
-            self.stretched = stretched and not self._held(self.K, ctx, step) and lead is None
-            self.slid = slid and not self.stretched and not self._held(self.K, ctx, step) and lead is None
+            by_length = not self._held(self.K, ctx, step) and lead is None
+            self.stretch_fired = (
+                [int(self.low_since or step), self.low_count] if by_length and stretched else None
+            )
+            self.slide_fired = (
+                [int(self.slide_since or step), self.slide_points]
+                if by_length and slid and not stretched
+                else None
+            )
         top = self.base + 0.8 * gain
         since = self.run_since if self.run_since is not None else self.half_since
-        if self.stretched and self.run_since is None:
-            since = self.low_since
+        if self.stretch_fired is not None and self.run_since is None:
+            since = self.stretch_fired[0]
         assert since is not None
         onset = self._last_step_where(lambda v: v >= top, before=since)
         if onset is None:
@@ -477,20 +486,20 @@ class DropFromBest(Detector):
                 "critical_after_points": self.CRITICAL_K,
                 "points_below": self.run_count,
                 "stretch": None
-                if not self.stretched
+                if self.stretch_fired is None
                 else {
                     "below": self.STRETCH_BELOW,
-                    "since_step": self.low_since,
-                    "points": self.low_count,
+                    "since_step": self.stretch_fired[0],
+                    "points": self.stretch_fired[1],
                     "share_of_run": self.STRETCH_SHARE,
                     "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
                 },
                 "slide": None
-                if not self.slid
+                if self.slide_fired is None
                 else {
                     "below": self.SLIDE_BELOW,
-                    "since_step": self.slide_since,
-                    "points": self.slide_points,
+                    "since_step": self.slide_fired[0],
+                    "points": self.slide_fired[1],
                     "share_of_run": self.SLIDE_SHARE,
                     "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
                 },
