@@ -101,7 +101,8 @@ class Leader:
             self.try_once()
 
     def _step_down(self) -> None:
-        if self._held.is_set():
+        held = self._held.is_set()
+        if held:
             self._held.clear()
             try:
                 self.on_lose()
@@ -109,6 +110,11 @@ class Leader:
                 log.exception("leader %s: stopping the work failed", self.name)
         conn, self._conn = self._conn, None
         if conn is not None:
+            if held:
+                try:  # released now, so another process may lead at once (closing releases it only later)
+                    conn.execute("SELECT pg_advisory_unlock(%s)", (self.key,))
+                except Exception:
+                    log.debug("leader %s: unlocking failed", self.name, exc_info=True)
             try:
                 conn.close()  # closing the session releases the advisory lock
             except Exception:
