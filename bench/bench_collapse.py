@@ -77,7 +77,8 @@ SPLITS = (
 # by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at;
 # heldout6 and heldout7 when their misses and slow detections (sparse PPO logs, a target entropy moved 9 nats)
 # were looked at for the detectors of ac07237; heldout8 when its PPO falls that stopped at a third of their
-# progress were looked at for the stretch rule.
+# progress were looked at for the stretch rule; heldout9 when its false alarm (a healthy Walker2d run's episode
+# length, by the stretch rule) was looked at for the length rules' return agreement.
 LOOKED_AT = (
     "tuning",
     "heldout1",
@@ -88,6 +89,7 @@ LOOKED_AT = (
     "heldout6",
     "heldout7",
     "heldout8",
+    "heldout9",
 )
 
 

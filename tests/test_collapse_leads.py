@@ -169,3 +169,22 @@ def test_a_slow_slide_that_never_turns_back_is_caught_once_it_has_lost_most_of_t
     assert 60_000 <= slide["since_step"] <= 75_000
     assert hits[0].detected_step - slide["since_step"] >= 0.25 * 102_400
     assert hits[0].onset_step >= 50_000
+
+
+def test_a_length_that_shortens_while_the_return_holds_is_not_a_fall() -> None:
+    """Healthy Walker2d SAC (SB3's default keys): a few 436-step episodes set its best length, and from 48% of
+    the run on its episodes stayed at 150-226 steps (37-50% of that progress) while its return kept 76% of its
+    progress. The stretch rule called the length a fall; a length rule now asks the return to agree."""
+    alerts = replay("sb3_sac_walker2d_healthy_s63").alerts
+    assert of(alerts, "episode_length_crash") == []
+    assert of(alerts, "return_crash") == []
+
+
+def test_a_length_that_falls_with_its_return_is_still_caught_by_its_length() -> None:
+    """InvertedPendulum SAC with its reward negated (SB3's own writer): length and return are the same series,
+    both slid from 8,745 on and both are alerted by the slide rule."""
+    alerts = replay("sb3_sac_invpendulum_native_reward_flip_s61").alerts
+    for signature in ("episode_length_crash", "return_crash"):
+        hits = of(alerts, signature)
+        assert hits
+        assert hits[0].evidence["slide"] is not None

@@ -288,7 +288,8 @@ class DropFromBest(Detector):
     A slow slide is caught by its length too (the slide rule): a level that has not risen above its lowest
     point by more than the noise for SLIDE_SHARE of the run, 2 K points or more, and is now below SLIDE_BELOW
     of the progress, a WARN. A 100-episode mean that slides from its best for a third of the run (a reward
-    negated under PPO) takes too long to fall below a tenth; a healthy dip turns back within it.
+    negated under PPO) takes too long to fall below a tenth; a healthy dip turns back within it. For an
+    episode length both rules also ask the return to have lost half its progress where a return is logged.
 
     Agreement confirms sooner: when a leading indicator shifted suddenly (LeadingShift: the critic's loss or
     values, alpha, the entropy or KL jumped) within the agreement window, a drop below half the progress for
@@ -368,6 +369,19 @@ class DropFromBest(Detector):
         leads = board.fresh_leads(step - _agreement_window(self, step, ctx))
         return max(leads, key=lambda lead: lead[2]) if leads else None
 
+    def _return_holds(self, board: Board) -> bool:
+        """For an episode length: whether the run's return keeps half its progress (or more) meanwhile.
+
+        A length rule waits a fifth of the run and asks no shock, so for a length it also asks the return to
+        agree: locomotion runs' episodes shorten while the return holds (a few long early episodes set a best
+        that a faster gait never matches), and a run whose return holds has not collapsed by its length alone.
+        Where no return is logged, or for the return itself, nothing is asked.
+        """
+        if self.signature != sig.EPISODE_LENGTH_CRASH:
+            return False
+        perf = board.performance()
+        return perf is not None and perf >= self.AGREE_WARN_BELOW
+
     def _stretched(self, step: int, ctx: RunContext) -> bool:
         """Whether the level has stayed below STRETCH_BELOW of the progress long enough to be a fall, not a dip."""
         if self.low_count < self.K or self.low_since is None:
@@ -442,8 +456,9 @@ class DropFromBest(Detector):
         else:
             self._hold(r < self.WARN_BELOW, step)
             lead = self._agreeing_lead(step, ctx, board) if self.half_count >= self.K_AGREE else None
-            stretched = self._stretched(step, ctx)
-            slid = self._slid(step, r, ctx)
+            held_return = self._return_holds(board)
+            stretched = self._stretched(step, ctx) and not held_return
+            slid = self._slid(step, r, ctx) and not held_return
             if not self._held(self.K, ctx, step) and lead is None and not stretched and not slid:
                 return None
             self.alarmed, self.recover_count, self.lead = True, 0, lead
