@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 PORT ?= 8000
 WORKERS ?= 1
-TEST_WORKERS ?= 0
+TEST_WORKERS ?= 2
 DATA ?= ./canary-data
 
 .PHONY: run test test-slow lint bench install system-deps clean
@@ -30,9 +30,9 @@ run: install
 
 # The suite runs inside a throwaway PostgreSQL cluster on loopback (scripts/test-postgres.sh), so the
 # database tests run on SQLite and on PostgreSQL; without PostgreSQL the SQLite half runs and the rest skips.
-# TEST_WORKERS=2 runs it in two test processes (pytest-xdist), one test file at a time each: most tests wait
-# on servers, workers and sockets, so two can keep two cores busy, and whole files keep a module's shared
-# server in one process. 0 (the default until a whole run in two processes is measured) runs it in one.
+# It runs in TEST_WORKERS test processes (pytest-xdist, default 2), one test file at a time each: most tests
+# wait on servers, workers and sockets, so two keep two cores busy, and whole files keep a module's shared
+# server in one process. TEST_WORKERS=0 runs it in this one process.
 test: install
 	bash scripts/test-postgres.sh $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
