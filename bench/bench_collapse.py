@@ -71,26 +71,17 @@ SPLITS = (
     "heldout8",
     "heldout9",
 )
-# Batches the detectors as they stand were adjusted against (a held-out batch joins this list once its first
-# score has been recorded and the detectors are changed in its light; MANIFEST.md keeps each first score).
+# Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
+# recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
+# is one the detectors as they stand were adjusted against.
 # heldout3 and heldout4 joined when the false alarms on their runs sb3_sac_pendulum_noisy_lr3e3_s11 (a best set
 # by warm-up episodes) and sb3_sac_invpendulum_reward_change_s4 (an alpha fall to the target) were looked at;
 # heldout6 and heldout7 when their misses and slow detections (sparse PPO logs, a target entropy moved 9 nats)
 # were looked at for the detectors of ac07237; heldout8 when its PPO falls that stopped at a third of their
 # progress were looked at for the stretch rule; heldout9 when its false alarm (a healthy Walker2d run's episode
 # length, by the stretch rule) was looked at for the length rules' return agreement.
-LOOKED_AT = (
-    "tuning",
-    "heldout1",
-    "heldout2",
-    "heldout3",
-    "heldout4",
-    "heldout5",
-    "heldout6",
-    "heldout7",
-    "heldout8",
-    "heldout9",
-)
+NOT_YET_LOOKED_AT: tuple[str, ...] = ()
+LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 
 @dataclass

@@ -264,6 +264,21 @@ class Detector:
         return obj
 
 
+def _length_rule(
+    fired: list[int] | None, below: float, share: float, ctx: RunContext
+) -> dict[str, Any] | None:
+    """The evidence of a length rule (stretch or slide) that raised a crash: where its stretch began, how long."""
+    if fired is None:
+        return None
+    return {
+        "below": below,
+        "since_step": fired[0],
+        "points": fired[1],
+        "share_of_run": share,
+        "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
+    }
+
+
 class DropFromBest(Detector):
     """Return, success or episode-length crash: far below the run's own best, and staying there.
 
@@ -500,24 +515,8 @@ class DropFromBest(Detector):
                 "critical_below": self.CRITICAL_BELOW,
                 "critical_after_points": self.CRITICAL_K,
                 "points_below": self.run_count,
-                "stretch": None
-                if self.stretch_fired is None
-                else {
-                    "below": self.STRETCH_BELOW,
-                    "since_step": self.stretch_fired[0],
-                    "points": self.stretch_fired[1],
-                    "share_of_run": self.STRETCH_SHARE,
-                    "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
-                },
-                "slide": None
-                if self.slide_fired is None
-                else {
-                    "below": self.SLIDE_BELOW,
-                    "since_step": self.slide_fired[0],
-                    "points": self.slide_fired[1],
-                    "share_of_run": self.SLIDE_SHARE,
-                    "run_steps_from": "run config" if ctx.total_timesteps else "steps so far",
-                },
+                "stretch": _length_rule(self.stretch_fired, self.STRETCH_BELOW, self.STRETCH_SHARE, ctx),
+                "slide": _length_rule(self.slide_fired, self.SLIDE_BELOW, self.SLIDE_SHARE, ctx),
                 "noise": _r(noise),
                 "agreeing_shift": None
                 if self.lead is None
