@@ -201,3 +201,23 @@ def test_readers_accept_non_finite_spellings_and_detect_formats(tmp_path: Path) 
     assert math.isnan(points[1].value)
     with pytest.raises(CanaryError, match="no such file"):
         detect_format(tmp_path / "missing.csv")
+
+
+def test_doctor_plain_report_spells_a_nested_part_of_the_evidence_by_name(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A return that slides for half the run and stays low: the plain report names the rule that fired and where
+    its stretch of the log began as `slide.since_step=…`, not as a Python dict."""
+    rng = np.random.default_rng(3)
+    series = []
+    for i in range(N):
+        step = STEP * (i + 1)
+        level = -1200 + 1050 * min(1.0, i / 30)
+        if i >= 60:
+            level = -150 - 1050 * min(1.0, (i - 60) / 60)
+        series.append(("rollout/ep_rew_mean", step, float(level + rng.normal(0, 2))))
+    path = write_jsonl(tmp_path / "slide.jsonl", series)
+    main(["doctor", str(path)])
+    out = capsys.readouterr().out
+    assert "{" not in out
+    assert "slide.since_step=" in out or "stretch.since_step=" in out

@@ -69,7 +69,15 @@ def _what_was_checked(points: list[Point]) -> list[str]:
 
 
 def _evidence_line(alert: Alert) -> str:
-    parts = [f"{k}={v}" for k, v in alert.evidence.items() if k != "metric" and v is not None]
+    """The evidence as `name=value` pairs; a nested part (the rule or shift that fired) as `part.name=value`."""
+    parts = []
+    for k, v in alert.evidence.items():
+        if k == "metric" or v is None:
+            continue
+        if isinstance(v, dict):
+            parts += [f"{k}.{kk}={vv}" for kk, vv in v.items() if vv is not None]
+        else:
+            parts.append(f"{k}={v}")
     return ", ".join(parts)
 
 
