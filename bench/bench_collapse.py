@@ -70,6 +70,7 @@ SPLITS = (
     "heldout7",
     "heldout8",
     "heldout9",
+    "heldout10",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -80,7 +81,7 @@ SPLITS = (
 # were looked at for the detectors of ac07237; heldout8 when its PPO falls that stopped at a third of their
 # progress were looked at for the stretch rule; heldout9 when its false alarm (a healthy Walker2d run's episode
 # length, by the stretch rule) was looked at for the length rules' return agreement.
-NOT_YET_LOOKED_AT: tuple[str, ...] = ()
+NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout10",)
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 

@@ -1781,6 +1781,159 @@ HELDOUT_9_ABOUT = [
     "of rl/collapse/detectors.py), the commit before the one that specified the batch.",
 ]
 
+# The tenth held-out batch: families no batch has (SAC on LunarLanderContinuous with a 50x learning rate and with
+# its reward negated, Hopper with its reward negated, Walker2d with a far-too-low target entropy, HalfCheetah
+# with one NaN reward; PPO on InvertedPendulum, healthy and at a 50x learning rate, Hopper with its reward
+# negated, CartPole with one NaN reward), with healthy runs beside them. Specified and labelled before training,
+# with the detectors frozen at 8bc3309; scored once with them.
+HELDOUT_10: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_lunarcont_high_lr_s71",
+        "LunarLanderContinuous-v3",
+        15_000,
+        71,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 7500, {"value": 0.05}),
+        default_keys=True,
+        nan_tolerant=True,
+        note="learning rate raised 50x for actor, critic and alpha mid-run",
+        split="heldout10",
+    ),
+    _sac5(
+        "sb3_sac_lunarcont_reward_flip_s72",
+        "LunarLanderContinuous-v3",
+        15_000,
+        72,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 7500, {"value": -1.0, "reset_buffer": 1.0}),
+        default_keys=True,
+        note="reward negated and the replay buffer emptied mid-run; the logged return is the original",
+        split="heldout10",
+    ),
+    _sac5(
+        "sb3_sac_lunarcont_healthy_s73",
+        "LunarLanderContinuous-v3",
+        15_000,
+        73,
+        default_keys=True,
+        split="heldout10",
+    ),
+    _sac5(
+        "sb3_sac_hopper_reward_flip_s71",
+        "Hopper-v5",
+        12_000,
+        71,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 6000, {"value": -1.0, "reset_buffer": 1.0}),
+        default_keys=True,
+        note="reward negated (its alive bonus with it) and the replay buffer emptied mid-run: falling soonest "
+        "pays; the logged return is the original",
+        split="heldout10",
+    ),
+    _sac5("sb3_sac_hopper_healthy_s73", "Hopper-v5", 12_000, 73, default_keys=True, split="heldout10"),
+    _sac5(
+        "sb3_sac_walker2d_low_target_entropy_s71",
+        "Walker2d-v5",
+        15_000,
+        71,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 7500, {"value": -60.0}),
+        default_keys=True,
+        note="target entropy -6 -> -60 (-10 per action dimension) mid-run; the log has train/ent_coef and "
+        "train/ent_coef_loss only",
+        split="heldout10",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_nan_reward_s71",
+        "HalfCheetah-v5",
+        16_000,
+        71,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 8000),
+        encoding="null",
+        note="the environment returns one NaN reward mid-run; it poisons the critic through the replay buffer; "
+        "NaN written as JSON null",
+        split="heldout10",
+    ),
+    # SB3's own writers at SB3's cadence (PPO every rollout), 100-episode means
+    _ppo7(
+        "sb3_ppo_invpendulum_native_healthy_s71",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        71,
+        "csv",
+        split="heldout10",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_native_high_lr_s72",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        72,
+        "json",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("lr", 50_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout10",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_reward_flip_s71",
+        "Hopper-v5",
+        150_000,
+        _PPO_HOPPER,
+        71,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (its alive bonus with it): falling soonest pays; the logged return is the "
+        "original",
+        split="heldout10",
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_nan_reward_s71",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        71,
+        "csv",
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 50_000),
+        note="the environment returns one NaN reward mid-run: the advantages and losses of that rollout are NaN",
+        split="heldout10",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_healthy_s73",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        73,
+        "json",
+        split="heldout10",
+    ),
+]
+RUNS += HELDOUT_10
+
+HELDOUT_10_ABOUT = [
+    "Families no batch had: SB3 SAC on LunarLanderContinuous-v3 with a 50x learning rate and with its reward "
+    "negated (buffer emptied), on Hopper-v5 with its reward negated (buffer emptied), on Walker2d-v5 with a target "
+    "entropy of -60, on HalfCheetah-v5 with one NaN reward (written as null); SB3 PPO on InvertedPendulum-v5 "
+    "(healthy, and at a 50x learning rate), on Hopper-v5 with its reward negated, on CartPole-v1 with one NaN "
+    "reward; healthy LunarLanderContinuous and Hopper SAC and Acrobot PPO.",
+    "SAC logs SB3's default keys every 250 steps (`sb3_default_keys`; entropy, mean Q and saturation in the truth "
+    "file); PPO runs are logged by SB3's own writers (`sb3_native`).",
+    "Specified and labelled before training, with the detectors frozen at 8bc3309 (rl/collapse/ and "
+    "canary/logreaders.py), the commit before the one that specified the batch.",
+]
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "

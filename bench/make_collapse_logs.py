@@ -41,6 +41,7 @@ from collapse_runs import (
     HELDOUT_7_ABOUT,
     HELDOUT_8_ABOUT,
     HELDOUT_9_ABOUT,
+    HELDOUT_10_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -179,6 +180,10 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "same envs:",
         "",
         *[f"- {line}" for line in HELDOUT_9_ABOUT],
+        "",
+        "The tenth held-out batch (heldout10): more SAC on MuJoCo and Box2D and PPO families no batch had:",
+        "",
+        *[f"- {line}" for line in HELDOUT_10_ABOUT],
         "",
         "| run | split | label | signatures | onset | steps | family | generator | format | intervention | note "
         "| command |",
