@@ -240,9 +240,11 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     ended: str | None = None
     try:
         model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
-    except (
-        ValueError
-    ) as exc:  # a NaN that reached the policy: SB3's distribution refuses it and training dies
+    except (ValueError, RuntimeError) as exc:
+        # A NaN that reached the policy: SB3's distribution refuses it (ValueError), or a discrete policy's
+        # sampler does (torch.multinomial's RuntimeError); training dies there, as a user's run would.
+        if isinstance(exc, RuntimeError) and "nan" not in str(exc).lower():
+            raise
         ended = f"training stopped at step {model.num_timesteps}: {str(exc).splitlines()[0][:120]}"
     model.logger.close()
     if truth is not None:
