@@ -1904,10 +1904,14 @@ HELDOUT_10: list[RunSpec] = [
         _PPO_CARTPOLE,
         71,
         "csv",
-        "collapse",
+        "excluded",
         ("non_finite",),
         Intervention("nan_reward", 50_000),
-        note="the environment returns one NaN reward mid-run: the advantages and losses of that rollout are NaN",
+        note="the environment returns one NaN reward mid-run, labelled non_finite before training; the NaN reached "
+        "the policy in the update after it and SB3 stopped at step 50,176 when the next rollout's first sample "
+        "failed (torch.multinomial refuses NaN probabilities), before SB3 dumped that update's losses: the log "
+        "holds no non-finite value and ends at 91% of its progress, so it shows neither a collapse nor a "
+        "healthy run (excluded by the outcome rule before scoring)",
         split="heldout10",
     ),
     _ppo7(
@@ -1932,6 +1936,8 @@ HELDOUT_10_ABOUT = [
     "file); PPO runs are logged by SB3's own writers (`sb3_native`).",
     "Specified and labelled before training, with the detectors frozen at 8bc3309 (rl/collapse/ and "
     "canary/logreaders.py), the commit before the one that specified the batch.",
+    "One label set by the outcome rule before scoring: CartPole PPO with a NaN reward stopped before its log held "
+    "a non-finite value (excluded; its note says why). The harness first died with it (fd7ea5b keeps such a log).",
 ]
 
 # How the fifth batch was made, for MANIFEST.md.
