@@ -1933,7 +1933,8 @@ HELDOUT_10_ABOUT = [
     "(healthy, and at a 50x learning rate), on Hopper-v5 with its reward negated, on CartPole-v1 with one NaN "
     "reward; healthy LunarLanderContinuous and Hopper SAC and Acrobot PPO.",
     "SAC logs SB3's default keys every 250 steps (`sb3_default_keys`; entropy, mean Q and saturation in the truth "
-    "file); PPO runs are logged by SB3's own writers (`sb3_native`).",
+    "file), but for the HalfCheetah NaN-reward run (`sb3`, the harness's diagnostics beside SB3's keys); PPO runs "
+    "are logged by SB3's own writers (`sb3_native`).",
     "Specified and labelled before training, with the detectors frozen at 8bc3309 (rl/collapse/ and "
     "canary/logreaders.py), the commit before the one that specified the batch.",
     "One label set by the outcome rule before scoring: CartPole PPO with a NaN reward stopped before its log held "
