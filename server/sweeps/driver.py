@@ -55,6 +55,7 @@ from server.job_states import TERMINAL, JobStatus
 from server.metrics.series import TRAIN_TIME_KEYS
 from server.metrics.store import SeriesBatch
 from server.models import Job, JobEvent, Run, utcnow
+from server.periodic import Periodic
 from server.services import jobs as jobs_service
 from server.settings import Settings
 from server.sweeps import scoring, study
@@ -171,8 +172,7 @@ class SweepDriver:
         self._studies: dict[str, Study] = {}
         self._trials: dict[int, TrialRef | None] = {}
         self._importance: dict[tuple[str, int], dict[str, Any]] = {}
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._periodic: Periodic | None = None
 
     # -- the store and the studies ----------------------------------------------------------------------
 
@@ -215,23 +215,16 @@ class SweepDriver:
 
     def start(self) -> None:
         """Start the background loop (once per app start)."""
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._loop, name="canary-sweeps", daemon=True)
-        self._thread.start()
+        self._periodic = Periodic(
+            "canary-sweeps", self.interval, self.run_once, log=log, what="sweep driver pass"
+        )
+        self._periodic.start()
 
     def stop(self) -> None:
         """Stop the background loop and wait for its pass to end."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
-            self._thread = None
-
-    def _loop(self) -> None:
-        while not self._stop.wait(self.interval):
-            try:
-                self.run_once()
-            except Exception:  # a failed pass is retried next interval; the server stays up
-                log.exception("sweep driver pass failed")
+        if self._periodic is not None:
+            self._periodic.stop()
+            self._periodic = None
 
     def run_once(self, now: datetime | None = None) -> int:
         """Advance every running sweep once, each in its own write transaction; returns how many were looked at."""
