@@ -119,15 +119,31 @@ def job_for_write(session: Session, job_id: int) -> Job:
     run). SQLite takes one writer at a time, and these locks are no-ops there.
     """
     run_id = session.scalar(select(Job.run_id).where(Job.id == job_id))
-    if run_id is None:
-        raise NotFoundError("job", job_id)
-    session.execute(select(Run.id).where(Run.id == run_id).with_for_update())
-    job = session.scalar(
-        select(Job).where(Job.id == job_id).with_for_update().execution_options(populate_existing=True)
-    )
+    job = _lock_run_then_job(session, job_id, run_id) if run_id is not None else None
     if job is None:
         raise NotFoundError("job", job_id)
     return job
+
+
+def _lock_run_then_job(
+    session: Session, job_id: int, run_id: int, *conditions: Any, skip_locked: bool = False
+) -> Job | None:
+    """Lock a job's run row and then the job's (the one order every writer takes), and read the job afresh.
+
+    None when the job is gone or no longer meets `conditions`, or, with `skip_locked`, when another transaction
+    holds either row.
+    """
+    run_locked = session.execute(
+        select(Run.id).where(Run.id == run_id).with_for_update(skip_locked=skip_locked)
+    ).scalar_one_or_none()
+    if run_locked is None:
+        return None
+    return session.scalars(
+        select(Job)
+        .where(Job.id == job_id, *conditions)
+        .with_for_update(skip_locked=skip_locked)
+        .execution_options(populate_existing=True)
+    ).one_or_none()
 
 
 def upsert_worker(
@@ -400,21 +416,11 @@ def reap_expired(session: Session, *, now: datetime) -> list[Job]:
     candidates = session.execute(select(Job.id, Job.run_id).where(*is_expired).order_by(Job.id)).all()
     expired: list[Job] = []
     for job_id, run_id in candidates:
-        run_locked = session.execute(
-            select(Run.id).where(Run.id == run_id).with_for_update(skip_locked=True)
-        ).scalar_one_or_none()
-        if run_locked is None:
-            continue
-        job = session.scalars(
-            select(Job)
-            .where(Job.id == job_id, *is_expired)
-            .with_for_update(skip_locked=True)
-            .execution_options(populate_existing=True)
-        ).one_or_none()
+        job = _lock_run_then_job(session, job_id, run_id, *is_expired, skip_locked=True)
         if job is None:  # held elsewhere, or no longer expired (a heartbeat renewed it meanwhile)
             continue
         expired.append(job)
-        run = session.get(Run, job.run_id, populate_existing=True)
+        run = session.get(Run, run_id, populate_existing=True)
         assert run is not None
         lost_worker = job.worker_id
         detail = {
