@@ -80,8 +80,10 @@ SPLITS = (
 # heldout6 and heldout7 when their misses and slow detections (sparse PPO logs, a target entropy moved 9 nats)
 # were looked at for the detectors of ac07237; heldout8 when its PPO falls that stopped at a third of their
 # progress were looked at for the stretch rule; heldout9 when its false alarm (a healthy Walker2d run's episode
-# length, by the stretch rule) was looked at for the length rules' return agreement.
-NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout10",)
+# length, by the stretch rule) was looked at for the length rules' return agreement; heldout10 when its miss
+# and slowest finds (LunarLanderContinuous SAC returns of little progress) were looked at for the weaker arming
+# and the under rule.
+NOT_YET_LOOKED_AT: tuple[str, ...] = ()
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 

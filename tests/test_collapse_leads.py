@@ -188,3 +188,49 @@ def test_a_length_that_falls_with_its_return_is_still_caught_by_its_length() -> 
         hits = of(alerts, signature)
         assert hits
         assert hits[0].evidence["slide"] is not None
+
+
+def test_a_run_of_little_progress_is_judged_when_a_shock_agrees_with_its_drop() -> None:
+    """LunarLanderContinuous SAC at a 50x learning rate from step 7,500 (SB3's default keys): its return had
+    gained 150 over the untrained policy's -270, four noise scales, too little for the crash test to trust; as the
+    learning rate rose alpha fell nine orders of magnitude (a leading shift) and the return fell below its
+    untrained level. The shock and the drop together are the crash, alerted within a tenth of the run."""
+    hits = of(replay("sb3_sac_lunarcont_high_lr_s71").alerts, "return_crash")
+    assert hits
+    first = hits[0]
+    assert 7_500 <= first.detected_step <= 9_000
+    assert first.evidence["agreeing_shift"]["signal"] == signal_names.ALPHA
+    gain = first.evidence["best"] - first.evidence["base"]
+    assert 3 * first.evidence["noise"] < gain < 6 * first.evidence["noise"]
+
+
+def test_a_run_of_little_progress_that_falls_far_below_its_untrained_level_is_caught() -> None:
+    """LunarLanderContinuous SAC with its reward negated at 7,500 (SB3's default keys): its return's progress
+    before the onset was under five noise scales, so no crash test watched it, and no shock came with the fall.
+    From 11,250 on its mean stayed below the untrained policy's -242 by more than the progress (to -1,170 at
+    the end); after a fifth of the run the under rule alerts, a WARN, its onset where it left the untrained
+    level, and the evidence names the rule."""
+    hits = of(replay("sb3_sac_lunarcont_reward_flip_s72").alerts, "return_crash")
+    assert hits
+    first = hits[0]
+    under = first.evidence["under"]
+    assert under is not None
+    assert under["below"] == -1.0
+    assert first.severity == "warning"
+    assert first.evidence["retained_fraction"] < -1.0
+    assert first.detected_step - under["since_step"] >= 0.2 * 15_000
+    assert 7_500 <= first.onset_step <= under["since_step"]
+
+
+def test_a_healthy_run_of_little_progress_is_not_judged_by_its_noise() -> None:
+    """The healthy runs whose returns spent the most points between three and six noise scales of progress
+    (CleanRL InvertedPendulum 97 points, SB3 LunarLanderContinuous 29, Canary Pendulum 25, SB3 Pendulum with
+    16-sample batches 24) dip there without a shock and without falling below their untrained level for long:
+    the weaker arming raises no return alert on them."""
+    for name in (
+        "cleanrl_sac_invpendulum_healthy_s41",
+        "sb3_sac_lunarcont_healthy_s1",
+        "canary_sac_pendulum_healthy_s4",
+        "sb3_sac_pendulum_noisy_batch16_s13",
+    ):
+        assert of(replay(name).alerts, "return_crash") == [], name

@@ -311,6 +311,13 @@ class DropFromBest(Detector):
     K_AGREE points is a WARN, and below a quarter a CRITICAL. Two independent signals that move together are
     stronger evidence than one that moved further, and the leading one says where the change began, so the
     onset is placed at its shift. Healthy dips to half the progress come without such a shock.
+
+    A run whose progress is within the noise's reach (between AGREE_GAIN_NOISE and MIN_GAIN_NOISE noise scales:
+    LunarLanderContinuous SAC over its first 7,500 steps, a hundred-episode mean of a few dozen episodes) is
+    watched too, but a crash, a stretch or a slide of it alone could be noise: there only a drop that a shock
+    agrees with counts (alpha fell nine orders of magnitude as its return fell), or a level that has stayed
+    below the untrained policy's by more than the whole progress (r < UNDER_BELOW) for STRETCH_SHARE of the run
+    (the under rule, a WARN whose onset is where the level went below the untrained one).
     """
 
     kind = "drop_from_best"
@@ -344,6 +351,11 @@ class DropFromBest(Detector):
     K_AGREE = 2
     # Progress must exceed the range that noise alone reaches over a few hundred points (about 6 sigma).
     MIN_GAIN_NOISE = 6.0
+    AGREE_GAIN_NOISE = 3.0
+    UNDER_BELOW = -1.0  # a run of little progress: below its untrained level by more than that progress
+    under_count = 0  # consecutive points below UNDER_BELOW (defaults for states saved before the rule)
+    under_since: int | None = None
+    under_fired: list[int] | None = None  # [since step, points] of the under stretch that raised this episode
 
     def __init__(
         self,
@@ -376,6 +388,9 @@ class DropFromBest(Detector):
         self.low_since: int | None = None
         self.stretch_fired: list[int] | None = None  # the stretch that raised this episode, if one did
         self.slide_fired: list[int] | None = None  # the slide that raised this episode, if one did
+        self.under_count = 0  # consecutive points below UNDER_BELOW
+        self.under_since: int | None = None
+        self.under_fired: list[int] | None = None  # the under stretch that raised this episode, if one did
         self.lead: list[Any] | None = None  # the leading shift that confirmed this episode, if one did
         self.noise: float | None = None
 
@@ -411,6 +426,14 @@ class DropFromBest(Detector):
         horizon = ctx.total_timesteps or step
         return step - self.slide_since >= self.SLIDE_SHARE * horizon
 
+    def _under(self, step: int, ctx: RunContext) -> bool:
+        """Whether the level has stayed below the untrained policy's by more than the run's progress for a
+        stretch of the run (the stretch rule's length), the one fall a run of little progress is judged by."""
+        if self.under_count < self.K or self.under_since is None:
+            return False
+        horizon = ctx.total_timesteps or step
+        return step - self.under_since >= self.STRETCH_SHARE * horizon
+
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         self.n += 1
@@ -445,7 +468,9 @@ class DropFromBest(Detector):
         grown = self.min_growth_ratio is None or (
             self.base > 0 and self.best >= self.min_growth_ratio * self.base
         )
-        armed = self.n >= 2 * SMOOTH and gain > max(self.MIN_GAIN_NOISE * noise, self.min_gain, 1e-12)
+        floor = max(self.min_gain, 1e-12)
+        strong = gain > max(self.MIN_GAIN_NOISE * noise, floor)
+        armed = self.n >= 2 * SMOOTH and (strong or gain > max(self.AGREE_GAIN_NOISE * noise, floor))
         if not (armed and grown):
             self.ratio = None
             self.alarmed = False
@@ -460,11 +485,14 @@ class DropFromBest(Detector):
         self.low_count = self.low_count + 1 if r < self.STRETCH_BELOW else 0
         if self.low_count == 1:
             self.low_since = step
+        self.under_count = self.under_count + 1 if r < self.UNDER_BELOW else 0
+        if self.under_count == 1:
+            self.under_since = step
         if self.alarmed:
             self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
             if self.recover_count >= self.K:
                 self.alarmed, self.recover_count, self.lead = False, 0, None
-                self.stretch_fired = self.slide_fired = None
+                self.stretch_fired = self.slide_fired = self.under_fired = None
                 self._hold(False, step)
                 return None
             self._hold(r < self.WARN_BELOW, step)
@@ -474,10 +502,19 @@ class DropFromBest(Detector):
             held_return = self._return_holds(board)
             stretched = self._stretched(step, ctx) and not held_return
             slid = self._slid(step, r, ctx) and not held_return
-            if not self._held(self.K, ctx, step) and lead is None and not stretched and not slid:
+            under = False
+            if not strong:
+                # Progress within the noise's reach (under MIN_GAIN_NOISE noise scales): a crash, a stretch or
+                # a slide could be noise, so only a drop a shock agrees with counts, or a level that has stayed
+                # below the untrained policy's by more than the whole progress (the under rule).
+                under = self._under(step, ctx) and not held_return
+                if lead is None and not under:
+                    return None
+                stretched = slid = False
+            elif not self._held(self.K, ctx, step) and lead is None and not stretched and not slid:
                 return None
             self.alarmed, self.recover_count, self.lead = True, 0, lead
-            by_length = not self._held(self.K, ctx, step) and lead is None
+            by_length = (not self._held(self.K, ctx, step) or not strong) and lead is None
             self.stretch_fired = (
                 [int(self.low_since or step), self.low_count] if by_length and stretched else None
             )
@@ -486,10 +523,17 @@ class DropFromBest(Detector):
                 if by_length and slid and not stretched
                 else None
             )
+            self.under_fired = (
+                [int(self.under_since or step), self.under_count] if by_length and under else None
+            )
         top = self.base + 0.8 * gain
         since = self.run_since if self.run_since is not None else self.half_since
         if self.stretch_fired is not None and self.run_since is None:
             since = self.stretch_fired[0]
+        if (
+            self.under_fired is not None
+        ):  # where it went below the untrained level, not where it left its best
+            since, top = self.under_fired[0], self.base
         assert since is not None
         onset = self._last_step_where(lambda v: v >= top, before=since)
         if onset is None:
@@ -497,7 +541,7 @@ class DropFromBest(Detector):
             onset = before[-1] if before else since
         if self.lead is not None:
             onset = min(onset, int(self.lead[1]))
-        critical = self.crit_count >= self.CRITICAL_K or (
+        critical = (strong and self.crit_count >= self.CRITICAL_K) or (
             self.lead is not None and r < self.AGREE_CRITICAL_BELOW and self.run_count >= self.K_AGREE
         )
         severity: sig.Severity = "critical" if critical else "warning"
@@ -517,6 +561,7 @@ class DropFromBest(Detector):
                 "points_below": self.run_count,
                 "stretch": _length_rule(self.stretch_fired, self.STRETCH_BELOW, self.STRETCH_SHARE, ctx),
                 "slide": _length_rule(self.slide_fired, self.SLIDE_BELOW, self.SLIDE_SHARE, ctx),
+                "under": _length_rule(self.under_fired, self.UNDER_BELOW, self.STRETCH_SHARE, ctx),
                 "noise": _r(noise),
                 "agreeing_shift": None
                 if self.lead is None
