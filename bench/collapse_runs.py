@@ -1941,6 +1941,176 @@ HELDOUT_10_ABOUT = [
     "a non-finite value (excluded; its note says why). The harness first died with it (fd7ea5b keeps such a log).",
 ]
 
+# The eleventh held-out batch: families no batch has, from the generator the set has least of (CleanRL-style SAC
+# on HalfCheetah at a 50x learning rate and on Walker2d with tau = 1 and a 10x learning rate, each beside a
+# healthy run), SB3 SAC on InvertedPendulum and Walker2d with one NaN reward, on MountainCarContinuous with a
+# far-too-low target entropy from step 0, and PPO on HalfCheetah (healthy, and at a 50x learning rate) and on
+# InvertedPendulum with its reward negated. Specified and labelled before training, with the detectors frozen at
+# 2bd1ffc.
+HELDOUT_11: list[RunSpec] = [
+    RunSpec(
+        "cleanrl_sac_halfcheetah_high_lr_s81",
+        "cleanrl_sac",
+        "HalfCheetah-v5",
+        16_000,
+        81,
+        _CLEANRL_SAC,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 8000, {"value": 0.05}),
+        log_every=250,
+        tb=True,
+        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
+        split="heldout11",
+    ),
+    RunSpec(
+        "cleanrl_sac_halfcheetah_healthy_s82",
+        "cleanrl_sac",
+        "HalfCheetah-v5",
+        16_000,
+        82,
+        _CLEANRL_SAC,
+        "healthy",
+        log_every=250,
+        tb=True,
+        note="CleanRL-style TensorBoard log; entropy in the truth file",
+        split="heldout11",
+    ),
+    RunSpec(
+        "cleanrl_sac_walker2d_tau1_lr_s81",
+        "cleanrl_sac",
+        "Walker2d-v5",
+        15_000,
+        81,
+        _CLEANRL_SAC,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
+        log_every=250,
+        tb=True,
+        note="tau = 1 (no target smoothing) with a 10x learning rate for policy, critics and alpha mid-run; "
+        "CleanRL-style TensorBoard log",
+        split="heldout11",
+    ),
+    RunSpec(
+        "cleanrl_sac_walker2d_healthy_s83",
+        "cleanrl_sac",
+        "Walker2d-v5",
+        15_000,
+        83,
+        _CLEANRL_SAC,
+        "healthy",
+        log_every=250,
+        tb=True,
+        note="CleanRL-style TensorBoard log; entropy in the truth file",
+        split="heldout11",
+    ),
+    _sac5(
+        "sb3_sac_invpendulum_nan_reward_s81",
+        "InvertedPendulum-v5",
+        12_000,
+        81,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 6000),
+        default_keys=True,
+        encoding="null",
+        note="the environment returns one NaN reward mid-run; SB3's default keys, NaN written as JSON null",
+        split="heldout11",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_nan_reward_s82",
+        "Walker2d-v5",
+        15_000,
+        82,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 7500),
+        csv=True,
+        note="the environment returns one NaN reward mid-run; CSV points, non-finite values as nan/inf",
+        split="heldout11",
+    ),
+    _sac5(
+        "sb3_sac_mountaincarcont_low_target_entropy_from0_s81",
+        "MountainCarContinuous-v0",
+        15_000,
+        81,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 0, {"value": -10.0}),
+        default_keys=True,
+        note="target entropy -10 (-10 per action dimension; default -1) from the first step; the log has "
+        "train/ent_coef and train/ent_coef_loss only",
+        split="heldout11",
+    ),
+    _sac5(
+        "sb3_sac_mountaincarcont_healthy_s82",
+        "MountainCarContinuous-v0",
+        15_000,
+        82,
+        default_keys=True,
+        split="heldout11",
+    ),
+    # SB3's own writers at SB3's cadence (PPO every rollout), 100-episode means
+    _ppo7(
+        "sb3_ppo_halfcheetah_native_healthy_s81",
+        "HalfCheetah-v5",
+        150_000,
+        _PPO_HOPPER,
+        81,
+        "csv",
+        split="heldout11",
+    ),
+    _ppo7(
+        "sb3_ppo_halfcheetah_native_high_lr_s82",
+        "HalfCheetah-v5",
+        150_000,
+        _PPO_HOPPER,
+        82,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout11",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_native_reward_flip_s81",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        81,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 50_000, {"value": -1.0}),
+        note="reward negated mid-run (every step alive now costs): falling soonest pays; the logged return is the "
+        "original",
+        split="heldout11",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_native_healthy_s83",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        83,
+        "json",
+        split="heldout11",
+    ),
+]
+RUNS += HELDOUT_11
+
+HELDOUT_11_ABOUT = [
+    "Families no batch had: CleanRL-style SAC on HalfCheetah-v5 with a 50x learning rate and on Walker2d-v5 with "
+    "tau = 1 and a 10x learning rate, each beside a healthy run of its env (TensorBoard, CleanRL's names, a point "
+    "every 250 steps); SB3 SAC on InvertedPendulum-v5 (default keys, NaN written as null) and Walker2d-v5 (CSV) "
+    "with one NaN reward, on MountainCarContinuous-v0 with a target entropy of -10 from step 0, beside a healthy "
+    "run; SB3 PPO on HalfCheetah-v5 (healthy, and at a 50x learning rate) and on InvertedPendulum-v5 with its "
+    "reward negated, beside a healthy run, logged by SB3's own writers.",
+    "Specified and labelled before training, with the detectors frozen at 2bd1ffc (rl/collapse/ and "
+    "canary/logreaders.py), the commit before the one that specified the batch.",
+]
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
