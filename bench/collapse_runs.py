@@ -1999,10 +1999,13 @@ HELDOUT_11: list[RunSpec] = [
         15_000,
         83,
         _CLEANRL_SAC,
-        "healthy",
+        "excluded",
         log_every=250,
         tb=True,
-        note="CleanRL-style TensorBoard log; entropy in the truth file",
+        note="CleanRL-style TensorBoard log, labelled healthy before training; with no intervention its return "
+        "climbed from 0 to 714 and fell on its own from 60% of the run (to 126 at the end, 15% of that progress, "
+        "below a quarter of it for 20% of the run), so it is neither healthy nor a collapse with a known onset, and "
+        "is left out of the scores",
         split="heldout11",
     ),
     _sac5(
@@ -2109,6 +2112,8 @@ HELDOUT_11_ABOUT = [
     "reward negated, beside a healthy run, logged by SB3's own writers.",
     "Specified and labelled before training, with the detectors frozen at 2bd1ffc (rl/collapse/ and "
     "canary/logreaders.py), the commit before the one that specified the batch.",
+    "One label set by the outcome rule before scoring: the healthy CleanRL-style Walker2d run collapsed on its own "
+    "(excluded; its note says why).",
 ]
 
 # How the fifth batch was made, for MANIFEST.md.
