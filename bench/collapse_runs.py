@@ -17,7 +17,8 @@ class Intervention:
     """A change made to a live run at `at_step` environment steps (0: active from the first step)."""
 
     # target_entropy | lr | tau | n_epochs | reward_scale | reward_alive_penalty | nan_reward | slowdown |
-    # resume_config (Canary runs)
+    # resume_config (Canary runs); on SB3 runs, params["until"] ends it at that step (everything put back but
+    # what the replay buffer already holds)
     kind: str
     at_step: int
     params: dict[str, float] = field(default_factory=dict)
@@ -2146,8 +2147,11 @@ HELDOUT_5_ABOUT = [
 
 
 def family(spec: RunSpec) -> str:
-    """env|algorithm|intervention kind: the unit the benchmark leaves out, one family at a time."""
-    return f"{spec.env_id}|{spec.algo}|{spec.intervention.kind if spec.intervention else 'none'}"
+    """env|algorithm|intervention kind: the unit the benchmark leaves out, one family at a time. An intervention
+    that ends (params["until"]) is a kind of its own: a dip that may recover, not a change that stays."""
+    iv = spec.intervention
+    kind = "none" if iv is None else (f"{iv.kind}_transient" if "until" in iv.params else iv.kind)
+    return f"{spec.env_id}|{spec.algo}|{kind}"
 
 
 def generator(spec: RunSpec) -> str:

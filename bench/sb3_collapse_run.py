@@ -169,11 +169,21 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
             super().__init__()
             self.next_log = spec.log_every
             self.start = time.time()
+            self.saved: dict[str, Any] = {}
+            self.reverted = False
 
         def _intervene(self) -> None:
             iv = spec.intervention
             assert iv is not None
             switch["on"] = True
+            # what a transient intervention (params["until"]) puts back when it ends
+            self.saved = {
+                "target_entropy": getattr(model, "target_entropy", None),
+                "tau": getattr(model, "tau", None),
+                "n_epochs": getattr(model, "n_epochs", None),
+                "learning_rate": model.learning_rate,
+                "lr_schedule": model.lr_schedule,
+            }
             new_lr = iv.params.get("lr") if iv.kind != "lr" else iv.params["value"]
             if iv.kind == "target_entropy":
                 model.target_entropy = float(iv.params["value"])
@@ -200,14 +210,32 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
                         for group in opt.param_groups:
                             group["lr"] = lr
 
+        def _revert(self) -> None:
+            """End a transient intervention: the reward, tau, target entropy, epochs and learning rate as before."""
+            switch["on"] = False
+            saved = self.saved
+            if saved["target_entropy"] is not None:
+                model.target_entropy = saved["target_entropy"]
+            if saved["tau"] is not None:
+                model.tau = saved["tau"]
+            if saved["n_epochs"] is not None:
+                model.n_epochs = saved["n_epochs"]
+            model.learning_rate = saved["learning_rate"]
+            model.lr_schedule = saved[
+                "lr_schedule"
+            ]  # SB3 sets the optimizers' lrs from it at the next update
+            self.reverted = True
+
         def _on_training_start(self) -> None:
             if spec.intervention and spec.intervention.at_step == 0:
                 self._intervene()  # active from the first step: before any transition or update
 
         def _on_step(self) -> bool:
             iv = spec.intervention
-            if iv and not switch["on"] and self.num_timesteps >= iv.at_step:
+            if iv and not switch["on"] and not self.reverted and self.num_timesteps >= iv.at_step:
                 self._intervene()
+            if iv and switch["on"] and "until" in iv.params and self.num_timesteps >= iv.params["until"]:
+                self._revert()
             if iv and iv.kind == "slowdown" and switch["on"]:
                 time.sleep(iv.params["sleep_s"])
             if spec.algo == "sac" and self.num_timesteps >= self.next_log:
