@@ -2117,6 +2117,174 @@ HELDOUT_11_ABOUT = [
     "(excluded; its note says why).",
 ]
 
+# The twelfth held-out batch: hard negatives, dips that may recover (SB3 runs whose intervention ends after a
+# tenth of the run or less: a 10x learning rate for SAC on Hopper and HalfCheetah, a reward negated for SAC on
+# Walker2d and for PPO on Hopper, tau = 1 for SAC on Pendulum, a 30x or 50x learning rate for PPO on CartPole and
+# Acrobot, 10x epochs for PPO on LunarLander), labelled healthy before training, beside PPO on Walker2d (healthy,
+# and at a 50x learning rate that stays, and with one NaN reward) and SAC on Hopper with a reward of -1 per step. Specified and labelled before
+# training, with the detectors frozen at 2bd1ffc (the eleventh batch scored with them first).
+HELDOUT_12: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_hopper_lr_transient_s91",
+        "Hopper-v5",
+        12_000,
+        91,
+        intervention=Intervention("lr", 6000, {"value": 1e-2, "until": 7200}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) for actor, critic and alpha from 6,000 to 7,200, then back: a hard "
+        "negative, labelled healthy before training",
+        split="heldout12",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_lr_transient_s91",
+        "HalfCheetah-v5",
+        16_000,
+        91,
+        intervention=Intervention("lr", 8000, {"value": 1e-2, "until": 9600}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) from 8,000 to 9,600, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout12",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_reward_flip_transient_s91",
+        "Walker2d-v5",
+        15_000,
+        91,
+        intervention=Intervention("reward_scale", 7500, {"value": -1.0, "until": 8250}),
+        default_keys=True,
+        note="reward negated from 7,500 to 8,250 (a twentieth of the run), then restored; the buffer keeps the "
+        "negated transitions: a hard negative, labelled healthy before training; the logged return is the original",
+        split="heldout12",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_transient_s91",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        91,
+        _SAC_PENDULUM,
+        "healthy",
+        intervention=Intervention("tau", 5000, {"value": 1.0, "until": 6000}),
+        note="tau 0.005 -> 1 (no target smoothing) from 5,000 to 6,000, then back: a hard negative, labelled "
+        "healthy before training",
+        split="heldout12",
+    ),
+    _sac5(
+        "sb3_sac_hopper_alive_penalty_s92",
+        "Hopper-v5",
+        12_000,
+        92,
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_alive_penalty", 6000, {"value": -1.0}),
+        default_keys=True,
+        note="reward changed to -1 per step mid-run (falling soonest pays); SB3's default keys; the logged return "
+        "is the original",
+        split="heldout12",
+    ),
+    # SB3's own writers at SB3's cadence (PPO every rollout), 100-episode means
+    _ppo7(
+        "sb3_ppo_cartpole_native_lr_transient_s91",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        91,
+        "csv",
+        intervention=Intervention("lr", 50_000, {"value": 3e-2, "until": 60_000}),
+        note="learning rate 1e-3 -> 3e-2 (30x) from 50,000 to 60,000, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_lr_transient_s91",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        91,
+        "json",
+        intervention=Intervention("lr", 75_000, {"value": 5e-2, "until": 90_000}),
+        note="learning rate 1e-3 -> 5e-2 (50x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_epochs_transient_s91",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        91,
+        "csv",
+        intervention=Intervention("n_epochs", 75_000, {"value": 40, "until": 90_000}),
+        note="PPO epochs 4 -> 40 from 75,000 to 90,000, then back: a hard negative, labelled healthy before "
+        "training",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_reward_flip_transient_s91",
+        "Hopper-v5",
+        150_000,
+        _PPO_HOPPER,
+        91,
+        "json",
+        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 90_000}),
+        note="reward negated from 75,000 to 90,000, then restored: a hard negative, labelled healthy before "
+        "training; the logged return is the original",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_walker2d_native_healthy_s91",
+        "Walker2d-v5",
+        150_000,
+        _PPO_HOPPER,
+        91,
+        "csv",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_walker2d_native_high_lr_s92",
+        "Walker2d-v5",
+        150_000,
+        _PPO_HOPPER,
+        92,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout12",
+    ),
+    _ppo7(
+        "sb3_ppo_walker2d_native_nan_reward_s93",
+        "Walker2d-v5",
+        150_000,
+        _PPO_HOPPER,
+        93,
+        "csv",
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 75_000),
+        nan_tolerant=True,
+        note="the environment returns one NaN reward mid-run (distribution checks off, so training goes on "
+        "through it); SB3's CSV writer",
+        split="heldout12",
+    ),
+]
+RUNS += HELDOUT_12
+
+HELDOUT_12_ABOUT = [
+    "Hard negatives, each labelled healthy before training: SB3 runs whose intervention ends after a tenth of the "
+    "run or less (`until`; everything put back but what a replay buffer already holds): SAC at a 10x learning "
+    "rate on Hopper-v5 and HalfCheetah-v5, SAC on Walker2d-v5 with its reward negated for a twentieth of the run "
+    "(SB3's default keys), SAC on Pendulum-v1 at tau = 1 (the harness's diagnostics), PPO at a 30x learning rate "
+    "on CartPole-v1 and 50x on Acrobot-v1, at 10x epochs on LunarLander-v3, with its reward negated on Hopper-v5 "
+    "(SB3's own writers).",
+    "Beside them: PPO on Walker2d-v5 (healthy, and at a 50x learning rate that stays), SAC on Hopper-v5 with a "
+    "reward of -1 per step, PPO on Walker2d-v5 with one NaN reward (CSV).",
+    "Specified and labelled before training, with the detectors frozen at 2bd1ffc (rl/collapse/ and "
+    "canary/logreaders.py), unchanged since the eleventh batch was scored with them.",
+]
+
 # How the fifth batch was made, for MANIFEST.md.
 HELDOUT_5_ABOUT = [
     "SB3 SAC (`sb3`, `sb3_default_keys`) on HalfCheetah-v5, Hopper-v5, Walker2d-v5, LunarLanderContinuous-v3 "
