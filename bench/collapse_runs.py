@@ -2121,8 +2121,9 @@ HELDOUT_11_ABOUT = [
 # tenth of the run or less: a 10x learning rate for SAC on Hopper and HalfCheetah, a reward negated for SAC on
 # Walker2d and for PPO on Hopper, tau = 1 for SAC on Pendulum, a 30x or 50x learning rate for PPO on CartPole and
 # Acrobot, 10x epochs for PPO on LunarLander), labelled healthy before training, beside PPO on Walker2d (healthy,
-# and at a 50x learning rate that stays, and with one NaN reward) and SAC on Hopper with a reward of -1 per step. Specified and labelled before
-# training, with the detectors frozen at 2bd1ffc (the eleventh batch scored with them first).
+# at a 50x learning rate that stays, and with one NaN reward) and SAC on Hopper with a reward of -1 per step.
+# Specified and labelled before training, with the detectors frozen at 2bd1ffc (the eleventh batch scored with
+# them first).
 HELDOUT_12: list[RunSpec] = [
     _sac5(
         "sb3_sac_hopper_lr_transient_s91",
