@@ -10,6 +10,7 @@ are never given.
 
 from __future__ import annotations
 
+import copy
 import functools
 import gzip
 import importlib.util
@@ -144,8 +145,11 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         switch.update(spec.intervention.params)
     venv = DummyVecEnv([_make_env(spec, switch) for _ in range(spec.n_envs)])
     cls = SAC if spec.algo == "sac" else PPO
+    # SB3 writes into the policy_kwargs it is given (use_sde); a copy keeps the specs, which share those dicts
+    # and whose MANIFEST entries are rebuilt from them, as they were written
+    hparams = copy.deepcopy(spec.hparams)
     model: Any = cls(  # SAC or PPO: the intervention reaches into whichever it is
-        "MlpPolicy", venv, seed=spec.seed, verbose=0, stats_window_size=spec.stats_window, **spec.hparams
+        "MlpPolicy", venv, seed=spec.seed, verbose=0, stats_window_size=spec.stats_window, **hparams
     )
 
     tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
