@@ -2141,10 +2141,15 @@ HELDOUT_12: list[RunSpec] = [
         "HalfCheetah-v5",
         16_000,
         91,
-        intervention=Intervention("lr", 8000, {"value": 1e-2, "until": 9600}),
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 8000, {"value": 1e-2, "until": 9600}),
         default_keys=True,
-        note="learning rate 1e-3 -> 1e-2 (10x) from 8,000 to 9,600, then back: a hard negative, labelled healthy "
-        "before training",
+        note="learning rate 1e-3 -> 1e-2 (10x) from 8,000 to 9,600, then back, labelled healthy (a hard negative) "
+        "before training; relabelled return_crash by the outcome rule: its return had made no progress beyond its "
+        "noise before the onset (-177 to -245 around -189), so its dips below that level counted as a stretch "
+        "below a quarter of the progress (28% of the run) though it ended far above it (327); the rule's reading "
+        "of noise-level progress, kept as the rule says",
         split="heldout12",
     ),
     _sac5(
@@ -2165,10 +2170,12 @@ HELDOUT_12: list[RunSpec] = [
         10_000,
         91,
         _SAC_PENDULUM,
-        "healthy",
+        "collapse",
+        ("return_crash",),
         intervention=Intervention("tau", 5000, {"value": 1.0, "until": 6000}),
-        note="tau 0.005 -> 1 (no target smoothing) from 5,000 to 6,000, then back: a hard negative, labelled "
-        "healthy before training",
+        note="tau 0.005 -> 1 (no target smoothing) from 5,000 to 6,000, then back, labelled healthy (a hard "
+        "negative) before training; the return fell from -219 to -1,500 and ended at 11% of its progress (|Q| grew "
+        "8.8x): relabelled return_crash by the outcome rule",
         split="heldout12",
     ),
     _sac5(
@@ -2176,12 +2183,13 @@ HELDOUT_12: list[RunSpec] = [
         "Hopper-v5",
         12_000,
         92,
-        "collapse",
-        ("episode_length_crash", "return_crash"),
+        "healthy",
+        (),
         Intervention("reward_alive_penalty", 6000, {"value": -1.0}),
         default_keys=True,
-        note="reward changed to -1 per step mid-run (falling soonest pays); SB3's default keys; the logged return "
-        "is the original",
+        note="reward changed to -1 per step mid-run (falling soonest pays), labelled episode_length_crash and "
+        "return_crash before training; the 5-episode mean return ended at 72% of its progress and the length at "
+        "79% (the buffer's old rewards dilute the change): healthy by the outcome rule",
         split="heldout12",
     ),
     # SB3's own writers at SB3's cadence (PPO every rollout), 100-episode means
@@ -2204,9 +2212,12 @@ HELDOUT_12: list[RunSpec] = [
         _PPO_ACROBOT,
         91,
         "json",
-        intervention=Intervention("lr", 75_000, {"value": 5e-2, "until": 90_000}),
-        note="learning rate 1e-3 -> 5e-2 (50x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
-        "before training",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 5e-2, "until": 90_000}),
+        note="learning rate 1e-3 -> 5e-2 (50x) from 75,000 to 90,000, then back, labelled healthy (a hard "
+        "negative) before training; the 100-episode mean fell from -88 to -500 (the untrained level) and never "
+        "came back: relabelled return_crash by the outcome rule",
         split="heldout12",
     ),
     _ppo7(
@@ -2249,10 +2260,11 @@ HELDOUT_12: list[RunSpec] = [
         _PPO_HOPPER,
         92,
         "json",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("lr", 75_000, {"value": 0.015}),
-        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run, labelled return_crash before training; the 100-episode "
+        "mean return kept climbing (111% of its pre-onset progress at the end): healthy by the outcome rule",
         split="heldout12",
     ),
     _ppo7(
@@ -2284,6 +2296,10 @@ HELDOUT_12_ABOUT = [
     "reward of -1 per step, PPO on Walker2d-v5 with one NaN reward (CSV).",
     "Specified and labelled before training, with the detectors frozen at 2bd1ffc (rl/collapse/ and "
     "canary/logreaders.py), unchanged since the eleventh batch was scored with them.",
+    "Labels set by the outcome rule before scoring: three hard negatives did not recover (Pendulum SAC at tau = 1 "
+    "and Acrobot PPO at 50x: return_crash) or read as a collapse by the rule (HalfCheetah SAC at 10x, whose return "
+    "had made no progress beyond its noise before the onset); two collapses did not happen (Hopper SAC with a "
+    "reward of -1 per step, Walker2d PPO at 50x: healthy). Their notes say why.",
 ]
 
 # How the fifth batch was made, for MANIFEST.md.
