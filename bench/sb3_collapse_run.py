@@ -225,9 +225,8 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
             if saved["n_epochs"] is not None:
                 model.n_epochs = saved["n_epochs"]
             model.learning_rate = saved["learning_rate"]
-            model.lr_schedule = saved[
-                "lr_schedule"
-            ]  # SB3 sets the optimizers' lrs from it at the next update
+            # SB3 sets the optimizers' learning rates from the schedule at the next update
+            model.lr_schedule = saved["lr_schedule"]
             self.reverted = True
 
         def _on_training_start(self) -> None:

@@ -530,9 +530,8 @@ class DropFromBest(Detector):
         since = self.run_since if self.run_since is not None else self.half_since
         if self.stretch_fired is not None and self.run_since is None:
             since = self.stretch_fired[0]
-        if (
-            self.under_fired is not None
-        ):  # where it went below the untrained level, not where it left its best
+        if self.under_fired is not None:
+            # the onset is where the level went below the untrained one, not where it left its best
             since, top = self.under_fired[0], self.base
         assert since is not None
         onset = self._last_step_where(lambda v: v >= top, before=since)
