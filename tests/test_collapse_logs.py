@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -100,3 +101,27 @@ def test_canary_beats_the_baseline_on_the_labelled_set() -> None:
     assert canary["recall"] >= 0.8
     paired = bench.paired_delays(results["canary"], results["baseline"])
     assert paired["first_median_delay_pct"] <= paired["second_median_delay_pct"]  # over the runs both find
+
+
+def test_a_transient_intervention_ends_where_its_spec_says() -> None:
+    """A hard negative's learning rate (params["until"]) is back to the spec's own after its end: the logged
+    train/learning_rate holds the raised value only between the onset and the end, two logs late at most."""
+    bench = _bench()
+    checked = 0
+    for entry in MANIFEST.values():
+        iv = entry["intervention"]
+        if not iv or iv["kind"] != "lr" or "until" not in iv["params"]:
+            continue
+        points, _ = bench._load(entry)
+        logged = sorted((p.step, p.value) for p in points if p.key == "train/learning_rate")
+        assert logged, entry["name"]
+        raised = [s for s, v in logged if v == iv["params"]["value"]]
+        assert raised, entry["name"]
+        spacing = max(b[0] - a[0] for a, b in itertools.pairwise(logged))
+        # SB3's PPO logs the learning rate of the update before each dump: two log intervals late at most
+        assert iv["at_step"] <= raised[0] <= iv["at_step"] + 2 * spacing
+        assert iv["params"]["until"] <= raised[-1] + spacing
+        assert raised[-1] <= iv["params"]["until"] + 2 * spacing
+        assert logged[-1][1] == entry["hparams"]["learning_rate"]
+        checked += 1
+    assert checked >= 3
