@@ -279,6 +279,23 @@ def _length_rule(
     }
 
 
+def _run_below(r: float, below: float, count: int, since: int | None, step: int) -> tuple[int, int | None]:
+    """One point more of a run of points below `below`: (points in the run, step of its first; 0 when it broke)."""
+    if r >= below:
+        return 0, since
+    return count + 1, step if count == 0 else since
+
+
+def _lasted(since: int | None, points: int, least: int, share: float, step: int, ctx: RunContext) -> bool:
+    """Whether a condition that has held for `points` points since `since` (at least `least`) spans `share` of the
+    run (of its steps so far where its length is unknown): the stretch, slide and under rules' test of a fall that
+    lasts, not a dip."""
+    if points < least or since is None:
+        return False
+    horizon = ctx.total_timesteps or step
+    return step - since >= share * horizon
+
+
 class DropFromBest(Detector):
     """Return, success or episode-length crash: far below the run's own best, and staying there.
 
@@ -412,28 +429,6 @@ class DropFromBest(Detector):
         perf = board.performance()
         return perf is not None and perf >= self.AGREE_WARN_BELOW
 
-    def _stretched(self, step: int, ctx: RunContext) -> bool:
-        """Whether the level has stayed below STRETCH_BELOW of the progress long enough to be a fall, not a dip."""
-        if self.low_count < self.K or self.low_since is None:
-            return False
-        horizon = ctx.total_timesteps or step
-        return step - self.low_since >= self.STRETCH_SHARE * horizon
-
-    def _slid(self, step: int, r: float, ctx: RunContext) -> bool:
-        """Whether a slide without a rise has lasted long enough and taken the level below SLIDE_BELOW."""
-        if r >= self.SLIDE_BELOW or self.slide_since is None or self.slide_points < 2 * self.K:
-            return False
-        horizon = ctx.total_timesteps or step
-        return step - self.slide_since >= self.SLIDE_SHARE * horizon
-
-    def _under(self, step: int, ctx: RunContext) -> bool:
-        """Whether the level has stayed below the untrained policy's by more than the run's progress for a
-        stretch of the run (the stretch rule's length), the one fall a run of little progress is judged by."""
-        if self.under_count < self.K or self.under_since is None:
-            return False
-        horizon = ctx.total_timesteps or step
-        return step - self.under_since >= self.STRETCH_SHARE * horizon
-
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)
         self.n += 1
@@ -479,15 +474,15 @@ class DropFromBest(Detector):
         r = (s - self.base) / gain
         self.ratio = r
         self.crit_count = self.crit_count + 1 if r < self.CRITICAL_BELOW else 0
-        self.half_count = self.half_count + 1 if r < self.AGREE_WARN_BELOW else 0
-        if self.half_count == 1:
-            self.half_since = step
-        self.low_count = self.low_count + 1 if r < self.STRETCH_BELOW else 0
-        if self.low_count == 1:
-            self.low_since = step
-        self.under_count = self.under_count + 1 if r < self.UNDER_BELOW else 0
-        if self.under_count == 1:
-            self.under_since = step
+        self.half_count, self.half_since = _run_below(
+            r, self.AGREE_WARN_BELOW, self.half_count, self.half_since, step
+        )
+        self.low_count, self.low_since = _run_below(
+            r, self.STRETCH_BELOW, self.low_count, self.low_since, step
+        )
+        self.under_count, self.under_since = _run_below(
+            r, self.UNDER_BELOW, self.under_count, self.under_since, step
+        )
         if self.alarmed:
             self.recover_count = self.recover_count + 1 if r >= self.RECOVERED_ABOVE else 0
             if self.recover_count >= self.K:
@@ -500,14 +495,24 @@ class DropFromBest(Detector):
             self._hold(r < self.WARN_BELOW, step)
             lead = self._agreeing_lead(step, ctx, board) if self.half_count >= self.K_AGREE else None
             held_return = self._return_holds(board)
-            stretched = self._stretched(step, ctx) and not held_return
-            slid = self._slid(step, r, ctx) and not held_return
+            stretched = (
+                _lasted(self.low_since, self.low_count, self.K, self.STRETCH_SHARE, step, ctx)
+                and not held_return
+            )
+            slid = (
+                r < self.SLIDE_BELOW
+                and _lasted(self.slide_since, self.slide_points, 2 * self.K, self.SLIDE_SHARE, step, ctx)
+                and not held_return
+            )
             under = False
             if not strong:
                 # Progress within the noise's reach (under MIN_GAIN_NOISE noise scales): a crash, a stretch or
                 # a slide could be noise, so only a drop a shock agrees with counts, or a level that has stayed
                 # below the untrained policy's by more than the whole progress (the under rule).
-                under = self._under(step, ctx) and not held_return
+                under = (
+                    _lasted(self.under_since, self.under_count, self.K, self.STRETCH_SHARE, step, ctx)
+                    and not held_return
+                )
                 if lead is None and not under:
                     return None
                 stretched = slid = False
