@@ -8,6 +8,7 @@ never given the truth file; the rule is never given anything a detector produced
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 from pathlib import Path
@@ -25,6 +26,11 @@ ENTROPY_PER_DIM_FLOOR = -4.0
 ALPHA_FALL = 0.01
 Q_BOUND_FACTOR = 10.0
 DEFAULT_GAMMA = 0.99  # SB3's and CleanRL's SAC default, where the spec names none
+# A performance series can only lose progress it made: its best level must have risen above its start by more
+# than twice the point-to-point noise (about 2.5 standard errors of the difference of two 5-point medians).
+# Before this rule a return that never left its noise had every dip counted against a "best" set by noise
+# (two runs of the eleventh and twelfth batches, found after they were scored).
+PROGRESS_NOISE = 2.0
 
 
 def read_log(path: Path) -> list[Any]:
@@ -58,7 +64,8 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     below a quarter of the progress it had made so far for a stretch of at least 20% of the run (the issue's
     "far below the run's own best, and staying there"; a collapse the run climbed out of only near its end is
     still one). Progress: a 5-point running median above the median of the first 5% (or the first point, for
-    sparse evals); the last 10% of its points, for a run that stopped early. The entropy "collapsed" when it
+    sparse evals), counted only once it exceeds PROGRESS_NOISE times the series' point-to-point noise (a return
+    that never left its noise has no progress to lose); the last 10% of its points, for a run that stopped early. The entropy "collapsed" when it
     ends more than 1 nat below its level before the onset and alpha ended at least ten-fold lower; Q "diverged"
     when a 3-point median of |Q| after the onset passes ten times its largest magnitude before; non-finite when
     a watched series (losses, Q, alpha, …) holds a NaN or infinity at or after the onset. A collapse
@@ -96,6 +103,10 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
         if len(before) < 5:
             return None, None
         best = max(statistics.median(before[i : i + 5]) for i in range(len(before) - 4))
+        values = [v for _, v in series]
+        # a windowed mean logged more often than episodes end repeats itself: repeats are not noise
+        steps = [abs(b - a) for a, b in itertools.pairwise(values) if b != a]
+        least = PROGRESS_NOISE * 1.4826 * statistics.median(steps) / math.sqrt(2) if steps else 0.0
         final = statistics.median(v for _, v in series[-max(1, len(series) // 10) :])
         # the longest stretch (fraction of the run) below a quarter of the progress made so far
         start = onset if onset < total else 0.05 * total
@@ -104,14 +115,14 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
             step = series[i][0]
             level = statistics.median(v for _, v in series[i - 4 : i + 1])
             running = level if running is None else max(running, level)
-            low = step > start and running > base and (level - base) < 0.25 * (running - base)
+            low = step > start and running - base > least and (level - base) < 0.25 * (running - base)
             if low and since is None:
                 since = step
             if since is not None:
                 longest = max(longest, (step - since) / total)
             if not low:
                 since = None
-        return ((final - base) / (best - base) if best > base else None), longest
+        return ((final - base) / (best - base) if best - base > least else None), longest
 
     (out["return_retained"], out["return_low_stretch"]) = retained(names.RETURN)
     (out["episode_len_retained"], out["episode_len_low_stretch"]) = retained(names.EPISODE_LEN)

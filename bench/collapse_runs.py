@@ -1957,11 +1957,15 @@ HELDOUT_11: list[RunSpec] = [
         81,
         _CLEANRL_SAC,
         "collapse",
-        ("return_crash",),
+        ("sac_entropy_collapse",),
         Intervention("lr", 8000, {"value": 0.05}),
         log_every=250,
         tb=True,
-        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
+        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log. "
+        "Labelled return_crash before training and scored so; relabelled sac_entropy_collapse after the outcome "
+        "rule's progress test was added (a return can only lose progress beyond twice its noise): its return never "
+        "rose above its noise (best 5-point median -259 against -241 at the start), its entropy fell 6.3 nats and "
+        "alpha 60-fold after the onset",
         split="heldout11",
     ),
     RunSpec(
@@ -2141,15 +2145,16 @@ HELDOUT_12: list[RunSpec] = [
         "HalfCheetah-v5",
         16_000,
         91,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("lr", 8000, {"value": 1e-2, "until": 9600}),
         default_keys=True,
         note="learning rate 1e-3 -> 1e-2 (10x) from 8,000 to 9,600, then back, labelled healthy (a hard negative) "
-        "before training; relabelled return_crash by the outcome rule: its return had made no progress beyond its "
-        "noise before the onset (-177 to -245 around -189), so its dips below that level counted as a stretch "
-        "below a quarter of the progress (28% of the run) though it ended far above it (327); the rule's reading "
-        "of noise-level progress, kept as the rule says",
+        "before training; relabelled return_crash by the outcome rule of its first score (its return had made no "
+        "progress beyond its noise before the onset, -177 to -245 around -189, so its dips below that level "
+        "counted as a stretch below a quarter of the progress, 28% of the run, though it ended far above it, at "
+        "327), and healthy again once the rule's progress test was added (a return can only lose progress beyond "
+        "twice its noise)",
         split="heldout12",
     ),
     _sac5(

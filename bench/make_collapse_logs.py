@@ -110,8 +110,20 @@ def first_scores_md(scores: list[dict[str, Any]]) -> list[str]:
             )
             + " |"
         )
+        again = s.get("relabelled")
+        if again:  # the same detectors' figures once a fix of the labelling rule changed labels of the batch
+            lines.append(
+                f"| {s['batch']}, relabelled | | {s['detectors']} | {_fraction(again['canary']['recall'])} "
+                f"| {_fraction(again['canary']['false_alarms'])} | {again['canary']['median_delay_pct']}% "
+                f"| {again['baseline']['recall']} | {_fraction(again['baseline']['false_alarms'])} "
+                f"| {again['baseline']['median_delay_pct']}% | - |"
+            )
     lines.append("")
-    lines += [f"- {s['batch']}: {s.get('about', '')} {s['note']}".replace(":  ", ": ") for s in scores]
+    lines += [
+        f"- {s['batch']}: {s.get('about', '')} {s['note']}".replace(":  ", ": ")
+        + (f" Relabelled since: {s['relabelled']['why']}." if s.get("relabelled") else "")
+        for s in scores
+    ]
     return lines
 
 

@@ -67,6 +67,20 @@ def test_every_label_agrees_with_what_its_log_shows() -> None:
         assert entry["split"] in splits, name  # a batch the benchmark's table shows
 
 
+def test_a_return_that_never_left_its_noise_has_no_progress_to_lose() -> None:
+    """The labelling rule's progress test, on the two runs whose returns never rose above their noise before the
+    onset: every dip below their start counted as a collapse before it (a stretch below a quarter of a
+    "progress" set by noise), though one ended far above its start."""
+    maker = _load("make_collapse_logs")
+    for name in ("cleanrl_sac_halfcheetah_high_lr_s81", "sb3_sac_halfcheetah_lr_transient_s91"):
+        seen = maker.outcome(MANIFEST[name], LOG_DIR)
+        assert seen["return_retained"] is None, (name, seen)
+        assert seen["return_low_stretch"] == 0.0, (name, seen)
+    # the run with the least progress against its noise (2.1 noise scales) that the rule still calls a collapse
+    seen = maker.outcome(MANIFEST["canary_sac_pendulum_resume_tau1_s5"], LOG_DIR)
+    assert seen["labelled"]["return_crash"], seen
+
+
 def test_first_scores_are_data_about_batches_of_the_set() -> None:
     """Each held-out batch's first score is kept as figures (FIRST_SCORES.json), not prose, and adds up."""
     scores = _load("make_collapse_logs").first_scores()
@@ -82,6 +96,14 @@ def test_first_scores_are_data_about_batches_of_the_set() -> None:
         # a batch's first score counted every run it had then; runs are never dropped from the set afterwards
         assert collapses + healthy <= len(scored), s["batch"]
         assert s["runs"] <= len(in_batch), s["batch"]
+        again = s.get("relabelled")
+        # a labelling-rule fix moves runs between collapse and healthy, never in or out of the batch
+        if again:
+            found, collapses_now = again["canary"]["recall"]
+            _, healthy_now = again["canary"]["false_alarms"]
+            assert collapses_now == sum(e["label"] == "collapse" for e in scored), s["batch"]
+            assert collapses_now + healthy_now == collapses + healthy, s["batch"]
+            assert 0 <= found <= collapses_now
 
 
 def test_the_set_is_small() -> None:
