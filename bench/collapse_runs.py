@@ -2363,6 +2363,162 @@ def truth_file(spec: RunSpec) -> str | None:
     return f"{spec.name}.truth.jsonl.gz" if lacks_diagnostics else None
 
 
+# The thirteenth held-out batch: envs no batch has (Reacher-v5, InvertedDoublePendulum-v5, Pusher-v5,
+# BipedalWalker-v3), from every generator the set holds: SB3 SAC on Reacher (healthy, its reward negated, a 10x
+# learning rate for a tenth of the run), on InvertedDoublePendulum (healthy; tau = 1), on Pusher with a
+# target entropy of -10 per action dimension from step 0 beside a healthy run; CleanRL-style SAC on
+# InvertedDoublePendulum (healthy; 50x learning rate); SB3 PPO on InvertedDoublePendulum (healthy; reward
+# negated), on Reacher at a 30x learning rate for a tenth of the run and on BipedalWalker with one NaN reward.
+# Specified and labelled before training, with the detectors frozen at 934be7e (alerts identical to 2bd1ffc's
+# over the whole set).
+HELDOUT_13: list[RunSpec] = [
+    _sac5("sb3_sac_reacher_healthy_s101", "Reacher-v5", 12_000, 101, default_keys=True, split="heldout13"),
+    _sac5(
+        "sb3_sac_reacher_reward_flip_s102",
+        "Reacher-v5",
+        12_000,
+        102,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 6000, {"value": -1.0}),
+        default_keys=True,
+        note="reward negated mid-run (reaching away from the target pays); the logged return is the original",
+        split="heldout13",
+    ),
+    _sac5(
+        "sb3_sac_reacher_lr_transient_s103",
+        "Reacher-v5",
+        12_000,
+        103,
+        intervention=Intervention("lr", 6000, {"value": 1e-2, "until": 7200}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) from 6,000 to 7,200, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout13",
+    ),
+    _sac7(
+        "sb3_sac_idp_native_healthy_s101", "InvertedDoublePendulum-v5", 16_000, 101, "json", split="heldout13"
+    ),
+    _sac7(
+        "sb3_sac_idp_native_tau1_s102",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        102,
+        "csv",
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 8000, {"value": 1.0}),
+        note="tau 0.005 -> 1 (no target smoothing) mid-run; SB3's CSV writer, its diagnostics in the truth file",
+        split="heldout13",
+    ),
+    _sac5(
+        "sb3_sac_pusher_low_target_entropy_from0_s101",
+        "Pusher-v5",
+        12_000,
+        101,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 0, {"value": -70.0}),
+        default_keys=True,
+        note="target entropy -70 (-10 per action dimension; default -7) from the first step; the log has "
+        "train/ent_coef and train/ent_coef_loss only",
+        split="heldout13",
+    ),
+    _sac5("sb3_sac_pusher_healthy_s102", "Pusher-v5", 12_000, 102, default_keys=True, split="heldout13"),
+    RunSpec(
+        "cleanrl_sac_idp_healthy_s103",
+        "cleanrl_sac",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        103,
+        _CLEANRL_SAC,
+        "healthy",
+        log_every=250,
+        tb=True,
+        note="CleanRL-style TensorBoard log",
+        split="heldout13",
+    ),
+    RunSpec(
+        "cleanrl_sac_idp_high_lr_s104",
+        "cleanrl_sac",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        104,
+        _CLEANRL_SAC,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 8000, {"value": 0.05}),
+        log_every=250,
+        tb=True,
+        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
+        split="heldout13",
+    ),
+    _ppo7(
+        "sb3_ppo_idp_native_healthy_s101",
+        "InvertedDoublePendulum-v5",
+        150_000,
+        _PPO_HOPPER,
+        101,
+        "json",
+        split="heldout13",
+    ),
+    _ppo7(
+        "sb3_ppo_idp_native_reward_flip_s102",
+        "InvertedDoublePendulum-v5",
+        150_000,
+        _PPO_HOPPER,
+        102,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (every step upright now costs): falling soonest pays; the logged return is "
+        "the original",
+        split="heldout13",
+    ),
+    _ppo7(
+        "sb3_ppo_reacher_native_lr_transient_s101",
+        "Reacher-v5",
+        150_000,
+        _PPO_HOPPER,
+        101,
+        "json",
+        intervention=Intervention("lr", 75_000, {"value": 9e-3, "until": 90_000}),
+        note="learning rate 3e-4 -> 9e-3 (30x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout13",
+    ),
+    _ppo7(
+        "sb3_ppo_bipedal_native_nan_reward_s101",
+        "BipedalWalker-v3",
+        150_000,
+        _PPO_HOPPER,
+        101,
+        "csv",
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 75_000),
+        nan_tolerant=True,
+        note="the environment returns one NaN reward mid-run (distribution checks off, so training goes on "
+        "through it); SB3's CSV writer",
+        split="heldout13",
+    ),
+]
+RUNS += HELDOUT_13
+
+HELDOUT_13_ABOUT = [
+    "Envs no batch had: SB3 SAC on Reacher-v5 (healthy; reward negated; a 10x learning rate for a tenth of the "
+    "run, a hard negative), on InvertedDoublePendulum-v5 (healthy; tau = 1; SB3's own writers, diagnostics in the "
+    "truth file), on Pusher-v5 with a target entropy of -10 per action dimension from step 0 beside a healthy run "
+    "(SB3's default keys); CleanRL-style SAC on InvertedDoublePendulum-v5 (healthy; 50x learning rate); SB3 PPO "
+    "on InvertedDoublePendulum-v5 (healthy; reward negated), on Reacher-v5 at a 30x learning rate for a tenth of "
+    "the run (a hard negative) and on BipedalWalker-v3 with one NaN reward (SB3's own writers).",
+    "Specified and labelled before training, with the detectors frozen at 934be7e (rl/collapse/ and "
+    "canary/logreaders.py; its alerts are 2bd1ffc's over the whole set), and labelled by the outcome rule with its "
+    "progress test (a return can only lose progress beyond twice its noise) before scoring.",
+]
+
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,
@@ -2372,4 +2528,8 @@ ACTION_DIMS = {
     "Hopper-v5": 3,
     "HalfCheetah-v5": 6,
     "Walker2d-v5": 6,
+    "InvertedDoublePendulum-v5": 1,
+    "Reacher-v5": 2,
+    "Pusher-v5": 7,
+    "BipedalWalker-v3": 4,
 }
