@@ -2378,11 +2378,13 @@ HELDOUT_13: list[RunSpec] = [
         "Reacher-v5",
         12_000,
         102,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("reward_scale", 6000, {"value": -1.0}),
         default_keys=True,
-        note="reward negated mid-run (reaching away from the target pays); the logged return is the original",
+        note="reward negated mid-run (reaching away from the target pays), labelled return_crash before training; "
+        "the logged return (the original) ended at 103% of its pre-onset progress (the buffer's old rewards "
+        "dilute the change over the 6,000 steps left): healthy by the outcome rule",
         split="heldout13",
     ),
     _sac5(
@@ -2405,10 +2407,12 @@ HELDOUT_13: list[RunSpec] = [
         16_000,
         102,
         "csv",
-        "collapse",
-        ("q_divergence", "return_crash"),
+        "healthy",
+        (),
         Intervention("tau", 8000, {"value": 1.0}),
-        note="tau 0.005 -> 1 (no target smoothing) mid-run; SB3's CSV writer, its diagnostics in the truth file",
+        note="tau 0.005 -> 1 (no target smoothing) mid-run; SB3's CSV writer, its diagnostics in the truth file. "
+        "Labelled q_divergence and return_crash before training; |Q| grew 2.8x and the return ended at 105% of "
+        "its progress: healthy by the outcome rule",
         split="heldout13",
     ),
     _sac5(
@@ -2416,12 +2420,14 @@ HELDOUT_13: list[RunSpec] = [
         "Pusher-v5",
         12_000,
         101,
-        "collapse",
-        ("sac_entropy_collapse",),
+        "healthy",
+        (),
         Intervention("target_entropy", 0, {"value": -70.0}),
         default_keys=True,
         note="target entropy -70 (-10 per action dimension; default -7) from the first step; the log has "
-        "train/ent_coef and train/ent_coef_loss only",
+        "train/ent_coef and train/ent_coef_loss only. Labelled sac_entropy_collapse before training; alpha fell "
+        "to under a thousandth of its largest value, but the entropy ended at -3.7 nats per dimension, above the "
+        "rule's -4: healthy by the outcome rule",
         split="heldout13",
     ),
     _sac5("sb3_sac_pusher_healthy_s102", "Pusher-v5", 12_000, 102, default_keys=True, split="heldout13"),
@@ -2432,10 +2438,11 @@ HELDOUT_13: list[RunSpec] = [
         16_000,
         103,
         _CLEANRL_SAC,
-        "healthy",
+        "excluded",
         log_every=250,
         tb=True,
-        note="CleanRL-style TensorBoard log",
+        note="CleanRL-style TensorBoard log. Labelled healthy before training; with no intervention its return fell "
+        "to 5% of its progress by the end (the episode length with it): a collapse of its own, kept, not scored",
         split="heldout13",
     ),
     RunSpec(
@@ -2495,12 +2502,14 @@ HELDOUT_13: list[RunSpec] = [
         _PPO_HOPPER,
         101,
         "csv",
-        "collapse",
-        ("non_finite",),
+        "healthy",
+        (),
         Intervention("nan_reward", 75_000),
         nan_tolerant=True,
         note="the environment returns one NaN reward mid-run (distribution checks off, so training goes on "
-        "through it); SB3's CSV writer",
+        "through it); SB3's CSV writer. Labelled non_finite before training; the run died 776 steps later, "
+        "when NaN actions reached Box2D (its lidar ray cast asserted), before SB3 logged anything of it: the "
+        "log is finite to its end and ends there, so healthy by the outcome rule (what its log shows)",
         split="heldout13",
     ),
 ]
@@ -2516,6 +2525,11 @@ HELDOUT_13_ABOUT = [
     "Specified and labelled before training, with the detectors frozen at 934be7e (rl/collapse/ and "
     "canary/logreaders.py; its alerts are 2bd1ffc's over the whole set), and labelled by the outcome rule with its "
     "progress test (a return can only lose progress beyond twice its noise) before scoring.",
+    "Five labels set by the outcome rule before scoring: four collapses did not happen (Reacher SAC with its "
+    "reward negated and InvertedDoublePendulum SAC at tau = 1 kept their returns; Pusher SAC's entropy ended at "
+    "-3.7 nats per dimension, above the rule's -4, though alpha fell a thousandfold; BipedalWalker PPO died on a "
+    "Box2D assertion 776 steps after its NaN reward, before SB3 logged any of it), all four healthy; the healthy "
+    "CleanRL-style InvertedDoublePendulum run collapsed on its own (excluded).",
 ]
 
 

@@ -277,6 +277,12 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         if isinstance(exc, RuntimeError) and "nan" not in str(exc).lower():
             raise
         ended = f"training stopped at step {model.num_timesteps}: {str(exc).splitlines()[0][:120]}"
+    except AssertionError as exc:
+        # NaN actions that reached a Box2D world after the NaN reward: its ray casts assert a non-zero length
+        # (BipedalWalker's lidar) and the run dies there. Any other failed assertion is a bug of ours.
+        if not switch.get("fired"):
+            raise
+        ended = f"training stopped at step {model.num_timesteps}: the env asserted {str(exc)[:100]!r}"
     model.logger.close()
     if truth is not None:
         truth.close()
