@@ -536,6 +536,15 @@ def _counts(results: list[RunResult]) -> str:
     return f"{collapses}/{sum(1 for r in results if r.label == 'healthy')}"
 
 
+def _tally(results: list[RunResult]) -> str:
+    """The counts behind a row's recall and false-alarm rate, which the table rounds."""
+    learning = [r for r in results if r.label == "collapse" and not set(r.signatures) <= INFRASTRUCTURE]
+    healthy = [r for r in results if r.label == "healthy"]
+    found = sum(1 for r in learning if r.hit(None) is not None)
+    alarms = sum(1 for r in healthy if r.learning())
+    return f"found {found}/{len(learning)}, false alarms {alarms}/{len(healthy)}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Score Canary's detectors and the baseline on the labelled set and print the comparison."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -632,6 +641,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
     print(_row("whole set", _counts(canary), report["canary"]["overall"], report["baseline"]["overall"]))
+    print(f"  canary: {_tally(canary)}; baseline: {_tally(baseline)}")
     c, b = report["canary_quiet"]["overall"], report["baseline_quiet"]["overall"]
     print(_row("whole set, quiet signatures only", _counts(canary), c, b))
     print(
@@ -666,6 +676,7 @@ def main(argv: list[str] | None = None) -> int:
                 lofo["pooled_baseline"]["overall"],
             )
         )
+        print(f"  canary: {_tally(lofo['left_out_runs'])}")
         lp = lofo["paired"]
         print(
             f"  paired delay over the {lp['runs']} both found: canary {_fmt(lp['first_median_delay_pct'], True)}, "
