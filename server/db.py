@@ -11,6 +11,7 @@ lock stays: one write at a time per server process keeps both backends behaving 
 
 from __future__ import annotations
 
+import json
 import threading
 from collections import deque
 from collections.abc import Iterator
@@ -77,6 +78,8 @@ def make_engine(database_url: str) -> Engine:
             connect_args={"check_same_thread": False, "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000},
             pool_size=16,
             max_overflow=16,
+            # SQLite keeps Python's bare NaN/Infinity tokens, so its slow path is the standard library's own.
+            json_serializer=nonfinite.fast_writer(json.dumps),
         )
         _install_sqlite_hooks(engine)
         return engine
@@ -86,7 +89,7 @@ def make_engine(database_url: str) -> Engine:
         pool_size=16,
         max_overflow=16,
         # PostgreSQL's json type refuses the bare NaN/Infinity tokens Python writes.
-        json_serializer=nonfinite.dumps,
+        json_serializer=nonfinite.fast_writer(nonfinite.dumps),
     )
 
 

@@ -11,12 +11,14 @@ three strings.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+import orjson
 
 NAN = "NaN"
 INFINITY = "Infinity"
@@ -79,3 +81,68 @@ def dumps(value: Any, **options: Any) -> str:
         return json.dumps(value, allow_nan=False, **options)
     except ValueError:
         return json.dumps(encode_nonfinite(value), allow_nan=False, **options)
+
+
+# orjson's types beyond plain JSON (datetimes, dataclasses) are refused as json.dumps refuses them, so a value
+# the slow path cannot write is not written differently by the fast one.
+_FAST_OPTIONS = orjson.OPT_NON_STR_KEYS | orjson.OPT_PASSTHROUGH_DATETIME | orjson.OPT_PASSTHROUGH_DATACLASS
+
+
+_SEQUENCES = frozenset((list, tuple))
+
+
+def _all_finite(values: list[Any] | tuple[Any, ...]) -> bool | None:
+    """Whether a list of numbers (or of lists of numbers) holds only finite ones, in one C-level sum; None
+    when it holds anything else. NaN and infinities carry through a sum, so a finite sum means finite
+    terms (a sum that overflows is reported non-finite: the caller then takes its slow, exact path)."""
+    if not values:
+        return True
+    try:
+        if type(values[0]) in _SEQUENCES:
+            if not set(map(type, values)) <= _SEQUENCES:  # a mapping would add up its keys, not its values
+                return None
+            total = sum(itertools.chain.from_iterable(values))
+        else:
+            total = sum(values)
+        return math.isfinite(total)
+    except (TypeError, OverflowError):  # not all numbers; an integer too large for a float
+        return None
+
+
+def has_nonfinite(value: Any) -> bool:
+    """Whether `value` (mappings, lists and tuples walked) holds a NaN or an infinity anywhere."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, float):
+            if not math.isfinite(item):
+                return True
+        elif isinstance(item, Mapping):
+            stack.extend(item.values())
+        elif isinstance(item, list | tuple):
+            finite = _all_finite(item)
+            if finite is None:
+                stack.extend(item)
+            elif not finite:
+                return True
+    return False
+
+
+def fast_writer(slow: Callable[[Any], str]) -> Callable[[Any], str]:
+    """A JSON writer for database columns: orjson for a value with only finite numbers, `slow` for the rest.
+
+    orjson writes NaN and the infinities as null, so a value that holds one goes to `slow` (which spells or
+    keeps them as the backend needs); so does one orjson refuses (an integer past 64 bits, a lone surrogate).
+    The collapse detectors' state, stored with every ingest batch, is mostly float histories: orjson writes it
+    several times faster than the standard library.
+    """
+
+    def write(value: Any) -> str:
+        if not has_nonfinite(value):
+            try:
+                return orjson.dumps(value, option=_FAST_OPTIONS).decode()
+            except TypeError:  # orjson.JSONEncodeError is one
+                pass
+        return slow(value)
+
+    return write

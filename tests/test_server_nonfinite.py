@@ -65,3 +65,38 @@ def test_series_keys_summary_and_csv_export_spell_non_finite_values_as_the_codec
     assert client.get(f"/api/runs/{run_id}").json()["summary"] == {"a": "NaN", "b": "-Infinity"}
     exported = client.get(f"/api/runs/{run_id}/export", params={"format": "csv"}).text
     assert [row["value"] for row in csv.DictReader(io.StringIO(exported))] == ["1.0", *SPELLED]
+
+
+def test_the_database_writer_takes_the_fast_path_only_for_values_it_writes_alike() -> None:
+    """fast_writer's orjson path writes what the slow path would (read back equal); a value with a NaN or an
+    infinity anywhere, or one orjson refuses, goes to the slow path, which spells or keeps it."""
+    slow_calls: list[object] = []
+
+    def slow(value: object) -> str:
+        slow_calls.append(value)
+        return nonfinite.dumps(value)
+
+    write = nonfinite.fast_writer(slow)
+    history = [[step, 0.1 * step] for step in range(300)]  # a detector's [step, value] pairs
+    plain = {"pts": history, "flat": [1, 2.5, True], "words": ["a", "b"], "none": None, "n": {"1": [3]}}
+    assert json.loads(write(plain)) == json.loads(json.dumps(plain))
+    assert slow_calls == []
+    hidden = [
+        {"pts": [*history, [300, math.nan]]},  # in a list of pairs
+        {"flat": [1.0, -math.inf]},
+        {"deep": [[[math.inf]]]},
+        {"rows": [{"1": math.nan}]},  # under a mapping inside a list: its keys are not its values
+        {"x": (1, math.nan)},
+        {"pairs": [(1.0, 2.0), [3.0, math.inf]]},
+        {"mixed": [[1, {"a": math.nan}]]},  # a mapping inside a pair
+        {"later": [[], [1.0], "text", [math.nan]]},
+    ]
+    for value in hidden:
+        assert nonfinite.has_nonfinite(value), value
+        assert json.loads(write(value), parse_constant=_refuse) == nonfinite.encode_nonfinite(value)
+    assert len(slow_calls) == len(hidden)
+    huge = {"n": 2**70}  # past orjson's 64-bit integers
+    assert json.loads(write(huge)) == huge
+    assert slow_calls[-1] is huge
+    overflow = [1e308, 1e308]  # finite terms whose sum is not: the slow path, still right
+    assert json.loads(write(overflow)) == overflow
