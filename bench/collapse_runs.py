@@ -2533,6 +2533,161 @@ HELDOUT_13_ABOUT = [
 ]
 
 
+# The fourteenth held-out batch: collapses that the thirteenth's envs lacked, by interventions that collapsed
+# other envs' runs (a NaN reward, a target entropy moved mid-run, tau = 1 with a 10x learning rate, a 50x
+# learning rate, a reward negated under PPO), and healthy runs of two more envs (Swimmer, BipedalWalker).
+# Specified and labelled before training, with the detectors frozen at 934be7e (as for the thirteenth).
+HELDOUT_14: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_pusher_nan_reward_s111",
+        "Pusher-v5",
+        12_000,
+        111,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 6000),
+        encoding="null",
+        default_keys=True,
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer; the "
+        "JSON Lines writer writes non-finite values as null; SB3's default keys",
+        split="heldout14",
+    ),
+    _sac5(
+        "sb3_sac_idp_low_target_entropy_s112",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        112,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 8000, {"value": -10.0}),
+        default_keys=True,
+        note="target entropy -1 -> -10 (per action dimension) mid-run; the log has train/ent_coef and "
+        "train/ent_coef_loss only",
+        split="heldout14",
+    ),
+    _sac5(
+        "sb3_sac_reacher_tau1_lr_s113",
+        "Reacher-v5",
+        12_000,
+        113,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
+        default_keys=True,
+        nan_tolerant=True,
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        split="heldout14",
+    ),
+    _sac7("sb3_sac_swimmer_native_healthy_s111", "Swimmer-v5", 12_000, 111, "json", split="heldout14"),
+    RunSpec(
+        "cleanrl_sac_reacher_healthy_s111",
+        "cleanrl_sac",
+        "Reacher-v5",
+        12_000,
+        111,
+        _CLEANRL_SAC,
+        "healthy",
+        log_every=250,
+        tb=True,
+        note="CleanRL-style TensorBoard log",
+        split="heldout14",
+    ),
+    RunSpec(
+        "cleanrl_sac_reacher_high_lr_s112",
+        "cleanrl_sac",
+        "Reacher-v5",
+        12_000,
+        112,
+        _CLEANRL_SAC,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 6000, {"value": 0.05}),
+        log_every=250,
+        tb=True,
+        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_reacher_native_reward_flip_s111",
+        "Reacher-v5",
+        150_000,
+        _PPO_HOPPER,
+        111,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (reaching away from the target pays); the logged return is the original",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_pusher_native_healthy_s111",
+        "Pusher-v5",
+        150_000,
+        _PPO_HOPPER,
+        111,
+        "json",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_pusher_native_high_lr_s112",
+        "Pusher-v5",
+        150_000,
+        _PPO_HOPPER,
+        112,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_swimmer_native_healthy_s111",
+        "Swimmer-v5",
+        150_000,
+        _PPO_HOPPER,
+        111,
+        "json",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_swimmer_native_reward_flip_s112",
+        "Swimmer-v5",
+        150_000,
+        _PPO_HOPPER,
+        112,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (swimming backwards pays); the logged return is the original",
+        split="heldout14",
+    ),
+    _ppo7(
+        "sb3_ppo_bipedal_native_healthy_s111",
+        "BipedalWalker-v3",
+        150_000,
+        _PPO_HOPPER,
+        111,
+        "json",
+        split="heldout14",
+    ),
+]
+RUNS += HELDOUT_14
+
+HELDOUT_14_ABOUT = [
+    "Collapses on the thirteenth batch's envs by interventions that collapsed other envs' runs: SB3 SAC on "
+    "Pusher-v5 with one NaN reward (written as null), on InvertedDoublePendulum-v5 with its target entropy moved "
+    "to -10 mid-run, on Reacher-v5 at tau = 1 with a 10x learning rate (SB3's default keys); CleanRL-style SAC on "
+    "Reacher-v5 (healthy; 50x learning rate); SB3 PPO on Reacher-v5 and Swimmer-v5 with the reward negated and "
+    "on Pusher-v5 at a 50x learning rate (SB3's own writers); healthy SB3 SAC on Swimmer-v5 and PPO on "
+    "Pusher-v5, Swimmer-v5 and BipedalWalker-v3.",
+    "Specified and labelled before training, with the detectors frozen at 934be7e (unchanged since the "
+    "thirteenth batch was scored), and labelled by the outcome rule before scoring.",
+]
+
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,
@@ -2546,4 +2701,5 @@ ACTION_DIMS = {
     "Reacher-v5": 2,
     "Pusher-v5": 7,
     "BipedalWalker-v3": 4,
+    "Swimmer-v5": 2,
 }
