@@ -2570,12 +2570,14 @@ HELDOUT_14: list[RunSpec] = [
         "Reacher-v5",
         12_000,
         113,
-        "collapse",
-        ("q_divergence", "return_crash"),
+        "healthy",
+        (),
         Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
         default_keys=True,
         nan_tolerant=True,
-        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run, labelled q_divergence and "
+        "return_crash before training; |Q| grew 7.0x (the rule asks 10x) and the return ended at 94% of its "
+        "progress: healthy by the outcome rule",
         split="heldout14",
     ),
     _sac7("sb3_sac_swimmer_native_healthy_s111", "Swimmer-v5", 12_000, 111, "json", split="heldout14"),
@@ -2600,11 +2602,14 @@ HELDOUT_14: list[RunSpec] = [
         112,
         _CLEANRL_SAC,
         "collapse",
-        ("return_crash",),
+        ("sac_entropy_collapse",),
         Intervention("lr", 6000, {"value": 0.05}),
         log_every=250,
         tb=True,
-        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
+        note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log. "
+        "Labelled return_crash before training; the return ended at 87% of its progress (below a quarter of it "
+        "for 15% of the run, the rule asks 20%) while the entropy fell 2.7 nats and alpha 140-fold: relabelled "
+        "sac_entropy_collapse by the outcome rule",
         split="heldout14",
     ),
     _ppo7(
@@ -2658,10 +2663,12 @@ HELDOUT_14: list[RunSpec] = [
         _PPO_HOPPER,
         112,
         "csv",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("reward_scale", 75_000, {"value": -1.0}),
-        note="reward negated mid-run (swimming backwards pays); the logged return is the original",
+        note="reward negated mid-run (swimming backwards pays); the logged return is the original. Labelled "
+        "return_crash before training; the 100-episode mean ended at 72% of its progress: healthy by the outcome "
+        "rule",
         split="heldout14",
     ),
     _ppo7(
@@ -2685,6 +2692,9 @@ HELDOUT_14_ABOUT = [
     "Pusher-v5, Swimmer-v5 and BipedalWalker-v3.",
     "Specified and labelled before training, with the detectors frozen at 934be7e (unchanged since the "
     "thirteenth batch was scored), and labelled by the outcome rule before scoring.",
+    "Three labels set by the outcome rule before scoring: Reacher SAC at tau = 1 with 10x (|Q| 7.0x, the return "
+    "at 94%) and Swimmer PPO with its reward negated (72%) did not collapse (healthy); CleanRL-style Reacher at "
+    "50x kept 87% of its return while its entropy fell 2.7 nats and alpha 140-fold (sac_entropy_collapse).",
 ]
 
 
