@@ -65,12 +65,12 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     "far below the run's own best, and staying there"; a collapse the run climbed out of only near its end is
     still one). Progress: a 5-point running median above the median of the first 5% (or the first point, for
     sparse evals), counted only once it exceeds PROGRESS_NOISE times the series' point-to-point noise (a return
-    that never left its noise has no progress to lose); the last 10% of its points, for a run that stopped early. The entropy "collapsed" when it
-    ends more than 1 nat below its level before the onset and alpha ended at least ten-fold lower; Q "diverged"
-    when a 3-point median of |Q| after the onset passes ten times its largest magnitude before; non-finite when
-    a watched series (losses, Q, alpha, …) holds a NaN or infinity at or after the onset. A collapse
-    label whose signature did not happen is relabelled by outcome (the MANIFEST notes say so for every such
-    run). An intervention active from step 0 leaves no level before it: there, the entropy "collapsed" when it
+    that never left its noise has no progress to lose); the last 10% of its points, for a run that stopped
+    early. The entropy "collapsed" when it ends more than 1 nat below its level before the onset and alpha
+    ended at least ten-fold lower; Q "diverged" when a 3-point median of |Q| after the onset passes ten times
+    its largest magnitude before; non-finite when a watched series (losses, Q, alpha, …) holds a NaN or
+    infinity at or after the onset. A collapse label whose signature did not happen is relabelled by outcome
+    (the MANIFEST notes say so for every such run). An intervention active from step 0 leaves no level before it: there, the entropy "collapsed" when it
     ends below ENTROPY_PER_DIM_FLOOR nats per action dimension with alpha at most ALPHA_FALL of its largest
     value, and Q "diverged" when a 3-point median of |Q| passes Q_BOUND_FACTOR times the reward bound
     max|r| / (1 - gamma) (r: the largest per-step mean of the logged episodes, return / length). Where a run has
@@ -78,7 +78,8 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     saturation from it; non-finite values are looked for in the log alone, since that is what a detector sees.
     The first held-out batch was labelled by the final-10% rule alone, which called a run whose return
     sat at the random policy's level for 30% of the run healthy; the stretch rule was added then, and every
-    label was rechecked with it (the second held-out batch was labelled by it from the start).
+    label was rechecked with it (the second held-out batch was labelled by it from the start). The progress
+    test was added after the twelfth batch was scored and every label rechecked with it (two changed).
     """
     from rl.collapse import names
 
