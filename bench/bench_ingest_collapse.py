@@ -2,7 +2,8 @@
 
 Each batch is what a SAC trainer sends: every detector-watched key (losses, alpha, entropy, Q, saturation,
 returns, episode lengths, throughput) at each logged step, plus a few keys no detector reads. Prints the
-microseconds per batch and per point with the listener off and on, and the stored detector state's size.
+microseconds per batch and per point with the listener off and on, the stored detector state's size, and
+how long writing it as JSON takes.
 
     .venv/bin/python bench/bench_ingest_collapse.py [--batches 200] [--steps-per-batch 50]
 """
@@ -10,18 +11,20 @@ microseconds per batch and per point with the listener off and on, and the store
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import random
 import statistics
 import sys
 import tempfile
 import time
+import timeit
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from server import collapse, ingest
+from server import collapse, ingest, nonfinite
 from server.db import Database, run_migrations
 from server.models import DetectorState, Run, utcnow
 from server.settings import Settings
@@ -105,9 +108,20 @@ def run(db: Database, batches: list[ingest.Batch], *, watch: collapse.CollapseWa
     if watch is not None:
         with db.read() as session:
             row = session.get(DetectorState, run_id)
-            size = len(str(row.state)) if row is not None else 0
-        print(f"  detector state after {len(batches)} batches: {size / 1024:.1f} KiB (repr)")
+            state = row.state if row is not None else {}
+        print(f"  detector state after {len(batches)} batches: {len(str(state)) / 1024:.1f} KiB (repr)")
+        print("  writing it as JSON, median of 5 x 20: " + _write_times(state))
     return timings
+
+
+def _write_times(state: dict[str, Any]) -> str:
+    """The database's JSON writer on the stored state, against the standard library's."""
+    writers = {"the database's writer": nonfinite.fast_writer(json.dumps), "json.dumps": json.dumps}
+    out = []
+    for name, write in writers.items():
+        runs = [timeit.timeit(lambda w=write: w(state), number=20) / 20 for _ in range(5)]
+        out.append(f"{name} {statistics.median(runs) * 1e3:.2f} ms")
+    return ", ".join(out)
 
 
 def main() -> int:
