@@ -75,6 +75,7 @@ SPLITS = (
     "heldout12",
     "heldout13",
     "heldout14",
+    "heldout15",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -87,7 +88,7 @@ SPLITS = (
 # length, by the stretch rule) was looked at for the length rules' return agreement; heldout10 when its miss
 # and slowest finds (LunarLanderContinuous SAC returns of little progress) were looked at for the weaker arming
 # and the under rule.
-NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout11", "heldout12", "heldout13", "heldout14")
+NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout11", "heldout12", "heldout13", "heldout14", "heldout15")
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 
