@@ -2798,11 +2798,13 @@ HELDOUT_15: list[RunSpec] = [
         121,
         _CLEANRL_SAC,
         "collapse",
-        ("q_divergence", "return_crash"),
+        ("return_crash",),
         Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
         log_every=250,
         tb=True,
-        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; CleanRL-style TensorBoard log",
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; CleanRL-style TensorBoard log. "
+        "Labelled q_divergence and return_crash before training; the return fell to 7% of its progress but |Q| "
+        "grew only 1.4x: return_crash alone by the outcome rule",
         split="heldout15",
     ),
     RunSpec(
@@ -2840,10 +2842,11 @@ HELDOUT_15: list[RunSpec] = [
         12_000,
         121,
         _CLEANRL_SAC,
-        "healthy",
+        "excluded",
         log_every=250,
         tb=True,
-        note="CleanRL-style TensorBoard log",
+        note="CleanRL-style TensorBoard log. Labelled healthy before training; with no intervention its return "
+        "ended at 17% of its progress: a collapse of its own by the outcome rule, kept, not scored",
         split="heldout15",
     ),
 ]
@@ -2857,6 +2860,9 @@ HELDOUT_15_ABOUT = [
     "Swimmer-v5.",
     "Specified and labelled before training, with the detectors frozen at 934be7e (unchanged since the "
     "thirteenth and fourteenth batches were scored), and labelled by the outcome rule before scoring.",
+    "Two labels set by the outcome rule before scoring: InvertedPendulum at tau = 1 with 10x lost its return (7% "
+    "of its progress) but |Q| grew only 1.4x (return_crash alone); the healthy Swimmer run ended at 17% of its "
+    "progress on its own (excluded).",
 ]
 
 
