@@ -3,7 +3,9 @@
 Plain JSON has no NaN or infinity, and Python's json writes bare `NaN`/`Infinity` tokens that browsers,
 strict parsers and PostgreSQL's json type refuse. Everything the server writes spells them through this
 module: API answers (`CanaryJSONResponse`, series columns, the metric key summaries), the 422s that echo a
-value, JSON stored in the database, and the CSV export. Response models do the same through pydantic's
+value, JSON stored in PostgreSQL, and the CSV export (SQLite's JSON columns keep Python's bare tokens, which
+it stores and reads back as they are; both backends write through `fast_writer`, which takes orjson's faster
+path for values with only finite numbers). Response models do the same through pydantic's
 `ser_json_inf_nan="strings"` (server.schemas). A metric batch may spell them any of the ways trackers do;
 `READ_SPELLINGS` is what ingest accepts. The SDK's side of the wire is canary/nonfinite.py, with the same
 three strings.
