@@ -87,8 +87,9 @@ SPLITS = (
 # progress were looked at for the stretch rule; heldout9 when its false alarm (a healthy Walker2d run's episode
 # length, by the stretch rule) was looked at for the length rules' return agreement; heldout10 when its miss
 # and slowest finds (LunarLanderContinuous SAC returns of little progress) were looked at for the weaker arming
-# and the under rule.
-NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout11", "heldout12", "heldout13", "heldout14", "heldout15")
+# and the under rule; heldout15 when its false alarm (a healthy LunarLanderContinuous run's episode length,
+# with its return unarmed) was looked at for the length rules' unarmed-return agreement.
+NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout11", "heldout12", "heldout13", "heldout14")
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 

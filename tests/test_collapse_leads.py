@@ -234,3 +234,25 @@ def test_a_healthy_run_of_little_progress_is_not_judged_by_its_noise() -> None:
         "sb3_sac_pendulum_noisy_batch16_s13",
     ):
         assert of(replay(name).alerts, "return_crash") == [], name
+
+
+def test_a_length_that_grew_while_its_return_made_no_progress_is_not_judged_alone() -> None:
+    """A healthy LunarLanderContinuous run (the fifteenth batch): one 1,000-step hovering episode set the best
+    length, then the lander learned to land in under 300, while its return stayed within its noise (unarmed).
+    The length rules take a logged return that has not progressed as one that holds; the same lengths with no
+    return logged at all are still judged by their length."""
+    name = "cleanrl_sac_lunarcont_healthy_s121"
+    assert of(replay(name).alerts, "episode_length_crash") == []
+    entry = json.loads((LOG_DIR / "MANIFEST.json").read_text())["runs"][name]
+
+    def is_return(key: str) -> bool:
+        signal = signal_names.signal_for(key)
+        return signal is not None and signal.name == signal_names.RETURN
+
+    points = sorted(
+        (p for p in read_points(LOG_DIR / entry["file"]) if not is_return(p.key)),
+        key=lambda p: (p.step, signal_names.feed_order(p.key)),
+    )
+    without_return = Monitor(RunContext(total_timesteps=max(p.step for p in points)))
+    without_return.feed_many(points)
+    assert [a.severity for a in of(without_return.alerts, "episode_length_crash")] == ["warning"]

@@ -119,6 +119,12 @@ class Finding:
     evidence: dict[str, Any]
 
 
+# Board.latest holds a flag under this prefix per return or success key whose detector is past its warm-up but
+# not armed (its progress within the noise's reach), so the length rules can tell "no return logged" from "a
+# return logged that has not progressed" (a flag in the persisted latest values, as "alpha_seen" is).
+UNARMED_PREFIX = "unarmed_return:"
+
+
 @dataclass
 class Board:
     """What detectors share about the run: how far performance is below its best, the per-step reward scale."""
@@ -151,6 +157,10 @@ class Board:
     def performance(self) -> float | None:
         """The worst retained fraction of best performance over the performance series, or None if unknown."""
         return min(self.perf_ratio.values()) if self.perf_ratio else None
+
+    def performance_unarmed(self) -> bool:
+        """Whether a return or success series is logged, past its warm-up, and has not progressed beyond its noise."""
+        return any(k.startswith(UNARMED_PREFIX) for k in self.latest)
 
     def performance_crashed(self) -> bool:
         """Whether any return or success crash is holding."""
@@ -422,12 +432,21 @@ class DropFromBest(Detector):
         A length rule waits a fifth of the run and asks no shock, so for a length it also asks the return to
         agree: locomotion runs' episodes shorten while the return holds (a few long early episodes set a best
         that a faster gait never matches), and a run whose return holds has not collapsed by its length alone.
-        Where no return is logged, or for the return itself, nothing is asked.
+        Where a return is logged but has not progressed beyond its noise, a length that grew meanwhile was not
+        progress either (a LunarLanderContinuous lander hovering for 1,000 steps before it learned to land in
+        300; the fifteenth held-out batch's false alarm), so it holds too. Where no return is logged, or for the
+        return itself, nothing is asked.
         """
         if self.signature != sig.EPISODE_LENGTH_CRASH:
             return False
         perf = board.performance()
-        return perf is not None and perf >= self.AGREE_WARN_BELOW
+        if perf is None:
+            return board.performance_unarmed()
+        return perf >= self.AGREE_WARN_BELOW
+
+    def unarmed(self) -> bool:
+        """Past its warm-up (a base and 2 SMOOTH points) with its progress not beyond the noise's reach."""
+        return self.ratio is None and self.base is not None and self.n >= 2 * SMOOTH
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         self._push(step, value)

@@ -23,6 +23,7 @@ from rl.collapse import alerts as sig
 from rl.collapse import names
 from rl.collapse.alerts import ADVICE, SEVERITY_RANK, Alert
 from rl.collapse.detectors import (
+    UNARMED_PREFIX,
     ActionSaturation,
     AlphaCollapse,
     AlphaRunaway,
@@ -229,6 +230,10 @@ class Monitor:
                     self.board.perf_ratio.pop(key, None)
                 else:
                     self.board.perf_ratio[key] = det.ratio
+                if det.unarmed():
+                    self.board.latest[UNARMED_PREFIX + key] = 1.0
+                else:
+                    self.board.latest.pop(UNARMED_PREFIX + key, None)
                 self.board.crashed[key] = finding is not None
             if finding is None:
                 self._settle(det.signature, key)
