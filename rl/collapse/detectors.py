@@ -119,12 +119,6 @@ class Finding:
     evidence: dict[str, Any]
 
 
-# Board.latest holds a flag under this prefix per return or success key whose detector is past its warm-up but
-# not armed (its progress within the noise's reach), so the length rules can tell "no return logged" from "a
-# return logged that has not progressed" (a flag in the persisted latest values, as "alpha_seen" is).
-UNARMED_PREFIX = "unarmed_return:"
-
-
 @dataclass
 class Board:
     """What detectors share about the run: how far performance is below its best, the per-step reward scale."""
@@ -133,6 +127,9 @@ class Board:
         default_factory=dict
     )  # per return/success key: retained fraction of best
     crashed: dict[str, bool] = field(default_factory=dict)  # per return/success key: a crash is holding
+    # per return/success key: past its warm-up with its progress within the noise's reach (DropFromBest.unarmed),
+    # so the length rules tell "no return logged" from "a return logged that has not progressed"
+    unarmed: dict[str, bool] = field(default_factory=dict)
     latest: dict[str, float] = field(default_factory=dict)  # per canonical signal and source: latest value
     reward_per_step: float | None = None  # largest |return| / length seen
     # per leading-indicator key: [signal, onset_step, detected_step, direction (+1/-1), z, active (1/0)]
@@ -160,7 +157,7 @@ class Board:
 
     def performance_unarmed(self) -> bool:
         """Whether a return or success series is logged, past its warm-up, and has not progressed beyond its noise."""
-        return any(k.startswith(UNARMED_PREFIX) for k in self.latest)
+        return any(self.unarmed.values())
 
     def performance_crashed(self) -> bool:
         """Whether any return or success crash is holding."""

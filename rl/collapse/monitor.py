@@ -23,7 +23,6 @@ from rl.collapse import alerts as sig
 from rl.collapse import names
 from rl.collapse.alerts import ADVICE, SEVERITY_RANK, Alert
 from rl.collapse.detectors import (
-    UNARMED_PREFIX,
     ActionSaturation,
     AlphaCollapse,
     AlphaRunaway,
@@ -230,10 +229,7 @@ class Monitor:
                     self.board.perf_ratio.pop(key, None)
                 else:
                     self.board.perf_ratio[key] = det.ratio
-                if det.unarmed():
-                    self.board.latest[UNARMED_PREFIX + key] = 1.0
-                else:
-                    self.board.latest.pop(UNARMED_PREFIX + key, None)
+                self.board.unarmed[key] = det.unarmed()
                 self.board.crashed[key] = finding is not None
             if finding is None:
                 self._settle(det.signature, key)
@@ -341,6 +337,7 @@ class Monitor:
             "board": {
                 "perf_ratio": self.board.perf_ratio,
                 "crashed": self.board.crashed,
+                "unarmed": self.board.unarmed,
                 "latest": self.board.latest,
                 "reward_per_step": self.board.reward_per_step,
                 "max_abs_return": self.board.max_abs_return,
@@ -365,6 +362,7 @@ class Monitor:
         mon.board = Board(
             perf_ratio=dict(board["perf_ratio"]),
             crashed=dict(board["crashed"]),
+            unarmed=dict(board.get("unarmed", {})),
             latest=dict(board["latest"]),
             reward_per_step=board["reward_per_step"],
             leads={k: list(v) for k, v in board.get("leads", {}).items()},
