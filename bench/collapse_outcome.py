@@ -70,12 +70,13 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
     ended at least ten-fold lower; Q "diverged" when a 3-point median of |Q| after the onset passes ten times
     its largest magnitude before; non-finite when a watched series (losses, Q, alpha, …) holds a NaN or
     infinity at or after the onset. A collapse label whose signature did not happen is relabelled by outcome
-    (the MANIFEST notes say so for every such run). An intervention active from step 0 leaves no level before it: there, the entropy "collapsed" when it
-    ends below ENTROPY_PER_DIM_FLOOR nats per action dimension with alpha at most ALPHA_FALL of its largest
-    value, and Q "diverged" when a 3-point median of |Q| passes Q_BOUND_FACTOR times the reward bound
-    max|r| / (1 - gamma) (r: the largest per-step mean of the logged episodes, return / length). Where a run has
-    a truth file (its log holds only the keys its library logs itself), the rule reads the entropy, mean Q and
-    saturation from it; non-finite values are looked for in the log alone, since that is what a detector sees.
+    (the MANIFEST notes say so for every such run). An intervention active from step 0 leaves no level before
+    it: there, the entropy "collapsed" when it ends below ENTROPY_PER_DIM_FLOOR nats per action dimension with
+    alpha at most ALPHA_FALL of its largest value, and Q "diverged" when a 3-point median of |Q| passes
+    Q_BOUND_FACTOR times the reward bound max|r| / (1 - gamma) (r: the largest per-step mean of the logged
+    episodes, return / length). Where a run has a truth file (its log holds only the keys its library logs
+    itself), the rule reads the entropy, mean Q and saturation from it; non-finite values are looked for in the
+    log alone, since that is what a detector sees.
     The first held-out batch was labelled by the final-10% rule alone, which called a run whose return
     sat at the random policy's level for 30% of the run healthy; the stretch rule was added then, and every
     label was rechecked with it (the second held-out batch was labelled by it from the start). The progress
@@ -106,8 +107,10 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
         best = max(statistics.median(before[i : i + 5]) for i in range(len(before) - 4))
         values = [v for _, v in series]
         # a windowed mean logged more often than episodes end repeats itself: repeats are not noise
-        steps = [abs(b - a) for a, b in itertools.pairwise(values) if b != a]
-        least = PROGRESS_NOISE * 1.4826 * statistics.median(steps) / math.sqrt(2) if steps else 0.0
+        changes = [abs(b - a) for a, b in itertools.pairwise(values) if b != a]
+        least_progress = (
+            PROGRESS_NOISE * 1.4826 * statistics.median(changes) / math.sqrt(2) if changes else 0.0
+        )
         final = statistics.median(v for _, v in series[-max(1, len(series) // 10) :])
         # the longest stretch (fraction of the run) below a quarter of the progress made so far
         start = onset if onset < total else 0.05 * total
@@ -116,14 +119,16 @@ def outcome(entry: dict[str, Any], log_dir: Path) -> dict[str, Any]:
             step = series[i][0]
             level = statistics.median(v for _, v in series[i - 4 : i + 1])
             running = level if running is None else max(running, level)
-            low = step > start and running - base > least and (level - base) < 0.25 * (running - base)
+            low = (
+                step > start and running - base > least_progress and (level - base) < 0.25 * (running - base)
+            )
             if low and since is None:
                 since = step
             if since is not None:
                 longest = max(longest, (step - since) / total)
             if not low:
                 since = None
-        return ((final - base) / (best - base) if best - base > least else None), longest
+        return ((final - base) / (best - base) if best - base > least_progress else None), longest
 
     (out["return_retained"], out["return_low_stretch"]) = retained(names.RETURN)
     (out["episode_len_retained"], out["episode_len_low_stretch"]) = retained(names.EPISODE_LEN)
