@@ -804,20 +804,22 @@ def _ppo5(
     )
 
 
-def _cleanrl5(
+def _cleanrl(
     name: str,
+    env_id: str,
+    steps: int,
     seed: int,
     label: str = "healthy",
     signatures: tuple[str, ...] = (),
     intervention: Intervention | None = None,
     **kw: Any,
 ) -> RunSpec:
-    """A CleanRL-style SAC run on Hopper (bench/cleanrl_style_sac.py): a TensorBoard directory."""
+    """A CleanRL-style SAC run (bench/cleanrl_style_sac.py): a TensorBoard directory, a point every 250 steps."""
     return RunSpec(
         name,
         "cleanrl_sac",
-        "Hopper-v5",
-        12_000,
+        env_id,
+        steps,
         seed,
         _CLEANRL_SAC,
         label,
@@ -827,6 +829,18 @@ def _cleanrl5(
         tb=True,
         **kw,
     )
+
+
+def _cleanrl5(
+    name: str,
+    seed: int,
+    label: str = "healthy",
+    signatures: tuple[str, ...] = (),
+    intervention: Intervention | None = None,
+    **kw: Any,
+) -> RunSpec:
+    """A CleanRL-style SAC run of the fifth batch: Hopper, 12,000 steps."""
+    return _cleanrl(name, "Hopper-v5", 12_000, seed, label, signatures, intervention, **kw)
 
 
 HELDOUT_5: list[RunSpec] = [
@@ -1949,18 +1963,14 @@ HELDOUT_10_ABOUT = [
 # InvertedPendulum with its reward negated. Specified and labelled before training, with the detectors frozen at
 # 2bd1ffc.
 HELDOUT_11: list[RunSpec] = [
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_halfcheetah_high_lr_s81",
-        "cleanrl_sac",
         "HalfCheetah-v5",
         16_000,
         81,
-        _CLEANRL_SAC,
         "collapse",
         ("sac_entropy_collapse",),
         Intervention("lr", 8000, {"value": 0.05}),
-        log_every=250,
-        tb=True,
         note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log. "
         "Labelled return_crash before training and scored so; relabelled sac_entropy_collapse after the outcome "
         "rule's progress test was added (a return can only lose progress beyond twice its noise): its return never "
@@ -1968,45 +1978,33 @@ HELDOUT_11: list[RunSpec] = [
         "alpha 60-fold after the onset",
         split="heldout11",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_halfcheetah_healthy_s82",
-        "cleanrl_sac",
         "HalfCheetah-v5",
         16_000,
         82,
-        _CLEANRL_SAC,
         "healthy",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log; entropy in the truth file",
         split="heldout11",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_walker2d_tau1_lr_s81",
-        "cleanrl_sac",
         "Walker2d-v5",
         15_000,
         81,
-        _CLEANRL_SAC,
         "collapse",
         ("q_divergence", "return_crash"),
         Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
-        log_every=250,
-        tb=True,
         note="tau = 1 (no target smoothing) with a 10x learning rate for policy, critics and alpha mid-run; "
         "CleanRL-style TensorBoard log",
         split="heldout11",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_walker2d_healthy_s83",
-        "cleanrl_sac",
         "Walker2d-v5",
         15_000,
         83,
-        _CLEANRL_SAC,
         "excluded",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log, labelled healthy before training; with no intervention its return "
         "climbed from 0 to 714 and fell on its own from 60% of the run (to 126 at the end, 15% of that progress, "
         "below a quarter of it for 20% of the run), so it is neither healthy nor a collapse with a known onset, and "
@@ -2431,32 +2429,24 @@ HELDOUT_13: list[RunSpec] = [
         split="heldout13",
     ),
     _sac5("sb3_sac_pusher_healthy_s102", "Pusher-v5", 12_000, 102, default_keys=True, split="heldout13"),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_idp_healthy_s103",
-        "cleanrl_sac",
         "InvertedDoublePendulum-v5",
         16_000,
         103,
-        _CLEANRL_SAC,
         "excluded",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log. Labelled healthy before training; with no intervention its return fell "
         "to 5% of its progress by the end (the episode length with it): a collapse of its own, kept, not scored",
         split="heldout13",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_idp_high_lr_s104",
-        "cleanrl_sac",
         "InvertedDoublePendulum-v5",
         16_000,
         104,
-        _CLEANRL_SAC,
         "collapse",
         ("return_crash",),
         Intervention("lr", 8000, {"value": 0.05}),
-        log_every=250,
-        tb=True,
         note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
         split="heldout13",
     ),
@@ -2581,31 +2571,23 @@ HELDOUT_14: list[RunSpec] = [
         split="heldout14",
     ),
     _sac7("sb3_sac_swimmer_native_healthy_s111", "Swimmer-v5", 12_000, 111, "json", split="heldout14"),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_reacher_healthy_s111",
-        "cleanrl_sac",
         "Reacher-v5",
         12_000,
         111,
-        _CLEANRL_SAC,
         "healthy",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log",
         split="heldout14",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_reacher_high_lr_s112",
-        "cleanrl_sac",
         "Reacher-v5",
         12_000,
         112,
-        _CLEANRL_SAC,
         "collapse",
         ("sac_entropy_collapse",),
         Intervention("lr", 6000, {"value": 0.05}),
-        log_every=250,
-        tb=True,
         note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log. "
         "Labelled return_crash before training; the return ended at 87% of its progress (below a quarter of it "
         "for 15% of the run, the rule asks 20%) while the entropy fell 2.7 nats and alpha 140-fold: relabelled "
@@ -2704,147 +2686,107 @@ HELDOUT_14_ABOUT = [
 # mid-run, Walker2d at 50x, Pusher at tau = 1 with 10x, beside healthy runs on Pendulum, LunarLanderContinuous,
 # Pusher and Swimmer. Specified and labelled before training, with the detectors frozen at 934be7e.
 HELDOUT_15: list[RunSpec] = [
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_pendulum_healthy_s121",
-        "cleanrl_sac",
         "Pendulum-v1",
         10_000,
         121,
-        _CLEANRL_SAC,
         "healthy",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_pendulum_tau1_lr_s122",
-        "cleanrl_sac",
         "Pendulum-v1",
         10_000,
         122,
-        _CLEANRL_SAC,
         "collapse",
         ("q_divergence", "return_crash"),
         Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
-        log_every=250,
-        tb=True,
         note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_lunarcont_healthy_s121",
-        "cleanrl_sac",
         "LunarLanderContinuous-v3",
         15_000,
         121,
-        _CLEANRL_SAC,
         "healthy",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_lunarcont_low_target_entropy_s122",
-        "cleanrl_sac",
         "LunarLanderContinuous-v3",
         15_000,
         122,
-        _CLEANRL_SAC,
         "collapse",
         ("sac_entropy_collapse",),
         Intervention("target_entropy", 7500, {"value": -20.0}),
-        log_every=250,
-        tb=True,
         note="target entropy -2 -> -20 (-10 per action dimension) mid-run; CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_halfcheetah_low_target_entropy_s121",
-        "cleanrl_sac",
         "HalfCheetah-v5",
         16_000,
         121,
-        _CLEANRL_SAC,
         "collapse",
         ("sac_entropy_collapse",),
         Intervention("target_entropy", 8000, {"value": -60.0}),
-        log_every=250,
-        tb=True,
         note="target entropy -6 -> -60 (-10 per action dimension) mid-run; CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_walker2d_high_lr_s121",
-        "cleanrl_sac",
         "Walker2d-v5",
         15_000,
         121,
-        _CLEANRL_SAC,
         "collapse",
         ("return_crash",),
         Intervention("lr", 7500, {"value": 0.05}),
-        log_every=250,
-        tb=True,
         note="policy, critic and alpha learning rates 1e-3 -> 5e-2 (50x) mid-run; CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_invpendulum_tau1_lr_s121",
-        "cleanrl_sac",
         "InvertedPendulum-v5",
         10_000,
         121,
-        _CLEANRL_SAC,
         "collapse",
         ("return_crash",),
         Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
-        log_every=250,
-        tb=True,
         note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; CleanRL-style TensorBoard log. "
         "Labelled q_divergence and return_crash before training; the return fell to 7% of its progress but |Q| "
         "grew only 1.4x: return_crash alone by the outcome rule",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_pusher_healthy_s121",
-        "cleanrl_sac",
         "Pusher-v5",
         12_000,
         121,
-        _CLEANRL_SAC,
         "healthy",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_pusher_tau1_lr_s122",
-        "cleanrl_sac",
         "Pusher-v5",
         12_000,
         122,
-        _CLEANRL_SAC,
         "collapse",
         ("q_divergence", "return_crash"),
         Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
-        log_every=250,
-        tb=True,
         note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; CleanRL-style TensorBoard log",
         split="heldout15",
     ),
-    RunSpec(
+    _cleanrl(
         "cleanrl_sac_swimmer_healthy_s121",
-        "cleanrl_sac",
         "Swimmer-v5",
         12_000,
         121,
-        _CLEANRL_SAC,
         "excluded",
-        log_every=250,
-        tb=True,
         note="CleanRL-style TensorBoard log. Labelled healthy before training; with no intervention its return "
         "ended at 17% of its progress: a collapse of its own by the outcome rule, kept, not scored",
         split="heldout15",
