@@ -22,11 +22,13 @@ import timeit
 from pathlib import Path
 from typing import Any
 
+from sqlalchemy import select
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from server import collapse, ingest, nonfinite
 from server.db import Database, run_migrations
-from server.models import DetectorState, Run, utcnow
+from server.models import Alert, DetectorState, Run, utcnow
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher
 
@@ -77,6 +79,10 @@ def make_batches(n: int, steps_per_batch: int, step_every: int = 100) -> list[in
 def _value(key: str, step: int, rng: random.Random) -> float:
     if key == "losses/alpha":
         return 0.2 * math.exp(-step / 200_000) + rng.random() * 0.01
+    if key == "losses/alpha_loss":
+        # alpha x (entropy - target), as CleanRL logs it, for an entropy held near its target of -1 nats: a
+        # loss that said the entropy sat far from its target would make the tuner look broken (AlphaCollapse)
+        return 0.2 * math.exp(-step / 200_000) * rng.gauss(0, 0.1)
     if key == "losses/entropy":
         return -1.0 + rng.gauss(0, 0.1)
     if key.endswith("return"):
@@ -109,6 +115,9 @@ def run(db: Database, batches: list[ingest.Batch], *, watch: collapse.CollapseWa
         with db.read() as session:
             row = session.get(DetectorState, run_id)
             state = row.state if row is not None else {}
+            raised = session.scalars(select(Alert.signature).where(Alert.run_id == run_id)).all()
+        # a healthy run raises none: an alarmed detector does more work per point than a quiet one
+        print(f"  alerts raised: {len(raised)}" + (f" ({', '.join(sorted(set(raised)))})" if raised else ""))
         print(f"  detector state after {len(batches)} batches: {len(str(state)) / 1024:.1f} KiB (repr)")
         print("  writing it as JSON, median of 5 x 20: " + _write_times(state))
     return timings
