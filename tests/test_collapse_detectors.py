@@ -553,3 +553,31 @@ def test_a_slow_slide_is_a_crash_and_its_escalation_names_the_same_slide() -> No
     assert slides[0]["since_step"] <= 82 * STEP
     assert found[0].detected_step >= slides[0]["since_step"] + 0.25 * TOTAL
     assert slides[1] == slides[0]
+
+
+def test_the_noise_of_a_series_changes_is_the_robust_spread_of_its_distinct_changes() -> None:
+    """DropFromBest's noise scale (numpy) is exactly 1.4826 x the MAD of the changes between distinct successive
+    values over sqrt 2, as the per-element definition computes it: repeats, odd and even counts, too few."""
+    from itertools import pairwise
+
+    from rl.collapse.detectors import _change_noise, _mad_scale
+
+    def by_definition(values: list[float]) -> float:
+        changes = [b - a for a, b in pairwise(values) if b != a]
+        return _mad_scale(changes) / math.sqrt(2)
+
+    rng = np.random.default_rng(7)
+    series = [
+        [],
+        [1.0],
+        [1.0, 1.0, 1.0],
+        [1.0, 2.0],
+        [1.0, 2.0, 4.0],
+        [float(v) for v in np.repeat(rng.normal(0, 5, 64), 3)],  # a windowed mean logged thrice per episode
+        [float(v) for v in rng.normal(100, 30, 255)],
+        [float(v) for v in rng.normal(-1000, 1, 256)],
+    ]
+    for values in series:
+        pts = [[100 * i, v] for i, v in enumerate(values)]
+        assert _change_noise(pts) == by_definition(values)
+    assert _change_noise([[0, 1.0], [1, 1.0], [2, 1.0]]) == 0.0

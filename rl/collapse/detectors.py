@@ -15,6 +15,8 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+
 from rl.collapse import alerts as sig
 from rl.collapse import names
 
@@ -183,12 +185,36 @@ def _median(values: list[float]) -> float:
     return ordered[mid] if n % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
 
 
-def _mad_scale(values: list[float]) -> float:
-    """A robust standard deviation: 1.4826 x the median absolute deviation."""
+def _mad_scale(values: list[float], centre: float | None = None) -> float:
+    """A robust standard deviation: 1.4826 x the median absolute deviation (from `centre`, their median, where
+    the caller has it already)."""
     if len(values) < 2:
         return 0.0
-    m = _median(values)
+    m = _median(values) if centre is None else centre
     return 1.4826 * _median([abs(v - m) for v in values])
+
+
+def _sorted_median(ordered: np.ndarray) -> float:
+    n = ordered.size
+    mid = n // 2
+    return float(ordered[mid]) if n % 2 else 0.5 * (float(ordered[mid - 1]) + float(ordered[mid]))
+
+
+def _change_noise(pts: list[list[float]]) -> float:
+    """A series' point-to-point noise: the robust spread of its changes between successive points, over sqrt 2.
+
+    A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise, so the
+    changes are those between distinct successive values. The same figure as _mad_scale over those changes
+    (numpy sorts the few hundred of them in one call: this runs every few points of every return series)."""
+    values = np.fromiter([p[1] for p in pts], dtype=np.float64, count=len(pts))
+    changes = np.diff(values)
+    changes = changes[changes != 0.0]
+    if changes.size < 2:
+        return 0.0
+    changes.sort()
+    deviations = np.abs(changes - _sorted_median(changes))
+    deviations.sort()
+    return 1.4826 * _sorted_median(deviations) / math.sqrt(2)
 
 
 def _agreement_window(det: Detector, step: int, ctx: RunContext) -> int:
@@ -467,10 +493,7 @@ class DropFromBest(Detector):
             self.best, self.best_step = s, step
         if self.noise is None or self.n % self.NOISE_EVERY == 0:
             # The noise scale over the whole history moves slowly: refreshing it every few points is enough.
-            values = self._values()
-            # A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise.
-            diffs = [b - a for a, b in itertools.pairwise(values) if b != a]
-            self.noise = _mad_scale(diffs) / math.sqrt(2)
+            self.noise = _change_noise(self.pts)
         noise = self.noise
         if self.slide_low is None or s > self.slide_low + self.SLIDE_RISE * noise:
             self.slide_since, self.slide_low, self.slide_points = step, s, 0
@@ -755,7 +778,7 @@ class SACEntropyCollapse(_Lagged):
             before = [p[1] for p in self.pts if p[0] <= fall[1]][-3 * LAG :]
             if len(before) >= MIN_REFERENCE:
                 level = _median(before)
-                scale = max(_mad_scale(before), 0.05)
+                scale = max(_mad_scale(before, level), 0.05)
                 h = self.pts[-1][1]
                 below = h < level - self.ENTROPY_Z * scale
                 # The fast path's reading (the target dropped below the policy) is one the alpha loss can check:
@@ -800,7 +823,8 @@ class SACEntropyCollapse(_Lagged):
             return None
         half = len(window) // 2
         drift = abs(_median(window[:half]) - _median(window[half:]))
-        if drift > 0.5 * margin or _mad_scale(window) > 0.5 * margin:
+        level = _median(window)
+        if drift > 0.5 * margin or _mad_scale(window, level) > 0.5 * margin:
             return None
         # While alpha is still falling from its initial value, the entropy is meant to fall with it (early
         # learning): a level only counts as settled once alpha has settled too.
@@ -813,7 +837,7 @@ class SACEntropyCollapse(_Lagged):
         half = len(log_alpha) // 2
         if abs(_median(log_alpha[:half]) - _median(log_alpha[half:])) > math.log(1.5):
             return None
-        return _median(window)
+        return level
 
     def feed_alpha(self, step: int, value: float) -> None:
         """Record one alpha point (alpha and entropy arrive as separate series)."""
@@ -1424,7 +1448,7 @@ class LeadingShift(Detector):
         # A share that sits near 0 (PPO's clip fraction, 0 for many updates running) would get a scale of
         # nearly nothing from its own level: moves of a few points of a percent are noise in a share.
         floor = max(floor, self.SHARE_FLOOR.get(self.signal, 0.0))
-        self.scale = max(_mad_scale(ref), drift, floor)
+        self.scale = max(_mad_scale(ref, self.centre), drift, floor)
 
     def update(self, step: int, value: float, ctx: RunContext, board: Board) -> Finding | None:
         prev, self.prev_step = self.prev_step, step

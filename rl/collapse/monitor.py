@@ -59,6 +59,67 @@ LEADING: dict[str, bool] = {
 }
 
 
+class _Route:
+    """What one key's points go to, worked out at its first point (the run context is fixed for a Monitor).
+
+    `runs` holds the (detector name, factory) pairs of a signal whose detectors never change; None where they
+    depend on what else the run has logged so far (`Monitor._changing_runs` works them out at every point)."""
+
+    __slots__ = ("latest", "lead", "performance", "reward_source", "runs", "throughput")
+
+    def __init__(self) -> None:
+        self.latest = ""  # the Board.latest entry this key's points update
+        self.lead: tuple[str, Any] | None = (
+            None  # its LeadingShift's name and factory, for a leading indicator
+        )
+        self.runs: list[tuple[str, Any]] | None = []
+        self.performance = False  # a return or success series: its DropFromBest informs the Board
+        self.reward_source: str | None = None  # the source whose reward scale its points update
+        self.throughput = False  # a logged throughput: the wall-time clock is not needed
+
+    @classmethod
+    def of(cls, key: str, signal: names.Signal, ctx: RunContext) -> _Route:
+        route = cls()
+        route.latest = f"{signal.name}:{signal.source}"
+        log = LEADING.get(signal.name)
+        if log is not None:
+            route.lead = (f"lead:{key}", lambda: LeadingShift(key, signal.name, log=log))
+        # training episodes end under the policy that played them (eval ones are played at the step logged)
+        lag = signal.source if signal.source == "train" else None
+        if signal.name == names.RETURN:
+            route.runs = [(f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH, lag_source=lag))]
+            route.performance = True
+            route.reward_source = signal.source
+        elif signal.name == names.SUCCESS:
+            route.runs = [
+                (f"success:{key}", lambda: DropFromBest(key, sig.SUCCESS_CRASH, floor=0.0, min_gain=0.2))
+            ]
+            route.performance = True
+        elif signal.name == names.EPISODE_LEN:
+            route.reward_source = signal.source
+            if ctx.terminates_on_failure is not False:
+                route.runs = [
+                    (
+                        f"eplen:{key}",
+                        lambda: DropFromBest(
+                            key, sig.EPISODE_LENGTH_CRASH, min_growth_ratio=1.5, lag_source=lag
+                        ),
+                    )
+                ]
+        elif signal.name == names.Q_VALUE:
+            route.runs = [(f"q:{key}", lambda: QDivergence(key))]
+        elif signal.name == names.CRITIC_LOSS:
+            route.runs = [(f"qloss:{key}", lambda: CriticLossExplosion(key))]
+        elif signal.name == names.SATURATION:
+            route.runs = [(f"saturation:{key}", lambda: ActionSaturation(key))]
+        elif signal.name == names.THROUGHPUT:
+            route.throughput = True
+            route.runs = [(f"throughput:{key}", lambda: ThroughputDrop(key, cumulative=signal.cumulative))]
+        elif signal.name in (names.ALPHA, names.ENTROPY, names.ALPHA_LOSS, names.ACTOR_LOSS):
+            route.runs = None
+        return route
+
+
 class Monitor:
     """Feeds one run's metric points to its collapse detectors and turns their findings into alerts."""
 
@@ -83,6 +144,7 @@ class Monitor:
         self.clock_prev: list[float] | None = None
         # derived from the above, never saved: per-key lookups that would otherwise run on every point
         self._watched: dict[str, bool] = {}
+        self._routes: dict[str, _Route] = {}
         self._rate_logged = False
         self._value = math.nan  # the point being fed, named in the evidence of what it raises
 
@@ -93,9 +155,9 @@ class Monitor:
         """Take one point and return the alerts it raises (usually none); None (JSON null) is a NaN."""
         if not isinstance(key, str) or not key:
             raise ValueError(f"metric key must be a non-empty string, got {key!r}")
-        if isinstance(step, bool) or not isinstance(step, int):
+        if type(step) is not int and (isinstance(step, bool) or not isinstance(step, int)):
             raise ValueError(f"{key}: step must be an integer, got {step!r}")
-        x = _as_float(key, value)
+        x = value if type(value) is float else _as_float(key, value)
         last = self.last_step.get(key)
         if last is not None and step <= last:
             return []
@@ -112,7 +174,7 @@ class Monitor:
                 )
                 out += self._report(sig.NON_FINITE, key, step, finding)
             return out
-        if watched:
+        if watched and self.episodes:
             self._settle(sig.NON_FINITE, key)
         signal = names.signal_for(key)
         if signal is not None:
@@ -145,38 +207,45 @@ class Monitor:
 
     def _route(self, key: str, signal: names.Signal, step: int, x: float) -> list[Alert]:
         ctx = self.context
-        out: list[Alert] = []
-        runs: list[tuple[str, Any]] = []
-        self.board.latest[f"{signal.name}:{signal.source}"] = x
-        log = LEADING.get(signal.name)
-        if log is not None:
+        board = self.board
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = _Route.of(key, signal, ctx)
+        board.latest[route.latest] = x
+        if route.lead is not None:
             # first, so the detectors fed this same point see the shift it completes
-            lead = self._detector(f"lead:{key}", lambda: LeadingShift(key, signal.name, log=log))
-            lead.update(step, x, ctx, self.board)
-        if signal.name == names.RETURN:
-            # training episodes end under the policy that played them (eval ones are played at the step logged)
-            lag = signal.source if signal.source == "train" else None
-            runs.append((f"return:{key}", lambda: DropFromBest(key, sig.RETURN_CRASH, lag_source=lag)))
-            self._reward_scale(signal.source)
-        elif signal.name == names.SUCCESS:
-            runs.append(
-                (f"success:{key}", lambda: DropFromBest(key, sig.SUCCESS_CRASH, floor=0.0, min_gain=0.2))
-            )
-        elif signal.name == names.EPISODE_LEN:
-            self._reward_scale(signal.source)
-            if ctx.terminates_on_failure is not False:
-                runs.append(
-                    (
-                        f"eplen:{key}",
-                        lambda: DropFromBest(
-                            key,
-                            sig.EPISODE_LENGTH_CRASH,
-                            min_growth_ratio=1.5,
-                            lag_source=signal.source if signal.source == "train" else None,
-                        ),
-                    )
-                )
-        elif signal.name == names.ALPHA:
+            lead = self.detectors.get(route.lead[0]) or self._detector(*route.lead)
+            lead.update(step, x, ctx, board)
+        if route.reward_source is not None:
+            self._reward_scale(route.reward_source)
+        if route.throughput:
+            self._rate_logged = True
+        runs = route.runs if route.runs is not None else self._changing_runs(key, signal, step, x)
+        out: list[Alert] = []
+        for name, factory in runs:
+            det = self.detectors.get(name) or self._detector(name, factory)
+            finding = det.update(step, x, ctx, board)
+            if route.performance:
+                assert isinstance(det, DropFromBest)
+                if det.ratio is None:
+                    board.perf_ratio.pop(key, None)
+                else:
+                    board.perf_ratio[key] = det.ratio
+                board.unarmed[key] = det.unarmed()
+                board.crashed[key] = finding is not None
+            if finding is None:
+                if self.episodes:
+                    self._settle(det.signature, key)
+            elif self._enabled(det.signature):
+                out += self._report(det.signature, key, step, finding)
+        return out
+
+    def _changing_runs(self, key: str, signal: names.Signal, step: int, x: float) -> list[tuple[str, Any]]:
+        """The detectors of a signal whose reading depends on what else the run has logged so far (alpha and
+        its loss, the entropy, the actor loss), after feeding what those carry to the detectors they inform."""
+        ctx = self.context
+        runs: list[tuple[str, Any]] = []
+        if signal.name == names.ALPHA:
             if ctx.algo != "ppo":
                 runs.append((f"alpha:{key}", lambda: AlphaRunaway(key)))
                 runs.append((f"alpha_collapse:{key}", lambda: AlphaCollapse(key)))
@@ -205,8 +274,6 @@ class Monitor:
                         det.feed_gap(step, x, form)
                         if det.gap is not None and det.gap[0] == step:
                             self.board.target_gap = [step, -det.gap[1]]
-        elif signal.name == names.Q_VALUE:
-            runs.append((f"q:{key}", lambda: QDivergence(key)))
         elif signal.name == names.ACTOR_LOSS:
             # alpha log pi - Q: read as |Q| for SAC only (a PPO policy loss is another quantity), and only while
             # Q itself is not logged (Q's own detector is the better reading, and one is enough per point)
@@ -214,28 +281,7 @@ class Monitor:
                 self.detectors.pop(f"q:{key}", None)
             elif ctx.algo == "sac" or (ctx.algo is None and "alpha_seen" in self.board.latest):
                 runs.append((f"q:{key}", lambda: QDivergence(key)))
-        elif signal.name == names.CRITIC_LOSS:
-            runs.append((f"qloss:{key}", lambda: CriticLossExplosion(key)))
-        elif signal.name == names.SATURATION:
-            runs.append((f"saturation:{key}", lambda: ActionSaturation(key)))
-        elif signal.name == names.THROUGHPUT:
-            self._rate_logged = True
-            runs.append((f"throughput:{key}", lambda: ThroughputDrop(key, cumulative=signal.cumulative)))
-        for name, factory in runs:
-            det = self._detector(name, factory)
-            finding = det.update(step, x, ctx, self.board)
-            if isinstance(det, DropFromBest) and det.signature in (sig.RETURN_CRASH, sig.SUCCESS_CRASH):
-                if det.ratio is None:
-                    self.board.perf_ratio.pop(key, None)
-                else:
-                    self.board.perf_ratio[key] = det.ratio
-                self.board.unarmed[key] = det.unarmed()
-                self.board.crashed[key] = finding is not None
-            if finding is None:
-                self._settle(det.signature, key)
-            elif self._enabled(det.signature):
-                out += self._report(det.signature, key, step, finding)
-        return out
+        return runs
 
     def _backfill_alpha(self, det: Detector) -> None:
         for other in self.detectors.values():
