@@ -2808,6 +2808,162 @@ HELDOUT_15_ABOUT = [
 ]
 
 
+
+# The sixteenth held-out batch: Stable-Baselines3 runs, most of them hard negatives (interventions that end after
+# a tenth of the run or less, on envs and kinds the twelfth batch lacked: SAC at a 10x learning rate on
+# InvertedDoublePendulum, its reward negated on Reacher, tau = 1 on LunarLanderContinuous, its target entropy at
+# -10 per dimension on Hopper; PPO at 10x on Acrobot and 30x on Hopper, its reward negated on CartPole), beside
+# collapses that stay (PPO on LunarLander with its reward negated; SAC on InvertedPendulum with its target entropy
+# at -10 from step 0; SAC on Walker2d with one NaN reward) and healthy SAC on HalfCheetah and PPO on
+# InvertedPendulum. Specified and labelled before training, with the detectors frozen at 6b5abab (the alerts of
+# e0f0b05, which no batch has been scored with yet).
+HELDOUT_16: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_idp_lr_transient_s131",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        131,
+        intervention=Intervention("lr", 8000, {"value": 1e-2, "until": 9600}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) for actor, critic and alpha from 8,000 to 9,600, then back: a hard "
+        "negative, labelled healthy before training; SB3's default keys",
+        split="heldout16",
+    ),
+    _sac5(
+        "sb3_sac_reacher_reward_flip_transient_s131",
+        "Reacher-v5",
+        12_000,
+        131,
+        intervention=Intervention("reward_scale", 6000, {"value": -1.0, "until": 6600}),
+        default_keys=True,
+        note="reward negated from 6,000 to 6,600 (a twentieth of the run), then restored; the buffer keeps the "
+        "negated transitions: a hard negative, labelled healthy before training; the logged return is the original",
+        split="heldout16",
+    ),
+    _sac5(
+        "sb3_sac_lunarcont_tau1_transient_s131",
+        "LunarLanderContinuous-v3",
+        15_000,
+        131,
+        intervention=Intervention("tau", 7500, {"value": 1.0, "until": 8250}),
+        default_keys=True,
+        note="tau 0.005 -> 1 (no target smoothing) from 7,500 to 8,250, then back: a hard negative, labelled "
+        "healthy before training; SB3's default keys",
+        split="heldout16",
+    ),
+    _sac5(
+        "sb3_sac_hopper_target_entropy_transient_s131",
+        "Hopper-v5",
+        12_000,
+        131,
+        intervention=Intervention("target_entropy", 6000, {"value": -30.0, "until": 7200}),
+        note="target entropy -3 -> -30 (-10 per action dimension) from 6,000 to 7,200, then back: a hard "
+        "negative, labelled healthy before training; the harness's diagnostics (entropy, Q) in the log",
+        split="heldout16",
+    ),
+    _sac7("sb3_sac_halfcheetah_native_healthy_s131", "HalfCheetah-v5", 16_000, 131, "csv", split="heldout16"),
+    _sac7(
+        "sb3_sac_invpendulum_native_low_target_entropy_s131",
+        "InvertedPendulum-v5",
+        10_000,
+        131,
+        "json",
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 0, {"value": -10.0}),
+        hparams=_SAC_INVPEND,
+        note="target entropy -1 -> -10 from step 0 (no healthy stretch to compare with); SB3's JSON writer",
+        split="heldout16",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_nan_reward_s131",
+        "Walker2d-v5",
+        15_000,
+        131,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 7500),
+        csv=True,
+        default_keys=True,
+        note="the environment returns one NaN reward; it poisons the critic through the replay buffer; CSV points "
+        "with non-finite values spelled nan/inf; SB3's default keys",
+        split="heldout16",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_lr_transient_s131",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        131,
+        "csv",
+        intervention=Intervention("lr", 75_000, {"value": 1e-2, "until": 90_000}),
+        note="learning rate 1e-3 -> 1e-2 (10x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout16",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_lr_transient_s131",
+        "Hopper-v5",
+        150_000,
+        _PPO_HOPPER,
+        131,
+        "json",
+        intervention=Intervention("lr", 75_000, {"value": 9e-3, "until": 90_000}),
+        note="learning rate 3e-4 -> 9e-3 (30x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
+        "before training",
+        split="heldout16",
+    ),
+    _ppo7(
+        "sb3_ppo_cartpole_native_reward_flip_transient_s131",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        131,
+        "json",
+        intervention=Intervention("reward_scale", 50_000, {"value": -1.0, "until": 55_000}),
+        note="reward negated from 50,000 to 55,000 (a twentieth of the run), then restored: a hard negative, "
+        "labelled healthy before training; the logged return is the original",
+        split="heldout16",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_reward_flip_s131",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        131,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (crashing pays); the logged return is the original",
+        split="heldout16",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_native_healthy_s131",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        131,
+        "csv",
+        split="heldout16",
+    ),
+]
+RUNS += HELDOUT_16
+
+HELDOUT_16_ABOUT = [
+    "Stable-Baselines3 runs, most of them hard negatives labelled healthy before training: interventions that end "
+    "after a tenth of the run or less (`until`) on envs and kinds the twelfth batch lacked: SAC at a 10x learning "
+    "rate on InvertedDoublePendulum-v5, its reward negated for a twentieth of the run on Reacher-v5, tau = 1 on "
+    "LunarLanderContinuous-v3 (SB3's default keys), its target entropy at -10 per action dimension on Hopper-v5 "
+    "(the harness's diagnostics); PPO at a 10x learning rate on Acrobot-v1 and 30x on Hopper-v5, its reward "
+    "negated for a twentieth of the run on CartPole-v1 (SB3's own writers).",
+    "Beside them: collapses that stay (PPO on LunarLander-v3 with its reward negated; SAC on InvertedPendulum-v5 "
+    "with its target entropy at -10 from step 0, SB3's JSON writer; SAC on Walker2d-v5 with one NaN reward, CSV "
+    "points), healthy SAC on HalfCheetah-v5 and PPO on InvertedPendulum-v5.",
+    "Specified and labelled before training, with the detectors frozen at 6b5abab (the alerts of e0f0b05, which "
+    "no batch had been scored with).",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,
