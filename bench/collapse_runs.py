@@ -2808,7 +2808,6 @@ HELDOUT_15_ABOUT = [
 ]
 
 
-
 # The sixteenth held-out batch: Stable-Baselines3 runs, most of them hard negatives (interventions that end after
 # a tenth of the run or less, on envs and kinds the twelfth batch lacked: SAC at a 10x learning rate on
 # InvertedDoublePendulum, its reward negated on Reacher, tau = 1 on LunarLanderContinuous, its target entropy at
