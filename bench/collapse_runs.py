@@ -2867,11 +2867,14 @@ HELDOUT_16: list[RunSpec] = [
         10_000,
         131,
         "json",
-        "collapse",
-        ("sac_entropy_collapse",),
+        "healthy",
+        (),
         Intervention("target_entropy", 0, {"value": -10.0}),
         hparams=_SAC_INVPEND,
-        note="target entropy -1 -> -10 from step 0 (no healthy stretch to compare with); SB3's JSON writer",
+        note="target entropy -1 -> -10 from step 0 (no healthy stretch to compare with); SB3's JSON writer. "
+        "Labelled sac_entropy_collapse before training; alpha fell 6,000-fold (0.97 to 1.6e-4, still falling) but "
+        "the entropy ended at -3.95 nats per action dimension (the rule asks below -4) while the return rose from "
+        "5 to 86: healthy by the outcome rule",
         split="heldout16",
     ),
     _sac5(
@@ -2907,9 +2910,13 @@ HELDOUT_16: list[RunSpec] = [
         _PPO_HOPPER,
         131,
         "json",
-        intervention=Intervention("lr", 75_000, {"value": 9e-3, "until": 90_000}),
-        note="learning rate 3e-4 -> 9e-3 (30x) from 75,000 to 90,000, then back: a hard negative, labelled healthy "
-        "before training",
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("lr", 75_000, {"value": 9e-3, "until": 90_000}),
+        note="learning rate 3e-4 -> 9e-3 (30x) from 75,000 to 90,000, then back, labelled healthy (a hard "
+        "negative) before training; the 100-episode mean return fell from 226 to 3 (the untrained policy's was 13) "
+        "and its episodes from 106 steps to 8, and neither came back: relabelled return_crash and "
+        "episode_length_crash by the outcome rule",
         split="heldout16",
     ),
     _ppo7(
