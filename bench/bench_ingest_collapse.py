@@ -1,9 +1,11 @@
 """What collapse detection adds to metric ingest: store_batch with and without the collapse watch as its after-store hook.
 
 Each batch is what a SAC trainer sends: every detector-watched key (losses, alpha, entropy, Q, saturation,
-returns, episode lengths, throughput) at each logged step, plus a few keys no detector reads. Prints the
-microseconds per batch and per point with the listener off and on, the stored detector state's size, and
-how long writing it as JSON takes.
+returns, episode lengths, throughput) at each logged step, plus a few keys no detector reads, for a healthy
+run. Each batch is stored into two runs, one watched and one not, back to back, so both timings of a batch see
+the machine in the same state; prints the microseconds per batch and per point of each, the median of each
+batch's difference (wall and CPU time), the stored detector state's size, and how long writing it as JSON
+takes.
 
     .venv/bin/python bench/bench_ingest_collapse.py [--batches 200] [--steps-per-batch 50]
 """
@@ -96,30 +98,43 @@ def _value(key: str, step: int, rng: random.Random) -> float:
     return 1.0 + rng.random()
 
 
-def run(db: Database, batches: list[ingest.Batch], *, watch: collapse.CollapseWatch | None) -> list[float]:
-    """Seconds per store_batch call (each in its own write transaction, as the endpoint does)."""
+def _new_run(db: Database, name: str) -> int:
     with db.write() as session:
-        run_row = Run(project="bench", name="bench", source="sdk", config={}, created_at=utcnow())
+        run_row = Run(project="bench", name=name, source="sdk", config={}, created_at=utcnow())
         session.add(run_row)
         session.flush()
-        run_id = run_row.id
-    timings = []
-    for b in batches:
-        t0 = time.perf_counter()
-        with db.write() as session:
-            ingest.store_batch(
-                session, run_id=run_id, batch=b, after_store=[watch.on_ingest] if watch is not None else []
-            )
-        timings.append(time.perf_counter() - t0)
-    if watch is not None:
-        with db.read() as session:
-            row = session.get(DetectorState, run_id)
-            state = row.state if row is not None else {}
-            raised = session.scalars(select(Alert.signature).where(Alert.run_id == run_id)).all()
-        # a healthy run raises none: an alarmed detector does more work per point than a quiet one
-        print(f"  alerts raised: {len(raised)}" + (f" ({', '.join(sorted(set(raised)))})" if raised else ""))
-        print(f"  detector state after {len(batches)} batches: {len(str(state)) / 1024:.1f} KiB (repr)")
-        print("  writing it as JSON, median of 5 x 20: " + _write_times(state))
+        return run_row.id
+
+
+def run(
+    db: Database, batches: list[ingest.Batch], watch: collapse.CollapseWatch
+) -> dict[str, dict[str, list[float]]]:
+    """Each batch stored twice, into a run without the collapse watch and into one with it, one after the other
+    (in turn which goes first), each in its own write transaction as the endpoint does: the two timings of a
+    batch see the same machine, so a machine that speeds up or slows down between batches moves both.
+
+    Returns wall and CPU seconds per store_batch call: {"plain" | "watched": {"wall" | "cpu": [...]}}."""
+    plain, watched = _new_run(db, "plain"), _new_run(db, "watched")
+    hooks = {plain: [], watched: [watch.on_ingest]}
+    timings: dict[str, dict[str, list[float]]] = {
+        name: {"wall": [], "cpu": []} for name in ("plain", "watched")
+    }
+    for i, b in enumerate(batches):
+        for run_id in (plain, watched) if i % 2 == 0 else (watched, plain):
+            t0, c0 = time.perf_counter(), time.process_time()
+            with db.write() as session:
+                ingest.store_batch(session, run_id=run_id, batch=b, after_store=hooks[run_id])
+            name = "plain" if run_id == plain else "watched"
+            timings[name]["wall"].append(time.perf_counter() - t0)
+            timings[name]["cpu"].append(time.process_time() - c0)
+    with db.read() as session:
+        row = session.get(DetectorState, watched)
+        state = row.state if row is not None else {}
+        raised = session.scalars(select(Alert.signature).where(Alert.run_id == watched)).all()
+    # a healthy run raises none: an alarmed detector does more work per point than a quiet one
+    print(f"  alerts raised: {len(raised)}" + (f" ({', '.join(sorted(set(raised)))})" if raised else ""))
+    print(f"  detector state after {len(batches)} batches: {len(str(state)) / 1024:.1f} KiB (repr)")
+    print("  writing it as JSON, median of 5 x 20: " + _write_times(state))
     return timings
 
 
@@ -149,20 +164,24 @@ def main() -> int:
         print(
             f"{len(batches)} batches of {points} points ({len(WATCHED)} watched + {len(UNWATCHED)} other keys)"
         )
-        results = {}
-        for label, watch in (
-            ("ingest only", False),
-            ("ingest + detectors", True),
-            ("ingest only (again)", False),
-        ):
-            timings = run(db, batches, watch=watcher if watch else None)
-            med = statistics.median(timings)
-            results[label] = med
-            print(f"  {label:22s} median {med * 1e6:8.0f} us/batch  {med * 1e6 / points:6.2f} us/point")
-        base = (results["ingest only"] + results["ingest only (again)"]) / 2
-        extra = results["ingest + detectors"] - base
+        timings = run(db, batches, watcher)
+        for name, label in (("plain", "ingest only"), ("watched", "ingest + detectors")):
+            wall, cpu = (statistics.median(timings[name][k]) for k in ("wall", "cpu"))
+            print(
+                f"  {label:20s} median {wall * 1e6:8.0f} us/batch  {wall * 1e6 / points:6.2f} us/point"
+                f"  (CPU {cpu * 1e6 / points:6.2f})"
+            )
+        extra = {
+            k: statistics.median(
+                w - p for w, p in zip(timings["watched"][k], timings["plain"][k], strict=True)
+            )
+            for k in ("wall", "cpu")
+        }
+        share = extra["wall"] / statistics.median(timings["plain"]["wall"])
         print(
-            f"detectors add {extra * 1e6:.0f} us/batch = {extra * 1e6 / points:.2f} us/point ({extra / base:+.0%})"
+            f"detectors add {extra['wall'] * 1e6:.0f} us/batch = {extra['wall'] * 1e6 / points:.2f} us/point "
+            f"({share:+.0%}); CPU {extra['cpu'] * 1e6 / points:.2f} us/point "
+            "(medians of each batch's difference)"
         )
         db.dispose()
     return 0
