@@ -77,6 +77,7 @@ SPLITS = (
     "heldout14",
     "heldout15",
     "heldout16",
+    "heldout17",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -90,7 +91,14 @@ SPLITS = (
 # and slowest finds (LunarLanderContinuous SAC returns of little progress) were looked at for the weaker arming
 # and the under rule; heldout15 when its false alarm (a healthy LunarLanderContinuous run's episode length,
 # with its return unarmed) was looked at for the length rules' unarmed-return agreement.
-NOT_YET_LOOKED_AT: tuple[str, ...] = ("heldout11", "heldout12", "heldout13", "heldout14", "heldout16")
+NOT_YET_LOOKED_AT: tuple[str, ...] = (
+    "heldout11",
+    "heldout12",
+    "heldout13",
+    "heldout14",
+    "heldout16",
+    "heldout17",
+)
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 
 

@@ -2970,6 +2970,126 @@ HELDOUT_16_ABOUT = [
     "no batch had been scored with).",
 ]
 
+
+# The seventeenth held-out batch: a mix like the runs users bring (healthy runs, hard negatives whose intervention
+# ends after a twentieth or a tenth of the run, collapses that stay) of Stable-Baselines3 SAC and PPO on
+# classic-control and MuJoCo tasks, logged by the harness's callback (5- and 20-episode means) or with SB3's
+# default keys. Specified and labelled before training, with the detectors frozen at 6b5abab (as for the
+# sixteenth).
+HELDOUT_17: list[RunSpec] = [
+    _sac5("sb3_sac_hopper_healthy_s141", "Hopper-v5", 12_000, 141, split="heldout17"),
+    _sac5("sb3_sac_walker2d_healthy_s141", "Walker2d-v5", 15_000, 141, default_keys=True, split="heldout17"),
+    _ppo5("sb3_ppo_acrobot_healthy_s141", "Acrobot-v1", _PPO_ACROBOT, 141, split="heldout17"),
+    _ppo5("sb3_ppo_cartpole_healthy_s141", "CartPole-v1", _PPO_CARTPOLE, 141, split="heldout17"),
+    RunSpec(
+        "sb3_sac_pendulum_lr_transient_s141",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        141,
+        _SAC_PENDULUM,
+        "healthy",
+        intervention=Intervention("lr", 5000, {"value": 1e-2, "until": 5500}),
+        note="learning rate 1e-3 -> 1e-2 (10x) for actor, critic and alpha from 5,000 to 5,500, then back: a hard "
+        "negative, labelled healthy before training",
+        split="heldout17",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_reward_flip_transient_s141",
+        "sac",
+        "InvertedPendulum-v5",
+        10_000,
+        141,
+        _SAC_INVPEND,
+        "healthy",
+        intervention=Intervention("reward_scale", 5000, {"value": -1.0, "until": 5500}),
+        note="reward negated from 5,000 to 5,500 (a twentieth of the run), then restored; the buffer keeps the "
+        "negated transitions: a hard negative, labelled healthy before training; the logged return is the original",
+        split="heldout17",
+    ),
+    _ppo5(
+        "sb3_ppo_lunarlander_lr_transient_s141",
+        "LunarLander-v3",
+        _PPO_LUNAR,
+        141,
+        intervention=Intervention("lr", 75_000, {"value": 1e-2, "until": 82_500}),
+        note="learning rate 1e-3 -> 1e-2 (10x) from 75,000 to 82,500 (a twentieth of the run), then back: a hard "
+        "negative, labelled healthy before training",
+        split="heldout17",
+    ),
+    _ppo5(
+        "sb3_ppo_hopper_reward_flip_transient_s141",
+        "Hopper-v5",
+        _PPO_HOPPER,
+        141,
+        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
+        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then restored: a hard negative, "
+        "labelled healthy before training; the logged return is the original",
+        split="heldout17",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_reward_flip_s141",
+        "HalfCheetah-v5",
+        16_000,
+        141,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 8000, {"value": -1.0}),
+        default_keys=True,
+        note="reward negated mid-run (running backwards pays); the logged return is the original; SB3's default "
+        "keys",
+        split="heldout17",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_tau1_lr_s141",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        141,
+        _SAC_PENDULUM,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        intervention=Intervention("tau", 5000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        split="heldout17",
+    ),
+    _ppo5(
+        "sb3_ppo_acrobot_reward_flip_s141",
+        "Acrobot-v1",
+        _PPO_ACROBOT,
+        141,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (hanging down pays); the logged return is the original",
+        split="heldout17",
+    ),
+    _ppo5(
+        "sb3_ppo_invpendulum_high_lr_s141",
+        "InvertedPendulum-v5",
+        _PPO_HOPPER,
+        141,
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout17",
+    ),
+]
+RUNS += HELDOUT_17
+
+HELDOUT_17_ABOUT = [
+    "A mix like the runs users bring, of Stable-Baselines3 SAC and PPO on classic-control and MuJoCo tasks (the "
+    "harness's callback, 5-episode means for SAC and 20-episode means for PPO, or SB3's default keys): healthy "
+    "SAC on Hopper-v5 and Walker2d-v5, PPO on Acrobot-v1 and CartPole-v1; hard negatives labelled healthy before "
+    "training (SAC at a 10x learning rate on Pendulum-v1 and its reward negated on InvertedPendulum-v5, PPO at "
+    "10x on LunarLander-v3 and its reward negated on Hopper-v5, each for a twentieth of the run); collapses that "
+    "stay (SAC on HalfCheetah-v5 with its reward negated, on Pendulum-v1 at tau = 1 with 10x; PPO on Acrobot-v1 "
+    "with its reward negated, on InvertedPendulum-v5 at 50x).",
+    "Specified and labelled before training, with the detectors frozen at 6b5abab (as for the sixteenth batch), "
+    "and labelled by the outcome rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,
