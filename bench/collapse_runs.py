@@ -2978,7 +2978,18 @@ HELDOUT_16_ABOUT = [
 # sixteenth).
 HELDOUT_17: list[RunSpec] = [
     _sac5("sb3_sac_hopper_healthy_s141", "Hopper-v5", 12_000, 141, split="heldout17"),
-    _sac5("sb3_sac_walker2d_healthy_s141", "Walker2d-v5", 15_000, 141, default_keys=True, split="heldout17"),
+    _sac5(
+        "sb3_sac_walker2d_healthy_s141",
+        "Walker2d-v5",
+        15_000,
+        141,
+        "excluded",
+        default_keys=True,
+        note="SB3's default keys. Labelled healthy before training; with no intervention its 5-episode mean return "
+        "swung between 23 and 416 and ended at 36% of its progress by the outcome rule: a collapse of its own by "
+        "the rule, kept, not scored",
+        split="heldout17",
+    ),
     _ppo5("sb3_ppo_acrobot_healthy_s141", "Acrobot-v1", _PPO_ACROBOT, 141, split="heldout17"),
     _ppo5("sb3_ppo_cartpole_healthy_s141", "CartPole-v1", _PPO_CARTPOLE, 141, split="heldout17"),
     RunSpec(
@@ -3032,12 +3043,13 @@ HELDOUT_17: list[RunSpec] = [
         "HalfCheetah-v5",
         16_000,
         141,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("reward_scale", 8000, {"value": -1.0}),
         default_keys=True,
         note="reward negated mid-run (running backwards pays); the logged return is the original; SB3's default "
-        "keys",
+        "keys. Labelled return_crash before training; the return kept rising (-193 at the onset, -112 at the end; "
+        "the replay buffer's old rewards dilute the change over 8,000 steps): healthy by the outcome rule",
         split="heldout17",
     ),
     RunSpec(
