@@ -69,9 +69,8 @@ class _Route:
 
     def __init__(self) -> None:
         self.latest = ""  # the Board.latest entry this key's points update
-        self.lead: tuple[str, Any] | None = (
-            None  # its LeadingShift's name and factory, for a leading indicator
-        )
+        # its LeadingShift's name and factory, for a leading indicator
+        self.lead: tuple[str, Any] | None = None
         self.runs: list[tuple[str, Any]] | None = []
         self.performance = False  # a return or success series: its DropFromBest informs the Board
         self.reward_source: str | None = None  # the source whose reward scale its points update
