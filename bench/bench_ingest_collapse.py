@@ -13,6 +13,7 @@ takes.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import random
@@ -21,6 +22,7 @@ import sys
 import tempfile
 import time
 import timeit
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +30,8 @@ from sqlalchemy import select
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from server import collapse, ingest, nonfinite
-from server.db import Database, run_migrations
+from server import collapse, ingest
+from server.db import SQLITE_JSON_WRITER, Database, run_migrations
 from server.models import Alert, DetectorState, Run, utcnow
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher
@@ -114,19 +116,17 @@ def run(
     batch see the same machine, so a machine that speeds up or slows down between batches moves both.
 
     Returns wall and CPU seconds per store_batch call: {"plain" | "watched": {"wall" | "cpu": [...]}}."""
-    plain, watched = _new_run(db, "plain"), _new_run(db, "watched")
-    hooks = {plain: [], watched: [watch.on_ingest]}
-    timings: dict[str, dict[str, list[float]]] = {
-        name: {"wall": [], "cpu": []} for name in ("plain", "watched")
-    }
+    runs = {"plain": (_new_run(db, "plain"), []), "watched": (_new_run(db, "watched"), [watch.on_ingest])}
+    timings: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": []} for name in runs}
     for i, b in enumerate(batches):
-        for run_id in (plain, watched) if i % 2 == 0 else (watched, plain):
+        for name in ("plain", "watched") if i % 2 == 0 else ("watched", "plain"):
+            run_id, hooks = runs[name]
             t0, c0 = time.perf_counter(), time.process_time()
             with db.write() as session:
-                ingest.store_batch(session, run_id=run_id, batch=b, after_store=hooks[run_id])
-            name = "plain" if run_id == plain else "watched"
+                ingest.store_batch(session, run_id=run_id, batch=b, after_store=hooks)
             timings[name]["wall"].append(time.perf_counter() - t0)
             timings[name]["cpu"].append(time.process_time() - c0)
+    watched = runs["watched"][0]
     with db.read() as session:
         row = session.get(DetectorState, watched)
         state = row.state if row is not None else {}
@@ -139,11 +139,14 @@ def run(
 
 
 def _write_times(state: dict[str, Any]) -> str:
-    """The database's JSON writer on the stored state, against the standard library's."""
-    writers = {"the database's writer": nonfinite.fast_writer(json.dumps), "json.dumps": json.dumps}
+    """The database's JSON writer (SQLite's) on the stored state, against the standard library's."""
+    writers: dict[str, Callable[[Any], str]] = {
+        "the database's writer": SQLITE_JSON_WRITER,
+        "json.dumps": json.dumps,
+    }
     out = []
     for name, write in writers.items():
-        runs = [timeit.timeit(lambda w=write: w(state), number=20) / 20 for _ in range(5)]
+        runs = [timeit.timeit(functools.partial(write, state), number=20) / 20 for _ in range(5)]
         out.append(f"{name} {statistics.median(runs) * 1e3:.2f} ms")
     return ", ".join(out)
 

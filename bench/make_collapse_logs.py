@@ -147,6 +147,98 @@ def _log_format(entry: dict[str, Any]) -> str:
     return what + (f" + truth file {entry['truth_file']}" if entry.get("truth_file") else "")
 
 
+# The later held-out batches in MANIFEST.md: each one's heading (as its lines) and its spec's description.
+BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
+    (
+        ("The fifth held-out batch (heldout5): families the set lacked, made by other generators:",),
+        HELDOUT_5_ABOUT,
+    ),
+    (
+        (
+            "The sixth held-out batch (heldout6): SB3 runs logged by SB3's own writers, as its users' runs are:",
+        ),
+        HELDOUT_6_ABOUT,
+    ),
+    (
+        (
+            "The seventh held-out batch (heldout7): longer SB3 runs logged by SB3's own writers, new families, two",
+            "CleanRL-style runs:",
+        ),
+        HELDOUT_7_ABOUT,
+    ),
+    (
+        (
+            "The eighth held-out batch (heldout8): the seventh batch's untrained runs, and more SB3 PPO logged by SB3's",
+            "own writers:",
+        ),
+        HELDOUT_8_ABOUT,
+    ),
+    (
+        (
+            "The ninth held-out batch (heldout9): SAC on MuJoCo and PPO families no batch had, with healthy runs of the",
+            "same envs:",
+        ),
+        HELDOUT_9_ABOUT,
+    ),
+    (
+        (
+            "The tenth held-out batch (heldout10): more SAC on MuJoCo and Box2D and PPO families no batch had:",
+        ),
+        HELDOUT_10_ABOUT,
+    ),
+    (
+        (
+            "The eleventh held-out batch (heldout11): CleanRL-style SAC on two MuJoCo tasks, NaN rewards in two more",
+            "formats, a target entropy wrong from step 0, and PPO on HalfCheetah and InvertedPendulum:",
+        ),
+        HELDOUT_11_ABOUT,
+    ),
+    (
+        (
+            "The twelfth held-out batch (heldout12): hard negatives whose intervention ends after a tenth of the run or",
+            "less, beside PPO on Walker2d and two more collapses:",
+        ),
+        HELDOUT_12_ABOUT,
+    ),
+    (
+        (
+            "The thirteenth held-out batch (heldout13): four envs no batch had (Reacher, InvertedDoublePendulum, Pusher,",
+            "BipedalWalker), from every generator:",
+        ),
+        HELDOUT_13_ABOUT,
+    ),
+    (
+        (
+            "The fourteenth held-out batch (heldout14): collapses on the thirteenth's envs, healthy runs of two more:",
+        ),
+        HELDOUT_14_ABOUT,
+    ),
+    (
+        ("The fifteenth held-out batch (heldout15): CleanRL-style SAC on envs and interventions it lacked:",),
+        HELDOUT_15_ABOUT,
+    ),
+    (
+        (
+            "The sixteenth held-out batch (heldout16): SB3 hard negatives on envs and kinds the twelfth lacked, three",
+            "collapses that stay, two healthy runs:",
+        ),
+        HELDOUT_16_ABOUT,
+    ),
+    (
+        ("The seventeenth held-out batch (heldout17): a mix like the runs users bring, SB3 SAC and PPO:",),
+        HELDOUT_17_ABOUT,
+    ),
+]
+
+
+def _batch_sections() -> list[str]:
+    """MANIFEST.md's paragraph for each later held-out batch: its heading, then its description as a list."""
+    lines: list[str] = []
+    for heading, about in BATCH_SECTIONS:
+        lines += [*heading, "", *[f"- {line}" for line in about], ""]
+    return lines
+
+
 def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
     """A table of the runs for people; MANIFEST.json beside it is what the benchmark reads."""
     lines = [
@@ -181,65 +273,7 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "",
         *first_scores_md(first_scores()),
         "",
-        "The fifth held-out batch (heldout5): families the set lacked, made by other generators:",
-        "",
-        *[f"- {line}" for line in HELDOUT_5_ABOUT],
-        "",
-        "The sixth held-out batch (heldout6): SB3 runs logged by SB3's own writers, as its users' runs are:",
-        "",
-        *[f"- {line}" for line in HELDOUT_6_ABOUT],
-        "",
-        "The seventh held-out batch (heldout7): longer SB3 runs logged by SB3's own writers, new families, two",
-        "CleanRL-style runs:",
-        "",
-        *[f"- {line}" for line in HELDOUT_7_ABOUT],
-        "",
-        "The eighth held-out batch (heldout8): the seventh batch's untrained runs, and more SB3 PPO logged by SB3's",
-        "own writers:",
-        "",
-        *[f"- {line}" for line in HELDOUT_8_ABOUT],
-        "",
-        "The ninth held-out batch (heldout9): SAC on MuJoCo and PPO families no batch had, with healthy runs of the",
-        "same envs:",
-        "",
-        *[f"- {line}" for line in HELDOUT_9_ABOUT],
-        "",
-        "The tenth held-out batch (heldout10): more SAC on MuJoCo and Box2D and PPO families no batch had:",
-        "",
-        *[f"- {line}" for line in HELDOUT_10_ABOUT],
-        "",
-        "The eleventh held-out batch (heldout11): CleanRL-style SAC on two MuJoCo tasks, NaN rewards in two more",
-        "formats, a target entropy wrong from step 0, and PPO on HalfCheetah and InvertedPendulum:",
-        "",
-        *[f"- {line}" for line in HELDOUT_11_ABOUT],
-        "",
-        "The twelfth held-out batch (heldout12): hard negatives whose intervention ends after a tenth of the run or",
-        "less, beside PPO on Walker2d and two more collapses:",
-        "",
-        *[f"- {line}" for line in HELDOUT_12_ABOUT],
-        "",
-        "The thirteenth held-out batch (heldout13): four envs no batch had (Reacher, InvertedDoublePendulum, Pusher,",
-        "BipedalWalker), from every generator:",
-        "",
-        *[f"- {line}" for line in HELDOUT_13_ABOUT],
-        "",
-        "The fourteenth held-out batch (heldout14): collapses on the thirteenth's envs, healthy runs of two more:",
-        "",
-        *[f"- {line}" for line in HELDOUT_14_ABOUT],
-        "",
-        "The fifteenth held-out batch (heldout15): CleanRL-style SAC on envs and interventions it lacked:",
-        "",
-        *[f"- {line}" for line in HELDOUT_15_ABOUT],
-        "",
-        "The sixteenth held-out batch (heldout16): SB3 hard negatives on envs and kinds the twelfth lacked, three",
-        "collapses that stay, two healthy runs:",
-        "",
-        *[f"- {line}" for line in HELDOUT_16_ABOUT],
-        "",
-        "The seventeenth held-out batch (heldout17): a mix like the runs users bring, SB3 SAC and PPO:",
-        "",
-        *[f"- {line}" for line in HELDOUT_17_ABOUT],
-        "",
+        *_batch_sections(),
         "| run | split | label | signatures | onset | steps | family | generator | format | intervention | note "
         "| command |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",

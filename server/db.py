@@ -67,6 +67,12 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
 
 
+# How each backend writes JSON columns. SQLite keeps Python's bare NaN/Infinity tokens, so its slow path is the
+# standard library's own; PostgreSQL's json type refuses them, so its slow path spells them.
+SQLITE_JSON_WRITER = nonfinite.fast_writer(json.dumps)
+POSTGRES_JSON_WRITER = nonfinite.fast_writer(nonfinite.dumps)
+
+
 def make_engine(database_url: str) -> Engine:
     """An engine for a database URL, with the SQLite settings Canary depends on."""
     if is_sqlite(database_url):
@@ -78,8 +84,7 @@ def make_engine(database_url: str) -> Engine:
             connect_args={"check_same_thread": False, "timeout": SQLITE_BUSY_TIMEOUT_MS / 1000},
             pool_size=16,
             max_overflow=16,
-            # SQLite keeps Python's bare NaN/Infinity tokens, so its slow path is the standard library's own.
-            json_serializer=nonfinite.fast_writer(json.dumps),
+            json_serializer=SQLITE_JSON_WRITER,
         )
         _install_sqlite_hooks(engine)
         return engine
@@ -88,8 +93,7 @@ def make_engine(database_url: str) -> Engine:
         pool_pre_ping=True,
         pool_size=16,
         max_overflow=16,
-        # PostgreSQL's json type refuses the bare NaN/Infinity tokens Python writes.
-        json_serializer=nonfinite.fast_writer(nonfinite.dumps),
+        json_serializer=POSTGRES_JSON_WRITER,
     )
 
 
