@@ -127,6 +127,7 @@ def run(
             timings[name]["wall"].append(time.perf_counter() - t0)
             timings[name]["cpu"].append(time.process_time() - c0)
     watched = runs["watched"][0]
+    watch.flush()  # the state as the last batch left it (it is written every few thousand points)
     with db.read() as session:
         row = session.get(DetectorState, watched)
         state = row.state if row is not None else {}

@@ -480,6 +480,7 @@ def create_app(settings: Settings | None = None, *, migrate: bool = True) -> Fas
             if relay is not None:
                 relay.stop()
             reaper.stop()
+            watch.flush()  # the detector states left behind their Monitors, so a restart need not catch up
             app.state.rerun_viewers.close()  # the pool in use, which a test may have replaced
             db.dispose()
 

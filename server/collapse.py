@@ -3,16 +3,22 @@
 `create_app` builds one `CollapseWatch` and hands `on_ingest` to metric ingest as an after-store hook and
 `note_rollback` to the heartbeat as its rollback hook. For each stored batch the watch
 
-1. loads the run's `rl.collapse.Monitor` (kept in memory between batches, checked against the stored
-   `detector_state.updated_at`, so a restart or a second server process reloads it from the database),
-   under a per-run lock held to the end of the transaction (`lock_detectors`), so two processes storing
-   batches for one run feed its Monitor one batch after the other,
+1. loads the run's `rl.collapse.Monitor` under a per-run lock held to the end of the transaction
+   (`lock_detectors`), so two processes storing batches for one run feed its Monitor one batch after the
+   other. The Monitor is kept in memory between batches; each batch moves the stored
+   `detector_state.updated_at` on from the value this process last saw, and when another process moved it
+   (or the process restarted) the Monitor is read from the database instead and caught up (below),
 2. feeds it only the keys a detector reads, by step and `names.feed_order` as `canary doctor` does (a key
    watched only for NaN/Inf costs nothing per point unless the batch has a non-finite value or such an
    episode is open),
-3. stores the state and the alerts in the ingest transaction: one row per (run, signature) episode; a
-   warning that escalates to critical updates its row; a replayed or duplicated point is ignored by the
-   Monitor, and an alert whose (run, signature, onset) row exists is never inserted twice,
+3. stores the alerts in the ingest transaction: one row per (run, signature) episode; a warning that
+   escalates to critical updates its row; a replayed or duplicated point is ignored by the Monitor, and an
+   alert whose (run, signature, onset) row exists is never inserted twice. The Monitor's state (~90 KiB) is
+   written with the batch that loaded it and then once per `STATE_EVERY_POINTS` fed points or
+   `STATE_EVERY_S` seconds, not with every batch; a Monitor read from the database is caught up by feeding
+   it the run's stored points after each key's last fed step (they were stored in the transactions that
+   fed them, so none is missing), and what that raises again is already stored. Runs that were rolled back
+   store their state with every batch: their stored points past a rollback belong to two timelines,
 4. for each new or escalated alert: queues webhooks (settings and the job's `collapse.webhooks`), publishes
    it to the live stream once the transaction commits (and, on PostgreSQL, to the other server processes'
    streams: server.notify), asks the job's worker to record its next evaluation,
@@ -29,6 +35,7 @@ import json
 import logging
 import math
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -48,7 +55,8 @@ from rl.config import RunConfig
 from server import queue
 from server.db import Database
 from server.job_states import LEASED, JobStatus
-from server.metrics.points import points_by_step
+from server.metrics.batch import MAX_STEP
+from server.metrics.points import points_by_step, read_points
 from server.metrics.store import SeriesBatch
 from server.models import Alert, DetectorState, Job, MetricKey, Run, utcnow
 from server.notify import AlertRelay
@@ -207,14 +215,34 @@ def lock_detectors(session: Session, run_id: int) -> None:
 # -- the watch ----------------------------------------------------------------------------------------
 
 
+# How often a run's detector state is written when nothing else asks for it: before this many points are
+# fed since it was last written, or once this many seconds have passed. Between writes, a process that reads
+# the state from the database feeds it the stored points it lacks (fewer than this many).
+STATE_EVERY_POINTS = 20_000
+STATE_EVERY_S = 30.0
+
+
 @dataclass
 class _Loaded:
-    """A run's Monitor as last stored, and the rollback (if any) whose rebuild is pending."""
+    """A run's Monitor as this process holds it, and the rollback (if any) whose rebuild is pending."""
 
-    version: datetime | None
+    version: datetime | None  # detector_state.updated_at as this process last wrote or read it
     monitor: Monitor
     rebuild_to: int | None = None
     generation: int = 0  # rollbacks this run's Monitor was rebuilt after
+    unsaved: int = 0  # points fed since the state was last written (-1: write it with this batch)
+    saved_at: float = 0.0  # time.monotonic() of that write
+
+    def defers(self, fed: int) -> bool:
+        """Whether a batch of `fed` points may leave the stored state behind the Monitor (the module's step 3)."""
+        return (
+            self.version is not None
+            and self.rebuild_to is None
+            and self.generation == 0
+            and self.unsaved >= 0
+            and self.unsaved + fed < STATE_EVERY_POINTS
+            and time.monotonic() - self.saved_at < STATE_EVERY_S
+        )
 
 
 @dataclass
@@ -247,29 +275,116 @@ class CollapseWatch:
 
     # -- loading and storing state --------------------------------------------------------------------
 
-    def _load(self, session: Session, run_id: int) -> _Loaded:
-        version = session.scalar(select(DetectorState.updated_at).where(DetectorState.run_id == run_id))
+    def _load(self, session: Session, run_id: int) -> tuple[_Loaded, list[tuple[Finding, bool]]]:
+        """The run's Monitor, current with every point stored before this batch, and what catching it up raised.
+
+        The cached Monitor serves when the stored version is still the one this process saw: the same
+        statement moves the version on, so a later batch in another process knows to read the database."""
         cached = self._cache.get(run_id)
-        if cached is not None and version is not None and cached.version == version:
-            return cached
-        if version is None:
+        if cached is not None and cached.version is not None:
+            now = utcnow()
+            moved = session.execute(
+                update(DetectorState)
+                .where(DetectorState.run_id == run_id, DetectorState.updated_at == cached.version)
+                .values(updated_at=now)
+            )
+            if moved.rowcount == 1:  # type: ignore[attr-defined]
+                cached.version = now
+                return cached, []
+        self._cache.pop(run_id, None)
+        row = session.execute(
+            select(DetectorState.updated_at, DetectorState.state).where(DetectorState.run_id == run_id)
+        ).first()
+        if row is None:
             run = session.get(Run, run_id)
-            return _Loaded(None, Monitor(context_for(run) if run is not None else None))
-        state = session.scalar(select(DetectorState.state).where(DetectorState.run_id == run_id)) or {}
-        return _Loaded(
-            version,
+            return _Loaded(None, Monitor(context_for(run) if run is not None else None), unsaved=-1), []
+        state = row.state or {}
+        loaded = _Loaded(
+            row.updated_at,
             Monitor.from_state(state["monitor"]),
             state.get("rebuild_to"),
             int(state.get("generation", 0)),
+            unsaved=-1,
         )
+        if loaded.rebuild_to is not None or loaded.generation:
+            return loaded, []  # stored with every batch (the module's step 3): nothing to catch up
+        try:
+            return loaded, self._catch_up(session, run_id, loaded.monitor)
+        except Exception:
+            # A stored point a detector fails on must not fail every later batch: go on without the points
+            # since the last write (the state is written with this batch, so they are not fed again).
+            log.exception(
+                "run %d: catching the detectors up on stored points failed; going on without", run_id
+            )
+            loaded.monitor = Monitor.from_state(state["monitor"])
+            return loaded, []
 
-    def _store(self, session: Session, run_id: int, loaded: _Loaded) -> None:
-        now = utcnow()
-        state = {
+    def _catch_up(self, session: Session, run_id: int, monitor: Monitor) -> list[tuple[Finding, bool]]:
+        """Feed a Monitor read from the database the run's stored points after each key's last fed step.
+
+        Those points were fed, in the transactions that stored them, to a Monitor whose state was not
+        written then. Fed again here by step and `names.feed_order` (the order of one batch), they bring
+        the Monitor to where that one was; the alerts they raise are stored already (`_save_alert` keeps
+        one row per episode), except those of this batch's own points, stored with it just before."""
+        keys = session.execute(select(MetricKey.id, MetricKey.key).where(MetricKey.run_id == run_id)).all()
+        conn = session.connection()
+        behind: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        for key_id, key in keys:
+            kind = watch_kind(key)
+            if kind == IGNORED:
+                continue
+            after = monitor.last_step.get(key)
+            steps, values, walls = read_points(
+                conn, key_id, -(2**62) if after is None else after + 1, MAX_STEP
+            )
+            if steps.size:
+                behind[key] = (steps, values, walls)
+        if not behind:
+            return []
+        watched = [(key, watch_kind(key)) for key in behind]
+        return self._feed(monitor, behind, watched)
+
+    def flush(self) -> int:
+        """Write every state this process left behind its Monitor (at shutdown); returns how many it wrote.
+
+        A state another process moved on since is left as that process stored it (it caught up on these
+        points from the stored ones). Not writing is never a loss: a later load catches up (step 3)."""
+        written = 0
+        for run_id, loaded in list(self._cache.items()):
+            if loaded.unsaved <= 0 or loaded.version is None:
+                continue
+            try:
+                with self.db.write() as session:
+                    lock_detectors(session, run_id)
+                    now = utcnow()
+                    moved = session.execute(
+                        update(DetectorState)
+                        .where(DetectorState.run_id == run_id, DetectorState.updated_at == loaded.version)
+                        .values(state=self._state_of(loaded), updated_at=now)
+                    )
+                    if moved.rowcount == 1:  # type: ignore[attr-defined]
+                        loaded.version, loaded.unsaved, written = now, 0, written + 1
+            except Exception:
+                log.exception("run %d: writing the detector state at shutdown failed", run_id)
+                self._cache.pop(run_id, None)
+        return written
+
+    @staticmethod
+    def _state_of(loaded: _Loaded) -> dict[str, Any]:
+        return {
             "monitor": loaded.monitor.state_dict(),
             "rebuild_to": loaded.rebuild_to,
             "generation": loaded.generation,
         }
+
+    def _store(self, session: Session, run_id: int, loaded: _Loaded, fed: int) -> None:
+        """Write the Monitor's state when this batch must (`_Loaded.defers`); keep the Monitor either way."""
+        if loaded.defers(fed):
+            loaded.unsaved += fed
+            self._cache[run_id] = loaded
+            return
+        now = utcnow()
+        state = self._state_of(loaded)
         if loaded.version is None:
             session.add(DetectorState(run_id=run_id, state=state, updated_at=now))
             session.flush()
@@ -280,6 +395,8 @@ class CollapseWatch:
                 .values(state=state, updated_at=now)
             )
         loaded.version = now
+        loaded.unsaved = 0
+        loaded.saved_at = time.monotonic()
         self._cache[run_id] = loaded
 
     # -- ingest ---------------------------------------------------------------------------------------
@@ -291,20 +408,14 @@ class CollapseWatch:
             return
         try:
             lock_detectors(session, run_id)
-            loaded = self._load(session, run_id)
+            loaded, found = self._load(session, run_id)
             if loaded.rebuild_to is not None and self._new_child(loaded.monitor, points, watched):
                 loaded.monitor = self._rebuilt(session, run_id, loaded.rebuild_to)
                 loaded.rebuild_to = None
                 loaded.generation += 1
-            found = self._feed(loaded.monitor, points, watched)
-            self._store(session, run_id, loaded)
-            raised = [
-                r
-                for f, esc in found
-                if (r := self._save_alert(session, run_id, f, esc, generation=loaded.generation)) is not None
-            ]
-            if raised:
-                self._after_alerts(session, run_id, raised, acting=loaded.rebuild_to is None)
+            found += self._feed(loaded.monitor, points, watched)
+            self._store(session, run_id, loaded, sum(points[key][0].size for key, _kind in watched))
+            self._raise(session, run_id, loaded, found, acting=loaded.rebuild_to is None)
         except Exception:
             self._cache.pop(run_id, None)  # the savepoint rolls back; reload what the database holds
             raise
@@ -388,13 +499,32 @@ class CollapseWatch:
     def note_rollback(self, session: Session, run_id: int, step: int) -> None:
         """A rollback to `step` was delivered: rebuild the Monitor when the restarted child's points arrive."""
         lock_detectors(session, run_id)
-        loaded = self._load(session, run_id)
+        loaded, caught_up = self._load(session, run_id)
+        self._raise(session, run_id, loaded, caught_up, acting=False)
         loaded.rebuild_to = int(step)
-        self._store(session, run_id, loaded)
+        self._store(session, run_id, loaded, 0)
         # Everything after the checkpoint rolled back to belongs to the abandoned timeline.
         checkpoint_service.mark_unhealthy_from(session, run_id=run_id, step=int(step) + 1)
 
     # -- alerts ---------------------------------------------------------------------------------------
+
+    def _raise(
+        self,
+        session: Session,
+        run_id: int,
+        loaded: _Loaded,
+        found: list[tuple[Finding, bool]],
+        *,
+        acting: bool,
+    ) -> None:
+        """Store what the Monitor found (an episode stored already is skipped) and notify and act on the rest."""
+        raised = [
+            r
+            for f, esc in found
+            if (r := self._save_alert(session, run_id, f, esc, generation=loaded.generation)) is not None
+        ]
+        if raised:
+            self._after_alerts(session, run_id, raised, acting=acting)
 
     def _save_alert(
         self, session: Session, run_id: int, found: Finding, escalates: bool, *, generation: int = 0

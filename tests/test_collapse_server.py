@@ -115,18 +115,109 @@ def test_detector_state_persists_across_batches_and_a_restart_exactly_as_one_uni
         send(client, run_id, [p for step in thirds[2] for p in step])
         served = alerts_of(client, run_id)
 
-    direct = Monitor(RunContext())
-    for (
-        step
-    ) in rows:  # in the order ingest feeds: by step, then names.feed_order, with the batch's wall times
-        for key, s, v in sorted(step, key=lambda p: (p[1], names.feed_order(p[0]))):
-            if key != "time/rollout_time":
-                direct.feed(key, s, v, 1.7e9 + s)
+    direct = direct_feed(rows)
     expected = json.loads(json.dumps(direct.state_dict()))
     assert stored_state(settings, run_id)["monitor"] == expected
     assert [(a["signature"], a["onset_step"]) for a in served] == [
         (a.signature, a.onset_step) for a in reversed(direct.alerts)
     ]
+
+
+def direct_feed(rows: list[list[tuple[str, int, float]]]) -> Monitor:
+    """One Monitor fed every row as ingest feeds it: by step, then names.feed_order, with the batch's wall times."""
+    monitor = Monitor(RunContext())
+    for step in rows:
+        for key, s, v in sorted(step, key=lambda p: (p[1], names.feed_order(p[0]))):
+            if key != "time/rollout_time":
+                monitor.feed(key, s, v, 1.7e9 + s)
+    return monitor
+
+
+def collapsing_series() -> list[list[tuple[str, int, float]]]:
+    """`series` whose entropy falls to -15 nats from step 15,100 and whose critic loss is NaN at step 22,600."""
+    rows = series(range(100, 30_100, 100))
+    for row in rows:
+        for i, (key, step, value) in enumerate(row):
+            if key == "losses/entropy" and step > 15_000:
+                row[i] = (key, step, value - 14)
+            elif key == "losses/qf_loss" and step == 22_600:
+                row[i] = (key, step, math.nan)
+    return rows
+
+
+def test_the_state_is_written_every_few_batches_and_a_load_catches_up_on_the_stored_points(
+    settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Between writes of the state, a second process (or a restart) reads it and feeds it the stored points it
+    lacks: alerts and state end as one uninterrupted feed's, no alert twice; shutting down writes the rest."""
+    monkeypatch.setattr(collapse, "STATE_EVERY_POINTS", 600)  # 250 watched points a batch: every third batch
+    rows = collapsing_series()
+    parts = [rows[i : i + 50] for i in range(0, 300, 50)]
+    last_return = [part[-1][0][1] for part in parts]
+    first, second = create_app(settings), create_app(settings)
+    with TestClient(first) as one:
+        one.headers.update({"Authorization": f"Bearer {settings.token}"})
+        run_id = new_run(one)
+        written = []
+        for part in parts[:5]:
+            send(one, run_id, [p for step in part for p in step])
+            written.append(stored_state(settings, run_id)["monitor"]["last_step"]["eval/return"])
+        # written with the batch that created it, then before 600 points are fed since: batches 1 and 4
+        assert written == [last_return[0]] * 3 + [last_return[3]] * 2
+        assert {a["signature"] for a in alerts_of(one, run_id)} >= {
+            "non_finite"
+        }  # raised in batch 5, unwritten
+        with TestClient(second) as two:  # the other process catches up on batch 5 from the stored points
+            two.headers.update({"Authorization": f"Bearer {settings.token}"})
+            send(two, run_id, [p for step in parts[5] for p in step])
+        served = alerts_of(one, run_id)
+    direct = direct_feed(rows)
+    assert {a.signature for a in direct.alerts} >= {"non_finite", "sac_entropy_collapse"}
+    assert stored_state(settings, run_id)["monitor"] == json.loads(json.dumps(direct.state_dict()))
+    assert [(a["signature"], a["onset_step"], a["severity"]) for a in served] == [
+        (a.signature, a.onset_step, a.severity) for a in reversed(direct.alerts)
+    ]
+
+
+def test_a_process_whose_monitor_another_moved_on_reads_the_state_again(settings: Settings) -> None:
+    """Batches of one run alternating between two processes: each sees the other's batches, none is fed twice."""
+    rows = collapsing_series()
+    parts = [rows[i : i + 30] for i in range(0, 300, 30)]
+    apps = [create_app(settings), create_app(settings)]
+    with TestClient(apps[0]) as one, TestClient(apps[1]) as two:
+        for client in (one, two):
+            client.headers.update({"Authorization": f"Bearer {settings.token}"})
+        run_id = new_run(one)
+        for i, part in enumerate(parts):
+            send((one, two)[i % 2], run_id, [p for step in part for p in step])
+        served = alerts_of(one, run_id)
+        # each batch found the other process's write: every batch wrote the state
+        assert stored_state(settings, run_id)["monitor"]["last_step"]["eval/return"] == rows[-1][0][1]
+    direct = direct_feed(rows)
+    assert stored_state(settings, run_id)["monitor"] == json.loads(json.dumps(direct.state_dict()))
+    assert [(a["signature"], a["onset_step"], a["severity"]) for a in served] == [
+        (a.signature, a.onset_step, a.severity) for a in reversed(direct.alerts)
+    ]
+
+
+def test_a_catch_up_that_fails_leaves_ingest_and_later_batches_working(
+    settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rows = collapsing_series()
+    with TestClient(create_app(settings)) as client:
+        client.headers.update({"Authorization": f"Bearer {settings.token}"})
+        run_id = new_run(client)
+        send(client, run_id, [p for step in rows[:50] for p in step])
+        first: collapse.CollapseWatch = client.app.state.collapse  # type: ignore[attr-defined]
+        first._cache.clear()  # as after a restart: the next batch reads the state from the database
+
+        def broken(*_args: Any) -> Any:
+            raise RuntimeError("a detector failed on a stored point")
+
+        monkeypatch.setattr(collapse.CollapseWatch, "_catch_up", broken)
+        send(client, run_id, [p for step in rows[50:] for p in step])
+        assert "non_finite" in {a["signature"] for a in alerts_of(client, run_id)}
+        assert stored_state(settings, run_id)["monitor"]["last_step"]["eval/return"] == rows[-1][0][1]
 
 
 def test_replayed_and_duplicated_points_never_duplicate_an_alert(

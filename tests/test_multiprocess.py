@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import httpx
-import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select, text
+from sqlalchemy.orm import Session
 
 from canary.cli import main as canary_main
 from rl.collapse import Monitor
@@ -33,6 +33,7 @@ from server.__main__ import main as server_main
 from server.app import ProcessesError, check_processes, create_app
 from server.collapse import AlertHub, CollapseWatch
 from server.db import Database, run_migrations
+from server.ingest import store_batch, validate_batch
 from server.models import DetectorState, Run
 from server.settings import Settings
 from server.webhooks import WebhookDispatcher
@@ -226,9 +227,11 @@ def test_feeds_of_one_run_from_two_processes_wait_for_each_other(shared_url: str
     one, two = Database(shared_url), Database(shared_url)  # two processes' databases: two write locks
     watches = [CollapseWatch(db, settings, WebhookDispatcher(db), AlertHub()) for db in (one, two)]
 
-    def points(key: str, start: int) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        steps = np.arange(start, start + 10, dtype=np.int64)
-        return {key: (steps, np.ones(10), 1.7e9 + steps.astype(np.float64))}
+    def feed(watch: CollapseWatch, session: Session, run_id: int, key: str, start: int) -> None:
+        """Store ten points of `key` from `start` with the watch as the after-store hook, as ingest does."""
+        steps = list(range(start, start + 10))
+        payload = {"keys": [key], "key": [0] * 10, "step": steps, "value": [1.0] * 10, "wall_time": steps}
+        store_batch(session, run_id=run_id, batch=validate_batch(payload), after_store=[watch.on_ingest])
 
     try:
         with one.write() as session:
@@ -236,18 +239,18 @@ def test_feeds_of_one_run_from_two_processes_wait_for_each_other(shared_url: str
             session.add(run)
             session.flush()
             run_id = run.id
-            watches[0].on_ingest(session, run_id, points("losses/qf_loss", 0))
+            feed(watches[0], session, run_id, "losses/qf_loss", 0)
         fed, release = threading.Event(), threading.Event()
 
         def hold() -> None:
             with one.write() as session:
-                watches[0].on_ingest(session, run_id, points("losses/qf_loss", 10))
+                feed(watches[0], session, run_id, "losses/qf_loss", 10)
                 fed.set()
                 release.wait(20)  # the transaction stays open, as under a slow batch
 
         def feed_other() -> None:
             with two.write() as session:
-                watches[1].on_ingest(session, run_id, points("losses/entropy", 0))
+                feed(watches[1], session, run_id, "losses/entropy", 0)
 
         with ThreadPoolExecutor(2) as pool:
             held = pool.submit(hold)
