@@ -78,6 +78,7 @@ SPLITS = (
     "heldout15",
     "heldout16",
     "heldout17",
+    "heldout18",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -98,6 +99,7 @@ NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout14",
     "heldout16",
     "heldout17",
+    "heldout18",
 )
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 

@@ -3102,6 +3102,138 @@ HELDOUT_17_ABOUT = [
     "and labelled by the outcome rule before scoring.",
 ]
 
+# The eighteenth held-out batch: families (env x algorithm x intervention kind) the set lacked, a mix of healthy
+# runs, hard negatives whose intervention ends after a twentieth or a tenth of the run, and collapses that stay:
+# SAC on MountainCarContinuous, InvertedDoublePendulum, Reacher, HalfCheetah and LunarLanderContinuous (the
+# harness's callback, SB3's default keys, SB3's CSV writer, JSON Lines with NaN written as null), PPO on
+# HalfCheetah, Walker2d and Acrobot (the callback and SB3's JSON writer), CleanRL-style SAC on
+# InvertedDoublePendulum and Walker2d. Specified and labelled before training, with the detectors frozen at
+# 8719acf (the alerts of 6b5abab).
+HELDOUT_18: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_mountaincar_healthy_s151",
+        "MountainCarContinuous-v0",
+        15_000,
+        151,
+        default_keys=True,
+        note="SB3's default keys",
+        split="heldout18",
+    ),
+    _sac5(
+        "sb3_sac_mountaincar_tau1_lr_s151",
+        "MountainCarContinuous-v0",
+        15_000,
+        151,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        split="heldout18",
+    ),
+    _ppo5("sb3_ppo_halfcheetah_healthy_s151", "HalfCheetah-v5", _PPO_HOPPER, 151, split="heldout18"),
+    _ppo5(
+        "sb3_ppo_halfcheetah_reward_flip_s151",
+        "HalfCheetah-v5",
+        _PPO_HOPPER,
+        151,
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (running backwards pays); the logged return is the original",
+        split="heldout18",
+    ),
+    _ppo5(
+        "sb3_ppo_walker2d_lr_transient_s151",
+        "Walker2d-v5",
+        _PPO_HOPPER,
+        151,
+        intervention=Intervention("lr", 75_000, {"value": 3e-3, "until": 82_500}),
+        note="learning rate 3e-4 -> 3e-3 (10x) from 75,000 to 82,500 (a twentieth of the run), then back: a hard "
+        "negative, labelled healthy before training",
+        split="heldout18",
+    ),
+    _ppo7(
+        "sb3_ppo_acrobot_native_healthy_s151",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        151,
+        "json",
+        split="heldout18",
+    ),
+    _sac5(
+        "sb3_sac_idp_reward_flip_s151",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        151,
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("reward_scale", 8000, {"value": -1.0}),
+        note="reward negated mid-run (falling over pays); the logged return is the original",
+        split="heldout18",
+    ),
+    _sac5(
+        "sb3_sac_reacher_target_entropy_transient_s151",
+        "Reacher-v5",
+        12_000,
+        151,
+        intervention=Intervention("target_entropy", 6000, {"value": -20.0, "until": 6600}),
+        encoding="null",
+        note="target entropy -2 -> -20 (-10 per action dimension) from 6,000 to 6,600 (a twentieth of the run), "
+        "then back: a hard negative, labelled healthy before training; JSON Lines with NaN written as null",
+        split="heldout18",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_nan_reward_s151",
+        "HalfCheetah-v5",
+        16_000,
+        151,
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 8000),
+        encoding="null",
+        note="one NaN reward mid-run poisons the critic; JSON Lines with NaN written as null",
+        split="heldout18",
+    ),
+    _sac7(
+        "sb3_sac_lunarcont_native_lr_transient_s151",
+        "LunarLanderContinuous-v3",
+        15_000,
+        151,
+        "csv",
+        intervention=Intervention("lr", 7500, {"value": 1e-2, "until": 9000}),
+        note="learning rate 1e-3 -> 1e-2 (10x) from 7,500 to 9,000 (a tenth of the run), then back: a hard "
+        "negative, labelled healthy before training; SB3's CSV writer",
+        split="heldout18",
+    ),
+    _cleanrl(
+        "cleanrl_sac_idp_tau1_lr_s151",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        151,
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 8000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        split="heldout18",
+    ),
+    _cleanrl("cleanrl_sac_walker2d_healthy_s151", "Walker2d-v5", 15_000, 151, split="heldout18"),
+]
+RUNS += HELDOUT_18
+
+HELDOUT_18_ABOUT = [
+    "Families the set lacked, a mix of healthy runs, hard negatives and collapses that stay: SB3 SAC on "
+    "MountainCarContinuous-v0 (healthy with SB3's default keys; tau = 1 with a 10x learning rate mid-run), on "
+    "InvertedDoublePendulum-v5 with its reward negated, on Reacher-v5 with its target entropy at -10 per action "
+    "dimension for a twentieth of the run and on HalfCheetah-v5 with one NaN reward (both JSON Lines with NaN "
+    "written as null), on LunarLanderContinuous-v3 at a 10x learning rate for a tenth of the run (SB3's CSV "
+    "writer); SB3 PPO on HalfCheetah-v5 (healthy; reward negated mid-run), on Walker2d-v5 at a 10x learning rate "
+    "for a twentieth of the run, healthy on Acrobot-v1 (SB3's JSON writer); CleanRL-style SAC on "
+    "InvertedDoublePendulum-v5 at tau = 1 with 10x and healthy on Walker2d-v5.",
+    "Specified and labelled before training, with the detectors frozen at 8719acf (the alerts of 6b5abab), and "
+    "labelled by the outcome rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,

@@ -49,6 +49,7 @@ from collapse_runs import (
     HELDOUT_15_ABOUT,
     HELDOUT_16_ABOUT,
     HELDOUT_17_ABOUT,
+    HELDOUT_18_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -228,6 +229,12 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ("The seventeenth held-out batch (heldout17): a mix like the runs users bring, SB3 SAC and PPO:",),
         HELDOUT_17_ABOUT,
     ),
+    (
+        (
+            "The eighteenth held-out batch (heldout18): families the set lacked, SB3 and CleanRL-style SAC, SB3 PPO:",
+        ),
+        HELDOUT_18_ABOUT,
+    ),
 ]
 
 
@@ -261,7 +268,8 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "8bc3309 and looked at for the weaker arming and the under rule (commit 2bd1ffc); heldout11 and",
         "heldout12 were scored once with those; heldout13 to heldout15 with the same alerts (commit 934be7e),",
         "and heldout15 was looked at for the length rules' unarmed-return agreement after (commit e0f0b05);",
-        "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05).",
+        "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05), heldout18",
+        "with those of 8719acf (the same alerts).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
