@@ -3124,10 +3124,11 @@ HELDOUT_18: list[RunSpec] = [
         "MountainCarContinuous-v0",
         15_000,
         151,
-        "collapse",
-        ("q_divergence", "return_crash"),
+        "healthy",
+        (),
         Intervention("tau", 7500, {"value": 1.0, "lr": 1e-2}),
-        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run. Labelled q_divergence and return_crash "
+        "before training; |Q| grew 1.8-fold and the return ended at 149% of its progress: healthy by the outcome rule",
         split="heldout18",
     ),
     _ppo5("sb3_ppo_halfcheetah_healthy_s151", "HalfCheetah-v5", _PPO_HOPPER, 151, split="heldout18"),
@@ -3211,13 +3212,25 @@ HELDOUT_18: list[RunSpec] = [
         "InvertedDoublePendulum-v5",
         16_000,
         151,
-        "collapse",
-        ("q_divergence", "return_crash"),
+        "healthy",
+        (),
         Intervention("tau", 8000, {"value": 1.0, "lr": 1e-2}),
-        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run",
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run. Labelled q_divergence and return_crash "
+        "before training; |Q| grew 2.2-fold and the return ended at 77% of its progress (its lowest stretch 2% of the "
+        "run): healthy by the outcome rule",
         split="heldout18",
     ),
-    _cleanrl("cleanrl_sac_walker2d_healthy_s151", "Walker2d-v5", 15_000, 151, split="heldout18"),
+    _cleanrl(
+        "cleanrl_sac_walker2d_healthy_s151",
+        "Walker2d-v5",
+        15_000,
+        151,
+        "excluded",
+        note="Labelled healthy before training; with no intervention its episode length ended at 42% of its progress, "
+        "an episode-length crash by the outcome rule (its return at 68%): a collapse of its own by the rule, kept, not "
+        "scored",
+        split="heldout18",
+    ),
 ]
 RUNS += HELDOUT_18
 
