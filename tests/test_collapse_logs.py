@@ -137,6 +137,9 @@ def test_a_transient_intervention_ends_where_its_spec_says() -> None:
         points, _ = bench._load(entry)
         logged = sorted((p.step, p.value) for p in points if p.key == "train/learning_rate")
         assert logged, entry["name"]
+        assert logged[-1][1] == entry["hparams"]["learning_rate"], entry["name"]
+        if not any(iv["at_step"] <= s <= iv["params"]["until"] for s, _ in logged):
+            continue  # SB3's own SAC writer dumps every 4 episodes: none fell inside this window
         raised = [s for s, v in logged if v == iv["params"]["value"]]
         assert raised, entry["name"]
         spacing = max(b[0] - a[0] for a, b in itertools.pairwise(logged))
@@ -144,6 +147,5 @@ def test_a_transient_intervention_ends_where_its_spec_says() -> None:
         assert iv["at_step"] <= raised[0] <= iv["at_step"] + 2 * spacing
         assert iv["params"]["until"] <= raised[-1] + spacing
         assert raised[-1] <= iv["params"]["until"] + 2 * spacing
-        assert logged[-1][1] == entry["hparams"]["learning_rate"]
         checked += 1
     assert checked >= 3
