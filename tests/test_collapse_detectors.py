@@ -3,6 +3,7 @@ and places the onset where the change began."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -581,3 +582,25 @@ def test_the_noise_of_a_series_changes_is_the_robust_spread_of_its_distinct_chan
         pts = [[100 * i, v] for i, v in enumerate(values)]
         assert _change_noise(pts) == by_definition(values)
     assert _change_noise([[0, 1.0], [1, 1.0], [2, 1.0]]) == 0.0
+
+
+def test_a_drop_detector_keeps_its_sorted_changes_as_the_points_come_and_go_and_never_saves_them() -> None:
+    """DropFromBest's sorted changes, kept point by point past HISTORY (repeats included), are those of its
+    points; its state leaves them out, and a detector rebuilt from that state goes on exactly alike."""
+    from itertools import pairwise
+
+    from rl.collapse.detectors import HISTORY, Board, DropFromBest, RunContext
+
+    rng = np.random.default_rng(11)
+    values = [float(v) for v in np.repeat(rng.normal(0, 5, 2 * HISTORY), 2)]
+    kept, board, ctx = DropFromBest("eval/return", "return_crash"), Board(), RunContext()
+    for i, v in enumerate(values[: 3 * HISTORY]):
+        kept.update(100 * i, v, ctx, board)
+        pts = [p[1] for p in kept.pts]
+        assert kept._changes == sorted(b - a for a, b in pairwise(pts) if b != a)
+    state = json.loads(json.dumps(kept.state()))
+    assert not [k for k in state if k.startswith("_")]
+    rebuilt = DropFromBest.from_state(state)
+    for i, v in enumerate(values[3 * HISTORY :], start=3 * HISTORY):
+        assert rebuilt.update(100 * i, v, ctx, board) == kept.update(100 * i, v, ctx, board)
+        assert rebuilt.noise == kept.noise

@@ -179,6 +179,17 @@ def test_the_state_is_written_every_few_batches_and_a_load_catches_up_on_the_sto
     ]
 
 
+def test_the_state_is_written_once_its_interval_has_passed_however_few_points_came(
+    app_client: TestClient, settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(collapse, "STATE_EVERY_S", 0.0)
+    rows = series(range(100, 3_100, 100))
+    run_id = new_run(app_client)
+    for part in (rows[:10], rows[10:20], rows[20:]):
+        send(app_client, run_id, [p for step in part for p in step])
+        assert stored_state(settings, run_id)["monitor"]["last_step"]["eval/return"] == part[-1][0][1]
+
+
 def test_a_process_whose_monitor_another_moved_on_reads_the_state_again(settings: Settings) -> None:
     """Batches of one run alternating between two processes: each sees the other's batches, none is fed twice."""
     rows = collapsing_series()

@@ -204,17 +204,21 @@ def _change_noise(pts: list[list[float]]) -> float:
     """A series' point-to-point noise: the robust spread of its changes between successive points, over sqrt 2.
 
     A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise, so the
-    changes are those between distinct successive values. The same figure as _mad_scale over those changes
-    (numpy sorts the few hundred of them in one call: this runs every few points of every return series)."""
-    values = np.fromiter([p[1] for p in pts], dtype=np.float64, count=len(pts))
-    changes = np.diff(values)
-    changes = changes[changes != 0.0]
-    if changes.size < 2:
+    changes are those between distinct successive values. The same figure as _mad_scale over those changes."""
+    return _noise_of_changes(sorted(b[1] - a[1] for a, b in itertools.pairwise(pts) if b[1] != a[1]))
+
+
+def _noise_of_changes(ordered: list[float]) -> float:
+    """`_change_noise` from the changes already sorted (DropFromBest keeps them so as its points come and go)."""
+    k = len(ordered)
+    if k < 2:
         return 0.0
-    changes.sort()
-    deviations = np.abs(changes - _sorted_median(changes))
-    deviations.sort()
-    return 1.4826 * _sorted_median(deviations) / math.sqrt(2)
+    mid = k // 2
+    centre = ordered[mid] if k % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+    # |change - centre| falls, then rises, along the sorted changes: two runs, which sorted() merges in one pass
+    deviations = sorted([abs(c - centre) for c in ordered])
+    mad = deviations[mid] if k % 2 else 0.5 * (deviations[mid - 1] + deviations[mid])
+    return 1.4826 * mad / math.sqrt(2)
 
 
 def _agreement_window(det: Detector, step: int, ctx: RunContext) -> int:
@@ -251,7 +255,11 @@ class Detector:
         return [p[1] for p in self.pts]
 
     def _smoothed(self) -> float:
-        return _median([p[1] for p in self.pts[-SMOOTH:]])
+        pts = self.pts
+        if SMOOTH == 3 and len(pts) >= 3:  # the running median of 3 without building and sorting a list
+            a, b, c = pts[-3][1], pts[-2][1], pts[-1][1]
+            return max(min(a, b), min(max(a, b), c))
+        return _median([p[1] for p in pts[-SMOOTH:]])
 
     def _hold(self, cond: bool, step: int) -> None:
         if cond:
@@ -284,8 +292,8 @@ class Detector:
         raise NotImplementedError
 
     def state(self) -> dict[str, Any]:
-        """The detector's state as plain JSON."""
-        return {"kind": self.kind, **self.__dict__}
+        """The detector's state as plain JSON (attributes named with a leading underscore are derived: not saved)."""
+        return {"kind": self.kind, **{k: v for k, v in self.__dict__.items() if k[0] != "_"}}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Detector:
@@ -407,6 +415,24 @@ class DropFromBest(Detector):
     under_since: int | None = None
     under_fired: list[int] | None = None  # [since step, points] of the under stretch that raised this episode
 
+    # derived from pts, never saved: the changes between its distinct successive values, sorted (the noise's input)
+    _changes: list[float] | None = None
+
+    def _push(self, step: int, value: float) -> None:
+        pts = self.pts
+        changes = self._changes
+        if changes is None:
+            changes = self._changes = sorted(b[1] - a[1] for a, b in itertools.pairwise(pts) if b[1] != a[1])
+        if pts and value != pts[-1][1]:
+            bisect.insort(changes, value - pts[-1][1])
+        pts.append([step, value])
+        extra = len(pts) - HISTORY
+        if extra > 0:
+            for a, b in itertools.pairwise(pts[: extra + 1]):
+                if b[1] != a[1]:
+                    del changes[bisect.bisect_left(changes, b[1] - a[1])]
+            del pts[:extra]
+
     def __init__(
         self,
         key: str,
@@ -493,7 +519,9 @@ class DropFromBest(Detector):
             self.best, self.best_step = s, step
         if self.noise is None or self.n % self.NOISE_EVERY == 0:
             # The noise scale over the whole history moves slowly: refreshing it every few points is enough.
-            self.noise = _change_noise(self.pts)
+            self.noise = (
+                _noise_of_changes(self._changes) if self._changes is not None else _change_noise(self.pts)
+            )
         noise = self.noise
         if self.slide_low is None or s > self.slide_low + self.SLIDE_RISE * noise:
             self.slide_since, self.slide_low, self.slide_points = step, s, 0
@@ -822,10 +850,11 @@ class SACEntropyCollapse(_Lagged):
         if len(window) < MIN_REFERENCE:
             return None
         half = len(window) // 2
-        drift = abs(_median(window[:half]) - _median(window[half:]))
+        if abs(_median(window[:half]) - _median(window[half:])) > 0.5 * margin:
+            return None  # drifting
         level = _median(window)
-        if drift > 0.5 * margin or _mad_scale(window, level) > 0.5 * margin:
-            return None
+        if _mad_scale(window, level) > 0.5 * margin:
+            return None  # noisy
         # While alpha is still falling from its initial value, the entropy is meant to fall with it (early
         # learning): a level only counts as settled once alpha has settled too.
         # alpha arrives in step order, so the points at or before the cutoff are a prefix: bisect, don't scan.

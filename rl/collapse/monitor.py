@@ -175,10 +175,11 @@ class Monitor:
             return out
         if watched and self.episodes:
             self._settle(sig.NON_FINITE, key)
-        signal = names.signal_for(key)
+        signal = names.SIGNALS.get(key)  # names.signal_for, without the call
         if signal is not None:
-            out += self._route(key, signal, step, x * signal.sign)
-        out += self._clock(key, step, wall_time)
+            out = self._route(key, signal, step, x * signal.sign)
+        if wall_time is not None and not self._rate_logged:
+            out += self._clock(key, step, wall_time)
         return out
 
     def feed_many(self, points: Iterable[Any]) -> list[Alert]:
