@@ -557,7 +557,7 @@ def test_a_slow_slide_is_a_crash_and_its_escalation_names_the_same_slide() -> No
 
 
 def test_the_noise_of_a_series_changes_is_the_robust_spread_of_its_distinct_changes() -> None:
-    """DropFromBest's noise scale (numpy) is exactly 1.4826 x the MAD of the changes between distinct successive
+    """DropFromBest's noise scale is exactly 1.4826 x the MAD of the changes between distinct successive
     values over sqrt 2, as the per-element definition computes it: repeats, odd and even counts, too few."""
     from itertools import pairwise
 

@@ -15,8 +15,6 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
-import numpy as np
-
 from rl.collapse import alerts as sig
 from rl.collapse import names
 
@@ -192,12 +190,6 @@ def _mad_scale(values: list[float], centre: float | None = None) -> float:
         return 0.0
     m = _median(values) if centre is None else centre
     return 1.4826 * _median([abs(v - m) for v in values])
-
-
-def _sorted_median(ordered: np.ndarray) -> float:
-    n = ordered.size
-    mid = n // 2
-    return float(ordered[mid]) if n % 2 else 0.5 * (float(ordered[mid - 1]) + float(ordered[mid]))
 
 
 def _change_noise(pts: list[list[float]]) -> float:
