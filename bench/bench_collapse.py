@@ -504,6 +504,12 @@ def feed_speed(entries: list[dict[str, Any]], repeats: int = 3) -> tuple[int, fl
     return n, n / best
 
 
+def critical_only(results: list[RunResult]) -> list[RunResult]:
+    """The same results, keeping only critical alerts: what a run's stop or rollback policy acts on by default
+    (`collapse.min_severity: critical`), where a warning only notifies."""
+    return [replace(r, detections=[d for d in r.detections if d.severity == "critical"]) for r in results]
+
+
 def quiet_signatures_only(results: list[RunResult]) -> list[RunResult]:
     """The same results, keeping only alerts of signatures that stay quiet on at least 90% of healthy runs.
 
@@ -585,6 +591,10 @@ def main(argv: list[str] | None = None) -> int:
         for gen in generators:
             report[f"{set_name}_generator_{gen}"] = score([r for r in res if r.generator == gen])
         report[f"{set_name}_quiet"] = score(quiet_signatures_only(res))
+        report[f"{set_name}_critical"] = score(critical_only(res))
+        report[f"{set_name}_unseen_critical"] = score(
+            critical_only([r for r in res if r.split not in LOOKED_AT])
+        )
     report["paired"] = paired_delays(canary, baseline)
     for split in SPLITS:
         report[f"paired_{split}"] = paired_delays(
@@ -662,6 +672,21 @@ def main(argv: list[str] | None = None) -> int:
         "  (only signatures that stay quiet on >= 90% of healthy runs count: the baseline's entropy and return"
         "\n   trip-wires fire on most healthy runs, so their 'delay' above says nothing about a collapse)"
     )
+    print("critical alerts only (what stop and rollback act on by default; a warning only notifies)")
+    for title, results_c, key in (
+        ("  whole set", canary, "critical"),
+        ("  all held out from the detectors", unseen, "unseen_critical"),
+    ):
+        if results_c:
+            print(
+                _row(
+                    title,
+                    _counts(results_c),
+                    report[f"canary_{key}"]["overall"],
+                    report[f"baseline_{key}"]["overall"],
+                )
+            )
+            print(f"    canary: {_tally(critical_only(results_c))}")
     pd = report["paired"]
     print(
         f"paired delay over the {pd['runs']} collapses both found: canary {_fmt(pd['first_median_delay_pct'], True)}, "
