@@ -317,7 +317,8 @@ def test_the_stream_replays_stored_alerts_after_an_id_then_ends_at_max_events(ap
     with app_client.stream("GET", "/api/alerts/stream", params={"after_id": 0, "max_events": 1}) as response:
         assert response.headers["content-type"].startswith("text/event-stream")
         text = "".join(response.iter_text())
-    assert text.startswith("id: ")
+    # the comment that says the stream is subscribed comes first, before the replay's database read
+    assert text.startswith(": connected\n\nid: ")
     assert "event: alert.raised" in text
     data = json.loads(text.split("data: ", 1)[1].split("\n", 1)[0])
     assert data["run_id"] == run_id

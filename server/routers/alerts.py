@@ -110,6 +110,9 @@ async def stream_alerts(
     async def events() -> AsyncIterator[bytes]:
         sent = 0
         with watch.hub.subscribe() as inbox:
+            # Subscribed: nothing committed from here on is missed. Said at once, before the replay's read,
+            # so a client (or a proxy) hears from the stream without waiting on the database.
+            yield b": connected\n\n"
             seen: set[int] = set()
             if after_id is not None:
                 for alert in await run_in_threadpool(stored):
@@ -118,7 +121,6 @@ async def stream_alerts(
                     sent += 1
                     if max_events is not None and sent >= max_events:
                         return
-            yield b": connected\n\n"
             idle = 0.0
             while not await request.is_disconnected():
                 batch = watch.hub.drain(inbox)
