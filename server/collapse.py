@@ -230,19 +230,27 @@ class _Loaded:
     monitor: Monitor
     rebuild_to: int | None = None
     generation: int = 0  # rollbacks this run's Monitor was rebuilt after
-    unsaved: int = 0  # points fed since the state was last written (-1: write it with this batch)
+    fresh: bool = True  # read from the database (or new) in this batch: its state is written with it
+    unsaved: int = 0  # points fed since the state was last written
     saved_at: float = 0.0  # time.monotonic() of that write
 
     def defers(self, fed: int) -> bool:
         """Whether a batch of `fed` points may leave the stored state behind the Monitor (the module's step 3)."""
         return (
-            self.version is not None
+            not self.fresh
             and self.rebuild_to is None
             and self.generation == 0
-            and self.unsaved >= 0
             and self.unsaved + fed < STATE_EVERY_POINTS
             and time.monotonic() - self.saved_at < STATE_EVERY_S
         )
+
+    def stored(self) -> dict[str, Any]:
+        """What detector_state.state holds for it."""
+        return {
+            "monitor": self.monitor.state_dict(),
+            "rebuild_to": self.rebuild_to,
+            "generation": self.generation,
+        }
 
 
 @dataclass
@@ -281,30 +289,21 @@ class CollapseWatch:
         The cached Monitor serves when the stored version is still the one this process saw: the same
         statement moves the version on, so a later batch in another process knows to read the database."""
         cached = self._cache.get(run_id)
-        if cached is not None and cached.version is not None:
-            now = utcnow()
-            moved = session.execute(
-                update(DetectorState)
-                .where(DetectorState.run_id == run_id, DetectorState.updated_at == cached.version)
-                .values(updated_at=now)
-            )
-            if moved.rowcount == 1:  # type: ignore[attr-defined]
-                cached.version = now
-                return cached, []
+        if cached is not None and self._move_on(session, run_id, cached):
+            return cached, []
         self._cache.pop(run_id, None)
         row = session.execute(
             select(DetectorState.updated_at, DetectorState.state).where(DetectorState.run_id == run_id)
         ).first()
         if row is None:
             run = session.get(Run, run_id)
-            return _Loaded(None, Monitor(context_for(run) if run is not None else None), unsaved=-1), []
+            return _Loaded(None, Monitor(context_for(run) if run is not None else None)), []
         state = row.state or {}
         loaded = _Loaded(
             row.updated_at,
             Monitor.from_state(state["monitor"]),
             state.get("rebuild_to"),
             int(state.get("generation", 0)),
-            unsaved=-1,
         )
         if loaded.rebuild_to is not None or loaded.generation:
             return loaded, []  # stored with every batch (the module's step 3): nothing to catch up
@@ -329,19 +328,16 @@ class CollapseWatch:
         keys = session.execute(select(MetricKey.id, MetricKey.key).where(MetricKey.run_id == run_id)).all()
         conn = session.connection()
         behind: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        watched: list[tuple[str, int]] = []
         for key_id, key in keys:
             kind = watch_kind(key)
             if kind == IGNORED:
                 continue
             after = monitor.last_step.get(key)
-            steps, values, walls = read_points(
-                conn, key_id, -(2**62) if after is None else after + 1, MAX_STEP
-            )
-            if steps.size:
-                behind[key] = (steps, values, walls)
-        if not behind:
-            return []
-        watched = [(key, watch_kind(key)) for key in behind]
+            points = read_points(conn, key_id, 0 if after is None else after + 1, MAX_STEP)
+            if points[0].size:
+                behind[key] = points
+                watched.append((key, kind))
         return self._feed(monitor, behind, watched)
 
     def flush(self) -> int:
@@ -351,31 +347,34 @@ class CollapseWatch:
         points from the stored ones). Not writing is never a loss: a later load catches up (step 3)."""
         written = 0
         for run_id, loaded in list(self._cache.items()):
-            if loaded.unsaved <= 0 or loaded.version is None:
+            if loaded.unsaved == 0:
                 continue
             try:
                 with self.db.write() as session:
                     lock_detectors(session, run_id)
-                    now = utcnow()
-                    moved = session.execute(
-                        update(DetectorState)
-                        .where(DetectorState.run_id == run_id, DetectorState.updated_at == loaded.version)
-                        .values(state=self._state_of(loaded), updated_at=now)
-                    )
-                    if moved.rowcount == 1:  # type: ignore[attr-defined]
-                        loaded.version, loaded.unsaved, written = now, 0, written + 1
+                    if self._move_on(session, run_id, loaded, state=loaded.stored()):
+                        loaded.unsaved, written = 0, written + 1
             except Exception:
                 log.exception("run %d: writing the detector state at shutdown failed", run_id)
                 self._cache.pop(run_id, None)
         return written
 
     @staticmethod
-    def _state_of(loaded: _Loaded) -> dict[str, Any]:
-        return {
-            "monitor": loaded.monitor.state_dict(),
-            "rebuild_to": loaded.rebuild_to,
-            "generation": loaded.generation,
-        }
+    def _move_on(session: Session, run_id: int, loaded: _Loaded, **values: Any) -> bool:
+        """Move the stored version on from the one `loaded` holds, with `values` written beside it; whether it
+        was still that one (no other process has fed the run since)."""
+        if loaded.version is None:
+            return False
+        now = utcnow()
+        moved = session.execute(
+            update(DetectorState)
+            .where(DetectorState.run_id == run_id, DetectorState.updated_at == loaded.version)
+            .values(updated_at=now, **values)
+        )
+        if moved.rowcount != 1:  # type: ignore[attr-defined]
+            return False
+        loaded.version = now
+        return True
 
     def _store(self, session: Session, run_id: int, loaded: _Loaded, fed: int) -> None:
         """Write the Monitor's state when this batch must (`_Loaded.defers`); keep the Monitor either way."""
@@ -384,7 +383,7 @@ class CollapseWatch:
             self._cache[run_id] = loaded
             return
         now = utcnow()
-        state = self._state_of(loaded)
+        state = loaded.stored()
         if loaded.version is None:
             session.add(DetectorState(run_id=run_id, state=state, updated_at=now))
             session.flush()
@@ -394,8 +393,7 @@ class CollapseWatch:
                 .where(DetectorState.run_id == run_id)
                 .values(state=state, updated_at=now)
             )
-        loaded.version = now
-        loaded.unsaved = 0
+        loaded.version, loaded.fresh, loaded.unsaved = now, False, 0
         loaded.saved_at = time.monotonic()
         self._cache[run_id] = loaded
 

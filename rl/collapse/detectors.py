@@ -197,7 +197,12 @@ def _change_noise(pts: list[list[float]]) -> float:
 
     A windowed mean logged more often than episodes end repeats itself; repeats say nothing of noise, so the
     changes are those between distinct successive values. The same figure as _mad_scale over those changes."""
-    return _noise_of_changes(sorted(b[1] - a[1] for a, b in itertools.pairwise(pts) if b[1] != a[1]))
+    return _noise_of_changes(_sorted_changes(pts))
+
+
+def _sorted_changes(pts: list[list[float]]) -> list[float]:
+    """The changes between a series' distinct successive values, sorted."""
+    return sorted(b[1] - a[1] for a, b in itertools.pairwise(pts) if b[1] != a[1])
 
 
 def _noise_of_changes(ordered: list[float]) -> float:
@@ -414,7 +419,7 @@ class DropFromBest(Detector):
         pts = self.pts
         changes = self._changes
         if changes is None:
-            changes = self._changes = sorted(b[1] - a[1] for a, b in itertools.pairwise(pts) if b[1] != a[1])
+            changes = self._changes = _sorted_changes(pts)
         if pts and value != pts[-1][1]:
             bisect.insort(changes, value - pts[-1][1])
         pts.append([step, value])
@@ -511,9 +516,8 @@ class DropFromBest(Detector):
             self.best, self.best_step = s, step
         if self.noise is None or self.n % self.NOISE_EVERY == 0:
             # The noise scale over the whole history moves slowly: refreshing it every few points is enough.
-            self.noise = (
-                _noise_of_changes(self._changes) if self._changes is not None else _change_noise(self.pts)
-            )
+            assert self._changes is not None  # kept by _push, which this point went through
+            self.noise = _noise_of_changes(self._changes)
         noise = self.noise
         if self.slide_low is None or s > self.slide_low + self.SLIDE_RISE * noise:
             self.slide_since, self.slide_low, self.slide_points = step, s, 0
