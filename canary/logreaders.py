@@ -13,41 +13,23 @@ of `WIDE_WALL_FIELDS`. A wide row names only the metrics logged at that step, an
 empty (CSV) or null (pandas, W&B): so in a wide row an empty cell or a null is "not logged here", never a NaN,
 while the spelled non-finite values ("nan", "inf", NaN tokens) are non-finite points as in the long layout.
 A TensorBoard CSV download ("Wall time", "Step", "Value") is one metric, named by its file.
+SB3's text log (`log.txt`, a saved stdout), its Monitor files, EvalCallback's `evaluations.npz` and a run folder
+holding them are read by canary.sb3_logs; `detect_format` and `read_points` choose among all of these.
 """
 
 from __future__ import annotations
 
 import csv
-import gzip
-import io
 import json
 import math
 import re
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
+from canary import sb3_logs
 from canary.errors import CanaryError
-
-# Spellings of a non-finite value, compared lower-cased. A JSON `null` and an empty CSV cell are NaN too: pandas'
-# to_json, JavaScript's JSON.stringify(NaN) and many loggers write a NaN or an infinity as null, pandas' to_csv as
-# an empty cell. A non-finite point is a signal (often the collapse itself), never a reason to reject a log.
-_NON_FINITE_STRINGS = {
-    "nan": math.nan,
-    "+nan": math.nan,
-    "-nan": math.nan,
-    "null": math.nan,
-    "none": math.nan,
-    "": math.nan,
-    "infinity": math.inf,
-    "+infinity": math.inf,
-    "-infinity": -math.inf,
-    "inf": math.inf,
-    "+inf": math.inf,
-    "-inf": -math.inf,
-}
-
+from canary.logpoints import MAX_STEP, Point, open_text, parse_value
 
 # The step of a wide row: the first of these fields that it has. SB3 counts environment steps in
 # time/total_timesteps, CleanRL and many scripts write global_step, W&B exports _step.
@@ -65,39 +47,8 @@ WIDE_STEP_FIELDS = (
 WIDE_WALL_FIELDS = ("wall_time", "_timestamp", "timestamp", "Wall time")
 _TENSORBOARD_CSV = ("Wall time", "Step", "Value")
 
-MAX_STEP = 2**53  # the largest step the server stores (every integer up to it is exact as a float)
 # lone UTF-16 surrogates (a JSON "\\ud800" escape decodes to one) and control characters: no metric name holds them
 _UNPRINTABLE = re.compile(r"[\ud800-\udfff\x00-\x1f\x7f]")
-
-
-@dataclass(frozen=True)
-class Point:
-    """One logged scalar."""
-
-    step: int
-    wall_time: float | None
-    key: str
-    value: float
-
-
-def parse_value(raw: Any, *, where: str) -> float:
-    """A metric value from a number or one of the non-finite spellings; anything else is an error naming `where`."""
-    if raw is None:
-        return math.nan
-    if isinstance(raw, bool):
-        raise CanaryError(f"{where}: value must be a number, got a boolean")
-    if isinstance(raw, int | float):
-        return float(raw)
-    if isinstance(raw, str):
-        text = raw.strip()
-        special = _NON_FINITE_STRINGS.get(text.lower())
-        if special is not None:
-            return special
-        try:
-            return float(text)
-        except ValueError:
-            pass
-    raise CanaryError(f"{where}: value must be a number, null or NaN/Infinity/-Infinity, got {raw!r}")
 
 
 def _parse_step(raw: Any, *, where: str) -> int:
@@ -122,14 +73,6 @@ def _parse_wall_time(raw: Any, *, where: str) -> float | None:
         return None
     value = parse_value(raw, where=where)
     return value if math.isfinite(value) else None
-
-
-def _open_text(path: Path) -> IO[str]:
-    with path.open("rb") as probe:
-        magic = probe.read(2)
-    if magic == b"\x1f\x8b":
-        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
-    return path.open("r", encoding="utf-8")
 
 
 def _point(record: dict[str, Any], where: str) -> Point:
@@ -239,7 +182,7 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
     """
     path = Path(path)
     try:
-        with _open_text(path) as fh:
+        with open_text(path) as fh:
             for lineno, line in enumerate(fh, start=1):
                 if not line.strip():
                     continue
@@ -263,7 +206,7 @@ def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[
     """
     path = Path(path)
     try:
-        with _open_text(path) as fh:
+        with open_text(path) as fh:
             reader = csv.DictReader(fh)
             header = [h.strip() for h in reader.fieldnames or []]
             reader.fieldnames = header
@@ -335,7 +278,10 @@ def read_tensorboard(path: str | Path) -> Iterator[Point]:
 
     files = _event_files(path)
     if not files:
-        raise CanaryError(f"{path}: no TensorBoard event files (events.out.tfevents.*) found")
+        raise CanaryError(
+            f"{path}: no TensorBoard event files (events.out.tfevents.*) found, nor SB3 run files "
+            "(progress.json, progress.csv, log.txt, *.monitor.csv, evaluations.npz)"
+        )
     for file in files:
         prefix = (
             "" if file.parent == path or path.is_file() else f"{file.parent.relative_to(path).as_posix()}/"
@@ -368,23 +314,39 @@ def read_tensorboard(path: str | Path) -> Iterator[Point]:
 
 
 def detect_format(path: str | Path) -> str:
-    """Which reader fits the path: "tensorboard", "csv" or "jsonl"."""
+    """Which reader fits the path: "tensorboard", "csv", "jsonl", or one of SB3's own outputs (canary.sb3_logs):
+    "sb3_text" (its log.txt or a saved stdout), "monitor" (a Monitor file), "evaluations" (evaluations.npz) or
+    "sb3_run" (a run's folder holding those, without event files)."""
     path = Path(path)
     if not path.exists():
         raise CanaryError(f"{path}: no such file or directory")
-    if path.is_dir() or "tfevents" in path.name:
+    if path.is_dir():
+        if _event_files(path) or not sb3_logs.is_sb3_run_folder(path):
+            return "tensorboard"  # the event-file reader names what it looked for when there are none
+        return "sb3_run"
+    if "tfevents" in path.name:
         return "tensorboard"
     name = path.name.lower().removesuffix(".gz")
-    if name.endswith(".csv"):
-        return "csv"
+    if name.endswith(".npz"):
+        return "evaluations"
+    if sb3_logs.is_monitor_file(path):
+        return "monitor"
     if name.endswith((".jsonl", ".json", ".ndjson")):
         return "jsonl"
     try:
-        with _open_text(path) as fh:
+        with open_text(path) as fh:
             first = fh.readline().strip()
     except (OSError, UnicodeDecodeError, EOFError):
         return "tensorboard"  # binary and not gzip text: the event-file reader says whether it is one
-    return "jsonl" if first.startswith("{") else "csv"
+    if sb3_logs.looks_like_monitor(first):
+        return "monitor"
+    if name.endswith(".csv"):
+        return "csv"
+    if first.startswith(("{", "[")):
+        return "jsonl"
+    if sb3_logs.holds_sb3_table(path) or (name.endswith((".txt", ".log")) and "," not in first):
+        return "sb3_text"
+    return "csv"
 
 
 def read_points(path: str | Path) -> Iterator[Point]:
@@ -394,7 +356,47 @@ def read_points(path: str | Path) -> Iterator[Point]:
         return read_tensorboard(path)
     if fmt == "csv":
         return read_csv(path)
-    return read_jsonl(path)
+    if fmt == "jsonl":
+        return read_jsonl(path)
+    if fmt == "sb3_text":
+        return sb3_logs.read_sb3_text(path)
+    if fmt == "monitor":
+        return sb3_logs.read_monitor(path)
+    if fmt == "evaluations":
+        return sb3_logs.read_evaluations(path)
+    return read_sb3_run(path)
+
+
+def read_sb3_run(directory: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
+    """One run's points from its folder: SB3's logger output where there is one, else its Monitor files.
+
+    The logger output already holds the episodes' means (`rollout/ep_rew_mean`) and, with an EvalCallback, its
+    `eval/` values; without one the Monitor files give every episode, and `evaluations.npz` the evaluations.
+    """
+    directory = Path(directory)
+    if not sb3_logs.is_sb3_run_folder(directory):
+        raise CanaryError(
+            f"{directory}: no SB3 run files in it (progress.json, progress.csv, log.txt, *.monitor.csv, "
+            f"{sb3_logs.EVALUATIONS})"
+        )
+    logged = sb3_logs.logger_file(directory)
+    points: list[Point] = []
+    if logged is not None:
+        name = logged.name.lower().removesuffix(".gz")
+        reader = (
+            read_jsonl
+            if name.endswith(".json")
+            else read_csv
+            if name.endswith(".csv")
+            else sb3_logs.read_sb3_text
+        )
+        points = list(reader(logged, skipped=skipped))
+    else:
+        points = list(sb3_logs.read_monitors(directory, skipped=skipped))
+    if not any(p.key.startswith("eval/") for p in points) and (directory / sb3_logs.EVALUATIONS).is_file():
+        points += sb3_logs.read_evaluations(directory / sb3_logs.EVALUATIONS)
+        points.sort(key=lambda p: p.step)
+    return iter(points)
 
 
 # -- for `canary import`: one run per event directory, and the hyperparameters found in it ---------------

@@ -3,7 +3,10 @@
 A directory is searched recursively: each directory holding TensorBoard event files is one run (named by its
 path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run, in the long layout or the wide one
 (Stable-Baselines3's `progress.json` / `progress.csv`, W&B and pandas exports: see canary.logreaders); SB3's
-`progress.csv` beside its `progress.json` is the same run and is passed over. A run's config comes from the
+`progress.csv` beside its `progress.json` is the same run and is passed over, as is its `log.txt` (the same
+values rounded), which is a run where it is the folder's only logger output. A folder of SB3 Monitor files
+(`0.monitor.csv`, ...) and EvalCallback's `evaluations.npz` with no logger output or event files beside them,
+as `make_vec_env(monitor_dir=...)` and the RL Zoo leave it, is one run (see canary.sb3_logs). A run's config comes from the
 hyperparameters in its event files and from a `config.yaml`, `args.json` or similar file beside the log (or
 one level up). Points keep their wall times and go up in columnar batches; then the collapse detectors look
 at every run. Where the server already runs them on ingest, the run's alerts are read back from the API;
@@ -22,6 +25,7 @@ from typing import Any
 
 import yaml
 
+from canary import sb3_logs
 from canary.client import CanaryClient
 from canary.commands.runs import format_table
 from canary.commands.token import connect
@@ -32,6 +36,7 @@ from canary.logreaders import (
     event_directories,
     read_csv,
     read_jsonl,
+    read_sb3_run,
     read_tensorboard_hparams,
     read_tensorboard_run,
 )
@@ -48,7 +53,7 @@ SB3_JSON_LOGS = ("progress.json", "progress.json.gz")  # Stable-Baselines3's JSO
 class Source:
     """One run to import: a directory of event files, or one CSV / JSON Lines file."""
 
-    kind: str  # tensorboard | csv | jsonl
+    kind: str  # tensorboard | csv | jsonl | sb3_text | sb3_run (a folder of SB3's Monitor/evaluation files)
     path: Path
     name: str
 
@@ -58,6 +63,14 @@ class Source:
             return read_tensorboard_run(self.path)
         if self.kind == "csv":
             return read_csv(self.path, skipped=skipped)
+        if self.kind == "sb3_text":
+            return sb3_logs.read_sb3_text(self.path, skipped=skipped)
+        if self.kind == "sb3_run":
+            return read_sb3_run(self.path, skipped=skipped)
+        if self.kind == "monitor":  # one Monitor file named alone: its own env's steps
+            return sb3_logs.read_monitor(self.path, skipped=skipped)
+        if self.kind == "evaluations":
+            return sb3_logs.read_evaluations(self.path)
         return read_jsonl(self.path, skipped=skipped)
 
 
@@ -87,20 +100,38 @@ def discover(path: str | Path) -> list[Source]:
         directory = root.parent if kind == "tensorboard" else root
         return [Source(kind, directory, root.parent.name if kind == "tensorboard" else root.stem)]
     sources: list[Source] = []
-    for directory in event_directories(root):
+    event_dirs = event_directories(root)
+    for directory in event_dirs:
         rel = directory.relative_to(root).as_posix()
         sources.append(Source("tensorboard", directory, root.name if rel == "." else rel))
+    sb3_folders: set[Path] = set()
     for file in sorted(p for p in root.rglob("*") if p.is_file()):
         name = file.name.lower().removesuffix(".gz")
+        logged = sb3_logs.logger_file(file.parent)
+        if sb3_logs.is_monitor_file(file) or name == sb3_logs.EVALUATIONS:
+            # SB3's Monitor files and EvalCallback's arrays: with no logger output or event files beside them,
+            # the folder is one run read from them; beside those they repeat what the logger wrote
+            if logged is None and file.parent not in event_dirs:
+                sb3_folders.add(file.parent)
+            continue
         if name == "progress.csv" and any(file.with_name(n).is_file() for n in SB3_JSON_LOGS):
             continue  # SB3 wrote the same run to both: its JSON copy keeps the values unrounded
+        if name == "log.txt":
+            # SB3's text log, when it is the folder's only logger output (it rounds to 3 digits); a log.txt
+            # that holds no SB3 table is some other tool's and no run
+            if logged == file and sb3_logs.holds_sb3_table(file):
+                sources.append(Source("sb3_text", file, file.relative_to(root).as_posix()))
+            continue
         if name.endswith(POINT_SUFFIXES) or name == "progress.json":
             kind = "csv" if name.endswith(".csv") else "jsonl"
             sources.append(Source(kind, file, file.relative_to(root).as_posix()))
+    for folder in sorted(sb3_folders):
+        rel = folder.relative_to(root).as_posix()
+        sources.append(Source("sb3_run", folder, root.name if rel == "." else rel))
     if not sources:
         raise CanaryError(
-            f"{root}: found no TensorBoard event files (events.out.tfevents.*), .csv, .jsonl or SB3 progress.json "
-            "logs in it"
+            f"{root}: found no TensorBoard event files (events.out.tfevents.*), .csv, .jsonl, SB3 progress.json, "
+            "log.txt, Monitor (*.monitor.csv) or evaluations.npz logs in it"
         )
     return sources
 

@@ -83,6 +83,10 @@ SIGNALS: dict[str, Signal] = {
     "train/ent_coef_loss": Signal(ALPHA_LOSS),
     "train/actor_loss": Signal(ACTOR_LOSS),
     "time/fps": Signal(THROUGHPUT, cumulative=True),
+    # Stable-Baselines3's Monitor files, one point per episode (canary/sb3_logs.py names them)
+    "monitor/episode_reward": Signal(RETURN),
+    "monitor/episode_length": Signal(EPISODE_LEN),
+    "monitor/is_success": Signal(SUCCESS),
     # CleanRL
     "charts/episodic_return": Signal(RETURN),
     "charts/episodic_length": Signal(EPISODE_LEN),

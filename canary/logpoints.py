@@ -1,0 +1,75 @@
+"""One logged scalar, and how the log readers read a value: numbers and every spelling of a non-finite one.
+
+Shared by canary.logreaders (JSON Lines, CSV, TensorBoard) and canary.sb3_logs (SB3's text log, Monitor files
+and evaluations), which read other tools' files; canary.nonfinite is how Canary writes non-finite numbers itself.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from canary.errors import CanaryError
+
+MAX_STEP = 2**53  # the largest step the server stores (every integer up to it is exact as a float)
+
+# Spellings of a non-finite value, compared lower-cased. A JSON `null` and an empty CSV cell are NaN too: pandas'
+# to_json, JavaScript's JSON.stringify(NaN) and many loggers write a NaN or an infinity as null, pandas' to_csv as
+# an empty cell. A non-finite point is a signal (often the collapse itself), never a reason to reject a log.
+_NON_FINITE_STRINGS = {
+    "nan": math.nan,
+    "+nan": math.nan,
+    "-nan": math.nan,
+    "null": math.nan,
+    "none": math.nan,
+    "": math.nan,
+    "infinity": math.inf,
+    "+infinity": math.inf,
+    "-infinity": -math.inf,
+    "inf": math.inf,
+    "+inf": math.inf,
+    "-inf": -math.inf,
+}
+
+
+@dataclass(frozen=True)
+class Point:
+    """One logged scalar."""
+
+    step: int
+    wall_time: float | None
+    key: str
+    value: float
+
+
+def parse_value(raw: Any, *, where: str) -> float:
+    """A metric value from a number or one of the non-finite spellings; anything else is an error naming `where`."""
+    if raw is None:
+        return math.nan
+    if isinstance(raw, bool):
+        raise CanaryError(f"{where}: value must be a number, got a boolean")
+    if isinstance(raw, int | float):
+        return float(raw)
+    if isinstance(raw, str):
+        text = raw.strip()
+        special = _NON_FINITE_STRINGS.get(text.lower())
+        if special is not None:
+            return special
+        try:
+            return float(text)
+        except ValueError:
+            pass
+    raise CanaryError(f"{where}: value must be a number, null or NaN/Infinity/-Infinity, got {raw!r}")
+
+
+def open_text(path: Path) -> IO[str]:
+    """A log file as text, gzip or plain (told by its first bytes, not its name)."""
+    with path.open("rb") as probe:
+        magic = probe.read(2)
+    if magic == b"\x1f\x8b":
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
+    return path.open("r", encoding="utf-8")
