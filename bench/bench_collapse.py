@@ -79,6 +79,7 @@ SPLITS = (
     "heldout16",
     "heldout17",
     "heldout18",
+    "heldout19",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -100,6 +101,7 @@ NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout16",
     "heldout17",
     "heldout18",
+    "heldout19",
 )
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 

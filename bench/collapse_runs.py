@@ -49,8 +49,9 @@ class RunSpec:
     )
     # SAC: log only the keys SB3 logs itself; the harness's entropy, mean Q and saturation go to the truth file
     default_keys: bool = False
-    # SB3's own output format instead of the harness's points: "csv" (progress.csv) or "json" (progress.json),
-    # dumped when SB3 itself dumps (SAC: every 4 episodes; PPO: every rollout), as a user's SB3 run logs
+    # SB3's own output format instead of the harness's points: "csv" (progress.csv), "json" (progress.json) or
+    # "log" (its text log.txt), dumped when SB3 itself dumps (SAC: every 4 episodes; PPO: every rollout), as a
+    # user's SB3 run logs; or "monitor": no logger output, the log is the Monitor wrapper's per-env files
     native: str = ""
     # torch's distribution argument checks off, so training goes on through a NaN (always so for nan_reward)
     nan_tolerant: bool = False
@@ -2344,11 +2345,14 @@ def family(spec: RunSpec) -> str:
 
 def generator(spec: RunSpec) -> str:
     """What wrote the log: canary, cleanrl_style, sb3 (SB3 plus the SAC diagnostics callback), sb3_default_keys,
-    or sb3_native (SB3's own progress.csv / progress.json at SB3's own cadence and 100-episode averages)."""
+    sb3_native (SB3's own progress.csv / progress.json / log.txt at SB3's own cadence and 100-episode averages)
+    or sb3_monitor (SB3's Monitor files: every episode's return and length, nothing else)."""
     if spec.algo.startswith("canary"):
         return "canary"
     if spec.algo == "cleanrl_sac":
         return "cleanrl_style"
+    if spec.native == "monitor":
+        return "sb3_monitor"
     if spec.native:
         return "sb3_native"
     # SB3's PPO logs its entropy itself and the harness adds nothing to a PPO log
@@ -3244,6 +3248,153 @@ HELDOUT_18_ABOUT = [
     "for a twentieth of the run, healthy on Acrobot-v1 (SB3's JSON writer); CleanRL-style SAC on "
     "InvertedDoublePendulum-v5 at tau = 1 with 10x and healthy on Walker2d-v5.",
     "Specified and labelled before training, with the detectors frozen at 8719acf (the alerts of 6b5abab), and "
+    "labelled by the outcome rule before scoring.",
+]
+
+# The nineteenth held-out batch: SB3 runs logged only in the two forms of SB3's output the set lacked, as users'
+# runs are often kept: the Monitor wrapper's per-env files (no logger output: each episode's return and length,
+# nothing else) and SB3's text log.txt (its "log" format: the dump tables at three significant digits,
+# 100-episode means, SB3's default keys; SAC dumped every 250 steps, since SB3's own every-4-episodes leaves 3 to
+# 4 tables in a 12,000-step MuJoCo run). Healthy runs, hard negatives whose intervention ends after a twentieth
+# of the run, and collapses that stay. Specified and labelled before training, with the detectors frozen at
+# 4d98596 (the alerts of 6b5abab: every alert and detector state over the set identical).
+HELDOUT_19: list[RunSpec] = [
+    _sac7("sb3_sac_walker2d_monitor_healthy_s161", "Walker2d-v5", 15_000, 161, "monitor", split="heldout19"),
+    _sac7(
+        "sb3_sac_hopper_monitor_reward_flip_s162",
+        "Hopper-v5",
+        12_000,
+        162,
+        "monitor",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("reward_scale", 6000, {"value": -1.0, "reset_buffer": 1.0}),
+        note="reward negated (its alive bonus with it) and the replay buffer emptied mid-run: falling soonest "
+        "pays; the Monitor files hold the original reward",
+        split="heldout19",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_monitor_healthy_s161",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        161,
+        "monitor",
+        split="heldout19",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_monitor_reward_flip_transient_s162",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        162,
+        "monitor",
+        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
+        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then back: a hard negative, labelled "
+        "healthy before training; the Monitor files hold the original reward",
+        split="heldout19",
+    ),
+    _ppo7(
+        "sb3_ppo_walker2d_monitor_reward_flip_s163",
+        "Walker2d-v5",
+        150_000,
+        _PPO_HOPPER,
+        163,
+        "monitor",
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("reward_scale", 75_000, {"value": -1.0}),
+        note="reward negated mid-run (its alive bonus with it: falling soonest pays); the Monitor files hold the "
+        "original reward",
+        split="heldout19",
+    ),
+    _sac7(
+        "sb3_sac_pusher_monitor_high_lr_s164",
+        "Pusher-v5",
+        12_000,
+        164,
+        "monitor",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 6000, {"value": 1e-2}),
+        note="learning rate 1e-3 -> 1e-2 (10x) mid-run",
+        split="heldout19",
+    ),
+    _sac7(
+        "sb3_sac_swimmer_log_tau1_lr_s165",
+        "Swimmer-v5",
+        12_000,
+        165,
+        "log",
+        "collapse",
+        ("q_divergence", "return_crash"),
+        Intervention("tau", 6000, {"value": 1.0, "lr": 1e-2}),
+        note="tau = 1 (no target smoothing) with a 10x learning rate mid-run; SB3's text log",
+        split="heldout19",
+    ),
+    _sac7("sb3_sac_halfcheetah_log_healthy_s166", "HalfCheetah-v5", 16_000, 166, "log", split="heldout19"),
+    _sac7(
+        "sb3_sac_walker2d_log_target_entropy_transient_s167",
+        "Walker2d-v5",
+        15_000,
+        167,
+        "log",
+        intervention=Intervention("target_entropy", 7500, {"value": -60.0, "until": 8250}),
+        note="target entropy -6 -> -60 (-10 per action dimension) from 7,500 to 8,250 (a twentieth of the run), "
+        "then back: a hard negative, labelled healthy before training; SB3's text log",
+        split="heldout19",
+    ),
+    _ppo7(
+        "sb3_ppo_swimmer_log_nan_reward_s168",
+        "Swimmer-v5",
+        150_000,
+        _PPO_HOPPER,
+        168,
+        "log",
+        "collapse",
+        ("non_finite",),
+        Intervention("nan_reward", 75_000),
+        nan_tolerant=True,
+        note="the environment returns one NaN reward mid-run (distribution checks off, so training goes on "
+        "through it); SB3's text log",
+        split="heldout19",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_log_reward_flip_transient_s169",
+        "InvertedPendulum-v5",
+        150_000,
+        _PPO_HOPPER,
+        169,
+        "log",
+        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
+        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then back: a hard negative, labelled "
+        "healthy before training; SB3's text log",
+        split="heldout19",
+    ),
+    _sac7(
+        "sb3_sac_lunarcont_log_reward_flip_transient_s170",
+        "LunarLanderContinuous-v3",
+        15_000,
+        170,
+        "log",
+        intervention=Intervention("reward_scale", 7500, {"value": -1.0, "until": 8250}),
+        note="reward negated from 7,500 to 8,250 (a twentieth of the run), then back: a hard negative, labelled "
+        "healthy before training; SB3's text log",
+        split="heldout19",
+    ),
+]
+RUNS += HELDOUT_19
+
+HELDOUT_19_ABOUT = [
+    "SB3 runs kept only in the forms of SB3's output the set lacked. The Monitor wrapper's per-env files (a folder, "
+    "each episode's return and length, nothing else): SAC healthy on Walker2d-v5, on Hopper-v5 with its reward "
+    "negated and its buffer emptied, on Pusher-v5 at a 10x learning rate; PPO healthy on LunarLander-v3, on "
+    "LunarLander-v3 with its reward negated for a twentieth of the run, on Walker2d-v5 with its reward negated. "
+    "SB3's text log.txt (three significant digits, 100-episode means, SB3's default keys): SAC on Swimmer-v5 at "
+    "tau = 1 with 10x, healthy on HalfCheetah-v5, on Walker2d-v5 with its target entropy at -10 per action "
+    "dimension for a twentieth of the run, on LunarLanderContinuous-v3 with its reward negated for a twentieth; "
+    "PPO on Swimmer-v5 with one NaN reward, on InvertedPendulum-v5 with its reward negated for a twentieth.",
+    "Specified and labelled before training, with the detectors frozen at 4d98596 (the alerts of 6b5abab), and "
     "labelled by the outcome rule before scoring.",
 ]
 

@@ -50,6 +50,7 @@ from collapse_runs import (
     HELDOUT_16_ABOUT,
     HELDOUT_17_ABOUT,
     HELDOUT_18_ABOUT,
+    HELDOUT_19_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -135,7 +136,11 @@ def first_scores_md(scores: list[dict[str, Any]]) -> list[str]:
 
 def _log_format(entry: dict[str, Any]) -> str:
     """How a run's log is stored, as MANIFEST.md names it."""
-    if entry.get("native"):
+    if entry.get("native") == "monitor":
+        what = "SB3's Monitor files (a folder, one per env)"
+    elif entry.get("native") == "log":
+        what = "SB3's own text log.txt (3 significant digits)"
+    elif entry.get("native"):
         what = f"SB3's own progress.{entry['native']} (wide)"
     elif entry.get("tb"):
         what = "TensorBoard"
@@ -235,6 +240,12 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ),
         HELDOUT_18_ABOUT,
     ),
+    (
+        (
+            "The nineteenth held-out batch (heldout19): SB3 runs kept only as Monitor files or SB3's text log:",
+        ),
+        HELDOUT_19_ABOUT,
+    ),
 ]
 
 
@@ -269,13 +280,15 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "heldout12 were scored once with those; heldout13 to heldout15 with the same alerts (commit 934be7e),",
         "and heldout15 was looked at for the length rules' unarmed-return agreement after (commit e0f0b05);",
         "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05), heldout18",
-        "with those of 8719acf (the same alerts).",
+        "with those of 8719acf (the same alerts), heldout19 with those of 4d98596 (the same alerts).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
         "plus a callback logging entropy, mean Q and saturation under Canary's names), `sb3_default_keys` (only",
-        "the keys SB3 logs itself), `cleanrl_style` (bench/cleanrl_style_sac.py, CleanRL's TensorBoard names),",
-        "`canary` (`canary train --log-jsonl`).",
+        "the keys SB3 logs itself), `sb3_native` (SB3's own writers at its own cadence: progress.csv,",
+        "progress.json, log.txt), `sb3_monitor` (only SB3's Monitor files: each episode's return and length),",
+        "`cleanrl_style` (bench/cleanrl_style_sac.py, CleanRL's TensorBoard names), `canary` (`canary train",
+        "--log-jsonl`).",
         "",
         "First scores of the held-out batches:",
         "",

@@ -1,7 +1,10 @@
 """Train one Stable-Baselines3 run of the labelled collapse set, with its intervention, and write its log.
 
 SB3 runs log through SB3's own logger: JSON Lines points {"step", "wall_time", "key", "value"} (gzip) through a
-small output format, SB3's TensorBoard format for the runs marked `tb`, or CSV points for the runs marked `csv`.
+small output format, SB3's TensorBoard format for the runs marked `tb`, CSV points for the runs marked `csv`, or
+SB3's own writers for the runs marked `native` (progress.csv, progress.json, its text log.txt); a `native =
+"monitor"` run's log is a folder of the Monitor wrapper's per-env files instead, as `make_vec_env(monitor_dir=...)`
+and the RL Zoo leave them.
 SAC runs add a callback that measures what SB3 does not log (policy entropy and mean Q on a replay batch, action
 saturation) under Canary's metric names, as a user's own callback would; a `default_keys` run keeps SB3's own
 keys only and writes those measurements to a sidecar truth file that the labelling rule reads and the detectors
@@ -73,7 +76,7 @@ def _gym_make(env_id: str) -> Any:
     return gym.make(env_id)
 
 
-def _make_env(spec: RunSpec, switch: dict[str, Any]) -> Any:
+def _make_env(spec: RunSpec, switch: dict[str, Any], monitor_file: str | None = None) -> Any:
     import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
 
@@ -95,7 +98,7 @@ def _make_env(spec: RunSpec, switch: dict[str, Any]) -> Any:
 
     def factory() -> Any:
         env = _gym_make(spec.env_id)
-        env = Monitor(env)
+        env = Monitor(env, filename=monitor_file)  # a file only for a run logged by its Monitor files
         env = RewardChange(env)
         return env
 
@@ -127,6 +130,7 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.logger import (
         CSVOutputFormat,
+        HumanOutputFormat,
         JSONOutputFormat,
         Logger,
         TensorBoardOutputFormat,
@@ -143,7 +147,10 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     switch: dict[str, Any] = {"on": False, "kind": spec.intervention.kind if spec.intervention else ""}
     if spec.intervention:
         switch.update(spec.intervention.params)
-    venv = DummyVecEnv([_make_env(spec, switch) for _ in range(spec.n_envs)])
+    tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
+    # A "monitor" run's log is what SB3's Monitor wrapper writes, one file per env ({i}.monitor.csv)
+    monitors = [str(tmp / str(i)) if spec.native == "monitor" else None for i in range(spec.n_envs)]
+    venv = DummyVecEnv([_make_env(spec, switch, monitors[i]) for i in range(spec.n_envs)])
     cls = SAC if spec.algo == "sac" else PPO
     # SB3 writes into the policy_kwargs it is given (use_sde); a copy keeps the specs, which share those dicts
     # and whose MANIFEST entries are rebuilt from them, as they were written
@@ -152,17 +159,23 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         "MlpPolicy", venv, seed=spec.seed, verbose=0, stats_window_size=spec.stats_window, **hparams
     )
 
-    tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
     log_name = f"{spec.name}.csv.gz" if spec.csv else f"{spec.name}.jsonl.gz"
-    if spec.native:
+    formats: list[Any] = []
+    if spec.native == "monitor":
+        log_name = spec.name  # a folder of the Monitor files; SB3's logger writes nowhere
+    elif spec.native == "log":
+        log_name = f"{spec.name}.log.txt.gz"
+        native_file = tmp / "log.txt"
+        formats = [HumanOutputFormat(str(native_file))]  # SB3's text log, as its "log" format writes it
+    elif spec.native:
         log_name = f"{spec.name}.progress.{spec.native}.gz"
         native_file = tmp / f"progress.{spec.native}"
-        fmt: Any = (CSVOutputFormat if spec.native == "csv" else JSONOutputFormat)(str(native_file))
+        formats = [(CSVOutputFormat if spec.native == "csv" else JSONOutputFormat)(str(native_file))]
     elif spec.tb:
-        fmt = TensorBoardOutputFormat(str(tmp))
+        formats = [TensorBoardOutputFormat(str(tmp))]
     else:
-        fmt = _Points(PointsWriter(tmp / log_name, "csv" if spec.csv else spec.encoding))
-    model.set_logger(Logger(str(tmp), [fmt]))
+        formats = [_Points(PointsWriter(tmp / log_name, "csv" if spec.csv else spec.encoding))]
+    model.set_logger(Logger(str(tmp), formats))
     # A default-keys run's diagnostics: measured as for every SAC run, kept out of the log
     truth = PointsWriter(tmp / f"{spec.name}.truth.jsonl.gz") if spec.default_keys else None
 
@@ -248,7 +261,10 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
                     now = time.time()
                     for key, value in diagnostics.items():
                         truth.write(self.num_timesteps, now, key, value)
-                    if not spec.native:  # a native log dumps when SB3 does
+                    # a progress.csv/json log dumps when SB3 does; a text log at the harness's cadence (SB3's
+                    # own, every 4 episodes, leaves 3 to 4 tables in a 12,000-step MuJoCo run); a Monitor-file
+                    # run has no logger output
+                    if spec.native in ("", "log"):
                         model.dump_logs()  # SB3's own dump: time/*, rollout/* and the train/* it recorded
                     return True
                 for key, value in diagnostics.items():
@@ -268,6 +284,8 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     log_interval = 10**9 if spec.algo == "sac" else 1
     if spec.native:
         log_interval = 4 if spec.algo == "sac" else 1  # SB3's own defaults
+    if spec.native == "log" and spec.algo == "sac":
+        log_interval = 10**9  # the callback dumps
     ended: str | None = None
     try:
         model.learn(total_timesteps=spec.total_timesteps, callback=Driver(), log_interval=log_interval)
@@ -295,6 +313,13 @@ def train_sb3(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
         target.mkdir()
         for f in tmp.glob("events.out.tfevents.*"):
             shutil.copy(f, target / f.name)
+    elif spec.native == "monitor":
+        target = out_dir / log_name
+        shutil.rmtree(target, ignore_errors=True)
+        target.mkdir()
+        for f in sorted(tmp.glob("*.monitor.csv")):
+            with f.open("rb") as src, gzip.open(target / f"{f.name}.gz", "wb") as dst:
+                shutil.copyfileobj(src, dst)
     elif spec.native:
         target = out_dir / log_name
         with native_file.open("rb") as src, gzip.open(target, "wb") as dst:
