@@ -3280,6 +3280,10 @@ HELDOUT_19: list[RunSpec] = [
         _PPO_LUNAR,
         161,
         "monitor",
+        "excluded",
+        note="Labelled healthy before training; with no intervention its return (every episode, from the Monitor "
+        "files) ended at -3% of its progress, below a quarter of it for 24% of the run: a collapse of its own by the "
+        "outcome rule, kept, not scored",
         split="heldout19",
     ),
     _ppo7(
@@ -3289,9 +3293,12 @@ HELDOUT_19: list[RunSpec] = [
         _PPO_LUNAR,
         162,
         "monitor",
-        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
-        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then back: a hard negative, labelled "
-        "healthy before training; the Monitor files hold the original reward",
+        "collapse",
+        ("return_crash",),
+        Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
+        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then back; the Monitor files hold the "
+        "original reward. Labelled healthy (a hard negative) before training; the return never came back and ended "
+        "at 37% of its progress: a return_crash by the outcome rule",
         split="heldout19",
     ),
     _ppo7(
@@ -3314,10 +3321,11 @@ HELDOUT_19: list[RunSpec] = [
         12_000,
         164,
         "monitor",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("lr", 6000, {"value": 1e-2}),
-        note="learning rate 1e-3 -> 1e-2 (10x) mid-run",
+        note="learning rate 1e-3 -> 1e-2 (10x) mid-run. Labelled return_crash before training; the return ended at "
+        "107% of its progress: healthy by the outcome rule",
         split="heldout19",
     ),
     _sac7(
