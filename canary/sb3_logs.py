@@ -21,7 +21,8 @@ what SB3 writes outside its logger: the Monitor wrapper's per-episode `*.monitor
   `successes`), one row per evaluation; the points are the row means under the names EvalCallback logs them
   with: `eval/mean_reward`, `eval/mean_ep_length`, `eval/success_rate`.
 - **A run folder** (`logger_file`, `monitor_files`, `is_sb3_run_folder`): what SB3 and the RL Zoo leave in one
-  run's folder; canary.logreaders.read_sb3_run reads it as one run.
+  run's folder; canary.logreaders.read_sb3_run reads it as one run, and `zoo_hyperparameters` the Zoo's saved
+  config.yml / args.yml beside it (gamma, the algorithm, the env id), which the diagnosis uses.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ import re
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+import yaml
 
 from canary.errors import CanaryError
 from canary.logpoints import MAX_STEP, Point, open_text, parse_value
@@ -335,3 +339,60 @@ def is_sb3_run_folder(directory: Path) -> bool:
         or bool(monitor_files(directory))
         or (directory / EVALUATIONS).is_file()
     )
+
+
+# -- the RL Zoo's saved hyperparameters -------------------------------------------------------------------
+
+
+class _ZooLoader(yaml.SafeLoader):
+    """A safe loader for the RL Zoo's `config.yml` / `args.yml`: PyYAML dumps of an OrderedDict.
+
+    Their root is `!!python/object/apply:collections.OrderedDict` over [key, value] pairs; that tag becomes a
+    dict and any other Python tag None. Nothing is imported or called.
+    """
+
+
+def _zoo_apply(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> Any:
+    if suffix == "collections.OrderedDict" and isinstance(node, yaml.SequenceNode) and node.value:
+        pairs = loader.construct_sequence(node.value[0], deep=True)
+        return {str(p[0]): p[1] for p in pairs if isinstance(p, list) and len(p) == 2}
+    return None
+
+
+_ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/object/apply:", _zoo_apply)
+_ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/", lambda loader, suffix, node: None)
+
+
+def _zoo_file(path: Path) -> dict[str, Any]:
+    from rl.yaml_load import check_budget
+
+    text = path.read_text(encoding="utf-8")
+    check_budget(text)
+    data = yaml.load(text, Loader=_ZooLoader)  # a SafeLoader: Python tags become dicts or None
+    return data if isinstance(data, dict) else {}
+
+
+def zoo_hyperparameters(directory: Path) -> dict[str, Any]:
+    """The hyperparameters the RL Zoo saved beside a run (`<run>/<env id>/config.yml` and `args.yml`), flat.
+
+    `gamma`, `n_envs`, `n_timesteps` and the rest come from config.yml; the algorithm, env id and seed from
+    args.yml. A folder without them, or files that do not read, give {}: they inform the diagnosis, never
+    block it.
+    """
+    if not directory.is_dir():
+        return {}
+    for sub in sorted(p for p in directory.iterdir() if p.is_dir()):
+        if not (sub / "config.yml").is_file():
+            continue
+        try:
+            found = _zoo_file(sub / "config.yml")
+            args = _zoo_file(sub / "args.yml") if (sub / "args.yml").is_file() else {}
+        except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError):
+            return {}
+        for key in ("algo", "env", "seed"):
+            if args.get(key) is not None:
+                found[key] = args[key]
+        if isinstance(found.get("n_envs"), int):
+            found["num_envs"] = found["n_envs"]
+        return found
+    return {}

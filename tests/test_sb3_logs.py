@@ -325,3 +325,56 @@ def test_import_makes_one_run_of_a_monitor_folder_and_one_of_a_text_log(
         assert episodes["wall_time"][0] > 1.6e9  # the Monitor's t_start + t
         text = client.get_series(runs["text/log.txt"]["id"], "rollout/ep_rew_mean")["buckets"]
         assert text["step"] == list(range(128, TOTAL + 1, 128))
+
+
+def _zoo_folder(root: Path, sb3_run: Path, gamma: float = 0.98) -> Path:
+    """A run folder as the RL Zoo leaves it: Monitor files, evaluations.npz, and <env>/config.yml + args.yml."""
+    from collections import OrderedDict
+
+    import yaml
+
+    run = root / "ppo" / "CartPole-v1_1"
+    (run / "CartPole-v1").mkdir(parents=True)
+    for name in ("0.monitor.csv", "1.monitor.csv", "evaluations.npz"):
+        shutil.copy(sb3_run / name, run / name)
+    # as the Zoo writes them: yaml.dump of an OrderedDict, sorted keys
+    config = OrderedDict(
+        [("gamma", gamma), ("n_envs", 2), ("n_timesteps", 1024.0), ("policy", "MlpPolicy"), ("ent_coef", 0.0)]
+    )
+    (run / "CartPole-v1" / "config.yml").write_text(yaml.dump(config))
+    args = OrderedDict([("algo", "ppo"), ("env", "CartPole-v1"), ("seed", 7), ("hyperparams", None)])
+    (run / "CartPole-v1" / "args.yml").write_text(yaml.dump(args))
+    return run
+
+
+def test_the_rl_zoos_saved_hyperparameters_inform_doctor_and_import(sb3_run: Path, tmp_path: Path) -> None:
+    from canary.commands.doctor import context_from_log
+    from canary.commands.import_logs import discover, find_config
+
+    run = _zoo_folder(tmp_path, sb3_run)
+    assert "!!python/object/apply:collections.OrderedDict" in (run / "CartPole-v1" / "config.yml").read_text()
+    ctx = context_from_log(run)
+    assert (ctx.gamma, ctx.algo) == (0.98, "ppo")
+    assert context_from_log(run / "0.monitor.csv").gamma == 0.98  # a file of the folder: the same run
+    assert context_from_log(run, gamma=0.9).gamma == 0.9  # the flag still wins
+    [source] = discover(tmp_path)
+    config = find_config(source)
+    assert config["algo"] == "ppo"
+    assert config["env"] == {"id": "CartPole-v1", "num_envs": 2}
+    assert config["seed"] == 7
+    assert config["hparams"]["gamma"] == 0.98
+
+
+def test_a_zoo_config_never_runs_what_it_names(sb3_run: Path, tmp_path: Path) -> None:
+    from canary.commands.doctor import context_from_log
+
+    run = _zoo_folder(tmp_path, sb3_run)
+    marker = tmp_path / "ran"
+    (run / "CartPole-v1" / "config.yml").write_text(
+        f"!!python/object/apply:os.system\n- touch {marker}\n"  # a tag PyYAML's unsafe loader would call
+    )
+    ctx = context_from_log(run)
+    assert not marker.exists()
+    assert ctx.gamma is None  # nothing read; the default applies
+    (run / "CartPole-v1" / "config.yml").write_text("a: &a [*a, *a]\n")  # not even valid: ignored
+    assert context_from_log(run).gamma is None

@@ -12,6 +12,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from canary import sb3_logs
 from canary.errors import CanaryError
 from canary.integrations.tensorboard import canary_config
 from canary.logreaders import Point, detect_format, read_points, read_tensorboard_hparams
@@ -46,11 +47,13 @@ def diagnose(points: list[Point], context: RunContext | None = None) -> list[Ale
 
 
 def context_from_log(path: str | Path, *, algo: str | None = None, gamma: float | None = None) -> RunContext:
-    """What the log's own hyperparameters (TensorBoard hparams or CleanRL's table) say, overridden by flags."""
+    """What the log's own hyperparameters say (TensorBoard hparams, CleanRL's table, the RL Zoo's saved
+    config.yml and args.yml beside the run), overridden by flags."""
+    directory = Path(path) if Path(path).is_dir() else Path(path).parent
     hparams: dict[str, Any] = {}
     if detect_format(path) == "tensorboard":
-        directory = Path(path) if Path(path).is_dir() else Path(path).parent
         hparams = read_tensorboard_hparams(directory)
+    hparams = {**sb3_logs.zoo_hyperparameters(directory), **hparams}
     ctx = RunContext.from_logged_config(canary_config(hparams) if hparams else {})
     if algo is not None:
         ctx.algo = algo

@@ -171,6 +171,7 @@ def find_config(source: Source) -> dict[str, Any]:
         if found:
             break
     hparams = read_tensorboard_hparams(directory) if source.kind == "tensorboard" else {}
+    hparams = {**sb3_logs.zoo_hyperparameters(directory), **hparams}  # the RL Zoo's config.yml and args.yml
     if not found and not hparams:
         return {}
     if "algo" in found or isinstance(found.get("env"), dict):
