@@ -9,6 +9,7 @@ from __future__ import annotations
 import gzip
 import io
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -73,3 +74,43 @@ def open_text(path: Path) -> IO[str]:
     if magic == b"\x1f\x8b":
         return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
     return path.open("r", encoding="utf-8")
+
+
+class Lines:
+    """A text file's lines as they are read, knowing whether the last one given out was cut short (no newline).
+
+    A line without its newline can only be a file's last: the writer stopped in the middle of it (a run killed
+    mid-write, a disk that filled), which is what a log of a run that died often ends with.
+    """
+
+    def __init__(self, lines: Iterable[str]) -> None:
+        self._lines = iter(lines)
+        self.last = ""
+
+    def __iter__(self) -> Lines:
+        return self
+
+    def __next__(self) -> str:
+        self.last = next(self._lines)
+        return self.last
+
+    @property
+    def torn(self) -> bool:
+        """Whether the last line given out ends the file without its newline."""
+        return bool(self.last) and not self.last.endswith(("\n", "\r"))
+
+
+class TornOnly(list[str]):
+    """A `skipped` list for a strict read: it notes a torn last line, and any other bad line is still an error."""
+
+
+def leave_out(exc: CanaryError, skipped: list[str] | None, *, torn: bool) -> None:
+    """What a line that cannot be read does: it is an error, unless `skipped` collects it (and its reason) or it
+    is the file's torn last line, the end of a write that stopped, which is left out and noted in `skipped`."""
+    if torn:
+        if skipped is not None:
+            skipped.append(f"{exc} (the end of the file, cut short by a write that stopped: left out)")
+        return
+    if skipped is None or isinstance(skipped, TornOnly):
+        raise exc
+    skipped.append(str(exc))

@@ -29,7 +29,7 @@ from typing import Any
 
 from canary import sb3_logs
 from canary.errors import CanaryError
-from canary.logpoints import MAX_STEP, Point, open_text, parse_value
+from canary.logpoints import MAX_STEP, Lines, Point, leave_out, open_text, parse_value
 
 # The step of a wide row: the first of these fields that it has. SB3 counts environment steps in
 # time/total_timesteps, CleanRL and many scripts write global_step, W&B exports _step.
@@ -168,17 +168,18 @@ def _json_array_points(text: str, name: str, skipped: list[str] | None) -> Itera
         raise CanaryError(f"{name}: expected JSON Lines or a JSON array of records")
     for index, record in enumerate(records):
         try:
-            yield from _record_points(record, f"{name} record {index}")
+            points = _record_points(record, f"{name} record {index}")
         except CanaryError as exc:
-            if skipped is None:
-                raise
-            skipped.append(str(exc))
+            leave_out(exc, skipped, torn=False)
+            continue
+        yield from points
 
 
 def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
     """Points from a JSON Lines file (plain or gzip), one {"step", "wall_time", "key", "value"} object a line.
 
-    A bad line is an error, unless `skipped` is given: then it is left out and its reason appended there.
+    A bad line is an error, unless `skipped` is given: then it is left out and its reason appended there. A
+    torn last line (no newline: the writer stopped mid-write) is left out either way, and noted in `skipped`.
     """
     path = Path(path)
     try:
@@ -190,11 +191,11 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
                     yield from _json_array_points(line + fh.read(), path.name, skipped)
                     return
                 try:
-                    yield from _jsonl_records(line, f"{path.name} line {lineno}")
+                    points = _jsonl_records(line, f"{path.name} line {lineno}")
                 except CanaryError as exc:
-                    if skipped is None:
-                        raise
-                    skipped.append(str(exc))
+                    leave_out(exc, skipped, torn=not line.endswith(("\n", "\r")))
+                    continue
+                yield from points
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise CanaryError(f"{path}: cannot read as JSON Lines ({exc})") from None
 
@@ -202,38 +203,48 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
 def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
     """Points from a CSV file (plain or gzip) with a header naming step, key, value and optionally wall_time.
 
-    A bad row is an error, unless `skipped` is given: then it is left out and its reason appended there.
+    A bad row is an error, unless `skipped` is given: then it is left out and its reason appended there. A torn
+    last row (no newline: the writer stopped mid-write) is left out either way, and noted in `skipped`.
     """
     path = Path(path)
     try:
         with open_text(path) as fh:
-            reader = csv.DictReader(fh)
+            lines = Lines(fh)
+            reader = csv.DictReader(lines)
             header = [h.strip() for h in reader.fieldnames or []]
             reader.fieldnames = header
             layout = _csv_layout(header, path)
             tensorboard_key = _tensorboard_csv_key(path) if layout == "tensorboard" else ""
+            needed = {"long": ("step", "key", "value"), "tensorboard": _TENSORBOARD_CSV}.get(layout, ())
             for rowno, row in enumerate(reader, start=2):
                 where = f"{path.name} row {rowno}"
                 try:
+                    # DictReader fills the cells a short row lacks with None (an empty cell is ""): a row cut
+                    # short, whose missing value is not a NaN
+                    missing = [name for name in needed if row.get(name) is None]
+                    if missing:
+                        raise CanaryError(f"{where}: the row ends before its {', '.join(missing)} cell(s)")
                     if layout == "long":
-                        yield _point(row, where)
+                        points = [_point(row, where)]
                     elif layout == "tensorboard":
-                        yield _point(
-                            {
-                                "step": row["Step"],
-                                "wall_time": row["Wall time"],
-                                "key": tensorboard_key,
-                                "value": row["Value"],
-                            },
-                            where,
-                        )
+                        points = [
+                            _point(
+                                {
+                                    "step": row["Step"],
+                                    "wall_time": row["Wall time"],
+                                    "key": tensorboard_key,
+                                    "value": row["Value"],
+                                },
+                                where,
+                            )
+                        ]
                     else:
                         # DictReader files cells beyond the header under None: a ragged row, not a metric
-                        yield from _wide_points({k: v for k, v in row.items() if k is not None}, where)
+                        points = _wide_points({k: v for k, v in row.items() if k is not None}, where)
                 except CanaryError as exc:
-                    if skipped is None:
-                        raise
-                    skipped.append(str(exc))
+                    leave_out(exc, skipped, torn=lines.torn)
+                    continue
+                yield from points
     except (OSError, UnicodeDecodeError, EOFError, csv.Error) as exc:
         raise CanaryError(f"{path}: cannot read as CSV ({exc})") from None
 
@@ -265,8 +276,12 @@ def _event_files(path: Path) -> list[Path]:
     return files
 
 
-def read_tensorboard(path: str | Path) -> Iterator[Point]:
-    """Scalar points from a TensorBoard event file, or every event file under a directory (tag = key)."""
+def read_tensorboard(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
+    """Scalar points from a TensorBoard event file, or every event file under a directory (tag = key).
+
+    A file that ends in the middle of a record (the writer stopped mid-write) is read up to it, and that noted
+    in `skipped`; a record that is corrupt anywhere else is an error.
+    """
     path = Path(path)
     try:
         from tensorboard.compat.proto import event_pb2
@@ -293,7 +308,9 @@ def read_tensorboard(path: str | Path) -> Iterator[Point]:
             except (StopIteration, OutOfRangeError):
                 break
             except Exception as exc:  # a truncated or corrupt record
-                raise CanaryError(f"{file.name}: not a readable TensorBoard event file ({exc})") from None
+                error = CanaryError(f"{file.name}: not a readable TensorBoard event file ({exc})")
+                leave_out(error, skipped, torn="truncated record" in str(exc))
+                break
             event = event_pb2.Event.FromString(reader.record())
             if not event.HasField("summary"):
                 continue
@@ -349,22 +366,26 @@ def detect_format(path: str | Path) -> str:
     return "csv"
 
 
-def read_points(path: str | Path) -> Iterator[Point]:
-    """Points from any supported log, chosen by what the path is."""
+def read_points(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
+    """Points from any supported log, chosen by what the path is.
+
+    A line that cannot be read is an error, unless `skipped` is given (then it is left out and its reason
+    appended there); a torn end of the file (a write that stopped) is left out either way, noted in `skipped`.
+    """
     fmt = detect_format(path)
     if fmt == "tensorboard":
-        return read_tensorboard(path)
+        return read_tensorboard(path, skipped=skipped)
     if fmt == "csv":
-        return read_csv(path)
+        return read_csv(path, skipped=skipped)
     if fmt == "jsonl":
-        return read_jsonl(path)
+        return read_jsonl(path, skipped=skipped)
     if fmt == "sb3_text":
-        return sb3_logs.read_sb3_text(path)
+        return sb3_logs.read_sb3_text(path, skipped=skipped)
     if fmt == "monitor":
-        return sb3_logs.read_monitor(path)
+        return sb3_logs.read_monitor(path, skipped=skipped)
     if fmt == "evaluations":
         return sb3_logs.read_evaluations(path)
-    return read_sb3_run(path)
+    return read_sb3_run(path, skipped=skipped)
 
 
 def read_sb3_run(directory: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
@@ -410,14 +431,14 @@ def event_directories(root: str | Path) -> list[Path]:
     return sorted({p.parent for p in root.rglob("*") if p.is_file() and "tfevents" in p.name})
 
 
-def read_tensorboard_run(directory: str | Path) -> Iterator[Point]:
+def read_tensorboard_run(directory: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
     """Scalar points of the event files directly in `directory` (a run's files: several after a restart)."""
     directory = Path(directory)
     files = sorted(p for p in directory.iterdir() if p.is_file() and "tfevents" in p.name)
     if not files:
         raise CanaryError(f"{directory}: no TensorBoard event files (events.out.tfevents.*) found")
     for file in files:
-        yield from read_tensorboard(file)
+        yield from read_tensorboard(file, skipped=skipped)
 
 
 _TABLE_ROW = re.compile(r"^\|\s*(?P<key>[^|]+?)\s*\|\s*(?P<value>.*?)\s*\|\s*$")

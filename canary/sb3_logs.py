@@ -41,7 +41,7 @@ from typing import Any
 import yaml
 
 from canary.errors import CanaryError
-from canary.logpoints import MAX_STEP, Point, open_text, parse_value
+from canary.logpoints import MAX_STEP, Lines, Point, leave_out, open_text, parse_value
 
 STEP_KEY = "time/total_timesteps"
 LOGGER_FILES = ("progress.json", "progress.csv", "log.txt")  # SB3's logger outputs, most exact first
@@ -114,16 +114,22 @@ def _table_points(rows: list[tuple[int, str, str]], where: str) -> list[Point]:
 def read_sb3_text(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[Point]:
     """Points from SB3's text log (`log.txt`, or a saved stdout), one table a dump.
 
-    A table that cannot be read (no step, a torn last table) is an error, unless `skipped` is given: then it
-    is left out and its reason appended there.
+    A table that cannot be read (no step, text printed into it) is an error, unless `skipped` is given: then it
+    is left out and its reason appended there. A last table the file ends in before its closing line (the
+    writer stopped mid-write) is left out either way, and noted in `skipped`.
     """
     path = Path(path)
     found_table = False
     try:
         with open_text(path) as fh:
-            lines = [line.rstrip("\r\n") for line in fh]
+            raw = fh.read()
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise CanaryError(f"{path}: cannot read as an SB3 text log ({exc})") from None
+    lines = [line.rstrip("\r") for line in raw.split("\n")]
+    if raw.endswith("\n"):
+        lines.pop()  # the empty string after the last newline
+    # the line a write stopped in: the last, when the file does not end with a newline
+    torn_at = len(lines) - 1 if raw and not raw.endswith(("\n", "\r")) else len(lines)
     index = 0
     while index < len(lines):
         if (
@@ -166,11 +172,12 @@ def read_sb3_text(path: str | Path, *, skipped: list[str] | None = None) -> Iter
                 raise CanaryError(
                     f"{where}: the table is not closed by a dashed line (a torn or interleaved write)"
                 )
-            yield from _table_points(rows, where)
+            points = _table_points(rows, where)
         except CanaryError as exc:
-            if skipped is None:
-                raise
-            skipped.append(str(exc))
+            # a table the file ends in, unclosed: the writer stopped in the middle of it
+            leave_out(exc, skipped, torn=not closed and index >= torn_at)
+            continue
+        yield from points
     if not found_table:
         raise CanaryError(f"{path.name}: no SB3 log table (a dashed line, then | key | value | rows) in it")
 
@@ -198,7 +205,8 @@ def read_monitor(
     """Points from one SB3 Monitor file: each episode's reward, length and other columns, at the step it ended.
 
     `env_index` and `n_envs` place the file's env in its vector env (see the module docstring); alone, the
-    file's steps are its own env's. A bad row is an error, unless `skipped` is given.
+    file's steps are its own env's. A bad row is an error, unless `skipped` is given; a torn last row (the
+    writer stopped mid-write) is left out either way, and noted in `skipped`.
     """
     path = Path(path)
     try:
@@ -208,7 +216,8 @@ def read_monitor(
             body = fh.read() if t_start is not None else first + "\n" + fh.read()
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise CanaryError(f"{path}: cannot read as an SB3 Monitor file ({exc})") from None
-    reader = csv.DictReader(io.StringIO(body))
+    lines = Lines(io.StringIO(body))
+    reader = csv.DictReader(lines)
     header = [h.strip() for h in reader.fieldnames or []]
     reader.fieldnames = header
     if not {"r", "l"} <= set(header):
@@ -248,9 +257,7 @@ def read_monitor(
                     name = {"r": "episode_reward", "l": "episode_length"}.get(column, column)
                     points.append(Point(step=step, wall_time=wall, key=f"monitor/{name}", value=value))
             except CanaryError as exc:
-                if skipped is None:
-                    raise
-                skipped.append(str(exc))
+                leave_out(exc, skipped, torn=lines.torn)
                 continue
             steps = episode_steps
             yield from points

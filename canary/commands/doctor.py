@@ -15,6 +15,7 @@ from typing import Any
 from canary import sb3_logs
 from canary.errors import CanaryError
 from canary.integrations.tensorboard import canary_config
+from canary.logpoints import TornOnly
 from canary.logreaders import Point, detect_format, read_points, read_tensorboard_hparams
 from canary.nonfinite import to_text
 from rl.collapse import Alert, Monitor, RunContext, episodes_of
@@ -22,13 +23,17 @@ from rl.collapse import names as signal_names
 from rl.collapse.alerts import SEVERITY_RANK
 
 
-def load_points(path: str | Path) -> list[Point]:
+def load_points(path: str | Path, left_out: list[str] | None = None) -> list[Point]:
     """Every point of the log in the order the server's detectors see them: by step, then `names.feed_order`.
 
     Ingest feeds each batch's points to the detectors in that order too, so a log diagnosed here and the same
-    log streamed to the server raise the same alerts.
+    log streamed to the server raise the same alerts. A log whose writer stopped mid-write (a run that died)
+    ends in a torn line: it is left out and its reason appended to `left_out`; any other bad line is an error.
     """
-    points = list(read_points(path))
+    torn = TornOnly()
+    points = list(read_points(path, skipped=torn))
+    if left_out is not None:
+        left_out.extend(torn)
     if not points:
         raise CanaryError(f"{path}: the log holds no metric points")
     points.sort(key=lambda p: (p.step, signal_names.feed_order(p.key)))
@@ -84,11 +89,14 @@ def _evidence_line(alert: Alert) -> str:
     return ", ".join(parts)
 
 
-def report(path: str | Path, points: list[Point], alerts: list[Alert]) -> str:
+def report(
+    path: str | Path, points: list[Point], alerts: list[Alert], left_out: list[str] | None = None
+) -> str:
     """The plain-text report a person reads."""
     keys = Counter(p.key for p in points)
     first, last = points[0].step, points[-1].step
     lines = [f"{Path(path).name}: {len(points)} points, {len(keys)} metrics, steps {first}..{last}"]
+    lines += [f"Left out: {note}" for note in left_out or []]
     checked = _what_was_checked(points)
     if not alerts:
         lines.append("No collapse found.")
@@ -119,7 +127,8 @@ def should_fail(alerts: list[Alert], fail_on: str | None) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     """Read the log, replay it through the detectors, print the report; exit 1 when an alert fails the run."""
-    points = load_points(args.log)
+    left_out: list[str] = []
+    points = load_points(args.log, left_out)
     gamma = getattr(args, "gamma", None)
     if gamma is not None and not 0.0 <= gamma < 1.0:
         raise CanaryError(f"--gamma must be in [0, 1), got {gamma}")
@@ -134,10 +143,11 @@ def run(args: argparse.Namespace) -> int:
                     in ("signature", "severity", "onset_step", "detected_step", "evidence", "advice", "key")
                 }
                 for a in alerts
-            ]
+            ],
+            "left_out": left_out,  # a torn end of the log (a write that stopped), not read
         }
         # non-finite numbers as the API writes them ("NaN", "Infinity", "-Infinity"): plain JSON has none
         print(to_text(body, indent=2))
     else:
-        print(report(args.log, points, alerts))
+        print(report(args.log, points, alerts, left_out))
     return 1 if should_fail(alerts, getattr(args, "fail_on", None)) else 0

@@ -60,7 +60,7 @@ class Source:
     def points(self, skipped: list[str] | None = None) -> Iterator[Point]:
         """The source's points, in file order; bad lines are left out and named in `skipped` when it is given."""
         if self.kind == "tensorboard":
-            return read_tensorboard_run(self.path)
+            return read_tensorboard_run(self.path, skipped=skipped)
         if self.kind == "csv":
             return read_csv(self.path, skipped=skipped)
         if self.kind == "sb3_text":
