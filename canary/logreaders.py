@@ -338,9 +338,20 @@ def detect_format(path: str | Path) -> str:
     if not path.exists():
         raise CanaryError(f"{path}: no such file or directory")
     if path.is_dir():
-        if _event_files(path) or not sb3_logs.is_sb3_run_folder(path):
-            return "tensorboard"  # the event-file reader names what it looked for when there are none
-        return "sb3_run"
+        if _event_files(path):
+            return "tensorboard"
+        if sb3_logs.is_sb3_run_folder(path):
+            return "sb3_run"
+        runs = sorted({p.parent for p in path.rglob("*") if p.is_file() and sb3_logs.is_sb3_run_file(p)})
+        if runs:  # a folder of runs (the RL Zoo's logs/<algo>/): one is diagnosed at a time
+            named = ", ".join(r.relative_to(path).as_posix() for r in runs[:3]) + (
+                ", ..." if len(runs) > 3 else ""
+            )
+            raise CanaryError(
+                f"{path}: holds {len(runs)} SB3 run folder(s) ({named}): diagnose one "
+                f"(canary doctor {runs[0]}), or import them all (canary import {path})"
+            )
+        return "tensorboard"  # the event-file reader names what it looked for when there are none
     if "tfevents" in path.name:
         return "tensorboard"
     name = path.name.lower().removesuffix(".gz")

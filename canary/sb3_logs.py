@@ -339,6 +339,12 @@ def logger_file(directory: Path) -> Path | None:
     return None
 
 
+def is_sb3_run_file(path: Path) -> bool:
+    """Whether a file is one SB3 writes for a run: a logger output, a Monitor file or EvalCallback's arrays."""
+    name = _plain_name(path)
+    return name in LOGGER_FILES or name.endswith(MONITOR_SUFFIX) or name == EVALUATIONS
+
+
 def is_sb3_run_folder(directory: Path) -> bool:
     """Whether a folder directly holds what SB3 writes for a run (a logger file, Monitor files, evaluations)."""
     return directory.is_dir() and (

@@ -378,3 +378,14 @@ def test_a_zoo_config_never_runs_what_it_names(sb3_run: Path, tmp_path: Path) ->
     assert ctx.gamma is None  # nothing read; the default applies
     (run / "CartPole-v1" / "config.yml").write_text("a: &a [*a, *a]\n")  # not even valid: ignored
     assert context_from_log(run).gamma is None
+
+
+def test_doctor_on_a_folder_of_runs_names_them(
+    sb3_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for seed in (1, 2):
+        _zoo_folder(tmp_path / f"s{seed}", sb3_run)
+    assert main(["doctor", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "holds 2 SB3 run folder(s) (s1/ppo/CartPole-v1_1, s2/ppo/CartPole-v1_1)" in err
+    assert "or import them all (canary import" in err
