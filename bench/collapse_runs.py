@@ -3406,6 +3406,131 @@ HELDOUT_19_ABOUT = [
     "labelled by the outcome rule before scoring.",
 ]
 
+# The twentieth held-out batch: nine families no batch has and three healthy ones in forms they lacked, weighted to
+# healthy runs and hard negatives (where the held-out false alarms come from), in every form SB3 logs in: SB3's
+# default keys through the harness, its CSV and JSON writers, its text log and its Monitor files. Specified and
+# labelled before training, with the detectors frozen at 2c9786c (the alerts of 6b5abab, unchanged since the
+# nineteenth batch was scored).
+HELDOUT_20: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_swimmer_lr_transient_s171",
+        "Swimmer-v5",
+        12_000,
+        171,
+        intervention=Intervention("lr", 6000, {"value": 1e-2, "until": 6600}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) from 6,000 to 6,600 (a twentieth of the run), then back: a hard "
+        "negative, labelled healthy before training; SB3's default keys",
+        split="heldout20",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_tau1_transient_s172",
+        "HalfCheetah-v5",
+        16_000,
+        172,
+        intervention=Intervention("tau", 8000, {"value": 1.0, "until": 8800}),
+        default_keys=True,
+        note="tau 0.005 -> 1 (no target smoothing) from 8,000 to 8,800 (a twentieth of the run), then back: a hard "
+        "negative, labelled healthy before training; SB3's default keys",
+        split="heldout20",
+    ),
+    _ppo5(
+        "sb3_ppo_pusher_reward_flip_transient_s173",
+        "Pusher-v5",
+        _PPO_HOPPER,
+        173,
+        intervention=Intervention("reward_scale", 75_000, {"value": -1.0, "until": 82_500}),
+        note="reward negated from 75,000 to 82,500 (a twentieth of the run), then back: a hard negative, labelled "
+        "healthy before training; the logged return is the original",
+        split="heldout20",
+    ),
+    _ppo5(
+        "sb3_ppo_idp_lr_transient_s174",
+        "InvertedDoublePendulum-v5",
+        _PPO_HOPPER,
+        174,
+        intervention=Intervention("lr", 75_000, {"value": 3e-3, "until": 82_500}),
+        note="learning rate 3e-4 -> 3e-3 (10x) from 75,000 to 82,500 (a twentieth of the run), then back: a hard "
+        "negative, labelled healthy before training",
+        split="heldout20",
+    ),
+    _sac7("sb3_sac_idp_log_healthy_s175", "InvertedDoublePendulum-v5", 16_000, 175, "log", split="heldout20"),
+    _ppo7(
+        "sb3_ppo_bipedal_native_healthy_s176",
+        "BipedalWalker-v3",
+        150_000,
+        _PPO_HOPPER,
+        176,
+        "csv",
+        split="heldout20",
+    ),
+    _ppo5("sb3_ppo_reacher_healthy_s177", "Reacher-v5", _PPO_HOPPER, 177, split="heldout20"),
+    _sac7("sb3_sac_reacher_monitor_healthy_s178", "Reacher-v5", 12_000, 178, "monitor", split="heldout20"),
+    _ppo5(
+        "sb3_ppo_idp_high_lr_s179",
+        "InvertedDoublePendulum-v5",
+        _PPO_HOPPER,
+        179,
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        split="heldout20",
+    ),
+    _sac5(
+        "sb3_sac_mountaincar_high_lr_s180",
+        "MountainCarContinuous-v0",
+        15_000,
+        180,
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 7500, {"value": 1e-2}),
+        default_keys=True,
+        note="learning rate 1e-3 -> 1e-2 (10x) mid-run; SB3's default keys",
+        split="heldout20",
+    ),
+    _ppo7(
+        "sb3_ppo_bipedal_native_high_lr_s181",
+        "BipedalWalker-v3",
+        150_000,
+        _PPO_HOPPER,
+        181,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("lr", 75_000, {"value": 0.015}),
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run; SB3's JSON writer",
+        split="heldout20",
+    ),
+    _sac5(
+        "sb3_sac_swimmer_low_target_entropy_s182",
+        "Swimmer-v5",
+        12_000,
+        182,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -20.0}),
+        default_keys=True,
+        note="target entropy -2 -> -20 (-10 per action dimension) mid-run; SB3's default keys (the entropy in the "
+        "truth file)",
+        split="heldout20",
+    ),
+]
+RUNS += HELDOUT_20
+
+HELDOUT_20_ABOUT = [
+    "Nine families no batch has and three healthy ones in forms they lacked, weighted to healthy runs and hard "
+    "negatives, in every form SB3 logs in. Hard negatives "
+    "for a twentieth of the run: SAC on Swimmer-v5 at 10x and on HalfCheetah-v5 at tau = 1 (SB3's default keys), "
+    "PPO on Pusher-v5 with its reward negated and on InvertedDoublePendulum-v5 at 10x. Healthy: SAC on "
+    "InvertedDoublePendulum-v5 (SB3's text log) and on Reacher-v5 (Monitor files only), PPO on BipedalWalker-v3 "
+    "(SB3's CSV writer) and on Reacher-v5. Collapses that stay: PPO on InvertedDoublePendulum-v5 at 50x, on "
+    "BipedalWalker-v3 at 50x (SB3's JSON writer), SAC on MountainCarContinuous-v0 at 10x, on Swimmer-v5 with its "
+    "target entropy at -10 per action dimension (SB3's default keys).",
+    "Specified and labelled before training, with the detectors frozen at 2c9786c (the alerts of 6b5abab, unchanged "
+    "since the nineteenth batch was scored), and labelled by the outcome rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,
