@@ -357,31 +357,10 @@ def is_sb3_run_folder(directory: Path) -> bool:
 # -- the RL Zoo's saved hyperparameters -------------------------------------------------------------------
 
 
-class _ZooLoader(yaml.SafeLoader):
-    """A safe loader for the RL Zoo's `config.yml` / `args.yml`: PyYAML dumps of an OrderedDict.
-
-    Their root is `!!python/object/apply:collections.OrderedDict` over [key, value] pairs; that tag becomes a
-    dict and any other Python tag None. Nothing is imported or called.
-    """
-
-
-def _zoo_apply(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> Any:
-    if suffix == "collections.OrderedDict" and isinstance(node, yaml.SequenceNode) and node.value:
-        pairs = loader.construct_sequence(node.value[0], deep=True)
-        return {str(p[0]): p[1] for p in pairs if isinstance(p, list) and len(p) == 2}
-    return None
-
-
-_ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/object/apply:", _zoo_apply)
-_ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/", lambda loader, suffix, node: None)
-
-
 def _zoo_file(path: Path) -> dict[str, Any]:
-    from rl.yaml_load import check_budget
+    from rl.yaml_load import load_python_dump
 
-    text = path.read_text(encoding="utf-8")
-    check_budget(text)
-    data = yaml.load(text, Loader=_ZooLoader)  # a SafeLoader: Python tags become dicts or None
+    data = load_python_dump(path.read_text(encoding="utf-8"))
     return data if isinstance(data, dict) else {}
 
 

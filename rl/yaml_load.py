@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 from yaml.constructor import ConstructorError
-from yaml.nodes import MappingNode, Node, ScalarNode
+from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 # libyaml's parser is C and far faster; the pure-Python one gives the same events where it is missing.
 _BaseLoader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -173,3 +173,28 @@ def read_yaml_file(path: str | Path, *, budget: YAMLBudget = DEFAULT_BUDGET) -> 
             f"{Path(path).name} is over {budget.max_bytes:,} bytes, the limit for a YAML file", limit="bytes"
         )
     return load_yaml(raw.decode("utf-8"), budget=budget)
+
+
+class _PythonDumpLoader(_JSONLoader):
+    """A safe loader for what PyYAML's `yaml.dump` writes of Python objects (the RL Zoo's config.yml, args.yml).
+
+    `!!python/object/apply:collections.OrderedDict` over [key, value] pairs becomes a dict; every other Python
+    tag becomes None. Nothing is imported or called.
+    """
+
+
+def _python_apply(loader: yaml.SafeLoader, suffix: str, node: Node) -> Any:
+    if suffix == "collections.OrderedDict" and isinstance(node, SequenceNode) and node.value:
+        pairs = loader.construct_sequence(node.value[0], deep=True)
+        return {str(p[0]): p[1] for p in pairs if isinstance(p, list) and len(p) == 2}
+    return None
+
+
+_PythonDumpLoader.add_multi_constructor("tag:yaml.org,2002:python/object/apply:", _python_apply)
+_PythonDumpLoader.add_multi_constructor("tag:yaml.org,2002:python/", lambda loader, suffix, node: None)
+
+
+def load_python_dump(text: str, *, budget: YAMLBudget = DEFAULT_BUDGET) -> Any:
+    """The JSON-able value of a PyYAML dump of Python objects: OrderedDicts as dicts, other Python tags None."""
+    check_budget(text, budget)
+    return yaml.load(text, Loader=_PythonDumpLoader)  # a safe loader: no Python tag is run

@@ -160,9 +160,16 @@ def test_a_run_folder_is_read_from_its_logger_output_else_its_monitor_files(
         "eval/mean_reward",
         "eval/mean_ep_length",
     }
-    assert main(["doctor", str(zoo)]) == 0
-    out = capsys.readouterr().out
-    assert "return (eval/mean_reward, monitor/episode_reward)" in out
+    assert main(["doctor", str(zoo), "--json"]) == 0  # no learning alert (the shared machine may slow: infra)
+    assert all(a["signature"] == "throughput_drop" for a in json.loads(capsys.readouterr().out)["alerts"])
+    from rl.collapse import names
+
+    assert {k: getattr(names.signal_for(k), "name", None) for k in keys} == {
+        "monitor/episode_reward": "return",
+        "monitor/episode_length": "episode_len",
+        "eval/mean_reward": "return",
+        "eval/mean_ep_length": "episode_len",
+    }
 
     from canary.commands.import_logs import discover
 
