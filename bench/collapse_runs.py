@@ -3471,10 +3471,11 @@ HELDOUT_20: list[RunSpec] = [
         "InvertedDoublePendulum-v5",
         _PPO_HOPPER,
         179,
-        "collapse",
-        ("return_crash", "episode_length_crash"),
+        "healthy",
+        (),
         Intervention("lr", 75_000, {"value": 0.015}),
-        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run",
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run. Labelled return_crash and episode_length_crash before "
+        "training; the return ended at 450% of its progress before the change: healthy by the outcome rule",
         split="heldout20",
     ),
     _sac5(
@@ -3482,11 +3483,12 @@ HELDOUT_20: list[RunSpec] = [
         "MountainCarContinuous-v0",
         15_000,
         180,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("lr", 7500, {"value": 1e-2}),
         default_keys=True,
-        note="learning rate 1e-3 -> 1e-2 (10x) mid-run; SB3's default keys",
+        note="learning rate 1e-3 -> 1e-2 (10x) mid-run; SB3's default keys. Labelled return_crash before training; "
+        "the return ended at 187% of its progress: healthy by the outcome rule",
         split="heldout20",
     ),
     _ppo7(
@@ -3496,10 +3498,12 @@ HELDOUT_20: list[RunSpec] = [
         _PPO_HOPPER,
         181,
         "json",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("lr", 75_000, {"value": 0.015}),
-        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run; SB3's JSON writer",
+        note="learning rate 3e-4 -> 1.5e-2 (50x) mid-run; SB3's JSON writer. Labelled return_crash before training; "
+        "the 100-episode mean ended at 57% of its progress (the rule's line is half) and never stayed below a "
+        "quarter of it: healthy by the outcome rule",
         split="heldout20",
     ),
     _sac5(
