@@ -95,6 +95,10 @@ def _fraction(pair: list[int] | None) -> str:
     return "-" if pair is None else f"{pair[0]}/{pair[1]} ({pair[0] / pair[1]:.2f})"
 
 
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{value}%"  # a delay over no found collapse is none
+
+
 def first_scores_md(scores: list[dict[str, Any]]) -> list[str]:
     """The first scores as a markdown table, each batch's note under it."""
     lines = [
@@ -109,8 +113,8 @@ def first_scores_md(scores: list[dict[str, Any]]) -> list[str]:
             f"| {s['batch']} | {s['runs']}"
             + (f" ({s['excluded']} excluded)" if s.get("excluded") else "")
             + f" | {s['detectors']} | {_fraction(canary['recall'])} | {_fraction(canary['false_alarms'])} "
-            f"| {canary['median_delay_pct']}% | {'-' if base_recall is None else base_recall} "
-            f"| {_fraction(base.get('false_alarms'))} | {base['median_delay_pct']}% | "
+            f"| {_pct(canary['median_delay_pct'])} | {'-' if base_recall is None else base_recall} "
+            f"| {_fraction(base.get('false_alarms'))} | {_pct(base['median_delay_pct'])} | "
             + (
                 "-"
                 if paired is None
