@@ -6,9 +6,9 @@ path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run, in the
 `progress.csv` beside its `progress.json` is the same run and is passed over, as is its `log.txt` (the same
 values rounded), which is a run where it is the folder's only logger output. A folder of SB3 Monitor files
 (`0.monitor.csv`, ...) and EvalCallback's `evaluations.npz` with no logger output or event files beside them,
-as `make_vec_env(monitor_dir=...)` and the RL Zoo leave it, is one run (see canary.sb3_logs). A run's config comes from the
-hyperparameters in its event files and from a `config.yaml`, `args.json` or similar file beside the log (or
-one level up). Points keep their wall times and go up in columnar batches; then the collapse detectors look
+as `make_vec_env(monitor_dir=...)` and the RL Zoo leave it, is one run (see canary.sb3_logs). A run's config
+comes from the hyperparameters in its event files, the RL Zoo's saved `<env>/config.yml` and `args.yml`, and a
+`config.yaml`, `args.json` or similar file beside the log (or one level up). Points keep their wall times and go up in columnar batches; then the collapse detectors look
 at every run. Where the server already runs them on ingest, the run's alerts are read back from the API;
 otherwise the detectors are replayed here. An unreadable file is reported and the rest still imported.
 """
@@ -53,7 +53,9 @@ SB3_JSON_LOGS = ("progress.json", "progress.json.gz")  # Stable-Baselines3's JSO
 class Source:
     """One run to import: a directory of event files, or one CSV / JSON Lines file."""
 
-    kind: str  # tensorboard | csv | jsonl | sb3_text | sb3_run (a folder of SB3's Monitor/evaluation files)
+    # tensorboard | csv | jsonl | sb3_text | sb3_run (a folder of SB3's Monitor/evaluation files), or for one
+    # file named alone: monitor | evaluations
+    kind: str
     path: Path
     name: str
 
