@@ -68,12 +68,13 @@ def parse_value(raw: Any, *, where: str) -> float:
 
 
 def open_text(path: Path) -> IO[str]:
-    """A log file as text, gzip or plain (told by its first bytes, not its name)."""
+    """A log file as text, gzip or plain (told by its first bytes, not its name), without a leading byte-order
+    mark (Excel and Windows PowerShell write one before a CSV's header, which would otherwise hide its step)."""
     with path.open("rb") as probe:
         magic = probe.read(2)
     if magic == b"\x1f\x8b":
-        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
-    return path.open("r", encoding="utf-8")
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8-sig")
+    return path.open("r", encoding="utf-8-sig")
 
 
 class Lines:

@@ -360,7 +360,7 @@ def is_sb3_run_folder(directory: Path) -> bool:
 def _zoo_file(path: Path) -> dict[str, Any]:
     from rl.yaml_load import load_python_dump
 
-    data = load_python_dump(path.read_text(encoding="utf-8"))
+    data = load_python_dump(path.read_text(encoding="utf-8-sig"))
     return data if isinstance(data, dict) else {}
 
 

@@ -179,3 +179,17 @@ def test_import_takes_an_sb3_folder_as_one_run(sb3_logs: Path) -> None:
 
     sources = discover(sb3_logs)
     assert [(s.kind, s.path.name) for s in sources] == [("jsonl", "progress.json")]
+
+
+def test_a_byte_order_mark_before_the_header_is_not_part_of_it(tmp_path: Path) -> None:
+    """Excel's 'CSV UTF-8' and Windows PowerShell write a byte-order mark first; it must not hide the step."""
+    wide = tmp_path / "progress.csv"
+    wide.write_bytes(b"\xef\xbb\xbftime/total_timesteps,rollout/ep_rew_mean\n100,1.5\n200,2.5\n")
+    assert [(p.step, p.key, p.value) for p in read_points(wide)] == [
+        (100, "rollout/ep_rew_mean", 1.5),
+        (200, "rollout/ep_rew_mean", 2.5),
+    ]
+    long = tmp_path / "points.jsonl.gz"
+    with gzip.open(long, "wb") as fh:
+        fh.write(b'\xef\xbb\xbf{"step": 1, "key": "a", "value": 1}\n')
+    assert [p.step for p in read_points(long)] == [1]

@@ -139,7 +139,7 @@ def discover(path: str | Path) -> list[Source]:
 
 
 def _load_config_file(path: Path) -> dict[str, Any]:
-    text = path.read_text(encoding="utf-8")
+    text = path.read_text(encoding="utf-8-sig")
     if path.suffix in (".yaml", ".yml"):
         from rl.yaml_load import load_yaml
 
