@@ -292,6 +292,9 @@ def read_tensorboard(path: str | Path, *, skipped: list[str] | None = None) -> I
         raise CanaryError(f"reading TensorBoard logs needs the tensorboard package ({exc})") from None
 
     files = _event_files(path)
+    # one run's files, wherever under the path they are, give its tags as logged; the files of several
+    # folders are told apart by each one's path (detect_format refuses such a folder as one log)
+    runs = {f.parent for f in files}
     if not files:
         raise CanaryError(
             f"{path}: no TensorBoard event files (events.out.tfevents.*) found, nor SB3 run files "
@@ -299,7 +302,9 @@ def read_tensorboard(path: str | Path, *, skipped: list[str] | None = None) -> I
         )
     for file in files:
         prefix = (
-            "" if file.parent == path or path.is_file() else f"{file.parent.relative_to(path).as_posix()}/"
+            ""
+            if file.parent == path or path.is_file() or len(runs) == 1
+            else f"{file.parent.relative_to(path).as_posix()}/"
         )
         reader = PyRecordReader_New(str(file))
         while True:
@@ -330,6 +335,15 @@ def read_tensorboard(path: str | Path, *, skipped: list[str] | None = None) -> I
                 )
 
 
+def _several_runs(path: Path, runs: list[Path], what: str) -> CanaryError:
+    """A folder of runs is not one log: one is diagnosed at a time, or all imported (one run each)."""
+    named = ", ".join(r.relative_to(path).as_posix() for r in runs[:3]) + (", ..." if len(runs) > 3 else "")
+    return CanaryError(
+        f"{path}: holds {len(runs)} {what} ({named}): diagnose one (canary doctor {runs[0]}), "
+        f"or import them all (canary import {path})"
+    )
+
+
 def detect_format(path: str | Path) -> str:
     """Which reader fits the path: "tensorboard", "csv", "jsonl", or one of SB3's own outputs (canary.sb3_logs):
     "sb3_text" (its log.txt or a saved stdout), "monitor" (a Monitor file), "evaluations" (evaluations.npz) or
@@ -338,19 +352,16 @@ def detect_format(path: str | Path) -> str:
     if not path.exists():
         raise CanaryError(f"{path}: no such file or directory")
     if path.is_dir():
-        if _event_files(path):
+        event_dirs = sorted({f.parent for f in _event_files(path)})
+        if len(event_dirs) == 1:
             return "tensorboard"
+        if event_dirs:  # SB3's tensorboard_log folder after several learn() calls: SAC_1/, SAC_2/, ...
+            raise _several_runs(path, event_dirs, "TensorBoard run folders")
         if sb3_logs.is_sb3_run_folder(path):
             return "sb3_run"
         runs = sorted({p.parent for p in path.rglob("*") if p.is_file() and sb3_logs.is_sb3_run_file(p)})
-        if runs:  # a folder of runs (the RL Zoo's logs/<algo>/): one is diagnosed at a time
-            named = ", ".join(r.relative_to(path).as_posix() for r in runs[:3]) + (
-                ", ..." if len(runs) > 3 else ""
-            )
-            raise CanaryError(
-                f"{path}: holds {len(runs)} SB3 run folder(s) ({named}): diagnose one "
-                f"(canary doctor {runs[0]}), or import them all (canary import {path})"
-            )
+        if runs:  # a folder of runs (the RL Zoo's logs/<algo>/)
+            raise _several_runs(path, runs, "SB3 run folder(s)")
         return "tensorboard"  # the event-file reader names what it looked for when there are none
     if "tfevents" in path.name:
         return "tensorboard"

@@ -86,15 +86,23 @@ def test_doctor_on_a_tensorboard_directory(tmp_path: Path, capsys: pytest.Captur
     for key, step, value in crash_series():
         writer.add_scalar(key, value, step)
     writer.close()
+    # the folder SB3's tensorboard_log names holds the run's folder: its tags read as logged from either
     points = list(read_points(tmp_path / "tb"))
-    assert {p.key for p in points} == {"run_1/rollout/ep_rew_mean", "run_1/train/critic_loss"}
-    # keys under a run folder are prefixed; doctor on the run folder itself reads the bare tags
-    rc, body = doctor_json(logdir, capsys)
-    assert rc == 1
-    assert any(
-        a["signature"] == "return_crash" and 99 * STEP <= a["onset_step"] <= 101 * STEP
-        for a in body["alerts"]
-    )
+    assert {p.key for p in points} == {"rollout/ep_rew_mean", "train/critic_loss"}
+    for where in (logdir, tmp_path / "tb"):
+        rc, body = doctor_json(where, capsys)
+        assert rc == 1
+        assert any(
+            a["signature"] == "return_crash" and 99 * STEP <= a["onset_step"] <= 101 * STEP
+            for a in body["alerts"]
+        )
+    # two runs in it (a second learn() call makes run_2): one log each, so doctor asks which
+    writer = SummaryWriter(str(tmp_path / "tb" / "run_2"))
+    writer.add_scalar("rollout/ep_rew_mean", 1.0, 100)
+    writer.close()
+    assert main(["doctor", str(tmp_path / "tb")]) == 2
+    err = capsys.readouterr().err
+    assert "holds 2 TensorBoard run folders (run_1, run_2): diagnose one (canary doctor" in err
 
 
 def test_doctor_plain_report_says_what_when_why_and_what_to_do(
@@ -221,3 +229,19 @@ def test_doctor_plain_report_spells_a_nested_part_of_the_evidence_by_name(
     out = capsys.readouterr().out
     assert "{" not in out
     assert "slide.since_step=" in out or "stretch.since_step=" in out
+
+
+def test_the_folder_holding_one_tensorboard_run_reads_its_hyperparameters(tmp_path: Path) -> None:
+    import shutil
+
+    from canary.commands.doctor import context_from_log
+
+    source = (
+        Path(__file__).resolve().parent.parent / "bench" / "collapse_logs" / "cleanrl_sac_hopper_tau1_lr_s3"
+    )
+    if not source.is_dir():
+        pytest.skip("the labelled log set is not present")
+    shutil.copytree(source, tmp_path / "runs" / "hopper")
+    inner = context_from_log(tmp_path / "runs" / "hopper")
+    assert (inner.gamma, inner.total_timesteps) == (0.99, 12_000)  # CleanRL's hyperparameters table
+    assert context_from_log(tmp_path / "runs") == inner

@@ -16,7 +16,7 @@ from canary import sb3_logs
 from canary.errors import CanaryError
 from canary.integrations.tensorboard import canary_config
 from canary.logpoints import TornOnly
-from canary.logreaders import Point, detect_format, read_points, read_tensorboard_hparams
+from canary.logreaders import Point, detect_format, event_directories, read_points, read_tensorboard_hparams
 from canary.nonfinite import to_text
 from rl.collapse import Alert, Monitor, RunContext, episodes_of
 from rl.collapse import names as signal_names
@@ -57,7 +57,8 @@ def context_from_log(path: str | Path, *, algo: str | None = None, gamma: float 
     directory = Path(path) if Path(path).is_dir() else Path(path).parent
     hparams: dict[str, Any] = {}
     if detect_format(path) == "tensorboard":
-        hparams = read_tensorboard_hparams(directory)
+        runs = event_directories(path)  # one: the folder may hold the run's folder (SB3's tensorboard_log)
+        hparams = read_tensorboard_hparams(runs[0] if len(runs) == 1 else directory)
     hparams = {**sb3_logs.zoo_hyperparameters(directory), **hparams}
     ctx = RunContext.from_logged_config(canary_config(hparams) if hparams else {})
     if algo is not None:
