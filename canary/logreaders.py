@@ -264,9 +264,17 @@ def _csv_layout(header: list[str], path: Path) -> str:
 
 
 def _tensorboard_csv_key(path: Path) -> str:
-    """The metric of a TensorBoard CSV download, from its file name ("run-NAME-tag-train_loss.csv" -> "train_loss")."""
+    """The metric of a TensorBoard CSV download, from its file name ("run-NAME-tag-train_loss.csv" -> "train_loss").
+
+    TensorBoard names the download after the tag with its "/" written as "_": where putting the first one back
+    gives a metric the detectors read ("rollout_ep_rew_mean" -> "rollout/ep_rew_mean"), that is the key.
+    """
+    from rl.collapse import names
+
     stem = path.name.removesuffix(".gz").removesuffix(".csv")
-    return stem.split("-tag-", 1)[1] if "-tag-" in stem else stem
+    key = stem.split("-tag-", 1)[1] if "-tag-" in stem else stem
+    logged = key.replace("_", "/", 1)
+    return logged if key not in names.SIGNALS and logged in names.SIGNALS else key
 
 
 def _event_files(path: Path) -> list[Path]:

@@ -151,13 +151,17 @@ def test_wide_json_lines_and_a_json_array_of_records(tmp_path: Path) -> None:
 
 
 def test_a_tensorboard_csv_download_is_one_metric_named_by_its_file(tmp_path: Path) -> None:
+    # TensorBoard names the download after the tag with "/" as "_": a tag the detectors read gets it back
     path = tmp_path / "run-sac_1-tag-losses_qf1_loss.csv"
     path.write_text("Wall time,Step,Value\n1700000000.0,100,0.5\n1700000001.0,200,0.25\n")
     points = list(read_points(path))
     assert [(p.step, p.key, p.value) for p in points] == [
-        (100, "losses_qf1_loss", 0.5),
-        (200, "losses_qf1_loss", 0.25),
+        (100, "losses/qf1_loss", 0.5),
+        (200, "losses/qf1_loss", 0.25),
     ]
+    other = tmp_path / "run-sac_1-tag-my_custom_metric.csv"  # no known tag: the name as it is
+    other.write_text("Wall time,Step,Value\n1700000000.0,100,0.5\n")
+    assert [p.key for p in read_points(other)] == ["my_custom_metric"]
 
 
 def test_a_wide_csv_without_a_step_column_names_what_it_needs(tmp_path: Path) -> None:
