@@ -212,8 +212,10 @@ def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[
             lines = Lines(fh)
             reader = csv.DictReader(lines)
             header = [h.strip() for h in reader.fieldnames or []]
-            reader.fieldnames = header
             layout = _csv_layout(header, path)
+            if layout == "wide":
+                header = _panel_header(header, path)
+            reader.fieldnames = header
             tensorboard_key = _tensorboard_csv_key(path) if layout == "tensorboard" else ""
             needed = {"long": ("step", "key", "value"), "tensorboard": _TENSORBOARD_CSV}.get(layout, ())
             for rowno, row in enumerate(reader, start=2):
@@ -247,6 +249,37 @@ def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[
                 yield from points
     except (OSError, UnicodeDecodeError, EOFError, csv.Error) as exc:
         raise CanaryError(f"{path}: cannot read as CSV ({exc})") from None
+
+
+_PANEL_COLUMN = re.compile(r"^(?P<run>.+?) - (?P<key>.+?)(?P<envelope>__MIN|__MAX)?$")
+
+
+def _panel_header(header: list[str], path: Path) -> list[str]:
+    """A W&B chart panel's CSV download names its columns "<run> - <metric>" (and "__MIN"/"__MAX" envelopes):
+    a metric the detectors read gets its own name back, an envelope none (it is passed over). A panel of
+    several runs holds one column of the metric per run, which cannot be one log."""
+    from rl.collapse import names
+
+    out: list[str] = []
+    runs: dict[str, list[str]] = {}
+    for column in header:
+        match = _PANEL_COLUMN.match(column)
+        if match is None or match["key"] not in names.SIGNALS:
+            out.append(column)
+            continue
+        if match["envelope"]:
+            out.append("")
+            continue
+        runs.setdefault(match["key"], []).append(match["run"])
+        out.append(match["key"])
+    several = {key: named for key, named in runs.items() if len(named) > 1}
+    if several:
+        key, named = next(iter(several.items()))
+        raise CanaryError(
+            f"{path.name}: a chart of {len(named)} runs ({', '.join(named[:3])}) has a {key} column for each; "
+            "download one run's (or its run history), one log at a time"
+        )
+    return out
 
 
 def _csv_layout(header: list[str], path: Path) -> str:

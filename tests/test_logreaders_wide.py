@@ -197,3 +197,22 @@ def test_a_byte_order_mark_before_the_header_is_not_part_of_it(tmp_path: Path) -
     with gzip.open(long, "wb") as fh:
         fh.write(b'\xef\xbb\xbf{"step": 1, "key": "a", "value": 1}\n')
     assert [p.step for p in read_points(long)] == [1]
+
+
+def test_a_wandb_chart_download_reads_its_metric_and_refuses_several_runs(tmp_path: Path) -> None:
+    """W&B's chart 'Download CSV': columns "<run> - <metric>" with "__MIN"/"__MAX" envelopes, one per run."""
+    path = tmp_path / "wandb_export.csv"
+    path.write_text(
+        '"Step","sac-hopper-1 - rollout/ep_rew_mean","sac-hopper-1 - rollout/ep_rew_mean__MIN",'
+        '"sac-hopper-1 - rollout/ep_rew_mean__MAX"\n'
+        "1000,10.5,10.5,10.5\n2000,20.5,20.5,20.5\n"
+    )
+    assert [(p.step, p.key, p.value) for p in read_points(path)] == [
+        (1000, "rollout/ep_rew_mean", 10.5),
+        (2000, "rollout/ep_rew_mean", 20.5),
+    ]
+    path.write_text('"Step","a - rollout/ep_rew_mean","b - rollout/ep_rew_mean"\n1000,1.0,2.0\n')
+    with pytest.raises(
+        CanaryError, match=r"a chart of 2 runs \(a, b\) has a rollout/ep_rew_mean column for each"
+    ):
+        list(read_points(path))
