@@ -46,6 +46,9 @@ WIDE_STEP_FIELDS = (
 # Absolute wall-clock seconds of a wide row (elapsed-time fields such as SB3's time/time_elapsed stay metrics).
 WIDE_WALL_FIELDS = ("wall_time", "_timestamp", "timestamp", "Wall time")
 _TENSORBOARD_CSV = ("Wall time", "Step", "Value")
+# The long layout's metric-name field: Canary's "key", the "tag" of TensorBoard exports (tbparse's to_csv,
+# TensorBoard's own dataframes), "metric" of other exporters
+LONG_KEY_FIELDS = ("key", "tag", "metric")
 
 # lone UTF-16 surrogates (a JSON "\\ud800" escape decodes to one) and control characters: no metric name holds them
 _UNPRINTABLE = re.compile(r"[\ud800-\udfff\x00-\x1f\x7f]")
@@ -75,11 +78,17 @@ def _parse_wall_time(raw: Any, *, where: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _key_field(fields: Any) -> str:
+    """The long layout's metric-name field among `fields`: "key" (Canary), else "tag" or "metric"."""
+    return next((name for name in LONG_KEY_FIELDS if name in fields), "key")
+
+
 def _point(record: dict[str, Any], where: str) -> Point:
-    missing = [name for name in ("step", "key", "value") if name not in record]
+    key_field = _key_field(record)
+    missing = [name for name in ("step", key_field, "value") if name not in record]
     if missing:
         raise CanaryError(f"{where}: missing field(s) {', '.join(missing)}")
-    key = record["key"]
+    key = record[key_field]
     if not isinstance(key, str) or not key.strip():
         raise CanaryError(f"{where}: key must be a non-empty string, got {key!r}")
     bad = _UNPRINTABLE.search(key)
@@ -217,7 +226,9 @@ def read_csv(path: str | Path, *, skipped: list[str] | None = None) -> Iterator[
                 header = _panel_header(header, path)
             reader.fieldnames = header
             tensorboard_key = _tensorboard_csv_key(path) if layout == "tensorboard" else ""
-            needed = {"long": ("step", "key", "value"), "tensorboard": _TENSORBOARD_CSV}.get(layout, ())
+            needed = {"long": ("step", _key_field(header), "value"), "tensorboard": _TENSORBOARD_CSV}.get(
+                layout, ()
+            )
             for rowno, row in enumerate(reader, start=2):
                 where = f"{path.name} row {rowno}"
                 try:
@@ -284,14 +295,14 @@ def _panel_header(header: list[str], path: Path) -> list[str]:
 
 def _csv_layout(header: list[str], path: Path) -> str:
     """ "long" (step, key, value columns), "tensorboard" (TensorBoard's CSV download) or "wide" (a column per metric)."""
-    if all(name in header for name in ("step", "key", "value")):
+    if "step" in header and "value" in header and any(name in header for name in LONG_KEY_FIELDS):
         return "long"
     if header == list(_TENSORBOARD_CSV):
         return "tensorboard"
     if any(name in header for name in WIDE_STEP_FIELDS):
         return "wide"
     raise CanaryError(
-        f"{path.name}: CSV header needs step, key and value columns (one point a row), or a step column "
+        f"{path.name}: CSV header needs step, key (or tag) and value columns (one point a row), or a step column "
         f"({', '.join(WIDE_STEP_FIELDS)}) and a column per metric (has: {header[:12]})"
     )
 

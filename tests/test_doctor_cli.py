@@ -193,7 +193,7 @@ def test_missing_paths_bad_csv_and_empty_tensorboard_dirs(
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("time,metric\n1,2\n")
     assert main(["doctor", str(bad_csv)]) == 2
-    assert "CSV header needs step, key and value columns" in capsys.readouterr().err
+    assert "CSV header needs step, key (or tag) and value columns" in capsys.readouterr().err
     empty = tmp_path / "empty_dir"
     empty.mkdir()
     assert main(["doctor", str(empty)]) == 2

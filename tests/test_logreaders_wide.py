@@ -216,3 +216,18 @@ def test_a_wandb_chart_download_reads_its_metric_and_refuses_several_runs(tmp_pa
         CanaryError, match=r"a chart of 2 runs \(a, b\) has a rollout/ep_rew_mean column for each"
     ):
         list(read_points(path))
+
+
+def test_a_long_log_may_name_its_metric_tag_as_tensorboard_exports_do(tmp_path: Path) -> None:
+    """tbparse's `scalars.to_csv()` and TensorBoard's dataframes write step, tag, value (a point a row)."""
+    path = tmp_path / "scalars.csv"
+    path.write_text("step,tag,value\n100,rollout/ep_rew_mean,1.5\n200,rollout/ep_rew_mean,nan\n")
+    points = list(read_points(path))
+    assert [(p.step, p.key) for p in points] == [(100, "rollout/ep_rew_mean"), (200, "rollout/ep_rew_mean")]
+    assert math.isnan(points[1].value)
+    lines = tmp_path / "scalars.jsonl"
+    lines.write_text(json.dumps({"step": 5, "tag": "train/critic_loss", "value": 2.0}) + "\n")
+    assert [(p.step, p.key, p.value) for p in read_points(lines)] == [(5, "train/critic_loss", 2.0)]
+    lines.write_text(json.dumps({"step": 5, "value": 2.0}) + "\n")
+    with pytest.raises(CanaryError, match=r"line 1: missing field\(s\) key"):
+        list(read_points(lines))
