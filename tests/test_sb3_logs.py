@@ -396,3 +396,19 @@ def test_doctor_on_a_folder_of_runs_names_them(
     err = capsys.readouterr().err
     assert "holds 2 SB3 run folder(s) (s1/ppo/CartPole-v1_1, s2/ppo/CartPole-v1_1)" in err
     assert "or import them all (canary import" in err
+
+
+def test_import_makes_one_run_of_a_folder_sb3_logged_in_several_formats(tmp_path: Path) -> None:
+    """configure(folder, ["csv", "json", "log", "tensorboard"]) writes one run four ways into one folder."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.logger import configure
+
+    from canary.commands.import_logs import discover
+
+    folder = tmp_path / "run"
+    logger = configure(str(folder), ["csv", "json", "log", "tensorboard"])
+    for step in (100, 200):
+        logger.record("rollout/ep_rew_mean", float(step))
+        logger.dump(step)
+    logger.close()
+    assert [(s.kind, s.name) for s in discover(tmp_path)] == [("tensorboard", "run")]

@@ -4,7 +4,8 @@ A directory is searched recursively: each directory holding TensorBoard event fi
 path under PATH), and each `.csv`, `.jsonl` or `.ndjson` file is one run, in the long layout or the wide one
 (Stable-Baselines3's `progress.json` / `progress.csv`, W&B and pandas exports: see canary.logreaders); SB3's
 `progress.csv` beside its `progress.json` is the same run and is passed over, as is its `log.txt` (the same
-values rounded), which is a run where it is the folder's only logger output. A folder of SB3 Monitor files
+values rounded), which is a run where it is the folder's only logger output, and SB3's logger files beside
+its own event files (one run, written by SB3's logger in two formats). A folder of SB3 Monitor files
 (`0.monitor.csv`, ...) and EvalCallback's `evaluations.npz` with no logger output or event files beside them,
 as `make_vec_env(monitor_dir=...)` and the RL Zoo leave it, is one run (see canary.sb3_logs). A run's config
 comes from the hyperparameters in its event files, the RL Zoo's saved `<env>/config.yml` and `args.yml`, and a
@@ -116,6 +117,8 @@ def discover(path: str | Path) -> list[Source]:
             if logged is None and file.parent not in event_dirs:
                 sb3_folders.add(file.parent)
             continue
+        if name in sb3_logs.LOGGER_FILES and file.parent in event_dirs:
+            continue  # SB3's logger wrote the same run to its event files beside it, with wall times
         if name == "progress.csv" and any(file.with_name(n).is_file() for n in SB3_JSON_LOGS):
             continue  # SB3 wrote the same run to both: its JSON copy keeps the values unrounded
         if name == "log.txt":
