@@ -193,7 +193,8 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
     path = Path(path)
     try:
         with open_text(path) as fh:
-            for lineno, line in enumerate(fh, start=1):
+            lines = Lines(fh)
+            for lineno, line in enumerate(lines, start=1):
                 if not line.strip():
                     continue
                 if lineno == 1 and line.lstrip().startswith("["):
@@ -202,7 +203,7 @@ def read_jsonl(path: str | Path, *, skipped: list[str] | None = None) -> Iterato
                 try:
                     points = _jsonl_records(line, f"{path.name} line {lineno}")
                 except CanaryError as exc:
-                    leave_out(exc, skipped, torn=not line.endswith(("\n", "\r")))
+                    leave_out(exc, skipped, torn=lines.torn)
                     continue
                 yield from points
     except (OSError, UnicodeDecodeError, EOFError) as exc:
@@ -269,7 +270,7 @@ def _panel_header(header: list[str], path: Path) -> list[str]:
     """A W&B chart panel's CSV download names its columns "<run> - <metric>" (and "__MIN"/"__MAX" envelopes):
     a metric the detectors read gets its own name back, an envelope none (it is passed over). A panel of
     several runs holds one column of the metric per run, which cannot be one log."""
-    from rl.collapse import names
+    from rl.collapse import names  # here, not at the top: the SDK's SummaryWriter imports this module
 
     out: list[str] = []
     runs: dict[str, list[str]] = {}
@@ -313,7 +314,7 @@ def _tensorboard_csv_key(path: Path) -> str:
     TensorBoard names the download after the tag with its "/" written as "_": where putting the first one back
     gives a metric the detectors read ("rollout_ep_rew_mean" -> "rollout/ep_rew_mean"), that is the key.
     """
-    from rl.collapse import names
+    from rl.collapse import names  # as in _panel_header
 
     stem = path.name.removesuffix(".gz").removesuffix(".csv")
     key = stem.split("-tag-", 1)[1] if "-tag-" in stem else stem

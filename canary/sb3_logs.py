@@ -38,8 +38,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from canary.errors import CanaryError
 from canary.logpoints import MAX_STEP, Lines, Point, leave_out, open_text, parse_value
 
@@ -65,21 +63,16 @@ def looks_like_monitor(first_line: str) -> bool:
     return first_line.startswith("#{") and '"t_start"' in first_line
 
 
-def looks_like_sb3_text(lines: list[str]) -> bool:
-    """Whether some line among these opens an SB3 log table (a dashed line, then a `| key | value |` row)."""
-    stripped = [line.rstrip("\r\n") for line in lines]
-    return any(
-        _DASHES.match(a) is not None and _ROW.match(b) is not None for a, b in itertools.pairwise(stripped)
-    )
-
-
 def holds_sb3_table(path: Path, probe_lines: int = 200) -> bool:
-    """Whether a text file's first lines hold an SB3 log table."""
+    """Whether a text file's first lines open an SB3 log table (a dashed line, then a `| key | value |` row)."""
     try:
         with open_text(path) as fh:
-            return looks_like_sb3_text([line for _, line in zip(range(probe_lines), fh, strict=False)])
+            head = [line.rstrip("\r\n") for _, line in zip(range(probe_lines), fh, strict=False)]
     except (OSError, UnicodeDecodeError, EOFError):
         return False
+    return any(
+        _DASHES.match(a) is not None and _ROW.match(b) is not None for a, b in itertools.pairwise(head)
+    )
 
 
 # -- text tables (log.txt, a captured stdout) --------------------------------------------------------------
@@ -347,11 +340,7 @@ def is_sb3_run_file(path: Path) -> bool:
 
 def is_sb3_run_folder(directory: Path) -> bool:
     """Whether a folder directly holds what SB3 writes for a run (a logger file, Monitor files, evaluations)."""
-    return directory.is_dir() and (
-        logger_file(directory) is not None
-        or bool(monitor_files(directory))
-        or (directory / EVALUATIONS).is_file()
-    )
+    return directory.is_dir() and any(p.is_file() and is_sb3_run_file(p) for p in directory.iterdir())
 
 
 # -- the RL Zoo's saved hyperparameters -------------------------------------------------------------------
@@ -371,6 +360,8 @@ def zoo_hyperparameters(directory: Path) -> dict[str, Any]:
     args.yml. A folder without them, or files that do not read, give {}: they inform the diagnosis, never
     block it.
     """
+    import yaml  # here: the SDK's SummaryWriter imports canary.logreaders, and with it this module
+
     if not directory.is_dir():
         return {}
     for sub in sorted(p for p in directory.iterdir() if p.is_dir()):

@@ -186,7 +186,7 @@ def test_a_run_folder_is_read_from_its_logger_output_else_its_monitor_files(
     ]
 
 
-def _write_tables(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_sb3_tables(path: Path, rows: list[dict[str, Any]]) -> None:
     """Tables as SB3's own HumanOutputFormat writes them."""
     from stable_baselines3.common.logger import HumanOutputFormat
 
@@ -211,7 +211,7 @@ def test_text_log_non_finite_values_are_points_and_doctor_flags_them(
     ]
     rows[-1]["train/critic_loss"] = math.nan
     rows[-2]["train/critic_loss"] = math.inf
-    _write_tables(path, rows)
+    write_sb3_tables(path, rows)
     assert "| nan " in path.read_text()
     assert "| inf " in path.read_text()
     values = [p.value for p in read_sb3_text(path) if p.key == "train/critic_loss"]
@@ -230,7 +230,7 @@ def test_a_crash_in_the_text_log_alerts_as_in_the_exact_log(
     for key, step, value in crash_series():
         by_step.setdefault(step, {"time/total_timesteps": step})[key] = value
     path = tmp_path / "log.txt"
-    _write_tables(path, list(by_step.values()))
+    write_sb3_tables(path, list(by_step.values()))
     assert main(["doctor", str(path), "--json"]) == 1
     alerts = json.loads(capsys.readouterr().out)["alerts"]
     assert [a["signature"] for a in alerts] == ["return_crash"]
@@ -242,7 +242,7 @@ def test_a_torn_or_stepless_table_is_named_and_import_skips_it(tmp_path: Path) -
     path = tmp_path / "log.txt"
     rows = [{"time/total_timesteps": s, "rollout/ep_rew_mean": float(s)} for s in (100, 200, 300)]
     rows.insert(1, {"rollout/ep_rew_mean": 5.0})
-    _write_tables(path, rows)
+    write_sb3_tables(path, rows)
     with pytest.raises(
         CanaryError, match=r"log.txt table at line 7: a log table without time/total_timesteps"
     ):

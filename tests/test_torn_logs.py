@@ -95,14 +95,12 @@ def test_a_tensorboard_file_cut_in_a_record_is_read_up_to_it(
 
 def test_sb3_text_and_monitor_files_cut_mid_write(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
-    from stable_baselines3.common.logger import HumanOutputFormat
+    from tests.test_sb3_logs import write_sb3_tables
 
     log = tmp_path / "log.txt"
-    with log.open("w") as fh:
-        writer = HumanOutputFormat(fh)
-        for step in (100, 200, 300):
-            row = {"time/total_timesteps": step, "rollout/ep_rew_mean": float(step)}
-            writer.write(row, dict.fromkeys(row), step)  # type: ignore[arg-type]
+    write_sb3_tables(
+        log, [{"time/total_timesteps": s, "rollout/ep_rew_mean": float(s)} for s in (100, 200, 300)]
+    )
     text = log.read_text()
     log.write_text(text[: text.rindex("|") - 3])  # the last table never closed
     assert [p.step for p in read_points(log)] == [100, 200]

@@ -103,14 +103,17 @@ def discover(path: str | Path) -> list[Source]:
         directory = root.parent if kind == "tensorboard" else root
         return [Source(kind, directory, root.parent.name if kind == "tensorboard" else root.stem)]
     sources: list[Source] = []
-    event_dirs = event_directories(root)
-    for directory in event_dirs:
+    event_dirs = set(event_directories(root))
+    for directory in sorted(event_dirs):
         rel = directory.relative_to(root).as_posix()
         sources.append(Source("tensorboard", directory, root.name if rel == "." else rel))
     sb3_folders: set[Path] = set()
+    logger_files: dict[Path, Path | None] = {}  # each folder's SB3 logger output, looked up once
     for file in sorted(p for p in root.rglob("*") if p.is_file()):
         name = file.name.lower().removesuffix(".gz")
-        logged = sb3_logs.logger_file(file.parent)
+        if file.parent not in logger_files:
+            logger_files[file.parent] = sb3_logs.logger_file(file.parent)
+        logged = logger_files[file.parent]
         if sb3_logs.is_monitor_file(file) or name == sb3_logs.EVALUATIONS:
             # SB3's Monitor files and EvalCallback's arrays: with no logger output or event files beside them,
             # the folder is one run read from them; beside those they repeat what the logger wrote
