@@ -81,8 +81,11 @@ POSITIVE_422 = {
     # its budget must hold its grid: rules across the spec and the run config's own.
     ("POST", "/api/sweeps"),
 }
-# The alert stream never ends by itself; without alerts to send, each request lasts until this timeout.
-STREAM_TIMEOUT_S = 0.5
+# The alert stream never ends by itself; without alerts to send, each request lasts until this timeout. The
+# response's start (the token check, a run_id's lookup) must come within it too: at 0.5 s a loaded 2-core machine
+# missed that on PostgreSQL in two of about eight fresh-clone runs (a ReadTimeout before any byte); each 0.5 s
+# more costs this test about 15 s per backend.
+STREAM_TIMEOUT_S = 1.0
 # The bodies whose coverage phase (every edge of every field, well over 2,000 requests) is most of a run's
 # time. Their fields are checked by pydantic and cross-field rules before any row is written, the same on
 # every backend, so the default PostgreSQL run skips only that phase of theirs (see the module docstring).
