@@ -17,8 +17,9 @@ class Intervention:
     """A change made to a live run at `at_step` environment steps (0: active from the first step)."""
 
     # target_entropy | lr | tau | n_epochs | reward_scale | reward_alive_penalty | nan_reward | slowdown |
-    # resume_config (Canary runs); on SB3 runs, params["until"] ends it at that step (everything put back but
-    # what the replay buffer already holds)
+    # obs_noise (Gaussian noise of params["value"] added to every observation the agent sees) | action_flip (its
+    # actions mirrored before they reach the env) | resume_config (Canary runs); on SB3 runs, params["until"] ends
+    # it at that step (everything put back but what the replay buffer already holds)
     kind: str
     at_step: int
     params: dict[str, float] = field(default_factory=dict)
@@ -3532,6 +3533,181 @@ HELDOUT_20_ABOUT = [
     "BipedalWalker-v3 at 50x (SB3's JSON writer), SAC on MountainCarContinuous-v0 at 10x, on Swimmer-v5 with its "
     "target entropy at -10 per action dimension (SB3's default keys).",
     "Specified and labelled before training, with the detectors frozen at 2c9786c (the alerts of 6b5abab, unchanged "
+    "since the nineteenth batch was scored), and labelled by the outcome rule before scoring.",
+]
+
+# The twenty-first held-out batch: two kinds of intervention no batch has, so every family is new. A failing
+# sensor (Gaussian noise added to every observation the agent sees) and a mirrored action path (continuous
+# actions negated, discrete ones swapped with their mirror image), each kept on as a collapse, on for a twentieth of
+# the run as a hard negative, and one mild and from step 0; in SB3's default keys, its CSV, JSON and text writers.
+# Specified and labelled before training, with the detectors frozen at ad48b78 (the alerts of 6b5abab, unchanged
+# since the nineteenth batch was scored).
+HELDOUT_21: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_hopper_obs_noise_s191",
+        "Hopper-v5",
+        12_000,
+        191,
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("obs_noise", 6000, {"value": 1.0}),
+        default_keys=True,
+        note="noise of standard deviation 1 added to every observation from mid-run (a failing sensor); SB3's "
+        "default keys",
+        split="heldout21",
+    ),
+    _sac7(
+        "sb3_sac_halfcheetah_native_obs_noise_s192",
+        "HalfCheetah-v5",
+        16_000,
+        192,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 8000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer",
+        split="heldout21",
+    ),
+    _ppo6(
+        "sb3_ppo_cartpole_native_obs_noise_s193",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        193,
+        "json",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("obs_noise", 50_000, {"value": 0.5}),
+        note="noise of standard deviation 0.5 added to every observation from mid-run; SB3's JSON writer",
+        split="heldout21",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_action_flip_s194",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        194,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 75_000),
+        note="left and right engines swapped from mid-run (a mapping bug in the action path); SB3's CSV writer",
+        split="heldout21",
+    ),
+    RunSpec(
+        "sb3_sac_pendulum_action_flip_s195",
+        "sac",
+        "Pendulum-v1",
+        10_000,
+        195,
+        _SAC_PENDULUM,
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 5000),
+        default_keys=True,
+        note="torque negated from mid-run; SB3's default keys",
+        split="heldout21",
+    ),
+    _sac5(
+        "sb3_sac_walker2d_action_flip_s196",
+        "Walker2d-v5",
+        15_000,
+        196,
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 7500),
+        default_keys=True,
+        note="every action negated from mid-run; SB3's default keys",
+        split="heldout21",
+    ),
+    _ppo5(
+        "sb3_ppo_hopper_obs_noise_s197",
+        "Hopper-v5",
+        _PPO_HOPPER,
+        197,
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 75_000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run",
+        split="heldout21",
+    ),
+    RunSpec(
+        "sb3_sac_invpendulum_obs_noise_transient_s198",
+        "sac",
+        "InvertedPendulum-v5",
+        10_000,
+        198,
+        _SAC_INVPEND,
+        "healthy",
+        (),
+        Intervention("obs_noise", 5000, {"value": 0.5, "until": 5500}),
+        note="noise of standard deviation 0.5 added to every observation from 5,000 to 5,500 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training; the harness's diagnostics in the log",
+        split="heldout21",
+    ),
+    _ppo6(
+        "sb3_ppo_acrobot_native_action_flip_transient_s199",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        199,
+        "json",
+        "healthy",
+        (),
+        Intervention("action_flip", 75_000, {"until": 82_500}),
+        note="the two torques swapped from 75,000 to 82,500 (a twentieth of the run), then back: a hard negative, "
+        "labelled healthy before training; SB3's JSON writer",
+        split="heldout21",
+    ),
+    _sac7(
+        "sb3_sac_lunarcont_log_obs_noise_transient_s200",
+        "LunarLanderContinuous-v3",
+        15_000,
+        200,
+        "log",
+        "healthy",
+        (),
+        Intervention("obs_noise", 7500, {"value": 0.5, "until": 8250}),
+        note="noise of standard deviation 0.5 added to every observation from 7,500 to 8,250 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training; SB3's text log",
+        split="heldout21",
+    ),
+    _ppo5(
+        "sb3_ppo_walker2d_obs_noise_mild_from0_s201",
+        "Walker2d-v5",
+        _PPO_HOPPER,
+        201,
+        "healthy",
+        (),
+        Intervention("obs_noise", 0, {"value": 0.05}),
+        note="noise of standard deviation 0.05 on every observation from step 0 (a mild, constant sensor noise "
+        "the policy learns through): labelled healthy before training",
+        split="heldout21",
+    ),
+    _sac7(
+        "sb3_sac_reacher_native_action_flip_s202",
+        "Reacher-v5",
+        12_000,
+        202,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 6000),
+        note="both torques negated from mid-run; SB3's JSON writer",
+        split="heldout21",
+    ),
+]
+RUNS += HELDOUT_21
+
+HELDOUT_21_ABOUT = [
+    "Two kinds of intervention no batch has, so every family is new: a failing sensor (Gaussian noise on every "
+    "observation the agent sees) and a mirrored action path (continuous actions negated, discrete ones swapped "
+    "with their mirror). Kept on from mid-run: SAC on Hopper-v5 (SB3's default keys) and HalfCheetah-v5 (SB3's CSV "
+    "writer), PPO on CartPole-v1 (SB3's JSON writer) and Hopper-v5 with noisy observations; PPO on LunarLander-v3 "
+    "(CSV), SAC on Pendulum-v1 and Walker2d-v5 (default keys) and on Reacher-v5 (JSON) with mirrored actions. Hard "
+    "negatives for a twentieth of the run: SAC on InvertedPendulum-v5 and LunarLanderContinuous-v3 (text log) with "
+    "noisy observations, PPO on Acrobot-v1 (JSON) with swapped torques. Mild noise from step 0: PPO on Walker2d-v5.",
+    "Specified and labelled before training, with the detectors frozen at ad48b78 (the alerts of 6b5abab, unchanged "
     "since the nineteenth batch was scored), and labelled by the outcome rule before scoring.",
 ]
 

@@ -52,6 +52,7 @@ from collapse_runs import (
     HELDOUT_18_ABOUT,
     HELDOUT_19_ABOUT,
     HELDOUT_20_ABOUT,
+    HELDOUT_21_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -255,6 +256,10 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ("The twentieth held-out batch (heldout20): new families, mostly healthy runs and hard negatives:",),
         HELDOUT_20_ABOUT,
     ),
+    (
+        ("The twenty-first held-out batch (heldout21): two kinds of intervention no batch has:",),
+        HELDOUT_21_ABOUT,
+    ),
 ]
 
 
@@ -289,7 +294,8 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "heldout12 were scored once with those; heldout13 to heldout15 with the same alerts (commit 934be7e),",
         "and heldout15 was looked at for the length rules' unarmed-return agreement after (commit e0f0b05);",
         "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05), heldout18",
-        "with those of 8719acf (the same alerts), heldout19 with those of 4d98596 and heldout20 with those of 2c9786c (the same alerts).",
+        "with those of 8719acf (the same alerts), heldout19 with those of 4d98596, heldout20 with those of 2c9786c",
+        "and heldout21 with those of ad48b78 (the same alerts).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",

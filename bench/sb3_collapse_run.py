@@ -78,12 +78,37 @@ def _gym_make(env_id: str) -> Any:
 
 def _make_env(spec: RunSpec, switch: dict[str, Any], monitor_file: str | None = None) -> Any:
     import gymnasium as gym
+    import numpy as np
     from stable_baselines3.common.monitor import Monitor
 
-    class RewardChange(gym.Wrapper):
-        """Changes the reward the agent trains on once `switch["on"]`; Monitor inside keeps the original."""
+    class Intervened(gym.Wrapper):
+        """What the agent sees and does once `switch["on"]`: its reward changed (Monitor inside keeps the
+        original), its observations corrupted by noise (a failing sensor, a normalisation bug), or its actions
+        mirrored before they reach the env (a sign or mapping bug in the action path)."""
+
+        def __init__(self, env: Any) -> None:
+            super().__init__(env)
+            self.rng = np.random.default_rng(spec.seed + 7919)
+
+        def _observe(self, obs: Any) -> Any:
+            if switch["on"] and switch["kind"] == "obs_noise":
+                noisy = obs + self.rng.normal(0.0, switch["value"], size=np.shape(obs))
+                return noisy.astype(np.asarray(obs).dtype)
+            return obs
+
+        def reset(self, **kwargs: Any) -> Any:
+            obs, info = self.env.reset(**kwargs)
+            return self._observe(obs), info
 
         def step(self, action: Any) -> Any:
+            if switch["on"] and switch["kind"] == "action_flip":
+                space = self.env.action_space
+                if isinstance(space, gym.spaces.Discrete):
+                    # the mirrored actions swapped: CartPole's pushes, Acrobot's torques, LunarLander's side engines
+                    pair = {2: {0: 1, 1: 0}, 3: {0: 2, 2: 0}, 4: {1: 3, 3: 1}}[int(space.n)]
+                    action = pair.get(int(action), int(action))
+                else:
+                    action = -np.asarray(action)
             obs, reward, terminated, truncated, info = self.env.step(action)
             if switch["on"]:
                 kind = switch["kind"]
@@ -94,12 +119,12 @@ def _make_env(spec: RunSpec, switch: dict[str, Any], monitor_file: str | None = 
                 elif kind == "nan_reward" and not switch.get("fired"):
                     reward = float("nan")
                     switch["fired"] = True
-            return obs, reward, terminated, truncated, info
+            return self._observe(obs), reward, terminated, truncated, info
 
     def factory() -> Any:
         env = _gym_make(spec.env_id)
         env = Monitor(env, filename=monitor_file)  # a file only for a run logged by its Monitor files
-        env = RewardChange(env)
+        env = Intervened(env)
         return env
 
     return factory
