@@ -3562,10 +3562,13 @@ HELDOUT_21: list[RunSpec] = [
         16_000,
         192,
         "csv",
-        "collapse",
-        ("return_crash",),
+        "excluded",
+        (),
         Intervention("obs_noise", 8000, {"value": 1.0}),
-        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer",
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer. Labelled "
+        "return_crash before training; SB3's SAC dumps every 4 episodes, 4,000 steps here, so the log holds 4 "
+        "means (-266, -248, -260, -259) and the return made no progress to lose: it shows neither a collapse nor a "
+        "healthy run (excluded by the outcome rule before scoring)",
         split="heldout21",
     ),
     _ppo6(
@@ -3625,10 +3628,11 @@ HELDOUT_21: list[RunSpec] = [
         "Hopper-v5",
         _PPO_HOPPER,
         197,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("obs_noise", 75_000, {"value": 1.0}),
-        note="noise of standard deviation 1 added to every observation from mid-run",
+        note="noise of standard deviation 1 added to every observation from mid-run. Labelled return_crash before "
+        "training; the return ended at 98% of its progress before the change: healthy by the outcome rule",
         split="heldout21",
     ),
     RunSpec(
@@ -3690,10 +3694,11 @@ HELDOUT_21: list[RunSpec] = [
         12_000,
         202,
         "json",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("action_flip", 6000),
-        note="both torques negated from mid-run; SB3's JSON writer",
+        note="both torques negated from mid-run; SB3's JSON writer. Labelled return_crash before training; SAC "
+        "learned the mirrored torques and the return ended at 122% of its progress: healthy by the outcome rule",
         split="heldout21",
     ),
 ]
