@@ -95,6 +95,9 @@ SPLITS = (
 # and slowest finds (LunarLanderContinuous SAC returns of little progress) were looked at for the weaker arming
 # and the under rule; heldout15 when its false alarm (a healthy LunarLanderContinuous run's episode length,
 # with its return unarmed) was looked at for the length rules' unarmed-return agreement.
+# AlphaCollapse.K_JUMP went from 2 to 1 after the twenty-first batch was scored, chosen over all the batches: it
+# raised or removed no alarm and moved 23 runs' entropy alerts one log point sooner (two of them in heldout14
+# and heldout20); the twenty-second batch is the first scored with it.
 NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout11",
     "heldout12",

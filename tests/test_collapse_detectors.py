@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rl.collapse import Alert, Monitor, RunContext
+from rl.collapse.detectors import AlphaCollapse
 
 STEP = 100
 N = 200  # points per series: steps 100 .. 20000
@@ -501,7 +502,10 @@ def test_an_alpha_loss_shock_with_the_entropy_falling_is_an_early_entropy_collap
     assert found[0].severity == "warning"
     assert 99 * STEP <= found[0].onset_step <= 100 * STEP
     assert found[0].detected_step <= 104 * STEP
-    assert "alpha_shift" in found[0].evidence
+    # first from the gap read back from (alpha, alpha loss), which jumped open at point 100; the entropy's own
+    # reading (alpha shifted down as the entropy fell) agrees a point later, within the same episode
+    assert found[0].evidence["rule"] == "alpha falling while the entropy stays far above its target"
+    assert found[0].evidence["entropy_minus_target"] > AlphaCollapse.GAP_NATS
 
 
 def test_an_alpha_loss_shock_while_alpha_rises_is_not_the_fast_entropy_collapse() -> None:

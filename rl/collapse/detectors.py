@@ -1007,10 +1007,10 @@ class AlphaCollapse(Detector):
       (far below any healthy level and still falling fast), or
     - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is below
       GAP_ALPHA, or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
-      opened), or the gap opened with a jump of GAP_JUMP_NATS over its median before: the tuner keeps pushing
-      alpha down because the target moved away from the policy. Early in training the entropy is far above
-      its target too, but alpha is still falling from its initial value then and the gap narrows as it falls,
-      never jumps open.
+      opened), or the gap opened with a jump of GAP_JUMP_NATS over its median before (then for K_JUMP points):
+      the tuner keeps pushing alpha down because the target moved away from the policy. Early in training the
+      entropy is far above its target too, but alpha is still falling from its initial value then and the gap
+      narrows as it falls, never jumps open.
     CRITICAL below FLOOR, when both hold, or when the logged entropy is more than NATS_PER_DIM nats per action
     dimension below zero (a near-deterministic policy). No warm-up and no healthy stretch are needed: the first
     rule holds for any run, so a target mis-set from step 0 is caught too. Once alarmed, the episode lasts until
@@ -1025,13 +1025,15 @@ class AlphaCollapse(Detector):
     FLOOR = 1e-4
     GAP_ALPHA = 1e-2
     GAP_NATS = 3.0
-    # Healthy runs' gap never jumped by more than 1.5 nats over its recent median (the labelled set's 60 healthy
-    # SAC runs that log an alpha loss); a target moved 9 nats per action dimension jumps it by 7.5 to 47. The
-    # policy's entropy moves by gradient steps, so a jump of several nats between two logs is the target moving.
+    # Healthy runs' gap never jumped by more than 1.5 nats over its recent median (the labelled set's 95 healthy
+    # SAC runs that log an alpha loss, no target moved); a target moved 9 nats per action dimension jumps it by
+    # 7.5 to 52. The policy's entropy moves by gradient steps, so a jump of several nats between two logs is the
+    # target moving.
     GAP_JUMP_NATS = 4.0
-    K_JUMP = (
-        2  # points a gap that jumped open must hold: the jump is itself the evidence a longer hold waits for
-    )
+    # Points a gap that jumped open must hold: the jump is itself the evidence a longer hold waits for, so its
+    # first point alarms (alpha still falling over the last K points, as every rule asks). Two points cost each
+    # of the set's 18 runs whose target moved mid-run one log interval and spared no healthy run an alarm.
+    K_JUMP = 1
     SETTLED_DECADES = 0.3
     NATS_PER_DIM = -5.0
     FALL_WINDOW = 20
