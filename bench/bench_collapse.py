@@ -82,6 +82,7 @@ SPLITS = (
     "heldout19",
     "heldout20",
     "heldout21",
+    "heldout22",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -109,6 +110,7 @@ NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout19",
     "heldout20",
     "heldout21",
+    "heldout22",
 )
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 

@@ -297,6 +297,11 @@ def train_spec(spec: RunSpec, out_dir: Path) -> tuple[Path, str | None]:
     tmp = Path(tempfile.mkdtemp(prefix="collapse_log_"))
     iv = spec.intervention
     params = iv.params if iv else {}
+    if iv is not None and (iv.kind not in ("target_entropy", "tau", "lr") or "until" in params):
+        raise ValueError(
+            f"{spec.name}: this script applies a target entropy, tau or learning-rate change that stays, not "
+            f"{iv.kind!r}{' with an end' if 'until' in params else ''}"
+        )
     args = Args(
         exp_name=spec.name,
         env_id=spec.env_id,

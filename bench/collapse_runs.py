@@ -3716,6 +3716,155 @@ HELDOUT_21_ABOUT = [
     "since the nineteenth batch was scored), and labelled by the outcome rule before scoring.",
 ]
 
+# The twenty-second held-out batch, the first scored with the gap's jump alarming from its first point
+# (AlphaCollapse.K_JUMP = 1): target entropies moved on envs and generators the set lacks, including a mild move a
+# healthy run may make (2 nats per action dimension on HalfCheetah, which the jump rule also reads as a jump) and
+# one for a twentieth of the run; and the twenty-first batch's two kinds of intervention on other envs.
+# Specified and labelled before training, with the detectors frozen at 9f9d97a.
+HELDOUT_22: list[RunSpec] = [
+    _sac5(
+        "sb3_sac_halfcheetah_target_entropy_mild_s211",
+        "HalfCheetah-v5",
+        16_000,
+        211,
+        intervention=Intervention("target_entropy", 8000, {"value": -12.0}),
+        default_keys=True,
+        note="target entropy -6 -> -12 (-2 per action dimension) mid-run, a setting a user may choose: labelled "
+        "healthy before training (a hard negative for the read-back gap's jump); SB3's default keys",
+        split="heldout22",
+    ),
+    _sac7(
+        "sb3_sac_walker2d_native_low_target_entropy_s212",
+        "Walker2d-v5",
+        15_000,
+        212,
+        "json",
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 7500, {"value": -60.0}),
+        note="target entropy -6 -> -60 (-10 per action dimension) mid-run; SB3's JSON writer",
+        split="heldout22",
+    ),
+    _sac5(
+        "sb3_sac_lunarcont_target_entropy_transient_s213",
+        "LunarLanderContinuous-v3",
+        15_000,
+        213,
+        intervention=Intervention("target_entropy", 7500, {"value": -20.0, "until": 8250}),
+        default_keys=True,
+        note="target entropy -2 -> -20 (-10 per action dimension) from 7,500 to 8,250 (a twentieth of the run), "
+        "then back: a hard negative, labelled healthy before training; SB3's default keys",
+        split="heldout22",
+    ),
+    _cleanrl(
+        "cleanrl_sac_pusher_low_target_entropy_s214",
+        "Pusher-v5",
+        12_000,
+        214,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -70.0}),
+        note="target entropy -7 -> -70 (-10 per action dimension) mid-run; CleanRL-style TensorBoard log",
+        split="heldout22",
+    ),
+    _sac5(
+        "sb3_sac_bipedal_low_target_entropy_s215",
+        "BipedalWalker-v3",
+        16_000,
+        215,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 8000, {"value": -40.0}),
+        default_keys=True,
+        note="target entropy -4 -> -40 (-10 per action dimension) mid-run; SB3's default keys",
+        split="heldout22",
+    ),
+    _sac5(
+        "sb3_sac_pusher_action_flip_s216",
+        "Pusher-v5",
+        12_000,
+        216,
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 6000),
+        default_keys=True,
+        note="every torque negated from mid-run; SB3's default keys",
+        split="heldout22",
+    ),
+    _ppo7(
+        "sb3_ppo_invpendulum_native_action_flip_s217",
+        "InvertedPendulum-v5",
+        100_000,
+        _PPO_HOPPER,
+        217,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("action_flip", 50_000),
+        note="the force negated from mid-run; SB3's CSV writer",
+        split="heldout22",
+    ),
+    _ppo5(
+        "sb3_ppo_reacher_obs_noise_transient_s218",
+        "Reacher-v5",
+        _PPO_HOPPER,
+        218,
+        intervention=Intervention("obs_noise", 75_000, {"value": 1.0, "until": 82_500}),
+        note="noise of standard deviation 1 added to every observation from 75,000 to 82,500 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training",
+        split="heldout22",
+    ),
+    _sac7(
+        "sb3_sac_idp_log_obs_noise_s219",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        219,
+        "log",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("obs_noise", 8000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's text log",
+        split="heldout22",
+    ),
+    _ppo6(
+        "sb3_ppo_acrobot_native_obs_noise_s220",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        220,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 75_000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer",
+        split="heldout22",
+    ),
+    _sac7("sb3_sac_walker2d_native_healthy_s221", "Walker2d-v5", 15_000, 221, "csv", split="heldout22"),
+    _sac5(
+        "sb3_sac_halfcheetah_action_flip_transient_s222",
+        "HalfCheetah-v5",
+        16_000,
+        222,
+        intervention=Intervention("action_flip", 8000, {"until": 8800}),
+        note="every action negated from 8,000 to 8,800 (a twentieth of the run), then back: a hard negative, "
+        "labelled healthy before training; the harness's diagnostics in the log",
+        split="heldout22",
+    ),
+]
+RUNS += HELDOUT_22
+
+HELDOUT_22_ABOUT = [
+    "The first batch scored with the read-back gap's jump alarming from its first point. Target entropies moved: "
+    "kept at -10 per action dimension from mid-run on Walker2d-v5 (SB3's JSON writer), Pusher-v5 (CleanRL-style) and "
+    "BipedalWalker-v3 (SB3's default keys); moved for a twentieth of the run on LunarLanderContinuous-v3; moved "
+    "mildly, to -2 per dimension, on HalfCheetah-v5 (labelled healthy: a setting a user may choose). Noisy "
+    "observations from mid-run: SAC on InvertedDoublePendulum-v5 (SB3's text log), PPO on Acrobot-v1 (JSON); for a "
+    "twentieth: PPO on Reacher-v5. Mirrored actions from mid-run: SAC on Pusher-v5, PPO on InvertedPendulum-v5 "
+    "(CSV); for a twentieth: SAC on HalfCheetah-v5. Healthy SAC on Walker2d-v5 (SB3's CSV writer).",
+    "Specified and labelled before training, with the detectors frozen at 9f9d97a, and labelled by the outcome "
+    "rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,

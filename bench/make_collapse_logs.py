@@ -53,6 +53,7 @@ from collapse_runs import (
     HELDOUT_19_ABOUT,
     HELDOUT_20_ABOUT,
     HELDOUT_21_ABOUT,
+    HELDOUT_22_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -260,6 +261,12 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ("The twenty-first held-out batch (heldout21): two kinds of intervention no batch has:",),
         HELDOUT_21_ABOUT,
     ),
+    (
+        (
+            "The twenty-second held-out batch (heldout22): the first scored with the gap's jump alarming at once:",
+        ),
+        HELDOUT_22_ABOUT,
+    ),
 ]
 
 
@@ -295,7 +302,8 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "and heldout15 was looked at for the length rules' unarmed-return agreement after (commit e0f0b05);",
         "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05), heldout18",
         "with those of 8719acf (the same alerts), heldout19 with those of 4d98596, heldout20 with those of 2c9786c",
-        "and heldout21 with those of ad48b78 (the same alerts).",
+        "and heldout21 with those of ad48b78 (the same alerts); heldout22 with those of 9f9d97a (AlphaCollapse.K_JUMP",
+        "1: the same alarms, 23 entropy alerts a log point sooner).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
