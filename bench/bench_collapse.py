@@ -98,7 +98,8 @@ SPLITS = (
 # with its return unarmed) was looked at for the length rules' unarmed-return agreement.
 # AlphaCollapse.K_JUMP went from 2 to 1 after the twenty-first batch was scored, chosen over all the batches: it
 # raised or removed no alarm and moved 23 runs' entropy alerts one log point sooner (two of them in heldout14
-# and heldout20); the twenty-second batch is the first scored with it.
+# and heldout20); the twenty-second batch is the first scored with it. heldout22 joined when its slowest find (a
+# target moved while the read-back gap was already wide) was looked at for the gap that jumps wider.
 NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout11",
     "heldout12",
@@ -110,7 +111,6 @@ NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout19",
     "heldout20",
     "heldout21",
-    "heldout22",
 )
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 

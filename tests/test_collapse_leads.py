@@ -101,6 +101,25 @@ def test_a_gap_that_jumped_open_alarms_a_point_sooner_than_one_that_widened() ->
     assert jumped - first_wide_jumped < widened - first_wide_widened
 
 
+def test_a_gap_already_open_that_jumps_wider_alarms_at_the_jump() -> None:
+    """Early in training the entropy sits far above its target while alpha falls from its initial value: the gap
+    is wide but no alarm (alpha is neither low nor settled). A target moved then jumps the gap wider still, and
+    that jump alarms as one that opened the gap does."""
+    assert _first_alarm([-12.0] * 30) is None
+    jumped = _first_alarm([-12.0] * 20 + [-74.0] * 6)
+    assert jumped == 100 * 21 + 100  # read back at step 2,100, seen by the alpha point after it
+
+
+def test_a_target_moved_while_the_gap_was_still_wide_is_caught_within_a_few_points() -> None:
+    """CleanRL-style SAC on Pusher, target entropy -7 -> -70 at step 6,000: the read-back gap was 12 nats wide
+    (alpha still falling from 1) when it jumped to 74. Read only as a gap that opened with a jump, it was flagged
+    at 9,250, once alpha fell below 0.01 (the twenty-second batch's slowest find)."""
+    hits = of(replay("cleanrl_sac_pusher_low_target_entropy_s214").alerts, "sac_entropy_collapse")
+    assert hits
+    assert 6_000 <= hits[0].detected_step <= 6_500
+    assert hits[0].evidence["entropy_minus_target"] > 60
+
+
 def test_a_sparse_logs_leading_reference_completes_within_the_share_of_the_run() -> None:
     """A PPO log with one point per 4,096-step rollout has 25 points in a 100k-step run: its reference is complete
     after REF_SHARE of the run (once it holds MIN_REF points), so a shift at mid-run can still be seen."""

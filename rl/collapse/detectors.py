@@ -1007,8 +1007,8 @@ class AlphaCollapse(Detector):
       (far below any healthy level and still falling fast), or
     - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is below
       GAP_ALPHA, or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
-      opened), or the gap opened with a jump of GAP_JUMP_NATS over its median before (then for K_JUMP points):
-      the tuner keeps pushing alpha down because the target moved away from the policy. Early in training the
+      opened), or the gap opened or widened with a jump of GAP_JUMP_NATS over its median before (then for
+      K_JUMP points): the tuner keeps pushing alpha down because the target moved away from the policy. Early in training the
       entropy is far above its target too, but alpha is still falling from its initial value then and the gap
       narrows as it falls, never jumps open.
     CRITICAL below FLOOR, when both hold, or when the logged entropy is more than NATS_PER_DIM nats per action
@@ -1067,6 +1067,10 @@ class AlphaCollapse(Detector):
         self.gaps.append(gap)
         del self.gaps[: max(0, len(self.gaps) - self.FALL_WINDOW - 1)]
 
+    def _jumped_from(self, gap: float | None, before: list[float]) -> bool:
+        """Whether the gap lies GAP_JUMP_NATS or more below the median of `before` (K of them at least)."""
+        return len(before) >= self.K and gap is not None and gap <= _median(before) - self.GAP_JUMP_NATS
+
     def _settled_before(self, index: int) -> bool:
         """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before `index` (the point
         before it left out too: a logged alpha is a mean over the updates since the last log, so the point
@@ -1088,14 +1092,17 @@ class AlphaCollapse(Detector):
         low = a < self.LOW and a <= 0.1 * peak
         gap = self.gap[1] if self.gap is not None and step - self.gap[0] <= 2 * self._spacing() else None
         wide = gap is not None and gap < -self.GAP_NATS
+        before = (self.gaps or [])[:-1]
         if not wide:
             self.gap_since, self.jumped = None, False
         elif self.gap_since is None or self.gap_since >= len(self.pts):
             self.gap_since = len(self.pts) - 1
-            before = (self.gaps or [])[:-1]
-            self.jumped = (
-                len(before) >= self.K and gap is not None and gap <= _median(before) - self.GAP_JUMP_NATS
-            )
+            self.jumped = self._jumped_from(gap, before)
+        elif not self.jumped and self._jumped_from(gap, before[-self.K :]):
+            # a gap already open (alpha still falling from its initial value, as early in training) that jumps
+            # wider between two logs: the target moved away from the policy from here. Measured against the
+            # last K gaps only, so a gap that widens step by step is not read as a jump.
+            self.gap_since, self.jumped = len(self.pts) - 1, True
         recent = [p[1] for p in self.pts[-(self.K + 1) :]]
         still_falling = len(recent) > self.K and recent[-1] < recent[0]
         chasing = (
