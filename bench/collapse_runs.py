@@ -3867,6 +3867,155 @@ HELDOUT_22_ABOUT = [
     "rule before scoring.",
 ]
 
+# The twenty-third held-out batch, the first scored with a read-back gap that jumps wider alarming as one that
+# opened with a jump (cddcd7f): target entropies moved on CleanRL-style runs (whose gap is wide early, alpha
+# starting at 1), mild moves of 2 nats per action dimension on two more envs (labelled healthy), a target moved for
+# a twentieth of the run, and noisy observations and mirrored actions on envs the two batches before lacked.
+# Specified and labelled before training, with the detectors frozen at cddcd7f.
+HELDOUT_23: list[RunSpec] = [
+    _cleanrl(
+        "cleanrl_sac_walker2d_low_target_entropy_s231",
+        "Walker2d-v5",
+        15_000,
+        231,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 7500, {"value": -60.0}),
+        note="target entropy -6 -> -60 (-10 per action dimension) mid-run; CleanRL-style TensorBoard log",
+        split="heldout23",
+    ),
+    _cleanrl(
+        "cleanrl_sac_reacher_low_target_entropy_s232",
+        "Reacher-v5",
+        12_000,
+        232,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -20.0}),
+        note="target entropy -2 -> -20 (-10 per action dimension) mid-run; CleanRL-style TensorBoard log",
+        split="heldout23",
+    ),
+    _sac5(
+        "sb3_sac_hopper_target_entropy_mild_s233",
+        "Hopper-v5",
+        12_000,
+        233,
+        intervention=Intervention("target_entropy", 6000, {"value": -6.0}),
+        default_keys=True,
+        note="target entropy -3 -> -6 (-2 per action dimension) mid-run, a setting a user may choose: labelled "
+        "healthy before training; SB3's default keys",
+        split="heldout23",
+    ),
+    _sac7(
+        "sb3_sac_pusher_native_target_entropy_mild_s234",
+        "Pusher-v5",
+        12_000,
+        234,
+        "json",
+        intervention=Intervention("target_entropy", 6000, {"value": -14.0}),
+        note="target entropy -7 -> -14 (-2 per action dimension) mid-run, a setting a user may choose: labelled "
+        "healthy before training; SB3's JSON writer",
+        split="heldout23",
+    ),
+    _sac5(
+        "sb3_sac_halfcheetah_target_entropy_transient_s235",
+        "HalfCheetah-v5",
+        16_000,
+        235,
+        intervention=Intervention("target_entropy", 8000, {"value": -60.0, "until": 8800}),
+        default_keys=True,
+        note="target entropy -6 -> -60 (-10 per action dimension) from 8,000 to 8,800 (a twentieth of the run), "
+        "then back: a hard negative, labelled healthy before training; SB3's default keys",
+        split="heldout23",
+    ),
+    _sac5(
+        "sb3_sac_mountaincarcont_low_target_entropy_s236",
+        "MountainCarContinuous-v0",
+        15_000,
+        236,
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 7500, {"value": -10.0}),
+        default_keys=True,
+        note="target entropy -1 -> -10 mid-run; SB3's default keys",
+        split="heldout23",
+    ),
+    _ppo5(
+        "sb3_ppo_bipedal_action_flip_s237",
+        "BipedalWalker-v3",
+        _PPO_HOPPER,
+        237,
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 75_000),
+        note="every action negated from mid-run",
+        split="heldout23",
+    ),
+    _ppo7(
+        "sb3_ppo_swimmer_native_obs_noise_s238",
+        "Swimmer-v5",
+        150_000,
+        _PPO_HOPPER,
+        238,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 75_000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer",
+        split="heldout23",
+    ),
+    _sac5(
+        "sb3_sac_reacher_obs_noise_s239",
+        "Reacher-v5",
+        12_000,
+        239,
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 6000, {"value": 1.0}),
+        default_keys=True,
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's default keys",
+        split="heldout23",
+    ),
+    _ppo5(
+        "sb3_ppo_lunarlander_obs_noise_transient_s240",
+        "LunarLander-v3",
+        _PPO_LUNAR,
+        240,
+        intervention=Intervention("obs_noise", 75_000, {"value": 1.0, "until": 82_500}),
+        note="noise of standard deviation 1 added to every observation from 75,000 to 82,500 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training",
+        split="heldout23",
+    ),
+    _sac7("sb3_sac_swimmer_log_healthy_s241", "Swimmer-v5", 12_000, 241, "log", split="heldout23"),
+    _ppo7(
+        "sb3_ppo_pendulum_native_action_flip_s242",
+        "Pendulum-v1",
+        100_000,
+        _PPO_PENDULUM,
+        242,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 50_000),
+        n_envs=4,
+        note="the torque negated from mid-run; SB3's CSV writer",
+        split="heldout23",
+    ),
+]
+RUNS += HELDOUT_23
+
+HELDOUT_23_ABOUT = [
+    "The first batch scored with a read-back gap that jumps wider alarming as one that opened with a jump. Target "
+    "entropies at -10 per action dimension from mid-run: CleanRL-style SAC on Walker2d-v5 and Reacher-v5, SB3 SAC on "
+    "MountainCarContinuous-v0 (default keys); for a twentieth of the run on HalfCheetah-v5; mild moves to -2 per "
+    "dimension on Hopper-v5 (default keys) and Pusher-v5 (SB3's JSON writer), labelled healthy. Noisy observations "
+    "from mid-run: SAC on Reacher-v5, PPO on Swimmer-v5 (SB3's CSV writer); for a twentieth: PPO on LunarLander-v3. "
+    "Mirrored actions from mid-run: PPO on BipedalWalker-v3 and on Pendulum-v1 (CSV). Healthy SAC on Swimmer-v5 "
+    "(SB3's text log).",
+    "Specified and labelled before training, with the detectors frozen at cddcd7f, and labelled by the outcome "
+    "rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,

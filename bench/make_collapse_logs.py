@@ -54,6 +54,7 @@ from collapse_runs import (
     HELDOUT_20_ABOUT,
     HELDOUT_21_ABOUT,
     HELDOUT_22_ABOUT,
+    HELDOUT_23_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -267,6 +268,12 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ),
         HELDOUT_22_ABOUT,
     ),
+    (
+        (
+            "The twenty-third held-out batch (heldout23): the first scored with the gap that jumps wider alarming:",
+        ),
+        HELDOUT_23_ABOUT,
+    ),
 ]
 
 
@@ -303,7 +310,8 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "heldout16 and heldout17 were scored once with the detectors of 6b5abab (the alerts of e0f0b05), heldout18",
         "with those of 8719acf (the same alerts), heldout19 with those of 4d98596, heldout20 with those of 2c9786c",
         "and heldout21 with those of ad48b78 (the same alerts); heldout22 with those of 9f9d97a (AlphaCollapse.K_JUMP",
-        "1: the same alarms, 23 entropy alerts a log point sooner).",
+        "1: the same alarms, 23 entropy alerts a log point sooner); heldout23 with those of cddcd7f (a gap already",
+        "open that jumps wider alarms too).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
