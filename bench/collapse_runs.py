@@ -3912,9 +3912,13 @@ HELDOUT_23: list[RunSpec] = [
         12_000,
         234,
         "json",
-        intervention=Intervention("target_entropy", 6000, {"value": -14.0}),
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 6000, {"value": -14.0}),
         note="target entropy -7 -> -14 (-2 per action dimension) mid-run, a setting a user may choose: labelled "
-        "healthy before training; SB3's JSON writer",
+        "healthy before training; SB3's JSON writer. The entropy fell 11.5 nats after the change and alpha 38-fold "
+        "(the rule asks 1 nat and 10-fold), while the return rose to 207% of its progress: a sac_entropy_collapse by "
+        "the outcome rule",
         split="heldout23",
     ),
     _sac5(
@@ -3958,10 +3962,11 @@ HELDOUT_23: list[RunSpec] = [
         _PPO_HOPPER,
         238,
         "csv",
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("obs_noise", 75_000, {"value": 1.0}),
-        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer",
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's CSV writer. Labelled "
+        "return_crash before training; the return ended at 198% of its progress: healthy by the outcome rule",
         split="heldout23",
     ),
     _sac5(
@@ -3969,11 +3974,12 @@ HELDOUT_23: list[RunSpec] = [
         "Reacher-v5",
         12_000,
         239,
-        "collapse",
-        ("return_crash",),
+        "healthy",
+        (),
         Intervention("obs_noise", 6000, {"value": 1.0}),
         default_keys=True,
-        note="noise of standard deviation 1 added to every observation from mid-run; SB3's default keys",
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's default keys. Labelled "
+        "return_crash before training; the return ended at 88% of its progress: healthy by the outcome rule",
         split="heldout23",
     ),
     _ppo5(
