@@ -120,6 +120,29 @@ def test_a_target_moved_while_the_gap_was_still_wide_is_caught_within_a_few_poin
     assert hits[0].evidence["entropy_minus_target"] > 60
 
 
+def test_an_alert_from_a_jumped_gap_begins_where_the_target_moved() -> None:
+    """CleanRL-style SAC on Walker2d, target entropy -6 -> -60 at step 7,500. Alpha falls from 1 all through early
+    training, so a walk back over its fall reached the run's first points: the alert said it began near step
+    1,000, and a rollback to before that onset would throw away the whole run. It begins at the last alpha point
+    logged before the loss point that showed the jump."""
+    hits = of(replay("cleanrl_sac_walker2d_low_target_entropy_s231").alerts, "sac_entropy_collapse")
+    assert hits
+    assert 7_000 <= hits[0].onset_step <= 7_500 <= hits[0].detected_step
+
+
+def test_a_state_that_kept_the_gaps_start_as_an_index_still_loads() -> None:
+    """States saved before the gap's start was kept as a step held an index into the (trimmed) points; it is
+    dropped on loading and the next wide gap starts afresh."""
+    det = AlphaCollapse("train/ent_coef")
+    old = {**det.state(), "gap_since": 5}
+    old.pop("gap_step")
+    old.pop("jump_step")
+    loaded = AlphaCollapse.from_state(old)
+    assert "gap_since" not in loaded.state()
+    assert loaded.gap_step is None
+    assert loaded.update(100, 0.5, RunContext(), Board()) is None
+
+
 def test_a_sparse_logs_leading_reference_completes_within_the_share_of_the_run() -> None:
     """A PPO log with one point per 4,096-step rollout has 25 points in a 100k-step run: its reference is complete
     after REF_SHARE of the run (once it holds MIN_REF points), so a shift at mid-run can still be seen."""

@@ -1021,6 +1021,8 @@ class AlphaCollapse(Detector):
     signature = sig.SAC_ENTROPY_COLLAPSE
     gaps: list[float] | None = None  # defaults for states saved before the jump rule existed
     jumped = False
+    gap_step: int | None = None  # default for states that kept an index into pts instead (see from_state)
+    jump_step: int | None = None
     LOW = 1e-3
     FLOOR = 1e-4
     GAP_ALPHA = 1e-2
@@ -1043,9 +1045,18 @@ class AlphaCollapse(Detector):
         super().__init__(key)
         self.gap: list[float] | None = None  # [step, target - entropy] from the latest alpha-loss point
         self.gaps: list[float] = []  # the last FALL_WINDOW gaps, to tell a gap that jumped open
-        self.gap_since: int | None = None  # index into pts where the current wide gap opened
-        self.jumped = False  # whether the current wide gap opened with a jump
+        self.gap_step: int | None = None  # the step of the alpha point where the current wide gap opened
+        self.jumped = False  # whether the current wide gap opened (or widened) with a jump
+        self.jump_step: int | None = None  # the step of the alpha-loss point that showed the gap's jump
         self.alarm_alpha: float | None = None  # the smoothed alpha when the current episode alarmed
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Detector:
+        """Rebuild from `state()`; a state that kept the gap's start as an index into its points (which moved once
+        the points were trimmed) drops it, and the next wide gap starts afresh."""
+        body = dict(state)
+        body.pop("gap_since", None)
+        return super().from_state(body)
 
     def feed_gap(self, step: int, alpha_loss: float, form: str) -> None:
         """Read target - entropy back from an alpha-loss point and the latest alpha (see names.ALPHA_LOSS_FORM)."""
@@ -1071,10 +1082,15 @@ class AlphaCollapse(Detector):
         """Whether the gap lies GAP_JUMP_NATS or more below the median of `before` (K of them at least)."""
         return len(before) >= self.K and gap is not None and gap <= _median(before) - self.GAP_JUMP_NATS
 
-    def _settled_before(self, index: int) -> bool:
-        """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before `index` (the point
-        before it left out too: a logged alpha is a mean over the updates since the last log, so the point
+    def _index_of(self, step: int) -> int:
+        """The index in pts of the point logged at `step` (or of the first one after it)."""
+        return bisect.bisect_left([p[0] for p in self.pts], step)
+
+    def _settled_before(self, step: int) -> bool:
+        """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before the one at `step` (the
+        point before it left out too: a logged alpha is a mean over the updates since the last log, so the point
         where the gap is first seen has already begun to fall)."""
+        index = self._index_of(step)
         window = [p[1] for p in self.pts[max(0, index - 1 - self.FALL_WINDOW) : max(0, index - 1)]]
         if len(window) < self.FALL_WINDOW // 2:
             return False
@@ -1094,22 +1110,23 @@ class AlphaCollapse(Detector):
         wide = gap is not None and gap < -self.GAP_NATS
         before = (self.gaps or [])[:-1]
         if not wide:
-            self.gap_since, self.jumped = None, False
-        elif self.gap_since is None or self.gap_since >= len(self.pts):
-            self.gap_since = len(self.pts) - 1
+            self.gap_step, self.jumped, self.jump_step = None, False, None
+        elif self.gap_step is None:
+            self.gap_step = step
             self.jumped = self._jumped_from(gap, before)
-        elif not self.jumped and self._jumped_from(gap, before[-self.K :]):
+            self.jump_step = int(self.gap[0]) if self.jumped and self.gap is not None else None
+        elif not self.jumped and self._jumped_from(gap, before[-self.K :]) and self.gap is not None:
             # a gap already open (alpha still falling from its initial value, as early in training) that jumps
             # wider between two logs: the target moved away from the policy from here. Measured against the
             # last K gaps only, so a gap that widens step by step is not read as a jump.
-            self.gap_since, self.jumped = len(self.pts) - 1, True
+            self.gap_step, self.jumped, self.jump_step = step, True, int(self.gap[0])
         recent = [p[1] for p in self.pts[-(self.K + 1) :]]
         still_falling = len(recent) > self.K and recent[-1] < recent[0]
         chasing = (
             wide
             and still_falling
-            and self.gap_since is not None
-            and (a < self.GAP_ALPHA or self.jumped or self._settled_before(self.gap_since))
+            and self.gap_step is not None
+            and (a < self.GAP_ALPHA or self.jumped or self._settled_before(self.gap_step))
         )
         entropy = board.latest.get(f"{names.ENTROPY}:train")
         dim = ctx.action_dim if ctx.discrete is False and ctx.action_dim else None
@@ -1127,6 +1144,12 @@ class AlphaCollapse(Detector):
         if self.alarm_alpha is None:
             self.alarm_alpha = a
         onset = self._fall_start()
+        if chasing and self.jumped and self.jump_step is not None:
+            # the target moved after the last alpha point logged before the loss point that showed the jump:
+            # alpha's fall may run back to its initial value (CleanRL's and SB3's start at 1), the collapse only
+            # to there
+            before_jump = [int(p[0]) for p in self.pts if p[0] < self.jump_step]
+            onset = max(onset, before_jump[-1] if before_jump else self.jump_step)
         critical = a < self.FLOOR or (low and chasing) or deterministic
         return Finding(
             "critical" if critical else "warning",
