@@ -1008,9 +1008,10 @@ class AlphaCollapse(Detector):
     - the entropy sits more than GAP_NATS above its target while alpha keeps falling, and alpha is below
       GAP_ALPHA, or had settled (moved less than SETTLED_DECADES over the FALL_WINDOW points before the gap
       opened), or the gap opened or widened with a jump of GAP_JUMP_NATS over its median before (then for
-      K_JUMP points): the tuner keeps pushing alpha down because the target moved away from the policy. Early in training the
-      entropy is far above its target too, but alpha is still falling from its initial value then and the gap
-      narrows as it falls, never jumps open.
+      K_JUMP points): the tuner keeps pushing alpha down because the target moved away from the policy. Early
+      in training the entropy is far above its target too, but alpha is still falling from its initial value
+      then and the gap narrows as it falls, never jumps; a target moved then jumps it wider, and the alert
+      begins at that jump, not where alpha's fall from its initial value began.
     CRITICAL below FLOOR, when both hold, or when the logged entropy is more than NATS_PER_DIM nats per action
     dimension below zero (a near-deterministic policy). No warm-up and no healthy stretch are needed: the first
     rule holds for any run, so a target mis-set from step 0 is caught too. Once alarmed, the episode lasts until
@@ -1084,7 +1085,7 @@ class AlphaCollapse(Detector):
 
     def _index_of(self, step: int) -> int:
         """The index in pts of the point logged at `step` (or of the first one after it)."""
-        return bisect.bisect_left([p[0] for p in self.pts], step)
+        return bisect.bisect_left(self.pts, float(step), key=lambda p: p[0])
 
     def _settled_before(self, step: int) -> bool:
         """Whether alpha moved less than SETTLED_DECADES over the FALL_WINDOW points before the one at `step` (the
