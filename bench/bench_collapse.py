@@ -84,6 +84,7 @@ SPLITS = (
     "heldout21",
     "heldout22",
     "heldout23",
+    "heldout24",
 )
 # Batches not yet looked at: a new held-out batch is named here (and in SPLITS) until its first score has been
 # recorded and the detectors are changed in its light (MANIFEST.md keeps each first score); every other batch
@@ -113,6 +114,7 @@ NOT_YET_LOOKED_AT: tuple[str, ...] = (
     "heldout20",
     "heldout21",
     "heldout23",
+    "heldout24",
 )
 LOOKED_AT = tuple(split for split in SPLITS if split not in NOT_YET_LOOKED_AT)
 

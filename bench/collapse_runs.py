@@ -4022,6 +4022,158 @@ HELDOUT_23_ABOUT = [
     "rule before scoring.",
 ]
 
+# The twenty-fourth held-out batch: every run logged by SB3's own writers (progress.csv / progress.json at SB3's
+# cadence, 100-episode means), as most SB3 users keep their runs: noisy observations and mirrored actions kept on
+# and for a twentieth of the run on envs the last three batches lacked them on, a target entropy moved far and
+# one moved by 2 nats (labelled healthy), a healthy PPO run. Specified and labelled before training, with the
+# detectors frozen at 656b8b8 (the alarms of cddcd7f).
+HELDOUT_24: list[RunSpec] = [
+    _sac6(
+        "sb3_sac_pendulum_native_action_flip_s251",
+        251,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 12_000),
+        note="the torque negated from mid-run; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _sac6(
+        "sb3_sac_pendulum_native_obs_noise_transient_s252",
+        252,
+        "csv",
+        intervention=Intervention("obs_noise", 12_000, {"value": 1.0, "until": 13_200}),
+        note="noise of standard deviation 1 added to every observation from 12,000 to 13,200 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training; SB3's CSV writer",
+        split="heldout24",
+    ),
+    _sac7(
+        "sb3_sac_hopper_native_obs_noise_s253",
+        "Hopper-v5",
+        _SAC7_STEPS,
+        253,
+        "json",
+        "collapse",
+        ("return_crash", "episode_length_crash"),
+        Intervention("obs_noise", 8000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _sac7(
+        "sb3_sac_walker2d_native_action_flip_transient_s254",
+        "Walker2d-v5",
+        15_000,
+        254,
+        "csv",
+        intervention=Intervention("action_flip", 7500, {"until": 8250}),
+        note="every action negated from 7,500 to 8,250 (a twentieth of the run), then back: a hard negative, "
+        "labelled healthy before training; SB3's CSV writer",
+        split="heldout24",
+    ),
+    _ppo7(
+        "sb3_ppo_lunarlander_native_obs_noise_s255",
+        "LunarLander-v3",
+        150_000,
+        _PPO_LUNAR,
+        255,
+        "json",
+        "collapse",
+        ("return_crash",),
+        Intervention("obs_noise", 75_000, {"value": 1.0}),
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _ppo6(
+        "sb3_ppo_cartpole_native_action_flip_transient_s256",
+        "CartPole-v1",
+        100_000,
+        _PPO_CARTPOLE,
+        256,
+        "csv",
+        intervention=Intervention("action_flip", 50_000, {"until": 55_000}),
+        note="the two pushes swapped from 50,000 to 55,000 (a twentieth of the run), then back: a hard negative, "
+        "labelled healthy before training; SB3's CSV writer",
+        split="heldout24",
+    ),
+    _ppo6(
+        "sb3_ppo_acrobot_native_action_flip_s257",
+        "Acrobot-v1",
+        150_000,
+        _PPO_ACROBOT,
+        257,
+        "csv",
+        "collapse",
+        ("return_crash",),
+        Intervention("action_flip", 75_000),
+        note="the two torques swapped from mid-run; SB3's CSV writer",
+        split="heldout24",
+    ),
+    _sac7(
+        "sb3_sac_idp_native_target_entropy_mild_s258",
+        "InvertedDoublePendulum-v5",
+        16_000,
+        258,
+        "json",
+        intervention=Intervention("target_entropy", 8000, {"value": -3.0}),
+        note="target entropy -1 -> -3 (2 nats) mid-run, a setting a user may choose: labelled healthy before "
+        "training; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _sac7(
+        "sb3_sac_lunarcont_native_low_target_entropy_s259",
+        "LunarLanderContinuous-v3",
+        15_000,
+        259,
+        "json",
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 7500, {"value": -20.0}),
+        note="target entropy -2 -> -20 (-10 per action dimension) mid-run; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _ppo7(
+        "sb3_ppo_hopper_native_healthy_s260", "Hopper-v5", 150_000, _PPO_HOPPER, 260, "csv", split="heldout24"
+    ),
+    _ppo7(
+        "sb3_ppo_walker2d_native_obs_noise_transient_s261",
+        "Walker2d-v5",
+        150_000,
+        _PPO_HOPPER,
+        261,
+        "json",
+        intervention=Intervention("obs_noise", 75_000, {"value": 1.0, "until": 82_500}),
+        note="noise of standard deviation 1 added to every observation from 75,000 to 82,500 (a twentieth of the "
+        "run), then off: a hard negative, labelled healthy before training; SB3's JSON writer",
+        split="heldout24",
+    ),
+    _sac7(
+        "sb3_sac_invpendulum_native_action_flip_s262",
+        "InvertedPendulum-v5",
+        _SAC7_STEPS,
+        262,
+        "csv",
+        "collapse",
+        ("episode_length_crash", "return_crash"),
+        Intervention("action_flip", 8000),
+        hparams=_SAC_INVPEND,
+        note="the force negated from mid-run; SB3's CSV writer",
+        split="heldout24",
+    ),
+]
+RUNS += HELDOUT_24
+
+HELDOUT_24_ABOUT = [
+    "Every run logged by SB3's own writers (progress.csv / progress.json at SB3's cadence, 100-episode means). "
+    "Kept on from mid-run: SAC Pendulum-v1 (JSON) and InvertedPendulum-v5 (CSV) with mirrored actions, SAC "
+    "Hopper-v5 (JSON) and PPO LunarLander-v3 (JSON) with noisy observations, PPO Acrobot-v1 (CSV) with swapped "
+    "torques, SAC LunarLanderContinuous-v3 (JSON) with its target entropy at -10 per dimension. For a twentieth of "
+    "the run: SAC Pendulum-v1 (CSV) and PPO Walker2d-v5 (JSON) with noisy observations, SAC Walker2d-v5 (CSV) and "
+    "PPO CartPole-v1 (CSV) with mirrored actions. A target moved by 2 nats on SAC InvertedDoublePendulum-v5 (JSON) "
+    "and a healthy PPO Hopper-v5 (CSV), labelled healthy.",
+    "Specified and labelled before training, with the detectors frozen at 656b8b8 (the alarms of cddcd7f), and "
+    "labelled by the outcome rule before scoring.",
+]
+
 # Action dimensions of the continuous-control envs: the labelling rule reads entropy per action dimension.
 ACTION_DIMS = {
     "Pendulum-v1": 1,

@@ -55,6 +55,7 @@ from collapse_runs import (
     HELDOUT_21_ABOUT,
     HELDOUT_22_ABOUT,
     HELDOUT_23_ABOUT,
+    HELDOUT_24_ABOUT,
     RUNS,
     RunSpec,
     family,
@@ -274,6 +275,10 @@ BATCH_SECTIONS: list[tuple[tuple[str, ...], list[str]]] = [
         ),
         HELDOUT_23_ABOUT,
     ),
+    (
+        ("The twenty-fourth held-out batch (heldout24): every run through SB3's own writers:",),
+        HELDOUT_24_ABOUT,
+    ),
 ]
 
 
@@ -311,7 +316,7 @@ def write_manifest_md(manifest: dict[str, Any], path: Path) -> None:
         "with those of 8719acf (the same alerts), heldout19 with those of 4d98596, heldout20 with those of 2c9786c",
         "and heldout21 with those of ad48b78 (the same alerts); heldout22 with those of 9f9d97a (AlphaCollapse.K_JUMP",
         "1: the same alarms, 23 entropy alerts a log point sooner); heldout23 with those of cddcd7f (a gap already",
-        "open that jumps wider alarms too).",
+        "open that jumps wider alarms too); heldout24 with those of 656b8b8 (the alarms of cddcd7f).",
         "`excluded` runs: kept, not scored.",
         "Remake any run with its command (one CPU thread; SAC runs take one to three minutes on an idle core).",
         "`family` is env|algorithm|intervention kind; `generator` names what wrote the log: `sb3` (SB3's logger",
