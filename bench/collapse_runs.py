@@ -4053,10 +4053,12 @@ HELDOUT_24: list[RunSpec] = [
         _SAC7_STEPS,
         253,
         "json",
-        "collapse",
-        ("return_crash", "episode_length_crash"),
+        "healthy",
+        (),
         Intervention("obs_noise", 8000, {"value": 1.0}),
-        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer",
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer. Labelled "
+        "return_crash and episode_length_crash before training; the return ended at 61% of its progress and the "
+        "episode length at 87%: healthy by the outcome rule",
         split="heldout24",
     ),
     _sac7(
@@ -4078,9 +4080,11 @@ HELDOUT_24: list[RunSpec] = [
         255,
         "json",
         "collapse",
-        ("return_crash",),
+        ("episode_length_crash",),
         Intervention("obs_noise", 75_000, {"value": 1.0}),
-        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer",
+        note="noise of standard deviation 1 added to every observation from mid-run; SB3's JSON writer. Labelled "
+        "return_crash before training; the return ended at 87% of its progress, but the episode length fell to 21% "
+        "of its progress (below a quarter of it for 38% of the run): an episode_length_crash by the outcome rule",
         split="heldout24",
     ),
     _ppo6(
@@ -4114,9 +4118,12 @@ HELDOUT_24: list[RunSpec] = [
         16_000,
         258,
         "json",
-        intervention=Intervention("target_entropy", 8000, {"value": -3.0}),
+        "collapse",
+        ("sac_entropy_collapse",),
+        Intervention("target_entropy", 8000, {"value": -3.0}),
         note="target entropy -1 -> -3 (2 nats) mid-run, a setting a user may choose: labelled healthy before "
-        "training; SB3's JSON writer",
+        "training; SB3's JSON writer. The entropy fell 2.0 nats after the change and alpha 11-fold (the rule asks 1 "
+        "nat and 10-fold), while the return rose to 130% of its progress: a sac_entropy_collapse by the outcome rule",
         split="heldout24",
     ),
     _sac7(
