@@ -107,7 +107,7 @@ def test_first_scores_are_data_about_batches_of_the_set() -> None:
 
 
 def test_the_set_is_small() -> None:
-    """Twenty-three batches and their manifest come to 8.3 MB compressed; a few MB is what a clone should carry."""
+    """Twenty-four batches and their manifest come to 8.4 MB compressed; a few MB is what a clone should carry."""
     total = sum(f.stat().st_size for f in LOG_DIR.rglob("*") if f.is_file())
     assert total < 9 * 1024 * 1024
 
