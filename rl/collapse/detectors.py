@@ -1021,7 +1021,6 @@ class AlphaCollapse(Detector):
     kind = "alpha_collapse"
     signature = sig.SAC_ENTROPY_COLLAPSE
     gaps: list[float] | None = None  # defaults for states saved before the jump rule existed
-    jumped = False
     gap_step: int | None = None  # default for states that kept an index into pts instead (see from_state)
     jump_step: int | None = None
     LOW = 1e-3
@@ -1047,16 +1046,19 @@ class AlphaCollapse(Detector):
         self.gap: list[float] | None = None  # [step, target - entropy] from the latest alpha-loss point
         self.gaps: list[float] = []  # the last FALL_WINDOW gaps, to tell a gap that jumped open
         self.gap_step: int | None = None  # the step of the alpha point where the current wide gap opened
-        self.jumped = False  # whether the current wide gap opened (or widened) with a jump
-        self.jump_step: int | None = None  # the step of the alpha-loss point that showed the gap's jump
+        # the step of the alpha-loss point that showed the current wide gap open (or widen) with a jump; None
+        # while it has not jumped
+        self.jump_step: int | None = None
         self.alarm_alpha: float | None = None  # the smoothed alpha when the current episode alarmed
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Detector:
         """Rebuild from `state()`; a state that kept the gap's start as an index into its points (which moved once
-        the points were trimmed) drops it, and the next wide gap starts afresh."""
+        the points were trimmed) drops it, with whether that gap jumped, and the next wide gap starts afresh."""
         body = dict(state)
-        body.pop("gap_since", None)
+        if "gap_since" in body:
+            body.pop("gap_since")
+            body.pop("jumped", None)
         return super().from_state(body)
 
     def feed_gap(self, step: int, alpha_loss: float, form: str) -> None:
@@ -1079,9 +1081,12 @@ class AlphaCollapse(Detector):
         self.gaps.append(gap)
         del self.gaps[: max(0, len(self.gaps) - self.FALL_WINDOW - 1)]
 
-    def _jumped_from(self, gap: float | None, before: list[float]) -> bool:
-        """Whether the gap lies GAP_JUMP_NATS or more below the median of `before` (K of them at least)."""
-        return len(before) >= self.K and gap is not None and gap <= _median(before) - self.GAP_JUMP_NATS
+    def _jump_at(self, before: list[float]) -> int | None:
+        """The step of the latest gap if it lies GAP_JUMP_NATS or more below the median of `before` (K of them at
+        least), else None."""
+        if self.gap is None or len(before) < self.K or self.gap[1] > _median(before) - self.GAP_JUMP_NATS:
+            return None
+        return int(self.gap[0])
 
     def _index_of(self, step: int) -> int:
         """The index in pts of the point logged at `step` (or of the first one after it)."""
@@ -1111,23 +1116,23 @@ class AlphaCollapse(Detector):
         wide = gap is not None and gap < -self.GAP_NATS
         before = (self.gaps or [])[:-1]
         if not wide:
-            self.gap_step, self.jumped, self.jump_step = None, False, None
+            self.gap_step = self.jump_step = None
         elif self.gap_step is None:
-            self.gap_step = step
-            self.jumped = self._jumped_from(gap, before)
-            self.jump_step = int(self.gap[0]) if self.jumped and self.gap is not None else None
-        elif not self.jumped and self._jumped_from(gap, before[-self.K :]) and self.gap is not None:
+            self.gap_step, self.jump_step = step, self._jump_at(before)
+        elif self.jump_step is None:
             # a gap already open (alpha still falling from its initial value, as early in training) that jumps
             # wider between two logs: the target moved away from the policy from here. Measured against the
             # last K gaps only, so a gap that widens step by step is not read as a jump.
-            self.gap_step, self.jumped, self.jump_step = step, True, int(self.gap[0])
+            self.jump_step = self._jump_at(before[-self.K :])
+            if self.jump_step is not None:
+                self.gap_step = step
         recent = [p[1] for p in self.pts[-(self.K + 1) :]]
         still_falling = len(recent) > self.K and recent[-1] < recent[0]
         chasing = (
             wide
             and still_falling
             and self.gap_step is not None
-            and (a < self.GAP_ALPHA or self.jumped or self._settled_before(self.gap_step))
+            and (a < self.GAP_ALPHA or self.jump_step is not None or self._settled_before(self.gap_step))
         )
         entropy = board.latest.get(f"{names.ENTROPY}:train")
         dim = ctx.action_dim if ctx.discrete is False and ctx.action_dim else None
@@ -1140,17 +1145,18 @@ class AlphaCollapse(Detector):
         else:
             cond = low or chasing
         self._hold(cond, step)
-        if not self._held(self.K_JUMP if chasing and self.jumped else self.K, ctx, step):
+        jumped = chasing and self.jump_step is not None
+        if not self._held(self.K_JUMP if jumped else self.K, ctx, step):
             return None
         if self.alarm_alpha is None:
             self.alarm_alpha = a
         onset = self._fall_start()
-        if chasing and self.jumped and self.jump_step is not None:
+        if jumped and self.jump_step is not None:
             # the target moved after the last alpha point logged before the loss point that showed the jump:
             # alpha's fall may run back to its initial value (CleanRL's and SB3's start at 1), the collapse only
             # to there
-            before_jump = [int(p[0]) for p in self.pts if p[0] < self.jump_step]
-            onset = max(onset, before_jump[-1] if before_jump else self.jump_step)
+            index = self._index_of(self.jump_step)
+            onset = max(onset, int(self.pts[index - 1][0]) if index > 0 else self.jump_step)
         critical = a < self.FLOOR or (low and chasing) or deterministic
         return Finding(
             "critical" if critical else "warning",
